@@ -1,0 +1,82 @@
+//! The one interface a control node runs every period, whatever the law behind it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::pid::Pid;
+use crate::state_feedback::StateFeedback;
+
+/// Control law families of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    Pid,
+    #[serde(rename = "sf")]
+    StateFeedback,
+}
+
+impl ControllerKind {
+    pub const ALL: [ControllerKind; 2] = [ControllerKind::Pid, ControllerKind::StateFeedback];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Pid => "pid",
+            ControllerKind::StateFeedback => "sf",
+        }
+    }
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A discrete loop controller with a fixed period: reference and measurement in, drive
+/// command (Hz, already within the actuator limit) out.
+pub trait LoopController {
+    fn update(&mut self, reference: f64, measurement: f64) -> f64;
+    /// Return to rest (zero internal state).
+    fn reset(&mut self);
+    /// Take over bumplessly from a command `u_applied` that some other source was applying.
+    fn track(&mut self, u_applied: f64, reference: f64, measurement: f64);
+    fn kind(&self) -> ControllerKind;
+}
+
+/// Either law, chosen at run time from the configuration.
+// One controller per loop: the variants' size difference costs nothing worth a Box.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum Controller {
+    Pid(Pid),
+    StateFeedback(StateFeedback),
+}
+
+impl LoopController for Controller {
+    fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        match self {
+            Controller::Pid(c) => c.update(reference, measurement),
+            Controller::StateFeedback(c) => c.update(reference, measurement),
+        }
+    }
+
+    fn reset(&mut self) {
+        match self {
+            Controller::Pid(c) => c.reset(),
+            Controller::StateFeedback(c) => c.reset(),
+        }
+    }
+
+    fn track(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        match self {
+            Controller::Pid(c) => c.track(u_applied, reference, measurement),
+            Controller::StateFeedback(c) => c.track(u_applied, measurement),
+        }
+    }
+
+    fn kind(&self) -> ControllerKind {
+        match self {
+            Controller::Pid(_) => ControllerKind::Pid,
+            Controller::StateFeedback(_) => ControllerKind::StateFeedback,
+        }
+    }
+}

@@ -1,0 +1,26 @@
+//! Pure control mathematics for the Torus mount.
+//!
+//! Everything here is deterministic arithmetic: no I/O, no clocks, no async. Nodes, the CLI and
+//! the tests drive it with explicit inputs and an explicit sample time, so the same code runs in
+//! a 10 ms control node, in a faster-than-real-time simulation and in unit tests.
+//!
+//! Units used throughout: drive command `u` in Hz of PWM frequency (signed, sign = direction),
+//! velocity in deg/s, position in deg, time in s.
+
+pub mod axis;
+pub mod controller;
+pub mod design;
+pub mod error;
+pub mod lti;
+pub mod metrics;
+pub mod noise;
+pub mod paper;
+pub mod pid;
+pub mod place;
+pub mod plant;
+pub mod poly;
+pub mod scenario;
+pub mod state_feedback;
+
+pub use error::ControlError;
+pub use nalgebra::Complex;

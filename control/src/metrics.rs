@@ -1,0 +1,183 @@
+//! Step-response and tracking metrics with MATLAB's definitions (`stepinfo`).
+//!
+//! * settling time: the last time `|y − yfinal|` is outside 2 % of `|yfinal − yinit|`
+//!   (SettlingTimeThreshold 0.02), linearly interpolated between samples;
+//! * rise time: first 10 % crossing to first 90 % crossing of `yfinal − yinit`, interpolated;
+//! * overshoot: `100·(max excursion beyond yfinal)/|yfinal − yinit|`, ≥ 0;
+//! * peak: largest `|y|`, and the time it occurs.
+
+use serde::Serialize;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepInfo {
+    pub rise_s: f64,
+    pub tss_s: f64,
+    pub overshoot_pct: f64,
+    pub undershoot_pct: f64,
+    pub peak: f64,
+    pub peak_s: f64,
+    #[serde(rename = "final")]
+    pub final_value: f64,
+}
+
+/// Time at which the segment `(t0,y0)–(t1,y1)` reaches `level` (assumes it does).
+fn cross(t0: f64, y0: f64, t1: f64, y1: f64, level: f64) -> f64 {
+    if y1 == y0 {
+        t1
+    } else {
+        t0 + (level - y0) / (y1 - y0) * (t1 - t0)
+    }
+}
+
+/// MATLAB `stepinfo(y, t, yfinal, yinit)` for sampled data. `t` and `y` have equal length ≥ 2.
+pub fn step_info(t: &[f64], y: &[f64], yinit: f64, yfinal: f64) -> StepInfo {
+    step_info_with(t, y, yinit, yfinal, 0.02, (0.1, 0.9))
+}
+
+pub fn step_info_with(
+    t: &[f64],
+    y: &[f64],
+    yinit: f64,
+    yfinal: f64,
+    settling_threshold: f64,
+    rise_limits: (f64, f64),
+) -> StepInfo {
+    let n = t.len().min(y.len());
+    let nan = StepInfo {
+        rise_s: f64::NAN,
+        tss_s: f64::NAN,
+        overshoot_pct: f64::NAN,
+        undershoot_pct: f64::NAN,
+        peak: f64::NAN,
+        peak_s: f64::NAN,
+        final_value: yfinal,
+    };
+    if n < 2 {
+        return nan;
+    }
+    let (t, y) = (&t[..n], &y[..n]);
+    let delta = yfinal - yinit;
+    let (peak_idx, peak) = y
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (i, v.abs()))
+        .fold((0, f64::MIN), |acc, x| if x.1 > acc.1 { x } else { acc });
+    if delta == 0.0 || !delta.is_finite() {
+        return StepInfo {
+            peak,
+            peak_s: t[peak_idx],
+            ..nan
+        };
+    }
+    // Normalised response: 0 at yinit, 1 at yfinal.
+    let z = |v: f64| (v - yinit) / delta;
+
+    let band = settling_threshold;
+    let last_out = (0..n).rev().find(|&i| (z(y[i]) - 1.0).abs() > band);
+    let tss_s = match last_out {
+        None => t[0],
+        Some(i) if i + 1 >= n => f64::NAN, // never settled within the record
+        Some(i) => {
+            let lvl = if z(y[i]) > 1.0 {
+                1.0 + band
+            } else {
+                1.0 - band
+            };
+            cross(t[i], z(y[i]), t[i + 1], z(y[i + 1]), lvl)
+        }
+    };
+
+    let first_cross = |level: f64| {
+        (1..n).find(|&i| z(y[i]) >= level).map(|i| {
+            if z(y[i - 1]) >= level {
+                t[i - 1]
+            } else {
+                cross(t[i - 1], z(y[i - 1]), t[i], z(y[i]), level)
+            }
+        })
+    };
+    let rise_s = match (first_cross(rise_limits.0), first_cross(rise_limits.1)) {
+        (Some(a), Some(b)) => b - a,
+        _ => f64::NAN,
+    };
+
+    let zmax = y.iter().map(|v| z(*v)).fold(f64::MIN, f64::max);
+    let zmin = y.iter().map(|v| z(*v)).fold(f64::MAX, f64::min);
+    StepInfo {
+        rise_s,
+        tss_s,
+        overshoot_pct: 100.0 * (zmax - 1.0).max(0.0),
+        undershoot_pct: 100.0 * (-zmin).max(0.0),
+        peak,
+        peak_s: t[peak_idx],
+        final_value: yfinal,
+    }
+}
+
+/// Largest `|u|`.
+pub fn max_abs(u: &[f64]) -> f64 {
+    u.iter().map(|x| x.abs()).fold(0.0, f64::max)
+}
+
+/// Total time with `|u|` at the limit, for samples of spacing `dt`.
+pub fn time_saturated(u: &[f64], limit: f64, dt: f64) -> f64 {
+    if !limit.is_finite() {
+        return 0.0;
+    }
+    u.iter().filter(|x| x.abs() >= limit * (1.0 - 1e-9)).count() as f64 * dt
+}
+
+/// Root mean square.
+pub fn rms(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return f64::NAN;
+    }
+    (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_order_step_matches_analytic_times() {
+        // y = 1 − e^{−t/τ}: rise = τ ln 9, 2 % settling = τ ln 50, no overshoot.
+        let tau = 0.5;
+        let t: Vec<f64> = (0..=200_000).map(|k| k as f64 * 1e-4).collect();
+        let y: Vec<f64> = t.iter().map(|t| 1.0 - (-t / tau).exp()).collect();
+        let s = step_info(&t, &y, 0.0, 1.0);
+        assert!((s.rise_s - tau * 9f64.ln()).abs() < 1e-6, "{}", s.rise_s);
+        assert!((s.tss_s - tau * 50f64.ln()).abs() < 1e-6, "{}", s.tss_s);
+        assert_eq!(s.overshoot_pct, 0.0);
+    }
+
+    #[test]
+    fn second_order_overshoot_matches_analytic() {
+        // Underdamped ζ: %OS = 100·exp(−ζπ/√(1−ζ²)), peak time π/ωd.
+        let (zeta, wn): (f64, f64) = (0.5, 10.0);
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let t: Vec<f64> = (0..=100_000).map(|k| k as f64 * 2e-5).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|t| {
+                1.0 - (-zeta * wn * t).exp()
+                    * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin())
+            })
+            .collect();
+        let s = step_info(&t, &y, 0.0, 1.0);
+        let os = 100.0 * (-zeta * std::f64::consts::PI / (1.0 - zeta * zeta).sqrt()).exp();
+        assert!(
+            (s.overshoot_pct - os).abs() < 1e-4,
+            "{} vs {os}",
+            s.overshoot_pct
+        );
+        assert!((s.peak_s - std::f64::consts::PI / wd).abs() < 5e-5);
+    }
+
+    #[test]
+    fn unsettled_record_reports_nan_settling_time() {
+        let t = [0.0, 1.0, 2.0];
+        let y = [0.0, 0.5, 0.7];
+        assert!(step_info(&t, &y, 0.0, 1.0).tss_s.is_nan());
+    }
+}

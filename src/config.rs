@@ -1,0 +1,486 @@
+//! `config/torus.toml`: schema, loading and validation.
+//!
+//! Parsing rejects unknown keys, missing keys and wrong types (the TOML parser's message shows
+//! the line and the key); validation then rejects values that parse but make no sense
+//! (non-finite gains, negative periods, …) with the full dotted key path.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+use torus_control::axis::{Axis, AxisModel, LoopKind};
+use torus_control::controller::{Controller, ControllerKind};
+use torus_control::design::{self, Discretisation};
+use torus_control::pid::{AntiWindup, DerivativeOn, PidGains, PidOptions};
+use torus_control::plant::MeasurementConfig;
+use torus_control::scenario::{LoadStep, ScenarioSpec, TestKind};
+
+/// The configuration shipped in the repository, used when no file is given or found.
+pub const BUILTIN: &str = include_str!("../config/torus.toml");
+pub const DEFAULT_PATH: &str = "config/torus.toml";
+pub const SCHEMA: u32 = 1;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("cannot read configuration {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("configuration {origin} is not valid:\n{source}")]
+    Parse {
+        origin: String,
+        source: Box<toml::de::Error>,
+    },
+    #[error("configuration {origin}: `{key}` {reason}")]
+    Invalid {
+        origin: String,
+        key: String,
+        reason: String,
+    },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TorusConfig {
+    pub schema: u32,
+    pub control: ControlConfig,
+    pub encoder: EncoderConfig,
+    pub axis: AxesConfig,
+    pub simulation: SimulationConfig,
+    pub scenario: ScenarioConfig,
+    #[serde(skip)]
+    pub origin: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    pub period_s: f64,
+    pub u_limit_hz: f64,
+    pub discretisation: Discretisation,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderConfig {
+    pub counts_per_rev: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxesConfig {
+    pub ascension: AxisConfig,
+    pub declination: AxisConfig,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisConfig {
+    pub model: AxisModel,
+    pub velocity: LoopConfig,
+    pub position: LoopConfig,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopConfig {
+    pub controller: ControllerKind,
+    pub pid: PidConfig,
+    pub sf: SfConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AntiWindupKind {
+    None,
+    BackCalculation,
+    Conditional,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidConfig {
+    pub kp: f64,
+    pub ki: f64,
+    pub kd: f64,
+    pub tf: f64,
+    pub derivative_on: DerivativeOn,
+    pub anti_windup: AntiWindupKind,
+    /// Optional: back-calculation tracking time; absent = √(Ti·Td) (Ti when Kd = 0).
+    pub tt: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SfConfig {
+    pub k1: Vec<f64>,
+    pub k2: f64,
+    pub observer_speed: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationConfig {
+    pub substeps: usize,
+    pub quantise: bool,
+    pub position_noise_deg: f64,
+    pub velocity_noise_deg_s: f64,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioConfig {
+    pub velocity_duration_s: f64,
+    pub position_duration_s: f64,
+    pub load_hz: f64,
+    pub sidereal_rate_deg_s: f64,
+    pub sidereal_duration_s: f64,
+    pub sidereal_settle_s: f64,
+}
+
+/// Collects the first validation failure with its key path.
+struct Check<'a> {
+    origin: &'a str,
+}
+
+impl Check<'_> {
+    fn fail(&self, key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            origin: self.origin.into(),
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.fail(key, format!("must be a finite number, got {v}")))
+        }
+    }
+
+    fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        self.finite(key, v)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.fail(key, format!("must be > 0, got {v}")))
+        }
+    }
+
+    fn non_negative(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        self.finite(key, v)?;
+        if v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.fail(key, format!("must be ≥ 0, got {v}")))
+        }
+    }
+}
+
+impl TorusConfig {
+    /// Load `path`; with `None`, `config/torus.toml` if it exists, else the built-in copy.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        let path = match path {
+            Some(p) => p.to_path_buf(),
+            None if Path::new(DEFAULT_PATH).exists() => PathBuf::from(DEFAULT_PATH),
+            None => {
+                tracing::info!(
+                    "no {DEFAULT_PATH} here: using the built-in configuration (paper values)"
+                );
+                return Self::parse(BUILTIN, "(built-in)");
+            }
+        };
+        let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::Read {
+            path: path.clone(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    pub fn builtin() -> Result<Self, ConfigError> {
+        Self::parse(BUILTIN, "(built-in)")
+    }
+
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let mut cfg: TorusConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.into(),
+            source: Box::new(e),
+        })?;
+        cfg.origin = origin.into();
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = Check {
+            origin: &self.origin,
+        };
+        if self.schema != SCHEMA {
+            return Err(c.fail(
+                "schema",
+                format!("is {}, this program reads schema {SCHEMA}", self.schema),
+            ));
+        }
+        c.positive("control.period_s", self.control.period_s)?;
+        c.positive("control.u_limit_hz", self.control.u_limit_hz)?;
+        c.positive("encoder.counts_per_rev", self.encoder.counts_per_rev)?;
+        for axis in Axis::ALL {
+            let a = self.axis(axis);
+            for (k, v) in [
+                ("gain", a.model.gain),
+                ("a1", a.model.a1),
+                ("a0", a.model.a0),
+            ] {
+                c.positive(&format!("axis.{axis}.model.{k}"), v)?;
+            }
+            for lp in LoopKind::ALL {
+                let l = a.loop_config(lp);
+                let p = format!("axis.{axis}.{lp}");
+                for (k, v) in [("kp", l.pid.kp), ("ki", l.pid.ki), ("kd", l.pid.kd)] {
+                    c.finite(&format!("{p}.pid.{k}"), v)?;
+                }
+                c.non_negative(&format!("{p}.pid.tf"), l.pid.tf)?;
+                if let Some(tt) = l.pid.tt {
+                    c.positive(&format!("{p}.pid.tt"), tt)?;
+                }
+                let states = match lp {
+                    LoopKind::Velocity => 2,
+                    LoopKind::Position => 3,
+                };
+                if l.sf.k1.len() != states {
+                    return Err(c.fail(
+                        format!("{p}.sf.k1"),
+                        format!(
+                            "needs {states} gains for the {lp} model, got {}",
+                            l.sf.k1.len()
+                        ),
+                    ));
+                }
+                for (i, v) in l.sf.k1.iter().enumerate() {
+                    c.finite(&format!("{p}.sf.k1[{i}]"), *v)?;
+                }
+                c.finite(&format!("{p}.sf.k2"), l.sf.k2)?;
+                c.positive(&format!("{p}.sf.observer_speed"), l.sf.observer_speed)?;
+            }
+        }
+        if self.simulation.substeps == 0 || self.simulation.substeps > 1000 {
+            return Err(c.fail("simulation.substeps", "must be between 1 and 1000"));
+        }
+        c.non_negative(
+            "simulation.position_noise_deg",
+            self.simulation.position_noise_deg,
+        )?;
+        c.non_negative(
+            "simulation.velocity_noise_deg_s",
+            self.simulation.velocity_noise_deg_s,
+        )?;
+        let s = &self.scenario;
+        c.positive("scenario.velocity_duration_s", s.velocity_duration_s)?;
+        c.positive("scenario.position_duration_s", s.position_duration_s)?;
+        c.finite("scenario.load_hz", s.load_hz)?;
+        c.finite("scenario.sidereal_rate_deg_s", s.sidereal_rate_deg_s)?;
+        c.positive("scenario.sidereal_duration_s", s.sidereal_duration_s)?;
+        c.non_negative("scenario.sidereal_settle_s", s.sidereal_settle_s)?;
+        if s.sidereal_settle_s >= s.sidereal_duration_s {
+            return Err(c.fail(
+                "scenario.sidereal_settle_s",
+                "must be shorter than scenario.sidereal_duration_s",
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn axis(&self, axis: Axis) -> &AxisConfig {
+        match axis {
+            Axis::Ascension => &self.axis.ascension,
+            Axis::Declination => &self.axis.declination,
+        }
+    }
+
+    pub fn measurement(&self) -> MeasurementConfig {
+        MeasurementConfig {
+            quantise: self.simulation.quantise,
+            counts_per_rev: self.encoder.counts_per_rev,
+            position_noise_deg: self.simulation.position_noise_deg,
+            velocity_noise_deg_s: self.simulation.velocity_noise_deg_s,
+            seed: self.simulation.seed,
+        }
+    }
+}
+
+impl AxisConfig {
+    pub fn loop_config(&self, lp: LoopKind) -> &LoopConfig {
+        match lp {
+            LoopKind::Velocity => &self.velocity,
+            LoopKind::Position => &self.position,
+        }
+    }
+}
+
+impl PidConfig {
+    pub fn gains(&self) -> PidGains {
+        PidGains {
+            kp: self.kp,
+            ki: self.ki,
+            kd: self.kd,
+            tf: self.tf,
+        }
+    }
+
+    pub fn anti_windup(&self) -> AntiWindup {
+        match self.anti_windup {
+            AntiWindupKind::None => AntiWindup::None,
+            AntiWindupKind::BackCalculation => AntiWindup::BackCalculation { tt: self.tt },
+            AntiWindupKind::Conditional => AntiWindup::Conditional,
+        }
+    }
+}
+
+/// What was built for a loop and how (for reports and `--json`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DesignReport {
+    pub method: Discretisation,
+    pub note: String,
+    /// Discrete gains actually run: `kp, ki, kd, tf` for PID; `k1…, k2` for SF.
+    pub gains: serde_json::Value,
+    pub continuous_poles: Vec<[f64; 2]>,
+    pub discrete_poles: Vec<[f64; 2]>,
+    pub spectral_radius: f64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub observer_poles: Vec<[f64; 2]>,
+}
+
+pub fn complex_pairs(p: &[torus_control::Complex<f64>]) -> Vec<[f64; 2]> {
+    p.iter().map(|z| [z.re, z.im]).collect()
+}
+
+/// How a loop is to be built: from config, with optional overrides from the command line.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopBuild {
+    pub axis: Axis,
+    pub lp: LoopKind,
+    pub kind: ControllerKind,
+    pub period_s: f64,
+    pub discretisation: Discretisation,
+    pub u_limit: f64,
+}
+
+impl TorusConfig {
+    pub fn loop_build(&self, axis: Axis, lp: LoopKind, kind: ControllerKind) -> LoopBuild {
+        LoopBuild {
+            axis,
+            lp,
+            kind,
+            period_s: self.control.period_s,
+            discretisation: self.control.discretisation,
+            u_limit: self.control.u_limit_hz,
+        }
+    }
+
+    /// The discrete controller for one loop, with the report of how its gains were obtained.
+    pub fn controller(&self, b: &LoopBuild) -> anyhow::Result<(Controller, DesignReport)> {
+        use anyhow::Context;
+        let a = self.axis(b.axis);
+        let l = a.loop_config(b.lp);
+        let plant = a.model.loop_tf(b.lp);
+        let key = format!("axis.{}.{}.{}", b.axis, b.lp, b.kind);
+        match b.kind {
+            ControllerKind::Pid => {
+                let opts = PidOptions {
+                    derivative_on: l.pid.derivative_on,
+                    anti_windup: l.pid.anti_windup(),
+                    u_limit: b.u_limit,
+                };
+                let (c, d) = design::pid_controller(
+                    &plant,
+                    l.pid.gains(),
+                    opts,
+                    b.period_s,
+                    b.discretisation,
+                )
+                .with_context(|| format!("designing the discrete controller for `{key}`"))?;
+                let g = d.gains;
+                Ok((
+                    c,
+                    DesignReport {
+                        method: d.method,
+                        note: d.note,
+                        gains: serde_json::json!({"kp": g.kp, "ki": g.ki, "kd": g.kd, "tf": g.tf}),
+                        continuous_poles: complex_pairs(&d.continuous_poles),
+                        spectral_radius: design::spectral_radius(&d.discrete_poles),
+                        discrete_poles: complex_pairs(&d.discrete_poles),
+                        observer_poles: Vec::new(),
+                    },
+                ))
+            }
+            ControllerKind::StateFeedback => {
+                let (c, d) = design::sf_controller(
+                    &plant,
+                    &l.sf.k1,
+                    l.sf.k2,
+                    b.u_limit,
+                    b.period_s,
+                    b.discretisation,
+                    l.sf.observer_speed,
+                )
+                .with_context(|| format!("designing the discrete controller for `{key}`"))?;
+                Ok((
+                    c,
+                    DesignReport {
+                        method: d.method,
+                        note: d.note,
+                        gains: serde_json::json!({"k1": d.law.k1.iter().collect::<Vec<_>>(), "k2": d.law.k2}),
+                        continuous_poles: complex_pairs(&d.continuous_poles),
+                        spectral_radius: design::spectral_radius(&d.discrete_poles),
+                        discrete_poles: complex_pairs(&d.discrete_poles),
+                        observer_poles: complex_pairs(&d.observer_poles),
+                    },
+                ))
+            }
+        }
+    }
+
+    /// The paper's scenario for one loop, as configured.
+    pub fn scenario(&self, b: &LoopBuild, test: TestKind) -> ScenarioSpec {
+        let s = &self.scenario;
+        let base = match b.lp {
+            LoopKind::Velocity => s.velocity_duration_s,
+            LoopKind::Position => s.position_duration_s,
+        };
+        let reference = match test {
+            TestKind::Sidereal => s.sidereal_rate_deg_s,
+            _ => torus_control::paper::requirement(b.axis, b.lp).reference,
+        };
+        let (duration_s, load) = match test {
+            TestKind::Tracking => (base, None),
+            TestKind::Disturbance => (
+                2.0 * base,
+                Some(LoadStep {
+                    at_s: base,
+                    hz: s.load_hz,
+                }),
+            ),
+            TestKind::Sidereal => (s.sidereal_duration_s, None),
+        };
+        let mut measurement = self.measurement();
+        if test == TestKind::Sidereal {
+            measurement.quantise = true;
+        }
+        ScenarioSpec {
+            loop_kind: b.lp,
+            test,
+            reference,
+            duration_s,
+            load,
+            u_limit: b.u_limit,
+            measurement,
+            ts: b.period_s,
+            substeps: self.simulation.substeps,
+            settle_s: s.sidereal_settle_s,
+        }
+    }
+}

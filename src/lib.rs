@@ -1,0 +1,6 @@
+//! The `torus` command-line tool's library: configuration, reports and figures. The control
+//! mathematics lives in `torus-control`; this crate does the I/O around it.
+
+pub mod config;
+pub mod plot;
+pub mod report;

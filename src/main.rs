@@ -1,0 +1,694 @@
+//! `torus`: the one command for the Torus mount control stack.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use serde_json::json;
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::{ControllerKind, LoopController};
+use torus_control::design::Discretisation;
+use torus_control::lti::TransferFunction;
+use torus_control::metrics;
+use torus_control::scenario::{self, TestKind};
+
+use torus::config::{TorusConfig, complex_pairs};
+use torus::report::{self, Overrides};
+
+#[derive(Parser)]
+#[command(
+    name = "torus",
+    version,
+    about = "Control stack for the Torus Cassegrain telescope mount (Universidad Sergio Arboleda)",
+    long_about = "Control stack for the Torus Cassegrain telescope mount.\n\n\
+        The paper's identified axis models, PID and state-feedback controllers, and the tools \
+        around them. Start with `torus paper` to see the paper's Tables 6–8 recomputed, then \
+        `torus simulate` to explore one loop.\n\n\
+        Units: drive command in Hz of PWM frequency (signed), velocity deg/s, position deg.",
+    after_help = "Examples:\n  \
+        torus paper                              # Tables 6–8 beside the paper's values\n  \
+        torus paper --controller sf --plots out  # one SVG per scenario\n  \
+        torus simulate --axis declination --loop velocity --controller sf --plot dec.svg\n  \
+        torus simulate --axis ascension --loop position --test sidereal --json\n  \
+        torus step --num 1,5,5 --den 1,1.65,5,6.5,2\n  \
+        torus model --axis ascension --loop velocity --discrete --json"
+)]
+struct Cli {
+    /// Configuration file [default: config/torus.toml if present, else the built-in copy].
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// More log output on stderr (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Recompute the paper's Tables 6, 7 and 8 (4 loops × tracking/disturbance × PID/SF).
+    Paper(PaperArgs),
+    /// Simulate one loop on the simulated axis and report its metrics.
+    Simulate(SimulateArgs),
+    /// Step-response metrics of any continuous transfer function (MATLAB step + stepinfo).
+    Step(StepArgs),
+    /// Show an axis model: transfer function, state space (MATLAB tf2ss order), ZOH version.
+    Model(ModelArgs),
+    /// Closed-loop poles of every configured loop: continuous design vs the 10 ms loop.
+    Poles(PolesArgs),
+    /// Measure controller and simulation throughput.
+    Bench(BenchArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ControllerChoice {
+    Pid,
+    Sf,
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DiscretisationArg {
+    Direct,
+    PoleMatched,
+}
+
+impl From<DiscretisationArg> for Discretisation {
+    fn from(d: DiscretisationArg) -> Self {
+        match d {
+            DiscretisationArg::Direct => Discretisation::Direct,
+            DiscretisationArg::PoleMatched => Discretisation::PoleMatched,
+        }
+    }
+}
+
+/// Settings shared by every command that runs a loop.
+#[derive(Args, Clone, Copy)]
+struct LoopTiming {
+    /// Control period in s [default: control.period_s]. 0.001 emulates the paper's
+    /// continuous-time simulation with the same gains.
+    #[arg(long, value_name = "S")]
+    period: Option<f64>,
+    /// How continuous gains become discrete [default: control.discretisation].
+    #[arg(long, value_enum)]
+    discretisation: Option<DiscretisationArg>,
+}
+
+#[derive(Args)]
+struct PaperArgs {
+    #[arg(long, value_enum, default_value = "all")]
+    controller: ControllerChoice,
+    /// Print JSON: {"scenarios":[…]}.
+    #[arg(long)]
+    json: bool,
+    /// Write one SVG per scenario into DIR (created if missing).
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
+    #[command(flatten)]
+    timing: LoopTiming,
+}
+
+#[derive(Args)]
+struct SimulateArgs {
+    #[arg(long, value_enum)]
+    axis: AxisArg,
+    #[arg(long = "loop", value_enum)]
+    lp: LoopArg,
+    #[arg(long, value_enum, default_value = "pid")]
+    controller: SingleController,
+    #[arg(long, value_enum, default_value = "tracking")]
+    test: TestArg,
+    /// Step size (deg/s or deg), or ramp rate for sidereal [default: Table 1 / sidereal rate].
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    reference: Option<f64>,
+    /// Length of the run in s [default: from [scenario]].
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    duration: Option<f64>,
+    /// Simulate an ideal drive with no 350 kHz limit (and no controller clamp).
+    #[arg(long)]
+    no_saturation: bool,
+    /// Quantise the encoder to whole counts (always on for sidereal).
+    #[arg(long)]
+    quantise: bool,
+    #[arg(long)]
+    json: bool,
+    /// Write the time series (t_s,reference,output,u_hz).
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+    /// Write an SVG figure.
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    #[command(flatten)]
+    timing: LoopTiming,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum AxisArg {
+    Ascension,
+    Declination,
+}
+
+impl From<AxisArg> for Axis {
+    fn from(a: AxisArg) -> Self {
+        match a {
+            AxisArg::Ascension => Axis::Ascension,
+            AxisArg::Declination => Axis::Declination,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum LoopArg {
+    Velocity,
+    Position,
+}
+
+impl From<LoopArg> for LoopKind {
+    fn from(l: LoopArg) -> Self {
+        match l {
+            LoopArg::Velocity => LoopKind::Velocity,
+            LoopArg::Position => LoopKind::Position,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SingleController {
+    Pid,
+    Sf,
+}
+
+impl From<SingleController> for ControllerKind {
+    fn from(c: SingleController) -> Self {
+        match c {
+            SingleController::Pid => ControllerKind::Pid,
+            SingleController::Sf => ControllerKind::StateFeedback,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TestArg {
+    Tracking,
+    Disturbance,
+    Sidereal,
+}
+
+impl From<TestArg> for TestKind {
+    fn from(t: TestArg) -> Self {
+        match t {
+            TestArg::Tracking => TestKind::Tracking,
+            TestArg::Disturbance => TestKind::Disturbance,
+            TestArg::Sidereal => TestKind::Sidereal,
+        }
+    }
+}
+
+#[derive(Args)]
+struct StepArgs {
+    /// Numerator coefficients, highest power first, comma separated (e.g. 0.09809).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        required = true,
+        allow_negative_numbers = true
+    )]
+    num: Vec<f64>,
+    /// Denominator coefficients, highest power first (e.g. 1,52,1566.5).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        required = true,
+        allow_negative_numbers = true
+    )]
+    den: Vec<f64>,
+    /// Simulated time in s [default: long enough for the slowest pole to die out].
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    duration: Option<f64>,
+    /// Sample spacing of the computed response in s [default: duration/200000, i.e. the
+    /// continuous-time values]. MATLAB picks its own grid; pass it to reproduce its figures.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    dt: Option<f64>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ModelArgs {
+    #[arg(long, value_enum)]
+    axis: AxisArg,
+    #[arg(long = "loop", value_enum)]
+    lp: LoopArg,
+    /// Also show the zero-order-hold discretisation at the control period.
+    #[arg(long)]
+    discrete: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct PolesArgs {
+    #[arg(long)]
+    json: bool,
+    /// Control period in s [default: control.period_s].
+    #[arg(long, value_name = "S")]
+    period: Option<f64>,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[arg(long)]
+    json: bool,
+    /// Controller updates per measurement.
+    #[arg(long, default_value_t = 5_000_000)]
+    iterations: u64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_tracing(cli.verbose);
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_tracing(verbose: u8) {
+    let level = match verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let cfg = || TorusConfig::load(cli.config.as_deref());
+    match cli.command {
+        Command::Paper(a) => paper(&cfg()?, &a),
+        Command::Simulate(a) => simulate(&cfg()?, &a),
+        Command::Step(a) => step(&a),
+        Command::Model(a) => model(&cfg()?, &a),
+        Command::Poles(a) => poles(&cfg()?, &a),
+        Command::Bench(a) => bench(&cfg()?, &a),
+    }
+}
+
+fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Result<()> {
+    if let Some(p) = t.period {
+        if !(p.is_finite() && p > 0.0 && p <= 1.0) {
+            bail!("--period must be between 0 and 1 s, got {p}");
+        }
+        b.period_s = p;
+    }
+    if let Some(d) = t.discretisation {
+        b.discretisation = d.into();
+    }
+    Ok(())
+}
+
+fn print_json(v: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}
+
+fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
+    let kinds: &[ControllerKind] = match a.controller {
+        ControllerChoice::Pid => &[ControllerKind::Pid],
+        ControllerChoice::Sf => &[ControllerKind::StateFeedback],
+        ControllerChoice::All => &ControllerKind::ALL,
+    };
+    if let Some(dir) = &a.plots {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut rows = Vec::new();
+    for &kind in kinds {
+        for axis in Axis::ALL {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    let mut b = cfg.loop_build(axis, lp, kind);
+                    apply_timing(&mut b, a.timing)?;
+                    let run = report::run(cfg, &b, test, Overrides::default())?;
+                    if let Some(dir) = &a.plots {
+                        let name = format!("{axis}-{lp}-{}-{}.svg", kind.name(), test.name());
+                        write_file(&dir.join(name), &report::figure(&run))?;
+                    }
+                    rows.push(run.row);
+                }
+            }
+        }
+    }
+    if a.json {
+        return print_json(&json!({ "scenarios": rows }));
+    }
+    let b = {
+        let mut b = cfg.loop_build(Axis::Ascension, LoopKind::Velocity, ControllerKind::Pid);
+        apply_timing(&mut b, a.timing)?;
+        b
+    };
+    println!(
+        "Paper Tables 6 (tracking), 7 (disturbance) and 8 (u_max), recomputed at Ts = {} ms, {:?} discretisation.\n\
+         Our value, ✓/✗ against Table 1, (the paper's value).\n",
+        b.period_s * 1000.0,
+        b.discretisation
+    );
+    print!("{}", report::table(&rows));
+    println!("\n{}", report::requirements_footer());
+    println!(
+        "Disturbance rows: tss = recovery time after a {} Hz load step, %OS = peak deviation as % of the reference, ess = residual.",
+        cfg.scenario.load_hz
+    );
+    if let Some(dir) = &a.plots {
+        println!("Figures written to {}", dir.display());
+    }
+    Ok(())
+}
+
+fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()> {
+    let mut b = cfg.loop_build(a.axis.into(), a.lp.into(), a.controller.into());
+    apply_timing(&mut b, a.timing)?;
+    if let Some(d) = a.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        bail!("--duration must be a positive number of seconds, got {d}");
+    }
+    if let Some(r) = a.reference
+        && !r.is_finite()
+    {
+        bail!("--reference must be a finite number, got {r}");
+    }
+    let ov = Overrides {
+        reference: a.reference,
+        duration_s: a.duration,
+        no_saturation: a.no_saturation,
+        quantise: a.quantise,
+    };
+    let run = report::run(cfg, &b, a.test.into(), ov)?;
+    if let Some(p) = &a.csv {
+        report::write_csv(p, &run)?;
+    }
+    if let Some(p) = &a.plot {
+        write_file(p, &report::figure(&run))?;
+    }
+    if a.json {
+        return print_json(&run.row);
+    }
+    print!("{}", report::table(std::slice::from_ref(&run.row)));
+    let d = &run.row.design;
+    println!(
+        "design: {:?} — {}; discrete spectral radius {:.4}",
+        d.method, d.note, d.spectral_radius
+    );
+    Ok(())
+}
+
+fn step(a: &StepArgs) -> anyhow::Result<()> {
+    let g = TransferFunction::new(&a.num, &a.den).context("--num/--den")?;
+    let Some(final_value) = g.dc_gain().filter(|_| g.is_stable()) else {
+        bail!(
+            "the system is not asymptotically stable (poles {:?}): its step response has no final value",
+            g.poles()
+        );
+    };
+    let slowest = g
+        .poles()
+        .iter()
+        .map(|p| -p.re)
+        .fold(f64::INFINITY, f64::min);
+    let duration = match a.duration {
+        Some(d) if d.is_finite() && d > 0.0 => d,
+        Some(d) => bail!("--duration must be positive, got {d}"),
+        // e^{-15} of the slowest mode is left: far inside the 2 % band.
+        None => {
+            if slowest.is_finite() {
+                15.0 / slowest
+            } else {
+                10.0
+            }
+        }
+    };
+    let (n, dt) = match a.dt {
+        None => (200_000usize, duration / 200_000.0),
+        Some(dt) if dt.is_finite() && dt > 0.0 && duration / dt <= 1e7 => {
+            ((duration / dt).ceil() as usize, dt)
+        }
+        Some(dt) => bail!("--dt must be positive and give at most 10⁷ samples, got {dt}"),
+    };
+    let d = g.to_state_space().discretise_zoh(dt)?;
+    let mut x = nalgebra::DVector::zeros(d.order());
+    let (mut t, mut y) = (Vec::with_capacity(n + 1), Vec::with_capacity(n + 1));
+    for k in 0..=n {
+        t.push(k as f64 * dt);
+        y.push((&d.c * &x)[0] + d.d);
+        x = &d.a * &x + &d.b;
+    }
+    let info = metrics::step_info(&t, &y, 0.0, final_value);
+    if a.json {
+        return print_json(&json!({
+            "rise_s": info.rise_s, "tss_s": info.tss_s, "overshoot_pct": info.overshoot_pct,
+            "peak": info.peak, "peak_s": info.peak_s, "final": info.final_value,
+            "poles": complex_pairs(&g.poles()), "duration_s": duration,
+        }));
+    }
+    println!("rise time (10–90 %)   {:.4} s", info.rise_s);
+    println!("settling time (2 %)   {:.4} s", info.tss_s);
+    println!("overshoot             {:.4} %", info.overshoot_pct);
+    println!(
+        "peak                  {:.4} at {:.4} s",
+        info.peak, info.peak_s
+    );
+    println!("final value           {:.6}", info.final_value);
+    Ok(())
+}
+
+fn matrix_rows(m: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
+}
+
+fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
+    let axis: Axis = a.axis.into();
+    let lp: LoopKind = a.lp.into();
+    let g = cfg.axis(axis).model.loop_tf(lp);
+    let ss = g.to_state_space();
+    let states = match lp {
+        LoopKind::Velocity => "[ẏ/K, y/K]",
+        LoopKind::Position => "[ÿ/K, ẏ/K, y/K]",
+    };
+    let mut out = json!({
+        "axis": axis, "loop": lp, "input": "drive frequency, Hz", "output": lp.unit(),
+        "num": g.num, "den": g.den,
+        "a": matrix_rows(&ss.a), "b": ss.b.iter().collect::<Vec<_>>(), "c": ss.c.iter().collect::<Vec<_>>(), "d": ss.d,
+        "state_order": format!("MATLAB tf2ss (controllable canonical, highest derivative first): x = {states}"),
+        "poles": complex_pairs(&g.poles()),
+    });
+    if a.discrete {
+        let ts = cfg.control.period_s;
+        let dz = ss.discretise_zoh(ts)?;
+        let gz = dz.transfer_function()?;
+        out["discrete"] = json!({
+            "ts": ts, "method": "zoh",
+            "num": gz.num, "den": gz.den,
+            "a": matrix_rows(&dz.a), "b": dz.b.iter().collect::<Vec<_>>(), "c": dz.c.iter().collect::<Vec<_>>(), "d": dz.d,
+            "poles": complex_pairs(&gz.poles()),
+        });
+    }
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "{axis} {lp}: G(s) = {:?} / {:?}   (Hz → {})",
+        g.num,
+        g.den,
+        lp.unit()
+    );
+    println!(
+        "state order: {}",
+        out["state_order"].as_str().unwrap_or_default()
+    );
+    println!(
+        "A = {:?}\nB = {:?}\nC = {:?}\nD = {}",
+        matrix_rows(&ss.a),
+        ss.b.as_slice(),
+        ss.c.iter().collect::<Vec<_>>(),
+        ss.d
+    );
+    if let Some(d) = out.get("discrete") {
+        println!(
+            "\nZOH at Ts = {} s:\nG(z) = {} / {}",
+            d["ts"], d["num"], d["den"]
+        );
+        println!("Φ = {}\nΓ = {}\nC = {}", d["a"], d["b"], d["c"]);
+    }
+    Ok(())
+}
+
+fn poles(cfg: &TorusConfig, a: &PolesArgs) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    for axis in Axis::ALL {
+        for lp in LoopKind::ALL {
+            for kind in ControllerKind::ALL {
+                let mut entry = json!({"axis": axis, "loop": lp, "controller": kind});
+                for method in [Discretisation::Direct, Discretisation::PoleMatched] {
+                    let mut b = cfg.loop_build(axis, lp, kind);
+                    b.discretisation = method;
+                    if let Some(p) = a.period {
+                        b.period_s = p;
+                    }
+                    let (_, d) = cfg.controller(&b)?;
+                    let ideal: Vec<[f64; 2]> = d
+                        .continuous_poles
+                        .iter()
+                        .map(|p| {
+                            let z = (torus_control::Complex::new(p[0], p[1]) * b.period_s).exp();
+                            [z.re, z.im]
+                        })
+                        .collect();
+                    entry["continuous_poles"] = json!(d.continuous_poles);
+                    entry["ideal_z"] = json!(ideal);
+                    let key = match method {
+                        Discretisation::Direct => "direct",
+                        Discretisation::PoleMatched => "pole_matched",
+                    };
+                    entry[key] = json!(d);
+                }
+                rows.push(entry);
+            }
+        }
+    }
+    if a.json {
+        return print_json(&json!({ "loops": rows }));
+    }
+    println!(
+        "{:<12} {:<9} {:<4} │ {:>28} │ {:>10} │ {:>12}",
+        "axis", "loop", "ctrl", "fastest continuous pole", "ρ direct", "ρ matched"
+    );
+    for r in &rows {
+        let fastest = r["continuous_poles"]
+            .as_array()
+            .map(|v| {
+                v.iter()
+                    .filter_map(|p| Some((p[0].as_f64()?, p[1].as_f64()?)))
+                    .fold((0.0, 0.0), |acc: (f64, f64), p| {
+                        if p.0.hypot(p.1) > acc.0.hypot(acc.1) {
+                            p
+                        } else {
+                            acc
+                        }
+                    })
+            })
+            .unwrap_or((0.0, 0.0));
+        println!(
+            "{:<12} {:<9} {:<4} │ {:>28} │ {:>10.4} │ {:>12.4}   {}",
+            r["axis"].as_str().unwrap_or_default(),
+            r["loop"].as_str().unwrap_or_default(),
+            r["controller"].as_str().unwrap_or_default(),
+            format!("{:.2}{:+.2}j rad/s", fastest.0, fastest.1),
+            r["direct"]["spectral_radius"].as_f64().unwrap_or(f64::NAN),
+            r["pole_matched"]["spectral_radius"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
+            r["pole_matched"]["note"].as_str().unwrap_or_default(),
+        );
+    }
+    println!(
+        "\nρ = largest |z| of the discrete closed loop (< 1 stable; closer to 1 = slower, lighter damping)."
+    );
+    Ok(())
+}
+
+fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
+    use std::hint::black_box;
+    let n = a.iterations.max(1);
+    let mut figures = serde_json::Map::new();
+    for kind in ControllerKind::ALL {
+        let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
+        let (mut c, _) = cfg.controller(&b)?;
+        let start = Instant::now();
+        let mut y = 0.0;
+        for k in 0..n {
+            let u = c.update(black_box(90.0), black_box(y));
+            y = black_box(u * 1e-9 + (k % 7) as f64 * 1e-3);
+        }
+        let secs = start.elapsed().as_secs_f64();
+        figures.insert(
+            format!("{}_updates_per_s", kind.name()),
+            json!(n as f64 / secs),
+        );
+        figures.insert(
+            format!("{}_ns_per_update", kind.name()),
+            json!(secs * 1e9 / n as f64),
+        );
+    }
+    for kind in ControllerKind::ALL {
+        let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
+        let (mut c, _) = cfg.controller(&b)?;
+        let mut spec = cfg.scenario(&b, TestKind::Tracking);
+        spec.duration_s = 60.0;
+        let model = cfg.axis(Axis::Ascension).model;
+        let start = Instant::now();
+        let tr = scenario::simulate(&spec, &model, &mut c)?;
+        let secs = start.elapsed().as_secs_f64();
+        black_box(&tr);
+        figures.insert(
+            format!("position_60s_{}_wall_ms", kind.name()),
+            json!(secs * 1e3),
+        );
+        figures.insert(
+            format!("position_60s_{}_realtime_factor", kind.name()),
+            json!(60.0 / secs),
+        );
+    }
+    let start = Instant::now();
+    for kind in ControllerKind::ALL {
+        for axis in Axis::ALL {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    black_box(report::run(
+                        cfg,
+                        &cfg.loop_build(axis, lp, kind),
+                        test,
+                        Overrides::default(),
+                    )?);
+                }
+            }
+        }
+    }
+    figures.insert(
+        "paper_16_scenarios_wall_ms".into(),
+        json!(start.elapsed().as_secs_f64() * 1e3),
+    );
+    figures.insert(
+        "build_profile".into(),
+        json!(if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        }),
+    );
+    if a.json {
+        return print_json(&figures);
+    }
+    for (k, v) in &figures {
+        match v.as_f64() {
+            Some(x) => println!("{k:<36} {x:>14.1}"),
+            None => println!("{k:<36} {v:>14}"),
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,84 @@
+//! Configuration errors name the key; the shipped file is the paper.
+
+use torus::config::{ConfigError, TorusConfig};
+
+const SHIPPED: &str = include_str!("../config/torus.toml");
+
+fn load_variant(edit: impl Fn(&str) -> String) -> Result<TorusConfig, ConfigError> {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("torus.toml");
+    std::fs::write(&path, edit(SHIPPED)).expect("write");
+    TorusConfig::load(Some(&path))
+}
+
+#[test]
+fn shipped_config_loads_and_holds_the_paper_gains() {
+    let cfg = load_variant(|s| s.to_string()).expect("valid");
+    let asc = cfg.axis(torus_control::axis::Axis::Ascension);
+    assert_eq!(asc.model.a0, 1566.5);
+    assert_eq!(asc.velocity.pid.kp, 73906.004);
+    assert_eq!(asc.position.sf.k1, vec![-45.34, -1542.6, 83.47]);
+}
+
+#[test]
+fn missing_key_is_named() {
+    let err = load_variant(|s| s.replacen("kp = 73906.004\n", "", 1)).expect_err("missing kp");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("missing field `kp`") && msg.contains("axis.ascension.velocity.pid"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn wrong_type_is_named_with_its_line() {
+    let err =
+        load_variant(|s| s.replacen("ki = 151.872", "ki = \"fast\"", 1)).expect_err("wrong type");
+    let msg = err.to_string();
+    assert!(msg.contains("ki") && msg.contains("line"), "{msg}");
+}
+
+#[test]
+fn non_finite_gain_is_named() {
+    let err = load_variant(|s| s.replacen("kd = 481.80", "kd = nan", 1)).expect_err("nan");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("`axis.declination.velocity.pid.kd`") && msg.contains("finite"),
+        "{msg}"
+    );
+    let err = load_variant(|s| s.replacen("k2 = 80.0", "k2 = inf", 1)).expect_err("inf");
+    assert!(
+        err.to_string().contains("`axis.ascension.position.sf.k2`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn unknown_key_is_rejected() {
+    let err = load_variant(|s| s.replacen("period_s = 0.01", "period_s = 0.01\nperiod_ms = 10", 1))
+        .expect_err("typo");
+    assert!(err.to_string().contains("period_ms"), "{err}");
+}
+
+#[test]
+fn wrong_number_of_state_gains_is_named() {
+    let err =
+        load_variant(|s| s.replacen("k1 = [187.98, 7248.94]", "k1 = [187.98]", 1)).expect_err("k1");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("axis.ascension.velocity.sf.k1") && msg.contains("needs 2"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn unreadable_file_names_the_path() {
+    let err = TorusConfig::load(Some(std::path::Path::new("/nonexistent/torus.toml")))
+        .expect_err("missing");
+    assert!(err.to_string().contains("/nonexistent/torus.toml"), "{err}");
+}
+
+#[test]
+fn built_in_copy_equals_the_shipped_file() {
+    assert_eq!(torus::config::BUILTIN, SHIPPED);
+}
