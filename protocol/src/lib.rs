@@ -1,0 +1,14 @@
+//! Wire formats of the Torus mount, and nothing else: nodes, tools and clients share these
+//! definitions and no other module lays out bytes.
+//!
+//! * [`can`]: the CAN frame catalogue (protocol version [`can::VERSION`]);
+//! * [`nodes`]: the default node-id assignment the DBC documents;
+//! * [`dbc`]: `torus.dbc`, generated from the catalogue, for cantools/SavvyCAN/Wireshark;
+//! * [`plant_link`]: the link between simulated hardware and the plant-simulator process.
+
+pub mod can;
+pub mod dbc;
+pub mod nodes;
+pub mod plant_link;
+
+pub use can::{Command, DecodeError, Message, RawFrame};
