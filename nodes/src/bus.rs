@@ -1,0 +1,187 @@
+//! The one bus interface every node is written against, and its two implementations:
+//! Linux SocketCAN (`can0` on the mount, `vcan` in tests) and an in-memory hub for unit tests
+//! and the single-process simulation. A node never knows which one carries it.
+
+use std::future::Future;
+
+use thiserror::Error;
+use tokio::sync::broadcast;
+use torus_protocol::RawFrame;
+
+#[derive(Debug, Error)]
+pub enum BusError {
+    #[error("bus I/O failed: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("bus closed")]
+    Closed,
+    /// The reader fell behind and the bus dropped frames (socket buffer or hub capacity).
+    #[error("{0} frames were lost because this node read too slowly")]
+    Lagged(u64),
+    /// A frame this stack does not use (extended id, remote or error frame, CAN FD).
+    #[error("foreign frame ignored: {0}")]
+    Foreign(String),
+}
+
+impl BusError {
+    /// Whether the node can keep going (count it) or must stop.
+    pub fn is_fatal(&self) -> bool {
+        matches!(self, BusError::Closed)
+    }
+}
+
+/// Send and receive classic CAN frames. `recv` must be cancel-safe (nodes `select!` on it).
+pub trait CanBus: Send {
+    fn send(&mut self, frame: RawFrame) -> impl Future<Output = Result<(), BusError>> + Send;
+    fn recv(&mut self) -> impl Future<Output = Result<RawFrame, BusError>> + Send;
+    /// Human-readable name (interface or hub).
+    fn name(&self) -> String;
+}
+
+/// In-memory broadcast hub: every attached handle sees every frame sent by the others, in
+/// order, like sockets on one CAN interface (a handle does not receive its own frames).
+#[derive(Clone)]
+pub struct MemoryHub {
+    tx: broadcast::Sender<(u64, RawFrame)>,
+    next_id: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl MemoryHub {
+    /// `capacity` frames may be queued per reader before it lags.
+    pub fn new(capacity: usize) -> Self {
+        let (tx, _) = broadcast::channel(capacity.max(16));
+        Self {
+            tx,
+            next_id: Default::default(),
+        }
+    }
+
+    pub fn attach(&self) -> MemoryBus {
+        let me = self
+            .next_id
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        MemoryBus {
+            tx: self.tx.clone(),
+            rx: self.tx.subscribe(),
+            me,
+        }
+    }
+}
+
+pub struct MemoryBus {
+    tx: broadcast::Sender<(u64, RawFrame)>,
+    rx: broadcast::Receiver<(u64, RawFrame)>,
+    me: u64,
+}
+
+impl CanBus for MemoryBus {
+    async fn send(&mut self, frame: RawFrame) -> Result<(), BusError> {
+        // No receivers is not an error on a CAN bus either: the frame is simply not heard.
+        let _ = self.tx.send((self.me, frame));
+        Ok(())
+    }
+
+    async fn recv(&mut self) -> Result<RawFrame, BusError> {
+        loop {
+            match self.rx.recv().await {
+                Ok((from, f)) if from != self.me => return Ok(f),
+                Ok(_) => continue,
+                Err(broadcast::error::RecvError::Lagged(n)) => return Err(BusError::Lagged(n)),
+                Err(broadcast::error::RecvError::Closed) => return Err(BusError::Closed),
+            }
+        }
+    }
+
+    fn name(&self) -> String {
+        "memory".into()
+    }
+}
+
+/// A SocketCAN raw socket on `iface`.
+pub struct SocketCanBus {
+    socket: socketcan::tokio::CanSocket,
+    iface: String,
+}
+
+impl SocketCanBus {
+    pub fn open(iface: &str) -> Result<Self, BusError> {
+        let socket = socketcan::tokio::CanSocket::open(iface).map_err(|e| {
+            BusError::Io(std::io::Error::new(
+                e.kind(),
+                format!("opening CAN interface {iface}: {e}"),
+            ))
+        })?;
+        Ok(Self {
+            socket,
+            iface: iface.into(),
+        })
+    }
+}
+
+impl CanBus for SocketCanBus {
+    async fn send(&mut self, frame: RawFrame) -> Result<(), BusError> {
+        use socketcan::EmbeddedFrame;
+        let id = socketcan::StandardId::new(frame.id)
+            .ok_or_else(|| BusError::Foreign(format!("id {:X} is not 11-bit", frame.id)))?;
+        let f = socketcan::CanFrame::new(id, frame.data())
+            .ok_or_else(|| BusError::Foreign("payload longer than 8 bytes".into()))?;
+        self.socket.write_frame(f).await?;
+        Ok(())
+    }
+
+    async fn recv(&mut self) -> Result<RawFrame, BusError> {
+        use socketcan::{EmbeddedFrame, Frame, Id};
+        let f = self.socket.read_frame().await?;
+        if f.is_error_frame() {
+            return Err(BusError::Foreign(format!("error frame {:X}", f.raw_id())));
+        }
+        if f.is_remote_frame() {
+            return Err(BusError::Foreign(format!("remote frame {:X}", f.raw_id())));
+        }
+        match f.id() {
+            Id::Standard(id) => {
+                RawFrame::new(id.as_raw(), f.data()).map_err(|e| BusError::Foreign(e.to_string()))
+            }
+            Id::Extended(id) => Err(BusError::Foreign(format!("extended id {:X}", id.as_raw()))),
+        }
+    }
+
+    fn name(&self) -> String {
+        self.iface.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn memory_hub_delivers_to_others_not_to_self() {
+        let hub = MemoryHub::new(64);
+        let mut a = hub.attach();
+        let mut b = hub.attach();
+        let f = RawFrame::new(0x123, &[1, 2, 3]).expect("frame");
+        a.send(f).await.expect("send");
+        assert_eq!(b.recv().await.expect("recv"), f);
+        let g = RawFrame::new(0x124, &[]).expect("frame");
+        b.send(g).await.expect("send");
+        assert_eq!(
+            a.recv().await.expect("recv"),
+            g,
+            "a skips nothing but its own frames"
+        );
+    }
+
+    #[tokio::test]
+    async fn slow_reader_is_told_it_lagged() {
+        let hub = MemoryHub::new(16);
+        let mut a = hub.attach();
+        let mut b = hub.attach();
+        for i in 0..40u16 {
+            a.send(RawFrame::new(i, &[]).expect("frame"))
+                .await
+                .expect("send");
+        }
+        assert!(matches!(b.recv().await, Err(BusError::Lagged(_))));
+        assert!(b.recv().await.is_ok(), "and then carries on");
+    }
+}

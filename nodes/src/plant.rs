@@ -1,0 +1,146 @@
+//! The simulated Torus: both axes' dynamics (paper models, via `torus-control`), clocked by
+//! the SYNC cycle so that a run is the same whether cycles come every 10 ms or as fast as the
+//! nodes can go. Encoder reads advance the plant to `cycle·Ts`; a drive input applies from the
+//! cycle it was set in.
+
+use std::sync::{Arc, Mutex};
+
+use torus_control::ControlError;
+use torus_control::axis::AxisModel;
+use torus_control::plant::{AxisPlant, EncoderModel, MeasurementConfig};
+
+/// One recorded control period of one axis (true values, not measurements).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TruthSample {
+    pub cycle: u32,
+    pub position_deg: f64,
+    pub velocity_deg_s: f64,
+    pub applied_hz: f64,
+}
+
+struct AxisSim {
+    plant: AxisPlant,
+    encoder: EncoderModel,
+    cycle: u32,
+    substeps: usize,
+    drive_hz: f64,
+    load_hz: f64,
+    history: Vec<TruthSample>,
+    record: bool,
+}
+
+impl AxisSim {
+    fn advance_to(&mut self, cycle: u32) {
+        while self.cycle < cycle {
+            let mut applied = 0.0;
+            for _ in 0..self.substeps {
+                applied = self.plant.step(self.drive_hz, self.load_hz);
+            }
+            self.cycle += 1;
+            if self.record {
+                self.history.push(TruthSample {
+                    cycle: self.cycle,
+                    position_deg: self.plant.position(),
+                    velocity_deg_s: self.plant.velocity(),
+                    applied_hz: applied,
+                });
+            }
+        }
+    }
+}
+
+/// Both axes. Index 0 = ascension, 1 = declination.
+pub struct PlantSim {
+    axes: Vec<AxisSim>,
+    ts: f64,
+}
+
+impl PlantSim {
+    pub fn new(
+        models: [AxisModel; 2],
+        ts: f64,
+        substeps: usize,
+        u_limit: f64,
+        measurement: MeasurementConfig,
+    ) -> Result<Self, ControlError> {
+        let mut axes = Vec::new();
+        for (i, m) in models.iter().enumerate() {
+            let mut meas = measurement;
+            meas.seed = measurement.seed.wrapping_add(i as u64);
+            axes.push(AxisSim {
+                plant: AxisPlant::new(m, ts / substeps.max(1) as f64, u_limit)?,
+                encoder: EncoderModel::new(meas)?,
+                cycle: 0,
+                substeps: substeps.max(1),
+                drive_hz: 0.0,
+                load_hz: 0.0,
+                history: Vec::new(),
+                record: true,
+            });
+        }
+        Ok(Self { axes, ts })
+    }
+
+    pub fn shared(self) -> SharedPlant {
+        Arc::new(Mutex::new(self))
+    }
+
+    pub fn ts(&self) -> f64 {
+        self.ts
+    }
+
+    /// Stop recording history (long-running plant processes).
+    pub fn set_recording(&mut self, on: bool) {
+        for a in &mut self.axes {
+            a.record = on;
+        }
+    }
+
+    fn axis(&mut self, axis: usize) -> Option<&mut AxisSim> {
+        self.axes.get_mut(axis)
+    }
+
+    /// Encoder counts at the start of `cycle`.
+    pub fn read_encoder(&mut self, axis: usize, cycle: u32) -> Option<i64> {
+        let a = self.axis(axis)?;
+        a.advance_to(cycle);
+        let p = a.plant.position();
+        Some(a.encoder.counts(p))
+    }
+
+    /// Drive input from `cycle` on (a late input applies from the plant's current cycle).
+    pub fn set_drive(&mut self, axis: usize, cycle: u32, hz: f64) -> Option<()> {
+        let a = self.axis(axis)?;
+        a.advance_to(cycle);
+        a.drive_hz = if hz.is_finite() { hz } else { 0.0 };
+        Some(())
+    }
+
+    pub fn set_load(&mut self, axis: usize, hz: f64) -> Option<()> {
+        let a = self.axis(axis)?;
+        a.load_hz = if hz.is_finite() { hz } else { 0.0 };
+        Some(())
+    }
+
+    pub fn cycle(&self, axis: usize) -> Option<u32> {
+        self.axes.get(axis).map(|a| a.cycle)
+    }
+
+    /// True position, velocity and the drive input now.
+    pub fn truth(&self, axis: usize) -> Option<(f64, f64, f64)> {
+        self.axes
+            .get(axis)
+            .map(|a| (a.plant.position(), a.plant.velocity(), a.drive_hz))
+    }
+
+    pub fn history(&self, axis: usize) -> &[TruthSample] {
+        self.axes.get(axis).map_or(&[], |a| &a.history)
+    }
+}
+
+pub type SharedPlant = Arc<Mutex<PlantSim>>;
+
+/// Lock the plant; a poisoned lock (a panic elsewhere) still holds consistent numbers.
+pub fn lock(p: &SharedPlant) -> std::sync::MutexGuard<'_, PlantSim> {
+    p.lock().unwrap_or_else(|e| e.into_inner())
+}

@@ -1,0 +1,100 @@
+//! SYNC producer: the cycle tick of the whole bus.
+//!
+//! * Real time: one SYNC every period from a monotonic timer (the mount; `torus sim`).
+//! * Stepped: the next SYNC as soon as every listed driver has reported its status for the
+//!   current cycle (or `wait` has passed). Cycles then follow each other as fast as the
+//!   nodes compute, and since every node's notion of time is the cycle number, a stepped run
+//!   gives the same trajectory as a real-time one. Only for simulated hardware.
+
+use std::time::Duration;
+
+use torus_protocol::Message;
+use torus_protocol::can::{NodeRole, NodeState};
+
+use crate::bus::{BusError, CanBus};
+use crate::node::{BusCounters, Heartbeat, Port, Timing};
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum SyncMode {
+    RealTime,
+    Stepped { drivers: Vec<u8>, wait: Duration },
+}
+
+pub struct SyncNode {
+    pub id: u8,
+    pub timing: Timing,
+    pub mode: SyncMode,
+    /// Stop after this many cycles (scripted runs); `None` runs until stopped.
+    pub max_cycles: Option<u32>,
+}
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct SyncReport {
+    pub cycles: u32,
+    /// Stepped mode: cycles that ended by timeout instead of every driver reporting.
+    pub timeouts: u32,
+    pub bus: BusCounters,
+}
+
+impl SyncNode {
+    pub async fn run<B: CanBus>(
+        self,
+        bus: B,
+        stop: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<SyncReport, BusError> {
+        tokio::pin!(stop);
+        let mut port = Port::new(bus, self.id);
+        let mut hb = Heartbeat::new(NodeRole::SyncProducer);
+        let mut r = SyncReport::default();
+        let mut tick = tokio::time::interval(self.timing.period());
+        // A late tick is sent late, never as a burst of catch-up SYNCs.
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
+        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut cycle: u32 = 0;
+        loop {
+            r.bus = port.counters;
+            r.cycles = cycle;
+            if self.max_cycles.is_some_and(|m| cycle >= m) {
+                return Ok(r);
+            }
+            match &self.mode {
+                SyncMode::RealTime => {
+                    tokio::select! {
+                        _ = &mut stop => return Ok(r),
+                        _ = tick.tick() => {
+                            cycle = cycle.wrapping_add(1);
+                            port.send(Message::Sync { cycle }).await;
+                        }
+                        _ = beat.tick() => {
+                            let m = hb.message(self.id, NodeState::Operational, 0);
+                            port.send(m).await;
+                        }
+                    }
+                }
+                SyncMode::Stepped { drivers, wait } => {
+                    cycle = cycle.wrapping_add(1);
+                    port.send(Message::Sync { cycle }).await;
+                    let mut pending: Vec<u8> = drivers.clone();
+                    let deadline = tokio::time::Instant::now() + *wait;
+                    while !pending.is_empty() {
+                        tokio::select! {
+                            _ = &mut stop => return Ok(r),
+                            _ = tokio::time::sleep_until(deadline) => { r.timeouts += 1; break; }
+                            m = port.recv() => {
+                                if let Some(Message::DriveStatus { node, seq, .. }) = m?
+                                    && seq == cycle as u16 {
+                                    pending.retain(|d| *d != node);
+                                }
+                            }
+                        }
+                    }
+                    if cycle.is_multiple_of(10) {
+                        let m = hb.message(self.id, NodeState::Operational, 0);
+                        port.send(m).await;
+                    }
+                }
+            }
+        }
+    }
+}

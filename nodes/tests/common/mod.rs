@@ -1,0 +1,109 @@
+//! Builds the paper's stack for tests, straight from the control core.
+#![allow(dead_code)]
+
+use std::time::Duration;
+
+use torus_control::axis::{Axis, AxisModel, LoopKind};
+use torus_control::controller::Controller;
+use torus_control::design::{self, Discretisation};
+use torus_control::paper;
+use torus_control::pid::{AntiWindup, DerivativeOn, PidOptions};
+use torus_control::plant::MeasurementConfig;
+use torus_nodes::controller::AxisLimits;
+use torus_nodes::node::Timing;
+use torus_nodes::plant::PlantSim;
+use torus_nodes::sync::SyncMode;
+use torus_nodes::system::{AxisSetup, SystemSetup};
+use torus_protocol::nodes::NodeIds;
+
+pub const TS: f64 = 0.01;
+
+pub fn timing(wall_clock: bool) -> Timing {
+    Timing {
+        period_s: TS,
+        heartbeat_period_ms: 100,
+        watchdog_periods: 3,
+        encoder_timeout_periods: 3,
+        driver_timeout_periods: 3,
+        heartbeat_timeout_ms: 350,
+        telemetry_every: 1,
+        wall_clock,
+    }
+}
+
+pub fn pid(axis: Axis, lp: LoopKind) -> Controller {
+    let aw = match lp {
+        LoopKind::Velocity => AntiWindup::BackCalculation { tt: None },
+        LoopKind::Position => AntiWindup::Conditional,
+    };
+    let opts = PidOptions {
+        derivative_on: DerivativeOn::Error,
+        anti_windup: aw,
+        u_limit: paper::U_LIMIT_HZ,
+    };
+    design::pid_controller(
+        &AxisModel::paper(axis).loop_tf(lp),
+        paper::pid_gains(axis, lp),
+        opts,
+        TS,
+        Discretisation::PoleMatched,
+    )
+    .expect("pid design")
+    .0
+}
+
+pub fn limits() -> AxisLimits {
+    AxisLimits {
+        max_velocity_deg_s: 20.0,
+        min_position_deg: -270.0,
+        max_position_deg: 270.0,
+    }
+}
+
+pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> SystemSetup {
+    let ids = NodeIds::default();
+    let meas = MeasurementConfig {
+        quantise: true,
+        ..Default::default()
+    };
+    let plant = PlantSim::new(
+        [
+            AxisModel::paper(Axis::Ascension),
+            AxisModel::paper(Axis::Declination),
+        ],
+        TS,
+        10,
+        paper::U_LIMIT_HZ,
+        meas,
+    )
+    .expect("plant")
+    .shared();
+    let axis = |a: Axis, ids| AxisSetup {
+        ids,
+        velocity: pid(a, LoopKind::Velocity),
+        position: pid(a, LoopKind::Position),
+        limits: limits(),
+    };
+    SystemSetup {
+        timing: timing(wall_clock),
+        counts_per_rev: 101_600.0,
+        limit_hz: 350_000,
+        max_step_counts: 5_000,
+        plant,
+        axes: [
+            axis(Axis::Ascension, ids.ascension),
+            axis(Axis::Declination, ids.declination),
+        ],
+        sync_id: ids.sync,
+        sync_mode,
+        hub_capacity: 4096,
+    }
+}
+
+pub fn stepped() -> SyncMode {
+    let ids = NodeIds::default();
+    SyncMode::Stepped {
+        drivers: vec![ids.ascension.driver, ids.declination.driver],
+        wait: Duration::from_millis(50),
+    }
+}
