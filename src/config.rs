@@ -14,6 +14,9 @@ use torus_control::design::{self, Discretisation};
 use torus_control::pid::{AntiWindup, DerivativeOn, PidGains, PidOptions};
 use torus_control::plant::MeasurementConfig;
 use torus_control::scenario::{LoadStep, ScenarioSpec, TestKind};
+use torus_nodes::controller::AxisLimits;
+use torus_nodes::node::Timing;
+use torus_protocol::nodes::NodeIds;
 
 /// The configuration shipped in the repository, used when no file is given or found.
 pub const BUILTIN: &str = include_str!("../config/torus.toml");
@@ -49,8 +52,37 @@ pub struct TorusConfig {
     pub axis: AxesConfig,
     pub simulation: SimulationConfig,
     pub scenario: ScenarioConfig,
+    pub bus: BusConfig,
+    pub limits: LimitsConfig,
     #[serde(skip)]
     pub origin: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SyncProducerRole {
+    /// Its own process: `torus node sync`.
+    Node,
+    /// A task inside the ascension axis-controller process.
+    AscensionController,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    pub interface: String,
+    pub bitrate: u32,
+    pub sync_producer: SyncProducerRole,
+    pub plant_link: String,
+    pub timing: Timing,
+    pub nodes: NodeIds,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    pub ascension: AxisLimits,
+    pub declination: AxisLimits,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -285,6 +317,42 @@ impl TorusConfig {
         c.finite("scenario.sidereal_rate_deg_s", s.sidereal_rate_deg_s)?;
         c.positive("scenario.sidereal_duration_s", s.sidereal_duration_s)?;
         c.non_negative("scenario.sidereal_settle_s", s.sidereal_settle_s)?;
+        let b = &self.bus;
+        if b.interface.is_empty() || b.interface.len() > 15 {
+            return Err(c.fail(
+                "bus.interface",
+                "must be a network interface name (1–15 characters)",
+            ));
+        }
+        if b.bitrate == 0 || b.bitrate > 1_000_000 {
+            return Err(c.fail(
+                "bus.bitrate",
+                format!(
+                    "must be 1..=1000000 bit/s for classic CAN, got {}",
+                    b.bitrate
+                ),
+            ));
+        }
+        if b.plant_link.parse::<std::net::SocketAddr>().is_err() {
+            return Err(c.fail(
+                "bus.plant_link",
+                format!("must be an address:port, got {:?}", b.plant_link),
+            ));
+        }
+        let mut t = b.timing;
+        t.period_s = self.control.period_s;
+        t.validate().map_err(|e| c.fail("bus.timing", e))?;
+        b.nodes.validate().map_err(|e| c.fail("bus.nodes", e))?;
+        for axis in Axis::ALL {
+            let l = self.axis_limits(axis);
+            let key = |k: &str| format!("limits.{axis}.{k}");
+            c.positive(&key("max_velocity_deg_s"), l.max_velocity_deg_s)?;
+            c.finite(&key("min_position_deg"), l.min_position_deg)?;
+            c.finite(&key("max_position_deg"), l.max_position_deg)?;
+            if l.min_position_deg >= l.max_position_deg {
+                return Err(c.fail(key("min_position_deg"), "must be below max_position_deg"));
+            }
+        }
         if s.sidereal_settle_s >= s.sidereal_duration_s {
             return Err(c.fail(
                 "scenario.sidereal_settle_s",
@@ -299,6 +367,93 @@ impl TorusConfig {
             Axis::Ascension => &self.axis.ascension,
             Axis::Declination => &self.axis.declination,
         }
+    }
+
+    pub fn axis_limits(&self, axis: Axis) -> AxisLimits {
+        match axis {
+            Axis::Ascension => self.limits.ascension,
+            Axis::Declination => self.limits.declination,
+        }
+    }
+
+    /// Node timing at the control period; `wall_clock` supervision for real-time SYNC.
+    pub fn timing(&self, wall_clock: bool) -> Timing {
+        Timing {
+            period_s: self.control.period_s,
+            wall_clock,
+            ..self.bus.timing
+        }
+    }
+
+    pub fn plant_link(&self) -> anyhow::Result<std::net::SocketAddr> {
+        use anyhow::Context;
+        self.bus
+            .plant_link
+            .parse()
+            .with_context(|| format!("bus.plant_link = {:?}", self.bus.plant_link))
+    }
+
+    /// The loop controller a node runs for `axis`/`lp`, with the law chosen in the config.
+    pub fn node_controller(&self, axis: Axis, lp: LoopKind) -> anyhow::Result<Controller> {
+        let kind = self.axis(axis).loop_config(lp).controller;
+        Ok(self.controller(&self.loop_build(axis, lp, kind))?.0)
+    }
+
+    /// Largest believable encoder change in one period: 10× the fastest the drive can turn
+    /// either axis (DC gain × limit).
+    pub fn max_step_counts(&self) -> i64 {
+        let fastest = Axis::ALL
+            .iter()
+            .map(|a| self.axis(*a).model.dc_gain() * self.control.u_limit_hz)
+            .fold(0.0, f64::max);
+        (10.0 * fastest * self.control.period_s * self.encoder.counts_per_rev / 360.0).ceil() as i64
+    }
+
+    /// The simulated telescope (both axes).
+    pub fn plant_sim(&self) -> anyhow::Result<torus_nodes::plant::PlantSim> {
+        let models = [
+            self.axis(Axis::Ascension).model,
+            self.axis(Axis::Declination).model,
+        ];
+        Ok(torus_nodes::plant::PlantSim::new(
+            models,
+            self.control.period_s,
+            self.simulation.substeps,
+            self.control.u_limit_hz,
+            self.measurement(),
+        )?)
+    }
+
+    /// Everything `RunningSystem` needs, from this file.
+    pub fn system_setup(
+        &self,
+        plant: torus_nodes::plant::SharedPlant,
+        sync_mode: torus_nodes::sync::SyncMode,
+    ) -> anyhow::Result<torus_nodes::system::SystemSetup> {
+        use torus_nodes::system::AxisSetup;
+        let wall_clock = sync_mode == torus_nodes::sync::SyncMode::RealTime;
+        let axis = |a: Axis, ids| -> anyhow::Result<AxisSetup> {
+            Ok(AxisSetup {
+                ids,
+                velocity: self.node_controller(a, LoopKind::Velocity)?,
+                position: self.node_controller(a, LoopKind::Position)?,
+                limits: self.axis_limits(a),
+            })
+        };
+        Ok(torus_nodes::system::SystemSetup {
+            timing: self.timing(wall_clock),
+            counts_per_rev: self.encoder.counts_per_rev,
+            limit_hz: self.control.u_limit_hz.min(350_000.0) as i32,
+            max_step_counts: self.max_step_counts(),
+            plant,
+            axes: [
+                axis(Axis::Ascension, self.bus.nodes.ascension)?,
+                axis(Axis::Declination, self.bus.nodes.declination)?,
+            ],
+            sync_id: self.bus.nodes.sync,
+            sync_mode,
+            hub_capacity: 8192,
+        })
     }
 
     pub fn measurement(&self) -> MeasurementConfig {

@@ -4,3 +4,4 @@
 pub mod config;
 pub mod plot;
 pub mod report;
+pub mod stack;

@@ -60,6 +60,142 @@ enum Command {
     Poles(PolesArgs),
     /// Measure controller and simulation throughput.
     Bench(BenchArgs),
+    /// The whole stack (both axes' encoder, driver, controller nodes, SYNC, simulated plant)
+    /// in this process, on the in-memory bus or on a CAN interface, with a live status line.
+    Sim(SimCliArgs),
+    /// Run one node of the stack in this process (one process per node on the mount).
+    Node(NodeCliArgs),
+    /// Tools on a CAN interface: decode traffic, send operator commands, print the DBC.
+    Can(CanArgs),
+}
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus sim                                             # both axes 10 °/s, 5 s, real time\n  \
+    torus sim --setpoint ascension:position:90 --duration 120 --fast --json\n  \
+    torus sim --can vcan0                                 # same nodes, each on its own SocketCAN socket")]
+struct SimCliArgs {
+    /// Simulated time in s.
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
+    duration: f64,
+    /// Faster than real time: SYNC steps as soon as both drives have reported the cycle.
+    #[arg(long)]
+    fast: bool,
+    /// Run the nodes over this SocketCAN interface instead of the in-memory bus.
+    #[arg(long, value_name = "IFACE")]
+    can: Option<String>,
+    /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop) [default: both axes velocity 10].
+    #[arg(long = "setpoint", value_name = "AXIS:MODE:VALUE")]
+    setpoints: Vec<torus::stack::SetpointArg>,
+    /// Print metrics per axis (same keys as `torus simulate`) and node reports as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum NodeKindArg {
+    Encoder,
+    Driver,
+    Controller,
+    Sync,
+    Plant,
+}
+
+#[derive(Args)]
+#[command(
+    after_help = "A node runs until SIGINT/SIGTERM, then stops its motor (driver), prints a JSON \
+report of what it counted and exits 0.\n\nExamples:\n  \
+    torus node plant                                     # simulated telescope on bus.plant_link\n  \
+    torus node driver --axis ascension --can can0\n  \
+    torus node sync --can can0 --stepped                  # simulation only: SYNC as fast as the drives answer"
+)]
+struct NodeCliArgs {
+    #[arg(value_enum)]
+    kind: NodeKindArg,
+    /// Axis of encoder, driver and controller nodes.
+    #[arg(long, value_enum)]
+    axis: Option<AxisArg>,
+    /// CAN interface [default: bus.interface].
+    #[arg(long, value_name = "IFACE")]
+    can: Option<String>,
+    /// Stepped SYNC (simulation): no wall-clock supervision; the SYNC node waits for the drives.
+    #[arg(long)]
+    stepped: bool,
+    /// SYNC node: stop after N cycles.
+    #[arg(long, value_name = "N")]
+    cycles: Option<u32>,
+    /// Plant node: write the true trajectory (CSV) here on exit.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct CanArgs {
+    #[command(subcommand)]
+    command: CanCommand,
+}
+
+#[derive(Subcommand)]
+enum CanCommand {
+    /// Decode live frames with the catalogue (like candump with the DBC).
+    Dump {
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+        /// Stop after N frames.
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the DBC of the configured node ids (`torus can dbc > protocol/torus.dbc`).
+    Dbc,
+    /// Send a mount command: stop, clear, enable or disable.
+    Command {
+        #[arg(value_enum)]
+        command: MountCommandArg,
+        #[arg(long, value_enum, default_value = "both")]
+        axes: AxesArg,
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+    /// Send a setpoint to an axis controller.
+    Setpoint {
+        #[arg(long, value_enum)]
+        axis: AxisArg,
+        #[arg(long, value_enum)]
+        mode: SetpointModeArg,
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        value: f64,
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+    /// Broadcast an emergency stop (latched by every driver and controller until cleared).
+    Estop {
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum MountCommandArg {
+    Stop,
+    Clear,
+    Enable,
+    Disable,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum AxesArg {
+    Ascension,
+    Declination,
+    Both,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SetpointModeArg {
+    Velocity,
+    Position,
+    Stop,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -264,6 +400,12 @@ struct BenchArgs {
     /// Controller updates per measurement.
     #[arg(long, default_value_t = 5_000_000)]
     iterations: u64,
+    /// Stack cycles for the bus benchmark (both axes, stepped SYNC).
+    #[arg(long, default_value_t = 5_000)]
+    cycles: u32,
+    /// Also run the bus benchmark on this SocketCAN interface.
+    #[arg(long, value_name = "IFACE")]
+    can: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -301,7 +443,136 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Model(a) => model(&cfg()?, &a),
         Command::Poles(a) => poles(&cfg()?, &a),
         Command::Bench(a) => bench(&cfg()?, &a),
+        Command::Sim(a) => stack_command(&cfg()?, StackCommand::Sim(a)),
+        Command::Node(a) => stack_command(&cfg()?, StackCommand::Node(a)),
+        Command::Can(a) => stack_command(&cfg()?, StackCommand::Can(a)),
     }
+}
+
+enum StackCommand {
+    Sim(SimCliArgs),
+    Node(NodeCliArgs),
+    Can(CanArgs),
+}
+
+/// The async commands: one single-threaded runtime (a node is one loop; determinism helps).
+fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
+    use torus::stack::{self, NodeKind};
+    use torus_protocol::Message;
+    use torus_protocol::can::{AxisMask, MountCommandKind, SetpointMode};
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let iface = |o: Option<String>| o.unwrap_or_else(|| cfg.bus.interface.clone());
+    rt.block_on(async {
+        match c {
+            StackCommand::Sim(a) => {
+                let setpoints = if a.setpoints.is_empty() {
+                    ["ascension:velocity:10", "declination:velocity:10"]
+                        .iter()
+                        .filter_map(|s| s.parse().ok())
+                        .collect()
+                } else {
+                    a.setpoints
+                };
+                stack::run_sim(
+                    cfg,
+                    stack::SimArgs {
+                        duration_s: a.duration,
+                        fast: a.fast,
+                        iface: a.can,
+                        json: a.json,
+                        setpoints,
+                    },
+                )
+                .await
+            }
+            StackCommand::Node(a) => {
+                let kind = match a.kind {
+                    NodeKindArg::Encoder => NodeKind::Encoder,
+                    NodeKindArg::Driver => NodeKind::Driver,
+                    NodeKindArg::Controller => NodeKind::Controller,
+                    NodeKindArg::Sync => NodeKind::Sync,
+                    NodeKindArg::Plant => NodeKind::Plant,
+                };
+                let args = stack::NodeArgs {
+                    kind,
+                    axis: a.axis.map(Into::into),
+                    iface: iface(a.can),
+                    stepped: a.stepped,
+                    cycles: a.cycles,
+                    record: a.record,
+                };
+                stack::run_node(cfg, args).await
+            }
+            StackCommand::Can(a) => match a.command {
+                CanCommand::Dump { can, count, json } => {
+                    stack::can_dump(cfg, &iface(can), count, json).await
+                }
+                CanCommand::Dbc => {
+                    print!("{}", torus_protocol::dbc::generate(&cfg.bus.nodes));
+                    Ok(())
+                }
+                CanCommand::Command { command, axes, can } => {
+                    let command = match command {
+                        MountCommandArg::Stop => MountCommandKind::Stop,
+                        MountCommandArg::Clear => MountCommandKind::ClearFaults,
+                        MountCommandArg::Enable => MountCommandKind::Enable,
+                        MountCommandArg::Disable => MountCommandKind::Disable,
+                    };
+                    let axes = match axes {
+                        AxesArg::Ascension => AxisMask::ASCENSION,
+                        AxesArg::Declination => AxisMask::DECLINATION,
+                        AxesArg::Both => AxisMask::BOTH,
+                    };
+                    stack::can_send(cfg, &iface(can), Message::MountCommand { command, axes }).await
+                }
+                CanCommand::Setpoint {
+                    axis,
+                    mode,
+                    value,
+                    can,
+                } => {
+                    let axis: Axis = axis.into();
+                    let node = if axis == Axis::Ascension {
+                        cfg.bus.nodes.ascension.controller
+                    } else {
+                        cfg.bus.nodes.declination.controller
+                    };
+                    let mode = match mode {
+                        SetpointModeArg::Velocity => SetpointMode::Velocity,
+                        SetpointModeArg::Position => SetpointMode::Position,
+                        SetpointModeArg::Stop => SetpointMode::Stop,
+                    };
+                    cfg.axis_limits(axis)
+                        .check(mode, value)
+                        .map_err(anyhow::Error::msg)?;
+                    stack::can_send(
+                        cfg,
+                        &iface(can),
+                        Message::Setpoint {
+                            node,
+                            mode,
+                            seq: 0,
+                            value: value as f32,
+                        },
+                    )
+                    .await
+                }
+                CanCommand::Estop { can } => {
+                    stack::can_send(
+                        cfg,
+                        &iface(can),
+                        Message::EStop {
+                            source: cfg.bus.nodes.tool,
+                        },
+                    )
+                    .await
+                }
+            },
+        }
+    })
 }
 
 fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Result<()> {
@@ -681,12 +952,22 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             "release"
         }),
     );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles))?;
+    figures.insert("stack_memory".into(), stack);
+    if let Some(iface) = &a.can {
+        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), a.cycles))?;
+        figures.insert(format!("stack_{iface}"), stack);
+    }
     if a.json {
         return print_json(&figures);
     }
     for (k, v) in &figures {
         match v.as_f64() {
             Some(x) => println!("{k:<36} {x:>14.1}"),
+            None if v.is_object() => println!("{k:<36} {}", serde_json::to_string_pretty(v)?),
             None => println!("{k:<36} {v:>14}"),
         }
     }

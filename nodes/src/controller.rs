@@ -17,7 +17,9 @@ use torus_protocol::can::{
 };
 
 use crate::bus::{BusError, CanBus};
-use crate::node::{BusCounters, Heartbeat, Port, Timing, cycle_after};
+use crate::node::{
+    BusCounters, Heartbeat, LatencyHistogram, LatencySummary, Port, Timing, cycle_after,
+};
 
 /// What setpoints an axis accepts (`[limits.<axis>]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -73,6 +75,8 @@ pub struct ControllerReport {
     pub fault: Option<u8>,
     pub rejected_setpoints: u64,
     pub stale_samples: u64,
+    /// Encoder frame received → drive command sent, measured inside this node (wall clock).
+    pub cycle_latency: LatencySummary,
     pub bus: BusCounters,
 }
 
@@ -135,8 +139,10 @@ impl AxisControllerNode {
         let mut r = ControllerReport::default();
         let mut last_cycle: Option<u32> = None;
         let mut telemetry_countdown = 0u32;
+        let mut latency = LatencyHistogram::default();
         loop {
             r.bus = port.counters;
+            r.cycle_latency = latency.summary();
             r.state = Some(a.state as u8);
             r.fault = a.fault.map(|f| f as u8);
             let mut new_fault: Option<(FaultCode, u32)> = None;
@@ -167,6 +173,7 @@ impl AxisControllerNode {
                             }
                         }
                         Message::EncoderSample { node, counts, seq, .. } if node == self.encoder => {
+                            let received = std::time::Instant::now();
                             let steps = match a.last_seq {
                                 Some(prev) if seq == prev => { r.stale_samples += 1; continue; }
                                 Some(prev) => u32::from(seq.wrapping_sub(prev)).max(1),
@@ -199,6 +206,7 @@ impl AxisControllerNode {
                             a.last_u = u;
                             let hz = if u.is_finite() { u.round().clamp(-350_000.0, 350_000.0) as i32 } else { 0 };
                             port.send(Message::DriveCommand { node: self.driver, hz, seq }).await;
+                            latency.record(received.elapsed());
                             r.cycles += 1;
                             if telemetry_countdown == 0 {
                                 telemetry_countdown = self.timing.telemetry_every;

@@ -36,6 +36,9 @@ pub struct DriverReport {
     pub fault: Option<u8>,
     pub applied_commands: u64,
     pub stale_commands: u64,
+    /// Stale commands that arrived while Enabled. In lock-step (stepped SYNC) this stays 0;
+    /// stale commands just after an enable are expected (SYNC ran ahead while disabled).
+    pub stale_while_enabled: u64,
     pub ignored_commands: u64,
     pub clamped_commands: u64,
     pub stale_syncs: u64,
@@ -163,8 +166,11 @@ impl<H: DriveHardware> DriverNode<H> {
                                         port.send(Message::DriveStatus { node: id, state: d.state, faults: 0, seq, applied_hz: d.applied_hz }).await;
                                     }
                                 }
-                                (DriveState::Ready | DriveState::Enabled, _) => {
+                                (state @ (DriveState::Ready | DriveState::Enabled), _) => {
                                     r.stale_commands += 1;
+                                    if state == DriveState::Enabled {
+                                        r.stale_while_enabled += 1;
+                                    }
                                     tracing::debug!(node = id, seq, cycle = ?d.cycle, "stale drive command not applied");
                                 }
                                 _ => r.ignored_commands += 1,

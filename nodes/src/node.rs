@@ -74,6 +74,8 @@ pub struct BusCounters {
     /// Frames lost because the node read too slowly.
     pub lost: u64,
     pub send_errors: u64,
+    /// Receive errors (e.g. the interface went down); the node backs off and carries on.
+    pub recv_errors: u64,
 }
 
 /// A node's connection: the bus plus its counters.
@@ -81,6 +83,7 @@ pub struct Port<B> {
     pub bus: B,
     pub counters: BusCounters,
     pub node: u8,
+    consecutive_errors: u32,
 }
 
 impl<B: CanBus> Port<B> {
@@ -89,15 +92,38 @@ impl<B: CanBus> Port<B> {
             bus,
             counters: BusCounters::default(),
             node,
+            consecutive_errors: 0,
         }
     }
 
     /// Next message of our protocol; `Ok(None)` when a frame was dropped (and counted).
     pub async fn recv(&mut self) -> Result<Option<Message>, BusError> {
-        match self.bus.recv().await {
+        let got = self.bus.recv().await;
+        if !matches!(got, Err(BusError::Io(_))) {
+            self.consecutive_errors = 0;
+        }
+        match got {
             Ok(frame) => {
                 self.counters.received += 1;
                 Ok(self.decode(&frame))
+            }
+            Err(BusError::Io(e)) => {
+                // The interface may be down for a while (cable, bus-off, `ip link set down`):
+                // count, back off a little so a persistent error cannot spin, and carry on.
+                // Supervision (watchdogs, timeouts) keeps running in the meantime.
+                self.counters.recv_errors += 1;
+                self.consecutive_errors += 1;
+                if self.consecutive_errors.is_power_of_two() {
+                    tracing::warn!(
+                        node = self.node,
+                        errors = self.counters.recv_errors,
+                        "bus receive failed: {e}"
+                    );
+                }
+                if self.consecutive_errors > 1 {
+                    tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+                }
+                Ok(None)
             }
             Err(BusError::Lagged(n)) => {
                 self.counters.lost += n;
@@ -183,4 +209,92 @@ pub fn fault_bits(codes: &[FaultCode]) -> u32 {
 /// SYNC cycles compare modulo 2³²: `a` is after `b` if it is less than half the range ahead.
 pub fn cycle_after(a: u32, b: u32) -> bool {
     a != b && a.wrapping_sub(b) < u32::MAX / 2
+}
+
+/// Latency histogram with 1 µs buckets up to 20 ms (bounded memory, fit for a node that runs
+/// for months); longer samples land in the last bucket.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    buckets: Vec<u32>,
+    count: u64,
+    max_us: u32,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self {
+            buckets: vec![0; 20_000],
+            count: 0,
+            max_us: 0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    pub fn record(&mut self, d: std::time::Duration) {
+        let us = d.as_micros().min(u128::from(u32::MAX)) as u32;
+        let i = (us as usize).min(self.buckets.len() - 1);
+        self.buckets[i] = self.buckets[i].saturating_add(1);
+        self.count += 1;
+        self.max_us = self.max_us.max(us);
+    }
+
+    /// Upper edge (µs) of the bucket holding quantile `q`.
+    pub fn quantile_us(&self, q: f64) -> Option<u32> {
+        if self.count == 0 {
+            return None;
+        }
+        let target = ((self.count as f64) * q).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (i, n) in self.buckets.iter().enumerate() {
+            seen += u64::from(*n);
+            if seen >= target {
+                return Some(i as u32 + 1);
+            }
+        }
+        Some(self.max_us)
+    }
+
+    pub fn summary(&self) -> LatencySummary {
+        LatencySummary {
+            n: self.count,
+            p50_us: self.quantile_us(0.5),
+            p99_us: self.quantile_us(0.99),
+            max_us: (self.count > 0).then_some(self.max_us),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LatencySummary {
+    pub n: u64,
+    pub p50_us: Option<u32>,
+    pub p99_us: Option<u32>,
+    pub max_us: Option<u32>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_quantiles() {
+        let mut h = LatencyHistogram::default();
+        for us in 1..=100u64 {
+            h.record(std::time::Duration::from_micros(us));
+        }
+        let s = h.summary();
+        assert_eq!(
+            (s.n, s.p50_us, s.p99_us, s.max_us),
+            (100, Some(51), Some(100), Some(100))
+        );
+        assert_eq!(LatencyHistogram::default().summary().p50_us, None);
+    }
+
+    #[test]
+    fn cycles_compare_across_wrap() {
+        assert!(cycle_after(1, u32::MAX));
+        assert!(!cycle_after(u32::MAX, 1));
+        assert!(!cycle_after(5, 5));
+    }
 }

@@ -62,8 +62,11 @@ pub struct AxisTasks {
     pub controller: JoinHandle<Result<ControllerReport, BusError>>,
 }
 
-pub struct RunningSystem {
-    pub hub: MemoryHub,
+/// Opens a new connection to the bus for one node.
+pub type Attach<B> = std::sync::Arc<dyn Fn() -> Result<B, BusError> + Send + Sync>;
+
+pub struct RunningSystem<B = MemoryBus> {
+    attach: Attach<B>,
     pub plant: SharedPlant,
     pub axes: Vec<AxisTasks>,
     pub sync: JoinHandle<Result<SyncReport, BusError>>,
@@ -78,10 +81,22 @@ pub struct SystemReport {
     pub sync: Option<SyncReport>,
 }
 
-impl RunningSystem {
-    /// Spawn every node on a fresh hub. Must run inside a tokio runtime.
+impl RunningSystem<MemoryBus> {
+    /// Spawn every node on a fresh in-memory hub. Must run inside a tokio runtime.
     pub fn spawn(setup: SystemSetup) -> Self {
         let hub = MemoryHub::new(setup.hub_capacity);
+        let attach: Attach<MemoryBus> = std::sync::Arc::new(move || Ok(hub.attach()));
+        match Self::spawn_on(setup, attach) {
+            Ok(s) => s,
+            Err(_) => unreachable!("attaching to a memory hub cannot fail"),
+        }
+    }
+}
+
+impl<B: CanBus + 'static> RunningSystem<B> {
+    /// Spawn every node, each on its own connection from `attach` (e.g. one SocketCAN socket
+    /// per node, as separate processes would have).
+    pub fn spawn_on(setup: SystemSetup, attach: Attach<B>) -> Result<Self, BusError> {
         let (stop, signal) = StopSignal::pair();
         let mut axes = Vec::new();
         for (i, ax) in setup.axes.into_iter().enumerate() {
@@ -113,9 +128,9 @@ impl RunningSystem {
                 position: ax.position,
             };
             axes.push(AxisTasks {
-                encoder: tokio::spawn(encoder.run(hub.attach(), signal.clone().wait())),
-                driver: tokio::spawn(driver.run(hub.attach(), signal.clone().wait())),
-                controller: tokio::spawn(controller.run(hub.attach(), signal.clone().wait())),
+                encoder: tokio::spawn(encoder.run(attach()?, signal.clone().wait())),
+                driver: tokio::spawn(driver.run(attach()?, signal.clone().wait())),
+                controller: tokio::spawn(controller.run(attach()?, signal.clone().wait())),
             });
         }
         let sync = SyncNode {
@@ -124,21 +139,21 @@ impl RunningSystem {
             mode: setup.sync_mode,
             max_cycles: None,
         };
-        let sync = tokio::spawn(sync.run(hub.attach(), signal.wait()));
-        Self {
-            hub,
+        let sync = tokio::spawn(sync.run(attach()?, signal.wait()));
+        Ok(Self {
+            attach,
             plant: setup.plant,
             axes,
             sync,
             stop,
-        }
+        })
     }
 
     /// A port for commands and observation (node id `tool`).
-    pub fn tool(&self, id: u8) -> Tool<MemoryBus> {
-        Tool {
-            port: Port::new(self.hub.attach(), id),
-        }
+    pub fn tool(&self, id: u8) -> Result<Tool<B>, BusError> {
+        Ok(Tool {
+            port: Port::new((self.attach)()?, id),
+        })
     }
 
     /// Stop every node and collect their reports (aborted nodes report `None`).
@@ -189,6 +204,19 @@ impl<B: CanBus> Tool<B> {
                 Err(_) => continue,
             }
         }
+    }
+
+    /// Let `n` SYNCs pass; `None` if the bus went quiet for `within`.
+    pub async fn wait_syncs(&mut self, n: u32, within: Duration) -> Option<()> {
+        let mut seen = 0;
+        self.wait_for(within, |m| {
+            if matches!(m, Message::Sync { .. }) {
+                seen += 1;
+            }
+            seen >= n
+        })
+        .await
+        .map(|_| ())
     }
 
     /// Count SYNCs until `pred` matches (None if not within `max_syncs`).

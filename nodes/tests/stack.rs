@@ -105,11 +105,11 @@ fn reference_run(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo,
 async fn step_matches_in_process(lp: LoopKind, duration: f64, sync: SyncMode) {
     let sys = RunningSystem::spawn(setup(sync, false));
     let ids = NodeIds::default();
-    let mut tool = sys.tool(ids.tool);
+    let mut tool = sys.tool(ids.tool).expect("tool");
     // Let every node come up and be heard.
-    tool.syncs_until(5, LONG, |_| false).await;
+    tool.wait_syncs(5, LONG).await;
     enable(&mut tool).await;
-    tool.syncs_until(2, LONG, |_| false).await;
+    tool.wait_syncs(2, LONG).await;
     let mode = if lp == LoopKind::Velocity {
         SetpointMode::Velocity
     } else {
@@ -134,7 +134,7 @@ async fn step_matches_in_process(lp: LoopKind, duration: f64, sync: SyncMode) {
         start[i] = lock(&sys.plant).cycle(i).unwrap_or(0) + 1;
     }
     let cycles = (duration / TS) as u32 + 5;
-    tool.syncs_until(cycles, LONG, |_| false).await;
+    tool.wait_syncs(cycles, LONG).await;
     for (i, axis) in [Axis::Ascension, Axis::Declination].into_iter().enumerate() {
         let reference = paper::requirement(axis, lp).reference;
         let (bus, ess, umax) = response(&sys, i, lp, start[i], reference);
@@ -187,10 +187,10 @@ async fn running_velocity_system(
 ) {
     let sys = RunningSystem::spawn(setup(SyncMode::RealTime, wall_clock));
     let ids = NodeIds::default();
-    let mut tool = sys.tool(ids.tool);
-    tool.syncs_until(5, LONG, |_| false).await;
+    let mut tool = sys.tool(ids.tool).expect("tool");
+    tool.wait_syncs(5, LONG).await;
     enable(&mut tool).await;
-    tool.syncs_until(2, LONG, |_| false).await;
+    tool.wait_syncs(2, LONG).await;
     for node in [ids.ascension.controller, ids.declination.controller] {
         tool.send(Message::Setpoint {
             node,
@@ -200,7 +200,7 @@ async fn running_velocity_system(
         })
         .await;
     }
-    tool.syncs_until(50, LONG, |_| false).await;
+    tool.wait_syncs(50, LONG).await;
     (sys, tool)
 }
 
@@ -327,7 +327,7 @@ async fn silent_encoder_faults_the_axis() {
         value: 3.0,
     })
     .await;
-    tool.syncs_until(5, LONG, |_| false).await;
+    tool.wait_syncs(5, LONG).await;
     let rep = sys.shutdown().await;
     let c = rep.controllers[1].expect("report");
     assert_eq!(c.fault, Some(FaultCode::EncoderTimeout as u8));
@@ -340,7 +340,7 @@ async fn estop_stops_both_axes_until_cleared() {
     let (sys, mut tool) = running_velocity_system(false).await;
     let ids = NodeIds::default();
     tool.send(Message::EStop { source: ids.tool }).await;
-    tool.syncs_until(3, LONG, |_| false).await;
+    tool.wait_syncs(3, LONG).await;
     for axis in 0..2 {
         assert_eq!(
             lock(&sys.plant).truth(axis).expect("axis").2,
@@ -363,7 +363,7 @@ async fn estop_stops_both_axes_until_cleared() {
         axes: AxisMask::BOTH,
     })
     .await;
-    tool.syncs_until(100, LONG, |_| false).await;
+    tool.wait_syncs(100, LONG).await;
     for axis in 0..2 {
         let (_, v, u) = lock(&sys.plant).truth(axis).expect("axis");
         assert_eq!(u, 0.0);
@@ -375,9 +375,9 @@ async fn estop_stops_both_axes_until_cleared() {
         axes: AxisMask::BOTH,
     })
     .await;
-    tool.syncs_until(1, LONG, |_| false).await;
+    tool.wait_syncs(1, LONG).await;
     enable(&mut tool).await;
-    tool.syncs_until(1, LONG, |_| false).await;
+    tool.wait_syncs(1, LONG).await;
     for node in [ids.ascension.controller, ids.declination.controller] {
         tool.send(Message::Setpoint {
             node,
@@ -387,7 +387,7 @@ async fn estop_stops_both_axes_until_cleared() {
         })
         .await;
     }
-    tool.syncs_until(100, LONG, |_| false).await;
+    tool.wait_syncs(100, LONG).await;
     for axis in 0..2 {
         let (_, v, _) = lock(&sys.plant).truth(axis).expect("axis");
         assert!((v - 5.0).abs() < 0.2, "axis {axis} back at 5 deg/s: {v}");
@@ -427,7 +427,7 @@ async fn malformed_and_unknown_frames_are_dropped_and_counted() {
             tool.send_raw(g).await.expect("send");
         }
     }
-    tool.syncs_until(20, LONG, |_| false).await;
+    tool.wait_syncs(20, LONG).await;
     let (_, v, _) = lock(&sys.plant).truth(0).expect("axis");
     assert!((v - 5.0).abs() < 0.2, "still tracking: {v}");
     let rep = sys.shutdown().await;
@@ -456,7 +456,7 @@ async fn commands_from_past_cycles_are_not_applied() {
             captured.push(m);
         }
     }
-    tool.syncs_until(5, LONG, |_| false).await;
+    tool.wait_syncs(5, LONG).await;
     let mut bogus = Vec::new();
     for m in &captured {
         if let Message::DriveCommand { node, seq, .. } = *m {
@@ -470,7 +470,7 @@ async fn commands_from_past_cycles_are_not_applied() {
     for m in bogus {
         tool.send(m).await;
     }
-    tool.syncs_until(3, LONG, |_| false).await;
+    tool.wait_syncs(3, LONG).await;
     let rep = sys.shutdown().await;
     let d = rep.drivers[0].expect("report");
     assert!(d.stale_commands >= 20, "{d:?}");
@@ -508,7 +508,7 @@ async fn out_of_limit_setpoints_are_refused() {
         value: 400.0,
     })
     .await;
-    tool.syncs_until(50, LONG, |_| false).await;
+    tool.wait_syncs(50, LONG).await;
     let (_, v, _) = lock(&sys.plant).truth(0).expect("axis");
     assert!((v - 5.0).abs() < 0.2, "kept 5 deg/s: {v}");
     let rep = sys.shutdown().await;

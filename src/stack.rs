@@ -1,0 +1,707 @@
+//! Running the stack: one node per process (`torus node …`), the whole stack in one process
+//! (`torus sim`), and bus tools (`torus can …`).
+
+use std::io::{IsTerminal, Write as _};
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use serde_json::json;
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::metrics;
+use torus_nodes::bus::{BusError, CanBus, SocketCanBus};
+use torus_nodes::controller::AxisControllerNode;
+use torus_nodes::driver::DriverNode;
+use torus_nodes::encoder::EncoderNode;
+use torus_nodes::hardware::{LinkDrive, LinkEncoder, PlantLink, serve_plant};
+use torus_nodes::node::Port;
+use torus_nodes::plant::lock;
+use torus_nodes::sync::{SyncMode, SyncNode};
+use torus_nodes::system::{Attach, RunningSystem, Tool};
+use torus_protocol::can::{AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode};
+use torus_protocol::{Message, RawFrame};
+
+use crate::config::{SyncProducerRole, TorusConfig};
+
+/// Stepped SYNC: how long to wait for a drive's status before stepping anyway. A guard against
+/// a dead node, not a pace: long enough that a slow machine (or a VM under TCG) never trips it.
+const STEP_WAIT: Duration = Duration::from_secs(1);
+
+/// Resolves on SIGINT or SIGTERM: a node then stops its motor, prints its report and exits 0.
+pub async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::warn!("cannot watch SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term => {}
+    }
+}
+
+fn axis_index(axis: Axis) -> u8 {
+    match axis {
+        Axis::Ascension => 0,
+        Axis::Declination => 1,
+    }
+}
+
+fn print_report(kind: &str, report: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!(
+        "{}",
+        serde_json::to_string(&json!({ "node": kind, "report": report }))?
+    );
+    Ok(())
+}
+
+fn open_bus(iface: &str) -> anyhow::Result<SocketCanBus> {
+    SocketCanBus::open(iface).with_context(|| {
+        format!("is `{iface}` up? (`ip link show {iface}`; for tests: `ip link add {iface} type vcan && ip link set up {iface}`)")
+    })
+}
+
+pub struct NodeArgs {
+    pub kind: NodeKind,
+    pub axis: Option<Axis>,
+    pub iface: String,
+    pub stepped: bool,
+    pub cycles: Option<u32>,
+    pub record: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeKind {
+    Encoder,
+    Driver,
+    Controller,
+    Sync,
+    Plant,
+}
+
+/// One node in this process, until SIGINT/SIGTERM.
+pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
+    let need_axis = || {
+        a.axis
+            .context("this node belongs to an axis: pass --axis ascension|declination")
+    };
+    let ids = cfg.bus.nodes;
+    let link_timeout = Duration::from_millis(500);
+    match a.kind {
+        NodeKind::Plant => {
+            let addr = cfg.plant_link()?;
+            let socket = tokio::net::UdpSocket::bind(addr)
+                .await
+                .with_context(|| format!("binding the plant link on {addr}"))?;
+            let mut sim = cfg.plant_sim()?;
+            sim.set_recording(a.record.is_some());
+            let plant = sim.shared();
+            tracing::info!(%addr, "plant simulator serving");
+            tokio::select! {
+                r = serve_plant(socket, plant.clone()) => r.context("plant link")?,
+                _ = shutdown_signal() => {}
+            }
+            if let Some(path) = &a.record {
+                write_truth(path, &plant)?;
+            }
+            let p = lock(&plant);
+            print_report("plant", &json!({"cycles": [p.cycle(0), p.cycle(1)]}))
+        }
+        NodeKind::Encoder => {
+            let axis = need_axis()?;
+            let axis_ids = if axis == Axis::Ascension {
+                ids.ascension
+            } else {
+                ids.declination
+            };
+            let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
+            let node = EncoderNode {
+                id: axis_ids.encoder,
+                hw: LinkEncoder {
+                    link,
+                    axis: axis_index(axis),
+                },
+                timing: cfg.timing(!a.stepped),
+                max_step_counts: cfg.max_step_counts(),
+            };
+            let r = node.run(open_bus(&a.iface)?, shutdown_signal()).await?;
+            print_report("encoder", &r)
+        }
+        NodeKind::Driver => {
+            let axis = need_axis()?;
+            let axis_ids = if axis == Axis::Ascension {
+                ids.ascension
+            } else {
+                ids.declination
+            };
+            let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
+            let node = DriverNode {
+                id: axis_ids.driver,
+                axis: axis_index(axis),
+                hw: LinkDrive::new(link, axis_index(axis)),
+                timing: cfg.timing(!a.stepped),
+                limit_hz: cfg.control.u_limit_hz.min(350_000.0) as i32,
+            };
+            let r = node.run(open_bus(&a.iface)?, shutdown_signal()).await?;
+            print_report("driver", &r)
+        }
+        NodeKind::Controller => {
+            let axis = need_axis()?;
+            let axis_ids = if axis == Axis::Ascension {
+                ids.ascension
+            } else {
+                ids.declination
+            };
+            let node = AxisControllerNode {
+                id: axis_ids.controller,
+                axis: axis_index(axis),
+                encoder: axis_ids.encoder,
+                driver: axis_ids.driver,
+                timing: cfg.timing(!a.stepped),
+                counts_per_rev: cfg.encoder.counts_per_rev,
+                limits: cfg.axis_limits(axis),
+                velocity: cfg.node_controller(axis, LoopKind::Velocity)?,
+                position: cfg.node_controller(axis, LoopKind::Position)?,
+            };
+            let with_sync = axis == Axis::Ascension
+                && cfg.bus.sync_producer == SyncProducerRole::AscensionController;
+            if with_sync {
+                let sync = sync_node(cfg, a.stepped, a.cycles);
+                let bus = open_bus(&a.iface)?;
+                let (r, s) = tokio::join!(
+                    node.run(open_bus(&a.iface)?, shutdown_signal()),
+                    sync.run(bus, shutdown_signal())
+                );
+                print_report("sync", &s?)?;
+                print_report("controller", &r?)
+            } else {
+                let r = node.run(open_bus(&a.iface)?, shutdown_signal()).await?;
+                print_report("controller", &r)
+            }
+        }
+        NodeKind::Sync => {
+            if cfg.bus.sync_producer != SyncProducerRole::Node {
+                bail!(
+                    "bus.sync_producer is {:?}: SYNC is produced inside that node, not by `torus node sync`",
+                    cfg.bus.sync_producer
+                );
+            }
+            let r = sync_node(cfg, a.stepped, a.cycles)
+                .run(open_bus(&a.iface)?, shutdown_signal())
+                .await?;
+            print_report("sync", &r)
+        }
+    }
+}
+
+fn sync_node(cfg: &TorusConfig, stepped: bool, cycles: Option<u32>) -> SyncNode {
+    let ids = cfg.bus.nodes;
+    let mode = if stepped {
+        SyncMode::Stepped {
+            drivers: vec![ids.ascension.driver, ids.declination.driver],
+            wait: STEP_WAIT,
+        }
+    } else {
+        SyncMode::RealTime
+    };
+    SyncNode {
+        id: ids.sync,
+        timing: cfg.timing(!stepped),
+        mode,
+        max_cycles: cycles,
+    }
+}
+
+fn write_truth(
+    path: &std::path::Path,
+    plant: &torus_nodes::plant::SharedPlant,
+) -> anyhow::Result<()> {
+    let p = lock(plant);
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(w, "# torus plant truth: cycle period {} s", p.ts())?;
+    writeln!(w, "axis,cycle,position_deg,velocity_deg_s,applied_hz")?;
+    for axis in 0..2 {
+        for s in p.history(axis) {
+            writeln!(
+                w,
+                "{axis},{},{},{},{}",
+                s.cycle, s.position_deg, s.velocity_deg_s, s.applied_hz
+            )?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// One setpoint given on the command line: `AXIS:MODE:VALUE`, e.g. `ascension:velocity:10`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetpointArg {
+    pub axis: Axis,
+    pub mode: SetpointMode,
+    pub value: f64,
+}
+
+impl std::str::FromStr for SetpointArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let [axis, mode, value] = parts[..] else {
+            return Err(format!(
+                "{s:?}: expected AXIS:MODE:VALUE, e.g. ascension:velocity:10"
+            ));
+        };
+        let axis = match axis {
+            "ascension" | "ra" => Axis::Ascension,
+            "declination" | "dec" => Axis::Declination,
+            _ => return Err(format!("{axis:?}: axis is ascension or declination")),
+        };
+        let mode = match mode {
+            "velocity" => SetpointMode::Velocity,
+            "position" => SetpointMode::Position,
+            "stop" => SetpointMode::Stop,
+            _ => return Err(format!("{mode:?}: mode is velocity, position or stop")),
+        };
+        let value: f64 = value
+            .parse()
+            .map_err(|_| format!("{value:?} is not a number"))?;
+        if !value.is_finite() {
+            return Err(format!("{value} is not finite"));
+        }
+        Ok(Self { axis, mode, value })
+    }
+}
+
+pub struct SimArgs {
+    pub duration_s: f64,
+    pub fast: bool,
+    pub iface: Option<String>,
+    pub json: bool,
+    pub setpoints: Vec<SetpointArg>,
+}
+
+/// What the status line shows for one axis.
+#[derive(Default, Clone, Copy)]
+struct AxisView {
+    mode: Option<SetpointMode>,
+    state: Option<AxisState>,
+    setpoint: f32,
+    position: f32,
+    velocity: f32,
+    command: i32,
+    drive: Option<DriveState>,
+}
+
+/// The whole stack in this process, on the in-memory bus or on `--can IFACE`.
+pub async fn run_sim(cfg: &TorusConfig, a: SimArgs) -> anyhow::Result<()> {
+    if !(a.duration_s.is_finite() && a.duration_s > 0.0 && a.duration_s <= 86_400.0) {
+        bail!(
+            "--duration must be between 0 and 86400 s, got {}",
+            a.duration_s
+        );
+    }
+    let ids = cfg.bus.nodes;
+    let sync_mode = if a.fast {
+        SyncMode::Stepped {
+            drivers: vec![ids.ascension.driver, ids.declination.driver],
+            wait: STEP_WAIT,
+        }
+    } else {
+        SyncMode::RealTime
+    };
+    let plant = cfg.plant_sim()?.shared();
+    let setup = cfg.system_setup(plant, sync_mode)?;
+    match &a.iface {
+        None => {
+            let sys = RunningSystem::spawn(setup);
+            drive_sim(cfg, sys, &a).await
+        }
+        Some(iface) => {
+            let name = iface.clone();
+            open_bus(iface)?; // fail early with the helpful message
+            let attach: Attach<SocketCanBus> =
+                std::sync::Arc::new(move || SocketCanBus::open(&name));
+            let sys = RunningSystem::spawn_on(setup, attach)?;
+            drive_sim(cfg, sys, &a).await
+        }
+    }
+}
+
+async fn drive_sim<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    a: &SimArgs,
+) -> anyhow::Result<()> {
+    let ids = cfg.bus.nodes;
+    let ts = cfg.control.period_s;
+    let mut tool: Tool<B> = sys.tool(ids.tool)?;
+    let long = Duration::from_secs(30);
+    // Let every node be heard, then enable and command.
+    tool.wait_syncs(5, long)
+        .await
+        .context("no SYNC on the bus: is the stack running?")?;
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Enable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    let mut starts = Vec::new();
+    for sp in &a.setpoints {
+        let node = if sp.axis == Axis::Ascension {
+            ids.ascension.controller
+        } else {
+            ids.declination.controller
+        };
+        tool.send(Message::Setpoint {
+            node,
+            mode: sp.mode,
+            seq: 1,
+            value: sp.value as f32,
+        })
+        .await;
+        let i = axis_index(sp.axis) as usize;
+        starts.push((*sp, lock(&sys.plant).cycle(i).unwrap_or(0) + 1));
+    }
+    let cycles = (a.duration_s / ts).round() as u32;
+    let live = !a.json && std::io::stderr().is_terminal();
+    let mut view = [AxisView::default(); 2];
+    let mut seen = 0u32;
+    let mut last_draw = tokio::time::Instant::now();
+    let ctrl_of = |n: u8| {
+        (n == ids.ascension.controller)
+            .then_some(0)
+            .or((n == ids.declination.controller).then_some(1))
+    };
+    let drv_of = |n: u8| {
+        (n == ids.ascension.driver)
+            .then_some(0)
+            .or((n == ids.declination.driver).then_some(1))
+    };
+    let interrupted = tokio::select! {
+        _ = async {
+            while seen < cycles {
+                let Ok(Some(m)) = tool.port.recv().await else { continue };
+                match m {
+                    Message::Sync { .. } => seen += 1,
+                    Message::AxisTelemetry { node, position_deg, velocity_deg_s } => if let Some(i) = ctrl_of(node) {
+                        view[i].position = position_deg;
+                        view[i].velocity = velocity_deg_s;
+                    },
+                    Message::AxisStatus { node, mode, state, setpoint, .. } => if let Some(i) = ctrl_of(node) {
+                        view[i].mode = Some(mode);
+                        view[i].state = Some(state);
+                        view[i].setpoint = setpoint;
+                    },
+                    Message::DriveStatus { node, state, applied_hz, .. } => if let Some(i) = drv_of(node) {
+                        view[i].drive = Some(state);
+                        view[i].command = applied_hz;
+                    },
+                    _ => {}
+                }
+                if live && last_draw.elapsed() > Duration::from_millis(200) {
+                    last_draw = tokio::time::Instant::now();
+                    eprint!("\r{}", status_line(f64::from(seen) * ts, &view));
+                }
+            }
+        } => false,
+        _ = shutdown_signal() => true,
+    };
+    if live {
+        eprintln!("\r{}", status_line(f64::from(seen) * ts, &view));
+    }
+    // Stop the motion before reporting.
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    let plant = sys.plant.clone();
+    let report = sys.shutdown().await;
+    let mut axes = Vec::new();
+    for (sp, start) in starts {
+        let i = axis_index(sp.axis) as usize;
+        let p = lock(&plant);
+        let h: Vec<_> = p
+            .history(i)
+            .iter()
+            .filter(|s| s.cycle >= start)
+            .copied()
+            .collect();
+        let lp = if sp.mode == SetpointMode::Position {
+            LoopKind::Position
+        } else {
+            LoopKind::Velocity
+        };
+        let t: Vec<f64> = h.iter().map(|s| f64::from(s.cycle - start) * ts).collect();
+        let y: Vec<f64> = h
+            .iter()
+            .map(|s| {
+                if lp == LoopKind::Position {
+                    s.position_deg
+                } else {
+                    s.velocity_deg_s
+                }
+            })
+            .collect();
+        let u: Vec<f64> = h.iter().map(|s| s.applied_hz).collect();
+        let y0 = y.first().copied().unwrap_or(0.0);
+        let info = metrics::step_info(&t, &y, y0, sp.value);
+        let y_end = y.last().copied().unwrap_or(f64::NAN);
+        axes.push(json!({
+            "axis": sp.axis, "loop": lp, "controller": cfg.axis(sp.axis).loop_config(lp).controller,
+            "reference": sp.value, "tss_s": info.tss_s, "overshoot_pct": info.overshoot_pct,
+            "ess": sp.value - y_end, "u_max_hz": metrics::max_abs(&u), "rise_s": info.rise_s,
+            "saturated_s": metrics::time_saturated(&u, cfg.control.u_limit_hz, ts),
+        }));
+    }
+    let out = json!({
+        "duration_s": f64::from(seen) * ts, "interrupted": interrupted,
+        "sync": if a.fast { "stepped" } else { "real-time" },
+        "bus": a.iface.clone().unwrap_or_else(|| "memory".into()),
+        "axes": axes, "nodes": report,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        for ax in out["axes"].as_array().into_iter().flatten() {
+            println!(
+                "{} {}: tss {:.3} s, overshoot {:.2} %, ess {:.4}, u_max {:.1} kHz",
+                ax["axis"].as_str().unwrap_or_default(),
+                ax["loop"].as_str().unwrap_or_default(),
+                ax["tss_s"].as_f64().unwrap_or(f64::NAN),
+                ax["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
+                ax["ess"].as_f64().unwrap_or(f64::NAN),
+                ax["u_max_hz"].as_f64().unwrap_or(f64::NAN) / 1000.0
+            );
+        }
+    }
+    Ok(())
+}
+
+fn status_line(t: f64, v: &[AxisView; 2]) -> String {
+    let one = |name: &str, a: &AxisView| {
+        let mode = a.mode.map_or("-", |m| m.name());
+        let state = a.state.map_or("-", |s| s.name());
+        let drive = a.drive.map_or("-", |d| d.name());
+        format!(
+            "{name} {mode:>8} sp {:>8.3} pos {:>9.3}° vel {:>7.3}°/s cmd {:>7.1} kHz {state}/{drive}",
+            a.setpoint,
+            a.position,
+            a.velocity,
+            f64::from(a.command) / 1000.0
+        )
+    };
+    format!(
+        "t {t:>7.2} s │ {} │ {}",
+        one("RA", &v[0]),
+        one("DEC", &v[1])
+    )
+}
+
+/// `torus can dump`: decode live frames with the catalogue, like candump with the DBC.
+pub async fn can_dump(
+    cfg: &TorusConfig,
+    iface: &str,
+    count: Option<u64>,
+    json_out: bool,
+) -> anyhow::Result<()> {
+    let mut bus = open_bus(iface)?;
+    let mut n = 0u64;
+    let start = tokio::time::Instant::now();
+    let names = cfg.bus.nodes;
+    loop {
+        if count.is_some_and(|c| n >= c) {
+            return Ok(());
+        }
+        let frame = tokio::select! {
+            f = bus.recv() => f,
+            _ = shutdown_signal() => return Ok(()),
+        };
+        let t = start.elapsed().as_secs_f64();
+        match frame {
+            Ok(f) => {
+                n += 1;
+                let decoded = Message::decode(&f);
+                let who = names.name_of(f.node()).unwrap_or(if f.node() == 0 {
+                    "broadcast"
+                } else {
+                    "?"
+                });
+                if json_out {
+                    let v = match &decoded {
+                        Ok(m) => {
+                            json!({"t": t, "id": f.id, "data": f.data(), "node": who, "message": format!("{m:?}")})
+                        }
+                        Err(e) => {
+                            json!({"t": t, "id": f.id, "data": f.data(), "node": who, "error": e.to_string()})
+                        }
+                    };
+                    println!("{v}");
+                } else {
+                    match decoded {
+                        Ok(m) => println!("{t:>10.4}  {f:<32} {who:<14} {m:?}"),
+                        Err(e) => println!("{t:>10.4}  {f:<32} {who:<14} INVALID: {e}"),
+                    }
+                }
+            }
+            Err(BusError::Foreign(what)) => println!("{t:>10.4}  (not ours) {what}"),
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+/// `torus can command|setpoint|estop`: put one operator frame on the bus.
+pub async fn can_send(cfg: &TorusConfig, iface: &str, msg: Message) -> anyhow::Result<()> {
+    let frame: RawFrame = msg.encode().context("refusing to send")?;
+    let mut port = Port::new(open_bus(iface)?, cfg.bus.nodes.tool);
+    port.bus
+        .send(frame)
+        .await
+        .with_context(|| format!("sending on {iface}"))?;
+    println!("sent {frame}  {msg:?}");
+    Ok(())
+}
+
+/// Bits on the wire of a classic 11-bit data frame with `n` data bytes: 47 fixed bits
+/// (SOF, id, control, CRC, ACK, EOF, intermission) + 8n, plus worst-case stuffing of the
+/// 34 + 8n stuffable bits (one stuff bit per 4 after the first).
+pub fn frame_bits(n: usize, worst_case: bool) -> f64 {
+    let data = 8 * n;
+    let stuff = if worst_case { (34 + data - 1) / 4 } else { 0 };
+    (47 + data + stuff) as f64
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Latency from an axis' encoder sample to its drive command (as a bus observer sees them),
+/// and frames/bus load per cycle, over `cycles` stepped cycles of both axes moving.
+pub async fn bench_stack(
+    cfg: &TorusConfig,
+    iface: Option<&str>,
+    cycles: u32,
+) -> anyhow::Result<serde_json::Value> {
+    let ids = cfg.bus.nodes;
+    let plant = cfg.plant_sim()?.shared();
+    let mode = SyncMode::Stepped {
+        drivers: vec![ids.ascension.driver, ids.declination.driver],
+        wait: STEP_WAIT,
+    };
+    let setup = cfg.system_setup(plant, mode)?;
+    match iface {
+        None => bench_on(cfg, RunningSystem::spawn(setup), cycles, "memory").await,
+        Some(i) => {
+            let name = i.to_string();
+            open_bus(i)?;
+            let attach: Attach<SocketCanBus> =
+                std::sync::Arc::new(move || SocketCanBus::open(&name));
+            bench_on(cfg, RunningSystem::spawn_on(setup, attach)?, cycles, i).await
+        }
+    }
+}
+
+async fn bench_on<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    cycles: u32,
+    bus: &str,
+) -> anyhow::Result<serde_json::Value> {
+    let ids = cfg.bus.nodes;
+    let mut tool = sys.tool(ids.tool)?;
+    let long = Duration::from_secs(30);
+    tool.wait_syncs(5, long).await.context("no SYNC")?;
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Enable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    for node in [ids.ascension.controller, ids.declination.controller] {
+        tool.send(Message::Setpoint {
+            node,
+            mode: SetpointMode::Velocity,
+            seq: 1,
+            value: 5.0,
+        })
+        .await;
+    }
+    tool.wait_syncs(10, long).await.context("SYNC stopped")?;
+    let enc = [ids.ascension.encoder, ids.declination.encoder];
+    let drv = [ids.ascension.driver, ids.declination.driver];
+    let mut sample_at: [Option<(u16, tokio::time::Instant)>; 2] = [None, None];
+    let mut latencies = Vec::with_capacity(2 * cycles as usize);
+    let mut frames = 0u64;
+    let mut bits_nominal = 0.0;
+    let mut bits_worst = 0.0;
+    let mut seen = 0u32;
+    let started = tokio::time::Instant::now();
+    while seen < cycles {
+        let frame = match tokio::time::timeout(long, tool.port.bus.recv()).await {
+            Ok(Ok(f)) => f,
+            Ok(Err(e)) if e.is_fatal() => return Err(e.into()),
+            Ok(Err(_)) => continue,
+            Err(_) => bail!("bus went quiet"),
+        };
+        let now = tokio::time::Instant::now();
+        frames += 1;
+        bits_nominal += frame_bits(frame.data().len(), false);
+        bits_worst += frame_bits(frame.data().len(), true);
+        match Message::decode(&frame) {
+            Ok(Message::Sync { .. }) => seen += 1,
+            Ok(Message::EncoderSample { node, seq, .. }) => {
+                if let Some(i) = enc.iter().position(|e| *e == node) {
+                    sample_at[i] = Some((seq, now));
+                }
+            }
+            Ok(Message::DriveCommand { node, seq, .. }) => {
+                if let Some(i) = drv.iter().position(|d| *d == node)
+                    && let Some((s, t)) = sample_at[i]
+                    && s == seq
+                {
+                    latencies.push(now.duration_since(t).as_secs_f64() * 1e6);
+                }
+            }
+            _ => {}
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let report = sys.shutdown().await;
+    let inside: Vec<_> = report
+        .controllers
+        .iter()
+        .flatten()
+        .map(|c| c.cycle_latency)
+        .collect();
+    latencies.sort_by(f64::total_cmp);
+    // The observer does not hear its own frames; every node's frames reach it.
+    let per_cycle = frames as f64 / f64::from(cycles);
+    let period = cfg.control.period_s;
+    let load = |bitrate: f64, bits: f64| 100.0 * bits / f64::from(cycles) / (bitrate * period);
+    Ok(json!({
+        "bus": bus,
+        "cycles": cycles,
+        "wall_s": wall,
+        "cycles_per_s": f64::from(cycles) / wall,
+        "controller_latency_us": inside,
+        "observer_latency_us": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last(), "n": latencies.len()},
+        "frames_per_cycle": per_cycle,
+        "bits_per_cycle": {"nominal": bits_nominal / f64::from(cycles), "worst_case_stuffing": bits_worst / f64::from(cycles)},
+        "bus_load_pct": {
+            "1000kbit": {"nominal": load(1e6, bits_nominal), "worst": load(1e6, bits_worst)},
+            "500kbit": {"nominal": load(5e5, bits_nominal), "worst": load(5e5, bits_worst)},
+        },
+    }))
+}

@@ -1,0 +1,639 @@
+//! The stack as deployed: every node its own OS process (the plant simulator included),
+//! talking over a real SocketCAN interface. Needs `TORUS_VCAN=<vcan interface>`; `scripts/test`
+//! sets it, natively where the kernel has vcan and otherwise inside a VM (`scripts/vcan-vm`).
+//! Without it every test here says it is skipped and passes.
+//!
+//! SYNC is stepped (the next cycle starts when both drives have reported), so the runs are
+//! deterministic and no assertion depends on how fast the machine or the VM is. Waits have
+//! generous deadlines that only guard against a hang.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use torus_control::axis::{Axis, AxisModel, LoopKind};
+use torus_control::metrics;
+use torus_control::paper;
+use torus_control::plant::MeasurementConfig;
+use torus_control::scenario::{self, ScenarioSpec, TestKind};
+use torus_nodes::bus::{CanBus, SocketCanBus};
+use torus_nodes::node::Port;
+use torus_nodes::system::Tool;
+use torus_protocol::can::{AxisMask, DriveState, FaultCode, MountCommandKind, SetpointMode};
+use torus_protocol::nodes::NodeIds;
+use torus_protocol::{Message, RawFrame};
+
+const HANG_GUARD: Duration = Duration::from_secs(120);
+const TS: f64 = 0.01;
+
+fn iface() -> Option<String> {
+    match std::env::var("TORUS_VCAN") {
+        Ok(i) if !i.is_empty() => Some(i),
+        _ => {
+            eprintln!(
+                "skipped: set TORUS_VCAN to a vcan interface (scripts/test does, natively or in a VM)"
+            );
+            None
+        }
+    }
+}
+
+/// The stack's processes; killed when dropped so a failing test leaves nothing behind.
+struct Stack {
+    dir: tempfile::TempDir,
+    config: PathBuf,
+    iface: String,
+    children: Vec<(String, Child)>,
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Stack {
+    /// Config with a plant-link port of its own (tests run one after another, but a killed
+    /// process may still hold the previous port for a moment).
+    fn new(iface: &str, port: u16) -> Self {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let shipped =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+                .expect("config");
+        let cfg = shipped.replace(
+            "plant_link = \"127.0.0.1:47800\"",
+            &format!("plant_link = \"127.0.0.1:{port}\""),
+        );
+        assert_ne!(cfg, shipped, "plant_link line not found in config");
+        let config = dir.path().join("torus.toml");
+        std::fs::write(&config, cfg).expect("write config");
+        Self {
+            dir,
+            config,
+            iface: iface.into(),
+            children: Vec::new(),
+        }
+    }
+
+    fn spawn(&mut self, name: &str, args: &[&str]) {
+        let child = Command::new(env!("CARGO_BIN_EXE_torus"))
+            .arg("--config")
+            .arg(&self.config)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        self.children.push((name.into(), child));
+    }
+
+    fn truth_file(&self) -> PathBuf {
+        self.dir.path().join("truth.csv")
+    }
+
+    /// Plant, then the six axis nodes; SYNC last, once every node is heard.
+    async fn start(&mut self, tool: &mut Tool<SocketCanBus>) {
+        let truth = self.truth_file();
+        let iface = self.iface.clone();
+        self.spawn(
+            "plant",
+            &["node", "plant", "--record", truth.to_str().expect("utf8")],
+        );
+        wait_for_plant(&self.config).await;
+        for axis in ["ascension", "declination"] {
+            for kind in ["encoder", "driver", "controller"] {
+                self.spawn(
+                    &format!("{axis}-{kind}"),
+                    &["node", kind, "--axis", axis, "--can", &iface, "--stepped"],
+                );
+            }
+        }
+        let ids = NodeIds::default();
+        let mut pending = vec![
+            ids.ascension.encoder,
+            ids.ascension.driver,
+            ids.ascension.controller,
+            ids.declination.encoder,
+            ids.declination.driver,
+            ids.declination.controller,
+        ];
+        let heard = tool
+            .wait_for(HANG_GUARD, |m| {
+                if let Message::Heartbeat { node, .. } = m {
+                    pending.retain(|n| n != node);
+                }
+                pending.is_empty()
+            })
+            .await;
+        if heard.is_none() {
+            let exited: Vec<String> = self
+                .children
+                .iter_mut()
+                .filter_map(|(n, c)| c.try_wait().ok().flatten().map(|s| format!("{n}: {s}")))
+                .collect();
+            panic!("nodes {pending:?} never sent a heartbeat; exited: {exited:?}");
+        }
+        self.spawn("sync", &["node", "sync", "--can", &iface, "--stepped"]);
+        tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC running");
+    }
+
+    fn pid(&self, name: &str) -> u32 {
+        self.children
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, c)| c.id())
+            .expect("process")
+    }
+
+    fn kill9(&mut self, name: &str) {
+        let (_, c) = self
+            .children
+            .iter_mut()
+            .find(|(n, _)| n == name)
+            .expect("process");
+        c.kill().expect("SIGKILL");
+        let _ = c.wait();
+    }
+
+    /// SIGTERM one node and parse the JSON report it prints on the way out.
+    fn stop(&mut self, name: &str) -> serde_json::Value {
+        let pid = self.pid(name);
+        let ok = Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status()
+            .expect("kill");
+        assert!(ok.success());
+        let i = self
+            .children
+            .iter()
+            .position(|(n, _)| n == name)
+            .expect("process");
+        let (_, child) = self.children.remove(i);
+        let out = child.wait_with_output().expect("wait");
+        assert!(out.status.success(), "{name} exited with {}", out.status);
+        let text = String::from_utf8_lossy(&out.stdout);
+        let line = text
+            .lines()
+            .rev()
+            .find(|l| l.contains("\"report\""))
+            .unwrap_or_else(|| panic!("{name} printed no report: {text}"));
+        serde_json::from_str::<serde_json::Value>(line).expect("report JSON")["report"].clone()
+    }
+}
+
+/// Readiness probe of the plant's UDP link, with a deadline.
+async fn wait_for_plant(config: &Path) {
+    let text = std::fs::read_to_string(config).expect("config");
+    let addr = text
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("plant_link = \"")
+                .and_then(|r| r.strip_suffix('"'))
+        })
+        .and_then(|a| a.parse().ok())
+        .expect("plant_link");
+    let deadline = tokio::time::Instant::now() + HANG_GUARD;
+    while tokio::time::Instant::now() < deadline {
+        if let Ok(mut link) =
+            torus_nodes::hardware::PlantLink::connect(addr, Duration::from_millis(200)).await
+            && link
+                .call(torus_protocol::plant_link::PlantRequest::Truth { axis: 0 })
+                .await
+                .is_ok()
+        {
+            return;
+        }
+    }
+    panic!("plant never answered on {addr}");
+}
+
+fn tool(iface: &str) -> Tool<SocketCanBus> {
+    Tool {
+        port: Port::new(
+            SocketCanBus::open(iface).expect("open vcan"),
+            NodeIds::default().tool,
+        ),
+    }
+}
+
+fn controller_of(axis: usize) -> u8 {
+    let ids = NodeIds::default();
+    if axis == 0 {
+        ids.ascension.controller
+    } else {
+        ids.declination.controller
+    }
+}
+
+fn driver_of(axis: usize) -> u8 {
+    let ids = NodeIds::default();
+    if axis == 0 {
+        ids.ascension.driver
+    } else {
+        ids.declination.driver
+    }
+}
+
+async fn enable_and_command(tool: &mut Tool<SocketCanBus>, mode: SetpointMode, values: [f32; 2]) {
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Enable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, HANG_GUARD).await.expect("SYNC");
+    for (axis, value) in values.into_iter().enumerate() {
+        tool.send(Message::Setpoint {
+            node: controller_of(axis),
+            mode,
+            seq: 1,
+            value,
+        })
+        .await;
+    }
+}
+
+/// Truth samples `(cycle, position, velocity, applied_hz)` of one axis from the plant's CSV.
+fn read_truth(path: &Path, axis: usize) -> Vec<(u32, f64, f64, f64)> {
+    let text = std::fs::read_to_string(path).expect("truth csv");
+    text.lines()
+        .filter(|l| !l.starts_with('#') && !l.starts_with("axis"))
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f.len() == 5 && f[0] == axis.to_string()).then(|| {
+                (
+                    f[1].parse().unwrap_or(0),
+                    f[2].parse().unwrap_or(f64::NAN),
+                    f[3].parse().unwrap_or(f64::NAN),
+                    f[4].parse().unwrap_or(f64::NAN),
+                )
+            })
+        })
+        .collect()
+}
+
+fn in_process(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f64) {
+    let spec = ScenarioSpec {
+        loop_kind: lp,
+        test: TestKind::Tracking,
+        reference: paper::requirement(axis, lp).reference,
+        duration_s: duration,
+        load: None,
+        u_limit: paper::U_LIMIT_HZ,
+        measurement: MeasurementConfig {
+            quantise: true,
+            ..Default::default()
+        },
+        ts: TS,
+        substeps: 10,
+        settle_s: 0.0,
+    };
+    let cfg = torus::config::TorusConfig::builtin().expect("config");
+    let (mut c, _) = cfg
+        .controller(&cfg.loop_build(axis, lp, torus_control::controller::ControllerKind::Pid))
+        .expect("controller");
+    let tr = scenario::simulate(&spec, &AxisModel::paper(axis), &mut c).expect("simulate");
+    let idx: Vec<usize> = (0..tr.t.len()).step_by(10).collect();
+    let t: Vec<f64> = idx.iter().map(|&i| tr.t[i]).collect();
+    let y: Vec<f64> = idx.iter().map(|&i| tr.y[i]).collect();
+    (
+        metrics::step_info(&t, &y, 0.0, spec.reference),
+        metrics::max_abs(&tr.u),
+    )
+}
+
+/// Steps on both axes through seven processes on vcan reach the in-process metrics within
+/// the same tolerance as the in-memory stack test: tss ±2 periods, %OS ±0.5 points, u_max
+/// ±1 kHz. Meanwhile `candump` records the bus and `cantools` decodes it with the DBC.
+async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::new(&iface, port);
+    let mut tool = tool(&iface);
+    let dump = stack.dir.path().join("candump.log");
+    let candump = Command::new("candump")
+        .args(["-L", &iface])
+        .stdout(std::fs::File::create(&dump).expect("dump file"))
+        .spawn()
+        .ok();
+    if let Some(c) = candump {
+        stack.children.push(("candump".into(), c));
+    }
+    stack.start(&mut tool).await;
+    let (mode, values) = match lp {
+        LoopKind::Velocity => (SetpointMode::Velocity, [10.0, 10.0]),
+        LoopKind::Position => (SetpointMode::Position, [90.0, 180.0]),
+    };
+    enable_and_command(&mut tool, mode, values).await;
+    // The setpoint takes effect on the controller's next sample: find that cycle from the bus.
+    let first = tool
+        .wait_for(HANG_GUARD, |m| matches!(m, Message::AxisStatus { node, mode: m2, .. } if *node == controller_of(0) && *m2 == mode))
+        .await;
+    assert!(first.is_some(), "controller took the setpoint");
+    tool.wait_syncs((duration / TS) as u32 + 5, HANG_GUARD * 10)
+        .await
+        .expect("run");
+    let sync = stack.stop("sync");
+    for name in [
+        "ascension-controller",
+        "declination-controller",
+        "ascension-encoder",
+        "declination-encoder",
+    ] {
+        let _ = stack.stop(name);
+    }
+    let drivers = [
+        stack.stop("ascension-driver"),
+        stack.stop("declination-driver"),
+    ];
+    let _ = stack.stop("plant");
+    eprintln!("sync report: {sync}");
+    for (i, axis) in [Axis::Ascension, Axis::Declination].into_iter().enumerate() {
+        let truth = read_truth(&stack.truth_file(), i);
+        // The run starts at the first cycle with a non-zero drive input.
+        let start = truth
+            .iter()
+            .position(|s| s.3 != 0.0)
+            .expect("the axis moved")
+            .saturating_sub(0);
+        let run = &truth[start.saturating_sub(1)..];
+        let run = &run[..run.len().min((duration / TS) as usize + 1)];
+        let t: Vec<f64> = (0..run.len()).map(|k| k as f64 * TS).collect();
+        let y: Vec<f64> = run
+            .iter()
+            .map(|s| if lp == LoopKind::Velocity { s.2 } else { s.1 })
+            .collect();
+        let reference = f64::from(values[i]);
+        let bus = metrics::step_info(&t, &y, y[0], reference);
+        let umax = metrics::max_abs(&run.iter().map(|s| s.3).collect::<Vec<_>>());
+        let (local, local_umax) = in_process(axis, lp, duration);
+        eprintln!(
+            "{axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}",
+            bus.tss_s, bus.overshoot_pct, local.tss_s, local.overshoot_pct
+        );
+        assert!(
+            (bus.tss_s - local.tss_s).abs() <= 2.0 * TS + 1e-9,
+            "{axis} {lp}: tss {} vs {}",
+            bus.tss_s,
+            local.tss_s
+        );
+        assert!(
+            (bus.overshoot_pct - local.overshoot_pct).abs() <= 0.5,
+            "{axis} {lp}: %OS {} vs {}",
+            bus.overshoot_pct,
+            local.overshoot_pct
+        );
+        assert!(
+            (umax - local_umax).abs() <= 1000.0,
+            "{axis} {lp}: u_max {umax} vs {local_umax}"
+        );
+        assert_eq!(
+            drivers[i]["stale_while_enabled"], 0,
+            "lock-step broken: {}",
+            drivers[i]
+        );
+    }
+    // Independent peers: candump saw the traffic; cantools decodes it with the DBC.
+    if stack.children.iter().any(|(n, _)| n == "candump") {
+        let (_, mut c) = stack.children.remove(
+            stack
+                .children
+                .iter()
+                .position(|(n, _)| n == "candump")
+                .expect("candump"),
+        );
+        let _ = c.kill();
+        let _ = c.wait();
+        let out = Command::new("python3")
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tests/peers/decode_candump.py"
+            ))
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/protocol/torus.dbc"))
+            .arg(&dump)
+            .output()
+            .expect("python3");
+        let text = String::from_utf8_lossy(&out.stdout);
+        eprintln!("{text}{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "cantools decode failed");
+        assert!(
+            text.contains("AscDriver_DriveCommand") && text.contains("DecEncoder_EncoderSample"),
+            "{text}"
+        );
+    } else {
+        panic!("candump (Debian can-utils) is required for the peer check");
+    }
+}
+
+#[tokio::test]
+async fn velocity_steps_over_vcan_match_the_in_process_simulation() {
+    step_over_vcan(LoopKind::Velocity, 2.0, 47_811).await;
+}
+
+#[tokio::test]
+async fn position_steps_over_vcan_match_the_in_process_simulation() {
+    step_over_vcan(LoopKind::Position, 60.0, 47_812).await;
+}
+
+async fn moving_stack(port: u16) -> Option<(Stack, Tool<SocketCanBus>)> {
+    let iface = iface()?;
+    let mut stack = Stack::new(&iface, port);
+    let mut tool = tool(&iface);
+    stack.start(&mut tool).await;
+    enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, 5.0]).await;
+    tool.wait_syncs(30, HANG_GUARD).await.expect("run");
+    Some((stack, tool))
+}
+
+/// SIGKILL of the controller process: its driver zeroes and latches within 3 periods.
+#[tokio::test]
+async fn killing_the_controller_process_stops_its_drive() {
+    let Some((mut stack, mut tool)) = moving_stack(47_813).await else {
+        return;
+    };
+    stack.kill9("ascension-controller");
+    let syncs = tool
+        .syncs_until(20, HANG_GUARD, |m| matches!(m, Message::Fault { node, code: FaultCode::CommandTimeout, .. } if *node == driver_of(0)))
+        .await
+        .expect("driver faulted");
+    assert!(syncs <= 4, "after {syncs} SYNCs");
+    let st = tool
+        .wait_for(
+            HANG_GUARD,
+            |m| matches!(m, Message::DriveStatus { node, .. } if *node == driver_of(0)),
+        )
+        .await;
+    assert!(
+        matches!(
+            st,
+            Some(Message::DriveStatus {
+                state: DriveState::Fault,
+                applied_hz: 0,
+                ..
+            })
+        ),
+        "{st:?}"
+    );
+    let d = stack.stop("ascension-driver");
+    assert_eq!(d["fault"], FaultCode::CommandTimeout as u8);
+    assert_eq!(d["last_applied_hz"], 0);
+}
+
+/// SIGKILL of an encoder process: the axis faults and commands zero.
+#[tokio::test]
+async fn a_silent_encoder_faults_the_axis() {
+    let Some((mut stack, mut tool)) = moving_stack(47_814).await else {
+        return;
+    };
+    stack.kill9("declination-encoder");
+    let syncs = tool
+        .syncs_until(20, HANG_GUARD, |m| matches!(m, Message::Fault { node, code: FaultCode::EncoderTimeout, .. } if *node == controller_of(1)))
+        .await
+        .expect("axis faulted");
+    assert!(syncs <= 4, "after {syncs} SYNCs");
+    let cmd = tool
+        .wait_for(
+            HANG_GUARD,
+            |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(1)),
+        )
+        .await;
+    assert!(
+        matches!(cmd, Some(Message::DriveCommand { hz: 0, .. })),
+        "{cmd:?}"
+    );
+}
+
+/// E-stop stops both axes and keeps them stopped until cleared and re-enabled.
+#[tokio::test]
+async fn estop_stops_both_axes_until_cleared() {
+    let Some((mut stack, mut tool)) = moving_stack(47_815).await else {
+        return;
+    };
+    tool.send(Message::EStop {
+        source: NodeIds::default().tool,
+    })
+    .await;
+    for axis in 0..2 {
+        let st = tool.wait_for(HANG_GUARD, |m| matches!(m, Message::DriveStatus { node, state: DriveState::Fault, .. } if *node == driver_of(axis))).await;
+        assert!(st.is_some(), "axis {axis} drive latched");
+    }
+    // Asking again changes nothing.
+    enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, 5.0]).await;
+    let mut moving = false;
+    let mut n = 0;
+    tool.wait_for(HANG_GUARD, |m| {
+        if let Message::DriveStatus { applied_hz, .. } = m {
+            moving |= *applied_hz != 0;
+            n += 1;
+        }
+        n >= 40
+    })
+    .await;
+    assert!(!moving, "no drive may move while e-stopped");
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::ClearFaults,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, HANG_GUARD).await.expect("SYNC");
+    enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, 5.0]).await;
+    for axis in 0..2 {
+        let st = tool
+            .wait_for(HANG_GUARD, |m| matches!(m, Message::DriveStatus { node, state: DriveState::Enabled, applied_hz, .. } if *node == driver_of(axis) && *applied_hz != 0))
+            .await;
+        assert!(st.is_some(), "axis {axis} moves again after clear + enable");
+    }
+    let _ = stack.stop("ascension-driver");
+}
+
+/// Garbage on the bus — wrong lengths, unknown ids, NaN, extended and remote frames — is
+/// dropped and counted by the nodes, which keep running.
+#[tokio::test]
+async fn malformed_and_unknown_frames_are_dropped_and_counted() {
+    let Some((mut stack, mut tool)) = moving_stack(47_816).await else {
+        return;
+    };
+    let garbage = [
+        RawFrame::new(0x046, &[1, 2]).expect("frame"),
+        RawFrame::new(0x7FF, &[0xFF; 8]).expect("frame"),
+        RawFrame::new(0x068, &[1, 0, 0, 0, 0, 0, 0xC0, 0x7F]).expect("frame"),
+        RawFrame::new(0x002, &[7, 3]).expect("frame"),
+    ];
+    for _ in 0..25 {
+        for g in garbage {
+            tool.send_raw(g).await.expect("send");
+        }
+    }
+    let extended = Command::new("cansend")
+        .args([stack.iface.as_str(), "12345678#00"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    let remote = Command::new("cansend")
+        .args([stack.iface.as_str(), "046#R"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    tool.wait_syncs(20, HANG_GUARD)
+        .await
+        .expect("still running");
+    let st = tool.wait_for(HANG_GUARD, |m| matches!(m, Message::DriveStatus { node, state: DriveState::Enabled, .. } if *node == driver_of(0))).await;
+    assert!(st.is_some(), "driver still enabled");
+    let d = stack.stop("ascension-driver");
+    let c = stack.stop("ascension-controller");
+    for r in [&d, &c] {
+        assert!(r["bus"]["malformed"].as_u64().unwrap_or(0) >= 75, "{r}");
+        if extended && remote {
+            assert!(r["bus"]["foreign"].as_u64().unwrap_or(0) >= 2, "{r}");
+        }
+    }
+}
+
+/// Frames that sat in a queue while the link was down and arrive in a burst when it comes
+/// back are for past cycles: never applied.
+#[tokio::test]
+async fn commands_queued_while_the_link_was_down_are_not_applied() {
+    let Some((mut stack, mut tool)) = moving_stack(47_817).await else {
+        return;
+    };
+    let mut queued = Vec::new();
+    while queued.len() < 20 {
+        if let Some(Message::DriveCommand { node, seq, .. }) = tool
+            .wait_for(
+                HANG_GUARD,
+                |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(0)),
+            )
+            .await
+        {
+            // What a queue would hold: commands for those cycles, here at full speed.
+            queued.push(Message::DriveCommand {
+                node,
+                hz: 350_000,
+                seq,
+            });
+        }
+    }
+    let ip = |state: &str| {
+        Command::new("ip")
+            .args(["link", "set", stack.iface.as_str(), state])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false)
+    };
+    assert!(ip("down"), "ip link set down");
+    let blocked = tool.port.bus.send(queued[0].encode().expect("frame")).await;
+    assert!(blocked.is_err(), "a down link refuses frames");
+    assert!(ip("up"), "ip link set up");
+    for m in &queued {
+        tool.send(*m).await;
+    }
+    tool.wait_syncs(10, HANG_GUARD)
+        .await
+        .expect("the stack resumes");
+    let d = stack.stop("ascension-driver");
+    assert!(d["stale_commands"].as_u64().unwrap_or(0) >= 20, "{d}");
+    assert_ne!(d["last_applied_hz"], 350_000, "{d}");
+    let _ = std::io::stderr().flush();
+}
