@@ -955,11 +955,17 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles))?;
-    figures.insert("stack_memory".into(), stack);
+    // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
+    // the 10 ms period, for the frames per cycle and bus load the mount will see.
+    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles, false))?;
+    figures.insert("stack_memory_stepped".into(), stack);
+    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, 300, true))?;
+    figures.insert("stack_memory_real_time".into(), stack);
     if let Some(iface) = &a.can {
-        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), a.cycles))?;
-        figures.insert(format!("stack_{iface}"), stack);
+        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), a.cycles, false))?;
+        figures.insert(format!("stack_{iface}_stepped"), stack);
+        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), 300, true))?;
+        figures.insert(format!("stack_{iface}_real_time"), stack);
     }
     if a.json {
         return print_json(&figures);

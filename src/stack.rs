@@ -8,7 +8,6 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use serde_json::json;
 use torus_control::axis::{Axis, LoopKind};
-use torus_control::metrics;
 use torus_nodes::bus::{BusError, CanBus, SocketCanBus};
 use torus_nodes::controller::AxisControllerNode;
 use torus_nodes::driver::DriverNode;
@@ -92,7 +91,8 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             .context("this node belongs to an axis: pass --axis ascension|declination")
     };
     let ids = cfg.bus.nodes;
-    let link_timeout = Duration::from_millis(500);
+    // Simulation only: generous, so a loaded machine (or a VM under TCG) does not fault the encoder.
+    let link_timeout = Duration::from_secs(2);
     match a.kind {
         NodeKind::Plant => {
             let addr = cfg.plant_link()?;
@@ -115,11 +115,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Encoder => {
             let axis = need_axis()?;
-            let axis_ids = if axis == Axis::Ascension {
-                ids.ascension
-            } else {
-                ids.declination
-            };
+            let axis_ids = ids.axis(axis_index(axis));
             let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
             let node = EncoderNode {
                 id: axis_ids.encoder,
@@ -135,11 +131,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Driver => {
             let axis = need_axis()?;
-            let axis_ids = if axis == Axis::Ascension {
-                ids.ascension
-            } else {
-                ids.declination
-            };
+            let axis_ids = ids.axis(axis_index(axis));
             let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
             let node = DriverNode {
                 id: axis_ids.driver,
@@ -153,11 +145,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Controller => {
             let axis = need_axis()?;
-            let axis_ids = if axis == Axis::Ascension {
-                ids.ascension
-            } else {
-                ids.declination
-            };
+            let axis_ids = ids.axis(axis_index(axis));
             let node = AxisControllerNode {
                 id: axis_ids.controller,
                 axis: axis_index(axis),
@@ -440,26 +428,12 @@ async fn drive_sim<B: CanBus + 'static>(
         } else {
             LoopKind::Velocity
         };
-        let t: Vec<f64> = h.iter().map(|s| f64::from(s.cycle - start) * ts).collect();
-        let y: Vec<f64> = h
-            .iter()
-            .map(|s| {
-                if lp == LoopKind::Position {
-                    s.position_deg
-                } else {
-                    s.velocity_deg_s
-                }
-            })
-            .collect();
-        let u: Vec<f64> = h.iter().map(|s| s.applied_hz).collect();
-        let y0 = y.first().copied().unwrap_or(0.0);
-        let info = metrics::step_info(&t, &y, y0, sp.value);
-        let y_end = y.last().copied().unwrap_or(f64::NAN);
+        let fig = torus_nodes::plant::run_figures(&h, lp, ts, sp.value, cfg.control.u_limit_hz);
         axes.push(json!({
             "axis": sp.axis, "loop": lp, "controller": cfg.axis(sp.axis).loop_config(lp).controller,
-            "reference": sp.value, "tss_s": info.tss_s, "overshoot_pct": info.overshoot_pct,
-            "ess": sp.value - y_end, "u_max_hz": metrics::max_abs(&u), "rise_s": info.rise_s,
-            "saturated_s": metrics::time_saturated(&u, cfg.control.u_limit_hz, ts),
+            "reference": sp.value, "tss_s": fig.info.tss_s, "overshoot_pct": fig.info.overshoot_pct,
+            "ess": fig.ess, "u_max_hz": fig.u_max_hz, "rise_s": fig.info.rise_s,
+            "saturated_s": fig.saturated_s,
         }));
     }
     let out = json!({
@@ -589,26 +563,50 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// Latency from an axis' encoder sample to its drive command (as a bus observer sees them),
 /// and frames/bus load per cycle, over `cycles` stepped cycles of both axes moving.
+///
+/// `real_time`: SYNC from the period timer (heartbeats then arrive at their true rate relative
+/// to cycles, so frames per cycle and bus load are the mount's); otherwise stepped.
 pub async fn bench_stack(
     cfg: &TorusConfig,
     iface: Option<&str>,
     cycles: u32,
+    real_time: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let ids = cfg.bus.nodes;
     let plant = cfg.plant_sim()?.shared();
-    let mode = SyncMode::Stepped {
-        drivers: vec![ids.ascension.driver, ids.declination.driver],
-        wait: STEP_WAIT,
+    let mode = if real_time {
+        SyncMode::RealTime
+    } else {
+        SyncMode::Stepped {
+            drivers: vec![ids.ascension.driver, ids.declination.driver],
+            wait: STEP_WAIT,
+        }
     };
     let setup = cfg.system_setup(plant, mode)?;
     match iface {
-        None => bench_on(cfg, RunningSystem::spawn(setup), cycles, "memory").await,
+        None => {
+            bench_on(
+                cfg,
+                RunningSystem::spawn(setup),
+                cycles,
+                "memory",
+                real_time,
+            )
+            .await
+        }
         Some(i) => {
             let name = i.to_string();
             open_bus(i)?;
             let attach: Attach<SocketCanBus> =
                 std::sync::Arc::new(move || SocketCanBus::open(&name));
-            bench_on(cfg, RunningSystem::spawn_on(setup, attach)?, cycles, i).await
+            bench_on(
+                cfg,
+                RunningSystem::spawn_on(setup, attach)?,
+                cycles,
+                i,
+                real_time,
+            )
+            .await
         }
     }
 }
@@ -618,7 +616,9 @@ async fn bench_on<B: CanBus + 'static>(
     sys: RunningSystem<B>,
     cycles: u32,
     bus: &str,
+    real_time: bool,
 ) -> anyhow::Result<serde_json::Value> {
+    let sync_label = if real_time { "real-time" } else { "stepped" };
     let ids = cfg.bus.nodes;
     let mut tool = sys.tool(ids.tool)?;
     let long = Duration::from_secs(30);
@@ -678,6 +678,13 @@ async fn bench_on<B: CanBus + 'static>(
         }
     }
     let wall = started.elapsed().as_secs_f64();
+    // Disable before stopping the nodes, or the drives' watchdogs fault (rightly) on the way out.
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, long).await;
     let report = sys.shutdown().await;
     let inside: Vec<_> = report
         .controllers
@@ -692,6 +699,7 @@ async fn bench_on<B: CanBus + 'static>(
     let load = |bitrate: f64, bits: f64| 100.0 * bits / f64::from(cycles) / (bitrate * period);
     Ok(json!({
         "bus": bus,
+        "sync": sync_label,
         "cycles": cycles,
         "wall_s": wall,
         "cycles_per_s": f64::from(cycles) / wall,

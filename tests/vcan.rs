@@ -16,9 +16,10 @@ use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::metrics;
 use torus_control::paper;
 use torus_control::plant::MeasurementConfig;
-use torus_control::scenario::{self, ScenarioSpec, TestKind};
+use torus_control::scenario::{self, ScenarioSpec};
 use torus_nodes::bus::{CanBus, SocketCanBus};
 use torus_nodes::node::Port;
+use torus_nodes::plant::{TruthSample, run_figures};
 use torus_nodes::system::Tool;
 use torus_protocol::can::{AxisMask, DriveState, FaultCode, MountCommandKind, SetpointMode};
 use torus_protocol::nodes::NodeIds;
@@ -211,6 +212,28 @@ async fn wait_for_plant(config: &Path) {
     panic!("plant never answered on {addr}");
 }
 
+/// After a node was killed: SYNCs between the last frame it sent (`last`) and `done`. Exact,
+/// whenever the kill landed within a cycle.
+async fn syncs_after_last(
+    tool: &mut Tool<SocketCanBus>,
+    last: impl Fn(&Message) -> bool,
+    done: impl Fn(&Message) -> bool,
+) -> u32 {
+    let mut syncs = 0;
+    let hit = tool
+        .wait_for(HANG_GUARD, |m| {
+            if last(m) {
+                syncs = 0;
+            } else if matches!(m, Message::Sync { .. }) {
+                syncs += 1;
+            }
+            done(m)
+        })
+        .await;
+    assert!(hit.is_some(), "no fault");
+    syncs
+}
+
 fn tool(iface: &str) -> Tool<SocketCanBus> {
     Tool {
         port: Port::new(
@@ -256,51 +279,38 @@ async fn enable_and_command(tool: &mut Tool<SocketCanBus>, mode: SetpointMode, v
     }
 }
 
-/// Truth samples `(cycle, position, velocity, applied_hz)` of one axis from the plant's CSV.
-fn read_truth(path: &Path, axis: usize) -> Vec<(u32, f64, f64, f64)> {
+/// One axis' true trajectory from the plant's CSV.
+fn read_truth(path: &Path, axis: usize) -> Vec<TruthSample> {
     let text = std::fs::read_to_string(path).expect("truth csv");
     text.lines()
         .filter(|l| !l.starts_with('#') && !l.starts_with("axis"))
         .filter_map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            (f.len() == 5 && f[0] == axis.to_string()).then(|| {
-                (
-                    f[1].parse().unwrap_or(0),
-                    f[2].parse().unwrap_or(f64::NAN),
-                    f[3].parse().unwrap_or(f64::NAN),
-                    f[4].parse().unwrap_or(f64::NAN),
-                )
+            (f.len() == 5 && f[0] == axis.to_string()).then(|| TruthSample {
+                cycle: f[1].parse().unwrap_or(0),
+                position_deg: f[2].parse().unwrap_or(f64::NAN),
+                velocity_deg_s: f[3].parse().unwrap_or(f64::NAN),
+                applied_hz: f[4].parse().unwrap_or(f64::NAN),
             })
         })
         .collect()
 }
 
 fn in_process(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f64) {
-    let spec = ScenarioSpec {
-        loop_kind: lp,
-        test: TestKind::Tracking,
-        reference: paper::requirement(axis, lp).reference,
-        duration_s: duration,
-        load: None,
-        u_limit: paper::U_LIMIT_HZ,
-        measurement: MeasurementConfig {
-            quantise: true,
-            ..Default::default()
-        },
-        ts: TS,
-        substeps: 10,
-        settle_s: 0.0,
+    let reference = paper::requirement(axis, lp).reference;
+    let meas = MeasurementConfig {
+        quantise: true,
+        ..Default::default()
     };
+    let spec = ScenarioSpec::tracking(lp, reference, duration, TS, meas);
     let cfg = torus::config::TorusConfig::builtin().expect("config");
     let (mut c, _) = cfg
         .controller(&cfg.loop_build(axis, lp, torus_control::controller::ControllerKind::Pid))
         .expect("controller");
     let tr = scenario::simulate(&spec, &AxisModel::paper(axis), &mut c).expect("simulate");
-    let idx: Vec<usize> = (0..tr.t.len()).step_by(10).collect();
-    let t: Vec<f64> = idx.iter().map(|&i| tr.t[i]).collect();
-    let y: Vec<f64> = idx.iter().map(|&i| tr.y[i]).collect();
+    let (t, y) = tr.per_period(spec.substeps);
     (
-        metrics::step_info(&t, &y, 0.0, spec.reference),
+        metrics::step_info(&t, &y, 0.0, reference),
         metrics::max_abs(&tr.u),
     )
 }
@@ -352,22 +362,16 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
     eprintln!("sync report: {sync}");
     for (i, axis) in [Axis::Ascension, Axis::Declination].into_iter().enumerate() {
         let truth = read_truth(&stack.truth_file(), i);
-        // The run starts at the first cycle with a non-zero drive input.
+        // The run starts at the cycle before the first non-zero drive input.
         let start = truth
             .iter()
-            .position(|s| s.3 != 0.0)
-            .expect("the axis moved")
-            .saturating_sub(0);
+            .position(|s| s.applied_hz != 0.0)
+            .expect("the axis moved");
         let run = &truth[start.saturating_sub(1)..];
         let run = &run[..run.len().min((duration / TS) as usize + 1)];
-        let t: Vec<f64> = (0..run.len()).map(|k| k as f64 * TS).collect();
-        let y: Vec<f64> = run
-            .iter()
-            .map(|s| if lp == LoopKind::Velocity { s.2 } else { s.1 })
-            .collect();
         let reference = f64::from(values[i]);
-        let bus = metrics::step_info(&t, &y, y[0], reference);
-        let umax = metrics::max_abs(&run.iter().map(|s| s.3).collect::<Vec<_>>());
+        let fig = run_figures(run, lp, TS, reference, paper::U_LIMIT_HZ);
+        let (bus, umax) = (fig.info, fig.u_max_hz);
         let (local, local_umax) = in_process(axis, lp, duration);
         eprintln!(
             "{axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}",
@@ -406,7 +410,9 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
         );
         let _ = c.kill();
         let _ = c.wait();
-        let out = Command::new("python3")
+        // The interpreter that has cantools (scripts/vcan-tests passes it into the VM).
+        let python = std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into());
+        let out = Command::new(python)
             .arg(concat!(
                 env!("CARGO_MANIFEST_DIR"),
                 "/tests/peers/decode_candump.py"
@@ -454,11 +460,14 @@ async fn killing_the_controller_process_stops_its_drive() {
         return;
     };
     stack.kill9("ascension-controller");
-    let syncs = tool
-        .syncs_until(20, HANG_GUARD, |m| matches!(m, Message::Fault { node, code: FaultCode::CommandTimeout, .. } if *node == driver_of(0)))
-        .await
-        .expect("driver faulted");
-    assert!(syncs <= 4, "after {syncs} SYNCs");
+    let syncs = syncs_after_last(&mut tool, |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(0)), |m| {
+        matches!(m, Message::Fault { node, code: FaultCode::CommandTimeout, .. } if *node == driver_of(0))
+    })
+    .await;
+    assert!(
+        syncs <= 4,
+        "fault {syncs} SYNCs after the last command: 3 missed periods, detected on the next"
+    );
     let st = tool
         .wait_for(
             HANG_GUARD,
@@ -488,11 +497,15 @@ async fn a_silent_encoder_faults_the_axis() {
         return;
     };
     stack.kill9("declination-encoder");
-    let syncs = tool
-        .syncs_until(20, HANG_GUARD, |m| matches!(m, Message::Fault { node, code: FaultCode::EncoderTimeout, .. } if *node == controller_of(1)))
-        .await
-        .expect("axis faulted");
-    assert!(syncs <= 4, "after {syncs} SYNCs");
+    let encoder = NodeIds::default().declination.encoder;
+    let syncs = syncs_after_last(&mut tool, |m| matches!(m, Message::EncoderSample { node, .. } if *node == encoder), |m| {
+        matches!(m, Message::Fault { node, code: FaultCode::EncoderTimeout, .. } if *node == controller_of(1))
+    })
+    .await;
+    assert!(
+        syncs <= 4,
+        "fault {syncs} SYNCs after the last sample: 3 missed periods, detected on the next"
+    );
     let cmd = tool
         .wait_for(
             HANG_GUARD,
@@ -636,4 +649,120 @@ async fn commands_queued_while_the_link_was_down_are_not_applied() {
     assert!(d["stale_commands"].as_u64().unwrap_or(0) >= 20, "{d}");
     assert_ne!(d["last_applied_hz"], 350_000, "{d}");
     let _ = std::io::stderr().flush();
+}
+
+/// `bus.sync_producer = "ascension-controller"`: no SYNC process; the ascension controller
+/// produces SYNC as a task of its own, and `torus node sync` refuses to run.
+#[tokio::test]
+async fn sync_can_be_a_role_of_the_ascension_controller() {
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::new(&iface, 47_818);
+    let cfg = std::fs::read_to_string(&stack.config)
+        .expect("config")
+        .replace(
+            "sync_producer = \"node\"",
+            "sync_producer = \"ascension-controller\"",
+        );
+    std::fs::write(&stack.config, cfg).expect("config");
+    let refused = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args([
+            "--config",
+            stack.config.to_str().expect("utf8"),
+            "node",
+            "sync",
+            "--can",
+            &iface,
+        ])
+        .output()
+        .expect("torus");
+    assert!(
+        !refused.status.success()
+            && String::from_utf8_lossy(&refused.stderr).contains("sync_producer")
+    );
+    let mut tool = tool(&iface);
+    let truth = stack.truth_file();
+    stack.spawn(
+        "plant",
+        &["node", "plant", "--record", truth.to_str().expect("utf8")],
+    );
+    wait_for_plant(&stack.config).await;
+    for axis in ["declination", "ascension"] {
+        for kind in ["encoder", "driver", "controller"] {
+            stack.spawn(
+                &format!("{axis}-{kind}"),
+                &["node", kind, "--axis", axis, "--can", &iface, "--stepped"],
+            );
+        }
+    }
+    tool.wait_syncs(5, HANG_GUARD)
+        .await
+        .expect("SYNC from the ascension controller");
+    enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, 5.0]).await;
+    for axis in 0..2 {
+        let st = tool
+            .wait_for(HANG_GUARD, |m| matches!(m, Message::DriveStatus { node, state: DriveState::Enabled, applied_hz, .. } if *node == driver_of(axis) && *applied_hz != 0))
+            .await;
+        assert!(st.is_some(), "axis {axis} runs");
+    }
+}
+
+/// `torus sim --can IFACE` runs the same nodes over SocketCAN and reaches the in-memory
+/// figures; `torus can dump` decodes the traffic meanwhile.
+#[tokio::test]
+async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
+    let Some(iface) = iface() else { return };
+    let torus = env!("CARGO_BIN_EXE_torus");
+    let dump = Command::new(torus)
+        .args(["can", "dump", "--can", &iface, "--count", "300", "--json"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("dump");
+    let run = |extra: &[&str]| {
+        let out = Command::new(torus)
+            .args(["sim", "--fast", "--duration", "2", "--json"])
+            .args(extra)
+            .output()
+            .expect("sim");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("json")
+    };
+    let on_can = run(&["--can", &iface]);
+    let in_memory = run(&[]);
+    // Same tolerance as the other bus comparisons: the setpoint may land one cycle apart.
+    for (k, tol) in [
+        ("tss_s", 2.0 * TS + 1e-9),
+        ("overshoot_pct", 0.5),
+        ("u_max_hz", 1000.0),
+    ] {
+        for axis in 0..2 {
+            let (a, b) = (
+                on_can["axes"][axis][k].as_f64().expect(k),
+                in_memory["axes"][axis][k].as_f64().expect(k),
+            );
+            assert!(
+                (a - b).abs() <= tol,
+                "axis {axis} {k}: can {a} vs memory {b}"
+            );
+        }
+    }
+    let out = dump.wait_with_output().expect("dump");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    assert_eq!(lines.len(), 300);
+    let decoded = |what: &str| {
+        lines
+            .iter()
+            .filter(|l| l["message"].as_str().is_some_and(|m| m.starts_with(what)))
+            .count()
+    };
+    assert!(
+        decoded("Sync") > 0 && decoded("EncoderSample") > 0 && decoded("DriveCommand") > 0,
+        "{lines:?}"
+    );
 }

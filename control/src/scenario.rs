@@ -60,6 +60,28 @@ pub struct ScenarioSpec {
 }
 
 impl ScenarioSpec {
+    /// A step from rest of `reference`, without saturation changes or load: the tracking test.
+    pub fn tracking(
+        loop_kind: LoopKind,
+        reference: f64,
+        duration_s: f64,
+        ts: f64,
+        measurement: MeasurementConfig,
+    ) -> Self {
+        Self {
+            loop_kind,
+            test: TestKind::Tracking,
+            reference,
+            duration_s,
+            load: None,
+            u_limit: crate::paper::U_LIMIT_HZ,
+            measurement,
+            ts,
+            substeps: 10,
+            settle_s: 0.0,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), ControlError> {
         finite("reference", self.reference)?;
         finite("duration", self.duration_s)?;
@@ -112,6 +134,17 @@ pub struct Trace {
     /// True output (deg/s or deg), not the quantised measurement.
     pub y: Vec<f64>,
     pub u: Vec<f64>,
+}
+
+impl Trace {
+    /// `(t, y)` at the control instants only (every `substeps`-th sample), as a bus observer
+    /// sampling once per period sees the run.
+    pub fn per_period(&self, substeps: usize) -> (Vec<f64>, Vec<f64>) {
+        let step = substeps.max(1);
+        let t = self.t.iter().step_by(step).copied().collect();
+        let y = self.y.iter().step_by(step).copied().collect();
+        (t, y)
+    }
 }
 
 /// Run `controller` against a fresh simulated axis.

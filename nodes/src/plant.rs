@@ -18,6 +18,45 @@ pub struct TruthSample {
     pub applied_hz: f64,
 }
 
+impl TruthSample {
+    pub fn output(&self, lp: torus_control::axis::LoopKind) -> f64 {
+        match lp {
+            torus_control::axis::LoopKind::Velocity => self.velocity_deg_s,
+            torus_control::axis::LoopKind::Position => self.position_deg,
+        }
+    }
+}
+
+/// Step figures of a recorded run: `samples` from the cycle the step was commanded, one per
+/// period `ts`.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct RunFigures {
+    pub info: torus_control::metrics::StepInfo,
+    pub ess: f64,
+    pub u_max_hz: f64,
+    pub saturated_s: f64,
+}
+
+pub fn run_figures(
+    samples: &[TruthSample],
+    lp: torus_control::axis::LoopKind,
+    ts: f64,
+    reference: f64,
+    u_limit: f64,
+) -> RunFigures {
+    use torus_control::metrics;
+    let t: Vec<f64> = (0..samples.len()).map(|k| k as f64 * ts).collect();
+    let y: Vec<f64> = samples.iter().map(|s| s.output(lp)).collect();
+    let u: Vec<f64> = samples.iter().map(|s| s.applied_hz).collect();
+    let y0 = y.first().copied().unwrap_or(0.0);
+    RunFigures {
+        info: metrics::step_info(&t, &y, y0, reference),
+        ess: reference - y.last().copied().unwrap_or(f64::NAN),
+        u_max_hz: metrics::max_abs(&u),
+        saturated_s: metrics::time_saturated(&u, u_limit, ts),
+    }
+}
+
 struct AxisSim {
     plant: AxisPlant,
     encoder: EncoderModel,

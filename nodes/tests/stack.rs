@@ -11,8 +11,8 @@ use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::metrics;
 use torus_control::paper;
 use torus_control::plant::MeasurementConfig;
-use torus_control::scenario::{self, ScenarioSpec, TestKind};
-use torus_nodes::plant::lock;
+use torus_control::scenario::{self, ScenarioSpec};
+use torus_nodes::plant::{RunFigures, lock, run_figures};
 use torus_nodes::sync::SyncMode;
 use torus_nodes::system::RunningSystem;
 use torus_protocol::can::{
@@ -31,14 +31,14 @@ async fn enable(tool: &mut torus_nodes::system::Tool<torus_nodes::bus::MemoryBus
     .await;
 }
 
-/// stepinfo of an axis' true response from the plant's history, from `from_cycle` on.
+/// Figures of an axis' true response from the plant's history, from `from_cycle` on.
 fn response(
     sys: &RunningSystem,
     axis: usize,
     lp: LoopKind,
     from_cycle: u32,
     reference: f64,
-) -> (metrics::StepInfo, f64, f64) {
+) -> RunFigures {
     let p = lock(&sys.plant);
     let h: Vec<_> = p
         .history(axis)
@@ -46,55 +46,23 @@ fn response(
         .filter(|s| s.cycle >= from_cycle)
         .copied()
         .collect();
-    let t: Vec<f64> = h
-        .iter()
-        .map(|s| f64::from(s.cycle - from_cycle) * TS)
-        .collect();
-    let y: Vec<f64> = h
-        .iter()
-        .map(|s| {
-            if lp == LoopKind::Velocity {
-                s.velocity_deg_s
-            } else {
-                s.position_deg
-            }
-        })
-        .collect();
-    let y0 = y.first().copied().unwrap_or(0.0);
-    let info = metrics::step_info(&t, &y, y0, reference);
-    let umax = metrics::max_abs(&h.iter().map(|s| s.applied_hz).collect::<Vec<_>>());
-    (
-        info,
-        reference - y.last().copied().unwrap_or(f64::NAN),
-        umax,
-    )
+    run_figures(&h, lp, TS, reference, paper::U_LIMIT_HZ)
 }
 
 /// The in-process reference: the control core's scenario with the same measurement model,
 /// sampled once per period like the bus run.
 fn reference_run(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f64) {
-    let spec = ScenarioSpec {
-        loop_kind: lp,
-        test: TestKind::Tracking,
-        reference: paper::requirement(axis, lp).reference,
-        duration_s: duration,
-        load: None,
-        u_limit: paper::U_LIMIT_HZ,
-        measurement: MeasurementConfig {
-            quantise: true,
-            ..Default::default()
-        },
-        ts: TS,
-        substeps: 10,
-        settle_s: 0.0,
+    let reference = paper::requirement(axis, lp).reference;
+    let meas = MeasurementConfig {
+        quantise: true,
+        ..Default::default()
     };
+    let spec = ScenarioSpec::tracking(lp, reference, duration, TS, meas);
     let mut c = pid(axis, lp);
     let tr = scenario::simulate(&spec, &AxisModel::paper(axis), &mut c).expect("simulate");
-    let every: Vec<usize> = (0..tr.t.len()).step_by(10).collect();
-    let t: Vec<f64> = every.iter().map(|&i| tr.t[i]).collect();
-    let y: Vec<f64> = every.iter().map(|&i| tr.y[i]).collect();
+    let (t, y) = tr.per_period(spec.substeps);
     (
-        metrics::step_info(&t, &y, 0.0, spec.reference),
+        metrics::step_info(&t, &y, 0.0, reference),
         metrics::max_abs(&tr.u),
     )
 }
@@ -137,7 +105,12 @@ async fn step_matches_in_process(lp: LoopKind, duration: f64, sync: SyncMode) {
     tool.wait_syncs(cycles, LONG).await;
     for (i, axis) in [Axis::Ascension, Axis::Declination].into_iter().enumerate() {
         let reference = paper::requirement(axis, lp).reference;
-        let (bus, ess, umax) = response(&sys, i, lp, start[i], reference);
+        let RunFigures {
+            info: bus,
+            ess,
+            u_max_hz: umax,
+            ..
+        } = response(&sys, i, lp, start[i], reference);
         let (local, local_umax) = reference_run(axis, lp, duration);
         assert!(
             (bus.tss_s - local.tss_s).abs() <= 2.0 * TS + 1e-9,

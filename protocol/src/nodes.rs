@@ -44,6 +44,15 @@ impl Default for NodeIds {
 }
 
 impl NodeIds {
+    /// Nodes of axis `index` (0 ascension, 1 declination; anything else is declination's).
+    pub fn axis(&self, index: u8) -> AxisNodes {
+        if index == 0 {
+            self.ascension
+        } else {
+            self.declination
+        }
+    }
+
     /// `(id, name)` of every node, names as used in the DBC.
     pub fn named(&self) -> Vec<(u8, &'static str)> {
         vec![
