@@ -94,10 +94,12 @@ impl<H: DriveHardware> DriverNode<H> {
         let mut hb = Heartbeat::new(NodeRole::Driver);
         let mut beat = tokio::time::interval(self.timing.heartbeat_period());
         beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        // Wall-clock watchdog: the commanded periods plus half a period of scheduling slack.
-        let wall_timeout = Duration::from_secs_f64(
+        // Wall-clock backstop (SYNC loss): `sync_loss_ms`, and never less than the period
+        // watchdog plus half a period of slack.
+        let periods = Duration::from_secs_f64(
             self.timing.period_s * (f64::from(self.timing.watchdog_periods) + 0.5),
         );
+        let wall_timeout = periods.max(Duration::from_millis(self.timing.sync_loss_ms));
         let mut watchdog = tokio::time::interval(self.timing.period());
         watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut d = Drive {

@@ -22,6 +22,10 @@ pub struct Timing {
     pub driver_timeout_periods: u32,
     /// Heartbeat silence (ms) that faults a consumer in real-time mode; 0 disables.
     pub heartbeat_timeout_ms: u64,
+    /// Driver backstop in real time: wall-clock silence (ms) without a valid command, for when
+    /// SYNC itself is lost (the period-counted watchdog cannot count without SYNC). Longer than
+    /// the scheduling hiccups of a non-real-time host; never shorter than the period watchdog.
+    pub sync_loss_ms: u64,
     /// Controller: publish telemetry every N cycles.
     pub telemetry_every: u32,
     /// Also supervise in wall-clock time (real-time mode). Off when SYNC is stepped.
@@ -43,6 +47,12 @@ impl Timing {
             if v == 0 || v > 1000 {
                 return Err(format!("{k} must be 1..=1000, got {v}"));
             }
+        }
+        if self.sync_loss_ms == 0 || self.sync_loss_ms > 10_000 {
+            return Err(format!(
+                "sync_loss_ms must be 1..=10000, got {}",
+                self.sync_loss_ms
+            ));
         }
         if self.heartbeat_period_ms == 0 || self.heartbeat_period_ms > 10_000 {
             return Err(format!(

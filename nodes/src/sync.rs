@@ -33,6 +33,8 @@ pub struct SyncReport {
     pub cycles: u32,
     /// Stepped mode: cycles that ended by timeout instead of every driver reporting.
     pub timeouts: u32,
+    /// Real time: the latest a SYNC went out after its scheduled instant (µs).
+    pub max_late_us: u64,
     pub bus: BusCounters,
 }
 
@@ -47,8 +49,11 @@ impl SyncNode {
         let mut hb = Heartbeat::new(NodeRole::SyncProducer);
         let mut r = SyncReport::default();
         let mut tick = tokio::time::interval(self.timing.period());
-        // A late tick is sent late, never as a burst of catch-up SYNCs.
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // Keep the phase: a late tick is sent late, the next one on schedule, and a whole
+        // missed period is skipped rather than sent as a burst of catch-up SYNCs. (`Delay`
+        // would shift every later tick by each lateness: 1 ms timer granularity alone then
+        // stretches the 10 ms cycle to ~11.9 ms.)
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut beat = tokio::time::interval(self.timing.heartbeat_period());
         beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut cycle: u32 = 0;
@@ -62,7 +67,9 @@ impl SyncNode {
                 SyncMode::RealTime => {
                     tokio::select! {
                         _ = &mut stop => return Ok(r),
-                        _ = tick.tick() => {
+                        scheduled = tick.tick() => {
+                            let late = scheduled.elapsed().as_micros().min(u128::from(u64::MAX)) as u64;
+                            r.max_late_us = r.max_late_us.max(late);
                             cycle = cycle.wrapping_add(1);
                             port.send(Message::Sync { cycle }).await;
                         }

@@ -26,6 +26,7 @@ pub fn timing(wall_clock: bool) -> Timing {
         encoder_timeout_periods: 3,
         driver_timeout_periods: 3,
         heartbeat_timeout_ms: 350,
+        sync_loss_ms: 200,
         telemetry_every: 1,
         wall_clock,
     }
