@@ -435,6 +435,7 @@ impl TorusConfig {
         let axis = |a: Axis, ids| -> anyhow::Result<AxisSetup> {
             Ok(AxisSetup {
                 ids,
+                run_controller: true,
                 velocity: self.node_controller(a, LoopKind::Velocity)?,
                 position: self.node_controller(a, LoopKind::Position)?,
                 limits: self.axis_limits(a),

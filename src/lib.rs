@@ -2,6 +2,8 @@
 //! mathematics lives in `torus-control`; this crate does the I/O around it.
 
 pub mod config;
+pub mod data;
 pub mod plot;
 pub mod report;
 pub mod stack;
+pub mod sysid;

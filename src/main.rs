@@ -67,6 +67,129 @@ enum Command {
     Node(NodeCliArgs),
     /// Tools on a CAN interface: decode traffic, send operator commands, print the DBC.
     Can(CanArgs),
+    /// Identify a continuous transfer function from experiment files (IV estimate + output
+    /// error), ranked as the paper's Table 2.
+    Identify(IdentifyCliArgs),
+    /// Design PID or state-feedback gains by pole placement from tss/%OS (or explicit poles),
+    /// then simulate the design with saturation against Table 1.
+    Design(DesignCliArgs),
+    /// Excite one axis through its driver and log what its encoder reports (CSV for
+    /// `torus identify`): velocity open loop, position closed loop.
+    Experiment(ExperimentCliArgs),
+}
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus experiment --axis ascension --loop velocity --sim --levels 50k,100k,250k,350k --out asc.csv\n  \
+    torus experiment --axis declination --loop velocity --sim --input prbs --levels 200k --hold 20 --out prbs.csv\n  \
+    torus experiment --axis ascension --loop position --sim --levels 10,30,-20 --hold 30 --out pos.csv\n\n\
+    On the mount (--can can0) stop that axis' controller node first for velocity experiments: \
+    this tool then commands the drive itself. Ctrl-C stops the axis and keeps what was recorded.")]
+struct ExperimentCliArgs {
+    #[arg(long, value_enum)]
+    axis: AxisArg,
+    #[arg(long = "loop", value_enum, default_value = "velocity")]
+    lp: LoopArg,
+    /// The simulated plant in this process (the default).
+    #[arg(long)]
+    sim: bool,
+    /// Run the stack's nodes on this SocketCAN interface.
+    #[arg(long, value_name = "IFACE", conflicts_with = "sim")]
+    can: Option<String>,
+    #[arg(long, value_enum, default_value = "steps")]
+    input: InputArg,
+    /// Step levels: Hz (velocity; `k` suffix = ×1000) or deg (position); PRBS uses the first.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_negative_numbers = true,
+        default_value = "50k,100k,150k,200k,250k,300k,350k"
+    )]
+    levels: Vec<String>,
+    /// Seconds each level is held (PRBS: per level given).
+    #[arg(long, default_value_t = 2.0)]
+    hold: f64,
+    /// Seconds at rest between levels.
+    #[arg(long, default_value_t = 1.0)]
+    rest: f64,
+    #[arg(long, value_name = "FILE.csv")]
+    out: PathBuf,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InputArg {
+    Steps,
+    Prbs,
+}
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus identify run-250k.csv run-325k.csv --min-input 50000\n  \
+    torus identify steps.csv --validate prbs.csv --json > model.json\n\n\
+    Files are CSV with a header (t_s,u_hz,position_deg,velocity_deg_s) and `#` comments, as \
+    `torus experiment` writes them. A `# velocity: count-difference` comment (written by the \
+    stack) makes the fit model the velocity as the encoder node measures it: a position \
+    difference over one period.")]
+struct IdentifyCliArgs {
+    #[arg(required = true, value_name = "FILE.csv")]
+    files: Vec<PathBuf>,
+    #[arg(long, default_value = "u_hz")]
+    input: String,
+    #[arg(long, default_value = "velocity_deg_s")]
+    output: String,
+    #[arg(long, default_value_t = 2)]
+    poles: usize,
+    #[arg(long, default_value_t = 0)]
+    zeros: usize,
+    /// Check the kept model on this file (fit, MSE, FPE).
+    #[arg(long, value_name = "FILE.csv")]
+    validate: Option<PathBuf>,
+    /// Skip data sets whose peak input is below this (Hz); the paper used 50 kHz.
+    #[arg(long, default_value_t = 0.0)]
+    min_input: f64,
+    /// Treat the output as a one-period average (a count-difference velocity) regardless of
+    /// the file header, or `--average false` to force instantaneous samples.
+    #[arg(long)]
+    average: Option<bool>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+#[command(
+    after_help = "Pole rule: dominant pair with σ = 4/tss and ζ from %OS, further real poles at 10σ \
+(velocity: 3 poles; position SF: 4; position PID is the paper's PI, which places the dominant pair).\n\n\
+Examples:\n  \
+    torus design --axis declination --loop velocity --controller pid --tss 0.5 --overshoot 10\n  \
+    torus design --axis ascension --loop velocity --controller sf --tss 0.2 --overshoot 5 --zeta 0.7\n  \
+    torus design --axis ascension --loop velocity --controller pid --poles=-200,-20+20.4j,-20-20.4j"
+)]
+struct DesignCliArgs {
+    #[arg(long, value_enum)]
+    axis: AxisArg,
+    #[arg(long = "loop", value_enum)]
+    lp: LoopArg,
+    #[arg(long, value_enum, default_value = "pid")]
+    controller: SingleController,
+    /// 2 % settling time, s [default: Table 1].
+    #[arg(long, value_name = "S")]
+    tss: Option<f64>,
+    /// Overshoot, % [default: Table 1].
+    #[arg(long, value_name = "PCT")]
+    overshoot: Option<f64>,
+    /// Damping to use instead of the one implied by --overshoot.
+    #[arg(long)]
+    zeta: Option<f64>,
+    /// Explicit closed-loop poles (rad/s), e.g. -200,-20+20.4j,-20-20.4j.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    poles: Vec<String>,
+    /// Model: JSON from `torus identify --json`, or gain/a1/a0 TOML [default: config].
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -446,7 +569,177 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim(a) => stack_command(&cfg()?, StackCommand::Sim(a)),
         Command::Node(a) => stack_command(&cfg()?, StackCommand::Node(a)),
         Command::Can(a) => stack_command(&cfg()?, StackCommand::Can(a)),
+        Command::Identify(a) => identify(&a),
+        Command::Design(a) => design(&cfg()?, &a),
+        Command::Experiment(a) => experiment(&cfg()?, a),
     }
+}
+
+fn parse_level(s: &str) -> anyhow::Result<f64> {
+    let t = s.trim();
+    let (body, scale) = match t.strip_suffix('k') {
+        Some(b) => (b, 1000.0),
+        None => (t, 1.0),
+    };
+    let v: f64 = body
+        .parse()
+        .map_err(|_| anyhow::anyhow!("level {s:?} is not a number (e.g. 250k or 250000)"))?;
+    if !v.is_finite() {
+        bail!("level {s:?} is not finite");
+    }
+    Ok(v * scale)
+}
+
+fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Result<()> {
+    let levels = a
+        .levels
+        .iter()
+        .map(|l| parse_level(l))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let args = torus::stack::ExperimentArgs {
+        axis: a.axis.into(),
+        lp: a.lp.into(),
+        levels,
+        prbs: matches!(a.input, InputArg::Prbs),
+        hold_s: a.hold,
+        rest_s: a.rest,
+        out: a.out.clone(),
+        iface: a.can.clone(),
+    };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let out = rt.block_on(torus::stack::run_experiment(cfg, args))?;
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "{} samples written to {}",
+        out["samples"],
+        out["out"].as_str().unwrap_or_default()
+    );
+    Ok(())
+}
+
+fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
+    let args = torus::sysid::IdentifyArgs {
+        files: a.files.clone(),
+        input: a.input.clone(),
+        output: a.output.clone(),
+        poles: a.poles,
+        zeros: a.zeros,
+        validate: a.validate.clone(),
+        min_input_hz: a.min_input,
+        average: a.average,
+    };
+    let out = torus::sysid::identify_files(&args)?;
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "kept {}: G(s) = {} / {}",
+        out["kept"].as_str().unwrap_or_default(),
+        out["num"],
+        out["den"]
+    );
+    println!(
+        "fit {:.2} %, FPE {:.4}, MSE {:.4}, {} samples",
+        out["fit_pct"].as_f64().unwrap_or(f64::NAN),
+        out["fpe"].as_f64().unwrap_or(f64::NAN),
+        out["mse"].as_f64().unwrap_or(f64::NAN),
+        out["n_samples"]
+    );
+    println!("\nranking (fit, FPE, MSE):");
+    for r in out["ranking"].as_array().into_iter().flatten() {
+        println!(
+            "  {:<40} {:>7.2} % {:>10.4} {:>10.4}",
+            r["file"].as_str().unwrap_or_default(),
+            r["fit_pct"].as_f64().unwrap_or(f64::NAN),
+            r["fpe"].as_f64().unwrap_or(f64::NAN),
+            r["mse"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(v) = out.get("validation") {
+        println!(
+            "validation on {}: fit {:.2} %",
+            v["file"].as_str().unwrap_or_default(),
+            v["fit_pct"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(b) = out["config_block"].as_str() {
+        println!("\nfor config/torus.toml ([axis.<axis>.model]):\n{b}");
+    }
+    Ok(())
+}
+
+fn parse_pole(s: &str) -> anyhow::Result<torus_control::Complex<f64>> {
+    let t = s.trim().replace(' ', "");
+    let bad = || anyhow::anyhow!("{s:?} is not a pole (write -20 or -20+20.4j)");
+    if let Some(body) = t.strip_suffix('j') {
+        // Split at the last sign that is not the leading one.
+        let cut = body
+            .char_indices()
+            .skip(1)
+            .filter(|(_, c)| *c == '+' || *c == '-')
+            .map(|(i, _)| i)
+            .last()
+            .ok_or_else(bad)?;
+        let re: f64 = body[..cut].parse().map_err(|_| bad())?;
+        let im: f64 = body[cut..].parse().map_err(|_| bad())?;
+        Ok(torus_control::Complex::new(re, im))
+    } else {
+        Ok(torus_control::Complex::new(
+            t.parse().map_err(|_| bad())?,
+            0.0,
+        ))
+    }
+}
+
+fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()> {
+    let axis: Axis = a.axis.into();
+    let lp: LoopKind = a.lp.into();
+    let req = torus_control::paper::requirement(axis, lp);
+    let poles = a
+        .poles
+        .iter()
+        .map(|p| parse_pole(p))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let args = torus::sysid::DesignArgs {
+        axis,
+        lp,
+        kind: a.controller.into(),
+        tss_s: a.tss.unwrap_or(req.tss_s),
+        overshoot_pct: a.overshoot.unwrap_or(req.overshoot_pct),
+        zeta: a.zeta,
+        poles,
+        model: a.model.clone(),
+    };
+    let out = torus::sysid::design(cfg, &args)?;
+    if a.json {
+        return print_json(&out);
+    }
+    let gains: Vec<String> = ["kp", "ki", "kd", "k1", "k2"]
+        .iter()
+        .filter_map(|k| out.get(*k).map(|v| format!("{k} = {v}")))
+        .collect();
+    println!(
+        "{axis} {lp} {}: {}",
+        ControllerKind::from(a.controller),
+        gains.join(", ")
+    );
+    println!("poles: {}", out["poles"]);
+    let s = &out["simulation"];
+    println!(
+        "simulated at Ts = {} s ({}): tss {:.3} s, %OS {:.2}, ess {:.4}, u_max {:.1} kHz; Table 1 met: {}",
+        s["period_s"],
+        s["discretisation"],
+        s["tss_s"].as_f64().unwrap_or(f64::NAN),
+        s["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
+        s["ess"].as_f64().unwrap_or(f64::NAN),
+        s["u_max_hz"].as_f64().unwrap_or(f64::NAN) / 1000.0,
+        s["meets"]
+    );
+    Ok(())
 }
 
 enum StackCommand {
@@ -952,6 +1245,32 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             "release"
         }),
     );
+    // Identification of 10⁵ samples (steps 50–350 kHz on the ascension model, exact data).
+    {
+        use torus_control::identify::{Dataset, IdOptions, identify, simulate_tf};
+        let m = cfg.axis(Axis::Ascension).model;
+        let mut u = Vec::with_capacity(100_000);
+        while u.len() < 100_000 {
+            for level in [50e3, 150e3, 250e3, 350e3, 100e3] {
+                u.extend(std::iter::repeat_n(level, 200));
+                u.extend(std::iter::repeat_n(0.0, 100));
+            }
+        }
+        u.truncate(100_000);
+        let y = simulate_tf(&m.velocity_tf(), cfg.control.period_s, &u)?;
+        let data = Dataset {
+            ts: cfg.control.period_s,
+            u,
+            y,
+        };
+        let start = Instant::now();
+        let id = identify(&data, IdOptions::default())?;
+        figures.insert(
+            "identify_1e5_samples_ms".into(),
+            json!(start.elapsed().as_secs_f64() * 1e3),
+        );
+        figures.insert("identify_1e5_iterations".into(), json!(id.iterations));
+    }
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

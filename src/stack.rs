@@ -713,3 +713,225 @@ async fn bench_on<B: CanBus + 'static>(
         },
     }))
 }
+
+/// What `torus experiment` drives.
+#[derive(Debug, Clone)]
+pub struct ExperimentArgs {
+    pub axis: Axis,
+    pub lp: LoopKind,
+    /// Steps (Hz for velocity, deg for position), or PRBS amplitude (first level).
+    pub levels: Vec<f64>,
+    pub prbs: bool,
+    pub hold_s: f64,
+    pub rest_s: f64,
+    pub out: PathBuf,
+    pub iface: Option<String>,
+}
+
+/// The input at cycle `k` of the experiment, or `None` when it is over.
+fn schedule(a: &ExperimentArgs, ts: f64, k: u32) -> Option<f64> {
+    let hold = (a.hold_s / ts).round().max(1.0) as u32;
+    let rest = (a.rest_s / ts).round() as u32;
+    if a.prbs {
+        let total = hold * a.levels.len().max(1) as u32;
+        if k >= total {
+            return None;
+        }
+        // 7-bit maximal LFSR, one bit per 5 cycles: a repeatable binary sequence.
+        let mut lfsr: u8 = 0x5A;
+        for _ in 0..(k / 5) {
+            let bit = ((lfsr >> 6) ^ (lfsr >> 5)) & 1;
+            lfsr = ((lfsr << 1) | bit) & 0x7F;
+        }
+        let amp = a.levels.first().copied().unwrap_or(0.0);
+        return Some(if lfsr & 1 == 1 { amp } else { amp * 0.2 });
+    }
+    let block = hold + rest;
+    let i = (k / block) as usize;
+    let level = *a.levels.get(i)?;
+    Some(if k % block < hold { level } else { 0.0 })
+}
+
+/// Drive one axis through its driver (velocity: open loop, this tool is the controller) or its
+/// controller (position: closed loop, setpoint steps) and log what the encoder reports.
+pub async fn run_experiment(
+    cfg: &TorusConfig,
+    a: ExperimentArgs,
+) -> anyhow::Result<serde_json::Value> {
+    let limit = cfg.control.u_limit_hz;
+    let lim = cfg.axis_limits(a.axis);
+    if a.levels.is_empty() {
+        bail!("--levels needs at least one value");
+    }
+    for l in &a.levels {
+        match a.lp {
+            LoopKind::Velocity if !(l.is_finite() && l.abs() <= limit) => {
+                bail!("level {l} Hz is outside ±{limit} Hz (control.u_limit_hz)")
+            }
+            LoopKind::Position => lim
+                .check(SetpointMode::Position, *l)
+                .map_err(anyhow::Error::msg)?,
+            _ => {}
+        }
+    }
+    if !(a.hold_s > 0.0 && a.rest_s >= 0.0 && a.hold_s.is_finite() && a.rest_s.is_finite()) {
+        bail!("--hold must be > 0 s and --rest ≥ 0 s");
+    }
+    let ids = cfg.bus.nodes;
+    let plant = cfg.plant_sim()?.shared();
+    let mode = SyncMode::Stepped {
+        drivers: vec![ids.ascension.driver, ids.declination.driver],
+        wait: STEP_WAIT,
+    };
+    let mut setup = cfg.system_setup(plant, mode)?;
+    let i = axis_index(a.axis) as usize;
+    setup.axes[i].run_controller = a.lp == LoopKind::Position;
+    match &a.iface {
+        None => experiment_on(cfg, RunningSystem::spawn(setup), &a).await,
+        Some(iface) => {
+            let name = iface.clone();
+            open_bus(iface)?;
+            let attach: Attach<SocketCanBus> =
+                std::sync::Arc::new(move || SocketCanBus::open(&name));
+            experiment_on(cfg, RunningSystem::spawn_on(setup, attach)?, &a).await
+        }
+    }
+}
+
+async fn experiment_on<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    a: &ExperimentArgs,
+) -> anyhow::Result<serde_json::Value> {
+    let ts = cfg.control.period_s;
+    let ids = cfg.bus.nodes.axis(axis_index(a.axis));
+    let mut tool = sys.tool(cfg.bus.nodes.tool)?;
+    let long = Duration::from_secs(30);
+    let mask = if a.axis == Axis::Ascension {
+        AxisMask::ASCENSION
+    } else {
+        AxisMask::DECLINATION
+    };
+    tool.wait_syncs(5, long)
+        .await
+        .context("no SYNC on the bus")?;
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Enable,
+        axes: mask,
+    })
+    .await;
+    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
+    let mut rows: Vec<[f64; 4]> = Vec::new();
+    let mut k0: Option<u16> = None;
+    let mut prev: Option<(i32, i64)> = None;
+    let mut prev_pos = 0.0;
+    let mut applied = 0.0;
+    let mut last_setpoint: Option<f64> = None;
+    // Position experiments run through the controller, which enables the drive itself.
+    let mut enabled = false;
+    let progress = std::io::stderr().is_terminal();
+    let interrupted = tokio::select! {
+        r = async {
+            loop {
+                let Ok(Some(m)) = tool.port.recv().await else { continue };
+                match m {
+                    Message::DriveStatus { node, applied_hz, state, .. } if node == ids.driver => {
+                        applied = f64::from(applied_hz);
+                        enabled |= state == DriveState::Enabled;
+                    }
+                    Message::EncoderSample { node, seq, .. } if node == ids.encoder && !enabled && a.lp == LoopKind::Velocity => {
+                        // Until the drive reports Enabled, hold it at 0 Hz and record nothing:
+                        // commands sent before lock-step may be for past cycles (refused as
+                        // stale), and logging them would misalign the data.
+                        tool.send(Message::DriveCommand { node: ids.driver, hz: 0, seq }).await;
+                    }
+                    Message::EncoderSample { node, .. } if node == ids.encoder && !enabled => {}
+                    Message::EncoderSample { node, counts, seq, .. } if node == ids.encoder => {
+                        let start = *k0.get_or_insert(seq);
+                        let k = u32::from(seq.wrapping_sub(start));
+                        let total = match prev { Some((raw, t)) => t + i64::from(counts.wrapping_sub(raw)), None => i64::from(counts) };
+                        let first = prev.is_none();
+                        prev = Some((counts, total));
+                        let pos = total as f64 * deg_per_count;
+                        let vel = if first { 0.0 } else { (pos - prev_pos) / ts };
+                        prev_pos = pos;
+                        let Some(level) = schedule(a, ts, k) else { return Ok::<(), anyhow::Error>(()) };
+                        let u = match a.lp {
+                            LoopKind::Velocity => {
+                                let hz = level.round().clamp(-350_000.0, 350_000.0) as i32;
+                                tool.send(Message::DriveCommand { node: ids.driver, hz, seq }).await;
+                                f64::from(hz)
+                            }
+                            LoopKind::Position => {
+                                if last_setpoint != Some(level) {
+                                    last_setpoint = Some(level);
+                                    tool.send(Message::Setpoint { node: ids.controller, mode: SetpointMode::Position, seq: 1, value: level as f32 }).await;
+                                }
+                                applied
+                            }
+                        };
+                        rows.push([f64::from(k) * ts, u, pos, vel]);
+                        if progress && k % 100 == 0 {
+                            eprint!("\rexperiment: {:>8.2} s recorded", f64::from(k) * ts);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        } => { r?; false }
+        _ = shutdown_signal() => true,
+    };
+    if progress {
+        eprintln!();
+    }
+    // Stop the axis whatever happened.
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: mask,
+    })
+    .await;
+    let _ = tool.wait_syncs(2, long).await;
+    let _ = sys.shutdown().await;
+    let source = a
+        .iface
+        .as_deref()
+        .map_or("simulated plant (in-memory bus)".to_string(), |i| {
+            format!("bus {i}")
+        });
+    let comments = [
+        (
+            "torus experiment",
+            format!(
+                "axis {} loop {} {}",
+                a.axis,
+                a.lp,
+                if a.lp == LoopKind::Velocity {
+                    "open loop"
+                } else {
+                    "closed loop"
+                }
+            ),
+        ),
+        ("axis", a.axis.to_string()),
+        ("sample_time_s", ts.to_string()),
+        ("source", source),
+        (
+            "input",
+            if a.prbs {
+                format!("prbs amplitude {}", a.levels[0])
+            } else {
+                format!(
+                    "steps {:?} hold {} s rest {} s",
+                    a.levels, a.hold_s, a.rest_s
+                )
+            },
+        ),
+        ("velocity", "count-difference".to_string()),
+        ("interrupted", interrupted.to_string()),
+    ];
+    crate::data::write(&a.out, &comments, &rows)?;
+    Ok(
+        json!({"out": a.out.display().to_string(), "samples": rows.len(), "interrupted": interrupted}),
+    )
+}

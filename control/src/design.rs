@@ -328,3 +328,208 @@ pub fn sf_controller(
     let sf = crate::state_feedback::StateFeedback::new(design.law.clone(), u_limit)?;
     Ok((crate::controller::Controller::StateFeedback(sf), design))
 }
+
+/// Specification-to-poles rule (the paper's, reverse-engineered from Tables 4 and 5): a
+/// dominant pair with `σ = 4/tss` (2 % settling) and `ζ` from the overshoot,
+/// `ζ = −ln(OS)/√(π² + ln²(OS))`, plus real poles at `far_factor·σ`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PoleRule {
+    pub tss_s: f64,
+    pub overshoot_pct: f64,
+    /// Use this damping instead of the one implied by the overshoot.
+    pub zeta: Option<f64>,
+    pub far_factor: f64,
+}
+
+impl PoleRule {
+    pub fn damping(&self) -> f64 {
+        self.zeta.unwrap_or_else(|| {
+            let l = (self.overshoot_pct / 100.0).ln();
+            -l / (std::f64::consts::PI.powi(2) + l * l).sqrt()
+        })
+    }
+
+    /// `count` poles: the dominant pair first, then real poles at `far_factor·σ`.
+    pub fn poles(&self, count: usize) -> Result<Vec<Complex<f64>>, ControlError> {
+        if !(self.tss_s.is_finite() && self.tss_s > 0.0) {
+            return Err(ControlError::OutOfRange {
+                what: "tss",
+                reason: format!("must be positive, got {}", self.tss_s),
+            });
+        }
+        let zeta = self.damping();
+        if !(zeta.is_finite() && zeta > 0.0 && zeta < 1.0) {
+            return Err(ControlError::OutOfRange {
+                what: "overshoot",
+                reason: format!("needs 0 < %OS < 100 (or 0 < ζ < 1), got ζ = {zeta}"),
+            });
+        }
+        let sigma = 4.0 / self.tss_s;
+        let wd = sigma * (1.0 - zeta * zeta).sqrt() / zeta;
+        let mut p = vec![Complex::new(-sigma, wd), Complex::new(-sigma, -wd)];
+        while p.len() < count {
+            p.push(Complex::new(-self.far_factor * sigma, 0.0));
+        }
+        p.truncate(count);
+        Ok(p)
+    }
+}
+
+fn monic_from(poles: &[Complex<f64>], order: usize) -> Result<Vec<f64>, ControlError> {
+    if poles.len() != order {
+        return Err(ControlError::Dimension(format!(
+            "{} poles given, this design places {order}",
+            poles.len()
+        )));
+    }
+    crate::place::poly_from_poles(poles)
+}
+
+/// Velocity-loop PID on `K/(s² + a1 s + a0)`: `s(s² + a1 s + a0) + K(Kd s² + Kp s + Ki)` equals
+/// the polynomial of the 3 poles.
+pub fn velocity_pid(
+    m: &crate::axis::AxisModel,
+    poles: &[Complex<f64>],
+) -> Result<PidGains, ControlError> {
+    let c = monic_from(poles, 3)?;
+    Ok(PidGains {
+        kd: (c[1] - m.a1) / m.gain,
+        kp: (c[2] - m.a0) / m.gain,
+        ki: c[3] / m.gain,
+        tf: 0.0,
+    })
+}
+
+/// Velocity-loop state feedback in tf2ss order: `s³ + (a1 + k11)s² + (a0 + k12)s + K k2`.
+pub fn velocity_sf(
+    m: &crate::axis::AxisModel,
+    poles: &[Complex<f64>],
+) -> Result<(Vec<f64>, f64), ControlError> {
+    let c = monic_from(poles, 3)?;
+    Ok((vec![c[1] - m.a1, c[2] - m.a0], c[3] / m.gain))
+}
+
+/// Position-loop state feedback in tf2ss order:
+/// `s⁴ + (a1 + k11)s³ + (a0 + k12)s² + k13 s + K k2`.
+pub fn position_sf(
+    m: &crate::axis::AxisModel,
+    poles: &[Complex<f64>],
+) -> Result<(Vec<f64>, f64), ControlError> {
+    let c = monic_from(poles, 4)?;
+    Ok((vec![c[1] - m.a1, c[2] - m.a0, c[3]], c[4] / m.gain))
+}
+
+/// Position-loop PI (the paper's structure): `s⁴ + a1 s³ + a0 s² + K Kp s + K Ki` has two free
+/// coefficients, so it places the dominant pair `s² + 2σs + ω²` and the other two poles follow:
+/// `(s² + 2σs + ω²)(s² + c1 s + c0)` with `c1 = a1 − 2σ`, `c0 = a0 − ω² − 2σ c1`.
+/// Returns the gains and all four resulting poles.
+pub fn position_pi(
+    m: &crate::axis::AxisModel,
+    pair: &[Complex<f64>],
+) -> Result<(PidGains, Vec<Complex<f64>>), ControlError> {
+    let c = monic_from(pair, 2)?;
+    let (two_sigma, w2) = (c[1], c[2]);
+    let c1 = m.a1 - two_sigma;
+    let c0 = m.a0 - w2 - two_sigma * c1;
+    let kp = (two_sigma * c0 + w2 * c1) / m.gain;
+    let ki = w2 * c0 / m.gain;
+    let all = poly::roots(&poly::mul(&[1.0, two_sigma, w2], &[1.0, c1, c0]));
+    Ok((
+        PidGains {
+            kp,
+            ki,
+            kd: 0.0,
+            tf: 0.0,
+        },
+        all,
+    ))
+}
+
+#[cfg(test)]
+mod design_tests {
+    use super::*;
+    use crate::axis::{Axis, AxisModel, LoopKind};
+
+    fn rel(a: f64, b: f64) -> f64 {
+        (a - b).abs() / b.abs()
+    }
+
+    /// Table 1 specifications through the rule: declination within 1.3 % (Kp, SF b; Ki 0.3 %, Kd
+    /// 0.4 %) — its design took ωn from the exact ζ = 0.5912 but the poles with ζ = 0.59;
+    /// ascension with ζ = 0.7 within 0.1 % — its design used ζ = 0.7 (4.6 %) for the 5 %
+    /// specification. Reverse-engineered by NumPy; no single rounding rule fits both.
+    #[test]
+    fn velocity_designs_reproduce_the_paper() {
+        let cases = [
+            (
+                Axis::Declination,
+                PoleRule {
+                    tss_s: 0.5,
+                    overshoot_pct: 10.0,
+                    zeta: None,
+                    far_factor: 10.0,
+                },
+                0.013,
+            ),
+            (
+                Axis::Ascension,
+                PoleRule {
+                    tss_s: 0.2,
+                    overshoot_pct: 5.0,
+                    zeta: Some(0.7),
+                    far_factor: 10.0,
+                },
+                0.001,
+            ),
+        ];
+        for (axis, rule, tol) in cases {
+            let m = AxisModel::paper(axis);
+            let poles = rule.poles(3).expect("poles");
+            let g = velocity_pid(&m, &poles).expect("pid");
+            let p = crate::paper::pid_gains(axis, LoopKind::Velocity);
+            for (got, want) in [(g.kp, p.kp), (g.ki, p.ki), (g.kd, p.kd)] {
+                assert!(rel(got, want) < tol, "{axis}: {g:?} vs {p:?}");
+            }
+            let (k1, k2) = velocity_sf(&m, &poles).expect("sf");
+            let (pk1, pk2) = crate::paper::sf_gains(axis, LoopKind::Velocity);
+            assert!(
+                rel(k1[0], pk1[0]) < tol && rel(k1[1], pk1[1]) < tol && rel(k2, pk2) < tol,
+                "{axis}: {k1:?} {k2}"
+            );
+        }
+    }
+
+    /// With the exact ζ(5 %) = 0.690 the ascension Kp and Kd stay within 0.4 %, Ki is 2.9 % high.
+    #[test]
+    fn exact_damping_for_ascension_moves_only_ki() {
+        let m = AxisModel::paper(Axis::Ascension);
+        let rule = PoleRule {
+            tss_s: 0.2,
+            overshoot_pct: 5.0,
+            zeta: None,
+            far_factor: 10.0,
+        };
+        let g = velocity_pid(&m, &rule.poles(3).expect("poles")).expect("pid");
+        let p = crate::paper::pid_gains(Axis::Ascension, LoopKind::Velocity);
+        assert!(rel(g.kp, p.kp) < 0.004 && rel(g.kd, p.kd) < 0.001);
+        assert!(
+            (rel(g.ki, p.ki) - 0.029).abs() < 0.002,
+            "{}",
+            rel(g.ki, p.ki)
+        );
+    }
+
+    /// The paper's position PI places a real pair at −0.042 and −0.228 rad/s (the
+    /// other two poles stay near the open-loop −26 ± 30j): placing that pair gives its gains.
+    #[test]
+    fn position_pi_explains_the_paper_gains() {
+        let m = AxisModel::paper(Axis::Ascension);
+        let pair = [Complex::new(-0.04210, 0.0), Complex::new(-0.22780, 0.0)];
+        let (g, _) = position_pi(&m, &pair).expect("pi");
+        let p = crate::paper::pid_gains(Axis::Ascension, LoopKind::Position);
+        assert!(
+            rel(g.kp, p.kp) < 0.01 && rel(g.ki, p.ki) < 0.01,
+            "{g:?} vs {p:?}"
+        );
+    }
+}

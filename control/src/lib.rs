@@ -11,6 +11,7 @@ pub mod axis;
 pub mod controller;
 pub mod design;
 pub mod error;
+pub mod identify;
 pub mod lti;
 pub mod metrics;
 pub mod noise;

@@ -23,6 +23,8 @@ use crate::sync::{SyncMode, SyncNode, SyncReport};
 
 pub struct AxisSetup {
     pub ids: AxisNodes,
+    /// Run this axis' controller node (off for open-loop experiments, where a tool drives).
+    pub run_controller: bool,
     pub velocity: Controller,
     pub position: Controller,
     pub limits: AxisLimits,
@@ -130,7 +132,11 @@ impl<B: CanBus + 'static> RunningSystem<B> {
             axes.push(AxisTasks {
                 encoder: tokio::spawn(encoder.run(attach()?, signal.clone().wait())),
                 driver: tokio::spawn(driver.run(attach()?, signal.clone().wait())),
-                controller: tokio::spawn(controller.run(attach()?, signal.clone().wait())),
+                controller: if ax.run_controller {
+                    tokio::spawn(controller.run(attach()?, signal.clone().wait()))
+                } else {
+                    tokio::spawn(async { Ok(ControllerReport::default()) })
+                },
             });
         }
         let sync = SyncNode {

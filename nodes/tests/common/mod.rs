@@ -81,6 +81,7 @@ pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> SystemSetup {
     .shared();
     let axis = |a: Axis, ids| AxisSetup {
         ids,
+        run_controller: true,
         velocity: pid(a, LoopKind::Velocity),
         position: pid(a, LoopKind::Position),
         limits: limits(),
