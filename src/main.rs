@@ -76,6 +76,27 @@ enum Command {
     /// Excite one axis through its driver and log what its encoder reports (CSV for
     /// `torus identify`): velocity open loop, position closed loop.
     Experiment(ExperimentCliArgs),
+    /// Record an axis of a running stack (command, position, velocity) for `torus identify`,
+    /// and optionally every raw frame (candump -L format).
+    Record(RecordCliArgs),
+}
+
+#[derive(Args)]
+struct RecordCliArgs {
+    #[arg(long, value_enum)]
+    axis: AxisArg,
+    #[arg(long, value_name = "IFACE")]
+    can: Option<String>,
+    #[arg(long, value_name = "FILE.csv")]
+    out: PathBuf,
+    /// Also write every frame here, candump -L format.
+    #[arg(long, value_name = "FILE.log")]
+    raw: Option<PathBuf>,
+    /// Stop after N SYNC cycles [default: until Ctrl-C].
+    #[arg(long, value_name = "N")]
+    cycles: Option<u32>,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -572,6 +593,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Identify(a) => identify(&a),
         Command::Design(a) => design(&cfg()?, &a),
         Command::Experiment(a) => experiment(&cfg()?, a),
+        Command::Record(a) => {
+            let cfg = cfg()?;
+            let args = torus::stack::RecordArgs {
+                axis: a.axis.into(),
+                iface: a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone()),
+                out: a.out.clone(),
+                raw: a.raw.clone(),
+                cycles: a.cycles,
+            };
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            let out = rt.block_on(torus::stack::record(&cfg, args))?;
+            if a.json {
+                return print_json(&out);
+            }
+            println!(
+                "{} samples written to {}",
+                out["samples"],
+                out["out"].as_str().unwrap_or_default()
+            );
+            Ok(())
+        }
     }
 }
 

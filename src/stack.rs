@@ -777,35 +777,52 @@ pub async fn run_experiment(
     if !(a.hold_s > 0.0 && a.rest_s >= 0.0 && a.hold_s.is_finite() && a.rest_s.is_finite()) {
         bail!("--hold must be > 0 s and --rest ≥ 0 s");
     }
-    let ids = cfg.bus.nodes;
-    let plant = cfg.plant_sim()?.shared();
-    let mode = SyncMode::Stepped {
-        drivers: vec![ids.ascension.driver, ids.declination.driver],
-        wait: STEP_WAIT,
-    };
-    let mut setup = cfg.system_setup(plant, mode)?;
-    let i = axis_index(a.axis) as usize;
-    setup.axes[i].run_controller = a.lp == LoopKind::Position;
     match &a.iface {
-        None => experiment_on(cfg, RunningSystem::spawn(setup), &a).await,
+        // On a bus: a tool among the running nodes, nothing spawned.
         Some(iface) => {
-            let name = iface.clone();
-            open_bus(iface)?;
-            let attach: Attach<SocketCanBus> =
-                std::sync::Arc::new(move || SocketCanBus::open(&name));
-            experiment_on(cfg, RunningSystem::spawn_on(setup, attach)?, &a).await
+            let mut tool = Tool {
+                port: Port::new(open_bus(iface)?, cfg.bus.nodes.tool),
+            };
+            if a.lp == LoopKind::Velocity {
+                let ctrl = cfg.bus.nodes.axis(axis_index(a.axis)).controller;
+                let heard = tool
+                    .wait_for(Duration::from_millis(500), |m| matches!(m, Message::AxisStatus { node, .. } | Message::Heartbeat { node, .. } if *node == ctrl))
+                    .await;
+                if heard.is_some() {
+                    bail!(
+                        "the {} axis controller (node {ctrl}) is running: stop it first, this open-loop experiment commands the drive itself",
+                        a.axis
+                    );
+                }
+            }
+            experiment_with(cfg, &mut tool, &a).await
+        }
+        // Simulated: the whole stack in this process, this axis' controller not run (velocity).
+        None => {
+            let ids = cfg.bus.nodes;
+            let plant = cfg.plant_sim()?.shared();
+            let mode = SyncMode::Stepped {
+                drivers: vec![ids.ascension.driver, ids.declination.driver],
+                wait: STEP_WAIT,
+            };
+            let mut setup = cfg.system_setup(plant, mode)?;
+            setup.axes[axis_index(a.axis) as usize].run_controller = a.lp == LoopKind::Position;
+            let sys = RunningSystem::spawn(setup);
+            let mut tool = sys.tool(cfg.bus.nodes.tool)?;
+            let out = experiment_with(cfg, &mut tool, &a).await;
+            let _ = sys.shutdown().await;
+            out
         }
     }
 }
 
-async fn experiment_on<B: CanBus + 'static>(
+async fn experiment_with<B: CanBus>(
     cfg: &TorusConfig,
-    sys: RunningSystem<B>,
+    tool: &mut Tool<B>,
     a: &ExperimentArgs,
 ) -> anyhow::Result<serde_json::Value> {
     let ts = cfg.control.period_s;
     let ids = cfg.bus.nodes.axis(axis_index(a.axis));
-    let mut tool = sys.tool(cfg.bus.nodes.tool)?;
     let long = Duration::from_secs(30);
     let mask = if a.axis == Axis::Ascension {
         AxisMask::ASCENSION
@@ -892,7 +909,6 @@ async fn experiment_on<B: CanBus + 'static>(
     })
     .await;
     let _ = tool.wait_syncs(2, long).await;
-    let _ = sys.shutdown().await;
     let source = a
         .iface
         .as_deref()
@@ -933,5 +949,96 @@ async fn experiment_on<B: CanBus + 'static>(
     crate::data::write(&a.out, &comments, &rows)?;
     Ok(
         json!({"out": a.out.display().to_string(), "samples": rows.len(), "interrupted": interrupted}),
+    )
+}
+
+pub struct RecordArgs {
+    pub axis: Axis,
+    pub iface: String,
+    pub out: PathBuf,
+    pub raw: Option<PathBuf>,
+    pub cycles: Option<u32>,
+}
+
+/// `torus record`: what an axis did during normal operation, as an experiment file (the
+/// command from the drive's status, position and count-difference velocity from the encoder),
+/// and optionally every raw frame in candump `-L` format.
+pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_json::Value> {
+    let ts = cfg.control.period_s;
+    let ids = cfg.bus.nodes.axis(axis_index(a.axis));
+    let mut bus = open_bus(&a.iface)?;
+    // Scripts (and the vcan test) wait for this line to know the socket is open.
+    eprintln!("recording {} axis on {}", a.axis, a.iface);
+    let mut raw = match &a.raw {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
+    let mut rows: Vec<[f64; 4]> = Vec::new();
+    let mut pending: Option<(u16, f64, f64)> = None; // sample waiting for its drive status
+    let mut counts: Option<(i32, i64)> = None;
+    let mut first_seq: Option<u16> = None;
+    let mut prev_pos = 0.0;
+    let mut syncs = 0u32;
+    let started = std::time::SystemTime::now();
+    let interrupted = tokio::select! {
+        r = async {
+            loop {
+                if a.cycles.is_some_and(|c| syncs >= c) {
+                    return Ok::<(), anyhow::Error>(());
+                }
+                let frame = match bus.recv().await {
+                    Ok(f) => f,
+                    Err(e) if e.is_fatal() => return Err(e.into()),
+                    Err(_) => continue,
+                };
+                if let Some(w) = raw.as_mut() {
+                    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+                    let hex: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
+                    writeln!(w, "({t:.6}) {} {:03X}#{hex}", a.iface, frame.id)?;
+                }
+                match Message::decode(&frame) {
+                    Ok(Message::Sync { .. }) => syncs += 1,
+                    Ok(Message::EncoderSample { node, counts: c, seq, .. }) if node == ids.encoder => {
+                        let total = match counts { Some((r, t)) => t + i64::from(c.wrapping_sub(r)), None => i64::from(c) };
+                        let first = counts.is_none();
+                        counts = Some((c, total));
+                        let pos = total as f64 * deg_per_count;
+                        let vel = if first { 0.0 } else { (pos - prev_pos) / ts };
+                        prev_pos = pos;
+                        pending = Some((seq, pos, vel));
+                    }
+                    Ok(Message::DriveStatus { node, seq, applied_hz, .. }) if node == ids.driver => {
+                        if let Some((s, pos, vel)) = pending.take().filter(|(s, ..)| *s == seq) {
+                            let k0 = *first_seq.get_or_insert(s);
+                            rows.push([f64::from(s.wrapping_sub(k0)) * ts, f64::from(applied_hz), pos, vel]);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        } => { r?; false }
+        _ = shutdown_signal() => true,
+    };
+    if let Some(w) = raw.as_mut() {
+        w.flush()?;
+    }
+    let when = started
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let comments = [
+        ("torus record", format!("axis {} on {}", a.axis, a.iface)),
+        ("axis", a.axis.to_string()),
+        ("sample_time_s", ts.to_string()),
+        ("source", format!("bus {} from unix time {when}", a.iface)),
+        ("velocity", "count-difference".to_string()),
+        ("interrupted", interrupted.to_string()),
+    ];
+    crate::data::write(&a.out, &comments, &rows)?;
+    Ok(
+        json!({"out": a.out.display().to_string(), "samples": rows.len(), "cycles": syncs, "interrupted": interrupted}),
     )
 }

@@ -98,6 +98,11 @@ impl Stack {
 
     /// Plant, then the six axis nodes; SYNC last, once every node is heard.
     async fn start(&mut self, tool: &mut Tool<SocketCanBus>) {
+        self.start_without(tool, &[]).await
+    }
+
+    /// The same, leaving out the named nodes (e.g. "ascension-controller").
+    async fn start_without(&mut self, tool: &mut Tool<SocketCanBus>, skip: &[&str]) {
         let truth = self.truth_file();
         let iface = self.iface.clone();
         self.spawn(
@@ -105,23 +110,28 @@ impl Stack {
             &["node", "plant", "--record", truth.to_str().expect("utf8")],
         );
         wait_for_plant(&self.config).await;
-        for axis in ["ascension", "declination"] {
-            for kind in ["encoder", "driver", "controller"] {
+        let ids = NodeIds::default();
+        let mut pending = Vec::new();
+        for (axis, nodes) in [
+            ("ascension", ids.ascension),
+            ("declination", ids.declination),
+        ] {
+            for (kind, id) in [
+                ("encoder", nodes.encoder),
+                ("driver", nodes.driver),
+                ("controller", nodes.controller),
+            ] {
+                let name = format!("{axis}-{kind}");
+                if skip.contains(&name.as_str()) {
+                    continue;
+                }
                 self.spawn(
-                    &format!("{axis}-{kind}"),
+                    &name,
                     &["node", kind, "--axis", axis, "--can", &iface, "--stepped"],
                 );
+                pending.push(id);
             }
         }
-        let ids = NodeIds::default();
-        let mut pending = vec![
-            ids.ascension.encoder,
-            ids.ascension.driver,
-            ids.ascension.controller,
-            ids.declination.encoder,
-            ids.declination.driver,
-            ids.declination.controller,
-        ];
         let heard = tool
             .wait_for(HANG_GUARD, |m| {
                 if let Message::Heartbeat { node, .. } = m {
@@ -764,5 +774,161 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     assert!(
         decoded("Sync") > 0 && decoded("EncoderSample") > 0 && decoded("DriveCommand") > 0,
         "{lines:?}"
+    );
+}
+
+/// `torus experiment --can`: a tool among running node processes. Refused while that axis'
+/// controller runs; with it stopped, the recorded open-loop steps identify the model.
+#[tokio::test]
+async fn experiment_over_can_records_data_that_identifies_the_model() {
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::new(&iface, 47_819);
+    let mut tool = tool(&iface);
+    stack
+        .start_without(&mut tool, &["ascension-controller"])
+        .await;
+    let torus = env!("CARGO_BIN_EXE_torus");
+    let cfg = stack.config.to_str().expect("utf8").to_string();
+    let refused = Command::new(torus)
+        .args([
+            "--config",
+            &cfg,
+            "experiment",
+            "--axis",
+            "declination",
+            "--can",
+            &iface,
+            "--out",
+            "/dev/null",
+        ])
+        .output()
+        .expect("torus");
+    assert!(
+        !refused.status.success()
+            && String::from_utf8_lossy(&refused.stderr).contains("controller"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
+    let csv = stack.dir.path().join("asc.csv");
+    let out = Command::new(torus)
+        .args([
+            "--config",
+            &cfg,
+            "experiment",
+            "--axis",
+            "ascension",
+            "--can",
+            &iface,
+            "--levels",
+            "100k,250k,350k",
+            "--hold",
+            "1",
+            "--rest",
+            "0.5",
+            "--out",
+        ])
+        .arg(&csv)
+        .output()
+        .expect("experiment");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let id = Command::new(torus)
+        .args(["identify", "--json"])
+        .arg(&csv)
+        .output()
+        .expect("identify");
+    assert!(
+        id.status.success(),
+        "{}",
+        String::from_utf8_lossy(&id.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&id.stdout).expect("json");
+    let (k, a1, a0) = (
+        v["num"][0].as_f64().expect("K"),
+        v["den"][1].as_f64().expect("a1"),
+        v["den"][2].as_f64().expect("a0"),
+    );
+    eprintln!(
+        "identified over vcan: K {k} a1 {a1} a0 {a0}, fit {}",
+        v["fit_pct"]
+    );
+    for (got, want) in [(k, 0.09809), (a1, 52.0), (a0, 1566.5)] {
+        assert!((got - want).abs() / want < 0.02, "K {k} a1 {a1} a0 {a0}");
+    }
+}
+
+/// `torus record` of normal operation (a closed-loop velocity step) gives a file that
+/// `torus identify` reads, and a raw candump-format log.
+#[tokio::test]
+async fn record_during_operation_feeds_identification() {
+    let Some((stack, mut tool)) = moving_stack(47_820).await else {
+        return;
+    };
+    let csv = stack.dir.path().join("rec.csv");
+    let raw = stack.dir.path().join("rec.log");
+    let mut rec = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args([
+            "--config",
+            stack.config.to_str().expect("utf8"),
+            "record",
+            "--axis",
+            "declination",
+            "--can",
+            &stack.iface,
+            "--cycles",
+            "300",
+            "--out",
+        ])
+        .arg(&csv)
+        .arg("--raw")
+        .arg(&raw)
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("record");
+    // Wait for the recorder to say it listens (a line on its stderr), then step the axis.
+    let mut line = String::new();
+    let mut err = std::io::BufReader::new(rec.stderr.take().expect("stderr"));
+    std::io::BufRead::read_line(&mut err, &mut line).expect("read");
+    assert!(line.starts_with("recording"), "{line}");
+    tool.send(Message::Setpoint {
+        node: controller_of(1),
+        mode: SetpointMode::Velocity,
+        seq: 7,
+        value: 15.0,
+    })
+    .await;
+    let status = rec.wait().expect("record");
+    assert!(status.success());
+    let text = std::fs::read_to_string(&csv).expect("csv");
+    assert!(
+        text.lines().filter(|l| !l.starts_with('#')).count() > 250,
+        "{text}"
+    );
+    assert!(
+        std::fs::read_to_string(&raw)
+            .expect("raw")
+            .lines()
+            .any(|l| l.contains("#"))
+    );
+    let id = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(["identify", "--json"])
+        .arg(&csv)
+        .output()
+        .expect("identify");
+    assert!(
+        id.status.success(),
+        "{}",
+        String::from_utf8_lossy(&id.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&id.stdout).expect("json");
+    let dc = v["num"][0].as_f64().expect("K") / v["den"][2].as_f64().expect("a0");
+    eprintln!("identified from recorded operation: {v}");
+    assert!(
+        (dc - 0.1267 / 2018.0).abs() / (0.1267 / 2018.0) < 0.05,
+        "DC gain {dc}"
     );
 }
