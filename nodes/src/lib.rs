@@ -9,6 +9,7 @@ pub mod controller;
 pub mod driver;
 pub mod encoder;
 pub mod hardware;
+pub mod linux;
 pub mod node;
 pub mod plant;
 pub mod sync;
