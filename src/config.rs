@@ -54,6 +54,7 @@ pub struct TorusConfig {
     pub scenario: ScenarioConfig,
     pub bus: BusConfig,
     pub limits: LimitsConfig,
+    pub boxes: std::collections::BTreeMap<String, BoxConfig>,
     #[serde(skip)]
     pub origin: String,
 }
@@ -76,6 +77,31 @@ pub struct BusConfig {
     pub plant_link: String,
     pub timing: Timing,
     pub nodes: NodeIds,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The simulated plant over `bus.plant_link`.
+    Sim,
+    /// PWM class, GPIO character device and counter subsystem of this box.
+    Linux,
+}
+
+/// One Linux box on the mount: which axis it drives and with which devices.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxConfig {
+    pub axis: Axis,
+    pub backend: Backend,
+    pub pwm_chip: PathBuf,
+    pub pwm_channel: u32,
+    pub duty: f64,
+    pub gpio_chip: PathBuf,
+    pub direction_line: u32,
+    pub enable_line: u32,
+    pub counter: PathBuf,
+    pub jog_limit_hz: f64,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -353,6 +379,22 @@ impl TorusConfig {
                 return Err(c.fail(key("min_position_deg"), "must be below max_position_deg"));
             }
         }
+        for (name, bx) in &self.boxes {
+            let key = |k: &str| format!("boxes.{name}.{k}");
+            if !(bx.duty > 0.0 && bx.duty < 1.0) {
+                return Err(c.fail(
+                    key("duty"),
+                    format!("must be between 0 and 1, got {}", bx.duty),
+                ));
+            }
+            c.positive(&key("jog_limit_hz"), bx.jog_limit_hz)?;
+            if bx.jog_limit_hz > self.control.u_limit_hz {
+                return Err(c.fail(key("jog_limit_hz"), "must not exceed control.u_limit_hz"));
+            }
+            if bx.direction_line == bx.enable_line {
+                return Err(c.fail(key("enable_line"), "must differ from direction_line"));
+            }
+        }
         if s.sidereal_settle_s >= s.sidereal_duration_s {
             return Err(c.fail(
                 "scenario.sidereal_settle_s",
@@ -367,6 +409,17 @@ impl TorusConfig {
             Axis::Ascension => &self.axis.ascension,
             Axis::Declination => &self.axis.declination,
         }
+    }
+
+    /// A box by name, with the list of names in the error.
+    pub fn box_config(&self, name: &str) -> anyhow::Result<&BoxConfig> {
+        self.boxes.get(name).ok_or_else(|| {
+            let names: Vec<&str> = self.boxes.keys().map(String::as_str).collect();
+            anyhow::anyhow!(
+                "no box `{name}` in [boxes] (configured: {})",
+                names.join(", ")
+            )
+        })
     }
 
     pub fn axis_limits(&self, axis: Axis) -> AxisLimits {

@@ -3,6 +3,7 @@
 
 pub mod config;
 pub mod data;
+pub mod hw;
 pub mod plot;
 pub mod report;
 pub mod stack;

@@ -79,6 +79,40 @@ enum Command {
     /// Record an axis of a running stack (command, position, velocity) for `torus identify`,
     /// and optionally every raw frame (candump -L format).
     Record(RecordCliArgs),
+    /// Commissioning a box: probe its devices, or a guarded manual move.
+    Hw(HwArgs),
+}
+
+#[derive(Args)]
+struct HwArgs {
+    #[command(subcommand)]
+    command: HwCommand,
+}
+
+#[derive(Subcommand)]
+enum HwCommand {
+    /// Probe the box's PWM chip, GPIO lines and counter without moving anything.
+    Check {
+        #[arg(long = "box", value_name = "NAME")]
+        box_name: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Move the box's axis at a fixed frequency for a few seconds (commissioning). Refuses
+    /// without --yes; honours the jog limit and the position limits; Ctrl-C stops it.
+    Jog {
+        #[arg(long = "box", value_name = "NAME")]
+        box_name: String,
+        #[arg(long, allow_negative_numbers = true)]
+        hz: f64,
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// The telescope is clear to move.
+        #[arg(long)]
+        yes: bool,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -259,6 +293,9 @@ struct NodeCliArgs {
     /// Axis of encoder, driver and controller nodes.
     #[arg(long, value_enum)]
     axis: Option<AxisArg>,
+    /// Run this box's part ([boxes.NAME] in the config): its axis and hardware backend.
+    #[arg(long = "box", value_name = "NAME")]
+    box_name: Option<String>,
     /// CAN interface [default: bus.interface].
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
@@ -593,6 +630,62 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Identify(a) => identify(&a),
         Command::Design(a) => design(&cfg()?, &a),
         Command::Experiment(a) => experiment(&cfg()?, a),
+        Command::Hw(a) => {
+            let cfg = cfg()?;
+            match a.command {
+                HwCommand::Check { box_name, json } => {
+                    let out = torus::hw::check(&cfg, &box_name)?;
+                    let ok = out["ok"] == true;
+                    if json {
+                        print_json(&out)?;
+                    } else {
+                        println!(
+                            "box {box_name} ({} axis, backend {}):",
+                            out["axis"].as_str().unwrap_or_default(),
+                            out["backend"].as_str().unwrap_or_default()
+                        );
+                        for d in out["devices"].as_array().into_iter().flatten() {
+                            let (mark, text) = if d["ok"] == true {
+                                ("ok  ", d["found"].as_str())
+                            } else {
+                                ("FAIL", d["error"].as_str())
+                            };
+                            println!(
+                                "  {mark} {:<8} {:<28} {}",
+                                d["device"].as_str().unwrap_or_default(),
+                                d["key"].as_str().unwrap_or_default(),
+                                text.unwrap_or_default()
+                            );
+                        }
+                    }
+                    if !ok {
+                        bail!("box {box_name}: some devices are missing or unusable (see above)");
+                    }
+                    Ok(())
+                }
+                HwCommand::Jog {
+                    box_name,
+                    hz,
+                    seconds,
+                    yes,
+                    json,
+                } => {
+                    let rt = tokio::runtime::Builder::new_current_thread()
+                        .enable_all()
+                        .build()?;
+                    let out = rt.block_on(torus::hw::jog(&cfg, &box_name, hz, seconds, yes))?;
+                    if json {
+                        return print_json(&out);
+                    }
+                    println!(
+                        "moved {:.4}° ({})",
+                        out["moved_deg"].as_f64().unwrap_or(f64::NAN),
+                        out["stopped"].as_str().unwrap_or_default()
+                    );
+                    Ok(())
+                }
+            }
+        }
         Command::Record(a) => {
             let cfg = cfg()?;
             let args = torus::stack::RecordArgs {
@@ -836,6 +929,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                 let args = stack::NodeArgs {
                     kind,
                     axis: a.axis.map(Into::into),
+                    box_name: a.box_name,
                     iface: iface(a.can),
                     stepped: a.stepped,
                     cycles: a.cycles,

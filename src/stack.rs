@@ -69,6 +69,8 @@ fn open_bus(iface: &str) -> anyhow::Result<SocketCanBus> {
 pub struct NodeArgs {
     pub kind: NodeKind,
     pub axis: Option<Axis>,
+    /// Box whose part this is (`[boxes.NAME]`): its axis and hardware backend.
+    pub box_name: Option<String>,
     pub iface: String,
     pub stepped: bool,
     pub cycles: Option<u32>,
@@ -86,9 +88,23 @@ pub enum NodeKind {
 
 /// One node in this process, until SIGINT/SIGTERM.
 pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
+    let bx = match &a.box_name {
+        Some(n) => Some((n.clone(), cfg.box_config(n)?.clone())),
+        None => None,
+    };
+    if let (Some((n, b)), Some(axis)) = (&bx, a.axis)
+        && b.axis != axis
+    {
+        bail!("--axis {axis} but box `{n}` drives the {} axis", b.axis);
+    }
+    let axis_arg = a.axis.or(bx.as_ref().map(|(_, b)| b.axis));
+    let linux = bx
+        .as_ref()
+        .filter(|(_, b)| b.backend == crate::config::Backend::Linux);
     let need_axis = || {
-        a.axis
-            .context("this node belongs to an axis: pass --axis ascension|declination")
+        axis_arg.context(
+            "this node belongs to an axis: pass --axis ascension|declination or --box NAME",
+        )
     };
     let ids = cfg.bus.nodes;
     // Simulation only: generous, so a loaded machine (or a VM under TCG) does not fault the encoder.
@@ -115,32 +131,77 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Encoder => {
             let axis = need_axis()?;
-            let axis_ids = ids.axis(axis_index(axis));
-            let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
-            let node = EncoderNode {
-                id: axis_ids.encoder,
-                hw: LinkEncoder {
-                    link,
-                    axis: axis_index(axis),
-                },
-                timing: cfg.timing(!a.stepped),
-                max_step_counts: cfg.max_step_counts(),
+            let id = ids.axis(axis_index(axis)).encoder;
+            let timing = cfg.timing(!a.stepped);
+            let bus = open_bus(&a.iface)?;
+            let r = match linux {
+                Some((name, b)) => {
+                    let hw = crate::hw::open_encoder(name, b)?;
+                    EncoderNode {
+                        id,
+                        hw,
+                        timing,
+                        max_step_counts: cfg.max_step_counts(),
+                    }
+                    .run(bus, shutdown_signal())
+                    .await?
+                }
+                None => {
+                    let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
+                    let hw = LinkEncoder {
+                        link,
+                        axis: axis_index(axis),
+                    };
+                    EncoderNode {
+                        id,
+                        hw,
+                        timing,
+                        max_step_counts: cfg.max_step_counts(),
+                    }
+                    .run(bus, shutdown_signal())
+                    .await?
+                }
             };
-            let r = node.run(open_bus(&a.iface)?, shutdown_signal()).await?;
             print_report("encoder", &r)
         }
         NodeKind::Driver => {
             let axis = need_axis()?;
-            let axis_ids = ids.axis(axis_index(axis));
-            let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
-            let node = DriverNode {
-                id: axis_ids.driver,
-                axis: axis_index(axis),
-                hw: LinkDrive::new(link, axis_index(axis)),
-                timing: cfg.timing(!a.stepped),
-                limit_hz: cfg.control.u_limit_hz.min(350_000.0) as i32,
+            let id = ids.axis(axis_index(axis)).driver;
+            let timing = cfg.timing(!a.stepped);
+            let limit_hz = cfg.control.u_limit_hz.min(350_000.0) as i32;
+            let bus = open_bus(&a.iface)?;
+            let r = match linux {
+                Some((name, b)) => {
+                    if a.stepped {
+                        bail!(
+                            "--stepped is for the simulated plant only: real hardware runs in real time"
+                        );
+                    }
+                    let hw = crate::hw::open_drive(name, b, f64::from(limit_hz))?;
+                    DriverNode {
+                        id,
+                        axis: axis_index(axis),
+                        hw,
+                        timing,
+                        limit_hz,
+                    }
+                    .run(bus, shutdown_signal())
+                    .await?
+                }
+                None => {
+                    let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
+                    let hw = LinkDrive::new(link, axis_index(axis));
+                    DriverNode {
+                        id,
+                        axis: axis_index(axis),
+                        hw,
+                        timing,
+                        limit_hz,
+                    }
+                    .run(bus, shutdown_signal())
+                    .await?
+                }
             };
-            let r = node.run(open_bus(&a.iface)?, shutdown_signal()).await?;
             print_report("driver", &r)
         }
         NodeKind::Controller => {

@@ -1,0 +1,203 @@
+//! `torus hw check` and `torus hw jog`, and opening a box's Linux devices for its nodes.
+
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use serde_json::json;
+use torus_nodes::hardware::{DriveHardware, EncoderHardware};
+use torus_nodes::linux::{CounterEncoder, GpioLine, LinuxDrive, PwmChannel, RealSysfs};
+
+use crate::config::{BoxConfig, TorusConfig};
+
+pub type Drive = LinuxDrive<RealSysfs, GpioLine>;
+
+/// The box's drive: PWM channel, direction and enable lines. Errors name the config key.
+pub fn open_drive(name: &str, b: &BoxConfig, max_hz: f64) -> anyhow::Result<Drive> {
+    let key = |k: &str| format!("boxes.{name}.{k}");
+    let pwm = PwmChannel::open(
+        RealSysfs,
+        &b.pwm_chip,
+        b.pwm_channel,
+        &key("pwm_chip/pwm_channel"),
+    )?;
+    let dir = GpioLine::request(
+        &b.gpio_chip,
+        b.direction_line,
+        "torus-direction",
+        &key("direction_line"),
+    )?;
+    let en = GpioLine::request(
+        &b.gpio_chip,
+        b.enable_line,
+        "torus-enable",
+        &key("enable_line"),
+    )?;
+    Ok(LinuxDrive::new(pwm, dir, en, b.duty, max_hz)?)
+}
+
+pub fn open_encoder(name: &str, b: &BoxConfig) -> anyhow::Result<CounterEncoder<RealSysfs>> {
+    Ok(CounterEncoder::open(
+        RealSysfs,
+        &b.counter,
+        &format!("boxes.{name}.counter"),
+    )?)
+}
+
+fn probe<T>(
+    what: &str,
+    key: String,
+    r: anyhow::Result<T>,
+    show: impl Fn(&T) -> String,
+) -> serde_json::Value {
+    match r {
+        Ok(v) => json!({"device": what, "key": key, "ok": true, "found": show(&v)}),
+        Err(e) => json!({"device": what, "key": key, "ok": false, "error": format!("{e:#}")}),
+    }
+}
+
+/// Probe the box's devices without moving anything: the PWM chip and channel (and whether the
+/// export file is writable), the GPIO chip and both lines (information only, nothing is
+/// requested), and the counter (its value and function).
+pub fn check(cfg: &TorusConfig, name: &str) -> anyhow::Result<serde_json::Value> {
+    let b = cfg.box_config(name)?;
+    let key = |k: &str| format!("boxes.{name}.{k}");
+    let mut items = Vec::new();
+    items.push(probe(
+        "pwm",
+        key("pwm_chip"),
+        (|| {
+            let npwm: u32 = std::fs::read_to_string(b.pwm_chip.join("npwm"))
+                .with_context(|| {
+                    format!("{}: no PWM chip (npwm unreadable)", b.pwm_chip.display())
+                })?
+                .trim()
+                .parse()
+                .context("npwm is not a number")?;
+            if b.pwm_channel >= npwm {
+                bail!(
+                    "pwm_channel {} but {} has {npwm} channels",
+                    b.pwm_channel,
+                    b.pwm_chip.display()
+                );
+            }
+            let export = b.pwm_chip.join("export");
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(&export)
+                .with_context(|| format!("{}: not writable (udev rules?)", export.display()))?;
+            Ok(npwm)
+        })(),
+        |n| {
+            format!(
+                "{} with {n} channels, channel {} usable",
+                b.pwm_chip.display(),
+                b.pwm_channel
+            )
+        },
+    ));
+    let chip = gpiocdev::chip::Chip::from_path(&b.gpio_chip)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", b.gpio_chip.display()));
+    match chip {
+        Ok(chip) => {
+            for (k, offset) in [
+                ("direction_line", b.direction_line),
+                ("enable_line", b.enable_line),
+            ] {
+                items.push(probe(
+                    "gpio",
+                    key(k),
+                    chip.line_info(offset).map_err(|e| {
+                        anyhow::anyhow!("{} line {offset}: {e}", b.gpio_chip.display())
+                    }),
+                    |i| {
+                        format!(
+                            "{} line {offset} {:?}, used: {}",
+                            b.gpio_chip.display(),
+                            i.name,
+                            i.used
+                        )
+                    },
+                ));
+            }
+        }
+        Err(e) => items.push(probe::<()>("gpio", key("gpio_chip"), Err(e), |_| {
+            String::new()
+        })),
+    }
+    items.push(probe(
+        "counter",
+        key("counter"),
+        (|| {
+            let count = std::fs::read_to_string(b.counter.join("count"))
+                .with_context(|| format!("{}: no counter", b.counter.display()))?;
+            let function = std::fs::read_to_string(b.counter.join("function"))
+                .unwrap_or_else(|_| "unknown".into());
+            Ok((count.trim().to_string(), function.trim().to_string()))
+        })(),
+        |(c, f)| format!("{} = {c} counts, function {f}", b.counter.display()),
+    ));
+    let ok = items.iter().all(|i| i["ok"] == true);
+    Ok(json!({"box": name, "axis": b.axis, "backend": b.backend, "ok": ok, "devices": items}))
+}
+
+/// A guarded manual move for commissioning: refuses without `yes`, refuses above the box's
+/// jog limit, stops at the configured position limits and on Ctrl-C, and always drops enable.
+pub async fn jog(
+    cfg: &TorusConfig,
+    name: &str,
+    hz: f64,
+    seconds: f64,
+    yes: bool,
+) -> anyhow::Result<serde_json::Value> {
+    let b = cfg.box_config(name)?;
+    if !yes {
+        bail!(
+            "this moves the {} axis at {hz} Hz for {seconds} s: pass --yes if the telescope is clear to move",
+            b.axis
+        );
+    }
+    if !(hz.is_finite() && hz.abs() <= b.jog_limit_hz) {
+        bail!(
+            "--hz {hz} exceeds boxes.{name}.jog_limit_hz = {}",
+            b.jog_limit_hz
+        );
+    }
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 60.0) {
+        bail!("--seconds must be between 0 and 60");
+    }
+    let lim = cfg.axis_limits(b.axis);
+    let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
+    let mut drive = open_drive(name, b, cfg.control.u_limit_hz)?;
+    let mut enc = open_encoder(name, b)?;
+    let period = Duration::from_secs_f64(cfg.control.period_s);
+    let start = enc.read(0).await? as f64 * deg_per_count;
+    enc.expect_motion(hz != 0.0);
+    drive.set_enabled(true).await?;
+    let mut tick = tokio::time::interval(period);
+    let cycles = (seconds / cfg.control.period_s).round() as u32;
+    let mut reason = "done";
+    let mut pos = start;
+    let result: anyhow::Result<()> = async {
+        for k in 0..cycles {
+            tokio::select! {
+                _ = tick.tick() => {}
+                _ = crate::stack::shutdown_signal() => { reason = "interrupted"; break; }
+            }
+            pos = enc.read(k).await? as f64 * deg_per_count;
+            if pos < lim.min_position_deg || pos > lim.max_position_deg {
+                reason = "position limit";
+                break;
+            }
+            drive.write(k, hz).await?;
+        }
+        Ok(())
+    }
+    .await;
+    // Whatever happened: output off, enable low.
+    let stop = drive.set_enabled(false).await;
+    result?;
+    stop?;
+    Ok(
+        json!({"box": name, "axis": b.axis, "hz": hz, "start_deg": start, "end_deg": pos, "moved_deg": pos - start, "stopped": reason}),
+    )
+}
