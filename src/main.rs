@@ -101,8 +101,11 @@ enum HwCommand {
     /// Move the box's axis at a fixed frequency for a few seconds (commissioning). Refuses
     /// without --yes; honours the jog limit and the position limits; Ctrl-C stops it.
     Jog {
-        #[arg(long = "box", value_name = "NAME")]
-        box_name: String,
+        /// The box to move [or give --axis: the box that drives it].
+        #[arg(long = "box", value_name = "NAME", required_unless_present = "axis")]
+        box_name: Option<String>,
+        #[arg(long, value_enum, conflicts_with = "box_name")]
+        axis: Option<AxisArg>,
         #[arg(long, allow_negative_numbers = true)]
         hz: f64,
         #[arg(long, default_value_t = 1.0)]
@@ -665,11 +668,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 HwCommand::Jog {
                     box_name,
+                    axis,
                     hz,
                     seconds,
                     yes,
                     json,
                 } => {
+                    let box_name = match (box_name, axis) {
+                        (Some(b), _) => b,
+                        (None, Some(a)) => {
+                            let axis: Axis = a.into();
+                            cfg.boxes
+                                .iter()
+                                .find(|(_, b)| b.axis == axis)
+                                .map(|(n, _)| n.clone())
+                                .with_context(|| {
+                                    format!("no box in [boxes] drives the {axis} axis")
+                                })?
+                        }
+                        (None, None) => bail!("give --box NAME or --axis"),
+                    };
                     let rt = tokio::runtime::Builder::new_current_thread()
                         .enable_all()
                         .build()?;

@@ -467,7 +467,15 @@ fn hw_check_probes_a_box_and_names_what_is_missing() {
 fn hw_jog_refuses_without_yes_and_above_the_jog_limit() {
     let (ok, _, err) = torus(&["hw", "jog", "--box", "dec", "--hz", "1000"]);
     assert!(!ok && err.contains("--yes"), "{err}");
-    let (ok, _, err) = torus(&["hw", "jog", "--box", "dec", "--hz", "-60000", "--yes"]);
+    let (ok, _, err) = torus(&[
+        "hw",
+        "jog",
+        "--axis",
+        "declination",
+        "--hz",
+        "-60000",
+        "--yes",
+    ]);
     assert!(!ok && err.contains("jog_limit_hz"), "{err}");
     let (ok, _, err) = torus(&["node", "driver", "--box", "ra", "--axis", "declination"]);
     assert!(
