@@ -688,9 +688,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         }
                         (None, None) => bail!("give --box NAME or --axis"),
                     };
-                    let rt = tokio::runtime::Builder::new_current_thread()
-                        .enable_all()
-                        .build()?;
+                    let rt = runtime()?;
                     let out = rt.block_on(torus::hw::jog(&cfg, &box_name, hz, seconds, yes))?;
                     if json {
                         return print_json(&out);
@@ -713,18 +711,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 raw: a.raw.clone(),
                 cycles: a.cycles,
             };
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()?;
+            let rt = runtime()?;
             let out = rt.block_on(torus::stack::record(&cfg, args))?;
             if a.json {
                 return print_json(&out);
             }
-            println!(
-                "{} samples written to {}",
-                out["samples"],
-                out["out"].as_str().unwrap_or_default()
-            );
+            print_written(&out);
             Ok(())
         }
     }
@@ -761,18 +753,12 @@ fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Result<()> {
         out: a.out.clone(),
         iface: a.can.clone(),
     };
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let rt = runtime()?;
     let out = rt.block_on(torus::stack::run_experiment(cfg, args))?;
     if a.json {
         return print_json(&out);
     }
-    println!(
-        "{} samples written to {}",
-        out["samples"],
-        out["out"].as_str().unwrap_or_default()
-    );
+    print_written(&out);
     Ok(())
 }
 
@@ -908,10 +894,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
     use torus::stack::{self, NodeKind};
     use torus_protocol::Message;
     use torus_protocol::can::{AxisMask, MountCommandKind, SetpointMode};
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let rt = runtime()?;
     let iface = |o: Option<String>| o.unwrap_or_else(|| cfg.bus.interface.clone());
     rt.block_on(async {
         match c {
@@ -1035,6 +1018,20 @@ fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Resu
         b.discretisation = d.into();
     }
     Ok(())
+}
+
+/// The async commands' runtime: single-threaded (a node is one loop; determinism helps).
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// `{"out": …, "samples": …}` from experiment and record, for a person.
+fn print_written(out: &serde_json::Value) {
+    let file = out["out"].as_str().unwrap_or_default();
+    println!("{} samples written to {file}", out["samples"]);
 }
 
 fn print_json(v: &impl serde::Serialize) -> anyhow::Result<()> {
@@ -1427,9 +1424,7 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
         );
         figures.insert("identify_1e5_iterations".into(), json!(id.iterations));
     }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
+    let rt = runtime()?;
     // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
     // the 10 ms period, for the frames per cycle and bus load the mount will see.
     let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles, false))?;

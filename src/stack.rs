@@ -134,6 +134,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             let id = ids.axis(axis_index(axis)).encoder;
             let timing = cfg.timing(!a.stepped);
             let bus = open_bus(&a.iface)?;
+            let steps = cfg.max_step_counts();
             let r = match linux {
                 Some((name, b)) => {
                     let hw = crate::hw::open_encoder(name, b)?;
@@ -141,7 +142,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                         id,
                         hw,
                         timing,
-                        max_step_counts: cfg.max_step_counts(),
+                        max_step_counts: steps,
                     }
                     .run(bus, shutdown_signal())
                     .await?
@@ -156,7 +157,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                         id,
                         hw,
                         timing,
-                        max_step_counts: cfg.max_step_counts(),
+                        max_step_counts: steps,
                     }
                     .run(bus, shutdown_signal())
                     .await?
@@ -178,28 +179,12 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                         );
                     }
                     let hw = crate::hw::open_drive(name, b, f64::from(limit_hz))?;
-                    DriverNode {
-                        id,
-                        axis: axis_index(axis),
-                        hw,
-                        timing,
-                        limit_hz,
-                    }
-                    .run(bus, shutdown_signal())
-                    .await?
+                    run_driver(id, axis_index(axis), hw, timing, limit_hz, bus).await?
                 }
                 None => {
                     let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
                     let hw = LinkDrive::new(link, axis_index(axis));
-                    DriverNode {
-                        id,
-                        axis: axis_index(axis),
-                        hw,
-                        timing,
-                        limit_hz,
-                    }
-                    .run(bus, shutdown_signal())
-                    .await?
+                    run_driver(id, axis_index(axis), hw, timing, limit_hz, bus).await?
                 }
             };
             print_report("driver", &r)
@@ -247,6 +232,25 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             print_report("sync", &r)
         }
     }
+}
+
+async fn run_driver<H: torus_nodes::hardware::DriveHardware>(
+    id: u8,
+    axis: u8,
+    hw: H,
+    timing: torus_nodes::node::Timing,
+    limit_hz: i32,
+    bus: SocketCanBus,
+) -> Result<torus_nodes::driver::DriverReport, BusError> {
+    DriverNode {
+        id,
+        axis,
+        hw,
+        timing,
+        limit_hz,
+    }
+    .run(bus, shutdown_signal())
+    .await
 }
 
 fn sync_node(cfg: &TorusConfig, stepped: bool, cycles: Option<u32>) -> SyncNode {
@@ -396,12 +400,9 @@ async fn drive_sim<B: CanBus + 'static>(
     tool.wait_syncs(5, long)
         .await
         .context("no SYNC on the bus: is the stack running?")?;
-    tool.send(Message::MountCommand {
-        command: MountCommandKind::Enable,
-        axes: AxisMask::BOTH,
-    })
-    .await;
-    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    tool.enable(AxisMask::BOTH, long)
+        .await
+        .context("SYNC stopped")?;
     let mut starts = Vec::new();
     for sp in &a.setpoints {
         let node = if sp.axis == Axis::Ascension {
@@ -684,12 +685,9 @@ async fn bench_on<B: CanBus + 'static>(
     let mut tool = sys.tool(ids.tool)?;
     let long = Duration::from_secs(30);
     tool.wait_syncs(5, long).await.context("no SYNC")?;
-    tool.send(Message::MountCommand {
-        command: MountCommandKind::Enable,
-        axes: AxisMask::BOTH,
-    })
-    .await;
-    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    tool.enable(AxisMask::BOTH, long)
+        .await
+        .context("SYNC stopped")?;
     for node in [ids.ascension.controller, ids.declination.controller] {
         tool.send(Message::Setpoint {
             node,
@@ -893,12 +891,7 @@ async fn experiment_with<B: CanBus>(
     tool.wait_syncs(5, long)
         .await
         .context("no SYNC on the bus")?;
-    tool.send(Message::MountCommand {
-        command: MountCommandKind::Enable,
-        axes: mask,
-    })
-    .await;
-    tool.wait_syncs(2, long).await.context("SYNC stopped")?;
+    tool.enable(mask, long).await.context("SYNC stopped")?;
     let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
     let mut rows: Vec<[f64; 4]> = Vec::new();
     let mut k0: Option<u16> = None;

@@ -212,6 +212,20 @@ impl<B: CanBus> Tool<B> {
         }
     }
 
+    /// Enable the drives of `axes` and let two cycles pass so they are Ready.
+    pub async fn enable(
+        &mut self,
+        axes: torus_protocol::can::AxisMask,
+        within: Duration,
+    ) -> Option<()> {
+        self.send(Message::MountCommand {
+            command: torus_protocol::can::MountCommandKind::Enable,
+            axes,
+        })
+        .await;
+        self.wait_syncs(2, within).await
+    }
+
     /// Let `n` SYNCs pass; `None` if the bus went quiet for `within`.
     pub async fn wait_syncs(&mut self, n: u32, within: Duration) -> Option<()> {
         let mut seen = 0;
