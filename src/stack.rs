@@ -22,9 +22,11 @@ use torus_protocol::{Message, RawFrame};
 
 use crate::config::{SyncProducerRole, TorusConfig};
 
-/// Stepped SYNC: how long to wait for a drive's status before stepping anyway. A guard against
-/// a dead node, not a pace: long enough that a slow machine (or a VM under TCG) never trips it.
-const STEP_WAIT: Duration = Duration::from_secs(1);
+/// Stepped SYNC: a drive that is alive and commanded is waited for up to `STEP_MAX_WAIT`; one
+/// whose commander (or itself) has been silent for `STEP_LIVENESS` is stepped past. Generous,
+/// so that a loaded machine or a VM under TCG never breaks the lock-step.
+const STEP_LIVENESS: Duration = Duration::from_secs(3);
+const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
 
 /// Resolves on SIGINT or SIGTERM: a node then stops its motor, prints its report and exits 0.
 pub async fn shutdown_signal() {
@@ -107,8 +109,9 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         )
     };
     let ids = cfg.bus.nodes;
-    // Simulation only: generous, so a loaded machine (or a VM under TCG) does not fault the encoder.
-    let link_timeout = Duration::from_secs(2);
+    // Simulation only: generous, so a loaded machine (or a VM under TCG) does not fault the
+    // encoder; a dead plant answers "connection refused" at once anyway.
+    let link_timeout = Duration::from_secs(10);
     match a.kind {
         NodeKind::Plant => {
             let addr = cfg.plant_link()?;
@@ -258,7 +261,8 @@ fn sync_node(cfg: &TorusConfig, stepped: bool, cycles: Option<u32>) -> SyncNode 
     let mode = if stepped {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
-            wait: STEP_WAIT,
+            liveness: STEP_LIVENESS,
+            max_wait: STEP_MAX_WAIT,
         }
     } else {
         SyncMode::RealTime
@@ -364,7 +368,8 @@ pub async fn run_sim(cfg: &TorusConfig, a: SimArgs) -> anyhow::Result<()> {
     let sync_mode = if a.fast {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
-            wait: STEP_WAIT,
+            liveness: STEP_LIVENESS,
+            max_wait: STEP_MAX_WAIT,
         }
     } else {
         SyncMode::RealTime
@@ -641,7 +646,8 @@ pub async fn bench_stack(
     } else {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
-            wait: STEP_WAIT,
+            liveness: STEP_LIVENESS,
+            max_wait: STEP_MAX_WAIT,
         }
     };
     let setup = cfg.system_setup(plant, mode)?;
@@ -862,7 +868,8 @@ pub async fn run_experiment(
             let plant = cfg.plant_sim()?.shared();
             let mode = SyncMode::Stepped {
                 drivers: vec![ids.ascension.driver, ids.declination.driver],
-                wait: STEP_WAIT,
+                liveness: STEP_LIVENESS,
+                max_wait: STEP_MAX_WAIT,
             };
             let mut setup = cfg.system_setup(plant, mode)?;
             setup.axes[axis_index(a.axis) as usize].run_controller = a.lp == LoopKind::Position;

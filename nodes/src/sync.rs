@@ -17,7 +17,16 @@ use crate::node::{BusCounters, Heartbeat, Port, Timing};
 #[derive(Debug, Clone, PartialEq)]
 pub enum SyncMode {
     RealTime,
-    Stepped { drivers: Vec<u8>, wait: Duration },
+    /// Next SYNC once every listed driver has reported the cycle. While a driver is alive and
+    /// somebody is commanding it (a frame from it and a `DriveCommand` to it within
+    /// `liveness`), it is waited for, up to `max_wait`: a slow machine never breaks the
+    /// lock-step. When its commander or the driver goes silent — a killed controller, a silent
+    /// encoder — it is no longer waited for after `liveness`, so supervision keeps counting.
+    Stepped {
+        drivers: Vec<u8>,
+        liveness: Duration,
+        max_wait: Duration,
+    },
 }
 
 pub struct SyncNode {
@@ -31,7 +40,8 @@ pub struct SyncNode {
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct SyncReport {
     pub cycles: u32,
-    /// Stepped mode: cycles that ended by timeout instead of every driver reporting.
+    /// Stepped mode: drivers stepped past without their report (silent or uncommanded), plus
+    /// cycles that hit `max_wait`.
     pub timeouts: u32,
     /// Real time: the latest a SYNC went out after its scheduled instant (µs).
     pub max_late_us: u64,
@@ -57,6 +67,9 @@ impl SyncNode {
         let mut beat = tokio::time::interval(self.timing.heartbeat_period());
         beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut cycle: u32 = 0;
+        // Stepped mode: when each node was last heard, and each driver last commanded.
+        let mut heard: std::collections::HashMap<u8, tokio::time::Instant> = Default::default();
+        let mut commanded: std::collections::HashMap<u8, tokio::time::Instant> = Default::default();
         loop {
             r.bus = port.counters;
             r.cycles = cycle;
@@ -79,19 +92,42 @@ impl SyncNode {
                         }
                     }
                 }
-                SyncMode::Stepped { drivers, wait } => {
+                SyncMode::Stepped {
+                    drivers,
+                    liveness,
+                    max_wait,
+                } => {
                     cycle = cycle.wrapping_add(1);
                     port.send(Message::Sync { cycle }).await;
                     let mut pending: Vec<u8> = drivers.clone();
-                    let deadline = tokio::time::Instant::now() + *wait;
+                    let deadline = tokio::time::Instant::now() + *max_wait;
+                    // First check one period from now (an interval's first tick is immediate).
+                    let every = *liveness / 4;
+                    let mut check =
+                        tokio::time::interval_at(tokio::time::Instant::now() + every, every);
                     while !pending.is_empty() {
                         tokio::select! {
                             _ = &mut stop => return Ok(r),
                             _ = tokio::time::sleep_until(deadline) => { r.timeouts += 1; break; }
+                            _ = check.tick() => {
+                                let now = tokio::time::Instant::now();
+                                let live = |t: Option<&tokio::time::Instant>| t.is_some_and(|t| now.duration_since(*t) < *liveness);
+                                let before = pending.len();
+                                pending.retain(|d| live(heard.get(d)) && live(commanded.get(d)));
+                                r.timeouts += (before - pending.len()) as u32;
+                            }
                             m = port.recv() => {
-                                if let Some(Message::DriveStatus { node, seq, .. }) = m?
-                                    && seq == cycle as u16 {
-                                    pending.retain(|d| *d != node);
+                                let Some(m) = m? else { continue };
+                                let now = tokio::time::Instant::now();
+                                match m {
+                                    Message::DriveCommand { node, .. } => { commanded.insert(node, now); }
+                                    Message::DriveStatus { node, seq, .. } => {
+                                        heard.insert(node, now);
+                                        if seq == cycle as u16 {
+                                            pending.retain(|d| *d != node);
+                                        }
+                                    }
+                                    other => { heard.insert(other.node(), now); }
                                 }
                             }
                         }
