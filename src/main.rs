@@ -222,6 +222,7 @@ struct IdentifyCliArgs {
 Examples:\n  \
     torus design --axis declination --loop velocity --controller pid --tss 0.5 --overshoot 10\n  \
     torus design --axis ascension --loop velocity --controller sf --tss 0.2 --overshoot 5 --zeta 0.7\n  \
+    torus design --axis declination --loop velocity --controller pid --zeta 0.59 --wn 13.532   # the paper's own parameters\n  \
     torus design --axis ascension --loop velocity --controller pid --poles=-200,-20+20.4j,-20-20.4j"
 )]
 struct DesignCliArgs {
@@ -240,6 +241,9 @@ struct DesignCliArgs {
     /// Damping to use instead of the one implied by --overshoot.
     #[arg(long)]
     zeta: Option<f64>,
+    /// Natural frequency of the dominant pair (rad/s) instead of σ = 4/tss.
+    #[arg(long)]
+    wn: Option<f64>,
     /// Explicit closed-loop poles (rad/s), e.g. -200,-20+20.4j,-20-20.4j.
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     poles: Vec<String>,
@@ -852,6 +856,7 @@ fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()> {
         tss_s: a.tss.unwrap_or(req.tss_s),
         overshoot_pct: a.overshoot.unwrap_or(req.overshoot_pct),
         zeta: a.zeta,
+        wn: a.wn,
         poles,
         model: a.model.clone(),
     };

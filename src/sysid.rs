@@ -102,6 +102,7 @@ pub struct DesignArgs {
     pub tss_s: f64,
     pub overshoot_pct: f64,
     pub zeta: Option<f64>,
+    pub wn: Option<f64>,
     pub poles: Vec<Complex<f64>>,
     pub model: Option<PathBuf>,
 }
@@ -118,6 +119,7 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
         tss_s: a.tss_s,
         overshoot_pct: a.overshoot_pct,
         zeta: a.zeta,
+        wn: a.wn,
         far_factor: 10.0,
     };
     let count = match (a.lp, a.kind) {
@@ -166,7 +168,7 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
         bail!("the design is unstable: closed-loop poles {:?}", placed);
     }
     out["poles"] = json!(complex_pairs(&placed));
-    out["rule"] = json!({"sigma": 4.0 / a.tss_s, "zeta": rule.damping(), "far_factor": 10.0, "explicit_poles": !a.poles.is_empty()});
+    out["rule"] = json!({"sigma": a.wn.map_or(4.0 / a.tss_s, |w| rule.damping() * w), "wn": a.wn, "zeta": rule.damping(), "far_factor": 10.0, "explicit_poles": !a.poles.is_empty()});
     let b = cfg.loop_build(a.axis, a.lp, a.kind);
     let run = report::run(&cfg, &b, TestKind::Tracking, Overrides::default())?;
     out["simulation"] = json!({

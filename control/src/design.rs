@@ -338,6 +338,9 @@ pub struct PoleRule {
     pub overshoot_pct: f64,
     /// Use this damping instead of the one implied by the overshoot.
     pub zeta: Option<f64>,
+    /// Use this natural frequency (rad/s) for the dominant pair instead of `σ = 4/tss`
+    /// (then `σ = ζ·ωn`).
+    pub wn: Option<f64>,
     pub far_factor: f64,
 }
 
@@ -364,8 +367,19 @@ impl PoleRule {
                 reason: format!("needs 0 < %OS < 100 (or 0 < ζ < 1), got ζ = {zeta}"),
             });
         }
-        let sigma = 4.0 / self.tss_s;
-        let wd = sigma * (1.0 - zeta * zeta).sqrt() / zeta;
+        let (sigma, wd) = match self.wn {
+            Some(wn) if wn.is_finite() && wn > 0.0 => (zeta * wn, wn * (1.0 - zeta * zeta).sqrt()),
+            Some(wn) => {
+                return Err(ControlError::OutOfRange {
+                    what: "wn",
+                    reason: format!("must be positive, got {wn}"),
+                });
+            }
+            None => {
+                let sigma = 4.0 / self.tss_s;
+                (sigma, sigma * (1.0 - zeta * zeta).sqrt() / zeta)
+            }
+        };
         let mut p = vec![Complex::new(-sigma, wd), Complex::new(-sigma, -wd)];
         while p.len() < count {
             p.push(Complex::new(-self.far_factor * sigma, 0.0));
@@ -467,6 +481,7 @@ mod design_tests {
                     tss_s: 0.5,
                     overshoot_pct: 10.0,
                     zeta: None,
+                    wn: None,
                     far_factor: 10.0,
                 },
                 0.013,
@@ -477,6 +492,7 @@ mod design_tests {
                     tss_s: 0.2,
                     overshoot_pct: 5.0,
                     zeta: Some(0.7),
+                    wn: None,
                     far_factor: 10.0,
                 },
                 0.001,
@@ -499,6 +515,32 @@ mod design_tests {
         }
     }
 
+    /// The paper's declination design parameters, ζ = 0.59 with ωn = 4/(0.5912·0.5) = 13.53,
+    /// reproduce Tables 4 and 5 to 0.3 %.
+    #[test]
+    fn declination_with_the_papers_parameters_is_within_half_a_percent() {
+        let m = AxisModel::paper(Axis::Declination);
+        let rule = PoleRule {
+            tss_s: 0.5,
+            overshoot_pct: 10.0,
+            zeta: Some(0.59),
+            wn: Some(13.532),
+            far_factor: 10.0,
+        };
+        let poles = rule.poles(3).expect("poles");
+        let g = velocity_pid(&m, &poles).expect("pid");
+        let p = crate::paper::pid_gains(Axis::Declination, LoopKind::Velocity);
+        for (got, want) in [(g.kp, p.kp), (g.ki, p.ki), (g.kd, p.kd)] {
+            assert!(rel(got, want) < 0.005, "{g:?} vs {p:?}");
+        }
+        let (k1, k2) = velocity_sf(&m, &poles).expect("sf");
+        let (pk1, pk2) = crate::paper::sf_gains(Axis::Declination, LoopKind::Velocity);
+        assert!(
+            rel(k1[0], pk1[0]) < 0.005 && rel(k1[1], pk1[1]) < 0.005 && rel(k2, pk2) < 0.005,
+            "{k1:?} {k2}"
+        );
+    }
+
     /// With the exact ζ(5 %) = 0.690 the ascension Kp and Kd stay within 0.4 %, Ki is 2.9 % high.
     #[test]
     fn exact_damping_for_ascension_moves_only_ki() {
@@ -507,6 +549,7 @@ mod design_tests {
             tss_s: 0.2,
             overshoot_pct: 5.0,
             zeta: None,
+            wn: None,
             far_factor: 10.0,
         };
         let g = velocity_pid(&m, &rule.poles(3).expect("poles")).expect("pid");
