@@ -261,6 +261,7 @@ fn sync_node(cfg: &TorusConfig, stepped: bool, cycles: Option<u32>) -> SyncNode 
     let mode = if stepped {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
+            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
             liveness: STEP_LIVENESS,
             max_wait: STEP_MAX_WAIT,
         }
@@ -368,6 +369,7 @@ pub async fn run_sim(cfg: &TorusConfig, a: SimArgs) -> anyhow::Result<()> {
     let sync_mode = if a.fast {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
+            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
             liveness: STEP_LIVENESS,
             max_wait: STEP_MAX_WAIT,
         }
@@ -646,6 +648,7 @@ pub async fn bench_stack(
     } else {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
+            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
             liveness: STEP_LIVENESS,
             max_wait: STEP_MAX_WAIT,
         }
@@ -868,6 +871,7 @@ pub async fn run_experiment(
             let plant = cfg.plant_sim()?.shared();
             let mode = SyncMode::Stepped {
                 drivers: vec![ids.ascension.driver, ids.declination.driver],
+                encoders: vec![ids.ascension.encoder, ids.declination.encoder],
                 liveness: STEP_LIVENESS,
                 max_wait: STEP_MAX_WAIT,
             };

@@ -512,8 +512,12 @@ async fn a_silent_encoder_faults_the_axis() {
         matches!(m, Message::Fault { node, code: FaultCode::EncoderTimeout, .. } if *node == controller_of(1))
     })
     .await;
+    // The controller faults on the 4th SYNC after the last sample (3 missed periods). The
+    // driver, uncommanded since then, faults on the same SYNC, and its Fault status releases
+    // the next SYNC, which can reach the bus before the controller's Fault frame: an observer
+    // may count one more. (The in-memory stack test pins the count exactly.)
     assert!(
-        syncs <= 4,
+        syncs <= 5,
         "fault {syncs} SYNCs after the last sample: 3 missed periods, detected on the next"
     );
     let cmd = tool

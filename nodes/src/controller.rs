@@ -156,13 +156,15 @@ impl AxisControllerNode {
                                 continue;
                             }
                             last_cycle = Some(cycle);
+                            // Report a supervision fault once; the latch holds it afterwards.
+                            let faulted = matches!(a.state, AxisState::Fault | AxisState::EStopped);
                             for (counter, limit, code) in [
                                 (&mut a.since_sample, self.timing.encoder_timeout_periods, FaultCode::EncoderTimeout),
                                 (&mut a.since_status, self.timing.driver_timeout_periods, FaultCode::DriverLost),
                             ] {
                                 if let Some(n) = counter {
                                     *n += 1;
-                                    if *n > limit && new_fault.is_none() {
+                                    if *n > limit && new_fault.is_none() && !faulted {
                                         new_fault = Some((code, *n - 1));
                                     }
                                 }

@@ -22,8 +22,13 @@ pub enum SyncMode {
     /// `liveness`), it is waited for, up to `max_wait`: a slow machine never breaks the
     /// lock-step. When its commander or the driver goes silent — a killed controller, a silent
     /// encoder — it is no longer waited for after `liveness`, so supervision keeps counting.
+    ///
+    /// Encoders are waited for too (their sample for the cycle), while they are heard: with the
+    /// drives disabled nothing else would pace SYNC, and encoders left behind would look silent
+    /// to their controllers.
     Stepped {
         drivers: Vec<u8>,
+        encoders: Vec<u8>,
         liveness: Duration,
         max_wait: Duration,
     },
@@ -94,27 +99,30 @@ impl SyncNode {
                 }
                 SyncMode::Stepped {
                     drivers,
+                    encoders,
                     liveness,
                     max_wait,
                 } => {
                     cycle = cycle.wrapping_add(1);
                     port.send(Message::Sync { cycle }).await;
                     let mut pending: Vec<u8> = drivers.clone();
+                    let mut sampling: Vec<u8> = encoders.clone();
                     let deadline = tokio::time::Instant::now() + *max_wait;
                     // First check one period from now (an interval's first tick is immediate).
                     let every = *liveness / 4;
                     let mut check =
                         tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-                    while !pending.is_empty() {
+                    while !pending.is_empty() || !sampling.is_empty() {
                         tokio::select! {
                             _ = &mut stop => return Ok(r),
                             _ = tokio::time::sleep_until(deadline) => { r.timeouts += 1; break; }
                             _ = check.tick() => {
                                 let now = tokio::time::Instant::now();
                                 let live = |t: Option<&tokio::time::Instant>| t.is_some_and(|t| now.duration_since(*t) < *liveness);
-                                let before = pending.len();
+                                let before = pending.len() + sampling.len();
                                 pending.retain(|d| live(heard.get(d)) && live(commanded.get(d)));
-                                r.timeouts += (before - pending.len()) as u32;
+                                sampling.retain(|e| live(heard.get(e)));
+                                r.timeouts += (before - pending.len() - sampling.len()) as u32;
                             }
                             m = port.recv() => {
                                 let Some(m) = m? else { continue };
@@ -125,6 +133,12 @@ impl SyncNode {
                                         heard.insert(node, now);
                                         if seq == cycle as u16 {
                                             pending.retain(|d| *d != node);
+                                        }
+                                    }
+                                    Message::EncoderSample { node, seq, .. } => {
+                                        heard.insert(node, now);
+                                        if seq == cycle as u16 {
+                                            sampling.retain(|e| *e != node);
                                         }
                                     }
                                     other => { heard.insert(other.node(), now); }

@@ -106,6 +106,7 @@ pub fn stepped() -> SyncMode {
     let ids = NodeIds::default();
     SyncMode::Stepped {
         drivers: vec![ids.ascension.driver, ids.declination.driver],
+        encoders: vec![ids.ascension.encoder, ids.declination.encoder],
         liveness: Duration::from_secs(1),
         max_wait: Duration::from_secs(60),
     }
