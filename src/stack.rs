@@ -24,8 +24,9 @@ use crate::config::{SyncProducerRole, TorusConfig};
 
 /// Stepped SYNC: a drive that is alive and commanded is waited for up to `STEP_MAX_WAIT`; one
 /// whose commander (or itself) has been silent for `STEP_LIVENESS` is stepped past. Generous,
-/// so that a loaded machine or a VM under TCG never breaks the lock-step.
-const STEP_LIVENESS: Duration = Duration::from_secs(3);
+/// so that a loaded machine or a VM under TCG never breaks the lock-step (3 s was exceeded once
+/// in 6 000 cycles with eight node processes under TCG).
+const STEP_LIVENESS: Duration = Duration::from_secs(10);
 const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
 
 /// Resolves on SIGINT or SIGTERM: a node then stops its motor, prints its report and exits 0.
