@@ -142,14 +142,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             let r = match linux {
                 Some((name, b)) => {
                     let hw = crate::hw::open_encoder(name, b)?;
-                    EncoderNode {
-                        id,
-                        hw,
-                        timing,
-                        max_step_counts: steps,
-                    }
-                    .run(bus, shutdown_signal())
-                    .await?
+                    run_encoder(id, hw, timing, steps, bus).await?
                 }
                 None => {
                     let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
@@ -157,14 +150,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                         link,
                         axis: axis_index(axis),
                     };
-                    EncoderNode {
-                        id,
-                        hw,
-                        timing,
-                        max_step_counts: steps,
-                    }
-                    .run(bus, shutdown_signal())
-                    .await?
+                    run_encoder(id, hw, timing, steps, bus).await?
                 }
             };
             print_report("encoder", &r)
@@ -236,6 +222,23 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             print_report("sync", &r)
         }
     }
+}
+
+async fn run_encoder<H: torus_nodes::hardware::EncoderHardware>(
+    id: u8,
+    hw: H,
+    timing: torus_nodes::node::Timing,
+    max_step_counts: i64,
+    bus: SocketCanBus,
+) -> Result<torus_nodes::encoder::EncoderReport, BusError> {
+    EncoderNode {
+        id,
+        hw,
+        timing,
+        max_step_counts,
+    }
+    .run(bus, shutdown_signal())
+    .await
 }
 
 async fn run_driver<H: torus_nodes::hardware::DriveHardware>(
