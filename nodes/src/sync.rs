@@ -104,7 +104,10 @@ impl SyncNode {
                     max_wait,
                 } => {
                     cycle = cycle.wrapping_add(1);
+                    // A SYNC that could not be sent (link down) is retried at every check.
+                    let errors = port.counters.send_errors;
                     port.send(Message::Sync { cycle }).await;
+                    let mut sync_sent = port.counters.send_errors == errors;
                     let mut pending: Vec<u8> = drivers.clone();
                     let mut sampling: Vec<u8> = encoders.clone();
                     let deadline = tokio::time::Instant::now() + *max_wait;
@@ -117,6 +120,11 @@ impl SyncNode {
                             _ = &mut stop => return Ok(r),
                             _ = tokio::time::sleep_until(deadline) => { r.timeouts += 1; break; }
                             _ = check.tick() => {
+                                if !sync_sent {
+                                    let errors = port.counters.send_errors;
+                                    port.send(Message::Sync { cycle }).await;
+                                    sync_sent = port.counters.send_errors == errors;
+                                }
                                 let now = tokio::time::Instant::now();
                                 let live = |t: Option<&tokio::time::Instant>| t.is_some_and(|t| now.duration_since(*t) < *liveness);
                                 let before = pending.len() + sampling.len();
@@ -127,6 +135,9 @@ impl SyncNode {
                             m = port.recv() => {
                                 let Some(m) = m? else { continue };
                                 let now = tokio::time::Instant::now();
+                                // Liveness is answering SYNC (a status, a sample), not merely
+                                // heartbeating: a faulted encoder or a lost SYNC must not be
+                                // waited for until max_wait on every cycle.
                                 match m {
                                     Message::DriveCommand { node, .. } => { commanded.insert(node, now); }
                                     Message::DriveStatus { node, seq, .. } => {
@@ -141,7 +152,7 @@ impl SyncNode {
                                             sampling.retain(|e| *e != node);
                                         }
                                     }
-                                    other => { heard.insert(other.node(), now); }
+                                    _ => {}
                                 }
                             }
                         }
