@@ -29,6 +29,16 @@ use crate::config::{SyncProducerRole, TorusConfig};
 const STEP_LIVENESS: Duration = Duration::from_secs(10);
 const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
 
+/// Stepped SYNC over both axes' drives and encoders.
+fn stepped_sync(ids: &torus_protocol::nodes::NodeIds) -> SyncMode {
+    SyncMode::Stepped {
+        drivers: vec![ids.ascension.driver, ids.declination.driver],
+        encoders: vec![ids.ascension.encoder, ids.declination.encoder],
+        liveness: STEP_LIVENESS,
+        max_wait: STEP_MAX_WAIT,
+    }
+}
+
 /// Resolves on SIGINT or SIGTERM: a node then stops its motor, prints its report and exits 0.
 pub async fn shutdown_signal() {
     let term = async {
@@ -263,12 +273,7 @@ async fn run_driver<H: torus_nodes::hardware::DriveHardware>(
 fn sync_node(cfg: &TorusConfig, stepped: bool, cycles: Option<u32>) -> SyncNode {
     let ids = cfg.bus.nodes;
     let mode = if stepped {
-        SyncMode::Stepped {
-            drivers: vec![ids.ascension.driver, ids.declination.driver],
-            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
-            liveness: STEP_LIVENESS,
-            max_wait: STEP_MAX_WAIT,
-        }
+        stepped_sync(&ids)
     } else {
         SyncMode::RealTime
     };
@@ -371,12 +376,7 @@ pub async fn run_sim(cfg: &TorusConfig, a: SimArgs) -> anyhow::Result<()> {
     }
     let ids = cfg.bus.nodes;
     let sync_mode = if a.fast {
-        SyncMode::Stepped {
-            drivers: vec![ids.ascension.driver, ids.declination.driver],
-            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
-            liveness: STEP_LIVENESS,
-            max_wait: STEP_MAX_WAIT,
-        }
+        stepped_sync(&ids)
     } else {
         SyncMode::RealTime
     };
@@ -650,12 +650,7 @@ pub async fn bench_stack(
     let mode = if real_time {
         SyncMode::RealTime
     } else {
-        SyncMode::Stepped {
-            drivers: vec![ids.ascension.driver, ids.declination.driver],
-            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
-            liveness: STEP_LIVENESS,
-            max_wait: STEP_MAX_WAIT,
-        }
+        stepped_sync(&ids)
     };
     let setup = cfg.system_setup(plant, mode)?;
     match iface {
@@ -873,12 +868,7 @@ pub async fn run_experiment(
         None => {
             let ids = cfg.bus.nodes;
             let plant = cfg.plant_sim()?.shared();
-            let mode = SyncMode::Stepped {
-                drivers: vec![ids.ascension.driver, ids.declination.driver],
-                encoders: vec![ids.ascension.encoder, ids.declination.encoder],
-                liveness: STEP_LIVENESS,
-                max_wait: STEP_MAX_WAIT,
-            };
+            let mode = stepped_sync(&ids);
             let mut setup = cfg.system_setup(plant, mode)?;
             setup.axes[axis_index(a.axis) as usize].run_controller = a.lp == LoopKind::Position;
             let sys = RunningSystem::spawn(setup);
