@@ -11,6 +11,8 @@ use thiserror::Error;
 use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::controller::{Controller, ControllerKind};
 use torus_control::design::{self, Discretisation};
+use torus_control::identify::OutputSampling;
+use torus_control::mpc::{Mpc, MpcSetup};
 use torus_control::pid::{AntiWindup, DerivativeOn, PidGains, PidOptions};
 use torus_control::plant::MeasurementConfig;
 use torus_control::scenario::{LoadStep, ScenarioSpec, TestKind};
@@ -146,6 +148,7 @@ pub struct LoopConfig {
     pub controller: ControllerKind,
     pub pid: PidConfig,
     pub sf: SfConfig,
+    pub mpc: torus_control::mpc::MpcTuning,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -323,6 +326,9 @@ impl TorusConfig {
                 }
                 c.finite(&format!("{p}.sf.k2"), l.sf.k2)?;
                 c.positive(&format!("{p}.sf.observer_speed"), l.sf.observer_speed)?;
+                l.mpc
+                    .validate()
+                    .map_err(|e| c.fail(format!("{p}.mpc"), e.to_string()))?;
             }
         }
         if self.simulation.substeps == 0 || self.simulation.substeps > 1000 {
@@ -446,10 +452,20 @@ impl TorusConfig {
             .with_context(|| format!("bus.plant_link = {:?}", self.bus.plant_link))
     }
 
-    /// The loop controller a node runs for `axis`/`lp`, with the law chosen in the config.
-    pub fn node_controller(&self, axis: Axis, lp: LoopKind) -> anyhow::Result<Controller> {
+    /// The loop controller a node runs for `axis`/`lp`, with the law chosen in the config. Its
+    /// velocity input is the encoder node's count difference; `realtime` = SYNC from the
+    /// wall clock (MPC solves then have a deadline).
+    pub fn node_controller(
+        &self,
+        axis: Axis,
+        lp: LoopKind,
+        realtime: bool,
+    ) -> anyhow::Result<Controller> {
         let kind = self.axis(axis).loop_config(lp).controller;
-        Ok(self.controller(&self.loop_build(axis, lp, kind))?.0)
+        let mut b = self.loop_build(axis, lp, kind);
+        b.measurement.quantise = true;
+        b.realtime = realtime;
+        Ok(self.controller(&b)?.0)
     }
 
     /// Largest believable encoder change in one period: 10× the fastest the drive can turn
@@ -489,8 +505,8 @@ impl TorusConfig {
             Ok(AxisSetup {
                 ids,
                 run_controller: true,
-                velocity: self.node_controller(a, LoopKind::Velocity)?,
-                position: self.node_controller(a, LoopKind::Position)?,
+                velocity: self.node_controller(a, LoopKind::Velocity, wall_clock)?,
+                position: self.node_controller(a, LoopKind::Position, wall_clock)?,
                 limits: self.axis_limits(a),
             })
         };
@@ -552,7 +568,8 @@ impl PidConfig {
 /// What was built for a loop and how (for reports and `--json`).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DesignReport {
-    pub method: Discretisation,
+    /// How the discrete law was obtained: the discretisation of the paper's gains, or "mpc".
+    pub method: String,
     pub note: String,
     /// Discrete gains actually run: `kp, ki, kd, tf` for PID; `k1…, k2` for SF.
     pub gains: serde_json::Value,
@@ -561,6 +578,13 @@ pub struct DesignReport {
     pub spectral_radius: f64,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub observer_poles: Vec<[f64; 2]>,
+}
+
+pub fn discretisation_name(d: Discretisation) -> &'static str {
+    match d {
+        Discretisation::Direct => "direct",
+        Discretisation::PoleMatched => "pole-matched",
+    }
 }
 
 pub fn complex_pairs(p: &[torus_control::Complex<f64>]) -> Vec<[f64; 2]> {
@@ -576,6 +600,12 @@ pub struct LoopBuild {
     pub period_s: f64,
     pub discretisation: Discretisation,
     pub u_limit: f64,
+    /// What the loop measures: quantised = encoder counts, velocity as a count difference
+    /// (what the encoder node reports); otherwise the simulated signal plus its noise. The
+    /// MPC's observer models it.
+    pub measurement: MeasurementConfig,
+    /// Built for a real-time node (MPC solves get a deadline) rather than a simulation.
+    pub realtime: bool,
 }
 
 impl TorusConfig {
@@ -587,6 +617,8 @@ impl TorusConfig {
             period_s: self.control.period_s,
             discretisation: self.control.discretisation,
             u_limit: self.control.u_limit_hz,
+            measurement: self.measurement(),
+            realtime: false,
         }
     }
 
@@ -616,7 +648,7 @@ impl TorusConfig {
                 Ok((
                     c,
                     DesignReport {
-                        method: d.method,
+                        method: discretisation_name(d.method).into(),
                         note: d.note,
                         gains: serde_json::json!({"kp": g.kp, "ki": g.ki, "kd": g.kd, "tf": g.tf}),
                         continuous_poles: complex_pairs(&d.continuous_poles),
@@ -640,7 +672,7 @@ impl TorusConfig {
                 Ok((
                     c,
                     DesignReport {
-                        method: d.method,
+                        method: discretisation_name(d.method).into(),
                         note: d.note,
                         gains: serde_json::json!({"k1": d.law.k1.iter().collect::<Vec<_>>(), "k2": d.law.k2}),
                         continuous_poles: complex_pairs(&d.continuous_poles),
@@ -649,6 +681,65 @@ impl TorusConfig {
                         observer_poles: complex_pairs(&d.observer_poles),
                     },
                 ))
+            }
+            ControllerKind::Mpc => {
+                let m = b.measurement;
+                let count = 360.0 / m.counts_per_rev;
+                let (sampling, std) = match (b.lp, m.quantise) {
+                    // Counts: the filter measures the angle, ½-count uniform error.
+                    (_, true) => (
+                        OutputSampling::PeriodAverage,
+                        (count * count / 12.0 + m.position_noise_deg.powi(2)).sqrt(),
+                    ),
+                    (LoopKind::Position, false) => (OutputSampling::Instant, m.position_noise_deg),
+                    (LoopKind::Velocity, false) => {
+                        (OutputSampling::Instant, m.velocity_noise_deg_s)
+                    }
+                };
+                // A noiseless simulation still needs R > 0: a hundredth of a count (per period).
+                let floor = match b.lp {
+                    LoopKind::Position => 0.01 * count,
+                    LoopKind::Velocity if m.quantise => 0.01 * count,
+                    LoopKind::Velocity => 0.01 * count / b.period_s,
+                };
+                let setup = MpcSetup {
+                    model: a.model,
+                    loop_kind: b.lp,
+                    ts: b.period_s,
+                    u_limit: b.u_limit,
+                    measurement: match b.lp {
+                        LoopKind::Velocity => sampling,
+                        LoopKind::Position => OutputSampling::Instant,
+                    },
+                    measurement_std: std.max(floor),
+                    realtime: b.realtime,
+                };
+                if !b.u_limit.is_finite() {
+                    anyhow::bail!(
+                        "`{key}`: MPC is designed for the drive limit and needs a finite one (no --no-saturation)"
+                    );
+                }
+                let mpc = Mpc::new(setup, l.mpc)
+                    .with_context(|| format!("designing the MPC for `{key}`"))?;
+                let t = l.mpc;
+                let report = DesignReport {
+                    method: "mpc".into(),
+                    note: format!(
+                        "constrained MPC (Clarabel QP) on the exact ZOH model, Kalman load observer; horizon {} periods in {} blocked moves; {} velocity measurement",
+                        t.horizon,
+                        mpc.block_starts().len(),
+                        match setup.measurement {
+                            OutputSampling::Instant => "instantaneous",
+                            OutputSampling::PeriodAverage => "count-difference",
+                        }
+                    ),
+                    gains: serde_json::to_value(t)?,
+                    continuous_poles: Vec::new(),
+                    spectral_radius: f64::NAN,
+                    discrete_poles: Vec::new(),
+                    observer_poles: Vec::new(),
+                };
+                Ok((Controller::Mpc(Box::new(mpc)), report))
             }
         }
     }

@@ -390,6 +390,10 @@ enum SetpointModeArg {
 enum ControllerChoice {
     Pid,
     Sf,
+    /// Constrained MPC (the paper's proposed remedy for saturation).
+    Mpc,
+    /// The paper's two laws only.
+    Paper,
     All,
 }
 
@@ -430,6 +434,11 @@ struct PaperArgs {
     /// Write one SVG per scenario into DIR (created if missing).
     #[arg(long, value_name = "DIR")]
     plots: Option<PathBuf>,
+    /// Run every scenario through the distributed stack instead: encoder, driver and
+    /// axis-controller nodes on the in-memory CAN bus with stepped SYNC, the encoder
+    /// quantising to whole counts, figures from the plant's true trajectory.
+    #[arg(long, conflicts_with_all = ["plots", "period", "discretisation"])]
+    bus: bool,
     #[command(flatten)]
     timing: LoopTiming,
 }
@@ -502,6 +511,7 @@ impl From<LoopArg> for LoopKind {
 enum SingleController {
     Pid,
     Sf,
+    Mpc,
 }
 
 impl From<SingleController> for ControllerKind {
@@ -509,6 +519,7 @@ impl From<SingleController> for ControllerKind {
         match c {
             SingleController::Pid => ControllerKind::Pid,
             SingleController::Sf => ControllerKind::StateFeedback,
+            SingleController::Mpc => ControllerKind::Mpc,
         }
     }
 }
@@ -1052,13 +1063,35 @@ fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
     let kinds: &[ControllerKind] = match a.controller {
         ControllerChoice::Pid => &[ControllerKind::Pid],
         ControllerChoice::Sf => &[ControllerKind::StateFeedback],
+        ControllerChoice::Mpc => &[ControllerKind::Mpc],
+        ControllerChoice::Paper => &ControllerKind::PAPER,
         ControllerChoice::All => &ControllerKind::ALL,
     };
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut rows = Vec::new();
-    for &kind in kinds {
+    if a.bus {
+        let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        for &kind in kinds {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    if progress {
+                        eprint!("\rover the bus: {kind} {lp} {}        ", test.name());
+                    }
+                    rows.extend(
+                        runtime()?
+                            .block_on(torus::stack::scenario_over_bus(cfg, lp, kind, test))?,
+                    );
+                }
+            }
+        }
+        if progress {
+            eprintln!();
+        }
+        rows.sort_by_key(|r| (r.controller, r.axis, r.lp, r.test));
+    }
+    for &kind in kinds.iter().filter(|_| !a.bus) {
         for axis in Axis::ALL {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {
@@ -1083,12 +1116,25 @@ fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         b
     };
     println!(
-        "Paper Tables 6 (tracking), 7 (disturbance) and 8 (u_max), recomputed at Ts = {} ms, {:?} discretisation.\n\
+        "Paper Tables 6 (tracking), 7 (disturbance) and 8 (u_max), recomputed at Ts = {} ms, {:?} discretisation{}.\n\
          Our value, ✓/✗ against Table 1, (the paper's value).\n",
         b.period_s * 1000.0,
-        b.discretisation
+        b.discretisation,
+        if a.bus {
+            ", through the node stack on the in-memory bus (quantising encoder)"
+        } else {
+            ""
+        }
     );
     print!("{}", report::table(&rows));
+    for &kind in kinds {
+        let mine: Vec<_> = rows.iter().filter(|r| r.controller == kind).collect();
+        let met = mine
+            .iter()
+            .filter(|r| r.meets.is_some_and(|m| m.tss && m.overshoot && m.ess))
+            .count();
+        println!("{kind}: meets Table 1 in {met} of {} scenarios", mine.len());
+    }
     println!("\n{}", report::requirements_footer());
     println!(
         "Disturbance rows: tss = recovery time after a {} Hz load step, %OS = peak deviation as % of the reference, ess = residual.",
@@ -1132,7 +1178,7 @@ fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()> {
     print!("{}", report::table(std::slice::from_ref(&run.row)));
     let d = &run.row.design;
     println!(
-        "design: {:?} — {}; discrete spectral radius {:.4}",
+        "design: {} — {}; discrete spectral radius {:.4}",
         d.method, d.note, d.spectral_radius
     );
     Ok(())
@@ -1264,7 +1310,7 @@ fn poles(cfg: &TorusConfig, a: &PolesArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     for axis in Axis::ALL {
         for lp in LoopKind::ALL {
-            for kind in ControllerKind::ALL {
+            for kind in ControllerKind::PAPER {
                 let mut entry = json!({"axis": axis, "loop": lp, "controller": kind});
                 for method in [Discretisation::Direct, Discretisation::PoleMatched] {
                     let mut b = cfg.loop_build(axis, lp, kind);
@@ -1334,11 +1380,41 @@ fn poles(cfg: &TorusConfig, a: &PolesArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A loop controller whose every update is timed (for `torus bench`).
+struct TimedUpdates<C> {
+    inner: C,
+    wall_s: Vec<f64>,
+}
+
+impl<C: LoopController> LoopController for TimedUpdates<C> {
+    fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        self.update_previewed(&[reference], measurement)
+    }
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+    fn track(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        self.inner.track(u_applied, reference, measurement)
+    }
+    fn kind(&self) -> ControllerKind {
+        self.inner.kind()
+    }
+    fn preview_horizon(&self) -> usize {
+        self.inner.preview_horizon()
+    }
+    fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
+        let t = Instant::now();
+        let u = self.inner.update_previewed(future, measurement);
+        self.wall_s.push(t.elapsed().as_secs_f64());
+        u
+    }
+}
+
 fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
     let n = a.iterations.max(1);
     let mut figures = serde_json::Map::new();
-    for kind in ControllerKind::ALL {
+    for kind in ControllerKind::PAPER {
         let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
         let (mut c, _) = cfg.controller(&b)?;
         let start = Instant::now();
@@ -1376,8 +1452,35 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!(60.0 / secs),
         );
     }
+    // MPC: wall time of every update (observer + QP solve) over long runs of both loops with
+    // a load step, which is when the constraints are active.
+    for lp in LoopKind::ALL {
+        let b = cfg.loop_build(Axis::Ascension, lp, ControllerKind::Mpc);
+        let (c, _) = cfg.controller(&b)?;
+        let mut spec = cfg.scenario(&b, TestKind::Disturbance);
+        if lp == LoopKind::Velocity {
+            // 100 repetitions' worth of updates.
+            spec.duration_s *= 100.0;
+            spec.load = spec.load.map(|l| torus_control::scenario::LoadStep {
+                at_s: spec.duration_s / 2.0,
+                ..l
+            });
+        }
+        let mut timed = TimedUpdates {
+            inner: c,
+            wall_s: Vec::new(),
+        };
+        scenario::simulate(&spec, &cfg.axis(Axis::Ascension).model, &mut timed)?;
+        let mut w = std::mem::take(&mut timed.wall_s);
+        w.sort_by(f64::total_cmp);
+        let at = |p: f64| w[((w.len() - 1) as f64 * p).round() as usize] * 1e6;
+        figures.insert(
+            format!("mpc_{lp}_update_us"),
+            json!({"n": w.len(), "p50": at(0.5), "p99": at(0.99), "max": at(1.0), "fallbacks": timed.inner.fallbacks()}),
+        );
+    }
     let start = Instant::now();
-    for kind in ControllerKind::ALL {
+    for kind in ControllerKind::PAPER {
         for axis in Axis::ALL {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {

@@ -86,7 +86,6 @@ pub fn run(
     if ov.no_saturation {
         build.u_limit = f64::INFINITY;
     }
-    let (mut controller, design) = cfg.controller(&build)?;
     let mut spec = cfg.scenario(&build, test);
     if let Some(r) = ov.reference {
         spec.reference = r;
@@ -101,6 +100,8 @@ pub fn run(
     if ov.quantise {
         spec.measurement.quantise = true;
     }
+    build.measurement = spec.measurement;
+    let (mut controller, design) = cfg.controller(&build)?;
     let model = cfg.axis(build.axis).model;
     let trace = scenario::simulate(&spec, &model, &mut controller).with_context(|| {
         format!(
@@ -112,6 +113,18 @@ pub fn run(
         )
     })?;
     let m = scenario::evaluate(&spec, &trace);
+    let row = row(&build, test, &spec, &m, design);
+    Ok(Run { row, spec, trace })
+}
+
+/// A scenario's figures against Table 1 and the paper, in the layout scripts rely on.
+pub fn row(
+    build: &LoopBuild,
+    test: TestKind,
+    spec: &ScenarioSpec,
+    m: &scenario::ScenarioMetrics,
+    design: DesignReport,
+) -> ScenarioRow {
     let (paper, requirement, meets) = match test {
         TestKind::Sidereal => (None, None, None),
         _ => {
@@ -132,10 +145,10 @@ pub fn run(
                 overshoot_pct: req.overshoot_pct,
                 ess: req.ess,
             };
-            (Some(reported), Some(req_row), Some(meets))
+            (reported, Some(req_row), Some(meets))
         }
     };
-    let row = ScenarioRow {
+    ScenarioRow {
         axis: build.axis,
         lp: build.lp,
         test,
@@ -151,12 +164,11 @@ pub fn run(
         rise_s: m.rise_s,
         saturated_s: m.saturated_s,
         period_s: build.period_s,
-        discretisation: design.method,
+        discretisation: build.discretisation,
         disturbance: m.disturbance,
         sidereal: m.sidereal,
         design,
-    };
-    Ok(Run { row, spec, trace })
+    }
 }
 
 /// Figure like the paper's: reference and response, control signal with the limit.

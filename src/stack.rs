@@ -200,8 +200,8 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                 timing: cfg.timing(!a.stepped),
                 counts_per_rev: cfg.encoder.counts_per_rev,
                 limits: cfg.axis_limits(axis),
-                velocity: cfg.node_controller(axis, LoopKind::Velocity)?,
-                position: cfg.node_controller(axis, LoopKind::Position)?,
+                velocity: cfg.node_controller(axis, LoopKind::Velocity, !a.stepped)?,
+                position: cfg.node_controller(axis, LoopKind::Position, !a.stepped)?,
             };
             let with_sync = axis == Axis::Ascension
                 && cfg.bus.sync_producer == SyncProducerRole::AscensionController;
@@ -1100,4 +1100,95 @@ pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_js
     Ok(
         json!({"out": a.out.display().to_string(), "samples": rows.len(), "cycles": syncs, "interrupted": interrupted}),
     )
+}
+
+/// The paper's scenario for one loop and law through the node stack: every node a task on the
+/// in-memory bus, stepped SYNC, the encoder quantising as the real one does. Both axes run at
+/// once; the figures come from the plant's true trajectory, one sample per cycle.
+pub async fn scenario_over_bus(
+    cfg: &TorusConfig,
+    lp: LoopKind,
+    kind: torus_control::controller::ControllerKind,
+    test: torus_control::scenario::TestKind,
+) -> anyhow::Result<Vec<crate::report::ScenarioRow>> {
+    use torus_control::scenario::{self, TestKind, Trace};
+    if test == TestKind::Sidereal {
+        bail!("the sidereal test is not one of the paper's scenarios");
+    }
+    let mut cfg = cfg.clone();
+    for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
+        match lp {
+            LoopKind::Velocity => axis.velocity.controller = kind,
+            LoopKind::Position => axis.position.controller = kind,
+        }
+    }
+    let ids = cfg.bus.nodes;
+    let plant = cfg.plant_sim()?.shared();
+    let sys = RunningSystem::spawn(cfg.system_setup(plant.clone(), stepped_sync(&ids))?);
+    let mut tool = sys.tool(ids.tool)?;
+    let long = Duration::from_secs(600);
+    let out = async {
+        tool.wait_syncs(5, long).await.context("no SYNC")?;
+        tool.enable(AxisMask::BOTH, long)
+            .await
+            .context("SYNC stopped")?;
+        let mode = match lp {
+            LoopKind::Velocity => SetpointMode::Velocity,
+            LoopKind::Position => SetpointMode::Position,
+        };
+        let mut specs = Vec::new();
+        let mut start = [0u32; 2];
+        for (i, axis) in Axis::ALL.into_iter().enumerate() {
+            let b = cfg.loop_build(axis, lp, kind);
+            let mut spec = cfg.scenario(&b, test);
+            spec.substeps = 1;
+            spec.measurement.quantise = true;
+            tool.send(Message::Setpoint {
+                node: ids.axis(i as u8).controller,
+                mode,
+                seq: 1,
+                value: spec.reference as f32,
+            })
+            .await;
+            start[i] = lock(&plant).cycle(i).unwrap_or(0) + 1;
+            specs.push((b, spec));
+        }
+        let ts = cfg.control.period_s;
+        let periods = (specs[0].1.duration_s / ts).round() as u32;
+        if let Some(load) = specs[0].1.load {
+            let at = (load.at_s / ts).round() as u32;
+            let mut p = lock(&plant);
+            for (i, s) in start.iter().enumerate() {
+                p.schedule_load(i, s + at, load.hz);
+            }
+        }
+        while lock(&plant).cycle(0).unwrap_or(0) < start[0] + periods + 1
+            || lock(&plant).cycle(1).unwrap_or(0) < start[1] + periods + 1
+        {
+            tool.wait_syncs(1, long).await.context("SYNC stopped")?;
+        }
+        let mut rows = Vec::new();
+        for (i, (b, spec)) in specs.into_iter().enumerate() {
+            let p = lock(&plant);
+            let mut tr = Trace::default();
+            for s in p
+                .history(i)
+                .iter()
+                .filter(|s| s.cycle >= start[i] && s.cycle <= start[i] + periods)
+            {
+                tr.t.push(f64::from(s.cycle - start[i]) * ts);
+                tr.r.push(spec.reference);
+                tr.y.push(s.output(lp));
+                tr.u.push(s.applied_hz);
+            }
+            drop(p);
+            let m = scenario::evaluate(&spec, &tr);
+            let (_, design) = cfg.controller(&b)?;
+            rows.push(crate::report::row(&b, test, &spec, &m, design));
+        }
+        Ok::<_, anyhow::Error>(rows)
+    }
+    .await;
+    let _ = sys.shutdown().await;
+    out
 }

@@ -115,6 +115,13 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
         Some(p) => model_from_file(p)?,
     };
     model.validate().context("model")?;
+    if a.kind == ControllerKind::Mpc {
+        bail!(
+            "MPC is not designed by pole placement: tune horizon and weights in [axis.{}.{}.mpc] and check them with `torus simulate --controller mpc`",
+            a.axis,
+            a.lp
+        );
+    }
     let rule = PoleRule {
         tss_s: a.tss_s,
         overshoot_pct: a.overshoot_pct,
@@ -125,7 +132,7 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
     let count = match (a.lp, a.kind) {
         (LoopKind::Velocity, _) => 3,
         (LoopKind::Position, ControllerKind::StateFeedback) => 4,
-        (LoopKind::Position, ControllerKind::Pid) => 2,
+        (LoopKind::Position, _) => 2,
     };
     let poles = if a.poles.is_empty() {
         rule.poles(count)?
@@ -143,7 +150,7 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
         LoopKind::Position => &mut ax.position,
     };
     let (mut out, placed) = match (a.lp, a.kind) {
-        (LoopKind::Velocity, ControllerKind::Pid) => {
+        (LoopKind::Velocity, ControllerKind::Pid | ControllerKind::Mpc) => {
             let g = design::velocity_pid(&model, &poles)?;
             (lc.pid.kp, lc.pid.ki, lc.pid.kd) = (g.kp, g.ki, g.kd);
             (json!({"kp": g.kp, "ki": g.ki, "kd": g.kd}), poles.clone())
@@ -158,7 +165,7 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
             (lc.sf.k1, lc.sf.k2) = (k1.clone(), k2);
             (json!({"k1": k1, "k2": k2}), poles.clone())
         }
-        (LoopKind::Position, ControllerKind::Pid) => {
+        (LoopKind::Position, _) => {
             let (g, all) = design::position_pi(&model, &poles)?;
             (lc.pid.kp, lc.pid.ki, lc.pid.kd) = (g.kp, g.ki, 0.0);
             (json!({"kp": g.kp, "ki": g.ki, "kd": 0.0}), all)

@@ -25,7 +25,7 @@ fn json(args: &[&str]) -> Value {
 
 #[test]
 fn paper_json_has_all_16_scenarios_with_documented_keys() {
-    let v = json(&["paper", "--json"]);
+    let v = json(&["paper", "--controller", "paper", "--json"]);
     let rows = v["scenarios"].as_array().expect("scenarios array");
     assert_eq!(rows.len(), 16);
     let mut seen = std::collections::BTreeSet::new();
@@ -59,6 +59,53 @@ fn paper_json_has_all_16_scenarios_with_documented_keys() {
         ));
     }
     assert_eq!(seen.len(), 16, "every combination once");
+}
+
+/// MPC meets every Table 1 requirement (tss, %OS, ess) in all 8 scenarios of the paper's
+/// in-process simulation, within the 350 kHz drive limit; the paper has no MPC row.
+#[test]
+fn mpc_meets_table_1_in_all_8_paper_scenarios() {
+    let v = json(&["paper", "--controller", "mpc", "--json"]);
+    let rows = v["scenarios"].as_array().expect("scenarios");
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        for k in ["tss", "overshoot", "ess"] {
+            assert_eq!(r["meets"][k], true, "meets.{k}: {r}");
+        }
+        assert!(r["u_max_hz"].as_f64().expect("u_max") <= 350_000.0, "{r}");
+        assert!(r["paper"].is_null(), "{r}");
+        assert_eq!(r["design"]["method"], "mpc");
+    }
+}
+
+/// The same scenarios through the node stack (encoder, driver, controller nodes on the
+/// in-memory bus, stepped SYNC, quantising encoder). Tracking and the position loops meet
+/// Table 1; the velocity loops' load steps cannot, for any causal controller: with whole
+/// counts every 10 ms a load is seen two periods late at the earliest, and the smallest peak
+/// deviation possible is then 5.2 % (ascension) — README "MPC". The bound is asserted, so a
+/// better observer shows up here.
+#[test]
+fn mpc_over_the_bus_meets_table_1_except_quantisation_bounded_load_steps() {
+    let v = json(&["paper", "--controller", "mpc", "--bus", "--json"]);
+    let rows = v["scenarios"].as_array().expect("scenarios");
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        let all = ["tss", "overshoot", "ess"]
+            .iter()
+            .all(|k| r["meets"][*k] == true);
+        let bounded = r["loop"] == "velocity" && r["test"] == "disturbance";
+        if bounded {
+            assert!(
+                r["meets"]["tss"] == true && r["meets"]["ess"] == true,
+                "{r}"
+            );
+            let os = r["overshoot_pct"].as_f64().expect("%OS");
+            assert!((5.0..15.0).contains(&os), "{r}");
+        } else {
+            assert!(all, "{r}");
+        }
+        assert!(r["u_max_hz"].as_f64().expect("u_max") <= 350_000.0, "{r}");
+    }
 }
 
 /// The state-feedback velocity designs, run pole-matched at 10 ms, land on the paper's

@@ -13,6 +13,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use torus_control::axis::{Axis, AxisModel, LoopKind};
+use torus_control::controller::ControllerKind;
 use torus_control::metrics;
 use torus_control::paper;
 use torus_control::plant::MeasurementConfig;
@@ -61,14 +62,24 @@ impl Stack {
     /// Config with a plant-link port of its own (tests run one after another, but a killed
     /// process may still hold the previous port for a moment).
     fn new(iface: &str, port: u16) -> Self {
+        Self::with_law(iface, port, ControllerKind::Pid)
+    }
+
+    /// Every loop runs `law` (the shipped config runs PID).
+    fn with_law(iface: &str, port: u16, law: ControllerKind) -> Self {
         let dir = tempfile::tempdir().expect("tempdir");
         let shipped =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
                 .expect("config");
-        let cfg = shipped.replace(
-            "plant_link = \"127.0.0.1:47800\"",
-            &format!("plant_link = \"127.0.0.1:{port}\""),
-        );
+        let cfg = shipped
+            .replace(
+                "plant_link = \"127.0.0.1:47800\"",
+                &format!("plant_link = \"127.0.0.1:{port}\""),
+            )
+            .replace(
+                "controller = \"pid\"",
+                &format!("controller = \"{}\"", law.name()),
+            );
         assert_ne!(cfg, shipped, "plant_link line not found in config");
         let config = dir.path().join("torus.toml");
         std::fs::write(&config, cfg).expect("write config");
@@ -306,7 +317,12 @@ fn read_truth(path: &Path, axis: usize) -> Vec<TruthSample> {
         .collect()
 }
 
-fn in_process(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f64) {
+fn in_process(
+    axis: Axis,
+    lp: LoopKind,
+    duration: f64,
+    law: ControllerKind,
+) -> (metrics::StepInfo, f64) {
     let reference = paper::requirement(axis, lp).reference;
     let meas = MeasurementConfig {
         quantise: true,
@@ -314,9 +330,10 @@ fn in_process(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f6
     };
     let spec = ScenarioSpec::tracking(lp, reference, duration, TS, meas);
     let cfg = torus::config::TorusConfig::builtin().expect("config");
-    let (mut c, _) = cfg
-        .controller(&cfg.loop_build(axis, lp, torus_control::controller::ControllerKind::Pid))
-        .expect("controller");
+    // Built as a node builds it: velocity from count differences.
+    let mut b = cfg.loop_build(axis, lp, law);
+    b.measurement = meas;
+    let (mut c, _) = cfg.controller(&b).expect("controller");
     let tr = scenario::simulate(&spec, &AxisModel::paper(axis), &mut c).expect("simulate");
     let (t, y) = tr.per_period(spec.substeps);
     (
@@ -328,9 +345,9 @@ fn in_process(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo, f6
 /// Steps on both axes through seven processes on vcan reach the in-process metrics within
 /// the same tolerance as the in-memory stack test: tss ±2 periods, %OS ±0.5 points, u_max
 /// ±1 kHz. Meanwhile `candump` records the bus and `cantools` decodes it with the DBC.
-async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
+async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerKind) {
     let Some(iface) = iface() else { return };
-    let mut stack = Stack::new(&iface, port);
+    let mut stack = Stack::with_law(&iface, port, law);
     let mut tool = tool(&iface);
     let dump = stack.dir.path().join("candump.log");
     let candump = Command::new("candump")
@@ -382,19 +399,34 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
         let reference = f64::from(values[i]);
         let fig = run_figures(run, lp, TS, reference, paper::U_LIMIT_HZ);
         let (bus, umax) = (fig.info, fig.u_max_hz);
-        let (local, local_umax) = in_process(axis, lp, duration);
+        let (local, local_umax) = in_process(axis, lp, duration, law);
         eprintln!(
-            "{axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}",
+            "{law} {axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}",
             bus.tss_s, bus.overshoot_pct, local.tss_s, local.overshoot_pct
         );
+        // MPC re-plans from its estimate every period, so one period's difference in when the
+        // setpoint lands shifts its figures more than a PID's; it must meet Table 1 as well.
+        let (tss_tol, os_tol) = match law {
+            ControllerKind::Mpc => {
+                let req = paper::requirement(axis, lp);
+                assert!(bus.tss_s <= req.tss_s, "{axis} {lp}: tss {}", bus.tss_s);
+                assert!(
+                    bus.overshoot_pct <= req.overshoot_pct,
+                    "{axis} {lp}: %OS {}",
+                    bus.overshoot_pct
+                );
+                (3.0 * TS, 1.5)
+            }
+            _ => (2.0 * TS, 0.5),
+        };
         assert!(
-            (bus.tss_s - local.tss_s).abs() <= 2.0 * TS + 1e-9,
+            (bus.tss_s - local.tss_s).abs() <= tss_tol + 1e-9,
             "{axis} {lp}: tss {} vs {}",
             bus.tss_s,
             local.tss_s
         );
         assert!(
-            (bus.overshoot_pct - local.overshoot_pct).abs() <= 0.5,
+            (bus.overshoot_pct - local.overshoot_pct).abs() <= os_tol,
             "{axis} {lp}: %OS {} vs {}",
             bus.overshoot_pct,
             local.overshoot_pct
@@ -445,12 +477,19 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16) {
 
 #[tokio::test]
 async fn velocity_steps_over_vcan_match_the_in_process_simulation() {
-    step_over_vcan(LoopKind::Velocity, 2.0, 47_811).await;
+    step_over_vcan(LoopKind::Velocity, 2.0, 47_811, ControllerKind::Pid).await;
+}
+
+/// MPC in the controller processes: the same figures as in-process, and Table 1 met.
+#[tokio::test]
+async fn mpc_steps_over_vcan_match_the_in_process_simulation() {
+    step_over_vcan(LoopKind::Velocity, 2.0, 47_822, ControllerKind::Mpc).await;
+    step_over_vcan(LoopKind::Position, 20.0, 47_823, ControllerKind::Mpc).await;
 }
 
 #[tokio::test]
 async fn position_steps_over_vcan_match_the_in_process_simulation() {
-    step_over_vcan(LoopKind::Position, 60.0, 47_812).await;
+    step_over_vcan(LoopKind::Position, 60.0, 47_812, ControllerKind::Pid).await;
 }
 
 async fn moving_stack(port: u16) -> Option<(Stack, Tool<SocketCanBus>)> {

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::mpc::Mpc;
 use crate::pid::Pid;
 use crate::state_feedback::StateFeedback;
 
@@ -12,15 +13,24 @@ pub enum ControllerKind {
     Pid,
     #[serde(rename = "sf")]
     StateFeedback,
+    /// Constrained model predictive control (not in the paper; its conclusion asks for it).
+    Mpc,
 }
 
 impl ControllerKind {
-    pub const ALL: [ControllerKind; 2] = [ControllerKind::Pid, ControllerKind::StateFeedback];
+    pub const ALL: [ControllerKind; 3] = [
+        ControllerKind::Pid,
+        ControllerKind::StateFeedback,
+        ControllerKind::Mpc,
+    ];
+    /// The two laws of the paper.
+    pub const PAPER: [ControllerKind; 2] = [ControllerKind::Pid, ControllerKind::StateFeedback];
 
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Pid => "pid",
             ControllerKind::StateFeedback => "sf",
+            ControllerKind::Mpc => "mpc",
         }
     }
 }
@@ -40,6 +50,20 @@ pub trait LoopController {
     /// Take over bumplessly from a command `u_applied` that some other source was applying.
     fn track(&mut self, u_applied: f64, reference: f64, measurement: f64);
     fn kind(&self) -> ControllerKind;
+    /// Periods of reference preview the law can use (0: it looks only at the present).
+    fn preview_horizon(&self) -> usize {
+        0
+    }
+    /// One period with the future reference known: `future[i]` is the reference `i` periods
+    /// from now, `future[0]` the present one (never empty).
+    fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
+        self.update(future.first().copied().unwrap_or(f64::NAN), measurement)
+    }
+    /// Periods in which the law could not compute its command and applied its documented
+    /// fallback (MPC solver failures); 0 for laws that cannot fail.
+    fn fallbacks(&self) -> u64 {
+        0
+    }
 }
 
 /// Either law, chosen at run time from the configuration.
@@ -49,6 +73,7 @@ pub trait LoopController {
 pub enum Controller {
     Pid(Pid),
     StateFeedback(StateFeedback),
+    Mpc(Box<Mpc>),
 }
 
 impl LoopController for Controller {
@@ -56,6 +81,7 @@ impl LoopController for Controller {
         match self {
             Controller::Pid(c) => c.update(reference, measurement),
             Controller::StateFeedback(c) => c.update(reference, measurement),
+            Controller::Mpc(c) => c.update(reference, measurement),
         }
     }
 
@@ -63,6 +89,7 @@ impl LoopController for Controller {
         match self {
             Controller::Pid(c) => c.reset(),
             Controller::StateFeedback(c) => c.reset(),
+            Controller::Mpc(c) => c.reset(),
         }
     }
 
@@ -70,6 +97,7 @@ impl LoopController for Controller {
         match self {
             Controller::Pid(c) => c.track(u_applied, reference, measurement),
             Controller::StateFeedback(c) => c.track(u_applied, measurement),
+            Controller::Mpc(c) => c.track(u_applied, measurement),
         }
     }
 
@@ -77,6 +105,28 @@ impl LoopController for Controller {
         match self {
             Controller::Pid(_) => ControllerKind::Pid,
             Controller::StateFeedback(_) => ControllerKind::StateFeedback,
+            Controller::Mpc(_) => ControllerKind::Mpc,
+        }
+    }
+
+    fn preview_horizon(&self) -> usize {
+        match self {
+            Controller::Mpc(c) => c.tuning().horizon,
+            _ => 0,
+        }
+    }
+
+    fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
+        match self {
+            Controller::Mpc(c) => c.update_previewed(future, measurement),
+            _ => self.update(future.first().copied().unwrap_or(f64::NAN), measurement),
+        }
+    }
+
+    fn fallbacks(&self) -> u64 {
+        match self {
+            Controller::Mpc(c) => c.stats().fallbacks,
+            _ => 0,
         }
     }
 }

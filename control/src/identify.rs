@@ -29,7 +29,7 @@ pub struct Dataset {
 }
 
 /// How the output samples relate to the modelled signal.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum OutputSampling {
     /// `y[k]` is the signal at `t_k`.

@@ -14,6 +14,7 @@ pub mod error;
 pub mod identify;
 pub mod lti;
 pub mod metrics;
+pub mod mpc;
 pub mod noise;
 pub mod paper;
 pub mod pid;

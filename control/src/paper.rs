@@ -87,13 +87,14 @@ pub struct Reported {
     pub u_max_hz: f64,
 }
 
-/// `disturbance = false`: Table 6 (tracking); `true`: Table 7.
+/// `disturbance = false`: Table 6 (tracking); `true`: Table 7. `None` for MPC, which the
+/// paper proposes but does not test.
 pub fn reported(
     axis: Axis,
     lp: LoopKind,
     controller: ControllerKind,
     disturbance: bool,
-) -> Reported {
+) -> Option<Reported> {
     use Axis::*;
     use ControllerKind::*;
     use LoopKind::*;
@@ -114,6 +115,7 @@ pub fn reported(
         (true, StateFeedback, Ascension, Position) => (55.0, 111.11),
         (true, StateFeedback, Declination, Velocity) => (0.5, 116.4),
         (true, StateFeedback, Declination, Position) => (57.0, 137.77),
+        (_, Mpc, _, _) => return None,
     };
     let u_max_hz = match (controller, axis, lp) {
         (Pid, _, _) => 350_000.0,
@@ -121,11 +123,12 @@ pub fn reported(
         (StateFeedback, Ascension, Position) => 190_000.0,
         (StateFeedback, Declination, Velocity) => 170_000.0,
         (StateFeedback, Declination, Position) => 180_000.0,
+        (Mpc, _, _) => return None,
     };
-    Reported {
+    Some(Reported {
         tss_s,
         overshoot_pct,
         ess: 0.0,
         u_max_hz,
-    }
+    })
 }

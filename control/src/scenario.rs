@@ -169,6 +169,8 @@ pub fn simulate(
         LoopKind::Velocity => p.velocity(),
         LoopKind::Position => p.position(),
     };
+    let horizon = controller.preview_horizon();
+    let mut preview = Vec::with_capacity(horizon + 1);
     for k in 0..periods {
         let tk = k as f64 * spec.ts;
         let (pos_m, vel_m) = encoder.measure(plant.position(), plant.velocity(), spec.ts);
@@ -176,7 +178,10 @@ pub fn simulate(
             LoopKind::Velocity => vel_m,
             LoopKind::Position => pos_m,
         };
-        let u = controller.update(spec.reference_at(tk), y_m);
+        // The scenario's reference is known in advance: a law that can use preview gets it.
+        preview.clear();
+        preview.extend((0..=horizon).map(|i| spec.reference_at(tk + i as f64 * spec.ts)));
+        let u = controller.update_previewed(&preview, y_m);
         for j in 0..spec.substeps {
             let t = tk + j as f64 * dt;
             tr.t.push(t);
@@ -200,7 +205,7 @@ pub struct DisturbanceMetrics {
     pub peak_deviation: f64,
     /// From the load step until `|y − r|` stays within 2 % of `|r|` (0 if it never left).
     pub recovery_s: f64,
-    /// `|r − y|` at the end of the run.
+    /// `|r − y|` at the end of the run (mean over its last tenth when the encoder quantises).
     pub residual: f64,
 }
 
@@ -248,6 +253,24 @@ pub fn evaluate(spec: &ScenarioSpec, tr: &Trace) -> ScenarioMetrics {
         .unwrap_or(tr.t.len())
         .max(2)
         .min(tr.t.len());
+    // With a quantising or noisy encoder the loop dithers around its final value, and the
+    // instantaneous last sample measures that dither, not a steady error: the final value is
+    // then the mean over the last tenth of the run (the estimate a person reads off a plot).
+    let noisy = spec.measurement.quantise
+        || spec.measurement.position_noise_deg > 0.0
+        || spec.measurement.velocity_noise_deg_s > 0.0;
+    let final_error = if noisy {
+        let from = tr.t.len() - (tr.t.len() / 10).max(1);
+        let n = (tr.t.len() - from) as f64;
+        tr.r[from..]
+            .iter()
+            .zip(&tr.y[from..])
+            .map(|(r, y)| r - y)
+            .sum::<f64>()
+            / n
+    } else {
+        r_end - y_end
+    };
     let y0 = tr.y.first().copied().unwrap_or(0.0);
     // The closed loop has integral action, so its DC gain is 1 and its final value is the
     // reference: what MATLAB's `stepinfo` of the closed-loop model uses as `yfinal`.
@@ -255,7 +278,7 @@ pub fn evaluate(spec: &ScenarioSpec, tr: &Trace) -> ScenarioMetrics {
     let mut m = ScenarioMetrics {
         tss_s: info.tss_s,
         overshoot_pct: info.overshoot_pct,
-        ess: r_end - y_end,
+        ess: final_error,
         u_max_hz,
         rise_s: info.rise_s,
         peak: info.peak,
@@ -280,7 +303,7 @@ pub fn evaluate(spec: &ScenarioSpec, tr: &Trace) -> ScenarioMetrics {
                 Some(i) if split + i + 1 >= tr.t.len() => f64::NAN,
                 Some(i) => tr.t[split + i + 1] - at,
             };
-            let residual = (r_end - y_end).abs();
+            let residual = final_error.abs();
             m.disturbance = Some(DisturbanceMetrics {
                 peak_deviation,
                 recovery_s,

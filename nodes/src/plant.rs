@@ -64,6 +64,8 @@ struct AxisSim {
     substeps: usize,
     drive_hz: f64,
     load_hz: f64,
+    /// A load step due at a cycle: `(cycle, hz)`, applied from that cycle on.
+    load_at: Option<(u32, f64)>,
     history: Vec<TruthSample>,
     record: bool,
 }
@@ -71,6 +73,12 @@ struct AxisSim {
 impl AxisSim {
     fn advance_to(&mut self, cycle: u32) {
         while self.cycle < cycle {
+            if let Some((at, hz)) = self.load_at
+                && self.cycle >= at
+            {
+                self.load_hz = hz;
+                self.load_at = None;
+            }
             let mut applied = 0.0;
             for _ in 0..self.substeps {
                 applied = self.plant.step(self.drive_hz, self.load_hz);
@@ -113,6 +121,7 @@ impl PlantSim {
                 substeps: substeps.max(1),
                 drive_hz: 0.0,
                 load_hz: 0.0,
+                load_at: None,
                 history: Vec::new(),
                 record: true,
             });
@@ -158,6 +167,14 @@ impl PlantSim {
     pub fn set_load(&mut self, axis: usize, hz: f64) -> Option<()> {
         let a = self.axis(axis)?;
         a.load_hz = if hz.is_finite() { hz } else { 0.0 };
+        Some(())
+    }
+
+    /// Apply a load of `hz` from `cycle` on, exactly, however the nodes' messages interleave
+    /// with the caller (a scenario's disturbance over the bus).
+    pub fn schedule_load(&mut self, axis: usize, cycle: u32, hz: f64) -> Option<()> {
+        let a = self.axis(axis)?;
+        a.load_at = Some((cycle, if hz.is_finite() { hz } else { 0.0 }));
         Some(())
     }
 

@@ -1,0 +1,853 @@
+//! Constrained linear MPC for one axis loop, solved every period by Clarabel (interior-point QP).
+//!
+//! Model: the physical axis of [`crate::plant`], ZOH at `Ts`, states `[ω, ω̇]` (velocity loop)
+//! or `[θ, ω, ω̇]` (position loop), driven by `u + d`, where `d` is a constant load expressed
+//! in Hz at the drive input — the same load the paper's disturbance test applies.
+//!
+//! * **Offset-free.** A current-estimator Kalman filter estimates the state and `d` from the
+//!   encoder; the plan is made for the estimated `d` and the steady input `u_ss(r, d)`, so a
+//!   constant load leaves no steady error (Muske & Badgwell; Pannocchia & Rawlings).
+//! * **Measurement.** `Instant` (the simulated velocity at the sample) or `PeriodAverage` (the
+//!   count-difference velocity the encoder node reports). Count differences are summed back
+//!   into the encoder angle and the filter measures that angle: its quantisation error is white
+//!   (±½ count), where the differences' error is not, so the filter stays optimal. The
+//!   measurement noise is the sensor's (`MpcSetup::measurement_std`): ½-count quantisation
+//!   for the encoder, or the simulation's noise.
+//! * **Cost** over `N` steps, input normalised by the drive limit `U` (`v = u/U`):
+//!   `Σ q (z − r)² + (x_N − x_ss)ᵀ P (x_N − x_ss) + Σ ρ (v − v_ss)² + Σ σ (v_j − v_{j−1})²`,
+//!   `P` the LQR Riccati solution (the unconstrained tail beyond `N`). Inputs are blocked:
+//!   `moves` free values, held over blocks that grow geometrically, so a long horizon costs
+//!   few decision variables.
+//! * **Constraints:** `|u| ≤ U` and optionally `|Δu| ≤ rate·Ts` per step.
+//! * **Preview:** when the future reference is known it enters the cost step by step.
+//!
+//! If the solver fails (status other than solved, non-finite solution, iteration or time
+//! limit), the controller applies the next input of the last feasible plan, shifted by the
+//! steps since it was computed, and zero once that plan is used up; every such cycle is
+//! counted in [`MpcStats::fallbacks`]. The output is always finite and within `±U`.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+};
+use nalgebra::{DMatrix, DVector, Matrix4};
+use serde::{Deserialize, Serialize};
+
+use crate::axis::{AxisModel, LoopKind};
+use crate::error::{ControlError, finite};
+use crate::identify::OutputSampling;
+
+/// Tuning of one MPC loop (all weights on normalised quantities: error in the loop's unit,
+/// input as a fraction of the drive limit).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcTuning {
+    /// Prediction horizon, periods.
+    pub horizon: usize,
+    /// Free input values over the horizon (blocked moves).
+    pub moves: usize,
+    /// Weight `q` on the squared tracking error.
+    pub output_weight: f64,
+    /// Weight `ρ` on `(v − v_ss)²`.
+    pub input_weight: f64,
+    /// Weight `σ` on `(Δv)²`.
+    pub rate_weight: f64,
+    /// Optional drive slew limit, Hz/s (`None` = only the amplitude limit).
+    #[serde(default)]
+    pub rate_limit_hz_s: Option<f64>,
+    /// How fast the load may change: standard deviation of its change per period, Hz. The
+    /// Kalman filter's only process noise: larger = a load step is recognised sooner, and more
+    /// encoder quantisation reaches the drive.
+    pub load_drift_hz: f64,
+    /// Interior-point iteration limit per solve.
+    pub max_iter: u32,
+    /// Wall-clock budget per solve in a real-time node, s (simulations have no deadline).
+    pub time_limit_s: f64,
+}
+
+impl MpcTuning {
+    pub fn validate(&self) -> Result<(), ControlError> {
+        let bad = |what: &'static str, reason: &str| {
+            Err(ControlError::OutOfRange {
+                what,
+                reason: reason.into(),
+            })
+        };
+        if !(2..=2000).contains(&self.horizon) {
+            return bad("horizon", "must be 2..=2000 periods");
+        }
+        if self.moves == 0 || self.moves > self.horizon || self.moves > 100 {
+            return bad("moves", "must be 1..=min(horizon, 100)");
+        }
+        for (what, v) in [
+            ("output_weight", self.output_weight),
+            ("input_weight", self.input_weight),
+            ("rate_weight", self.rate_weight),
+            ("load_drift_hz", self.load_drift_hz),
+        ] {
+            finite(what, v)?;
+            if v < 0.0 {
+                return bad(what, "must be ≥ 0");
+            }
+        }
+        if self.output_weight <= 0.0 || self.input_weight <= 0.0 {
+            return bad(
+                "output_weight/input_weight",
+                "must be > 0 (the Riccati tail needs both)",
+            );
+        }
+        if self.load_drift_hz <= 0.0 {
+            return bad(
+                "load_drift_hz",
+                "must be > 0, or the load is never estimated and ess ≠ 0",
+            );
+        }
+        if let Some(r) = self.rate_limit_hz_s {
+            finite("rate_limit_hz_s", r)?;
+            if r <= 0.0 {
+                return bad("rate_limit_hz_s", "must be > 0");
+            }
+        }
+        if self.max_iter == 0 {
+            return bad("max_iter", "must be ≥ 1");
+        }
+        finite("time_limit_s", self.time_limit_s)?;
+        if self.time_limit_s <= 0.0 {
+            return bad("time_limit_s", "must be > 0");
+        }
+        Ok(())
+    }
+}
+
+/// Everything the controller needs besides its tuning.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcSetup {
+    pub model: AxisModel,
+    pub loop_kind: LoopKind,
+    pub ts: f64,
+    /// Drive limit `U`, Hz (finite: the constraint is the point of MPC).
+    pub u_limit: f64,
+    pub measurement: OutputSampling,
+    /// Standard deviation of what the filter measures (deg for an angle, deg/s for an
+    /// instantaneous velocity): `(360°/cpr)/√12` for an encoder's counts. Must be > 0.
+    pub measurement_std: f64,
+    /// A real-time node: solves are held to `time_limit_s`. In a simulation (offline or
+    /// stepped SYNC) the plant waits for the controller, so no deadline applies and results
+    /// never depend on how busy the machine is.
+    pub realtime: bool,
+}
+
+/// Counters a node reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct MpcStats {
+    pub solves: u64,
+    /// Cycles where the solver's answer was not used (see the module documentation).
+    pub fallbacks: u64,
+    /// Solver time of the last solve, s (Clarabel's own measurement).
+    pub last_solve_s: f64,
+    pub last_iterations: u32,
+    pub last_status_ok: bool,
+}
+
+/// Model predictive controller of one loop.
+pub struct Mpc {
+    setup: MpcSetup,
+    tuning: MpcTuning,
+    /// Physical prediction model (normalised input).
+    phi: DMatrix<f64>,
+    /// Observer model: `[(θ); ω; ω̇; d̃]` (θ whenever the filter measures the angle).
+    ao: DMatrix<f64>,
+    bo: DVector<f64>,
+    co: DVector<f64>,
+    lo: DVector<f64>,
+    /// Index of the prediction state `x_p` inside the observer state.
+    xp_at: usize,
+    /// Velocity loop on count differences: the angle rebuilt from them.
+    angle: f64,
+    /// Condensed-cost pieces (see `new`).
+    wz: DMatrix<f64>,
+    gx: DMatrix<f64>,
+    g1: DVector<f64>,
+    wt: DMatrix<f64>,
+    phi_n: DMatrix<f64>,
+    s1: DVector<f64>,
+    block_len: DVector<f64>,
+    block_start: Vec<usize>,
+    dc_gain_norm: f64,
+    solver: DefaultSolver<f64>,
+    rate_step: Option<f64>,
+    // State.
+    x_hat: DVector<f64>,
+    v_prev: f64,
+    initialised: bool,
+    plan: Vec<f64>,
+    plan_age: usize,
+    stats: MpcStats,
+    // Scratch (no allocation per cycle besides the solver's own).
+    zfree: DVector<f64>,
+    xfree: DVector<f64>,
+    target: DVector<f64>,
+    f: DVector<f64>,
+    b: Vec<f64>,
+    refs: Vec<f64>,
+}
+
+impl std::fmt::Debug for Mpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mpc")
+            .field("setup", &self.setup)
+            .field("tuning", &self.tuning)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Clone for Mpc {
+    /// A fresh controller with the same design (the solver workspace is rebuilt).
+    fn clone(&self) -> Self {
+        match Mpc::new(self.setup, self.tuning) {
+            Ok(m) => m,
+            // `new` succeeded once with these very inputs; it is deterministic.
+            Err(e) => unreachable!("rebuilding an MPC that was built before: {e}"),
+        }
+    }
+}
+
+/// Exact ZOH of the physical axis `[θ, ω, ω̇]` over `ts`, input in Hz.
+fn zoh3(model: &AxisModel, ts: f64) -> (nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>) {
+    let a = nalgebra::Matrix3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -model.a0, -model.a1);
+    let b = nalgebra::Vector3::new(0.0, 0.0, model.gain);
+    let mut m = Matrix4::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(a * ts));
+    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&(b * ts));
+    let e = m.exp();
+    (
+        e.fixed_view::<3, 3>(0, 0).into_owned(),
+        e.fixed_view::<3, 1>(0, 3).into_owned(),
+    )
+}
+
+/// Steady-state solution of `P = AᵀPA − AᵀPB(R + BᵀPB)⁻¹BᵀPA + Q` (control form) by
+/// iteration; the estimator form is the same with `A → Aᵀ, B → Cᵀ`.
+fn dare(
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    q: &DMatrix<f64>,
+    r: f64,
+) -> Result<DMatrix<f64>, ControlError> {
+    let mut p = q.clone();
+    for _ in 0..200_000 {
+        let pb = &p * b;
+        let s = r + b.dot(&pb);
+        let apb = a.transpose() * &pb;
+        let next = a.transpose() * &p * a - &apb * apb.transpose() / s + q;
+        let diff = (&next - &p).abs().max();
+        let scale = next.abs().max().max(1e-300);
+        p = (&next + next.transpose()) * 0.5;
+        if !p.iter().all(|x| x.is_finite()) {
+            break;
+        }
+        if diff <= 1e-12 * scale {
+            return Ok(p);
+        }
+    }
+    Err(ControlError::Infeasible(
+        "the Riccati iteration did not converge (model not stabilisable/detectable?)".into(),
+    ))
+}
+
+/// Dense symmetric matrix → upper-triangular CSC, every entry kept (so data updates match).
+fn csc_upper(m: &DMatrix<f64>) -> CscMatrix<f64> {
+    let n = m.ncols();
+    let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
+    for j in 0..n {
+        for i in 0..=j {
+            rowval.push(i);
+            nzval.push(m[(i, j)]);
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(n, n, colptr, rowval, nzval)
+}
+
+fn csc_dense(m: &DMatrix<f64>) -> CscMatrix<f64> {
+    let (rows, cols) = m.shape();
+    let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
+    for j in 0..cols {
+        for i in 0..rows {
+            if m[(i, j)] != 0.0 {
+                rowval.push(i);
+                nzval.push(m[(i, j)]);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(rows, cols, colptr, rowval, nzval)
+}
+
+/// Block starts for `moves` blocks over `horizon` steps, lengths growing geometrically (short
+/// blocks first, where the plan matters; long ones for the tail).
+fn blocks(horizon: usize, moves: usize) -> Vec<usize> {
+    if moves >= horizon {
+        return (0..horizon).collect();
+    }
+    // Lengths ∝ g^b with Σ = horizon; find g by bisection, then round keeping every block ≥ 1.
+    let total = |g: f64| (0..moves).map(|b| g.powi(b as i32)).sum::<f64>();
+    let (mut lo, mut hi) = (1.0, 4.0);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if total(mid) * 1.0 < horizon as f64 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let mut starts = Vec::with_capacity(moves);
+    let mut acc: f64 = 0.0;
+    for b in 0..moves {
+        let s = (acc.round() as usize).max(starts.last().map_or(0, |l| l + 1));
+        starts.push(s.min(horizon - (moves - b)));
+        acc += lo.powi(b as i32);
+    }
+    starts
+}
+
+impl Mpc {
+    pub fn new(setup: MpcSetup, tuning: MpcTuning) -> Result<Self, ControlError> {
+        tuning.validate()?;
+        setup.model.validate()?;
+        finite("ts", setup.ts)?;
+        finite("u_limit", setup.u_limit)?;
+        finite("measurement_std", setup.measurement_std)?;
+        if setup.ts <= 0.0 || setup.u_limit <= 0.0 || setup.measurement_std <= 0.0 {
+            return Err(ControlError::OutOfRange {
+                what: "ts/u_limit",
+                reason: "sample time and a finite drive limit must be positive".into(),
+            });
+        }
+        if setup.loop_kind == LoopKind::Position
+            && setup.measurement == OutputSampling::PeriodAverage
+        {
+            return Err(ControlError::OutOfRange {
+                what: "measurement",
+                reason: "a position loop measures position at the sample (instant)".into(),
+            });
+        }
+        let u = setup.u_limit;
+        let (phi3, gam3) = zoh3(&setup.model, setup.ts);
+        // Physical prediction model, input normalised (v = u/U).
+        let (phi, gamma) = match setup.loop_kind {
+            LoopKind::Velocity => (
+                DMatrix::from_fn(2, 2, |i, j| phi3[(i + 1, j + 1)]),
+                DVector::from_fn(2, |i, _| gam3[i + 1] * u),
+            ),
+            LoopKind::Position => (
+                DMatrix::from_fn(3, 3, |i, j| phi3[(i, j)]),
+                DVector::from_fn(3, |i, _| gam3[i] * u),
+            ),
+        };
+        let np = phi.nrows();
+        // Controlled output: ω (velocity loop) or θ (position loop), the first physical state.
+        let mut cz = DVector::zeros(np);
+        cz[0] = 1.0;
+
+        // Observer [(θ); ω; ω̇; d̃]: the angle is measured in a position loop and, rebuilt
+        // from count differences, in a velocity loop on the encoder node's velocity.
+        let measures_angle = setup.loop_kind == LoopKind::Position
+            || setup.measurement == OutputSampling::PeriodAverage;
+        let (ns, xp_at) = match (setup.loop_kind, measures_angle) {
+            (LoopKind::Velocity, false) => (2, 0),
+            (LoopKind::Velocity, true) => (3, 1),
+            (LoopKind::Position, _) => (3, 0),
+        };
+        let no = ns + 1;
+        let id = ns;
+        let first = 3 - ns;
+        let mut ao = DMatrix::zeros(no, no);
+        let mut bo = DVector::zeros(no);
+        for i in 0..ns {
+            for j in 0..ns {
+                ao[(i, j)] = phi3[(first + i, first + j)];
+            }
+            ao[(i, id)] = gam3[first + i] * u;
+            bo[i] = gam3[first + i] * u;
+        }
+        ao[(id, id)] = 1.0;
+        let mut co = DVector::zeros(no);
+        co[0] = 1.0;
+        let r_meas = setup.measurement_std * setup.measurement_std;
+        // Steady Kalman gain of the current estimator: process noise on the load only (and a
+        // trace on the states so the Riccati iteration is well posed).
+        let mut qn = DMatrix::identity(no, no) * (1e-9 * r_meas);
+        let drift = tuning.load_drift_hz / u;
+        qn[(id, id)] = drift * drift;
+        let pe = dare(&ao.transpose(), &co, &qn, r_meas)?;
+        let pc = &pe * &co;
+        let lo = &pc / (r_meas + co.dot(&pc));
+
+        // Condensed prediction with blocked inputs.
+        let n = tuning.horizon;
+        let block_start = blocks(n, tuning.moves);
+        let nb = block_start.len();
+        let mut mmap = DMatrix::zeros(n, nb);
+        for j in 0..n {
+            let b = block_start.partition_point(|s| *s <= j) - 1;
+            mmap[(j, b)] = 1.0;
+        }
+        let block_len = DVector::from_fn(nb, |b, _| mmap.column(b).sum());
+        // Markov parameters h_i = cz·Φ^{i}Γ; gx rows = cz·Φ^{i+1}; and the state at N.
+        let mut powers = Vec::with_capacity(n + 1);
+        powers.push(DMatrix::<f64>::identity(np, np));
+        for i in 0..n {
+            let next = &phi * &powers[i];
+            powers.push(next);
+        }
+        let h: Vec<f64> = (0..n).map(|i| cz.dot(&(&powers[i] * &gamma))).collect();
+        let mut gu = DMatrix::zeros(n, n);
+        for i in 0..n {
+            for j in 0..=i {
+                gu[(i, j)] = h[i - j];
+            }
+        }
+        let gx = DMatrix::from_fn(n, np, |i, k| (cz.transpose() * &powers[i + 1])[k]);
+        let g1 = DVector::from_fn(n, |i, _| gu.row(i).sum());
+        let mut sun = DMatrix::zeros(np, n);
+        for j in 0..n {
+            sun.column_mut(j).copy_from(&(&powers[n - 1 - j] * &gamma));
+        }
+        let s1 = DVector::from_fn(np, |i, _| sun.row(i).sum());
+        let gum = &gu * &mmap;
+        let sunm = &sun * &mmap;
+        // Terminal weight: the LQR cost-to-go of the unconstrained tail.
+        let qx = &cz * cz.transpose() * tuning.output_weight
+            + DMatrix::<f64>::identity(np, np) * (1e-9 * tuning.output_weight);
+        let pt = dare(&phi, &gamma, &qx, tuning.input_weight)?;
+        let mut diff = DMatrix::zeros(nb, nb);
+        for b in 0..nb {
+            diff[(b, b)] = 1.0;
+            if b > 0 {
+                diff[(b, b - 1)] = -1.0;
+            }
+        }
+        let hess = (gum.transpose() * &gum * tuning.output_weight
+            + sunm.transpose() * &pt * &sunm
+            + DMatrix::from_diagonal(&block_len) * tuning.input_weight
+            + diff.transpose() * &diff * tuning.rate_weight)
+            * 2.0;
+        let hess = (&hess + hess.transpose()) * 0.5;
+        let wz = gum.transpose() * (2.0 * tuning.output_weight);
+        let wt = sunm.transpose() * &pt * 2.0;
+        let phi_n = powers[n].clone();
+
+        // Constraints A v ≤ b: amplitude on every block, rate across block boundaries.
+        let rate_step = tuning.rate_limit_hz_s.map(|r| r * setup.ts / u);
+        let rows = 2 * nb + if rate_step.is_some() { 2 * nb } else { 0 };
+        let mut a = DMatrix::zeros(rows, nb);
+        let mut b = vec![1.0; rows];
+        for k in 0..nb {
+            a[(k, k)] = 1.0;
+            a[(nb + k, k)] = -1.0;
+        }
+        if let Some(step) = rate_step {
+            for k in 0..nb {
+                a[(2 * nb + k, k)] = 1.0;
+                a[(3 * nb + k, k)] = -1.0;
+                if k > 0 {
+                    a[(2 * nb + k, k - 1)] = -1.0;
+                    a[(3 * nb + k, k - 1)] = 1.0;
+                }
+                b[2 * nb + k] = step;
+                b[3 * nb + k] = step;
+            }
+        }
+        let settings = DefaultSettings {
+            verbose: false,
+            presolve_enable: false,
+            input_sparse_dropzeros: false,
+            max_iter: tuning.max_iter,
+            time_limit: if setup.realtime {
+                tuning.time_limit_s
+            } else {
+                f64::INFINITY
+            },
+            ..DefaultSettings::default()
+        };
+        let cones: [SupportedConeT<f64>; 1] = [NonnegativeConeT(rows)];
+        let q0 = vec![0.0; nb];
+        let solver =
+            DefaultSolver::new(&csc_upper(&hess), &q0, &csc_dense(&a), &b, &cones, settings)
+                .map_err(|e| ControlError::Infeasible(format!("setting up the QP solver: {e}")))?;
+        let dc_gain_norm = setup.model.dc_gain() * u;
+        Ok(Self {
+            setup,
+            tuning,
+            phi,
+
+            x_hat: DVector::zeros(no),
+            ao,
+            bo,
+            co,
+            lo,
+            xp_at,
+            angle: 0.0,
+            wz,
+            gx,
+            g1,
+            wt,
+            phi_n,
+            s1,
+            block_len,
+            block_start,
+            dc_gain_norm,
+            solver,
+            rate_step,
+            v_prev: 0.0,
+            initialised: false,
+            plan: Vec::with_capacity(n),
+            plan_age: 0,
+            stats: MpcStats::default(),
+            zfree: DVector::zeros(n),
+            xfree: DVector::zeros(np),
+            target: DVector::zeros(np),
+            f: DVector::zeros(nb),
+            b,
+            refs: vec![0.0; n + 1],
+        })
+    }
+
+    pub fn tuning(&self) -> MpcTuning {
+        self.tuning
+    }
+
+    pub fn setup(&self) -> MpcSetup {
+        self.setup
+    }
+
+    pub fn stats(&self) -> MpcStats {
+        self.stats
+    }
+
+    /// Estimated load, Hz at the drive input.
+    pub fn load_estimate_hz(&self) -> f64 {
+        self.x_hat[self.x_hat.len() - 1] * self.setup.u_limit
+    }
+
+    /// Whether the filter measures the angle (position loops; velocity on count differences).
+    pub fn measures_angle(&self) -> bool {
+        self.setup.loop_kind == LoopKind::Position || self.xp_at == 1
+    }
+
+    /// Observer gain (for reports and tests).
+    pub fn observer_gain(&self) -> &DVector<f64> {
+        &self.lo
+    }
+
+    /// Block starts of the input plan.
+    pub fn block_starts(&self) -> &[usize] {
+        &self.block_start
+    }
+
+    fn np(&self) -> usize {
+        self.phi.nrows()
+    }
+
+    /// Observer: predict with the input applied last period, correct with `y`.
+    fn observe(&mut self, y: f64) {
+        let y = if self.setup.loop_kind == LoopKind::Velocity && self.xp_at == 1 {
+            // Count difference → angle. Keep it small (f64 resolution), shifting the estimate
+            // with it: the loop does not care where the axis is.
+            self.angle += y * self.setup.ts;
+            if self.angle.abs() > 3600.0 {
+                let shift = self.angle;
+                self.angle -= shift;
+                self.x_hat[0] -= shift;
+            }
+            self.angle
+        } else {
+            y
+        };
+        if !self.initialised {
+            // Start at rest at the measurement: no transient from a zero initial guess.
+            self.x_hat.fill(0.0);
+            self.x_hat[0] = y;
+            if self.xp_at == 1 {
+                self.x_hat[1] = 0.0;
+            }
+            self.initialised = true;
+            return;
+        }
+        let pred = &self.ao * &self.x_hat + &self.bo * self.v_prev;
+        let innov = y - self.co.dot(&pred);
+        self.x_hat = pred + &self.lo * innov;
+    }
+
+    /// One period with the reference known over the horizon: `future[i]` is the reference
+    /// `i` periods from now (missing entries repeat the last one).
+    pub fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
+        let lim = self.setup.u_limit;
+        if !measurement.is_finite() || future.is_empty() || !future.iter().all(|r| r.is_finite()) {
+            // Nothing trustworthy to act on: follow the old plan (or stop), like a solver failure.
+            return self.fallback(lim);
+        }
+        self.observe(measurement);
+        let n = self.tuning.horizon;
+        let last = future[future.len() - 1];
+        for i in 0..=n {
+            self.refs[i] = future.get(i).copied().unwrap_or(last);
+        }
+        let np = self.np();
+        let xp = self.x_hat.rows(self.xp_at, np).into_owned();
+        let d = self.x_hat[self.x_hat.len() - 1];
+        // Steady target at the end of the horizon.
+        let r_n = self.refs[n];
+        let rate = (self.refs[n] - self.refs[n - 1]) / self.setup.ts;
+        self.target.fill(0.0);
+        let v_ss = match self.setup.loop_kind {
+            LoopKind::Velocity => {
+                self.target[0] = r_n;
+                r_n / self.dc_gain_norm - d
+            }
+            LoopKind::Position => {
+                self.target[0] = r_n;
+                self.target[1] = rate;
+                rate / self.dc_gain_norm - d
+            }
+        };
+        // Free response of the output and of the terminal state, load included.
+        self.zfree.gemv(1.0, &self.gx, &xp, 0.0);
+        self.zfree.axpy(d, &self.g1, 1.0);
+        for i in 0..n {
+            self.zfree[i] -= self.refs[i + 1];
+        }
+        self.xfree.gemv(1.0, &self.phi_n, &xp, 0.0);
+        self.xfree.axpy(d, &self.s1, 1.0);
+        self.xfree -= &self.target;
+        self.f.gemv(1.0, &self.wz, &self.zfree, 0.0);
+        self.f.gemv(1.0, &self.wt, &self.xfree, 1.0);
+        self.f
+            .axpy(-2.0 * self.tuning.input_weight * v_ss, &self.block_len, 1.0);
+        self.f[0] -= 2.0 * self.tuning.rate_weight * self.v_prev;
+        let nb = self.block_start.len();
+        let rate_step = self.rate_step;
+        if let Some(step) = rate_step {
+            // First move relative to the input applied last period.
+            self.b[2 * nb] = step + self.v_prev;
+            self.b[3 * nb] = step - self.v_prev;
+        }
+        let ok = self.solver.update_q(&self.f.as_slice().to_vec()).is_ok()
+            && self.solver.update_b(&self.b).is_ok();
+        if !ok {
+            return self.fallback(lim);
+        }
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        self.stats.solves += 1;
+        self.stats.last_solve_s = sol.solve_time;
+        self.stats.last_iterations = sol.iterations;
+        let solved = matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) && sol.x.iter().all(|v| v.is_finite() && v.abs() <= 1.0 + 1e-6);
+        self.stats.last_status_ok = solved;
+        if !solved {
+            return self.fallback(lim);
+        }
+        self.plan.clear();
+        for j in 0..n {
+            let b = self.block_start.partition_point(|s| *s <= j) - 1;
+            self.plan.push(sol.x[b].clamp(-1.0, 1.0));
+        }
+        self.plan_age = 0;
+        let v = self.plan[0];
+        self.v_prev = v;
+        v * lim
+    }
+
+    /// The documented safe action when no new plan exists.
+    fn fallback(&mut self, lim: f64) -> f64 {
+        self.stats.fallbacks += 1;
+        self.plan_age += 1;
+        let v = self.plan.get(self.plan_age).copied().unwrap_or(0.0);
+        let v = if v.is_finite() {
+            v.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        self.v_prev = v;
+        v * lim
+    }
+
+    /// One period with a constant reference over the horizon.
+    pub fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        self.update_previewed(&[reference], measurement)
+    }
+
+    pub fn reset(&mut self) {
+        self.x_hat.fill(0.0);
+        self.angle = 0.0;
+        self.v_prev = 0.0;
+        self.initialised = false;
+        self.plan.clear();
+        self.plan_age = 0;
+    }
+
+    /// Another source applies `u_applied`: keep the estimator running on it, so the first
+    /// own plan starts from the true state and load.
+    pub fn track(&mut self, u_applied: f64, measurement: f64) {
+        if measurement.is_finite() {
+            self.observe(measurement);
+        }
+        let lim = self.setup.u_limit;
+        self.v_prev = if u_applied.is_finite() {
+            u_applied.clamp(-lim, lim) / lim
+        } else {
+            0.0
+        };
+        self.plan.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::axis::Axis;
+
+    fn tuning() -> MpcTuning {
+        MpcTuning {
+            horizon: 40,
+            moves: 8,
+            output_weight: 1.0,
+            input_weight: 1e-3,
+            rate_weight: 1e-3,
+            rate_limit_hz_s: None,
+            load_drift_hz: 1000.0,
+            max_iter: 50,
+            time_limit_s: 0.005,
+        }
+    }
+
+    fn setup(lp: LoopKind) -> MpcSetup {
+        MpcSetup {
+            model: AxisModel::paper(Axis::Ascension),
+            loop_kind: lp,
+            ts: 0.01,
+            u_limit: 350_000.0,
+            measurement: OutputSampling::Instant,
+            measurement_std: 0.01,
+            realtime: false,
+        }
+    }
+
+    #[test]
+    fn blocks_cover_the_horizon_and_grow() {
+        let s = blocks(100, 10);
+        assert_eq!(s.len(), 10);
+        assert_eq!(s[0], 0);
+        assert!(s.windows(2).all(|w| w[1] > w[0]), "{s:?}");
+        assert!(*s.last().unwrap_or(&0) < 100);
+        let len: Vec<usize> = s.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(len.first() <= len.last(), "{len:?}");
+        assert_eq!(blocks(5, 5), vec![0, 1, 2, 3, 4]);
+    }
+
+    #[test]
+    fn riccati_matches_the_scalar_closed_form() {
+        // x⁺ = a x + b u, q, r: p = q + a²p − a²b²p²/(r + b²p).
+        let (a, b, q, r) = (1.2, 0.5, 2.0, 0.3);
+        let p = dare(
+            &DMatrix::from_element(1, 1, a),
+            &DVector::from_element(1, b),
+            &DMatrix::from_element(1, 1, q),
+            r,
+        )
+        .expect("converges")[(0, 0)];
+        let resid = q + a * a * p - a * a * b * b * p * p / (r + b * b * p) - p;
+        assert!(resid.abs() < 1e-9, "residual {resid}");
+        // Quadratic b²p² + (r − a²r − q b²)p − q r = 0, positive root.
+        let (qa, qb, qc) = (b * b, r - a * a * r - q * b * b, -q * r);
+        let root = (-qb + (qb * qb - 4.0 * qa * qc).sqrt()) / (2.0 * qa);
+        assert!((p - root).abs() < 1e-9, "{p} vs {root}");
+    }
+
+    #[test]
+    fn output_is_always_finite_and_within_the_limit() {
+        let mut c = Mpc::new(setup(LoopKind::Velocity), tuning()).expect("design");
+        for (r, y) in [
+            (1e9, 0.0),
+            (-1e9, 0.0),
+            (10.0, f64::NAN),
+            (f64::INFINITY, 1.0),
+            (0.0, 0.0),
+        ] {
+            let u = c.update(r, y);
+            assert!(u.is_finite() && u.abs() <= 350_000.0, "r={r} y={y}: u={u}");
+        }
+    }
+
+    #[test]
+    fn a_failed_solve_falls_back_to_the_previous_plan_then_zero() {
+        let mut t = tuning();
+        let mut good = Mpc::new(setup(LoopKind::Velocity), t).expect("design");
+        let u0 = good.update(10.0, 0.0);
+        assert!(u0 > 0.0);
+        assert_eq!(good.stats().fallbacks, 0);
+        // One iteration cannot converge: every solve fails.
+        t.max_iter = 1;
+        let mut bad = Mpc::new(setup(LoopKind::Velocity), t).expect("design");
+        let u = bad.update(10.0, 0.0);
+        assert_eq!(u, 0.0, "no plan yet: zero");
+        assert_eq!(bad.stats().fallbacks, 1);
+        assert!(!bad.stats().last_status_ok);
+        // A bad measurement after a good plan: the plan's next input, then the one after.
+        let _ = good.update(10.0, 0.5);
+        let plan: Vec<f64> = good.plan.clone();
+        let u1 = good.update(10.0, f64::NAN);
+        assert!(
+            (u1 - plan[1] * 350_000.0).abs() < 1e-6,
+            "{u1} vs {}",
+            plan[1]
+        );
+        let u2 = good.update(10.0, f64::NAN);
+        assert!((u2 - plan[2] * 350_000.0).abs() < 1e-6);
+        assert_eq!(good.stats().fallbacks, 2);
+    }
+
+    #[test]
+    fn a_constant_load_is_estimated_and_rejected() {
+        let s = setup(LoopKind::Velocity);
+        let mut c = Mpc::new(s, tuning()).expect("design");
+        let mut plant = crate::plant::AxisPlant::new(&s.model, 0.001, 350_000.0).expect("plant");
+        let load = -35_000.0;
+        let mut y = 0.0;
+        for _ in 0..300 {
+            let u = c.update(10.0, y);
+            for _ in 0..10 {
+                plant.step(u, load);
+            }
+            y = plant.velocity();
+        }
+        assert!((y - 10.0).abs() < 1e-6, "steady error {}", 10.0 - y);
+        assert!(
+            (c.load_estimate_hz() - load).abs() < 1.0,
+            "estimate {}",
+            c.load_estimate_hz()
+        );
+    }
+
+    #[test]
+    fn rate_limit_is_respected() {
+        let mut t = tuning();
+        t.rate_limit_hz_s = Some(5e6); // 50 kHz per period
+        let mut c = Mpc::new(setup(LoopKind::Velocity), t).expect("design");
+        let mut prev = 0.0;
+        let mut plant =
+            crate::plant::AxisPlant::new(&AxisModel::paper(Axis::Ascension), 0.01, 350_000.0)
+                .expect("plant");
+        for _ in 0..100 {
+            let u = c.update(10.0, plant.velocity());
+            assert!((u - prev).abs() <= 50_000.0 * (1.0 + 1e-6), "{prev} → {u}");
+            prev = u;
+            plant.step(u, 0.0);
+        }
+    }
+}
