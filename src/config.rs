@@ -170,6 +170,9 @@ pub struct PidConfig {
     pub anti_windup: AntiWindupKind,
     /// Optional: back-calculation tracking time; absent = √(Ti·Td) (Ti when Kd = 0).
     pub tt: Option<f64>,
+    /// Optional: set-point weight b of the proportional term (2-DOF PID); absent = 1, the
+    /// paper's form.
+    pub setpoint_weight: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -307,6 +310,14 @@ impl TorusConfig {
                 c.non_negative(&format!("{p}.pid.tf"), l.pid.tf)?;
                 if let Some(tt) = l.pid.tt {
                     c.positive(&format!("{p}.pid.tt"), tt)?;
+                }
+                if let Some(w) = l.pid.setpoint_weight
+                    && !(0.0..=1.0).contains(&w)
+                {
+                    return Err(c.fail(
+                        format!("{p}.pid.setpoint_weight"),
+                        format!("must be within 0..=1, got {w}"),
+                    ));
                 }
                 let states = match lp {
                     LoopKind::Velocity => 2,
@@ -635,6 +646,7 @@ impl TorusConfig {
                     derivative_on: l.pid.derivative_on,
                     anti_windup: l.pid.anti_windup(),
                     u_limit: b.u_limit,
+                    setpoint_weight: l.pid.setpoint_weight.unwrap_or(1.0),
                 };
                 let (c, d) = design::pid_controller(
                     &plant,

@@ -69,6 +69,10 @@ pub struct PidOptions {
     pub anti_windup: AntiWindup,
     /// Output clamp, Hz (symmetric).
     pub u_limit: f64,
+    /// Set-point weight `b` of the proportional term, `Kp·(b·r − y)` (2-DOF PID): 1 is the
+    /// paper's parallel form; `b < 1` softens the response to reference steps without moving
+    /// the closed-loop poles or the load response. The integral always acts on `r − y`.
+    pub setpoint_weight: f64,
 }
 
 /// A running discrete PID.
@@ -92,6 +96,13 @@ impl Pid {
             return Err(ControlError::OutOfRange {
                 what: "ts/u_limit",
                 reason: "sample time and output limit must be positive".into(),
+            });
+        }
+        finite("setpoint_weight", options.setpoint_weight)?;
+        if !(0.0..=1.0).contains(&options.setpoint_weight) {
+            return Err(ControlError::OutOfRange {
+                what: "setpoint_weight",
+                reason: format!("must be within 0..=1, got {}", options.setpoint_weight),
             });
         }
         if let AntiWindup::BackCalculation { tt: Some(tt) } = options.anti_windup {
@@ -179,7 +190,7 @@ impl Pid {
         self.derivative = g.tf / denom * self.derivative + g.kd / denom * (v - self.prev_v);
         self.prev_v = v;
 
-        let p = g.kp * e;
+        let p = g.kp * (self.options.setpoint_weight * reference - measurement);
         let candidate_i = self.integral + g.ki * ts * e;
         let u_unsat = p + candidate_i + self.derivative;
         let lim = self.options.u_limit;
@@ -220,7 +231,8 @@ impl Pid {
             0.0
         };
         self.gains = gains;
-        self.integral = self.last_u - gains.kp * (reference - measurement) - self.derivative;
+        let ep = self.options.setpoint_weight * reference - measurement;
+        self.integral = self.last_u - gains.kp * ep - self.derivative;
         Ok(())
     }
 
@@ -235,7 +247,8 @@ impl Pid {
         self.derivative = 0.0;
         let lim = self.options.u_limit;
         self.last_u = u_applied.clamp(-lim, lim);
-        self.integral = self.last_u - self.gains.kp * e;
+        let ep = self.options.setpoint_weight * reference - measurement;
+        self.integral = self.last_u - self.gains.kp * ep;
     }
 }
 
@@ -248,6 +261,7 @@ mod tests {
             derivative_on: DerivativeOn::Error,
             anti_windup: aw,
             u_limit: 100.0,
+            setpoint_weight: 1.0,
         }
     }
 
@@ -303,6 +317,32 @@ mod tests {
         )
         .expect("valid");
         assert_eq!(pid.update(10.0, 0.0), 0.0);
+    }
+
+    /// 2-DOF: the weight scales only the reference in the proportional term; a change of the
+    /// measurement (a load) gets the full Kp, and weights outside 0..=1 are refused.
+    #[test]
+    fn setpoint_weight_scales_only_the_reference() {
+        let g = PidGains {
+            kp: 2.0,
+            ki: 0.0,
+            kd: 0.0,
+            tf: 0.0,
+        };
+        let with = |b: f64| {
+            Pid::new(
+                g,
+                PidOptions {
+                    setpoint_weight: b,
+                    ..opts(AntiWindup::None)
+                },
+                0.01,
+            )
+        };
+        let mut half = with(0.5).expect("valid");
+        assert_eq!(half.update(10.0, 0.0), 10.0);
+        assert_eq!(half.update(0.0, 3.0), -6.0);
+        assert!(with(1.5).is_err() && with(f64::NAN).is_err());
     }
 
     /// Under sustained saturation an unprotected integrator winds up without bound; both

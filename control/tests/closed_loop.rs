@@ -15,6 +15,7 @@ fn position_step(axis: Axis, aw: AntiWindup) -> scenario::ScenarioMetrics {
         derivative_on: DerivativeOn::Error,
         anti_windup: aw,
         u_limit: paper::U_LIMIT_HZ,
+        setpoint_weight: 1.0,
     };
     let (mut c, _) = design::pid_controller(
         &model.position_tf(),
@@ -130,6 +131,7 @@ fn load_step_is_rejected_without_residual() {
         derivative_on: DerivativeOn::Error,
         anti_windup: AntiWindup::BackCalculation { tt: None },
         u_limit: paper::U_LIMIT_HZ,
+        setpoint_weight: 1.0,
     };
     let (mut c, _) = design::pid_controller(
         &model.velocity_tf(),
@@ -174,6 +176,7 @@ fn commands_stay_finite_and_in_range_on_bad_measurements() {
         derivative_on: DerivativeOn::Measurement,
         anti_windup: AntiWindup::Conditional,
         u_limit: paper::U_LIMIT_HZ,
+        setpoint_weight: 1.0,
     };
     let (mut pid, _) = design::pid_controller(
         &model.velocity_tf(),

@@ -41,6 +41,7 @@ pub fn pid(axis: Axis, lp: LoopKind) -> Controller {
         derivative_on: DerivativeOn::Error,
         anti_windup: aw,
         u_limit: paper::U_LIMIT_HZ,
+        setpoint_weight: 1.0,
     };
     design::pid_controller(
         &AxisModel::paper(axis).loop_tf(lp),
