@@ -55,6 +55,7 @@ pub struct TorusConfig {
     pub simulation: SimulationConfig,
     pub scenario: ScenarioConfig,
     pub bus: BusConfig,
+    pub bridge: BridgeSection,
     pub limits: LimitsConfig,
     pub boxes: std::collections::BTreeMap<String, BoxConfig>,
     #[serde(skip)]
@@ -81,6 +82,26 @@ pub struct BusConfig {
     pub nodes: NodeIds,
 }
 
+/// `[bridge]`: the Zenoh side of the bridge node.
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeSection {
+    /// Key prefix of everything the bridge publishes and serves.
+    pub prefix: String,
+    /// "peer" (listen for clients directly) or "client" (connect to a router).
+    pub mode: String,
+    /// Zenoh endpoints to listen on, e.g. "tcp/127.0.0.1:7447".
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to (the observatory router).
+    pub connect: Vec<String>,
+    /// Publish axis state every N controller reports (1 = every cycle).
+    pub telemetry_every: u32,
+    /// Fewest milliseconds between two accepted setpoints for one axis.
+    pub min_setpoint_interval_ms: u64,
+    /// Optional: a Zenoh JSON5 file (authentication, ACL); the keys above override it.
+    pub zenoh_config: Option<PathBuf>,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
@@ -95,6 +116,8 @@ pub enum Backend {
 #[serde(deny_unknown_fields)]
 pub struct BoxConfig {
     pub axis: Axis,
+    /// Which nodes run on this box: encoder, driver, controller, sync, bridge, plant.
+    pub nodes: Vec<String>,
     pub backend: Backend,
     pub pwm_chip: PathBuf,
     pub pwm_channel: u32,
@@ -340,6 +363,43 @@ impl TorusConfig {
                 l.mpc
                     .validate()
                     .map_err(|e| c.fail(format!("{p}.mpc"), e.to_string()))?;
+            }
+        }
+        let b = &self.bridge;
+        if b.prefix.is_empty()
+            || b.prefix.starts_with('/')
+            || b.prefix.ends_with('/')
+            || b.prefix.contains(['*', '$', '?', '#'])
+        {
+            return Err(c.fail(
+                "bridge.prefix",
+                format!(
+                    "{:?} must be a plain key like \"torus\" or \"obs/torus\"",
+                    b.prefix
+                ),
+            ));
+        }
+        if b.mode != "peer" && b.mode != "client" {
+            return Err(c.fail(
+                "bridge.mode",
+                format!("{:?} must be \"peer\" or \"client\"", b.mode),
+            ));
+        }
+        for (k, eps) in [("bridge.listen", &b.listen), ("bridge.connect", &b.connect)] {
+            if let Some(e) = eps.iter().find(|e| !e.starts_with("tcp/")) {
+                return Err(c.fail(k, format!("{e:?}: this build speaks tcp/HOST:PORT only")));
+            }
+        }
+        if b.telemetry_every == 0 {
+            return Err(c.fail("bridge.telemetry_every", "must be ≥ 1"));
+        }
+        for (name, bx) in &self.boxes {
+            const KINDS: [&str; 6] = ["encoder", "driver", "controller", "sync", "bridge", "plant"];
+            if let Some(n) = bx.nodes.iter().find(|n| !KINDS.contains(&n.as_str())) {
+                return Err(c.fail(
+                    format!("boxes.{name}.nodes"),
+                    format!("unknown node {n:?}: one of {KINDS:?}"),
+                ));
             }
         }
         if self.simulation.substeps == 0 || self.simulation.substeps > 1000 {

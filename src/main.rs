@@ -67,6 +67,10 @@ enum Command {
     Node(NodeCliArgs),
     /// Tools on a CAN interface: decode traffic, send operator commands, print the DBC.
     Can(CanArgs),
+    /// Remote client of the mount over Zenoh: watch telemetry, send setpoints and commands.
+    Client(ClientArgs),
+    /// A Zenoh router for the observatory server (the zenoh library in router mode).
+    Router(RouterArgs),
     /// Identify a continuous transfer function from experiment files (IV estimate + output
     /// error), ranked as the paper's Table 2.
     Identify(IdentifyCliArgs),
@@ -275,6 +279,13 @@ struct SimCliArgs {
     /// Print metrics per axis (same keys as `torus simulate`) and node reports as JSON.
     #[arg(long)]
     json: bool,
+    /// Do not start the Zenoh bridge (by default it listens on bridge.listen, loopback, so
+    /// `torus client watch --connect tcp/127.0.0.1:7447` works from a second terminal).
+    #[arg(long)]
+    no_bridge: bool,
+    /// Zenoh endpoint for the bridge to listen on instead of bridge.listen (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    zenoh_listen: Vec<String>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -284,6 +295,8 @@ enum NodeKindArg {
     Controller,
     Sync,
     Plant,
+    /// The Zenoh bridge ([bridge] in the config).
+    Bridge,
 }
 
 #[derive(Args)]
@@ -315,6 +328,82 @@ struct NodeCliArgs {
     /// Plant node: write the true trajectory (CSV) here on exit.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+}
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus sim --duration 600 &                                  # the stack, with the bridge on loopback\n  \
+    torus client watch --connect tcp/127.0.0.1:7447\n  \
+    torus client setpoint --axis ascension --mode position --value 45 --connect tcp/127.0.0.1:7447\n  \
+    torus client command enable --connect tcp/observatory:7447 --user operator --password …\n  \
+    torus client status --connect tcp/127.0.0.1:7447 --json")]
+struct ClientArgs {
+    #[command(subcommand)]
+    command: ClientCommand,
+    /// Zenoh endpoint of the bridge or router (repeatable, or comma-separated).
+    #[arg(long, global = true, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Key prefix [default: bridge.prefix].
+    #[arg(long, global = true)]
+    prefix: Option<String>,
+    /// User name for the router's user/password authentication.
+    #[arg(long, global = true)]
+    user: Option<String>,
+    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    #[arg(long, global = true, env = "TORUS_PASSWORD", hide_env_values = true)]
+    password: Option<String>,
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum ClientCommand {
+    /// Live axis state (position, velocity, drive command, state) and which nodes are alive.
+    Watch {
+        /// Stop after N state messages.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// One setpoint for one axis; prints whether the bridge accepted it, or why not.
+    Setpoint {
+        #[arg(long, value_enum)]
+        axis: AxisArg,
+        #[arg(long, value_enum)]
+        mode: ModeArg,
+        /// deg/s (velocity) or deg (position).
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        value: f64,
+    },
+    /// stop | clear | enable | disable | estop, for both axes unless --axis.
+    Command {
+        name: String,
+        #[arg(long, value_enum)]
+        axis: Option<AxisArg>,
+    },
+    /// The bridge's configuration, models, gains and status (its queryables).
+    Status,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Stop,
+    Velocity,
+    Position,
+}
+
+#[derive(Args)]
+#[command(
+    after_help = "The observatory server runs this; the bridge on the mount connects to it \
+(bridge.mode = \"client\") and campus clients connect to it. Authentication and access control \
+come from the JSON5 file (config/zenoh/router.json5)."
+)]
+struct RouterArgs {
+    /// Endpoint to listen on (repeatable).
+    #[arg(long, value_name = "ENDPOINT", default_value = "tcp/0.0.0.0:7447")]
+    listen: Vec<String>,
+    /// Zenoh JSON5 configuration (users, ACL).
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -645,6 +734,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim(a) => stack_command(&cfg()?, StackCommand::Sim(a)),
         Command::Node(a) => stack_command(&cfg()?, StackCommand::Node(a)),
         Command::Can(a) => stack_command(&cfg()?, StackCommand::Can(a)),
+        Command::Client(a) => client(&cfg()?, a),
+        Command::Router(a) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+                .context("starting the async runtime")?;
+            rt.block_on(torus::remote::run_router(
+                &a.listen,
+                a.zenoh_config.as_deref(),
+            ))
+        }
         Command::Identify(a) => identify(&a),
         Command::Design(a) => design(&cfg()?, &a),
         Command::Experiment(a) => experiment(&cfg()?, a),
@@ -931,6 +1031,8 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                         iface: a.can,
                         json: a.json,
                         setpoints,
+                        bridge: !a.no_bridge,
+                        zenoh_listen: a.zenoh_listen,
                     },
                 )
                 .await
@@ -942,6 +1044,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                     NodeKindArg::Controller => NodeKind::Controller,
                     NodeKindArg::Sync => NodeKind::Sync,
                     NodeKindArg::Plant => NodeKind::Plant,
+                    NodeKindArg::Bridge => NodeKind::Bridge,
                 };
                 let args = stack::NodeArgs {
                     kind,
@@ -1037,8 +1140,60 @@ fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Resu
 }
 
 /// The async commands' runtime: single-threaded (a node is one loop; determinism helps).
+fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
+    use torus::remote::{self, ClientOptions};
+    use torus_protocol::can::SetpointMode;
+    let o = ClientOptions {
+        connect: remote::endpoints(&a.connect),
+        prefix: a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
+        user: a.user,
+        password: a.password,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let out = match a.command {
+        ClientCommand::Watch { count } => {
+            return rt.block_on(remote::client_watch(&o, a.json, count));
+        }
+        ClientCommand::Setpoint { axis, mode, value } => {
+            let mode = match mode {
+                ModeArg::Stop => SetpointMode::Stop,
+                ModeArg::Velocity => SetpointMode::Velocity,
+                ModeArg::Position => SetpointMode::Position,
+            };
+            rt.block_on(remote::client_setpoint(&o, axis.into(), mode, value))?
+        }
+        ClientCommand::Command { name, axis } => {
+            let Some(command) = torus_bridge::parse_command(&name) else {
+                bail!("unknown command {name:?}: stop, clear, enable, disable or estop");
+            };
+            let axes = match axis.map(Axis::from) {
+                None => 0b11,
+                Some(Axis::Ascension) => 0b01,
+                Some(Axis::Declination) => 0b10,
+            };
+            rt.block_on(remote::client_command(&o, command, axes))?
+        }
+        ClientCommand::Status => rt.block_on(remote::client_status(&o))?,
+    };
+    if a.json {
+        print_json(&out)?;
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    if out["verdict"] == "refused" {
+        bail!("refused: {}", out["reason"].as_str().unwrap_or_default());
+    }
+    Ok(())
+}
+
+/// One worker thread: the nodes' tasks interleave as on a single core, and Zenoh (the bridge)
+/// refuses tokio's current-thread scheduler.
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_current_thread()
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .enable_all()
         .build()
         .context("starting the async runtime")

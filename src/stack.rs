@@ -97,6 +97,7 @@ pub enum NodeKind {
     Controller,
     Sync,
     Plant,
+    Bridge,
 }
 
 /// One node in this process, until SIGINT/SIGTERM.
@@ -109,6 +110,15 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         && b.axis != axis
     {
         bail!("--axis {axis} but box `{n}` drives the {} axis", b.axis);
+    }
+    if let Some((n, b)) = &bx {
+        let kind = format!("{:?}", a.kind).to_lowercase();
+        if !b.nodes.contains(&kind) {
+            bail!(
+                "box `{n}` does not run the {kind} node (boxes.{n}.nodes = {:?})",
+                b.nodes
+            );
+        }
     }
     let axis_arg = a.axis.or(bx.as_ref().map(|(_, b)| b.axis));
     let linux = bx
@@ -124,6 +134,12 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
     // encoder; a dead plant answers "connection refused" at once anyway.
     let link_timeout = Duration::from_secs(10);
     match a.kind {
+        NodeKind::Bridge => {
+            let bus = open_bus(&a.iface)?;
+            let session = crate::remote::bridge_session(cfg, None).await?;
+            let r = crate::remote::run_bridge(cfg, bus, session, shutdown_signal()).await?;
+            print_report("bridge", &r)
+        }
         NodeKind::Plant => {
             let addr = cfg.plant_link()?;
             let socket = tokio::net::UdpSocket::bind(addr)
@@ -352,6 +368,10 @@ pub struct SimArgs {
     pub iface: Option<String>,
     pub json: bool,
     pub setpoints: Vec<SetpointArg>,
+    /// Start the Zenoh bridge on this bus.
+    pub bridge: bool,
+    /// Bridge listen endpoints instead of bridge.listen.
+    pub zenoh_listen: Vec<String>,
 }
 
 /// What the status line shows for one axis.
@@ -399,6 +419,52 @@ pub async fn run_sim(cfg: &TorusConfig, a: SimArgs) -> anyhow::Result<()> {
 }
 
 async fn drive_sim<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    a: &SimArgs,
+) -> anyhow::Result<()> {
+    let ids = cfg.bus.nodes;
+    // The bridge rides on the same bus, like any node; it stops with the run.
+    let (stop_bridge, bridge_stopped) = tokio::sync::watch::channel(false);
+    let bridge = if a.bridge {
+        let listen = (!a.zenoh_listen.is_empty()).then_some(a.zenoh_listen.as_slice());
+        let session = crate::remote::bridge_session(cfg, listen)
+            .await
+            .context("starting the Zenoh bridge (--no-bridge runs without it)")?;
+        let bus = sys.tool(ids.bridge)?.port.bus;
+        let cfg = cfg.clone();
+        let mut rx = bridge_stopped.clone();
+        eprintln!(
+            "Zenoh bridge listening on {:?}: torus client watch --connect {}",
+            listen.unwrap_or(&cfg.bridge.listen),
+            listen
+                .unwrap_or(&cfg.bridge.listen)
+                .first()
+                .map_or("…", |s| s.as_str())
+        );
+        Some(tokio::spawn(async move {
+            crate::remote::run_bridge(&cfg, bus, session, async move {
+                let _ = rx.wait_for(|s| *s).await;
+            })
+            .await
+        }))
+    } else {
+        None
+    };
+    let out = drive_sim_inner(cfg, sys, a).await;
+    let _ = stop_bridge.send(true);
+    if let Some(b) = bridge {
+        match b.await {
+            Ok(Ok(r)) => tracing::info!(?r, "bridge stopped"),
+            Ok(Err(e)) => tracing::warn!("bridge: {e:#}"),
+            Err(e) => tracing::warn!("bridge task: {e}"),
+        }
+    }
+    drop(bridge_stopped);
+    out
+}
+
+async fn drive_sim_inner<B: CanBus + 'static>(
     cfg: &TorusConfig,
     sys: RunningSystem<B>,
     a: &SimArgs,

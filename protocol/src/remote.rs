@@ -1,0 +1,319 @@
+//! Payloads between the Zenoh bridge and remote observatory clients, version [`VERSION`].
+//!
+//! Key space (prefix configurable, default `torus`):
+//!
+//! | key | direction | payload |
+//! |---|---|---|
+//! | `{prefix}/axis/{ascension\|declination}/state` | bridge → clients | [`AxisStateMsg`] |
+//! | `{prefix}/axis/{axis}/setpoint` | operator → bridge | [`SetpointMsg`] |
+//! | `{prefix}/mount/command` | operator → bridge | [`MountCommandMsg`] |
+//! | `{prefix}/mount/status` | bridge → clients | [`MountStatusMsg`] |
+//! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
+//! | `{prefix}/config/{config\|models\|gains\|status}` | queryable | JSON |
+//!
+//! Encoding: [postcard](https://postcard.jamesmunns.com/wire-format) 1.x; every payload is a
+//! struct whose fields follow in declaration order with no framing:
+//!
+//! * `u8` — one byte; enums are carried as their CAN-catalogue `u8` value (see [`crate::can`]);
+//! * `u16`, `u32` — unsigned LEB128 varint (7 bits per byte, low first, high bit = more);
+//! * `f32`, `f64` — IEEE 754 little-endian, 4 / 8 bytes;
+//! * `String` — varint byte length, then UTF-8.
+//!
+//! The first field is always `version: u8` = [`VERSION`]; a payload with another version, a
+//! wrong length or an out-of-range field is refused as a whole. The Zenoh encoding is
+//! `application/octet-stream` with schema `torus/1/<TypeName>` (e.g. `torus/1/AxisStateMsg`).
+//! `clients/python/torus_client.py` decodes them without a postcard library.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::can::{AxisState, MountCommandKind, SetpointMode};
+
+pub const VERSION: u8 = 1;
+
+/// Default key prefix.
+pub const PREFIX: &str = "torus";
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum RemoteError {
+    #[error("not a valid {what} payload: {reason}")]
+    Malformed { what: &'static str, reason: String },
+    #[error("{what} payload version {got}, this program speaks version {VERSION}")]
+    Version { what: &'static str, got: u8 },
+    #[error("{what}: {reason}")]
+    Invalid { what: &'static str, reason: String },
+}
+
+/// A payload type with its schema name.
+pub trait Payload: Serialize + for<'de> Deserialize<'de> {
+    const NAME: &'static str;
+    fn version(&self) -> u8;
+    /// Field checks beyond the encoding (enum ranges, finiteness).
+    fn check(&self) -> Result<(), String>;
+
+    fn schema() -> String {
+        format!("torus/{VERSION}/{}", Self::NAME)
+    }
+
+    fn encode(&self) -> Vec<u8> {
+        // Serialising plain structs of numbers and strings cannot fail.
+        postcard::to_stdvec(self).unwrap_or_default()
+    }
+
+    fn decode(bytes: &[u8]) -> Result<Self, RemoteError> {
+        let what = Self::NAME;
+        if bytes.first().is_some_and(|v| *v != VERSION) {
+            return Err(RemoteError::Version {
+                what,
+                got: bytes[0],
+            });
+        }
+        let (msg, rest): (Self, &[u8]) =
+            postcard::take_from_bytes(bytes).map_err(|e| RemoteError::Malformed {
+                what,
+                reason: e.to_string(),
+            })?;
+        if !rest.is_empty() {
+            return Err(RemoteError::Malformed {
+                what,
+                reason: format!("{} trailing bytes", rest.len()),
+            });
+        }
+        msg.check()
+            .map_err(|reason| RemoteError::Invalid { what, reason })?;
+        Ok(msg)
+    }
+}
+
+fn finite(name: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("{name} is not finite ({v})"))
+    }
+}
+
+/// One axis as its controller reports it, published every `telemetry_every` cycles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AxisStateMsg {
+    pub version: u8,
+    /// 0 = ascension, 1 = declination.
+    pub axis: u8,
+    /// SYNC cycle × period, s (the stack's own clock).
+    pub time_s: f64,
+    /// [`SetpointMode`] value.
+    pub mode: u8,
+    /// [`AxisState`] value.
+    pub state: u8,
+    /// Setpoint in force (deg/s or deg by `mode`).
+    pub setpoint: f32,
+    pub position_deg: f32,
+    pub velocity_deg_s: f32,
+    /// What reached the drive, Hz (signed).
+    pub command_hz: f32,
+    /// Controller fault bits (bit n = fault code n + 1) | driver fault bits << 8.
+    pub faults: u16,
+}
+
+impl Payload for AxisStateMsg {
+    const NAME: &'static str = "AxisStateMsg";
+    fn version(&self) -> u8 {
+        self.version
+    }
+    fn check(&self) -> Result<(), String> {
+        if self.axis > 1 {
+            return Err(format!("axis {} is not 0 or 1", self.axis));
+        }
+        SetpointMode::from_u8(self.mode).ok_or(format!("mode {}", self.mode))?;
+        AxisState::from_u8(self.state).ok_or(format!("state {}", self.state))?;
+        finite("time_s", self.time_s)?;
+        for (n, v) in [
+            ("setpoint", self.setpoint),
+            ("position_deg", self.position_deg),
+            ("velocity_deg_s", self.velocity_deg_s),
+            ("command_hz", self.command_hz),
+        ] {
+            finite(n, f64::from(v))?;
+        }
+        Ok(())
+    }
+}
+
+/// A setpoint request from an operator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SetpointMsg {
+    pub version: u8,
+    /// [`SetpointMode`] value.
+    pub mode: u8,
+    /// deg/s (velocity) or deg (position); ignored for stop.
+    pub value: f64,
+}
+
+impl SetpointMsg {
+    pub fn new(mode: SetpointMode, value: f64) -> Self {
+        Self {
+            version: VERSION,
+            mode: mode as u8,
+            value,
+        }
+    }
+
+    pub fn mode(&self) -> SetpointMode {
+        SetpointMode::from_u8(self.mode).unwrap_or(SetpointMode::Stop)
+    }
+}
+
+impl Payload for SetpointMsg {
+    const NAME: &'static str = "SetpointMsg";
+    fn version(&self) -> u8 {
+        self.version
+    }
+    fn check(&self) -> Result<(), String> {
+        SetpointMode::from_u8(self.mode).ok_or(format!("mode {} is not 0, 1 or 2", self.mode))?;
+        finite("value", self.value)
+    }
+}
+
+/// Remote mount commands: the CAN ones plus the e-stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RemoteCommand {
+    Mount(MountCommandKind),
+    EStop,
+}
+
+/// `command`: 0 stop, 1 clear, 2 enable, 3 disable (the CAN values), 255 e-stop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MountCommandMsg {
+    pub version: u8,
+    pub command: u8,
+    /// Axis mask: bit 0 ascension, bit 1 declination.
+    pub axes: u8,
+}
+
+pub const ESTOP_COMMAND: u8 = 255;
+
+impl MountCommandMsg {
+    pub fn new(command: RemoteCommand, axes: u8) -> Self {
+        Self {
+            version: VERSION,
+            command: match command {
+                RemoteCommand::Mount(k) => k as u8,
+                RemoteCommand::EStop => ESTOP_COMMAND,
+            },
+            axes,
+        }
+    }
+
+    pub fn command(&self) -> Option<RemoteCommand> {
+        if self.command == ESTOP_COMMAND {
+            return Some(RemoteCommand::EStop);
+        }
+        MountCommandKind::from_u8(self.command).map(RemoteCommand::Mount)
+    }
+}
+
+impl Payload for MountCommandMsg {
+    const NAME: &'static str = "MountCommandMsg";
+    fn version(&self) -> u8 {
+        self.version
+    }
+    fn check(&self) -> Result<(), String> {
+        self.command()
+            .ok_or(format!("command {} is not 0..=3 or 255", self.command))?;
+        if self.axes == 0 || self.axes & !0b11 != 0 {
+            return Err(format!("axes mask {:#04b} must be 1, 2 or 3", self.axes));
+        }
+        Ok(())
+    }
+}
+
+/// The bridge's view of the mount, published once a second and at once after every
+/// rejected request (with the reason).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MountStatusMsg {
+    pub version: u8,
+    pub time_s: f64,
+    /// [`AxisState`] value of each axis controller (255 = not heard yet).
+    pub axis_state: [u8; 2],
+    /// Node ids heard heartbeating within the timeout.
+    pub nodes_alive: Vec<u8>,
+    pub accepted: u32,
+    pub rejected: u32,
+    /// Payloads that did not decode (counted and dropped).
+    pub malformed: u32,
+    /// Empty, or why the latest request was refused, naming its key.
+    pub last_rejection: String,
+}
+
+impl Payload for MountStatusMsg {
+    const NAME: &'static str = "MountStatusMsg";
+    fn version(&self) -> u8 {
+        self.version
+    }
+    fn check(&self) -> Result<(), String> {
+        finite("time_s", self.time_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn setpoint_layout_is_documented_bytes() {
+        let m = SetpointMsg::new(SetpointMode::Velocity, 1.5);
+        let b = m.encode();
+        let mut expect = vec![VERSION, 1];
+        expect.extend_from_slice(&1.5f64.to_le_bytes());
+        assert_eq!(b, expect);
+        assert_eq!(SetpointMsg::decode(&b), Ok(m));
+    }
+
+    #[test]
+    fn varints_and_strings_as_documented() {
+        let m = MountStatusMsg {
+            version: VERSION,
+            time_s: 0.0,
+            axis_state: [1, 255],
+            nodes_alive: vec![1, 2],
+            accepted: 300,
+            rejected: 0,
+            malformed: 1,
+            last_rejection: "no".into(),
+        };
+        let b = m.encode();
+        let mut expect = vec![VERSION];
+        expect.extend_from_slice(&0.0f64.to_le_bytes());
+        expect.extend_from_slice(&[1, 255, 2, 1, 2, 0xAC, 0x02, 0, 1, 2, b'n', b'o']);
+        assert_eq!(b, expect);
+    }
+
+    #[test]
+    fn bad_payloads_are_refused_with_a_reason() {
+        assert!(matches!(
+            SetpointMsg::decode(&[2, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
+            Err(RemoteError::Version { got: 2, .. })
+        ));
+        assert!(matches!(
+            SetpointMsg::decode(&[VERSION, 1, 0]),
+            Err(RemoteError::Malformed { .. })
+        ));
+        let mut nan = vec![VERSION, 1];
+        nan.extend_from_slice(&f64::NAN.to_le_bytes());
+        assert!(matches!(
+            SetpointMsg::decode(&nan),
+            Err(RemoteError::Invalid { .. })
+        ));
+        let mut extra = SetpointMsg::new(SetpointMode::Position, 3.0).encode();
+        extra.push(0);
+        assert!(SetpointMsg::decode(&extra).is_err());
+        assert!(MountCommandMsg::decode(&[VERSION, 7, 3]).is_err());
+        assert!(MountCommandMsg::decode(&[VERSION, 2, 4]).is_err());
+        assert!(SetpointMsg::decode(&[]).is_err());
+        let ok = MountCommandMsg::new(RemoteCommand::EStop, 3).encode();
+        assert_eq!(
+            MountCommandMsg::decode(&ok).map(|m| m.command()),
+            Ok(Some(RemoteCommand::EStop))
+        );
+    }
+}

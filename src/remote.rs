@@ -1,0 +1,359 @@
+//! The Zenoh side of the CLI: the bridge node's configuration, the observatory router, and the
+//! remote clients (`torus client …`).
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use serde_json::json;
+use torus_bridge::zenoh;
+use torus_bridge::{Bridge, BridgeConfig};
+use torus_control::axis::{Axis, LoopKind};
+use torus_nodes::bus::CanBus;
+use torus_protocol::can::{AxisState, SetpointMode};
+use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
+
+use crate::config::TorusConfig;
+
+/// The bridge's settings from the config file.
+pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
+    let t = &cfg.bus.timing;
+    let mut documents = BTreeMap::new();
+    documents.insert(
+        "models".into(),
+        json!({
+            "ascension": cfg.axis(Axis::Ascension).model,
+            "declination": cfg.axis(Axis::Declination).model,
+        }),
+    );
+    let mut gains = serde_json::Map::new();
+    for axis in Axis::ALL {
+        for lp in LoopKind::ALL {
+            let l = cfg.axis(axis).loop_config(lp);
+            let (c, d) = cfg.controller(&cfg.loop_build(axis, lp, l.controller))?;
+            gains.insert(
+                format!("{axis}.{lp}"),
+                json!({"controller": torus_control::controller::LoopController::kind(&c), "design": d}),
+            );
+        }
+    }
+    documents.insert("gains".into(), serde_json::Value::Object(gains));
+    documents.insert(
+        "config".into(),
+        json!({
+            "period_s": cfg.control.period_s,
+            "u_limit_hz": cfg.control.u_limit_hz,
+            "counts_per_rev": cfg.encoder.counts_per_rev,
+            "limits": {
+                "ascension": limits_json(cfg, Axis::Ascension),
+                "declination": limits_json(cfg, Axis::Declination),
+            },
+            "bridge": &cfg.bridge,
+            "protocol": {"can": torus_protocol::can::VERSION, "remote": torus_protocol::remote::VERSION},
+        }),
+    );
+    Ok(BridgeConfig {
+        id: cfg.bus.nodes.bridge,
+        ids: cfg.bus.nodes,
+        prefix: cfg.bridge.prefix.clone(),
+        period_s: cfg.control.period_s,
+        telemetry_every: cfg.bridge.telemetry_every,
+        limits: [
+            cfg.axis_limits(Axis::Ascension),
+            cfg.axis_limits(Axis::Declination),
+        ],
+        heartbeat_timeout: Duration::from_millis(
+            t.heartbeat_timeout_ms.max(3 * t.heartbeat_period_ms),
+        ),
+        heartbeat_period: Duration::from_millis(t.heartbeat_period_ms),
+        min_setpoint_interval: Duration::from_millis(cfg.bridge.min_setpoint_interval_ms),
+        documents,
+    })
+}
+
+fn limits_json(cfg: &TorusConfig, axis: Axis) -> serde_json::Value {
+    let l = cfg.axis_limits(axis);
+    json!({"max_velocity_deg_s": l.max_velocity_deg_s, "min_position_deg": l.min_position_deg, "max_position_deg": l.max_position_deg})
+}
+
+/// The bridge's Zenoh session as configured (`listen` overrides the config's endpoints).
+pub async fn bridge_session(
+    cfg: &TorusConfig,
+    listen: Option<&[String]>,
+) -> anyhow::Result<zenoh::Session> {
+    let b = &cfg.bridge;
+    let zc = torus_bridge::zenoh_config(
+        &b.mode,
+        listen.unwrap_or(&b.listen),
+        &b.connect,
+        b.zenoh_config.as_deref(),
+    )?;
+    let s = torus_bridge::open(zc).await.with_context(|| {
+        format!(
+            "opening the bridge's Zenoh session (listen {:?})",
+            listen.unwrap_or(&b.listen)
+        )
+    })?;
+    Ok(s)
+}
+
+/// Run the bridge on `bus` until `stop`.
+pub async fn run_bridge<B: CanBus>(
+    cfg: &TorusConfig,
+    bus: B,
+    session: zenoh::Session,
+    stop: impl std::future::Future<Output = ()> + Send,
+) -> anyhow::Result<torus_bridge::BridgeReport> {
+    let bridge = Bridge {
+        cfg: bridge_config(cfg)?,
+        session,
+    };
+    Ok(bridge.run(bus, stop).await?)
+}
+
+/// `torus router`: a Zenoh router (the zenoh library in router mode) for the observatory
+/// server. `file` carries authentication and access control.
+pub async fn run_router(listen: &[String], file: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let zc = torus_bridge::zenoh_config("router", listen, &[], file)?;
+    let session = torus_bridge::open(zc)
+        .await
+        .context("starting the router")?;
+    tracing::info!(?listen, zid = %session.zid(), "router running");
+    eprintln!("Zenoh router listening on {listen:?}; Ctrl-C stops it.");
+    crate::stack::shutdown_signal().await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// How a client reaches the mount.
+#[derive(Debug, Clone)]
+pub struct ClientOptions {
+    pub connect: Vec<String>,
+    pub prefix: String,
+    pub user: Option<String>,
+    pub password: Option<String>,
+}
+
+async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
+    if o.connect.is_empty() {
+        bail!("--connect tcp/HOST:PORT is required (the bridge, or the observatory router)");
+    }
+    let mut zc = torus_bridge::zenoh_config("client", &[], &o.connect, None)?;
+    match (&o.user, &o.password) {
+        (Some(u), Some(p)) => {
+            zc.insert_json5("transport/auth/usrpwd/user", &serde_json::to_string(u)?)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            zc.insert_json5("transport/auth/usrpwd/password", &serde_json::to_string(p)?)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        (None, None) => {}
+        _ => bail!("--user and --password go together"),
+    }
+    torus_bridge::open(zc)
+        .await
+        .with_context(|| format!("connecting to {:?}", o.connect))
+}
+
+/// `torus client setpoint`: one setpoint, then the bridge's verdict from `mount/status`.
+pub async fn client_setpoint(
+    o: &ClientOptions,
+    axis: Axis,
+    mode: SetpointMode,
+    value: f64,
+) -> anyhow::Result<serde_json::Value> {
+    let key = format!("{}/axis/{}/setpoint", o.prefix, axis.name());
+    request(
+        o,
+        key,
+        "SetpointMsg",
+        torus_bridge::setpoint_payload(mode, value),
+    )
+    .await
+}
+
+/// `torus client command`.
+pub async fn client_command(
+    o: &ClientOptions,
+    command: RemoteCommand,
+    axes: u8,
+) -> anyhow::Result<serde_json::Value> {
+    let key = format!("{}/mount/command", o.prefix);
+    request(
+        o,
+        key,
+        "MountCommandMsg",
+        torus_bridge::command_payload(command, axes),
+    )
+    .await
+}
+
+/// Put one request and read the bridge's verdict from `mount/status`.
+async fn request(
+    o: &ClientOptions,
+    key: String,
+    schema: &str,
+    payload: Vec<u8>,
+) -> anyhow::Result<serde_json::Value> {
+    let s = client_session(o).await?;
+    let status = s
+        .declare_subscriber(format!("{}/mount/status", o.prefix))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let before = latest_status(&status, Duration::from_millis(1500)).await;
+    let encoding = zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(format!(
+        "torus/{}/{schema}",
+        torus_protocol::remote::VERSION
+    ));
+    s.put(key, payload)
+        .encoding(encoding)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    verdict(&status, before).await
+}
+
+async fn latest_status(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    within: Duration,
+) -> Option<MountStatusMsg> {
+    let deadline = tokio::time::Instant::now() + within;
+    let mut last = None;
+    while let Ok(Ok(s)) = tokio::time::timeout_at(deadline, sub.recv_async()).await {
+        if let Ok(m) = MountStatusMsg::decode(&s.payload().to_bytes()) {
+            last = Some(m);
+            break;
+        }
+    }
+    last
+}
+
+/// The request counts as accepted when the bridge's `accepted` counter moves, refused when
+/// `rejected` does (with its reason). Without a status from the bridge, say so.
+async fn verdict(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    before: Option<MountStatusMsg>,
+) -> anyhow::Result<serde_json::Value> {
+    let Some(before) = before else {
+        return Ok(
+            json!({"sent": true, "verdict": "unknown", "reason": "no mount status from the bridge (not reachable, or not allowed to read it)"}),
+        );
+    };
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    while let Ok(Ok(s)) = tokio::time::timeout_at(deadline, sub.recv_async()).await {
+        let Ok(m) = MountStatusMsg::decode(&s.payload().to_bytes()) else {
+            continue;
+        };
+        if m.rejected > before.rejected {
+            return Ok(json!({"sent": true, "verdict": "refused", "reason": m.last_rejection}));
+        }
+        if m.accepted > before.accepted {
+            return Ok(json!({"sent": true, "verdict": "accepted"}));
+        }
+    }
+    Ok(
+        json!({"sent": true, "verdict": "unknown", "reason": "the bridge did not count it within 3 s (denied by access control?)"}),
+    )
+}
+
+/// `torus client status`: the queryable's status document and the latest mount status.
+pub async fn client_status(o: &ClientOptions) -> anyhow::Result<serde_json::Value> {
+    let s = client_session(o).await?;
+    let p = &o.prefix;
+    let replies = s
+        .get(format!("{p}/config/**"))
+        .timeout(Duration::from_secs(3))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut docs = serde_json::Map::new();
+    while let Ok(r) = replies.recv_async().await {
+        if let Ok(sample) = r.result() {
+            let key = sample.key_expr().as_str().to_string();
+            let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())
+                .unwrap_or_else(|e| json!({"error": format!("not JSON: {e}")}));
+            docs.insert(key, v);
+        }
+    }
+    if docs.is_empty() {
+        bail!("no reply from a bridge under {p}/config/** (is it running, and may you query it?)");
+    }
+    Ok(serde_json::Value::Object(docs))
+}
+
+/// `torus client watch`: live axis state in the terminal (or JSON lines).
+pub async fn client_watch(
+    o: &ClientOptions,
+    json_lines: bool,
+    count: Option<u64>,
+) -> anyhow::Result<()> {
+    let s = client_session(o).await?;
+    let p = &o.prefix;
+    let sub = s
+        .declare_subscriber(format!("{p}/axis/*/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let nodes = s
+        .liveliness()
+        .declare_subscriber(format!("{p}/node/*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut latest: [Option<AxisStateMsg>; 2] = [None, None];
+    let mut alive = std::collections::BTreeSet::new();
+    let mut seen = 0u64;
+    let stop = crate::stack::shutdown_signal();
+    tokio::pin!(stop);
+    loop {
+        tokio::select! {
+            _ = &mut stop => break,
+            n = nodes.recv_async() => {
+                let Ok(n) = n else { break };
+                let name = n.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                match n.kind() {
+                    zenoh::sample::SampleKind::Put => { alive.insert(name); }
+                    zenoh::sample::SampleKind::Delete => { alive.remove(&name); }
+                }
+            }
+            m = sub.recv_async() => {
+                let Ok(m) = m else { break };
+                let Ok(msg) = AxisStateMsg::decode(&m.payload().to_bytes()) else { continue };
+                seen += 1;
+                if json_lines {
+                    println!("{}", json!({
+                        "axis": if msg.axis == 0 { "ascension" } else { "declination" },
+                        "time_s": msg.time_s, "mode": msg.mode, "state": msg.state,
+                        "setpoint": msg.setpoint, "position_deg": msg.position_deg,
+                        "velocity_deg_s": msg.velocity_deg_s, "command_hz": msg.command_hz,
+                        "faults": msg.faults,
+                    }));
+                } else {
+                    let i = usize::from(msg.axis.min(1));
+                    latest[i] = Some(msg);
+                    let line: Vec<String> = latest.iter().zip(["RA", "Dec"]).map(|(a, n)| match a {
+                        Some(a) => format!(
+                            "{n} {:>8} {:>10.4}° {:>8.4}°/s {:>8.0} Hz",
+                            AxisState::from_u8(a.state).map_or("?", |s| s.name()),
+                            a.position_deg, a.velocity_deg_s, a.command_hz
+                        ),
+                        None => format!("{n} —"),
+                    }).collect();
+                    eprint!("\r{}  nodes {}   ", line.join(" │ "), alive.len());
+                }
+                if count.is_some_and(|c| seen >= c) {
+                    break;
+                }
+            }
+        }
+    }
+    if !json_lines {
+        eprintln!();
+    }
+    Ok(())
+}
+
+/// Parse `--connect` lists given as repeated flags or comma lists.
+pub fn endpoints(v: &[String]) -> Vec<String> {
+    v.iter()
+        .flat_map(|s| s.split(','))
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
+}

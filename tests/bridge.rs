@@ -1,0 +1,445 @@
+//! The Zenoh bridge end to end: `torus sim` (the stack with its bridge) in one process, clients
+//! in others (`torus client …`) and a raw Zenoh session here, over loopback TCP.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+use torus_bridge::zenoh;
+use torus_protocol::remote::{MountStatusMsg, Payload};
+
+struct Sim(Child);
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Start `cmd` and return once its stderr prints a line containing `marker` (then keep
+/// draining stderr so the process never blocks on it).
+fn spawn_until(mut cmd: Command, marker: &str) -> Sim {
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn torus");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut lines = BufReader::new(stderr).lines();
+    loop {
+        match lines.next() {
+            Some(Ok(l)) if l.contains(marker) => break,
+            Some(Ok(_)) => {}
+            other => panic!("process ended before printing {marker:?}: {other:?}"),
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    Sim(child)
+}
+
+/// The stack in real time with its bridge on `port`, once the bridge says it listens.
+fn sim(port: u16) -> Sim {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args([
+        "sim",
+        "--duration",
+        "120",
+        "--zenoh-listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--setpoint",
+        "ascension:velocity:2",
+        "--setpoint",
+        "declination:velocity:-1",
+    ])
+    .current_dir(env!("CARGO_MANIFEST_DIR"));
+    spawn_until(cmd, "Zenoh bridge listening")
+}
+
+fn client(port: u16, args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .arg("client")
+        .args(args)
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("torus client");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn json(s: &str) -> Value {
+    serde_json::from_str(s).unwrap_or_else(|e| panic!("bad JSON ({e}): {s}"))
+}
+
+async fn session(port: u16) -> zenoh::Session {
+    let c = torus_bridge::zenoh_config("client", &[], &[format!("tcp/127.0.0.1:{port}")], None)
+        .expect("config");
+    torus_bridge::open(c).await.expect("session")
+}
+
+/// Telemetry of both axes reaches a client; a valid setpoint is applied (the axis' setpoint
+/// in its state changes); an out-of-limit one and a malformed payload are refused with a reason
+/// on mount/status and never applied; every node has a liveliness token; the queryables answer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
+    let port = 47_851;
+    let _sim = sim(port);
+
+    let (ok, out, err) = client(port, &["watch", "--count", "40"]);
+    assert!(ok, "watch failed: {err}");
+    let states: Vec<Value> = out.lines().map(json).collect();
+    assert_eq!(states.len(), 40);
+    for axis in ["ascension", "declination"] {
+        assert!(states.iter().any(|s| s["axis"] == axis), "no {axis} state");
+    }
+
+    let (ok, out, err) = client(
+        port,
+        &[
+            "setpoint",
+            "--axis",
+            "declination",
+            "--mode",
+            "position",
+            "--value",
+            "30",
+        ],
+    );
+    assert!(ok, "setpoint failed: {err} {out}");
+    assert_eq!(json(&out)["verdict"], "accepted", "{out}");
+
+    let (ok, out, _) = client(
+        port,
+        &[
+            "setpoint",
+            "--axis",
+            "ascension",
+            "--mode",
+            "velocity",
+            "--value",
+            "1000",
+        ],
+    );
+    assert!(!ok, "an out-of-limit setpoint must fail the command");
+    let v = json(&out);
+    assert_eq!(v["verdict"], "refused", "{out}");
+    assert!(
+        v["reason"].as_str().unwrap_or("").contains("exceeds"),
+        "{out}"
+    );
+
+    // Malformed bytes straight from a Zenoh session: counted, refused with a reason.
+    let s = session(port).await;
+    let status = s
+        .declare_subscriber("torus/mount/status")
+        .await
+        .expect("subscriber");
+    s.put("torus/axis/ascension/setpoint", vec![1u8, 9, 9])
+        .await
+        .expect("put");
+    let refused = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let sample = status.recv_async().await.expect("status");
+            if let Ok(m) = MountStatusMsg::decode(&sample.payload().to_bytes())
+                && m.malformed >= 1
+            {
+                return m;
+            }
+        }
+    })
+    .await
+    .expect("a status reporting the malformed payload");
+    assert!(
+        refused
+            .last_rejection
+            .contains("torus/axis/ascension/setpoint"),
+        "{refused:?}"
+    );
+
+    // The declination axis took the valid position setpoint; ascension kept its velocity.
+    let mut latest = [None, None];
+    let state = s
+        .declare_subscriber("torus/axis/*/state")
+        .await
+        .expect("subscriber");
+    tokio::time::timeout(Duration::from_secs(10), async {
+        while latest.iter().any(Option::is_none) {
+            let sample = state.recv_async().await.expect("state");
+            if let Ok(m) =
+                torus_protocol::remote::AxisStateMsg::decode(&sample.payload().to_bytes())
+            {
+                let i = usize::from(m.axis);
+                latest[i] = Some(m);
+            }
+        }
+    })
+    .await
+    .expect("states");
+    let (asc, dec) = (
+        latest[0].clone().expect("asc"),
+        latest[1].clone().expect("dec"),
+    );
+    assert_eq!(dec.mode, 2, "declination in position mode: {dec:?}");
+    assert_eq!(dec.setpoint, 30.0);
+    assert_eq!(asc.mode, 1, "{asc:?}");
+    assert_eq!(
+        asc.setpoint, 2.0,
+        "the refused setpoints never reached the bus"
+    );
+
+    // One liveliness token per node heard on the bus.
+    let replies = s
+        .liveliness()
+        .get("torus/node/*")
+        .await
+        .expect("liveliness");
+    let mut names = Vec::new();
+    while let Ok(Ok(r)) = tokio::time::timeout(Duration::from_secs(5), replies.recv_async()).await {
+        if let Ok(sample) = r.result() {
+            names.push(sample.key_expr().as_str().to_string());
+        }
+    }
+    for n in [
+        "ascension-encoder",
+        "ascension-driver",
+        "ascension-controller",
+        "declination-controller",
+        "sync",
+    ] {
+        assert!(
+            names.iter().any(|k| k.ends_with(n)),
+            "no token for {n}: {names:?}"
+        );
+    }
+
+    // The Python client (eclipse-zenoh from PyPI; `.ci/run` installs it) decodes telemetry
+    // and gets a setpoint accepted.
+    let python = std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/clients/python/torus_client.py"
+    );
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let out = Command::new(&python)
+        .args([script, "watch", "--connect", &ep, "--count", "5"])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "python client watch failed (pip install eclipse-zenoh==1.10.2): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(json)
+        .collect();
+    assert_eq!(lines.len(), 5);
+    assert!(
+        lines
+            .iter()
+            .all(|l| l["position_deg"].is_number() && l["state"].is_string())
+    );
+    let out = Command::new(&python)
+        .args([
+            script,
+            "setpoint",
+            "--connect",
+            &ep,
+            "--axis",
+            "declination",
+            "--mode",
+            "position",
+            "--value",
+            "20",
+        ])
+        .output()
+        .expect("python3");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("accepted"),
+        "{text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let (ok, out, err) = client(port, &["status"]);
+    assert!(ok, "status failed: {err}");
+    let v = json(&out);
+    for k in [
+        "torus/config/models",
+        "torus/config/gains",
+        "torus/config/config",
+        "torus/config/status",
+    ] {
+        assert!(v.get(k).is_some(), "no {k} in {out}");
+    }
+    assert!(v["torus/config/models"]["ascension"]["gain"].is_number());
+}
+
+/// The campus deployment on loopback: a real router (`torus router`) with user/password
+/// authentication and the shipped ACL (`config/zenoh/router.json5`), the bridge connecting to
+/// it as `bridge`. Observers read telemetry; their setpoints are dropped by the router and
+/// never applied; a client without credentials cannot connect; operators' setpoints apply.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_authenticated_operators_can_command_through_the_router() {
+    let port = 47_861;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let users = dir.path().join("users");
+    std::fs::write(
+        &users,
+        "bridge:b-secret\noperator:o-secret\nobserver:w-secret\n",
+    )
+    .expect("users");
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/zenoh/router.json5"
+    ))
+    .expect("router config");
+    let router_cfg = shipped
+        .replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"))
+        .replace("tcp/0.0.0.0:7447", &format!("tcp/127.0.0.1:{port}"));
+    assert_ne!(router_cfg, shipped);
+    let router_file = dir.path().join("router.json5");
+    std::fs::write(&router_file, router_cfg).expect("write");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args([
+        "router",
+        "--zenoh-config",
+        router_file.to_str().expect("utf8"),
+    ])
+    .args(["--listen", &format!("tcp/127.0.0.1:{port}")]);
+    let router = spawn_until(cmd, "router listening");
+
+    // The mount: the stack with its bridge as a client of the router, logged in as `bridge`.
+    let bridge_auth = dir.path().join("bridge.json5");
+    std::fs::write(
+        &bridge_auth,
+        r#"{ transport: { auth: { usrpwd: { user: "bridge", password: "b-secret" } } } }"#,
+    )
+    .expect("write");
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    let cfg = shipped
+        .replace(
+            "mode = \"peer\"                 # \"peer\"",
+            "mode = \"client\"               # \"peer\"",
+        )
+        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
+        .replace(
+            "connect = []",
+            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+        .replace(
+            "# zenoh_config = \"config/zenoh/bridge.json5\"",
+            &format!("zenoh_config = {:?}", bridge_auth.to_str().expect("utf8")),
+        );
+    assert_eq!(
+        cfg.matches("127.0.0.1").count(),
+        shipped.matches("127.0.0.1").count(),
+        "config edits"
+    );
+    let cfg_file = dir.path().join("torus.toml");
+    std::fs::write(&cfg_file, &cfg).expect("write");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args(["--config", cfg_file.to_str().expect("utf8")])
+        .args([
+            "sim",
+            "--duration",
+            "120",
+            "--setpoint",
+            "ascension:velocity:2",
+            "--setpoint",
+            "declination:velocity:1",
+        ]);
+    let mount = spawn_until(cmd, "Zenoh bridge");
+
+    let as_user = |user: Option<(&str, &str)>, args: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_torus"));
+        c.arg("client")
+            .args(args)
+            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"]);
+        if let Some((u, p)) = user {
+            c.args(["--user", u]).env("TORUS_PASSWORD", p);
+        }
+        let out = c.output().expect("client");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let observer = Some(("observer", "w-secret"));
+    let operator = Some(("operator", "o-secret"));
+
+    // Observers read telemetry through the router.
+    let (ok, out, err) = as_user(observer, &["watch", "--count", "10"]);
+    assert!(ok, "observer watch: {err}");
+    assert_eq!(out.lines().count(), 10);
+
+    // No credentials: no session at all.
+    let (ok, _, err) = as_user(None, &["watch", "--count", "1"]);
+    assert!(!ok, "an unauthenticated client connected");
+    assert!(err.contains("connecting"), "{err}");
+    let (ok, _, _) = as_user(Some(("operator", "wrong")), &["watch", "--count", "1"]);
+    assert!(!ok, "a wrong password connected");
+
+    // An observer's setpoint is dropped by the router: the bridge never counts it.
+    let (_, out, _) = as_user(
+        observer,
+        &[
+            "setpoint",
+            "--axis",
+            "ascension",
+            "--mode",
+            "velocity",
+            "--value",
+            "7",
+        ],
+    );
+    assert_eq!(json(&out)["verdict"], "unknown", "{out}");
+
+    // An operator's is applied.
+    let (ok, out, err) = as_user(
+        operator,
+        &[
+            "setpoint",
+            "--axis",
+            "declination",
+            "--mode",
+            "velocity",
+            "--value",
+            "3",
+        ],
+    );
+    assert!(ok, "operator setpoint: {err} {out}");
+    assert_eq!(json(&out)["verdict"], "accepted", "{out}");
+
+    let (ok, out, err) = as_user(observer, &["watch", "--count", "40"]);
+    assert!(ok, "{err}");
+    let states: Vec<Value> = out.lines().map(json).collect();
+    let last = |axis: &str| {
+        states
+            .iter()
+            .rev()
+            .find(|s| s["axis"] == axis)
+            .cloned()
+            .unwrap_or_else(|| panic!("no {axis} state"))
+    };
+    assert_eq!(
+        last("ascension")["setpoint"],
+        2.0,
+        "observer's setpoint was applied"
+    );
+    assert_eq!(
+        last("declination")["setpoint"],
+        3.0,
+        "operator's setpoint was not applied"
+    );
+    drop(mount);
+    drop(router);
+}
