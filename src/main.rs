@@ -694,6 +694,10 @@ struct BenchArgs {
     /// Also run the bus benchmark on this SocketCAN interface.
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
+    /// Only the Zenoh bridge: CAN frame → subscriber latency with 1 and 50 subscribers, and
+    /// CPU use at 100 Hz for two axes (loopback TCP, ports 47950–47951).
+    #[arg(long)]
+    bridge: bool,
 }
 
 fn main() -> ExitCode {
@@ -1567,6 +1571,17 @@ impl<C: LoopController> LoopController for TimedUpdates<C> {
 
 fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
+    if a.bridge {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .context("starting the async runtime")?;
+        let one = rt.block_on(torus::remote::bench_bridge(cfg, 1, 10.0, 47_950))?;
+        let fifty = rt.block_on(torus::remote::bench_bridge(cfg, 50, 10.0, 47_951))?;
+        let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
     let n = a.iterations.max(1);
     let mut figures = serde_json::Map::new();
     for kind in ControllerKind::PAPER {

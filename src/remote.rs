@@ -82,12 +82,21 @@ pub async fn bridge_session(
     listen: Option<&[String]>,
 ) -> anyhow::Result<zenoh::Session> {
     let b = &cfg.bridge;
-    let zc = torus_bridge::zenoh_config(
+    let mut zc = torus_bridge::zenoh_config(
         &b.mode,
         listen.unwrap_or(&b.listen),
         &b.connect,
         b.zenoh_config.as_deref(),
     )?;
+    // The mount must come up whether or not the observatory network is there: do not wait
+    // for the router, keep retrying in the background (1 s, backing off to 4 s).
+    for (k, v) in [
+        ("connect/timeout_ms", "0"),
+        ("connect/exit_on_failure", "false"),
+    ] {
+        zc.insert_json5(k, v)
+            .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+    }
     let s = torus_bridge::open(zc).await.with_context(|| {
         format!(
             "opening the bridge's Zenoh session (listen {:?})",
@@ -356,4 +365,138 @@ pub fn endpoints(v: &[String]) -> Vec<String> {
         .map(|s| s.trim().to_string())
         .filter(|s| !s.is_empty())
         .collect()
+}
+
+/// `torus bench --bridge`: latency from a CAN frame on the in-memory bus to a Zenoh
+/// subscriber's callback (loopback TCP), with `subscribers` sessions listening, and the
+/// process's CPU use while both axes report at 100 Hz.
+pub async fn bench_bridge(
+    cfg: &TorusConfig,
+    subscribers: usize,
+    seconds: f64,
+    port: u16,
+) -> anyhow::Result<serde_json::Value> {
+    use torus_nodes::bus::MemoryHub;
+    use torus_protocol::Message;
+    use torus_protocol::can::AxisState as Ax;
+    let hub = MemoryHub::new(4096);
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let session = bridge_session(cfg, Some(std::slice::from_ref(&ep))).await?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let bcfg = cfg.clone();
+    let bus = hub.attach();
+    let bridge = tokio::spawn(async move {
+        let mut rx = stop_rx;
+        run_bridge(&bcfg, bus, session, async move {
+            let _ = rx.wait_for(|s| *s).await;
+        })
+        .await
+    });
+    let o = ClientOptions {
+        connect: vec![ep],
+        prefix: cfg.bridge.prefix.clone(),
+        user: None,
+        password: None,
+    };
+    // Send instants by cycle, shared with the subscribers' callbacks.
+    let sent: std::sync::Arc<std::sync::Mutex<std::collections::HashMap<u32, std::time::Instant>>> =
+        Default::default();
+    let lat: std::sync::Arc<std::sync::Mutex<Vec<f64>>> = Default::default();
+    let mut sessions = Vec::new();
+    let mut subs = Vec::new();
+    let period = cfg.control.period_s;
+    for _ in 0..subscribers.max(1) {
+        let s = client_session(&o).await?;
+        let (sent, lat) = (sent.clone(), lat.clone());
+        let sub = s
+            .declare_subscriber(format!("{}/axis/*/state", o.prefix))
+            .callback(move |sample| {
+                let now = std::time::Instant::now();
+                if let Ok(m) = AxisStateMsg::decode(&sample.payload().to_bytes()) {
+                    let cycle = (m.time_s / period).round() as u32;
+                    if let Some(t) = sent.lock().ok().and_then(|s| s.get(&cycle).copied())
+                        && let Ok(mut l) = lat.lock()
+                    {
+                        l.push(now.duration_since(t).as_secs_f64() * 1e6);
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        subs.push(sub);
+        sessions.push(s);
+    }
+    // Let the subscriptions reach the bridge before measuring.
+    let mut port_tool = torus_nodes::node::Port::new(hub.attach(), cfg.bus.nodes.tool);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let cpu0 = process_cpu_s();
+    let wall0 = std::time::Instant::now();
+    let cycles = (seconds / period).round() as u32;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(period));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let ids = cfg.bus.nodes;
+    for cycle in 1..=cycles {
+        tick.tick().await;
+        port_tool.send(Message::Sync { cycle }).await;
+        if let Ok(mut s) = sent.lock() {
+            s.insert(cycle, std::time::Instant::now());
+        }
+        for i in 0..2u8 {
+            let node = ids.axis(i).controller;
+            port_tool
+                .send(Message::AxisStatus {
+                    node,
+                    mode: SetpointMode::Velocity,
+                    state: Ax::Running,
+                    faults: 0,
+                    setpoint: 1.0,
+                })
+                .await;
+            port_tool
+                .send(Message::AxisTelemetry {
+                    node,
+                    position_deg: cycle as f32 * 0.01,
+                    velocity_deg_s: 1.0,
+                })
+                .await;
+        }
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let wall = wall0.elapsed().as_secs_f64();
+    let cpu = process_cpu_s() - cpu0;
+    let _ = stop_tx.send(true);
+    let report = bridge.await.context("bridge task")??;
+    drop(subs);
+    let mut l = lat.lock().map(|l| l.clone()).unwrap_or_default();
+    l.sort_by(f64::total_cmp);
+    let at = |p: f64| {
+        l.get(((l.len().max(1) - 1) as f64 * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    Ok(json!({
+        "subscribers": subscribers.max(1),
+        "messages_per_s": 2.0 / period,
+        "deliveries": l.len(),
+        "expected_deliveries": 2 * cycles as usize * subscribers.max(1),
+        "latency_us": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
+        "process_cpu_pct": 100.0 * cpu / wall,
+        "published": report.published,
+    }))
+}
+
+/// CPU time (user + system) of this process so far, s (Linux `/proc/self/stat`).
+fn process_cpu_s() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        f.get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (ticks(11) + ticks(12)) / 100.0
 }

@@ -134,6 +134,8 @@ impl Bridge {
                 session
                     .declare_publisher(format!("{p}/axis/{axis}/state"))
                     .encoding(enc(AxisStateMsg::NAME))
+                    // Sent at once rather than batched: telemetry is small and latency matters.
+                    .express(true)
                     .await
                     .map_err(z)?,
             );

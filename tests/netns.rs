@@ -1,0 +1,271 @@
+//! The campus deployment across three network namespaces joined by veth pairs:
+//!
+//! ```text
+//!   mount (stack + bridge) ── 10.77.1.0/24 ── server (router) ── 10.77.2.0/24 ── campus (client)
+//! ```
+//!
+//! Telemetry reaches the campus client through the router; cutting the campus link leaves the
+//! control loop's figures exactly as in a run without any network; when the link returns,
+//! telemetry resumes to the same client without restarting anything. Needs root (`ip netns`);
+//! set TORUS_SKIP_NETNS=1 to skip where that is not available.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+struct Namespaces(Vec<String>);
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        for n in &self.0 {
+            let _ = Command::new("ip")
+                .args(["netns", "pids", n])
+                .output()
+                .map(|o| {
+                    for pid in String::from_utf8_lossy(&o.stdout).split_whitespace() {
+                        let _ = Command::new("kill").args(["-9", pid]).status();
+                    }
+                });
+            let _ = Command::new("ip").args(["netns", "del", n]).status();
+        }
+    }
+}
+
+fn ip(args: &[&str]) {
+    let out = Command::new("ip").args(args).output().expect("ip");
+    assert!(
+        out.status.success(),
+        "ip {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn in_ns(ns: &str, args: &[&str]) -> Command {
+    let mut c = Command::new("ip");
+    c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_torus")])
+        .args(args);
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn axes(v: &Value) -> Vec<(String, f64, f64, f64)> {
+    v["axes"]
+        .as_array()
+        .expect("axes")
+        .iter()
+        .map(|a| {
+            (
+                a["axis"].as_str().unwrap_or("").to_string(),
+                a["tss_s"].as_f64().unwrap_or(f64::NAN),
+                a["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
+                a["u_max_hz"].as_f64().unwrap_or(f64::NAN),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
+    if std::env::var_os("TORUS_SKIP_NETNS").is_some() {
+        eprintln!("skipped: TORUS_SKIP_NETNS is set");
+        return;
+    }
+    let tag = std::process::id() % 10_000;
+    let (mount, server, campus) = (
+        format!("tmount{tag}"),
+        format!("tserver{tag}"),
+        format!("tcampus{tag}"),
+    );
+    let probe = Command::new("ip")
+        .args(["netns", "add", &mount])
+        .output()
+        .expect("ip");
+    assert!(
+        probe.status.success(),
+        "cannot create network namespaces (root needed; TORUS_SKIP_NETNS=1 skips): {}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    let _guard = Namespaces(vec![mount.clone(), server.clone(), campus.clone()]);
+    ip(&["netns", "add", &server]);
+    ip(&["netns", "add", &campus]);
+    let (ms_m, ms_s, sc_s, sc_c) = (
+        format!("vm{tag}"),
+        format!("vs{tag}"),
+        format!("vc{tag}"),
+        format!("vk{tag}"),
+    );
+    ip(&["link", "add", &ms_m, "type", "veth", "peer", "name", &ms_s]);
+    ip(&["link", "add", &sc_s, "type", "veth", "peer", "name", &sc_c]);
+    ip(&["link", "set", &ms_m, "netns", &mount]);
+    ip(&["link", "set", &ms_s, "netns", &server]);
+    ip(&["link", "set", &sc_s, "netns", &server]);
+    ip(&["link", "set", &sc_c, "netns", &campus]);
+    for (ns, dev, addr) in [
+        (&mount, &ms_m, "10.77.1.1/24"),
+        (&server, &ms_s, "10.77.1.2/24"),
+        (&server, &sc_s, "10.77.2.2/24"),
+        (&campus, &sc_c, "10.77.2.1/24"),
+    ] {
+        ip(&["-n", ns, "addr", "add", addr, "dev", dev]);
+        ip(&["-n", ns, "link", "set", dev, "up"]);
+        ip(&["-n", ns, "link", "set", "lo", "up"]);
+    }
+
+    // The reference: the same run with no network at all (stepped SYNC gives the same
+    // trajectory as real time, so it takes a moment).
+    let duration = "25";
+    let base = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args([
+            "sim",
+            "--fast",
+            "--no-bridge",
+            "--json",
+            "--duration",
+            duration,
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("baseline sim");
+    assert!(base.status.success());
+    let base: Value = serde_json::from_slice(&base.stdout).expect("baseline json");
+
+    // Server: the router. Mount: the stack in real time, its bridge a client of the router.
+    let mut router = in_ns(&server, &["router", "--listen", "tcp/0.0.0.0:7447"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("router");
+    // Campus clients need the router up (the bridge does not: it retries).
+    {
+        use std::io::BufRead;
+        let stderr = router.stderr.take().expect("stderr");
+        let mut lines = std::io::BufReader::new(stderr).lines();
+        loop {
+            match lines.next() {
+                Some(Ok(l)) if l.contains("router listening") => break,
+                Some(Ok(_)) => {}
+                other => panic!("router ended: {other:?}"),
+            }
+        }
+        std::thread::spawn(move || for _ in lines {});
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    // A peer that connects to the router: it comes up without the router and keeps
+    // retrying (a Zenoh client would refuse to start without one).
+    let cfg = shipped
+        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
+        .replace("connect = []", "connect = [\"tcp/10.77.1.2:7447\"]");
+    assert!(cfg.contains("10.77.1.2") && cfg.contains("listen = []"));
+    let cfg_file = dir.path().join("torus.toml");
+    std::fs::write(&cfg_file, cfg).expect("write");
+    let sim = in_ns(
+        &mount,
+        &[
+            "--config",
+            cfg_file.to_str().expect("utf8"),
+            "sim",
+            "--json",
+            "--duration",
+            duration,
+        ],
+    )
+    .stdout(Stdio::piped())
+    .stderr(std::fs::File::create(dir.path().join("sim.err")).expect("sim log"))
+    .spawn()
+    .expect("sim");
+
+    // Campus: one watcher for the whole run, across the cut (into a file: a pipe nobody reads
+    // would fill and stall it).
+    let watch_log = dir.path().join("watch.jsonl");
+    let watch = in_ns(
+        &campus,
+        &[
+            "client",
+            "watch",
+            "--json",
+            "--count",
+            "4400",
+            "--connect",
+            "tcp/10.77.2.2:7447",
+        ],
+    )
+    .stdout(std::fs::File::create(&watch_log).expect("watch log"))
+    .stderr(Stdio::null())
+    .spawn()
+    .expect("watch");
+
+    // Cut the campus link 8 s in, for 4 s.
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs(8));
+    ip(&["-n", &server, "link", "set", &sc_s, "down"]);
+    std::thread::sleep(Duration::from_secs(4));
+    ip(&["-n", &server, "link", "set", &sc_s, "up"]);
+    let cut_end = t0.elapsed().as_secs_f64();
+
+    let sim = sim.wait_with_output().expect("sim output");
+    assert!(
+        sim.status.success(),
+        "sim failed: {}",
+        std::fs::read_to_string(dir.path().join("sim.err")).unwrap_or_default()
+    );
+    let run: Value = serde_json::from_slice(&sim.stdout).expect("sim json");
+    let _ = router.kill();
+    let _ = router.wait();
+    // The watcher stops at its count or when the sessions go away; give it a moment.
+    let mut watch = watch;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while watch.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = watch.kill();
+    let _ = watch.wait();
+    let times: Vec<f64> = std::fs::read_to_string(&watch_log)
+        .expect("watch log")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter_map(|v| v["time_s"].as_f64())
+        .collect();
+
+    // The loop did not notice: no controller or driver faulted, and the step figures are those of a run
+    // with no network at all, within what separates any two runs of `torus sim` (the cycle
+    // the setpoint lands on relative to the encoder's counts: ±1 point of %OS, a few periods).
+    for c in run["nodes"]["controllers"].as_array().expect("controllers") {
+        assert!(c["fault"].is_null(), "a controller faulted: {c}");
+    }
+    for d in run["nodes"]["drivers"].as_array().expect("drivers") {
+        assert!(d["fault"].is_null(), "a driver faulted: {d}");
+        // This host is not real-time (scheduler stalls of ~100 ms are seen): allow a cycle or
+        // two of 2500 whose command came late, never a fault.
+        let late = d["stale_while_enabled"].as_u64().unwrap_or(u64::MAX);
+        assert!(late <= 2, "cycles went uncommanded: {d}");
+    }
+    for ((axis, tss, os, umax), (_, tss0, os0, umax0)) in axes(&run).into_iter().zip(axes(&base)) {
+        assert!((os - os0).abs() <= 1.5, "{axis}: %OS {os} vs {os0}");
+        assert!(
+            (umax - umax0).abs() <= 5000.0,
+            "{axis}: u_max {umax} vs {umax0}"
+        );
+        if tss.is_finite() && tss0.is_finite() {
+            assert!(
+                (tss - tss0).abs() <= 0.05 + 1e-9,
+                "{axis}: tss {tss} vs {tss0}"
+            );
+        }
+    }
+    // Telemetry reached the campus before the cut and again after it, on the same session.
+    let first = times.first().copied().unwrap_or(f64::NAN);
+    let last = times.iter().copied().fold(f64::NAN, f64::max);
+    eprintln!(
+        "{} states at the campus, stack time {first:.2}…{last:.2} s; link back at {cut_end:.1} s wall",
+        times.len()
+    );
+    assert!(times.len() > 500, "too little telemetry: {}", times.len());
+    assert!(
+        times.iter().any(|t| *t > 16.0),
+        "no telemetry after the link came back (last {last})"
+    );
+}
