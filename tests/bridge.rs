@@ -180,6 +180,8 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
     })
     .await
     .expect("states");
+    // An undrained subscriber's queue fills at 200 states/s and then holds up the session.
+    drop(state);
     let (asc, dec) = (
         latest[0].clone().expect("asc"),
         latest[1].clone().expect("dec"),
@@ -278,6 +280,39 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
         assert!(v.get(k).is_some(), "no {k} in {out}");
     }
     assert!(v["torus/config/models"]["ascension"]["gain"].is_number());
+
+    // Mount commands: a malformed one is refused with its reason; an e-stop through Zenoh
+    // latches both axes.
+    s.put("torus/mount/command", vec![1u8, 7, 3])
+        .await
+        .expect("put");
+    let refused = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let sample = status.recv_async().await.expect("status");
+            if let Ok(m) = MountStatusMsg::decode(&sample.payload().to_bytes())
+                && m.last_rejection.contains("torus/mount/command")
+            {
+                return m;
+            }
+        }
+    })
+    .await
+    .expect("the malformed command refused");
+    assert!(refused.last_rejection.contains("command 7"), "{refused:?}");
+    let (ok, out, err) = client(port, &["command", "estop"]);
+    assert!(ok, "estop: {err} {out}");
+    assert_eq!(json(&out)["verdict"], "accepted", "{out}");
+    let (ok, out, err) = client(port, &["watch", "--count", "20"]);
+    assert!(ok, "{err}");
+    let last: Vec<Value> = out.lines().map(json).collect();
+    for axis in ["ascension", "declination"] {
+        let st = last
+            .iter()
+            .rev()
+            .find(|s| s["axis"] == axis)
+            .unwrap_or_else(|| panic!("no {axis} state"));
+        assert_eq!(st["state"], 3, "{axis} not e-stopped: {st}");
+    }
 }
 
 /// The campus deployment on loopback: a real router (`torus router`) with user/password

@@ -136,6 +136,8 @@ impl Bridge {
                     .encoding(enc(AxisStateMsg::NAME))
                     // Sent at once rather than batched: telemetry is small and latency matters.
                     .express(true)
+                    // A slow or cut-off client loses states; it never holds up the bridge.
+                    .congestion_control(zenoh::qos::CongestionControl::Drop)
                     .await
                     .map_err(z)?,
             );
@@ -143,6 +145,7 @@ impl Bridge {
         let status_pub = session
             .declare_publisher(format!("{p}/mount/status"))
             .encoding(enc(MountStatusMsg::NAME))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
             .await
             .map_err(z)?;
         let setpoints = session
