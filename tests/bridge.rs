@@ -39,21 +39,44 @@ fn spawn_until(mut cmd: Command, marker: &str) -> Sim {
     Sim(child)
 }
 
+/// The shipped configuration with supervision windows wider than this host's scheduler
+/// stalls (up to ~130 ms seen in CI): these tests are about the bridge, and a stall must not
+/// fault an axis under them.
+fn tolerant_config() -> String {
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    let cfg = shipped
+        .replace("watchdog_periods = 3", "watchdog_periods = 50")
+        .replace(
+            "encoder_timeout_periods = 3",
+            "encoder_timeout_periods = 50",
+        )
+        .replace("driver_timeout_periods = 3", "driver_timeout_periods = 50")
+        .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000")
+        .replace("sync_loss_ms = 200", "sync_loss_ms = 3000");
+    assert!(cfg.contains("driver_timeout_periods = 50") && cfg.contains("sync_loss_ms = 3000"));
+    cfg
+}
+
 /// The stack in real time with its bridge on `port`, once the bridge says it listens.
-fn sim(port: u16) -> Sim {
+fn sim(port: u16, dir: &std::path::Path) -> Sim {
+    let cfg = dir.join("torus.toml");
+    std::fs::write(&cfg, tolerant_config()).expect("write config");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args([
-        "sim",
-        "--duration",
-        "120",
-        "--zenoh-listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--setpoint",
-        "ascension:velocity:2",
-        "--setpoint",
-        "declination:velocity:-1",
-    ])
-    .current_dir(env!("CARGO_MANIFEST_DIR"));
+    cmd.args(["--config", cfg.to_str().expect("utf8")])
+        .args([
+            "sim",
+            "--duration",
+            "120",
+            "--zenoh-listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--setpoint",
+            "ascension:velocity:2",
+            "--setpoint",
+            "declination:velocity:-1",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
     spawn_until(cmd, "Zenoh bridge listening")
 }
 
@@ -88,7 +111,8 @@ async fn session(port: u16) -> zenoh::Session {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
     let port = 47_851;
-    let _sim = sim(port);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let _sim = sim(port, dir.path());
 
     let (ok, out, err) = client(port, &["watch", "--count", "40"]);
     assert!(ok, "watch failed: {err}");
@@ -356,9 +380,7 @@ async fn only_authenticated_operators_can_command_through_the_router() {
         r#"{ transport: { auth: { usrpwd: { user: "bridge", password: "b-secret" } } } }"#,
     )
     .expect("write");
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
+    let shipped = tolerant_config();
     let cfg = shipped
         .replace(
             "mode = \"peer\"                 # \"peer\"",
