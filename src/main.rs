@@ -740,10 +740,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Can(a) => stack_command(&cfg()?, StackCommand::Can(a)),
         Command::Client(a) => client(&cfg()?, a),
         Command::Router(a) => {
-            let rt = tokio::runtime::Builder::new_multi_thread()
-                .enable_all()
-                .build()
-                .context("starting the async runtime")?;
+            let rt = network_runtime()?;
             rt.block_on(torus::remote::run_router(
                 &a.listen,
                 a.zenoh_config.as_deref(),
@@ -1153,10 +1150,7 @@ fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
         user: a.user,
         password: a.password,
     };
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let rt = network_runtime()?;
     let out = match a.command {
         ClientCommand::Watch { count } => {
             return rt.block_on(remote::client_watch(&o, a.json, count));
@@ -1196,11 +1190,20 @@ fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
 /// One worker thread: the nodes' tasks interleave as on a single core, and Zenoh (the bridge)
 /// refuses tokio's current-thread scheduler.
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
+    multi_thread_runtime(Some(1))
+}
+
+/// A worker per core, for commands that are only Zenoh clients or a router.
+fn network_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    multi_thread_runtime(None)
+}
+
+fn multi_thread_runtime(workers: Option<usize>) -> anyhow::Result<tokio::runtime::Runtime> {
+    let mut b = tokio::runtime::Builder::new_multi_thread();
+    if let Some(n) = workers {
+        b.worker_threads(n);
+    }
+    b.enable_all().build().context("starting the async runtime")
 }
 
 /// `{"out": …, "samples": …}` from experiment and record, for a person.
@@ -1572,10 +1575,7 @@ impl<C: LoopController> LoopController for TimedUpdates<C> {
 fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
     if a.bridge {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .enable_all()
-            .build()
-            .context("starting the async runtime")?;
+        let rt = network_runtime()?;
         let one = rt.block_on(torus::remote::bench_bridge(cfg, 1, 10.0, 47_950))?;
         let fifty = rt.block_on(torus::remote::bench_bridge(cfg, 50, 10.0, 47_951))?;
         let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});

@@ -82,12 +82,9 @@ pub async fn bridge_session(
     listen: Option<&[String]>,
 ) -> anyhow::Result<zenoh::Session> {
     let b = &cfg.bridge;
-    let mut zc = torus_bridge::zenoh_config(
-        &b.mode,
-        listen.unwrap_or(&b.listen),
-        &b.connect,
-        b.zenoh_config.as_deref(),
-    )?;
+    let listen = listen.unwrap_or(&b.listen);
+    let mut zc =
+        torus_bridge::zenoh_config(&b.mode, listen, &b.connect, b.zenoh_config.as_deref())?;
     // The mount must come up whether or not the observatory network is there: do not wait
     // for the router, keep retrying in the background (1 s, backing off to 4 s).
     for (k, v) in [
@@ -97,13 +94,9 @@ pub async fn bridge_session(
         zc.insert_json5(k, v)
             .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
     }
-    let s = torus_bridge::open(zc).await.with_context(|| {
-        format!(
-            "opening the bridge's Zenoh session (listen {:?})",
-            listen.unwrap_or(&b.listen)
-        )
-    })?;
-    Ok(s)
+    torus_bridge::open(zc)
+        .await
+        .with_context(|| format!("opening the bridge's Zenoh session (listen {listen:?})"))
 }
 
 /// Run the bridge on `bus` until `stop`.

@@ -434,13 +434,10 @@ async fn drive_sim<B: CanBus + 'static>(
         let bus = sys.tool(ids.bridge)?.port.bus;
         let cfg = cfg.clone();
         let mut rx = bridge_stopped.clone();
+        let eps = listen.unwrap_or(&cfg.bridge.listen);
         eprintln!(
-            "Zenoh bridge listening on {:?}: torus client watch --connect {}",
-            listen.unwrap_or(&cfg.bridge.listen),
-            listen
-                .unwrap_or(&cfg.bridge.listen)
-                .first()
-                .map_or("…", |s| s.as_str())
+            "Zenoh bridge listening on {eps:?}: torus client watch --connect {}",
+            eps.first().map_or("…", |s| s.as_str())
         );
         Some(tokio::spawn(async move {
             crate::remote::run_bridge(&cfg, bus, session, async move {

@@ -188,6 +188,7 @@ pub struct Mpc {
     xfree: DVector<f64>,
     target: DVector<f64>,
     f: DVector<f64>,
+    q: Vec<f64>,
     b: Vec<f64>,
     refs: Vec<f64>,
 }
@@ -296,7 +297,7 @@ fn blocks(horizon: usize, moves: usize) -> Vec<usize> {
     let (mut lo, mut hi) = (1.0, 4.0);
     for _ in 0..100 {
         let mid = 0.5 * (lo + hi);
-        if total(mid) * 1.0 < horizon as f64 {
+        if total(mid) < horizon as f64 {
             lo = mid;
         } else {
             hi = mid;
@@ -510,6 +511,7 @@ impl Mpc {
             xfree: DVector::zeros(np),
             target: DVector::zeros(np),
             f: DVector::zeros(nb),
+            q: vec![0.0; nb],
             b,
             refs: vec![0.0; n + 1],
         })
@@ -634,8 +636,9 @@ impl Mpc {
             self.b[2 * nb] = step + self.v_prev;
             self.b[3 * nb] = step - self.v_prev;
         }
-        let ok = self.solver.update_q(&self.f.as_slice().to_vec()).is_ok()
-            && self.solver.update_b(&self.b).is_ok();
+        // Reused buffer: Clarabel takes a sized vector, and the hot path allocates nothing.
+        self.q.copy_from_slice(self.f.as_slice());
+        let ok = self.solver.update_q(&self.q).is_ok() && self.solver.update_b(&self.b).is_ok();
         if !ok {
             return self.fallback(lim);
         }

@@ -47,7 +47,6 @@ pub enum RemoteError {
 /// A payload type with its schema name.
 pub trait Payload: Serialize + for<'de> Deserialize<'de> {
     const NAME: &'static str;
-    fn version(&self) -> u8;
     /// Field checks beyond the encoding (enum ranges, finiteness).
     fn check(&self) -> Result<(), String>;
 
@@ -117,9 +116,6 @@ pub struct AxisStateMsg {
 
 impl Payload for AxisStateMsg {
     const NAME: &'static str = "AxisStateMsg";
-    fn version(&self) -> u8 {
-        self.version
-    }
     fn check(&self) -> Result<(), String> {
         if self.axis > 1 {
             return Err(format!("axis {} is not 0 or 1", self.axis));
@@ -165,9 +161,6 @@ impl SetpointMsg {
 
 impl Payload for SetpointMsg {
     const NAME: &'static str = "SetpointMsg";
-    fn version(&self) -> u8 {
-        self.version
-    }
     fn check(&self) -> Result<(), String> {
         SetpointMode::from_u8(self.mode).ok_or(format!("mode {} is not 0, 1 or 2", self.mode))?;
         finite("value", self.value)
@@ -214,9 +207,6 @@ impl MountCommandMsg {
 
 impl Payload for MountCommandMsg {
     const NAME: &'static str = "MountCommandMsg";
-    fn version(&self) -> u8 {
-        self.version
-    }
     fn check(&self) -> Result<(), String> {
         self.command()
             .ok_or(format!("command {} is not 0..=3 or 255", self.command))?;
@@ -247,9 +237,6 @@ pub struct MountStatusMsg {
 
 impl Payload for MountStatusMsg {
     const NAME: &'static str = "MountStatusMsg";
-    fn version(&self) -> u8 {
-        self.version
-    }
     fn check(&self) -> Result<(), String> {
         finite("time_s", self.time_s)
     }
