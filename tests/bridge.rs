@@ -1,66 +1,19 @@
 //! The Zenoh bridge end to end: `torus sim` (the stack with its bridge) in one process, clients
 //! in others (`torus client …`) and a raw Zenoh session here, over loopback TCP.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+mod common;
+
+use std::process::Command;
 use std::time::Duration;
+
+use common::{KillOnDrop, spawn_until, tolerant_config};
 
 use serde_json::Value;
 use torus_bridge::zenoh;
 use torus_protocol::remote::{MountStatusMsg, Payload};
 
-struct Sim(Child);
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Start `cmd` and return once its stderr prints a line containing `marker` (then keep
-/// draining stderr so the process never blocks on it).
-fn spawn_until(mut cmd: Command, marker: &str) -> Sim {
-    let mut child = cmd
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn torus");
-    let stderr = child.stderr.take().expect("stderr");
-    let mut lines = BufReader::new(stderr).lines();
-    loop {
-        match lines.next() {
-            Some(Ok(l)) if l.contains(marker) => break,
-            Some(Ok(_)) => {}
-            other => panic!("process ended before printing {marker:?}: {other:?}"),
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
-    Sim(child)
-}
-
-/// The shipped configuration with supervision windows wider than this host's scheduler
-/// stalls (up to ~130 ms seen in CI): these tests are about the bridge, and a stall must not
-/// fault an axis under them.
-fn tolerant_config() -> String {
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
-    let cfg = shipped
-        .replace("watchdog_periods = 3", "watchdog_periods = 50")
-        .replace(
-            "encoder_timeout_periods = 3",
-            "encoder_timeout_periods = 50",
-        )
-        .replace("driver_timeout_periods = 3", "driver_timeout_periods = 50")
-        .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000")
-        .replace("sync_loss_ms = 200", "sync_loss_ms = 3000");
-    assert!(cfg.contains("driver_timeout_periods = 50") && cfg.contains("sync_loss_ms = 3000"));
-    cfg
-}
-
 /// The stack in real time with its bridge on `port`, once the bridge says it listens.
-fn sim(port: u16, dir: &std::path::Path) -> Sim {
+fn sim(port: u16, dir: &std::path::Path) -> KillOnDrop {
     let cfg = dir.join("torus.toml");
     std::fs::write(&cfg, tolerant_config()).expect("write config");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
@@ -81,18 +34,45 @@ fn sim(port: u16, dir: &std::path::Path) -> Sim {
 }
 
 fn client(port: u16, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_torus"))
-        .arg("client")
+    client_as(port, None, args)
+}
+
+/// `torus client ARGS --connect … --json`, logged in as `user` (name, password) if given.
+fn client_as(port: u16, user: Option<(&str, &str)>, args: &[&str]) -> (bool, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_torus"));
+    c.arg("client")
         .args(args)
         .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("torus client");
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    if let Some((u, p)) = user {
+        c.args(["--user", u]).env("TORUS_PASSWORD", p);
+    }
+    let out = c.output().expect("torus client");
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// The first mount status within 10 s for which `pred` holds.
+async fn status_where(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    what: &str,
+    pred: impl Fn(&MountStatusMsg) -> bool,
+) -> MountStatusMsg {
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let sample = sub.recv_async().await.expect("status");
+            if let Ok(m) = MountStatusMsg::decode(&sample.payload().to_bytes())
+                && pred(&m)
+            {
+                return m;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("no mount status {what} within 10 s"))
 }
 
 fn json(s: &str) -> Value {
@@ -166,18 +146,10 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
     s.put("torus/axis/ascension/setpoint", vec![1u8, 9, 9])
         .await
         .expect("put");
-    let refused = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            let sample = status.recv_async().await.expect("status");
-            if let Ok(m) = MountStatusMsg::decode(&sample.payload().to_bytes())
-                && m.malformed >= 1
-            {
-                return m;
-            }
-        }
+    let refused = status_where(&status, "reporting the malformed payload", |m| {
+        m.malformed >= 1
     })
-    .await
-    .expect("a status reporting the malformed payload");
+    .await;
     assert!(
         refused
             .last_rejection
@@ -310,18 +282,10 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
     s.put("torus/mount/command", vec![1u8, 7, 3])
         .await
         .expect("put");
-    let refused = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            let sample = status.recv_async().await.expect("status");
-            if let Ok(m) = MountStatusMsg::decode(&sample.payload().to_bytes())
-                && m.last_rejection.contains("torus/mount/command")
-            {
-                return m;
-            }
-        }
+    let refused = status_where(&status, "refusing the malformed command", |m| {
+        m.last_rejection.contains("torus/mount/command")
     })
-    .await
-    .expect("the malformed command refused");
+    .await;
     assert!(refused.last_rejection.contains("command 7"), "{refused:?}");
     let (ok, out, err) = client(port, &["command", "estop"]);
     assert!(ok, "estop: {err} {out}");
@@ -415,21 +379,7 @@ async fn only_authenticated_operators_can_command_through_the_router() {
         ]);
     let mount = spawn_until(cmd, "Zenoh bridge");
 
-    let as_user = |user: Option<(&str, &str)>, args: &[&str]| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_torus"));
-        c.arg("client")
-            .args(args)
-            .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--json"]);
-        if let Some((u, p)) = user {
-            c.args(["--user", u]).env("TORUS_PASSWORD", p);
-        }
-        let out = c.output().expect("client");
-        (
-            out.status.success(),
-            String::from_utf8_lossy(&out.stdout).into_owned(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
-    };
+    let as_user = |user: Option<(&str, &str)>, args: &[&str]| client_as(port, user, args);
     let observer = Some(("observer", "w-secret"));
     let operator = Some(("operator", "o-secret"));
 

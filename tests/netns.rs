@@ -9,8 +9,12 @@
 //! telemetry resumes to the same client without restarting anything. Needs root (`ip netns`);
 //! set TORUS_SKIP_NETNS=1 to skip where that is not available.
 
+mod common;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+use common::{spawn_until, tolerant_config};
 
 use serde_json::Value;
 
@@ -131,45 +135,18 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
     let base: Value = serde_json::from_slice(&base.stdout).expect("baseline json");
 
     // Server: the router. Mount: the stack in real time, its bridge a client of the router.
-    let mut router = in_ns(&server, &["router", "--listen", "tcp/0.0.0.0:7447"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("router");
     // Campus clients need the router up (the bridge does not: it retries).
-    {
-        use std::io::BufRead;
-        let stderr = router.stderr.take().expect("stderr");
-        let mut lines = std::io::BufReader::new(stderr).lines();
-        loop {
-            match lines.next() {
-                Some(Ok(l)) if l.contains("router listening") => break,
-                Some(Ok(_)) => {}
-                other => panic!("router ended: {other:?}"),
-            }
-        }
-        std::thread::spawn(move || for _ in lines {});
-    }
+    let router = spawn_until(
+        in_ns(&server, &["router", "--listen", "tcp/0.0.0.0:7447"]),
+        "router listening",
+    );
     let dir = tempfile::tempdir().expect("tempdir");
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
     // A peer that connects to the router: it comes up without the router and keeps
-    // retrying (a Zenoh client would refuse to start without one).
-    let cfg = shipped
+    // retrying (a Zenoh client would refuse to start without one). Supervision is widened
+    // beyond this host's scheduler stalls: the test is about the network.
+    let cfg = tolerant_config()
         .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace("connect = []", "connect = [\"tcp/10.77.1.2:7447\"]")
-        // This test is about the network, not about supervision on a host that is not
-        // real-time (CI measured a 132 ms scheduler stall here, which the 3-period driver
-        // supervision rightly faults): widen the windows beyond such stalls.
-        .replace("watchdog_periods = 3", "watchdog_periods = 50")
-        .replace(
-            "encoder_timeout_periods = 3",
-            "encoder_timeout_periods = 50",
-        )
-        .replace("driver_timeout_periods = 3", "driver_timeout_periods = 50")
-        .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000")
-        .replace("sync_loss_ms = 200", "sync_loss_ms = 3000");
+        .replace("connect = []", "connect = [\"tcp/10.77.1.2:7447\"]");
     assert!(
         cfg.contains("10.77.1.2")
             && cfg.contains("listen = []")
@@ -229,8 +206,7 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
         std::fs::read_to_string(dir.path().join("sim.err")).unwrap_or_default()
     );
     let run: Value = serde_json::from_slice(&sim.stdout).expect("sim json");
-    let _ = router.kill();
-    let _ = router.wait();
+    drop(router);
     // The watcher stops at its count or when the sessions go away; give it a moment.
     let mut watch = watch;
     let deadline = Instant::now() + Duration::from_secs(10);

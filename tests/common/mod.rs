@@ -1,0 +1,55 @@
+//! Scaffolding shared by the tests that run `torus` processes on a network.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+/// A child process killed (and reaped) when dropped, so a failing test leaves nothing behind.
+pub struct KillOnDrop(pub Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Start `cmd` and return once its stderr prints a line containing `marker` (then keep
+/// draining stderr so the process never blocks on it).
+pub fn spawn_until(mut cmd: Command, marker: &str) -> KillOnDrop {
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn torus");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut lines = BufReader::new(stderr).lines();
+    loop {
+        match lines.next() {
+            Some(Ok(l)) if l.contains(marker) => break,
+            Some(Ok(_)) => {}
+            other => panic!("process ended before printing {marker:?}: {other:?}"),
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    KillOnDrop(child)
+}
+
+/// The shipped configuration with supervision windows wider than this host's scheduler
+/// stalls (up to ~130 ms seen in CI): these tests are about the network, and a stall must not
+/// fault an axis under them (the 3-period supervision rightly would).
+pub fn tolerant_config() -> String {
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    let cfg = shipped
+        .replace("watchdog_periods = 3", "watchdog_periods = 50")
+        .replace(
+            "encoder_timeout_periods = 3",
+            "encoder_timeout_periods = 50",
+        )
+        .replace("driver_timeout_periods = 3", "driver_timeout_periods = 50")
+        .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000")
+        .replace("sync_loss_ms = 200", "sync_loss_ms = 3000");
+    assert!(cfg.contains("driver_timeout_periods = 50") && cfg.contains("sync_loss_ms = 3000"));
+    cfg
+}
