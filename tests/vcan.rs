@@ -7,6 +7,8 @@
 //! deterministic and no assertion depends on how fast the machine or the VM is. Waits have
 //! generous deadlines that only guard against a hang.
 
+mod common;
+
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -770,9 +772,17 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
         .stdout(Stdio::piped())
         .spawn()
         .expect("dump");
+    // The VM is not real-time and its stalls exceed the shipped 200 ms SYNC-loss backstop,
+    // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
+    // out (tests/bridge.rs covers it). This test is about CAN against memory.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("torus.toml");
+    std::fs::write(&config, common::tolerant_config()).expect("write config");
     let run = |extra: &[&str]| {
         let out = Command::new(torus)
-            .args(["sim", "--fast", "--duration", "2", "--json"])
+            .arg("--config")
+            .arg(&config)
+            .args(["sim", "--fast", "--no-bridge", "--duration", "2", "--json"])
             .args(extra)
             .output()
             .expect("sim");
@@ -793,8 +803,12 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     ] {
         for axis in 0..2 {
             let (a, b) = (
-                on_can["axes"][axis][k].as_f64().expect(k),
-                in_memory["axes"][axis][k].as_f64().expect(k),
+                on_can["axes"][axis][k]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("{k} missing on CAN: {on_can:#}")),
+                in_memory["axes"][axis][k]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("{k} missing in memory: {in_memory:#}")),
             );
             assert!(
                 (a - b).abs() <= tol,

@@ -1,4 +1,5 @@
 //! Scaffolding shared by the tests that run `torus` processes on a network.
+#![allow(dead_code)] // each test binary uses its own part of this
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
