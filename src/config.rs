@@ -57,6 +57,8 @@ pub struct TorusConfig {
     pub bus: BusConfig,
     pub bridge: BridgeSection,
     pub limits: LimitsConfig,
+    pub site: torus_control::astro::Site,
+    pub mount: MountConfig,
     pub boxes: std::collections::BTreeMap<String, BoxConfig>,
     #[serde(skip)]
     pub origin: String,
@@ -80,6 +82,42 @@ pub struct BusConfig {
     pub plant_link: String,
     pub timing: Timing,
     pub nodes: NodeIds,
+}
+
+/// `[mount]`: the working area, park position and slew limits of the telescope layer.
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MountConfig {
+    pub ra_range_deg: [f64; 2],
+    pub dec_range_deg: [f64; 2],
+    pub horizon_deg: f64,
+    pub flip_limit_deg: f64,
+    /// Axis angles (RA, Dec) at power-up: the incremental encoders count from here.
+    pub park: [f64; 2],
+    pub slew_velocity_deg_s: f64,
+    pub slew_acceleration_deg_s2: f64,
+    pub geometry: torus_control::kinematics::MountGeometry,
+    pub pier: torus_control::mount::Pier,
+    #[serde(default)]
+    pub zones: Vec<torus_control::mount::AxisZone>,
+}
+
+impl MountConfig {
+    pub fn working_area(&self) -> torus_control::mount::WorkingArea {
+        torus_control::mount::WorkingArea {
+            geometry: self.geometry,
+            ra_range_deg: self.ra_range_deg,
+            dec_range_deg: self.dec_range_deg,
+            horizon_deg: self.horizon_deg,
+            flip_limit_deg: self.flip_limit_deg,
+            pier: self.pier,
+            zones: self.zones.clone(),
+        }
+    }
+
+    pub fn frame(&self) -> torus_control::mount::MountFrame {
+        torus_control::mount::MountFrame { park: self.park }
+    }
 }
 
 /// `[bridge]`: the Zenoh side of the bridge node.
@@ -401,6 +439,45 @@ impl TorusConfig {
                     format!("unknown node {n:?}: one of {KINDS:?}"),
                 ));
             }
+        }
+        self.site
+            .validate()
+            .map_err(|e| c.fail("site", e.to_string()))?;
+        let m = &self.mount;
+        m.working_area()
+            .validate()
+            .map_err(|e| c.fail("mount", e))?;
+        let park = torus_control::mount::AxisAngles {
+            ra_deg: m.park[0],
+            dec_deg: m.park[1],
+        };
+        m.working_area()
+            .check_pose(park)
+            .map_err(|e| c.fail("mount.park", e.reason))?;
+        c.positive("mount.slew_velocity_deg_s", m.slew_velocity_deg_s)?;
+        c.positive("mount.slew_acceleration_deg_s2", m.slew_acceleration_deg_s2)?;
+        for axis in Axis::ALL {
+            let max = match axis {
+                Axis::Ascension => self.limits.ascension.max_velocity_deg_s,
+                Axis::Declination => self.limits.declination.max_velocity_deg_s,
+            };
+            if m.slew_velocity_deg_s > max {
+                return Err(c.fail(
+                    "mount.slew_velocity_deg_s",
+                    format!(
+                        "{} exceeds limits.{axis}.max_velocity_deg_s = {max}",
+                        m.slew_velocity_deg_s
+                    ),
+                ));
+            }
+        }
+        if (m.geometry.alpha_deg - (90.0 - self.site.latitude_deg)).abs() > 1.0 {
+            tracing::warn!(
+                "mount.geometry.alpha_deg = {} but a polar-aligned mount at latitude {}° has {}°",
+                m.geometry.alpha_deg,
+                self.site.latitude_deg,
+                90.0 - self.site.latitude_deg
+            );
         }
         if self.simulation.substeps == 0 || self.simulation.substeps > 1000 {
             return Err(c.fail("simulation.substeps", "must be between 1 and 1000"));

@@ -9,3 +9,4 @@ pub mod remote;
 pub mod report;
 pub mod stack;
 pub mod sysid;
+pub mod telescope;

@@ -71,6 +71,12 @@ enum Command {
     Client(ClientArgs),
     /// A Zenoh router for the observatory server (the zenoh library in router mode).
     Router(RouterArgs),
+    /// The paper's direct and inverse kinematics (section VI) of the mount.
+    Kinematics(KinematicsArgs),
+    /// Compute and draw the effective working area: axis ranges, horizon, tube against pier.
+    Workspace(WorkspaceArgs),
+    /// Where a catalogue star is now (or at --time) and the axis angles that point at it.
+    Pointing(PointingCliArgs),
     /// Identify a continuous transfer function from experiment files (IV estimate + output
     /// error), ranked as the paper's Table 2.
     Identify(IdentifyCliArgs),
@@ -700,6 +706,105 @@ struct BenchArgs {
     bridge: bool,
 }
 
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus kinematics forward --theta1 -90 --theta2 180 --json   # park: tube on the polar axis\n  \
+    torus kinematics inverse --x -0.65 --y 0.4857 --z 0.8210 --json\n\n\
+    θ1 turns about the polar axis, θ2 about the declination axis from the polar axis; \
+    X east, Y north, Z up, metres, origin where the axes meet. Links from [mount.geometry].")]
+struct KinematicsArgs {
+    #[command(subcommand)]
+    command: KinematicsCommand,
+    /// Machine-readable output.
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum KinematicsCommand {
+    /// Joint angles → tube front end (X, Y, Z).
+    Forward {
+        #[arg(long, allow_hyphen_values = true)]
+        theta1: f64,
+        #[arg(long, allow_hyphen_values = true)]
+        theta2: f64,
+    },
+    /// Tube front end → joint angles (both solutions; --branch picks the one shown first).
+    Inverse {
+        #[arg(long, allow_hyphen_values = true)]
+        x: f64,
+        #[arg(long, allow_hyphen_values = true)]
+        y: f64,
+        #[arg(long, allow_hyphen_values = true)]
+        z: f64,
+        /// positive: the paper's root, θ2 in [0°, 180°]; negative: θ2 in [−180°, 0°].
+        #[arg(long, value_enum, default_value = "positive")]
+        branch: BranchArg,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BranchArg {
+    Positive,
+    Negative,
+}
+
+impl From<BranchArg> for torus_control::kinematics::Branch {
+    fn from(b: BranchArg) -> Self {
+        match b {
+            BranchArg::Positive => Self::Positive,
+            BranchArg::Negative => Self::Negative,
+        }
+    }
+}
+
+#[derive(Args)]
+#[command(after_help = "Example:\n  torus workspace --plot workspace.svg\n\n\
+    Samples every pair of axis angles, classifies each pose (reachable on pier side east or \
+    west, below the horizon limit, tube against the pier or a configured zone, outside the \
+    axis range) and reports how much of the sky above the horizon the mount reaches. The \
+    same checks refuse targets and setpoints in the running stack.")]
+struct WorkspaceArgs {
+    /// Grid step of the axis angles, deg.
+    #[arg(long, default_value_t = 2.0)]
+    step: f64,
+    /// Write the figure (SVG): the sky by pier side, and the tube's front end as in the paper.
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus pointing --ra 6.7525 --dec -16.7161                     # Sirius, now\n  \
+    torus pointing --ra 5.9195 --dec 7.4071 --time 2026-12-12T05:00:00Z --json\n\n\
+    ICRS (J2000) place → apparent place (IAU 2006/2000A via SOFA) → observed hour angle, \
+    declination, altitude, azimuth (refraction when [site].pressure_hpa > 0) → pier side and \
+    axis angles, checked against the working area.")]
+struct PointingCliArgs {
+    /// ICRS right ascension, hours.
+    #[arg(long)]
+    ra: f64,
+    /// ICRS declination, degrees.
+    #[arg(long, allow_hyphen_values = true)]
+    dec: f64,
+    /// UTC instant, RFC 3339 [default: now].
+    #[arg(long)]
+    time: Option<String>,
+    /// Proper motion μα·cosδ, mas/yr.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pm_ra: f64,
+    /// Proper motion μδ, mas/yr.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pm_dec: f64,
+    /// Parallax, mas.
+    #[arg(long, default_value_t = 0.0)]
+    parallax: f64,
+    #[arg(long)]
+    json: bool,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_tracing(cli.verbose);
@@ -739,6 +844,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Node(a) => stack_command(&cfg()?, StackCommand::Node(a)),
         Command::Can(a) => stack_command(&cfg()?, StackCommand::Can(a)),
         Command::Client(a) => client(&cfg()?, a),
+        Command::Kinematics(a) => match a.command {
+            KinematicsCommand::Forward { theta1, theta2 } => {
+                torus::telescope::forward(&cfg()?, theta1, theta2, a.json)
+            }
+            KinematicsCommand::Inverse { x, y, z, branch } => {
+                torus::telescope::inverse(&cfg()?, [x, y, z], branch.into(), a.json)
+            }
+        },
+        Command::Workspace(a) => {
+            torus::telescope::workspace(&cfg()?, a.step, a.plot.as_deref(), a.json)
+        }
+        Command::Pointing(a) => torus::telescope::pointing(
+            &cfg()?,
+            torus::telescope::PointingArgs {
+                star: torus_control::astro::Star {
+                    pm_ra_cosdec_mas_yr: a.pm_ra,
+                    pm_dec_mas_yr: a.pm_dec,
+                    parallax_mas: a.parallax,
+                    ..torus_control::astro::Star::at(a.ra, a.dec)
+                },
+                time: a.time.as_deref(),
+                json: a.json,
+            },
+        ),
         Command::Router(a) => {
             let rt = network_runtime()?;
             rt.block_on(torus::remote::run_router(

@@ -7,13 +7,16 @@
 //! Units used throughout: drive command `u` in Hz of PWM frequency (signed, sign = direction),
 //! velocity in deg/s, position in deg, time in s.
 
+pub mod astro;
 pub mod axis;
 pub mod controller;
 pub mod design;
 pub mod error;
 pub mod identify;
+pub mod kinematics;
 pub mod lti;
 pub mod metrics;
+pub mod mount;
 pub mod mpc;
 pub mod noise;
 pub mod paper;
