@@ -96,6 +96,10 @@ pub struct MountConfig {
     pub park: [f64; 2],
     pub slew_velocity_deg_s: f64,
     pub slew_acceleration_deg_s2: f64,
+    /// Simulation only: the UTC instant (RFC 3339) of the first SYNC. Without it the mount
+    /// node reads the system clock (real-time SYNC) or starts from now (stepped SYNC).
+    #[serde(default)]
+    pub epoch: Option<String>,
     pub geometry: torus_control::kinematics::MountGeometry,
     pub pier: torus_control::mount::Pier,
     #[serde(default)]
@@ -432,7 +436,15 @@ impl TorusConfig {
             return Err(c.fail("bridge.telemetry_every", "must be ≥ 1"));
         }
         for (name, bx) in &self.boxes {
-            const KINDS: [&str; 6] = ["encoder", "driver", "controller", "sync", "bridge", "plant"];
+            const KINDS: [&str; 7] = [
+                "encoder",
+                "driver",
+                "controller",
+                "sync",
+                "bridge",
+                "plant",
+                "mount",
+            ];
             if let Some(n) = bx.nodes.iter().find(|n| !KINDS.contains(&n.as_str())) {
                 return Err(c.fail(
                     format!("boxes.{name}.nodes"),
@@ -454,6 +466,10 @@ impl TorusConfig {
         m.working_area()
             .check_pose(park)
             .map_err(|e| c.fail("mount.park", e.reason))?;
+        if let Some(e) = &m.epoch {
+            torus_control::astro::Utc::parse_rfc3339(e)
+                .map_err(|err| c.fail("mount.epoch", err.to_string()))?;
+        }
         c.positive("mount.slew_velocity_deg_s", m.slew_velocity_deg_s)?;
         c.positive("mount.slew_acceleration_deg_s2", m.slew_acceleration_deg_s2)?;
         for axis in Axis::ALL {
@@ -627,6 +643,42 @@ impl TorusConfig {
     }
 
     /// The simulated telescope (both axes).
+    /// The mount node's setup; `stepped` SYNC runs faster than real time, so its clock is
+    /// simulated (from `mount.epoch`, or now).
+    pub fn mount_setup(&self, stepped: bool) -> anyhow::Result<torus_nodes::mount::MountSetup> {
+        use torus_control::astro::Utc;
+        use torus_nodes::mount::MountClock;
+        let clock = match (&self.mount.epoch, stepped) {
+            (Some(e), _) => MountClock::Simulated {
+                epoch: Utc::parse_rfc3339(e)
+                    .map_err(|err| anyhow::anyhow!("mount.epoch: {err}"))?,
+            },
+            (None, true) => MountClock::Simulated {
+                epoch: crate::telescope::utc_at(None)?,
+            },
+            (None, false) => MountClock::System,
+        };
+        Ok(torus_nodes::mount::MountSetup {
+            area: self.mount.working_area(),
+            frame: self.mount.frame(),
+            site: self.site,
+            clock,
+            period_s: self.control.period_s,
+            slew_velocity_deg_s: self.mount.slew_velocity_deg_s,
+            slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
+        })
+    }
+
+    /// The mount coordinator node (`torus node mount`, and inside `torus sim`).
+    pub fn mount_node(&self, stepped: bool) -> anyhow::Result<torus_nodes::mount::MountNode> {
+        Ok(torus_nodes::mount::MountNode {
+            id: self.bus.nodes.mount,
+            ids: self.bus.nodes,
+            timing: self.timing(!stepped),
+            setup: self.mount_setup(stepped)?,
+        })
+    }
+
     pub fn plant_sim(&self) -> anyhow::Result<torus_nodes::plant::PlantSim> {
         let models = [
             self.axis(Axis::Ascension).model,

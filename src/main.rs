@@ -303,6 +303,8 @@ enum NodeKindArg {
     Plant,
     /// The Zenoh bridge ([bridge] in the config).
     Bridge,
+    /// The mount coordinator: GOTO, tracking, park ([mount] and [site] in the config).
+    Mount,
 }
 
 #[derive(Args)]
@@ -1175,6 +1177,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                     NodeKindArg::Sync => NodeKind::Sync,
                     NodeKindArg::Plant => NodeKind::Plant,
                     NodeKindArg::Bridge => NodeKind::Bridge,
+                    NodeKindArg::Mount => NodeKind::Mount,
                 };
                 let args = stack::NodeArgs {
                     kind,

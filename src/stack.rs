@@ -30,7 +30,7 @@ const STEP_LIVENESS: Duration = Duration::from_secs(10);
 const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
 
 /// Stepped SYNC over both axes' drives and encoders.
-fn stepped_sync(ids: &torus_protocol::nodes::NodeIds) -> SyncMode {
+pub fn stepped_sync(ids: &torus_protocol::nodes::NodeIds) -> SyncMode {
     SyncMode::Stepped {
         drivers: vec![ids.ascension.driver, ids.declination.driver],
         encoders: vec![ids.ascension.encoder, ids.declination.encoder],
@@ -98,6 +98,7 @@ pub enum NodeKind {
     Sync,
     Plant,
     Bridge,
+    Mount,
 }
 
 /// One node in this process, until SIGINT/SIGTERM.
@@ -134,6 +135,14 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
     // encoder; a dead plant answers "connection refused" at once anyway.
     let link_timeout = Duration::from_secs(10);
     match a.kind {
+        NodeKind::Mount => {
+            let bus = open_bus(&a.iface)?;
+            let r = cfg
+                .mount_node(a.stepped)?
+                .run(bus, shutdown_signal())
+                .await?;
+            print_report("mount", &r)
+        }
         NodeKind::Bridge => {
             let bus = open_bus(&a.iface)?;
             let session = crate::remote::bridge_session(cfg, None).await?;

@@ -10,6 +10,7 @@ pub mod driver;
 pub mod encoder;
 pub mod hardware;
 pub mod linux;
+pub mod mount;
 pub mod node;
 pub mod plant;
 pub mod sync;

@@ -155,6 +155,12 @@ impl<B: CanBus + 'static> RunningSystem<B> {
         })
     }
 
+    /// A new connection to the bus, for a node spawned beside the system (e.g. the mount
+    /// coordinator).
+    pub fn attach(&self) -> Result<B, BusError> {
+        (self.attach)()
+    }
+
     /// A port for commands and observation (node id `tool`).
     pub fn tool(&self, id: u8) -> Result<Tool<B>, BusError> {
         Ok(Tool {

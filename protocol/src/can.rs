@@ -38,10 +38,15 @@ pub enum Command {
     Setpoint = 0x08,
     AxisStatus = 0x09,
     AxisTelemetry = 0x0A,
+    TelescopeGoto = 0x0B,
+    TelescopeTrack = 0x0C,
+    TelescopeCommand = 0x0D,
+    TelescopeStatus = 0x0E,
+    TelescopeTarget = 0x0F,
 }
 
 impl Command {
-    pub const ALL: [Command; 11] = [
+    pub const ALL: [Command; 16] = [
         Command::EStop,
         Command::Sync,
         Command::MountCommand,
@@ -53,6 +58,11 @@ impl Command {
         Command::Setpoint,
         Command::AxisStatus,
         Command::AxisTelemetry,
+        Command::TelescopeGoto,
+        Command::TelescopeTrack,
+        Command::TelescopeCommand,
+        Command::TelescopeStatus,
+        Command::TelescopeTarget,
     ];
 
     pub fn from_u8(v: u8) -> Option<Command> {
@@ -77,6 +87,11 @@ impl Command {
             Command::Setpoint => "Setpoint",
             Command::AxisStatus => "AxisStatus",
             Command::AxisTelemetry => "AxisTelemetry",
+            Command::TelescopeGoto => "TelescopeGoto",
+            Command::TelescopeTrack => "TelescopeTrack",
+            Command::TelescopeCommand => "TelescopeCommand",
+            Command::TelescopeStatus => "TelescopeStatus",
+            Command::TelescopeTarget => "TelescopeTarget",
         }
     }
 
@@ -180,7 +195,7 @@ macro_rules! wire_enum {
 
 wire_enum!(
     /// What a node is.
-    NodeRole { Encoder = 1, Driver = 2, AxisController = 3, SyncProducer = 4, Bridge = 5, Tool = 6 }
+    NodeRole { Encoder = 1, Driver = 2, AxisController = 3, SyncProducer = 4, Bridge = 5, Tool = 6, Mount = 7 }
 );
 wire_enum!(
     /// Node state in a heartbeat (CANopen NMT states).
@@ -208,6 +223,48 @@ wire_enum!(
 );
 wire_enum!(
     MountCommandKind { Stop = 0, ClearFaults = 1, Enable = 2, Disable = 3 }
+);
+wire_enum!(
+    /// How the mount node tracks (`TelescopeTrack.mode`).
+    TrackMode {
+        /// Hold the axes where they are.
+        Off = 0,
+        /// 15.041067″/s: stars.
+        Sidereal = 1,
+        /// 14.685″/s.
+        Lunar = 2,
+        /// 15.0″/s: the paper's Earth rate 0.004166 °/s.
+        Solar = 3,
+        /// `ra_rate` ″/s (15.041067 = sidereal) and `dec_rate` ″/s.
+        Custom = 4,
+    }
+);
+wire_enum!(
+    TelescopeCommandKind { Stop = 0, Park = 1, Unpark = 2 }
+);
+wire_enum!(
+    /// Mount-node state (`TelescopeStatus.state`).
+    TelescopeState { Parked = 0, Stopped = 1, Slewing = 2, Tracking = 3, Parking = 4, Flipping = 5 }
+);
+wire_enum!(
+    PierSideCode { East = 0, West = 1, Unknown = 2 }
+);
+wire_enum!(
+    /// Why the mount node refused the last command (`TelescopeStatus.refusal`; 0 = accepted).
+    RefusalCode {
+        None = 0,
+        BelowHorizon = 1,
+        /// The tube would hit the pier or a configured zone (at the target or on the way).
+        Collision = 2,
+        AxisRange = 3,
+        InvalidTarget = 4,
+        /// Parked: unpark first.
+        Parked = 5,
+        /// An axis is faulted, e-stopped or its drive is not enabled.
+        NotReady = 6,
+        /// Tracking stopped because the target left the working area.
+        TargetLost = 7,
+    }
 );
 wire_enum!(
     /// Why a node faulted (also the bit number + 1 of the heartbeat error bits).
@@ -319,6 +376,34 @@ pub enum Message {
         position_deg: f32,
         velocity_deg_s: f32,
     },
+    /// To mount node `node`: slew to this ICRS place, then track it.
+    TelescopeGoto { node: u8, ra_h: f32, dec_deg: f32 },
+    /// To mount node `node`: tracking rate (`ra_rate` ″/s of RA, `dec_rate` ″/s; used by Custom).
+    TelescopeTrack {
+        node: u8,
+        mode: TrackMode,
+        ra_rate_arcsec_s: f32,
+        dec_rate_arcsec_s: f32,
+    },
+    /// To mount node `node`.
+    TelescopeCommand {
+        node: u8,
+        command: TelescopeCommandKind,
+    },
+    /// From mount node `node`, 10 Hz and on every change: what the telescope is doing.
+    TelescopeStatus {
+        node: u8,
+        state: TelescopeState,
+        pier_side: PierSideCode,
+        track: TrackMode,
+        refusal: RefusalCode,
+        /// Slew time left, s (0.1 s resolution, ≤ 6553.5).
+        time_to_target_s: f32,
+        /// Sky distance between target and the measured pointing, arcsec (0.1″, ≤ 6553.5).
+        following_error_arcsec: f32,
+    },
+    /// From mount node `node`, 1 Hz and on a new target: the target's ICRS place.
+    TelescopeTarget { node: u8, ra_h: f32, dec_deg: f32 },
 }
 
 /// One field of a payload.
@@ -334,6 +419,7 @@ pub enum FieldKind {
     U8,
     U16,
     U32,
+    I16,
     I32,
     F32,
 }
@@ -342,7 +428,7 @@ impl Field {
     pub fn bytes(&self) -> usize {
         match self.kind {
             FieldKind::U8 => 1,
-            FieldKind::U16 => 2,
+            FieldKind::U16 | FieldKind::I16 => 2,
             FieldKind::U32 | FieldKind::I32 | FieldKind::F32 => 4,
         }
     }
@@ -352,7 +438,7 @@ const fn f(name: &'static str, kind: FieldKind, unit: &'static str) -> Field {
     Field { name, kind, unit }
 }
 
-use FieldKind::{F32, I32, U8, U16, U32};
+use FieldKind::{F32, I16, I32, U8, U16, U32};
 const LAYOUT_E_STOP: &[Field] = &[f("source", U8, "")];
 const LAYOUT_SYNC: &[Field] = &[f("cycle", U32, "")];
 const LAYOUT_MOUNT_COMMAND: &[Field] = &[f("command", U8, ""), f("axes", U8, "")];
@@ -389,6 +475,23 @@ const LAYOUT_AXIS_STATUS: &[Field] = &[
     f("setpoint", F32, "deg|deg/s"),
 ];
 const LAYOUT_AXIS_TELEMETRY: &[Field] = &[f("position", F32, "deg"), f("velocity", F32, "deg/s")];
+const LAYOUT_TELESCOPE_GOTO: &[Field] = &[f("ra", F32, "h"), f("dec", F32, "deg")];
+const LAYOUT_TELESCOPE_TRACK: &[Field] = &[
+    f("mode", U8, ""),
+    f("reserved", U8, ""),
+    f("dec_rate", I16, "0.01 arcsec/s"),
+    f("ra_rate", F32, "arcsec/s"),
+];
+const LAYOUT_TELESCOPE_COMMAND: &[Field] = &[f("command", U8, "")];
+const LAYOUT_TELESCOPE_STATUS: &[Field] = &[
+    f("state", U8, ""),
+    f("pier_side", U8, ""),
+    f("track", U8, ""),
+    f("refusal", U8, ""),
+    f("time_to_target", U16, "0.1 s"),
+    f("following_error", U16, "0.1 arcsec"),
+];
+const LAYOUT_TELESCOPE_TARGET: &[Field] = &[f("ra", F32, "h"), f("dec", F32, "deg")];
 
 /// Payload layout of each command, in byte order (little-endian fields, no padding).
 pub fn layout(c: Command) -> &'static [Field] {
@@ -404,6 +507,11 @@ pub fn layout(c: Command) -> &'static [Field] {
         Command::Setpoint => LAYOUT_SETPOINT,
         Command::AxisStatus => LAYOUT_AXIS_STATUS,
         Command::AxisTelemetry => LAYOUT_AXIS_TELEMETRY,
+        Command::TelescopeGoto => LAYOUT_TELESCOPE_GOTO,
+        Command::TelescopeTrack => LAYOUT_TELESCOPE_TRACK,
+        Command::TelescopeCommand => LAYOUT_TELESCOPE_COMMAND,
+        Command::TelescopeStatus => LAYOUT_TELESCOPE_STATUS,
+        Command::TelescopeTarget => LAYOUT_TELESCOPE_TARGET,
     }
 }
 
@@ -431,6 +539,9 @@ impl Writer {
         self.put(&v.to_le_bytes())
     }
     fn i32(&mut self, v: i32) -> &mut Self {
+        self.put(&v.to_le_bytes())
+    }
+    fn i16(&mut self, v: i16) -> &mut Self {
         self.put(&v.to_le_bytes())
     }
     fn f32(&mut self, v: f32) -> &mut Self {
@@ -461,6 +572,9 @@ impl Reader<'_> {
     }
     fn i32(&mut self) -> i32 {
         i32::from_le_bytes(self.take())
+    }
+    fn i16(&mut self) -> i16 {
+        i16::from_le_bytes(self.take())
     }
     fn f32(&mut self) -> f32 {
         f32::from_le_bytes(self.take())
@@ -502,6 +616,38 @@ fn check_f32(message: &'static str, field: &'static str, v: f32) -> Result<(), D
     Ok(())
 }
 
+/// An ICRS place: RA in [0, 24) h, Dec in [−90, 90]°.
+fn check_place(message: &'static str, ra_h: f32, dec_deg: f32) -> Result<(), DecodeError> {
+    if !(ra_h.is_finite() && (0.0..24.0).contains(&ra_h)) {
+        return Err(range(message, "ra", ra_h, "0 ≤ ra < 24 h"));
+    }
+    if !(dec_deg.is_finite() && (-90.0..=90.0).contains(&dec_deg)) {
+        return Err(range(message, "dec", dec_deg, "-90..=90 deg"));
+    }
+    Ok(())
+}
+
+/// Tracking rates: |RA| ≤ 100″/s, |Dec| ≤ 300″/s (the i16 field in 0.01″/s); returns the Dec
+/// field.
+fn check_rates(message: &'static str, ra: f32, dec: f32) -> Result<i16, DecodeError> {
+    if !(ra.is_finite() && ra.abs() <= 100.0) {
+        return Err(range(message, "ra_rate", ra, "|x| ≤ 100 arcsec/s"));
+    }
+    if !(dec.is_finite() && dec.abs() <= 300.0) {
+        return Err(range(message, "dec_rate", dec, "|x| ≤ 300 arcsec/s"));
+    }
+    Ok((dec * 100.0).round() as i16)
+}
+
+/// A non-negative quantity in tenths, saturating at the u16 range (NaN → the maximum).
+fn tenths(v: f32) -> u16 {
+    if v.is_nan() {
+        u16::MAX
+    } else {
+        (v * 10.0).round().clamp(0.0, f32::from(u16::MAX)) as u16
+    }
+}
+
 fn enum_field<T>(
     message: &'static str,
     field: &'static str,
@@ -525,6 +671,11 @@ impl Message {
             Message::Setpoint { .. } => Command::Setpoint,
             Message::AxisStatus { .. } => Command::AxisStatus,
             Message::AxisTelemetry { .. } => Command::AxisTelemetry,
+            Message::TelescopeGoto { .. } => Command::TelescopeGoto,
+            Message::TelescopeTrack { .. } => Command::TelescopeTrack,
+            Message::TelescopeCommand { .. } => Command::TelescopeCommand,
+            Message::TelescopeStatus { .. } => Command::TelescopeStatus,
+            Message::TelescopeTarget { .. } => Command::TelescopeTarget,
         }
     }
 
@@ -541,7 +692,12 @@ impl Message {
             | Message::DriveStatus { node, .. }
             | Message::Setpoint { node, .. }
             | Message::AxisStatus { node, .. }
-            | Message::AxisTelemetry { node, .. } => node,
+            | Message::AxisTelemetry { node, .. }
+            | Message::TelescopeGoto { node, .. }
+            | Message::TelescopeTrack { node, .. }
+            | Message::TelescopeCommand { node, .. }
+            | Message::TelescopeStatus { node, .. }
+            | Message::TelescopeTarget { node, .. } => node,
         }
     }
 
@@ -624,6 +780,39 @@ impl Message {
                 check_f32(name, "position", position_deg)?;
                 check_f32(name, "velocity", velocity_deg_s)?;
                 w.f32(position_deg).f32(velocity_deg_s);
+            }
+            Message::TelescopeGoto { ra_h, dec_deg, .. }
+            | Message::TelescopeTarget { ra_h, dec_deg, .. } => {
+                check_place(name, ra_h, dec_deg)?;
+                w.f32(ra_h).f32(dec_deg);
+            }
+            Message::TelescopeTrack {
+                mode,
+                ra_rate_arcsec_s,
+                dec_rate_arcsec_s,
+                ..
+            } => {
+                let dec = check_rates(name, ra_rate_arcsec_s, dec_rate_arcsec_s)?;
+                w.u8(mode as u8).u8(0).i16(dec).f32(ra_rate_arcsec_s);
+            }
+            Message::TelescopeCommand { command, .. } => {
+                w.u8(command as u8);
+            }
+            Message::TelescopeStatus {
+                state,
+                pier_side,
+                track,
+                refusal,
+                time_to_target_s,
+                following_error_arcsec,
+                ..
+            } => {
+                w.u8(state as u8)
+                    .u8(pier_side as u8)
+                    .u8(track as u8)
+                    .u8(refusal as u8)
+                    .u16(tenths(time_to_target_s))
+                    .u16(tenths(following_error_arcsec));
             }
         }
         RawFrame::new(frame_id(self.node(), self.command()), &w.buf[..w.at])
@@ -745,6 +934,50 @@ impl Message {
                     setpoint,
                 }
             }
+            Command::TelescopeGoto | Command::TelescopeTarget => {
+                let (ra_h, dec_deg) = (r.f32(), r.f32());
+                check_place(name, ra_h, dec_deg)?;
+                if command == Command::TelescopeGoto {
+                    Message::TelescopeGoto {
+                        node,
+                        ra_h,
+                        dec_deg,
+                    }
+                } else {
+                    Message::TelescopeTarget {
+                        node,
+                        ra_h,
+                        dec_deg,
+                    }
+                }
+            }
+            Command::TelescopeTrack => {
+                let mode = enum_field(name, "mode", r.u8(), TrackMode::from_u8)?;
+                let _reserved = r.u8();
+                let dec = r.i16();
+                let ra_rate_arcsec_s = r.f32();
+                let dec_rate_arcsec_s = f32::from(dec) / 100.0;
+                check_rates(name, ra_rate_arcsec_s, dec_rate_arcsec_s)?;
+                Message::TelescopeTrack {
+                    node,
+                    mode,
+                    ra_rate_arcsec_s,
+                    dec_rate_arcsec_s,
+                }
+            }
+            Command::TelescopeCommand => Message::TelescopeCommand {
+                node,
+                command: enum_field(name, "command", r.u8(), TelescopeCommandKind::from_u8)?,
+            },
+            Command::TelescopeStatus => Message::TelescopeStatus {
+                node,
+                state: enum_field(name, "state", r.u8(), TelescopeState::from_u8)?,
+                pier_side: enum_field(name, "pier_side", r.u8(), PierSideCode::from_u8)?,
+                track: enum_field(name, "track", r.u8(), TrackMode::from_u8)?,
+                refusal: enum_field(name, "refusal", r.u8(), RefusalCode::from_u8)?,
+                time_to_target_s: f32::from(r.u16()) / 10.0,
+                following_error_arcsec: f32::from(r.u16()) / 10.0,
+            },
             Command::AxisTelemetry => {
                 let position_deg = r.f32();
                 let velocity_deg_s = r.f32();
@@ -821,7 +1054,78 @@ mod tests {
                 position_deg: 12.25,
                 velocity_deg_s: -0.004166,
             },
+            Message::TelescopeGoto {
+                node: 10,
+                ra_h: 6.7525,
+                dec_deg: -16.75,
+            },
+            Message::TelescopeTrack {
+                node: 10,
+                mode: TrackMode::Custom,
+                ra_rate_arcsec_s: 15.5,
+                dec_rate_arcsec_s: -1.25,
+            },
+            Message::TelescopeCommand {
+                node: 10,
+                command: TelescopeCommandKind::Park,
+            },
+            Message::TelescopeStatus {
+                node: 10,
+                state: TelescopeState::Tracking,
+                pier_side: PierSideCode::West,
+                track: TrackMode::Sidereal,
+                refusal: RefusalCode::BelowHorizon,
+                time_to_target_s: 12.5,
+                following_error_arcsec: 1.5,
+            },
+            Message::TelescopeTarget {
+                node: 10,
+                ra_h: 0.0,
+                dec_deg: 90.0,
+            },
         ]
+    }
+
+    #[test]
+    fn telescope_frames_refuse_bad_places_and_rates() {
+        for (ra, dec) in [(24.0, 0.0), (-0.1, 0.0), (1.0, 90.5), (f32::NAN, 0.0)] {
+            let m = Message::TelescopeGoto {
+                node: 10,
+                ra_h: ra,
+                dec_deg: dec,
+            };
+            assert!(m.encode().is_err(), "{m:?}");
+            let mut data = [0u8; 8];
+            data[..4].copy_from_slice(&ra.to_le_bytes());
+            data[4..].copy_from_slice(&dec.to_le_bytes());
+            let f = RawFrame::new(frame_id(10, Command::TelescopeGoto), &data).expect("frame");
+            assert!(matches!(
+                Message::decode(&f),
+                Err(DecodeError::OutOfRange { .. })
+            ));
+        }
+        let fast = Message::TelescopeTrack {
+            node: 10,
+            mode: TrackMode::Custom,
+            ra_rate_arcsec_s: 150.0,
+            dec_rate_arcsec_s: 0.0,
+        };
+        assert!(fast.encode().is_err());
+        // Saturating, non-negative status fields.
+        let st = Message::TelescopeStatus {
+            node: 10,
+            state: TelescopeState::Slewing,
+            pier_side: PierSideCode::East,
+            track: TrackMode::Off,
+            refusal: RefusalCode::None,
+            time_to_target_s: 1e9,
+            following_error_arcsec: f32::NAN,
+        };
+        let back = Message::decode(&st.encode().expect("encode")).expect("decode");
+        assert!(
+            matches!(back, Message::TelescopeStatus { time_to_target_s, following_error_arcsec, .. }
+            if time_to_target_s == 6553.5 && following_error_arcsec == 6553.5)
+        );
     }
 
     #[test]
@@ -958,6 +1262,7 @@ mod tests {
                 values.push(match fl.kind {
                     FieldKind::U8 => f64::from(b[0]),
                     FieldKind::U16 => f64::from(u16::from_le_bytes([b[0], b[1]])),
+                    FieldKind::I16 => f64::from(i16::from_le_bytes([b[0], b[1]])),
                     FieldKind::U32 => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
                     FieldKind::I32 => f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])),
                     FieldKind::F32 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
@@ -1024,6 +1329,38 @@ mod tests {
                     velocity_deg_s,
                     ..
                 } => vec![position_deg.into(), velocity_deg_s.into()],
+                Message::TelescopeGoto { ra_h, dec_deg, .. }
+                | Message::TelescopeTarget { ra_h, dec_deg, .. } => {
+                    vec![ra_h.into(), dec_deg.into()]
+                }
+                Message::TelescopeTrack {
+                    mode,
+                    ra_rate_arcsec_s,
+                    dec_rate_arcsec_s,
+                    ..
+                } => vec![
+                    (mode as u8).into(),
+                    0.0,
+                    (f64::from(dec_rate_arcsec_s) * 100.0).round(),
+                    ra_rate_arcsec_s.into(),
+                ],
+                Message::TelescopeCommand { command, .. } => vec![(command as u8).into()],
+                Message::TelescopeStatus {
+                    state,
+                    pier_side,
+                    track,
+                    refusal,
+                    time_to_target_s,
+                    following_error_arcsec,
+                    ..
+                } => vec![
+                    (state as u8).into(),
+                    (pier_side as u8).into(),
+                    (track as u8).into(),
+                    (refusal as u8).into(),
+                    (f64::from(time_to_target_s) * 10.0).round(),
+                    (f64::from(following_error_arcsec) * 10.0).round(),
+                ],
             };
             assert_eq!(values, expect, "{m:?}");
         }

@@ -19,8 +19,12 @@ fn transmitter(ids: &NodeIds, node: u8, c: Command) -> String {
             };
             name(ctrl)
         }
-        // Addressed to a controller: sent by the bridge or a tool.
+        // Addressed to a controller: sent by the bridge, a tool or the mount node.
         Command::Setpoint => name(ids.bridge),
+        // Addressed to the mount node: sent by the bridge.
+        Command::TelescopeGoto | Command::TelescopeTrack | Command::TelescopeCommand => {
+            name(ids.bridge)
+        }
         _ => name(node),
     }
 }
@@ -46,6 +50,23 @@ fn value_table(c: Command, field: &str) -> Option<Vec<(u8, &'static str)>> {
             table(SetpointMode::ALL, |x| x as u8, SetpointMode::name)
         }
         (Command::AxisStatus, "state") => table(AxisState::ALL, |x| x as u8, AxisState::name),
+        (Command::TelescopeTrack | Command::TelescopeStatus, "mode" | "track") => {
+            table(TrackMode::ALL, |x| x as u8, TrackMode::name)
+        }
+        (Command::TelescopeCommand, "command") => table(
+            TelescopeCommandKind::ALL,
+            |x| x as u8,
+            TelescopeCommandKind::name,
+        ),
+        (Command::TelescopeStatus, "state") => {
+            table(TelescopeState::ALL, |x| x as u8, TelescopeState::name)
+        }
+        (Command::TelescopeStatus, "pier_side") => {
+            table(PierSideCode::ALL, |x| x as u8, PierSideCode::name)
+        }
+        (Command::TelescopeStatus, "refusal") => {
+            table(RefusalCode::ALL, |x| x as u8, RefusalCode::name)
+        }
         _ => return None,
     })
 }
@@ -60,7 +81,7 @@ fn messages(ids: &NodeIds) -> Vec<(u16, String, Command, String)> {
         };
         out.push((frame_id(0, c), c.name().to_string(), c, tx.to_string()));
     }
-    let per_node: [(u8, &[Command]); 7] = [
+    let per_node: [(u8, &[Command]); 8] = [
         (
             ids.ascension.encoder,
             &[Command::Heartbeat, Command::Fault, Command::EncoderSample],
@@ -108,6 +129,17 @@ fn messages(ids: &NodeIds) -> Vec<(u16, String, Command, String)> {
             ],
         ),
         (ids.sync, &[Command::Heartbeat]),
+        (
+            ids.mount,
+            &[
+                Command::Heartbeat,
+                Command::TelescopeGoto,
+                Command::TelescopeTrack,
+                Command::TelescopeCommand,
+                Command::TelescopeStatus,
+                Command::TelescopeTarget,
+            ],
+        ),
     ];
     for (node, cmds) in per_node {
         let node_name = ids.name_of(node).unwrap_or("Node");
@@ -145,19 +177,26 @@ pub fn generate(ids: &NodeIds) -> String {
         let mut bit = 0;
         for fl in layout(*c) {
             let size = fl.bytes() * 8;
-            let signed = matches!(fl.kind, FieldKind::I32 | FieldKind::F32);
+            let signed = matches!(fl.kind, FieldKind::I16 | FieldKind::I32 | FieldKind::F32);
+            // "0.1 s": a scaled integer field.
+            let (factor, unit) = match fl.unit.split_once(' ') {
+                Some((f, u)) if f.parse::<f64>().is_ok() => (f, u),
+                _ => ("1", fl.unit),
+            };
+            let scale = factor.parse::<f64>().unwrap_or(1.0);
             let (min, max) = match fl.kind {
                 FieldKind::U8 => (0.0, 255.0),
-                FieldKind::U16 => (0.0, 65535.0),
+                FieldKind::U16 => (0.0, 65535.0 * scale),
+                FieldKind::I16 => (-32768.0 * scale, 32767.0 * scale),
                 FieldKind::U32 => (0.0, 4294967295.0),
                 FieldKind::I32 if fl.unit == "Hz" => (-350000.0, 350000.0),
                 FieldKind::I32 => (-2147483648.0, 2147483647.0),
                 FieldKind::F32 => (-100000.0, 100000.0),
             };
-            let unit = fl.unit.replace('|', " or ");
+            let unit = unit.replace('|', " or ");
             let _ = writeln!(
                 s,
-                " SG_ {} : {bit}|{size}@1{} (1,0) [{min}|{max}] \"{unit}\" Vector__XXX",
+                " SG_ {} : {bit}|{size}@1{} ({factor},0) [{min}|{max}] \"{unit}\" Vector__XXX",
                 fl.name,
                 if signed { "-" } else { "+" }
             );
@@ -205,5 +244,14 @@ fn comment(c: Command) -> &'static str {
         Command::Setpoint => "Setpoint for the addressed axis controller",
         Command::AxisStatus => "Axis-controller mode, state, fault bits and setpoint",
         Command::AxisTelemetry => "Axis position and velocity as the controller measures them",
+        Command::TelescopeGoto => "Slew to this ICRS place (RA h, Dec deg), then track it",
+        Command::TelescopeTrack => {
+            "Tracking rate: off, sidereal, lunar, solar or custom (RA, Dec arcsec/s)"
+        }
+        Command::TelescopeCommand => "Stop, park or unpark the telescope",
+        Command::TelescopeStatus => {
+            "Telescope state, pier side, tracking, last refusal, slew time left, following error"
+        }
+        Command::TelescopeTarget => "The mount node's current target (ICRS RA h, Dec deg)",
     }
 }

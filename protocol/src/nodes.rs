@@ -21,6 +21,8 @@ pub struct NodeIds {
     pub bridge: u8,
     /// Command-line tools (`torus can send`, tests) when they put frames on the bus.
     pub tool: u8,
+    /// The mount coordinator (`torus node mount`): targets → axis setpoints.
+    pub mount: u8,
 }
 
 impl Default for NodeIds {
@@ -39,6 +41,7 @@ impl Default for NodeIds {
             sync: 7,
             bridge: 8,
             tool: 9,
+            mount: 10,
         }
     }
 }
@@ -65,6 +68,7 @@ impl NodeIds {
             (self.sync, "Sync"),
             (self.bridge, "Bridge"),
             (self.tool, "Tool"),
+            (self.mount, "Mount"),
         ]
     }
 

@@ -1,0 +1,873 @@
+//! Mount coordinator node: turns telescope commands (GOTO an ICRS place, track, park, stop)
+//! into axis setpoints, one pair per SYNC.
+//!
+//! * Slews follow a synchronised trapezoid (both axes arrive together) within the configured
+//!   velocity and acceleration, as velocity setpoints with position feedback on the profile;
+//!   every pose on the way is checked against the working area before the slew starts.
+//! * Tracking sends position setpoints every cycle: the target's observed hour angle and
+//!   declination (SOFA, refreshed every second, interpolated between) turned into axis angles.
+//! * Pier side West flips to East when the target passes `flip_limit_deg` beyond the meridian;
+//!   a target that leaves the working area (sets, or would need the counterweight up) stops
+//!   tracking with `TargetLost`.
+//! * Every refused command is answered by a status frame carrying the refusal code at once.
+//!
+//! [`MountCoordinator`] is the whole behaviour with an explicit clock (seconds since the node's
+//! reference instant) and no I/O; [`MountNode`] is the bus loop around it.
+
+use torus_control::astro::{self, Site, Star, Utc};
+use torus_control::mount::{
+    AxisAngles, MountFrame, PierSide, Refusal, Slew, WorkingArea, separation_arcsec,
+};
+use torus_protocol::Message;
+use torus_protocol::can::{
+    AxisState, DriveState, NodeRole, NodeState, PierSideCode, RefusalCode, SetpointMode,
+    TelescopeCommandKind, TelescopeState, TrackMode,
+};
+use torus_protocol::nodes::NodeIds;
+
+use crate::bus::{BusError, CanBus};
+use crate::node::{BusCounters, Heartbeat, Port, Timing};
+
+/// Where UTC comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MountClock {
+    /// The system clock (the mount; NTP/PTP-disciplined).
+    System,
+    /// `epoch` at SYNC cycle 0, one period per cycle: simulations and tests.
+    Simulated { epoch: Utc },
+}
+
+#[derive(Debug, Clone)]
+pub struct MountSetup {
+    pub area: WorkingArea,
+    pub frame: MountFrame,
+    pub site: Site,
+    pub clock: MountClock,
+    pub period_s: f64,
+    pub slew_velocity_deg_s: f64,
+    pub slew_acceleration_deg_s2: f64,
+}
+
+/// Gain of the position feedback on the slew profile, 1/s.
+const SLEW_KP: f64 = 2.0;
+/// After the profile, keep closing the position error through the fast velocity loop until it
+/// is below one encoder count (0.0035°) before the slow position loop takes over, or give up
+/// waiting after `SETTLE_MAX_S`.
+const SETTLE_TOL_DEG: f64 = 0.003;
+const SETTLE_MAX_S: f64 = 8.0;
+/// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
+const SETTLE_CYCLES: u32 = 30;
+/// Cycles between status frames (10 Hz) and between target frames (1 Hz).
+const STATUS_EVERY: u64 = 10;
+const TARGET_EVERY: u64 = 100;
+
+/// A telescope command, decoded.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TelescopeCommand {
+    Goto(Star),
+    Track {
+        mode: TrackMode,
+        ra_rate: f64,
+        dec_rate: f64,
+    },
+    Stop,
+    Park,
+    Unpark,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Target {
+    /// A catalogue place, drifting at (rate − sidereal) for non-sidereal rates.
+    Place { star: Star, since: f64 },
+    /// Wherever the mount pointed when tracking started (HA, Dec at `since`).
+    Here { ha: f64, dec: f64, since: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum After {
+    Track,
+    Park,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Activity {
+    Parked,
+    Stopped {
+        hold: [f64; 2],
+    },
+    Slewing {
+        slew: Slew,
+        start: f64,
+        then: After,
+        flip: bool,
+    },
+    Tracking,
+}
+
+/// What to send this cycle: one setpoint per axis (loop coordinates).
+pub type AxisSetpoints = [(SetpointMode, f64); 2];
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct MountReport {
+    pub accepted: u64,
+    pub refused: u64,
+    pub flips: u64,
+    pub targets_lost: u64,
+    pub state: Option<u8>,
+    pub bus: BusCounters,
+}
+
+pub struct MountCoordinator {
+    setup: MountSetup,
+    reference: Option<Utc>,
+    activity: Activity,
+    target: Option<Target>,
+    track: TrackMode,
+    ra_rate: f64,
+    dec_rate: f64,
+    side: Option<PierSide>,
+    pub refusal: RefusalCode,
+    pub reason: String,
+    /// Observed (HA, Dec) of the target at whole seconds, for interpolation.
+    cache: [Option<(i64, (f64, f64))>; 2],
+    /// Loop positions from the controllers' telemetry.
+    pub measured: [Option<f64>; 2],
+    pub axis_state: [Option<AxisState>; 2],
+    pub drive_state: [Option<DriveState>; 2],
+    pub following_error_arcsec: f64,
+    time_to_target_s: f64,
+    last_hold_sent: f64,
+    settled_cycles: u32,
+    pub report: MountReport,
+}
+
+/// A place tracked at `ra_rate` (″/s of RA; sidereal = no drift) and `dec_rate` (″/s) moves
+/// against the stars; where it is `dt` seconds on.
+fn drift(star: &Star, ra_rate: f64, dec_rate: f64, dt: f64) -> Star {
+    Star {
+        ra_h: (star.ra_h + (astro::rates::SIDEREAL - ra_rate) * dt / 15.0 / 3600.0)
+            .rem_euclid(24.0),
+        dec_deg: (star.dec_deg + dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
+        ..*star
+    }
+}
+
+fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
+    match mode {
+        TrackMode::Off => 0.0,
+        TrackMode::Sidereal => astro::rates::SIDEREAL,
+        TrackMode::Lunar => astro::rates::LUNAR,
+        TrackMode::Solar => astro::rates::SOLAR,
+        TrackMode::Custom => custom,
+    }
+}
+
+impl MountCoordinator {
+    /// Powered up parked (the incremental encoders count from the park position).
+    pub fn new(setup: MountSetup) -> Self {
+        Self {
+            setup,
+            reference: None,
+            activity: Activity::Parked,
+            target: None,
+            track: TrackMode::Sidereal,
+            ra_rate: astro::rates::SIDEREAL,
+            dec_rate: 0.0,
+            side: None,
+            refusal: RefusalCode::None,
+            reason: String::new(),
+            cache: [None; 2],
+            measured: [None; 2],
+            axis_state: [None; 2],
+            drive_state: [None; 2],
+            following_error_arcsec: 0.0,
+            time_to_target_s: 0.0,
+            last_hold_sent: f64::NEG_INFINITY,
+            settled_cycles: 0,
+            report: MountReport::default(),
+        }
+    }
+
+    /// Fix the reference instant (seconds count from here).
+    pub fn set_reference(&mut self, utc: Utc) {
+        self.reference = Some(utc);
+    }
+
+    pub fn utc_at(&self, t: f64) -> Option<Utc> {
+        self.reference.map(|r| r.plus_seconds(t))
+    }
+
+    pub fn state(&self) -> TelescopeState {
+        match self.activity {
+            Activity::Parked => TelescopeState::Parked,
+            Activity::Stopped { .. } => TelescopeState::Stopped,
+            Activity::Slewing {
+                then: After::Park, ..
+            } => TelescopeState::Parking,
+            Activity::Slewing { flip: true, .. } => TelescopeState::Flipping,
+            Activity::Slewing { .. } => TelescopeState::Slewing,
+            Activity::Tracking => TelescopeState::Tracking,
+        }
+    }
+
+    pub fn pier_side(&self) -> Option<PierSide> {
+        self.side
+    }
+
+    fn measured_axes(&self) -> Option<AxisAngles> {
+        Some(
+            self.setup
+                .frame
+                .axes([self.measured[0]?, self.measured[1]?]),
+        )
+    }
+
+    fn ready(&self) -> Result<(), String> {
+        for (i, name) in ["ascension", "declination"].into_iter().enumerate() {
+            match self.axis_state[i] {
+                Some(AxisState::Fault | AxisState::EStopped) => {
+                    return Err(format!("the {name} axis is faulted: clear faults first"));
+                }
+                None => return Err(format!("no status from the {name} controller yet")),
+                _ => {}
+            }
+            if !matches!(
+                self.drive_state[i],
+                Some(DriveState::Ready | DriveState::Enabled)
+            ) {
+                return Err(format!(
+                    "the {name} drive is not enabled: enable the axes first"
+                ));
+            }
+            if self.measured[i].is_none() {
+                return Err(format!("no telemetry from the {name} controller yet"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Observed (HA deg, Dec deg) of a catalogue place at `t`, interpolated between whole
+    /// seconds (HA moves 15″/s; the curvature over a second is far below a milliarcsecond).
+    fn place_hadec(&mut self, star: &Star, since: f64, t: f64) -> Result<(f64, f64), String> {
+        let k = t.floor() as i64;
+        let mut at = |slot: usize, sec: i64| -> Result<(f64, f64), String> {
+            if let Some((s, v)) = self.cache[slot]
+                && s == sec
+            {
+                return Ok(v);
+            }
+            let utc = self.utc_at(sec as f64).ok_or("no time reference yet")?;
+            // Non-sidereal rates: the place drifts against the stars.
+            let drifted = drift(star, self.ra_rate, self.dec_rate, sec as f64 - since);
+            let o = astro::observe(&self.setup.site, utc, &drifted).map_err(|e| e.to_string())?;
+            let v = (o.ha_h * 15.0, o.dec_obs_deg);
+            self.cache[slot] = Some((sec, v));
+            Ok(v)
+        };
+        // Slots alternate by parity so consecutive seconds reuse each other's value.
+        let a = at((k.rem_euclid(2)) as usize, k)?;
+        let b = at(((k + 1).rem_euclid(2)) as usize, k + 1)?;
+        let f = t - k as f64;
+        let dha = torus_control::kinematics::wrap180(b.0 - a.0);
+        Ok((
+            torus_control::kinematics::wrap180(a.0 + f * dha),
+            a.1 + f * (b.1 - a.1),
+        ))
+    }
+
+    fn target_hadec(&mut self, t: f64) -> Result<(f64, f64), String> {
+        match self.target {
+            Some(Target::Place { star, since }) => self.place_hadec(&star, since, t),
+            Some(Target::Here { ha, dec, since }) => {
+                let dt = t - since;
+                Ok((
+                    torus_control::kinematics::wrap180(ha + self.ra_rate * dt / 3600.0),
+                    (dec + self.dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
+                ))
+            }
+            None => Err("no target".into()),
+        }
+    }
+
+    fn refuse(&mut self, code: RefusalCode, reason: String) -> Result<(), String> {
+        tracing::warn!(?code, "telescope command refused: {reason}");
+        self.refusal = code;
+        self.reason = reason.clone();
+        self.report.refused += 1;
+        Err(reason)
+    }
+
+    fn code_of(r: Refusal) -> RefusalCode {
+        match r {
+            Refusal::BelowHorizon => RefusalCode::BelowHorizon,
+            Refusal::Collision => RefusalCode::Collision,
+            Refusal::AxisRange => RefusalCode::AxisRange,
+            Refusal::InvalidTarget => RefusalCode::InvalidTarget,
+        }
+    }
+
+    /// Plan a slew from where the axes are to the target as it will be on arrival.
+    fn plan_to_target(
+        &mut self,
+        t: f64,
+        keep_side: Option<PierSide>,
+    ) -> Result<(Slew, PierSide), (RefusalCode, String)> {
+        let from = self
+            .measured_axes()
+            .ok_or((RefusalCode::NotReady, "no telemetry".to_string()))?;
+        let (v, a) = (
+            self.setup.slew_velocity_deg_s,
+            self.setup.slew_acceleration_deg_s2,
+        );
+        let mut arrive = t;
+        let mut plan = None;
+        // The target moves during the slew: aim at where it will be (two refinements suffice).
+        for _ in 0..3 {
+            let (ha, dec) = self
+                .target_hadec(arrive)
+                .map_err(|e| (RefusalCode::InvalidTarget, e))?;
+            let (to, side) = match keep_side {
+                Some(s) => {
+                    let to = AxisAngles::from_hadec(ha, dec, s);
+                    self.setup
+                        .area
+                        .check_target(to)
+                        .map_err(|e| (Self::code_of(e.code), e.reason))?;
+                    (to, s)
+                }
+                None => self
+                    .setup
+                    .area
+                    .pose_for(ha, dec, None)
+                    .map_err(|e| (Self::code_of(e.code), e.reason))?,
+            };
+            let slew = Slew::new(from, to, v, a);
+            arrive = t + slew.duration();
+            plan = Some((slew, side));
+        }
+        let (slew, side) = plan.ok_or((RefusalCode::InvalidTarget, "no plan".to_string()))?;
+        let (to, _) = slew.at(slew.duration());
+        self.setup.area.check_path(from, to).map_err(|e| {
+            (
+                Self::code_of(e.code),
+                format!("the slew path is blocked: {}", e.reason),
+            )
+        })?;
+        // Still reachable once there (it may set during a long slew).
+        self.setup
+            .area
+            .check_target(to)
+            .map_err(|e| (Self::code_of(e.code), e.reason))?;
+        Ok((slew, side))
+    }
+
+    /// Apply a command at time `t`. Err carries the reason (also kept in `reason`).
+    pub fn command(&mut self, t: f64, cmd: TelescopeCommand) -> Result<(), String> {
+        self.refusal = RefusalCode::None;
+        self.reason.clear();
+        match cmd {
+            TelescopeCommand::Unpark => {
+                if self.activity == Activity::Parked {
+                    let hold = self.setup.frame.loop_positions(self.park_axes());
+                    self.activity = Activity::Stopped { hold };
+                    self.last_hold_sent = f64::NEG_INFINITY;
+                }
+            }
+            TelescopeCommand::Stop => {
+                if !matches!(self.activity, Activity::Parked) {
+                    self.stop_here();
+                }
+            }
+            TelescopeCommand::Park => {
+                if self.activity == Activity::Parked {
+                    return Ok(());
+                }
+                if let Err(e) = self.ready() {
+                    return self.refuse(RefusalCode::NotReady, e);
+                }
+                let Some(from) = self.measured_axes() else {
+                    return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+                };
+                let park = self.park_axes();
+                if let Err(e) = self.setup.area.check_path(from, park) {
+                    return self.refuse(
+                        Self::code_of(e.code),
+                        format!("the path to park is blocked: {}", e.reason),
+                    );
+                }
+                let slew = Slew::new(
+                    from,
+                    park,
+                    self.setup.slew_velocity_deg_s,
+                    self.setup.slew_acceleration_deg_s2,
+                );
+                self.settled_cycles = 0;
+                self.activity = Activity::Slewing {
+                    slew,
+                    start: t,
+                    then: After::Park,
+                    flip: false,
+                };
+                self.time_to_target_s = slew.duration();
+            }
+            TelescopeCommand::Goto(star) => {
+                if let Err(e) = star.validate() {
+                    return self.refuse(RefusalCode::InvalidTarget, e.to_string());
+                }
+                if self.activity == Activity::Parked {
+                    return self.refuse(
+                        RefusalCode::Parked,
+                        "the telescope is parked: unpark first".into(),
+                    );
+                }
+                if let Err(e) = self.ready() {
+                    return self.refuse(RefusalCode::NotReady, e);
+                }
+                let previous = self.target;
+                self.target = Some(Target::Place { star, since: t });
+                self.cache = [None; 2];
+                match self.plan_to_target(t, None) {
+                    Ok((slew, side)) => {
+                        self.side = Some(side);
+                        self.settled_cycles = 0;
+                        self.activity = Activity::Slewing {
+                            slew,
+                            start: t,
+                            then: After::Track,
+                            flip: false,
+                        };
+                        self.time_to_target_s = slew.duration();
+                        tracing::info!(
+                            ra_h = star.ra_h,
+                            dec = star.dec_deg,
+                            side = side.name(),
+                            seconds = slew.duration(),
+                            "slewing"
+                        );
+                    }
+                    Err((code, reason)) => {
+                        self.target = previous;
+                        self.cache = [None; 2];
+                        return self.refuse(code, reason);
+                    }
+                }
+            }
+            TelescopeCommand::Track {
+                mode,
+                ra_rate,
+                dec_rate,
+            } => {
+                if !(ra_rate.is_finite() && dec_rate.is_finite()) {
+                    return self.refuse(
+                        RefusalCode::InvalidTarget,
+                        "tracking rates must be finite".into(),
+                    );
+                }
+                // Re-anchor a drifting target at the current instant before the rate changes.
+                if let Some(Target::Place { star, since }) = self.target {
+                    let drifted = drift(&star, self.ra_rate, self.dec_rate, t - since);
+                    self.target = Some(Target::Place {
+                        star: drifted,
+                        since: t,
+                    });
+                }
+                if let (Some(Target::Here { .. }), Ok(hd)) = (self.target, self.target_hadec(t)) {
+                    self.target = Some(Target::Here {
+                        ha: hd.0,
+                        dec: hd.1,
+                        since: t,
+                    });
+                }
+                self.track = mode;
+                self.ra_rate = mode_rate(mode, ra_rate);
+                self.dec_rate = if mode == TrackMode::Custom {
+                    dec_rate
+                } else {
+                    0.0
+                };
+                self.cache = [None; 2];
+                match (mode, self.activity) {
+                    (_, Activity::Parked) => {}
+                    (TrackMode::Off, Activity::Tracking) => self.stop_here(),
+                    (TrackMode::Off, _) => {}
+                    (_, Activity::Stopped { .. }) => {
+                        if let Err(e) = self.ready() {
+                            return self.refuse(RefusalCode::NotReady, e);
+                        }
+                        // Track from here: the current pointing becomes the target.
+                        let Some((ha, dec, side)) = self.measured_axes().map(AxisAngles::to_hadec)
+                        else {
+                            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+                        };
+                        let previous = self.target;
+                        self.target = Some(Target::Here { ha, dec, since: t });
+                        if let Err(e) = self
+                            .setup
+                            .area
+                            .check_target(AxisAngles::from_hadec(ha, dec, side))
+                        {
+                            self.target = previous;
+                            return self.refuse(Self::code_of(e.code), e.reason);
+                        }
+                        self.side = Some(side);
+                        self.activity = Activity::Tracking;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        self.report.accepted += 1;
+        Ok(())
+    }
+
+    fn park_axes(&self) -> AxisAngles {
+        AxisAngles {
+            ra_deg: self.setup.frame.park[0],
+            dec_deg: self.setup.frame.park[1],
+        }
+    }
+
+    fn stop_here(&mut self) {
+        let hold = match (self.measured[0], self.measured[1]) {
+            (Some(a), Some(b)) => [a, b],
+            _ => [0.0, 0.0],
+        };
+        self.activity = Activity::Stopped { hold };
+        self.last_hold_sent = f64::NEG_INFINITY;
+        self.time_to_target_s = 0.0;
+    }
+
+    fn hold(&mut self, t: f64, hold: [f64; 2]) -> Option<AxisSetpoints> {
+        // Refresh once a second; the controllers keep their last setpoint meanwhile.
+        if t - self.last_hold_sent >= 1.0 {
+            self.last_hold_sent = t;
+            Some([
+                (SetpointMode::Position, hold[0]),
+                (SetpointMode::Position, hold[1]),
+            ])
+        } else {
+            None
+        }
+    }
+
+    /// One cycle at time `t`: the setpoints to send, if any.
+    pub fn step(&mut self, t: f64) -> Option<AxisSetpoints> {
+        // A faulted axis refuses setpoints; stop planning motion it cannot follow.
+        let moving = matches!(self.activity, Activity::Slewing { .. } | Activity::Tracking);
+        if moving && let Err(e) = self.ready() {
+            self.refusal = RefusalCode::NotReady;
+            self.reason = e;
+            self.stop_here();
+            return None;
+        }
+        match self.activity {
+            Activity::Parked => {
+                let hold = self.setup.frame.loop_positions(self.park_axes());
+                if self.measured.iter().all(Option::is_some) && self.ready().is_ok() {
+                    self.hold(t, hold)
+                } else {
+                    None
+                }
+            }
+            Activity::Stopped { hold } => {
+                self.following_error_arcsec = 0.0;
+                if self.ready().is_ok() {
+                    self.hold(t, hold)
+                } else {
+                    None
+                }
+            }
+            Activity::Slewing {
+                slew, start, then, ..
+            } => {
+                let tau = t - start;
+                self.time_to_target_s = (slew.duration() - tau).max(0.0);
+                if tau >= slew.duration() && tau < slew.duration() + SETTLE_MAX_S {
+                    // Settle on the goal (the target as it moves now, or park).
+                    let goal = match then {
+                        After::Park => Some((self.park_axes(), [0.0, 0.0])),
+                        After::Track => {
+                            let side = self.side.unwrap_or(PierSide::East);
+                            self.target_hadec(t).ok().map(|(ha, dec)| {
+                                (
+                                    AxisAngles::from_hadec(ha, dec, side),
+                                    [self.ra_rate / 3600.0, 0.0],
+                                )
+                            })
+                        }
+                    };
+                    if let (Some((goal, vff)), Some(m)) = (goal, self.measured_axes()) {
+                        let g = self.setup.frame.loop_positions(goal);
+                        let mm = self.setup.frame.loop_positions(m);
+                        let err = [g[0] - mm[0], g[1] - mm[1]];
+                        if err[0].abs() > SETTLE_TOL_DEG || err[1].abs() > SETTLE_TOL_DEG {
+                            self.settled_cycles = 0;
+                        } else {
+                            self.settled_cycles += 1;
+                        }
+                        if self.settled_cycles < SETTLE_CYCLES {
+                            let lim = self.setup.slew_velocity_deg_s;
+                            return Some([
+                                (
+                                    SetpointMode::Velocity,
+                                    (vff[0] + SLEW_KP * err[0]).clamp(-lim, lim),
+                                ),
+                                (
+                                    SetpointMode::Velocity,
+                                    (vff[1] + SLEW_KP * err[1]).clamp(-lim, lim),
+                                ),
+                            ]);
+                        }
+                    }
+                }
+                if tau >= slew.duration() {
+                    match then {
+                        After::Park => {
+                            self.activity = Activity::Parked;
+                            self.side = None;
+                            self.last_hold_sent = f64::NEG_INFINITY;
+                            return self.step(t);
+                        }
+                        After::Track if self.track == TrackMode::Off => {
+                            let (end, _) = slew.at(slew.duration());
+                            let hold = self.setup.frame.loop_positions(end);
+                            self.activity = Activity::Stopped { hold };
+                            self.last_hold_sent = f64::NEG_INFINITY;
+                            return self.step(t);
+                        }
+                        After::Track => {
+                            self.activity = Activity::Tracking;
+                            return self.step(t);
+                        }
+                    }
+                }
+                let (p, v) = slew.at(tau);
+                let p = self.setup.frame.loop_positions(p);
+                let lim = 1.25 * self.setup.slew_velocity_deg_s;
+                let mut out = [(SetpointMode::Velocity, 0.0); 2];
+                for k in 0..2 {
+                    let m = self.measured[k].unwrap_or(p[k]);
+                    out[k].1 = (v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim);
+                }
+                Some(out)
+            }
+            Activity::Tracking => {
+                let (ha, dec) = match self.target_hadec(t) {
+                    Ok(v) => v,
+                    Err(e) => {
+                        self.refusal = RefusalCode::TargetLost;
+                        self.reason = e;
+                        self.stop_here();
+                        return None;
+                    }
+                };
+                let side = self.side.unwrap_or(PierSide::East);
+                if side == PierSide::West
+                    && self.setup.area.pier_side_for(ha, Some(side)) == PierSide::East
+                {
+                    // Past the flip limit: slew over to pier side East and carry on.
+                    match self.plan_to_target(t, Some(PierSide::East)) {
+                        Ok((slew, s)) => {
+                            tracing::info!(ha, seconds = slew.duration(), "meridian flip");
+                            self.side = Some(s);
+                            self.report.flips += 1;
+                            self.settled_cycles = 0;
+                            self.activity = Activity::Slewing {
+                                slew,
+                                start: t,
+                                then: After::Track,
+                                flip: true,
+                            };
+                            return self.step(t);
+                        }
+                        Err((_, reason)) => {
+                            self.target_lost(format!("meridian flip impossible: {reason}"));
+                            return None;
+                        }
+                    }
+                }
+                let axes = AxisAngles::from_hadec(ha, dec, side);
+                if let Err(e) = self.setup.area.check_target(axes) {
+                    self.target_lost(e.reason);
+                    return None;
+                }
+                if let Some(m) = self.measured_axes() {
+                    let (mh, md, _) = m.to_hadec();
+                    self.following_error_arcsec = separation_arcsec((ha, dec), (mh, md));
+                }
+                self.time_to_target_s = 0.0;
+                let p = self.setup.frame.loop_positions(axes);
+                Some([
+                    (SetpointMode::Position, p[0]),
+                    (SetpointMode::Position, p[1]),
+                ])
+            }
+        }
+    }
+
+    fn target_lost(&mut self, reason: String) {
+        tracing::warn!("tracking stopped: {reason}");
+        self.refusal = RefusalCode::TargetLost;
+        self.reason = reason;
+        self.report.targets_lost += 1;
+        self.stop_here();
+    }
+
+    pub fn status(&self, node: u8) -> Message {
+        Message::TelescopeStatus {
+            node,
+            state: self.state(),
+            pier_side: match self.side {
+                Some(PierSide::East) => PierSideCode::East,
+                Some(PierSide::West) => PierSideCode::West,
+                None => PierSideCode::Unknown,
+            },
+            track: self.track,
+            refusal: self.refusal,
+            time_to_target_s: self.time_to_target_s as f32,
+            following_error_arcsec: self.following_error_arcsec as f32,
+        }
+    }
+
+    /// The target's ICRS place now (for the target frame), if it is a catalogue place.
+    pub fn target_place(&self, t: f64) -> Option<(f64, f64)> {
+        match self.target {
+            Some(Target::Place { star, since }) => {
+                let d = drift(&star, self.ra_rate, self.dec_rate, t - since);
+                Some((d.ra_h, d.dec_deg))
+            }
+            _ => None,
+        }
+    }
+}
+
+pub struct MountNode {
+    pub id: u8,
+    pub ids: NodeIds,
+    pub timing: Timing,
+    pub setup: MountSetup,
+}
+
+impl MountNode {
+    pub async fn run<B: CanBus>(
+        self,
+        bus: B,
+        stop: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<MountReport, BusError> {
+        tokio::pin!(stop);
+        let mut port = Port::new(bus, self.id);
+        let mut hb = Heartbeat::new(NodeRole::Mount);
+        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
+        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let (id, ids) = (self.id, self.ids);
+        let clock = self.setup.clock;
+        let period = self.setup.period_s;
+        let mut c = MountCoordinator::new(self.setup);
+        let mut t = 0.0;
+        let mut cycles: u64 = 0;
+        let mut last_cycle: Option<u32> = None;
+        let mut wall_ref: Option<std::time::SystemTime> = None;
+        let axis_of = |n: u8| {
+            (n == ids.ascension.controller)
+                .then_some(0)
+                .or((n == ids.declination.controller).then_some(1))
+        };
+        let drive_of = |n: u8| {
+            (n == ids.ascension.driver)
+                .then_some(0)
+                .or((n == ids.declination.driver).then_some(1))
+        };
+        loop {
+            c.report.bus = port.counters;
+            c.report.state = Some(c.state() as u8);
+            tokio::select! {
+                _ = &mut stop => return Ok(c.report),
+                m = port.recv() => {
+                    let m = match m {
+                        Ok(Some(m)) => m,
+                        Ok(None) => continue,
+                        Err(e) if e.is_fatal() => return Err(e),
+                        Err(_) => continue,
+                    };
+                    let mut answer = false;
+                    match m {
+                        Message::Sync { cycle } => {
+                            // Time: simulated from the SYNC count, or the system clock.
+                            match (clock, last_cycle) {
+                                (MountClock::Simulated { epoch }, None) => c.set_reference(epoch),
+                                (MountClock::System, None) => {
+                                    let now = std::time::SystemTime::now();
+                                    wall_ref = Some(now);
+                                    let secs = now.duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+                                    match Utc::from_unix(secs) {
+                                        Ok(u) => c.set_reference(u),
+                                        Err(e) => tracing::error!("system clock: {e}"),
+                                    }
+                                }
+                                _ => {}
+                            }
+                            t = match clock {
+                                MountClock::Simulated { .. } => f64::from(cycle) * period,
+                                MountClock::System => wall_ref
+                                    .and_then(|r| r.elapsed().ok())
+                                    .map_or(t, |d| d.as_secs_f64()),
+                            };
+                            last_cycle = Some(cycle);
+                            cycles += 1;
+                            if let Some(sp) = c.step(t) {
+                                for (k, (mode, value)) in sp.into_iter().enumerate() {
+                                    port.send(Message::Setpoint { node: ids.axis(k as u8).controller, mode, seq: cycle as u16, value: value as f32 }).await;
+                                }
+                            }
+                            answer = cycles.is_multiple_of(STATUS_EVERY);
+                            if cycles.is_multiple_of(TARGET_EVERY) && let Some((ra_h, dec_deg)) = c.target_place(t) {
+                                port.send(Message::TelescopeTarget { node: id, ra_h: ra_h as f32, dec_deg: dec_deg as f32 }).await;
+                            }
+                        }
+                        Message::AxisTelemetry { node, position_deg, .. } => if let Some(k) = axis_of(node) {
+                            c.measured[k] = Some(f64::from(position_deg));
+                        },
+                        Message::AxisStatus { node, state, .. } => if let Some(k) = axis_of(node) {
+                            c.axis_state[k] = Some(state);
+                        },
+                        Message::DriveStatus { node, state, .. } => if let Some(k) = drive_of(node) {
+                            c.drive_state[k] = Some(state);
+                        },
+                        Message::TelescopeGoto { node, ra_h, dec_deg } if node == id => {
+                            let _ = c.command(t, TelescopeCommand::Goto(Star::at(f64::from(ra_h), f64::from(dec_deg))));
+                            answer = true;
+                            if let Some((ra_h, dec_deg)) = c.target_place(t) {
+                                port.send(Message::TelescopeTarget { node: id, ra_h: ra_h as f32, dec_deg: dec_deg as f32 }).await;
+                            }
+                        }
+                        Message::TelescopeTrack { node, mode, ra_rate_arcsec_s, dec_rate_arcsec_s } if node == id => {
+                            let _ = c.command(t, TelescopeCommand::Track { mode, ra_rate: f64::from(ra_rate_arcsec_s), dec_rate: f64::from(dec_rate_arcsec_s) });
+                            answer = true;
+                        }
+                        Message::TelescopeCommand { node, command } if node == id => {
+                            let cmd = match command {
+                                TelescopeCommandKind::Stop => TelescopeCommand::Stop,
+                                TelescopeCommandKind::Park => TelescopeCommand::Park,
+                                TelescopeCommandKind::Unpark => TelescopeCommand::Unpark,
+                            };
+                            let _ = c.command(t, cmd);
+                            answer = true;
+                        }
+                        Message::EStop { .. } => {
+                            c.stop_here();
+                            answer = true;
+                        }
+                        _ => {}
+                    }
+                    if answer {
+                        port.send(c.status(id)).await;
+                    }
+                }
+                _ = beat.tick() => {
+                    let m = hb.message(id, NodeState::Operational, 0);
+                    port.send(m).await;
+                }
+            }
+        }
+    }
+}

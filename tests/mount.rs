@@ -1,0 +1,402 @@
+//! The telescope layer over the bus: the mount coordinator among the axis nodes on the
+//! in-memory hub, stepped SYNC and tokio's paused clock, so ten minutes of tracking take
+//! seconds and every run is the same. The encoder quantises (whole counts, 12.76″).
+
+use std::time::Duration;
+
+use torus::config::TorusConfig;
+use torus_control::astro::{self, Star, Utc};
+use torus_control::mount::{AxisAngles, separation_arcsec};
+use torus_nodes::bus::MemoryBus;
+use torus_nodes::plant::lock;
+use torus_nodes::system::{RunningSystem, Tool};
+use torus_protocol::Message;
+use torus_protocol::can::{
+    AxisMask, PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeState,
+};
+
+const LONG: Duration = Duration::from_secs(3600);
+/// 2026-12-12 03:00 UTC, 22:00 in Bogotá.
+const EPOCH: &str = "2026-12-12T03:00:00Z";
+/// Betelgeuse (Hipparcos, ICRS): about 2.5 h east of the meridian at the epoch.
+const BETELGEUSE: (f64, f64) = (5.919_529, 7.407_064);
+
+fn config(extra: &str) -> TorusConfig {
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    let text = shipped
+        .replace("quantise = false", "quantise = true")
+        .replace(
+            "# epoch = \"2026-12-12T05:00:00Z\"",
+            &format!("epoch = \"{EPOCH}\""),
+        );
+    assert!(text.contains("quantise = true") && text.contains(EPOCH));
+    TorusConfig::parse(&format!("{text}\n{extra}"), "test").expect("config")
+}
+
+struct Telescope {
+    cfg: TorusConfig,
+    sys: RunningSystem,
+    tool: Tool<MemoryBus>,
+    mount: tokio::task::JoinHandle<
+        Result<torus_nodes::mount::MountReport, torus_nodes::bus::BusError>,
+    >,
+    stop: tokio::sync::watch::Sender<bool>,
+}
+
+impl Telescope {
+    async fn start(cfg: TorusConfig) -> Self {
+        let ids = cfg.bus.nodes;
+        let plant = cfg.plant_sim().expect("plant").shared();
+        let setup = cfg
+            .system_setup(plant, torus::stack::stepped_sync(&ids))
+            .expect("setup");
+        let sys = RunningSystem::spawn(setup);
+        let (stop, mut rx) = tokio::sync::watch::channel(false);
+        let node = cfg.mount_node(true).expect("mount node");
+        let bus = sys.attach().expect("attach");
+        let mount = tokio::spawn(node.run(bus, async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }));
+        let mut tool = sys.tool(ids.tool).expect("tool");
+        tool.wait_syncs(5, LONG).await.expect("SYNC");
+        tool.enable(AxisMask::BOTH, LONG).await.expect("enable");
+        tool.wait_syncs(5, LONG).await.expect("SYNC");
+        Self {
+            cfg,
+            sys,
+            tool,
+            mount,
+            stop,
+        }
+    }
+
+    async fn command(&mut self, command: TelescopeCommandKind) {
+        let node = self.cfg.bus.nodes.mount;
+        self.tool
+            .send(Message::TelescopeCommand { node, command })
+            .await;
+    }
+
+    async fn goto(&mut self, ra_h: f64, dec_deg: f64) {
+        let node = self.cfg.bus.nodes.mount;
+        let (ra_h, dec_deg) = (ra_h as f32, dec_deg as f32);
+        self.tool
+            .send(Message::TelescopeGoto {
+                node,
+                ra_h,
+                dec_deg,
+            })
+            .await;
+    }
+
+    /// The first status within 20 cycles that matches (the answer to a command comes at
+    /// once, but a periodic one sent just before it may come first); the last one seen if
+    /// none does.
+    async fn answer(&mut self, pred: impl Fn(&Message) -> bool) -> Message {
+        let mut seen = None;
+        let mut syncs = 0;
+        self.tool
+            .wait_for(LONG, |m| {
+                if matches!(m, Message::Sync { .. }) {
+                    syncs += 1;
+                }
+                let status = matches!(m, Message::TelescopeStatus { .. });
+                if status {
+                    seen = Some(*m);
+                }
+                syncs > 20 || (status && pred(m))
+            })
+            .await
+            .expect("status");
+        seen.expect("a status frame")
+    }
+
+    /// The status frame answering a command (sent at once, before the next SYNC's).
+    async fn status(&mut self) -> Message {
+        self.tool
+            .wait_for(LONG, |m| matches!(m, Message::TelescopeStatus { .. }))
+            .await
+            .expect("status")
+    }
+
+    /// SYNCs until a status matches (None after `max` cycles).
+    async fn until(&mut self, max: u32, pred: impl Fn(&Message) -> bool) -> Option<u32> {
+        self.tool
+            .syncs_until(max, LONG, |m| {
+                matches!(m, Message::TelescopeStatus { .. }) && pred(m)
+            })
+            .await
+    }
+
+    /// True pointing (plant positions, not the quantised encoder) vs the target, arcsec, for
+    /// every cycle from `from` on: the target from SOFA directly, independent of the node's
+    /// interpolation.
+    fn tracking_errors(&self, star: Star, from: u32) -> Vec<f64> {
+        let p = lock(&self.sys.plant);
+        let frame = self.cfg.mount.frame();
+        let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
+        let ts = self.cfg.control.period_s;
+        let (ra, dec) = (p.history(0), p.history(1));
+        // The mount node's simulated clock: the epoch is SYNC cycle 0.
+        ra.iter()
+            .zip(dec.iter())
+            .filter(|(a, _)| a.cycle >= from && a.cycle % 50 == 0)
+            .map(|(a, d)| {
+                let t = f64::from(a.cycle) * ts;
+                let o =
+                    astro::observe(&self.cfg.site, epoch.plus_seconds(t), &star).expect("observe");
+                let (h, dd, _) = frame.axes([a.position_deg, d.position_deg]).to_hadec();
+                separation_arcsec((o.ha_h * 15.0, o.dec_obs_deg), (h, dd))
+            })
+            .collect()
+    }
+
+    async fn shutdown(self) -> torus_nodes::mount::MountReport {
+        let _ = self.stop.send(true);
+        let r = self.mount.await.expect("join").expect("mount");
+        self.sys.shutdown().await;
+        r
+    }
+}
+
+fn state_of(m: &Message) -> Option<(TelescopeState, RefusalCode, PierSideCode)> {
+    match *m {
+        Message::TelescopeStatus {
+            state,
+            refusal,
+            pier_side,
+            ..
+        } => Some((state, refusal, pier_side)),
+        _ => None,
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
+    let mut scope = Telescope::start(config("")).await;
+    // Parked at power-up: a GOTO is refused until unparked.
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 != RefusalCode::None))
+        .await;
+    assert_eq!(
+        state_of(&st),
+        Some((
+            TelescopeState::Parked,
+            RefusalCode::Parked,
+            PierSideCode::Unknown
+        ))
+    );
+    scope.command(TelescopeCommandKind::Unpark).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Parked))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Stopped));
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Stopped))
+        .await;
+    let Message::TelescopeStatus {
+        state,
+        refusal,
+        pier_side,
+        time_to_target_s,
+        ..
+    } = st
+    else {
+        unreachable!()
+    };
+    assert_eq!(
+        (state, refusal),
+        (TelescopeState::Slewing, RefusalCode::None),
+        "{st:?}"
+    );
+    // East of the meridian: pier side west.
+    assert_eq!(pier_side, PierSideCode::West);
+    let slew_cycles = scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking after the slew");
+    let slewed = f64::from(slew_cycles) * 0.01;
+    // The profile, then settling inside one encoder count before tracking starts.
+    assert!(
+        slewed >= f64::from(time_to_target_s) - 0.1 && slewed < f64::from(time_to_target_s) + 8.0,
+        "slew {slewed} s, planned {time_to_target_s} s"
+    );
+    let tracking_from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    // Ten minutes of tracking.
+    scope.tool.wait_syncs(60_000, LONG).await.expect("SYNC");
+    let Message::TelescopeStatus {
+        state,
+        following_error_arcsec,
+        ..
+    } = scope.status().await
+    else {
+        unreachable!()
+    };
+    assert_eq!(state, TelescopeState::Tracking);
+    // Figures once the takeover transient has died out: the last 6 of the 10 minutes.
+    let settle = 24_000;
+    let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
+    // From the start of tracking: the position loop's takeover transient (open: the RA loop
+    // swings out ~1.5° and returns on the PI's 28 s tail).
+    let e0 = scope.tracking_errors(star, tracking_from);
+    let transient = e0.iter().copied().fold(0.0, f64::max);
+    let e = scope.tracking_errors(star, tracking_from + settle);
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let max = e.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "GOTO {slewed:.2} s; takeover transient peak {transient:.0}″; tracking over the last {:.0} s: RMS {rms:.2}″, max {max:.2}″ (true pointing vs SOFA; encoder count 12.76″); node's own following error {following_error_arcsec:.1}″",
+        e.len() as f64 * 0.5
+    );
+    assert!(e.len() >= 700, "{}", e.len());
+    // Well inside one encoder count: the loop tracks between counts.
+    assert!(rms < 6.0 && max < 20.0, "RMS {rms}″, max {max}″");
+    let r = scope.shutdown().await;
+    assert_eq!(
+        (r.accepted, r.refused, r.flips, r.targets_lost),
+        (2, 1, 0, 0),
+        "{r:?}"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn unreachable_targets_are_refused_with_the_reason_and_nothing_moves() {
+    // A collision zone around where Betelgeuse is at the epoch (pier side west).
+    let cfg = config("");
+    let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
+    let o =
+        astro::observe(&cfg.site, epoch, &Star::at(BETELGEUSE.0, BETELGEUSE.1)).expect("observe");
+    let a = AxisAngles::from_hadec(
+        o.ha_h * 15.0,
+        o.dec_obs_deg,
+        torus_control::mount::PierSide::West,
+    );
+    let zone = format!(
+        "[[mount.zones]]\nname = \"test strut\"\nra_deg = [{}, {}]\ndec_deg = [{}, {}]\n",
+        a.ra_deg - 10.0,
+        a.ra_deg + 10.0,
+        a.dec_deg - 10.0,
+        (a.dec_deg + 10.0).min(180.0)
+    );
+    let mut scope = Telescope::start(config(&zone)).await;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped))
+        .await;
+    // At the epoch a star at RA 17 h is well below the horizon.
+    scope.goto(17.0, -20.0).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 != RefusalCode::None))
+        .await;
+    assert_eq!(
+        state_of(&st).map(|s| (s.0, s.1)),
+        Some((TelescopeState::Stopped, RefusalCode::BelowHorizon))
+    );
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 == RefusalCode::Collision))
+        .await;
+    assert_eq!(
+        state_of(&st).map(|s| (s.0, s.1)),
+        Some((TelescopeState::Stopped, RefusalCode::Collision))
+    );
+    // Nothing moved.
+    scope.tool.wait_syncs(200, LONG).await.expect("SYNC");
+    let moved = {
+        let p = lock(&scope.sys.plant);
+        p.history(0)
+            .iter()
+            .chain(p.history(1))
+            .map(|s| s.position_deg.abs())
+            .fold(0.0, f64::max)
+    };
+    assert!(moved < 1e-3, "moved {moved}°");
+    let r = scope.shutdown().await;
+    assert_eq!((r.accepted, r.refused), (1, 2), "{r:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn tracking_flips_at_the_meridian_limit_and_parks() {
+    // A star 3 min east of the meridian at the epoch; flip 1° (4 min) past it.
+    let cfg = config("");
+    let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
+    let (_, _, lst) = astro::sidereal_time(&cfg.site, epoch).expect("lst");
+    let ra = (lst + 0.05).rem_euclid(24.0);
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+        .expect("config");
+    assert!(text.contains("flip_limit_deg = 5.0"));
+    let mut cfg = cfg;
+    cfg.mount.flip_limit_deg = 1.0;
+    let mut scope = Telescope::start(cfg).await;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped))
+        .await;
+    scope.goto(ra, 10.0).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Stopped))
+        .await;
+    assert_eq!(
+        state_of(&st).map(|s| (s.0, s.2)),
+        Some((TelescopeState::Slewing, PierSideCode::West)),
+        "{st:?}"
+    );
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking");
+    // The flip: about 7 minutes after the epoch, the mount changes sides and tracks on.
+    let flip = scope
+        .until(60_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Flipping)
+        })
+        .await
+        .expect("flip");
+    let st = scope.status().await;
+    assert_eq!(
+        state_of(&st).map(|s| s.2),
+        Some(PierSideCode::East),
+        "{st:?}"
+    );
+    scope
+        .until(20_000, |m| {
+            state_of(m)
+                .is_some_and(|s| s.0 == TelescopeState::Tracking && s.2 == PierSideCode::East)
+        })
+        .await
+        .expect("tracking on the east side");
+    eprintln!("flip after {:.0} s of tracking", f64::from(flip) * 0.01);
+    // Park: back to RA 0°, Dec −90°.
+    scope.command(TelescopeCommandKind::Park).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Tracking))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Parking));
+    scope
+        .until(30_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Parked)
+        })
+        .await
+        .expect("parked");
+    scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
+    {
+        let p = lock(&scope.sys.plant);
+        let at = |k: usize| p.history(k).last().map_or(f64::NAN, |s| s.position_deg);
+        // Loop coordinates are zero at park.
+        assert!(
+            at(0).abs() < 0.01 && at(1).abs() < 0.01,
+            "{} {}",
+            at(0),
+            at(1)
+        );
+    }
+    let r = scope.shutdown().await;
+    assert_eq!(r.flips, 1, "{r:?}");
+}
