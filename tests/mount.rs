@@ -239,23 +239,26 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
         unreachable!()
     };
     assert_eq!(state, TelescopeState::Tracking);
-    // Figures once the takeover transient has died out: the last 6 of the 10 minutes.
-    let settle = 24_000;
+    // Steady tracking: from 2 minutes on.
+    let settle = 12_000;
     let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
-    // From the start of tracking: the position loop's takeover transient (open: the RA loop
-    // swings out ~1.5° and returns on the PI's 28 s tail).
+    // From the start of tracking, acquisition included: the position loop takes over from
+    // the velocity loop's dithering command and returns on its PI's 28 s tail.
     let e0 = scope.tracking_errors(star, tracking_from);
     let transient = e0.iter().copied().fold(0.0, f64::max);
     let e = scope.tracking_errors(star, tracking_from + settle);
     let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
     let max = e.iter().copied().fold(0.0, f64::max);
     eprintln!(
-        "GOTO {slewed:.2} s; takeover transient peak {transient:.0}″; tracking over the last {:.0} s: RMS {rms:.2}″, max {max:.2}″ (true pointing vs SOFA; encoder count 12.76″); node's own following error {following_error_arcsec:.1}″",
+        "GOTO {slewed:.2} s; tracking from 120 s to the end ({:.0} s): RMS {rms:.2}″, max {max:.2}″ (true pointing vs SOFA; encoder count 12.76″); node's own following error {following_error_arcsec:.1}″",
         e.len() as f64 * 0.5
     );
-    assert!(e.len() >= 700, "{}", e.len());
+    let rms0 = (e0.iter().map(|x| x * x).sum::<f64>() / e0.len() as f64).sqrt();
+    eprintln!("over all 10 minutes: RMS {rms0:.1}″, max {transient:.1}″");
+    assert!(transient < 600.0, "acquisition transient {transient}″");
+    assert!(e.len() >= 900, "{}", e.len());
     // Well inside one encoder count: the loop tracks between counts.
-    assert!(rms < 6.0 && max < 20.0, "RMS {rms}″, max {max}″");
+    assert!(rms < 4.0 && max < 10.0, "RMS {rms}″, max {max}″");
     let r = scope.shutdown().await;
     assert_eq!(
         (r.accepted, r.refused, r.flips, r.targets_lost),

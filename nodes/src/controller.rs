@@ -93,6 +93,10 @@ struct Axis {
     since_status: Option<u32>,
     driver_state: DriveState,
     last_u: f64,
+    /// Applied command low-passed over ~10 periods: what a takeover starts from. At low speed
+    /// the velocity loop dithers between counts (±8 kHz at sidereal rate); starting a slow
+    /// position loop's integral from one dither peak would push the axis off for minutes.
+    mean_u: f64,
     hb_encoder: Option<tokio::time::Instant>,
     hb_driver: Option<tokio::time::Instant>,
 }
@@ -133,6 +137,7 @@ impl AxisControllerNode {
             since_status: None,
             driver_state: DriveState::Disabled,
             last_u: 0.0,
+            mean_u: 0.0,
             hb_encoder: None,
             hb_driver: None,
         };
@@ -206,6 +211,7 @@ impl AxisControllerNode {
                                 0.0
                             };
                             a.last_u = u;
+                            a.mean_u += 0.1 * (u - a.mean_u);
                             let hz = if u.is_finite() { u.round().clamp(-350_000.0, 350_000.0) as i32 } else { 0 };
                             port.send(Message::DriveCommand { node: self.driver, hz, seq }).await;
                             latency.record(received.elapsed());
@@ -246,7 +252,7 @@ impl AxisControllerNode {
                             if mode != a.mode || a.state != AxisState::Running {
                                 // Take over at the present state with zero error; the new
                                 // setpoint then acts as a step, as it would on a running loop.
-                                let (u, ym) = (a.last_u, if mode == SetpointMode::Velocity { a.velocity_deg_s } else { a.position_deg });
+                                let (u, ym) = (a.mean_u, if mode == SetpointMode::Velocity { a.velocity_deg_s } else { a.position_deg });
                                 if let Some(c) = self.loop_for(mode) {
                                     c.track(u, ym, ym);
                                 }
@@ -303,6 +309,7 @@ impl AxisControllerNode {
                 }
                 a.mode = SetpointMode::Stop;
                 a.last_u = 0.0;
+                a.mean_u = 0.0;
                 tracing::warn!(
                     node = id,
                     ?code,
