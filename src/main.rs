@@ -344,7 +344,11 @@ struct NodeCliArgs {
     torus client watch --connect tcp/127.0.0.1:7447\n  \
     torus client setpoint --axis ascension --mode position --value 45 --connect tcp/127.0.0.1:7447\n  \
     torus client command enable --connect tcp/observatory:7447 --user operator --password …\n  \
-    torus client status --connect tcp/127.0.0.1:7447 --json")]
+    torus client status --connect tcp/127.0.0.1:7447 --json\n  \
+    torus client unpark --connect tcp/127.0.0.1:7447\n  \
+    torus client goto --ra 5.9195 --dec 7.4071 --connect tcp/127.0.0.1:7447   # Betelgeuse\n  \
+    torus client track lunar --connect tcp/127.0.0.1:7447\n  \
+    torus client park --connect tcp/127.0.0.1:7447")]
 struct ClientArgs {
     #[command(subcommand)]
     command: ClientCommand,
@@ -390,6 +394,39 @@ enum ClientCommand {
     },
     /// The bridge's configuration, models, gains and status (its queryables).
     Status,
+    /// Slew to an ICRS place (J2000 RA hours, Dec degrees), then track it.
+    Goto {
+        #[arg(long)]
+        ra: f64,
+        #[arg(long, allow_negative_numbers = true)]
+        dec: f64,
+    },
+    /// Tracking rate: sidereal, lunar, solar, off, or custom with --ra-rate/--dec-rate (″/s).
+    Track {
+        #[arg(value_enum)]
+        mode: TrackArg,
+        /// Custom RA rate, arcsec/s (15.041067 = sidereal).
+        #[arg(long, allow_negative_numbers = true, default_value_t = 15.041067)]
+        ra_rate: f64,
+        /// Custom Dec rate, arcsec/s.
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        dec_rate: f64,
+    },
+    /// Slew to the park position (RA 0°, Dec −90°) and stay there.
+    Park,
+    /// Leave park (required before a GOTO).
+    Unpark,
+    /// Abort a slew or stop tracking; the axes hold where they are.
+    Stop,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TrackArg {
+    Off,
+    Sidereal,
+    Lunar,
+    Solar,
+    Custom,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -1307,6 +1344,36 @@ fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             rt.block_on(remote::client_command(&o, command, axes))?
         }
         ClientCommand::Status => rt.block_on(remote::client_status(&o))?,
+        ClientCommand::Goto { ra, dec } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::goto(ra, dec);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Track {
+            mode,
+            ra_rate,
+            dec_rate,
+        } => {
+            use torus_protocol::can::TrackMode;
+            let mode = match mode {
+                TrackArg::Off => TrackMode::Off,
+                TrackArg::Sidereal => TrackMode::Sidereal,
+                TrackArg::Lunar => TrackMode::Lunar,
+                TrackArg::Solar => TrackMode::Solar,
+                TrackArg::Custom => TrackMode::Custom,
+            };
+            let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Park | ClientCommand::Unpark | ClientCommand::Stop => {
+            use torus_protocol::can::TelescopeRequest;
+            let r = match a.command {
+                ClientCommand::Park => TelescopeRequest::Park,
+                ClientCommand::Unpark => TelescopeRequest::Unpark,
+                _ => TelescopeRequest::Stop,
+            };
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(r);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
     };
     if a.json {
         print_json(&out)?;

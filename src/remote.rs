@@ -68,6 +68,10 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
         heartbeat_period: Duration::from_millis(t.heartbeat_period_ms),
         min_setpoint_interval: Duration::from_millis(cfg.bridge.min_setpoint_interval_ms),
         documents,
+        telescope: Some(torus_bridge::TelescopeView {
+            frame: cfg.mount.frame(),
+            area: cfg.mount.working_area(),
+        }),
     })
 }
 
@@ -187,6 +191,46 @@ pub async fn client_command(
         torus_bridge::command_payload(command, axes),
     )
     .await
+}
+
+/// `torus client goto|track|park|unpark|stop`: the mount node's verdict (through the bridge),
+/// then the telescope's status.
+pub async fn client_telescope(
+    o: &ClientOptions,
+    m: torus_protocol::remote::TelescopeCommandMsg,
+) -> anyhow::Result<serde_json::Value> {
+    use torus_protocol::remote::TelescopeStatusMsg;
+    let key = format!("{}/mount/telescope/command", o.prefix);
+    let mut out = request(o, key, "TelescopeCommandMsg", m.encode()).await?;
+    // The telescope's own view, for the person at the terminal.
+    let s = client_session(o).await?;
+    let sub = s
+        .declare_subscriber(format!("{}/mount/telescope/status", o.prefix))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_secs(2), sub.recv_async()).await
+        && let Ok(t) = TelescopeStatusMsg::decode(&sample.payload().to_bytes())
+    {
+        out["telescope"] = telescope_json(&t);
+    }
+    Ok(out)
+}
+
+pub fn telescope_json(t: &torus_protocol::remote::TelescopeStatusMsg) -> serde_json::Value {
+    use torus_protocol::can::{PierSideCode, RefusalCode, TelescopeState, TrackMode};
+    let name = |o: Option<&'static str>| o.unwrap_or("?");
+    json!({
+        "state": name(TelescopeState::from_u8(t.state).map(TelescopeState::name)),
+        "pier_side": name(PierSideCode::from_u8(t.pier_side).map(PierSideCode::name)),
+        "track": name(TrackMode::from_u8(t.track).map(TrackMode::name)),
+        "refusal": name(RefusalCode::from_u8(t.refusal).map(RefusalCode::name)),
+        "reason": t.reason,
+        "target": (t.has_target == 1).then(|| json!({"ra_h": t.target_ra_h, "dec_deg": t.target_dec_deg})),
+        "time_to_target_s": t.time_to_target_s,
+        "following_error_arcsec": t.following_error_arcsec,
+        "axis_ra_deg": t.axis_ra_deg, "axis_dec_deg": t.axis_dec_deg,
+        "alt_deg": t.alt_deg, "az_deg": t.az_deg,
+    })
 }
 
 /// Put one request and read the bridge's verdict from `mount/status`.

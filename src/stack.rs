@@ -457,8 +457,22 @@ async fn drive_sim<B: CanBus + 'static>(
     } else {
         None
     };
+    // The mount coordinator too, so a client can GOTO, track and park the simulated telescope.
+    let mount = {
+        let node = cfg.mount_node(a.fast)?;
+        let bus = sys.attach()?;
+        let mut rx = bridge_stopped.clone();
+        tokio::spawn(node.run(bus, async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }))
+    };
     let out = drive_sim_inner(cfg, sys, a).await;
     let _ = stop_bridge.send(true);
+    match mount.await {
+        Ok(Ok(r)) => tracing::info!(?r, "mount node stopped"),
+        Ok(Err(e)) => tracing::warn!("mount node: {e}"),
+        Err(e) => tracing::warn!("mount node task: {e}"),
+    }
     if let Some(b) = bridge {
         match b.await {
             Ok(Ok(r)) => tracing::info!(?r, "bridge stopped"),

@@ -450,3 +450,109 @@ async fn only_authenticated_operators_can_command_through_the_router() {
     drop(mount);
     drop(router);
 }
+
+/// The telescope layer through Zenoh: `torus client unpark|goto|park` reach the mount node in
+/// `torus sim`, which answers through the bridge; a target below the horizon is refused with
+/// the reason, and a position setpoint outside the working area never reaches the bus.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
+    use torus_control::astro::{Site, Utc, sidereal_time};
+    let port = 47_871;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = dir.path().join("torus.toml");
+    std::fs::write(&cfg, tolerant_config()).expect("write config");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args(["--config", cfg.to_str().expect("utf8")])
+        .args([
+            "sim",
+            "--duration",
+            "120",
+            "--zenoh-listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--setpoint",
+            "ascension:stop:0",
+            "--setpoint",
+            "declination:stop:0",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    let _sim = spawn_until(cmd, "Zenoh bridge listening");
+    // Let the bridge hear both axes.
+    let (ok, _, err) = client(port, &["watch", "--count", "20"]);
+    assert!(ok, "{err}");
+
+    // Parked at power-up: a GOTO is refused by the mount node, with the reason.
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_secs_f64();
+    let (_, _, lst) =
+        sidereal_time(&Site::bogota(), Utc::from_unix(now).expect("utc")).expect("lst");
+    // An hour east of the meridian, near the equator: well up from Bogotá at any time.
+    let ra = format!("{}", (lst + 1.0).rem_euclid(24.0));
+    let (ok, out, _) = client(port, &["goto", "--ra", &ra, "--dec", "10"]);
+    assert!(!ok, "{out}");
+    assert_eq!(json(&out)["verdict"], "refused", "{out}");
+    assert!(
+        json(&out)["reason"]
+            .as_str()
+            .expect("reason")
+            .contains("parked"),
+        "{out}"
+    );
+
+    let (ok, out, err) = client(port, &["unpark"]);
+    assert!(ok, "unpark: {err} {out}");
+    let (ok, out, err) = client(port, &["goto", "--ra", &ra, "--dec", "10"]);
+    assert!(ok, "goto: {err} {out}");
+    let v = json(&out);
+    assert_eq!(v["verdict"], "accepted", "{out}");
+    assert_eq!(v["telescope"]["pier_side"], "West", "{out}");
+    assert!(
+        ["Slewing", "Tracking"].contains(&v["telescope"]["state"].as_str().unwrap_or("")),
+        "{out}"
+    );
+    // Twelve hours away, far south: below the horizon.
+    let below = format!("{}", (lst + 12.0).rem_euclid(24.0));
+    let (ok, out, _) = client(port, &["goto", "--ra", &below, "--dec", "-60"]);
+    assert!(!ok, "{out}");
+    assert!(
+        json(&out)["reason"]
+            .as_str()
+            .expect("reason")
+            .contains("horizon"),
+        "{out}"
+    );
+    // Malformed at the bridge: never reaches the bus.
+    let (ok, out, _) = client(port, &["goto", "--ra", "25", "--dec", "0"]);
+    assert!(
+        !ok && json(&out)["reason"]
+            .as_str()
+            .expect("reason")
+            .contains("ra_h"),
+        "{out}"
+    );
+    // An axis position setpoint that would turn the counterweight up is refused by the bridge.
+    let (ok, out, _) = client(
+        port,
+        &[
+            "setpoint",
+            "--axis",
+            "ascension",
+            "--mode",
+            "position",
+            "--value",
+            "170",
+        ],
+    );
+    assert!(!ok, "{out}");
+    assert!(
+        json(&out)["reason"]
+            .as_str()
+            .expect("reason")
+            .contains("working area"),
+        "{out}"
+    );
+    let (ok, out, err) = client(port, &["park"]);
+    assert!(ok, "park: {err} {out}");
+    assert_eq!(json(&out)["telescope"]["state"], "Parking", "{out}");
+}

@@ -16,9 +16,11 @@ use torus_nodes::controller::AxisLimits;
 use torus_nodes::node::{BusCounters, Heartbeat, Port};
 use torus_protocol::Message;
 use torus_protocol::can::{AxisState, MountCommandKind, NodeRole, NodeState, SetpointMode};
+use torus_protocol::can::{RefusalCode, TelescopeCommandKind, TelescopeRequest, TrackMode};
 use torus_protocol::nodes::NodeIds;
 use torus_protocol::remote::{
-    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg, VERSION,
+    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
+    TelescopeCommandMsg, TelescopeStatusMsg, VERSION, refusal_text,
 };
 use zenoh::bytes::Encoding;
 
@@ -57,7 +59,26 @@ pub struct BridgeConfig {
     pub min_setpoint_interval: Duration,
     /// Answers of the `config/**` queryable: key suffix → JSON.
     pub documents: BTreeMap<String, serde_json::Value>,
+    /// The telescope layer: axis angles from loop positions, and the working area every
+    /// position setpoint must stay in.
+    pub telescope: Option<TelescopeView>,
 }
+
+#[derive(Debug, Clone)]
+pub struct TelescopeView {
+    pub frame: torus_control::mount::MountFrame,
+    pub area: torus_control::mount::WorkingArea,
+}
+
+/// A telescope command forwarded to the mount node, waiting for its `TelescopeReply`.
+struct Pending {
+    key: String,
+    request: TelescopeRequest,
+    since: Instant,
+}
+
+/// How long the mount node has to answer a forwarded command.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct BridgeReport {
@@ -88,6 +109,7 @@ pub fn node_name(ids: &NodeIds, node: u8) -> String {
         n if n == ids.sync => "sync".into(),
         n if n == ids.bridge => "bridge".into(),
         n if n == ids.tool => "tool".into(),
+        n if n == ids.mount => "mount".into(),
         n => format!("node-{n}"),
     }
 }
@@ -156,6 +178,19 @@ impl Bridge {
             .declare_subscriber(format!("{p}/mount/command"))
             .await
             .map_err(z)?;
+        let telescope_commands = session
+            .declare_subscriber(format!("{p}/mount/telescope/command"))
+            .await
+            .map_err(z)?;
+        let telescope_pub = session
+            .declare_publisher(format!("{p}/mount/telescope/status"))
+            .encoding(enc(TelescopeStatusMsg::NAME))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(z)?;
+        let mut pending: std::collections::VecDeque<Pending> = Default::default();
+        let mut target: Option<(f32, f32)> = None;
+        let mut telescope_reason = String::new();
         let queryable = session
             .declare_queryable(format!("{p}/config/**"))
             .await
@@ -204,6 +239,13 @@ impl Bridge {
                     });
                 }
                 _ = status_tick.tick() => {
+                    // A command the mount node never answered (not running?) is refused.
+                    while pending.front().is_some_and(|q| q.since.elapsed() > REPLY_TIMEOUT) {
+                        if let Some(q) = pending.pop_front() {
+                            let r = Refusal { malformed: false, reason: format!("{:?}: no answer from the mount node within {} s (is `torus node mount` running?)", q.request, REPLY_TIMEOUT.as_secs()) };
+                            last_rejection = r.count(&q.key, &mut report);
+                        }
+                    }
                     let s = status(&axes, &alive, &report, &last_rejection);
                     publish(&status_pub, s.encode(), &mut report).await;
                 }
@@ -224,6 +266,58 @@ impl Bridge {
                         }
                         Message::Sync { cycle } => {
                             for a in &mut axes { a.cycle = cycle; }
+                        }
+                        Message::TelescopeReply { node, request, refusal } if node == cfg.ids.mount => {
+                            // Replies come in the order the commands were sent.
+                            let key = match pending.pop_front() {
+                                Some(q) if q.request == request => q.key,
+                                Some(q) => { tracing::warn!(?request, expected = ?q.request, "telescope reply out of order"); q.key }
+                                None => format!("{p}/mount/telescope/command"),
+                            };
+                            if refusal == RefusalCode::None {
+                                report.accepted += 1;
+                                telescope_reason.clear();
+                                tracing::info!(%key, ?request, "telescope command accepted");
+                            } else {
+                                let reason = format!("{:?} refused by the mount: {}", request, refusal_text(refusal));
+                                telescope_reason = reason.clone();
+                                last_rejection = Refusal { malformed: false, reason }.count(&key, &mut report);
+                            }
+                            let s = status(&axes, &alive, &report, &last_rejection);
+                            publish(&status_pub, s.encode(), &mut report).await;
+                        }
+                        Message::TelescopeTarget { node, ra_h, dec_deg } if node == cfg.ids.mount => {
+                            target = Some((ra_h, dec_deg));
+                        }
+                        Message::TelescopeStatus { node, state, pier_side, track, refusal, time_to_target_s, following_error_arcsec } if node == cfg.ids.mount => {
+                            let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
+                            if let Some(t) = &cfg.telescope {
+                                let a = t.frame.axes([f64::from(axes[0].position), f64::from(axes[1].position)]);
+                                (ra, dec) = (a.ra_deg, a.dec_deg);
+                                (alt, az) = t.area.altaz(a);
+                            }
+                            if refusal == RefusalCode::TargetLost && telescope_reason.is_empty() {
+                                telescope_reason = refusal_text(refusal).to_string();
+                            }
+                            let msg = TelescopeStatusMsg {
+                                version: VERSION,
+                                time_s: f64::from(axes[0].cycle) * cfg.period_s,
+                                state: state as u8,
+                                pier_side: pier_side as u8,
+                                track: track as u8,
+                                refusal: refusal as u8,
+                                reason: if refusal == RefusalCode::None { String::new() } else { telescope_reason.clone() },
+                                has_target: u8::from(target.is_some()),
+                                target_ra_h: target.map_or(0.0, |t| f64::from(t.0)),
+                                target_dec_deg: target.map_or(0.0, |t| f64::from(t.1)),
+                                time_to_target_s,
+                                following_error_arcsec,
+                                axis_ra_deg: ra,
+                                axis_dec_deg: dec,
+                                alt_deg: alt,
+                                az_deg: az,
+                            };
+                            publish(&telescope_pub, msg.encode(), &mut report).await;
                         }
                         Message::DriveStatus { node, faults, applied_hz, .. } => {
                             if let Some(i) = (0..2).find(|i| cfg.ids.axis(*i).driver == node) {
@@ -269,7 +363,13 @@ impl Bridge {
                 s = setpoints.recv_async() => {
                     let Ok(sample) = s else { return Err(z("setpoint subscriber closed")) };
                     let key = sample.key_expr().as_str().to_string();
-                    let verdict = setpoint_request(&cfg, &p, &key, &sample.payload().to_bytes(), &mut last_setpoint);
+                    let known = [axes[0].reports > 0, axes[1].reports > 0];
+                    let positions = [f64::from(axes[0].position), f64::from(axes[1].position)];
+                    let verdict = setpoint_request(&cfg, &p, &key, &sample.payload().to_bytes(), &mut last_setpoint)
+                        .and_then(|(axis, mode, value)| {
+                            working_area_check(&cfg, axis, mode, value, positions, known)?;
+                            Ok((axis, mode, value))
+                        });
                     match verdict {
                         Ok((axis, mode, value)) => {
                             setpoint_seq = setpoint_seq.wrapping_add(1);
@@ -311,6 +411,44 @@ impl Bridge {
                             publish(&status_pub, s.encode(), &mut report).await;
                         }
                     }
+                }
+                c = telescope_commands.recv_async() => {
+                    let Ok(sample) = c else { return Err(z("telescope command subscriber closed")) };
+                    let key = sample.key_expr().as_str().to_string();
+                    match TelescopeCommandMsg::decode(&sample.payload().to_bytes()) {
+                        Ok(m) => {
+                            let node = cfg.ids.mount;
+                            let request = m.request().unwrap_or(TelescopeRequest::Stop);
+                            let msg = match request {
+                                TelescopeRequest::Goto => Message::TelescopeGoto { node, ra_h: m.ra_h as f32, dec_deg: m.dec_deg as f32 },
+                                TelescopeRequest::Track => Message::TelescopeTrack {
+                                    node,
+                                    mode: m.track_mode().unwrap_or(TrackMode::Off),
+                                    ra_rate_arcsec_s: m.ra_rate_arcsec_s as f32,
+                                    dec_rate_arcsec_s: m.dec_rate_arcsec_s as f32,
+                                },
+                                TelescopeRequest::Stop => Message::TelescopeCommand { node, command: TelescopeCommandKind::Stop },
+                                TelescopeRequest::Park => Message::TelescopeCommand { node, command: TelescopeCommandKind::Park },
+                                TelescopeRequest::Unpark => Message::TelescopeCommand { node, command: TelescopeCommandKind::Unpark },
+                            };
+                            // f32 on the wire: an RA just below 24 h may round up to 24.
+                            if msg.encode().is_err() {
+                                let r = Refusal { malformed: false, reason: format!("{msg:?} does not fit the CAN frame") };
+                                last_rejection = r.count(&key, &mut report);
+                            } else {
+                                port.send(msg).await;
+                                pending.push_back(Pending { key: key.clone(), request, since: Instant::now() });
+                                tracing::info!(%key, ?request, "telescope command forwarded");
+                                continue;
+                            }
+                        }
+                        Err(e) => {
+                            let r = Refusal { malformed: true, reason: e.to_string() };
+                            last_rejection = r.count(&key, &mut report);
+                        }
+                    }
+                    let s = status(&axes, &alive, &report, &last_rejection);
+                    publish(&status_pub, s.encode(), &mut report).await;
                 }
                 q = queryable.recv_async() => {
                     let Ok(query) = q else { return Err(z("queryable closed")) };
@@ -413,6 +551,40 @@ fn setpoint_request(
     }
     last[axis] = Some(now);
     Ok((axis as u8, mode, m.value))
+}
+
+/// A position setpoint moves one axis with the other where it is: every pose on the way and at
+/// the end must clear the axis ranges, the pier and the configured zones. (The horizon limit
+/// guards sky targets, `mount/telescope/command`; park itself is below the horizon at low
+/// latitudes.)
+fn working_area_check(
+    cfg: &BridgeConfig,
+    axis: u8,
+    mode: SetpointMode,
+    value: f64,
+    positions: [f64; 2],
+    known: [bool; 2],
+) -> Result<(), Refusal> {
+    let Some(t) = &cfg.telescope else {
+        return Ok(());
+    };
+    if mode != SetpointMode::Position {
+        return Ok(());
+    }
+    if !(known[0] && known[1]) {
+        return Err(Refusal {
+            malformed: false,
+            reason: "no telemetry from both axes yet: the working area cannot be checked".into(),
+        });
+    }
+    let from = t.frame.axes(positions);
+    let mut to_loop = positions;
+    to_loop[axis as usize] = value;
+    let to = t.frame.axes(to_loop);
+    t.area.check_path(from, to).map_err(|e| Refusal {
+        malformed: false,
+        reason: format!("outside the working area: {}", e.reason),
+    })
 }
 
 /// A Zenoh configuration with pinned endpoints and no multicast scouting (unreliable across

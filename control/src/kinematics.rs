@@ -330,9 +330,10 @@ mod tests {
     fn unreachable_points_are_refused_with_the_reason() {
         let g = geom();
         let a = g.alpha_deg.to_radians();
-        let far = inverse(&g, [0.0, 5.0 * a.sin(), 5.0 * a.cos()], Branch::Positive).unwrap_err();
+        let far = inverse(&g, [0.0, 5.0 * a.sin(), 5.0 * a.cos()], Branch::Positive)
+            .expect_err("refused");
         assert!(matches!(far, KinematicsError::OutOfReach { .. }), "{far}");
-        let off = inverse(&g, [0.01, 0.0, 0.0], Branch::Positive).unwrap_err();
+        let off = inverse(&g, [0.01, 0.0, 0.0], Branch::Positive).expect_err("refused");
         assert!(matches!(off, KinematicsError::NotReachable { .. }), "{off}");
         assert!(inverse(&g, [f64::NAN, 0.0, 0.0], Branch::Positive).is_err());
         let mut bad = g;

@@ -568,7 +568,7 @@ mod tests {
         // A mechanical pose, not a sky target: the pose checks pass, the horizon does not.
         assert!(w.check_pose(park).is_ok());
         assert_eq!(
-            w.check_target(park).unwrap_err().code,
+            w.check_target(park).expect_err("refused").code,
             Refusal::BelowHorizon
         );
     }
@@ -590,7 +590,7 @@ mod tests {
     fn targets_below_the_horizon_or_into_the_pier_are_refused() {
         let w = area();
         // Dec −60° never rises above 25.4° here; at HA 5 h it is below the horizon.
-        let e = w.pose_for(75.0, -60.0, None).unwrap_err();
+        let e = w.pose_for(75.0, -60.0, None).expect_err("refused");
         assert_eq!(e.code, Refusal::BelowHorizon, "{e}");
         assert!(e.reason.contains("below the 10° horizon"), "{e}");
         // Zenith is fine on either side.
@@ -605,7 +605,7 @@ mod tests {
             ra_range_deg: [-180.0, 180.0],
             ..area()
         };
-        let e = wide.check_pose(into).unwrap_err();
+        let e = wide.check_pose(into).expect_err("refused");
         assert_eq!(e.code, Refusal::Collision, "{e}");
         assert!(e.reason.contains("pier"), "{e}");
         let zoned = WorkingArea {
@@ -621,7 +621,7 @@ mod tests {
                 ra_deg: 15.0,
                 dec_deg: 10.0,
             })
-            .unwrap_err();
+            .expect_err("refused");
         assert!(e.reason.contains("cable wrap"), "{e}");
         assert!(
             zoned
@@ -642,7 +642,7 @@ mod tests {
                 ra_deg: 120.0,
                 dec_deg: 0.0,
             })
-            .unwrap_err();
+            .expect_err("refused");
         assert_eq!(e.code, Refusal::AxisRange, "{e}");
     }
 

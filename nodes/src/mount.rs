@@ -21,7 +21,7 @@ use torus_control::mount::{
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisState, DriveState, NodeRole, NodeState, PierSideCode, RefusalCode, SetpointMode,
-    TelescopeCommandKind, TelescopeState, TrackMode,
+    TelescopeCommandKind, TelescopeRequest, TelescopeState, TrackMode,
 };
 use torus_protocol::nodes::NodeIds;
 
@@ -138,6 +138,7 @@ pub struct MountCoordinator {
     time_to_target_s: f64,
     last_hold_sent: f64,
     settled_cycles: u32,
+    park_hold: bool,
     pub report: MountReport,
 }
 
@@ -184,6 +185,7 @@ impl MountCoordinator {
             time_to_target_s: 0.0,
             last_hold_sent: f64::NEG_INFINITY,
             settled_cycles: 0,
+            park_hold: false,
             report: MountReport::default(),
         }
     }
@@ -562,8 +564,10 @@ impl MountCoordinator {
         }
         match self.activity {
             Activity::Parked => {
+                // At power-up the mount node keeps its hands off (tools and `torus sim` may
+                // drive the axes directly); after a park slew it holds the park position.
                 let hold = self.setup.frame.loop_positions(self.park_axes());
-                if self.measured.iter().all(Option::is_some) && self.ready().is_ok() {
+                if self.park_hold && self.ready().is_ok() {
                     self.hold(t, hold)
                 } else {
                     None
@@ -624,6 +628,7 @@ impl MountCoordinator {
                     match then {
                         After::Park => {
                             self.activity = Activity::Parked;
+                            self.park_hold = true;
                             self.side = None;
                             self.last_hold_sent = f64::NEG_INFINITY;
                             return self.step(t);
@@ -836,6 +841,7 @@ impl MountNode {
                         Message::TelescopeGoto { node, ra_h, dec_deg } if node == id => {
                             let _ = c.command(t, TelescopeCommand::Goto(Star::at(f64::from(ra_h), f64::from(dec_deg))));
                             answer = true;
+                            port.send(Message::TelescopeReply { node: id, request: TelescopeRequest::Goto, refusal: c.refusal }).await;
                             if let Some((ra_h, dec_deg)) = c.target_place(t) {
                                 port.send(Message::TelescopeTarget { node: id, ra_h: ra_h as f32, dec_deg: dec_deg as f32 }).await;
                             }
@@ -843,15 +849,17 @@ impl MountNode {
                         Message::TelescopeTrack { node, mode, ra_rate_arcsec_s, dec_rate_arcsec_s } if node == id => {
                             let _ = c.command(t, TelescopeCommand::Track { mode, ra_rate: f64::from(ra_rate_arcsec_s), dec_rate: f64::from(dec_rate_arcsec_s) });
                             answer = true;
+                            port.send(Message::TelescopeReply { node: id, request: TelescopeRequest::Track, refusal: c.refusal }).await;
                         }
                         Message::TelescopeCommand { node, command } if node == id => {
-                            let cmd = match command {
-                                TelescopeCommandKind::Stop => TelescopeCommand::Stop,
-                                TelescopeCommandKind::Park => TelescopeCommand::Park,
-                                TelescopeCommandKind::Unpark => TelescopeCommand::Unpark,
+                            let (cmd, request) = match command {
+                                TelescopeCommandKind::Stop => (TelescopeCommand::Stop, TelescopeRequest::Stop),
+                                TelescopeCommandKind::Park => (TelescopeCommand::Park, TelescopeRequest::Park),
+                                TelescopeCommandKind::Unpark => (TelescopeCommand::Unpark, TelescopeRequest::Unpark),
                             };
                             let _ = c.command(t, cmd);
                             answer = true;
+                            port.send(Message::TelescopeReply { node: id, request, refusal: c.refusal }).await;
                         }
                         Message::EStop { .. } => {
                             c.stop_here();

@@ -43,10 +43,11 @@ pub enum Command {
     TelescopeCommand = 0x0D,
     TelescopeStatus = 0x0E,
     TelescopeTarget = 0x0F,
+    TelescopeReply = 0x10,
 }
 
 impl Command {
-    pub const ALL: [Command; 16] = [
+    pub const ALL: [Command; 17] = [
         Command::EStop,
         Command::Sync,
         Command::MountCommand,
@@ -63,6 +64,7 @@ impl Command {
         Command::TelescopeCommand,
         Command::TelescopeStatus,
         Command::TelescopeTarget,
+        Command::TelescopeReply,
     ];
 
     pub fn from_u8(v: u8) -> Option<Command> {
@@ -92,6 +94,7 @@ impl Command {
             Command::TelescopeCommand => "TelescopeCommand",
             Command::TelescopeStatus => "TelescopeStatus",
             Command::TelescopeTarget => "TelescopeTarget",
+            Command::TelescopeReply => "TelescopeReply",
         }
     }
 
@@ -241,6 +244,10 @@ wire_enum!(
 );
 wire_enum!(
     TelescopeCommandKind { Stop = 0, Park = 1, Unpark = 2 }
+);
+wire_enum!(
+    /// Which command a `TelescopeReply` answers.
+    TelescopeRequest { Goto = 0, Track = 1, Stop = 2, Park = 3, Unpark = 4 }
 );
 wire_enum!(
     /// Mount-node state (`TelescopeStatus.state`).
@@ -404,6 +411,12 @@ pub enum Message {
     },
     /// From mount node `node`, 1 Hz and on a new target: the target's ICRS place.
     TelescopeTarget { node: u8, ra_h: f32, dec_deg: f32 },
+    /// From mount node `node`: the verdict on each telescope command, in the order received.
+    TelescopeReply {
+        node: u8,
+        request: TelescopeRequest,
+        refusal: RefusalCode,
+    },
 }
 
 /// One field of a payload.
@@ -492,6 +505,7 @@ const LAYOUT_TELESCOPE_STATUS: &[Field] = &[
     f("following_error", U16, "0.1 arcsec"),
 ];
 const LAYOUT_TELESCOPE_TARGET: &[Field] = &[f("ra", F32, "h"), f("dec", F32, "deg")];
+const LAYOUT_TELESCOPE_REPLY: &[Field] = &[f("request", U8, ""), f("refusal", U8, "")];
 
 /// Payload layout of each command, in byte order (little-endian fields, no padding).
 pub fn layout(c: Command) -> &'static [Field] {
@@ -512,6 +526,7 @@ pub fn layout(c: Command) -> &'static [Field] {
         Command::TelescopeCommand => LAYOUT_TELESCOPE_COMMAND,
         Command::TelescopeStatus => LAYOUT_TELESCOPE_STATUS,
         Command::TelescopeTarget => LAYOUT_TELESCOPE_TARGET,
+        Command::TelescopeReply => LAYOUT_TELESCOPE_REPLY,
     }
 }
 
@@ -676,6 +691,7 @@ impl Message {
             Message::TelescopeCommand { .. } => Command::TelescopeCommand,
             Message::TelescopeStatus { .. } => Command::TelescopeStatus,
             Message::TelescopeTarget { .. } => Command::TelescopeTarget,
+            Message::TelescopeReply { .. } => Command::TelescopeReply,
         }
     }
 
@@ -697,7 +713,8 @@ impl Message {
             | Message::TelescopeTrack { node, .. }
             | Message::TelescopeCommand { node, .. }
             | Message::TelescopeStatus { node, .. }
-            | Message::TelescopeTarget { node, .. } => node,
+            | Message::TelescopeTarget { node, .. }
+            | Message::TelescopeReply { node, .. } => node,
         }
     }
 
@@ -797,6 +814,11 @@ impl Message {
             }
             Message::TelescopeCommand { command, .. } => {
                 w.u8(command as u8);
+            }
+            Message::TelescopeReply {
+                request, refusal, ..
+            } => {
+                w.u8(request as u8).u8(refusal as u8);
             }
             Message::TelescopeStatus {
                 state,
@@ -965,6 +987,11 @@ impl Message {
                     dec_rate_arcsec_s,
                 }
             }
+            Command::TelescopeReply => Message::TelescopeReply {
+                node,
+                request: enum_field(name, "request", r.u8(), TelescopeRequest::from_u8)?,
+                refusal: enum_field(name, "refusal", r.u8(), RefusalCode::from_u8)?,
+            },
             Command::TelescopeCommand => Message::TelescopeCommand {
                 node,
                 command: enum_field(name, "command", r.u8(), TelescopeCommandKind::from_u8)?,
@@ -1082,6 +1109,11 @@ mod tests {
                 node: 10,
                 ra_h: 0.0,
                 dec_deg: 90.0,
+            },
+            Message::TelescopeReply {
+                node: 10,
+                request: TelescopeRequest::Goto,
+                refusal: RefusalCode::Collision,
             },
         ]
     }
@@ -1345,6 +1377,9 @@ mod tests {
                     ra_rate_arcsec_s.into(),
                 ],
                 Message::TelescopeCommand { command, .. } => vec![(command as u8).into()],
+                Message::TelescopeReply {
+                    request, refusal, ..
+                } => vec![(request as u8).into(), (refusal as u8).into()],
                 Message::TelescopeStatus {
                     state,
                     pier_side,

@@ -64,7 +64,10 @@ fn value_table(c: Command, field: &str) -> Option<Vec<(u8, &'static str)>> {
         (Command::TelescopeStatus, "pier_side") => {
             table(PierSideCode::ALL, |x| x as u8, PierSideCode::name)
         }
-        (Command::TelescopeStatus, "refusal") => {
+        (Command::TelescopeReply, "request") => {
+            table(TelescopeRequest::ALL, |x| x as u8, TelescopeRequest::name)
+        }
+        (Command::TelescopeStatus | Command::TelescopeReply, "refusal") => {
             table(RefusalCode::ALL, |x| x as u8, RefusalCode::name)
         }
         _ => return None,
@@ -138,6 +141,7 @@ fn messages(ids: &NodeIds) -> Vec<(u16, String, Command, String)> {
                 Command::TelescopeCommand,
                 Command::TelescopeStatus,
                 Command::TelescopeTarget,
+                Command::TelescopeReply,
             ],
         ),
     ];
@@ -253,5 +257,6 @@ fn comment(c: Command) -> &'static str {
             "Telescope state, pier side, tracking, last refusal, slew time left, following error"
         }
         Command::TelescopeTarget => "The mount node's current target (ICRS RA h, Dec deg)",
+        Command::TelescopeReply => "Verdict on each telescope command, in the order received",
     }
 }

@@ -8,6 +8,8 @@
 //! | `{prefix}/axis/{axis}/setpoint` | operator → bridge | [`SetpointMsg`] |
 //! | `{prefix}/mount/command` | operator → bridge | [`MountCommandMsg`] |
 //! | `{prefix}/mount/status` | bridge → clients | [`MountStatusMsg`] |
+//! | `{prefix}/mount/telescope/command` | operator → bridge | [`TelescopeCommandMsg`] |
+//! | `{prefix}/mount/telescope/status` | bridge → clients | [`TelescopeStatusMsg`] |
 //! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
 //! | `{prefix}/config/{config\|models\|gains\|status}` | queryable | JSON |
 //!
@@ -27,7 +29,10 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::can::{AxisState, MountCommandKind, SetpointMode};
+use crate::can::{
+    AxisState, MountCommandKind, PierSideCode, RefusalCode, SetpointMode, TelescopeRequest,
+    TelescopeState, TrackMode,
+};
 
 pub const VERSION: u8 = 1;
 
@@ -242,6 +247,170 @@ impl Payload for MountStatusMsg {
     }
 }
 
+/// A telescope command from an operator: GOTO an ICRS place, set tracking, stop, park, unpark.
+/// Fields a command does not use are sent as 0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TelescopeCommandMsg {
+    pub version: u8,
+    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop, 3 park, 4 unpark.
+    pub request: u8,
+    /// GOTO: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
+    pub ra_h: f64,
+    pub dec_deg: f64,
+    /// Track: [`TrackMode`] value (0 off, 1 sidereal, 2 lunar, 3 solar, 4 custom).
+    pub track: u8,
+    /// Track custom: RA rate ″/s (15.041067 = sidereal, |·| ≤ 100) and Dec rate ″/s (|·| ≤ 300).
+    pub ra_rate_arcsec_s: f64,
+    pub dec_rate_arcsec_s: f64,
+}
+
+impl TelescopeCommandMsg {
+    pub fn new(request: TelescopeRequest) -> Self {
+        Self {
+            version: VERSION,
+            request: request as u8,
+            ra_h: 0.0,
+            dec_deg: 0.0,
+            track: 0,
+            ra_rate_arcsec_s: 0.0,
+            dec_rate_arcsec_s: 0.0,
+        }
+    }
+
+    pub fn goto(ra_h: f64, dec_deg: f64) -> Self {
+        Self {
+            ra_h,
+            dec_deg,
+            ..Self::new(TelescopeRequest::Goto)
+        }
+    }
+
+    pub fn track(mode: TrackMode, ra_rate_arcsec_s: f64, dec_rate_arcsec_s: f64) -> Self {
+        Self {
+            track: mode as u8,
+            ra_rate_arcsec_s,
+            dec_rate_arcsec_s,
+            ..Self::new(TelescopeRequest::Track)
+        }
+    }
+
+    pub fn request(&self) -> Option<TelescopeRequest> {
+        TelescopeRequest::from_u8(self.request)
+    }
+
+    pub fn track_mode(&self) -> Option<TrackMode> {
+        TrackMode::from_u8(self.track)
+    }
+}
+
+impl Payload for TelescopeCommandMsg {
+    const NAME: &'static str = "TelescopeCommandMsg";
+    fn check(&self) -> Result<(), String> {
+        let r = self
+            .request()
+            .ok_or(format!("request {} is not 0..=4", self.request))?;
+        for (n, v) in [
+            ("ra_h", self.ra_h),
+            ("dec_deg", self.dec_deg),
+            ("ra_rate_arcsec_s", self.ra_rate_arcsec_s),
+            ("dec_rate_arcsec_s", self.dec_rate_arcsec_s),
+        ] {
+            finite(n, v)?;
+        }
+        match r {
+            TelescopeRequest::Goto => {
+                if !(0.0..24.0).contains(&self.ra_h) {
+                    return Err(format!("ra_h {} is outside 0 ≤ ra < 24 h", self.ra_h));
+                }
+                if !(-90.0..=90.0).contains(&self.dec_deg) {
+                    return Err(format!("dec_deg {} is outside −90..=90°", self.dec_deg));
+                }
+            }
+            TelescopeRequest::Track => {
+                self.track_mode()
+                    .ok_or(format!("track {} is not 0..=4", self.track))?;
+                if self.ra_rate_arcsec_s.abs() > 100.0 || self.dec_rate_arcsec_s.abs() > 300.0 {
+                    return Err(format!(
+                        "rates {}″/s, {}″/s exceed |RA| ≤ 100, |Dec| ≤ 300",
+                        self.ra_rate_arcsec_s, self.dec_rate_arcsec_s
+                    ));
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// What the telescope is doing, published on every status of the mount node (10 Hz).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TelescopeStatusMsg {
+    pub version: u8,
+    pub time_s: f64,
+    /// [`TelescopeState`] value: 0 parked, 1 stopped, 2 slewing, 3 tracking, 4 parking,
+    /// 5 flipping.
+    pub state: u8,
+    /// [`PierSideCode`] value: 0 east, 1 west, 2 unknown.
+    pub pier_side: u8,
+    /// [`TrackMode`] value.
+    pub track: u8,
+    /// [`RefusalCode`] of the last command (0 = accepted).
+    pub refusal: u8,
+    /// Empty, or why the last command was refused / tracking stopped.
+    pub reason: String,
+    /// 1 when a catalogue target is set; then its ICRS place.
+    pub has_target: u8,
+    pub target_ra_h: f64,
+    pub target_dec_deg: f64,
+    pub time_to_target_s: f32,
+    pub following_error_arcsec: f32,
+    /// Mechanical axis angles and where the tube points (from the axes' telemetry).
+    pub axis_ra_deg: f64,
+    pub axis_dec_deg: f64,
+    pub alt_deg: f64,
+    pub az_deg: f64,
+}
+
+impl Payload for TelescopeStatusMsg {
+    const NAME: &'static str = "TelescopeStatusMsg";
+    fn check(&self) -> Result<(), String> {
+        TelescopeState::from_u8(self.state).ok_or(format!("state {}", self.state))?;
+        PierSideCode::from_u8(self.pier_side).ok_or(format!("pier_side {}", self.pier_side))?;
+        TrackMode::from_u8(self.track).ok_or(format!("track {}", self.track))?;
+        RefusalCode::from_u8(self.refusal).ok_or(format!("refusal {}", self.refusal))?;
+        for (n, v) in [
+            ("time_s", self.time_s),
+            ("target_ra_h", self.target_ra_h),
+            ("target_dec_deg", self.target_dec_deg),
+            ("axis_ra_deg", self.axis_ra_deg),
+            ("axis_dec_deg", self.axis_dec_deg),
+            ("alt_deg", self.alt_deg),
+            ("az_deg", self.az_deg),
+        ] {
+            finite(n, v)?;
+        }
+        Ok(())
+    }
+}
+
+/// A sentence for each refusal code (the node's detailed reason is in its log).
+pub fn refusal_text(code: RefusalCode) -> &'static str {
+    match code {
+        RefusalCode::None => "",
+        RefusalCode::BelowHorizon => "the target is below the horizon limit (now, or on arrival)",
+        RefusalCode::Collision => {
+            "the tube would hit the pier or a configured zone, at the target or on the way"
+        }
+        RefusalCode::AxisRange => "the target needs an axis outside its range",
+        RefusalCode::InvalidTarget => "the target is invalid",
+        RefusalCode::Parked => "the telescope is parked: unpark first",
+        RefusalCode::NotReady => {
+            "an axis is faulted or its drive is not enabled (clear faults, then enable)"
+        }
+        RefusalCode::TargetLost => "tracking stopped: the target left the working area",
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,6 +442,32 @@ mod tests {
         expect.extend_from_slice(&0.0f64.to_le_bytes());
         expect.extend_from_slice(&[1, 255, 2, 1, 2, 0xAC, 0x02, 0, 1, 2, b'n', b'o']);
         assert_eq!(b, expect);
+    }
+
+    #[test]
+    fn telescope_commands_are_validated() {
+        let g = TelescopeCommandMsg::goto(5.9195, 7.407);
+        let b = g.encode();
+        assert_eq!(b[..2], [VERSION, 0]);
+        assert_eq!(TelescopeCommandMsg::decode(&b), Ok(g));
+        for bad in [
+            TelescopeCommandMsg::goto(24.0, 0.0),
+            TelescopeCommandMsg::goto(1.0, -91.0),
+            TelescopeCommandMsg::goto(f64::NAN, 0.0),
+            TelescopeCommandMsg::track(TrackMode::Custom, 150.0, 0.0),
+            TelescopeCommandMsg {
+                request: 9,
+                ..TelescopeCommandMsg::new(TelescopeRequest::Stop)
+            },
+        ] {
+            assert!(
+                matches!(
+                    TelescopeCommandMsg::decode(&bad.encode()),
+                    Err(RemoteError::Invalid { .. })
+                ),
+                "{bad:?}"
+            );
+        }
     }
 
     #[test]
