@@ -989,3 +989,121 @@ async fn record_during_operation_feeds_identification() {
         "DC gain {dc}"
     );
 }
+
+/// The telescope layer as deployed: `torus node mount` among the axis processes. Parked at
+/// power-up it refuses a GOTO; unparked, a GOTO to Betelgeuse slews on pier side west and
+/// tracks; a target below the horizon is refused. (Stepped SYNC, simulated mount clock from
+/// `mount.epoch`; no timing assertions.)
+#[tokio::test]
+async fn mount_node_over_vcan_slews_tracks_and_refuses() {
+    use torus_protocol::can::{
+        PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeRequest, TelescopeState,
+    };
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::new(&iface, 47_824);
+    let text = std::fs::read_to_string(&stack.config).expect("config");
+    let dated = text.replace(
+        "# epoch = \"2026-12-12T05:00:00Z\"",
+        "epoch = \"2026-12-12T03:00:00Z\"",
+    );
+    assert_ne!(dated, text, "mount.epoch line not found");
+    std::fs::write(&stack.config, dated).expect("config");
+    let mut tool = tool(&iface);
+    stack.start(&mut tool).await;
+    let mount = NodeIds::default().mount;
+    stack.spawn("mount", &["node", "mount", "--can", &iface, "--stepped"]);
+    tool.wait_for(
+        HANG_GUARD,
+        |m| matches!(m, Message::Heartbeat { node, .. } if *node == mount),
+    )
+    .await
+    .expect("mount node heartbeat");
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Enable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC");
+    let reply = |request: TelescopeRequest| move |m: &Message| matches!(m, Message::TelescopeReply { request: r, .. } if *r == request);
+    let refusal_of = |m: Option<Message>| match m {
+        Some(Message::TelescopeReply { refusal, .. }) => refusal,
+        other => panic!("no reply: {other:?}"),
+    };
+    let goto = Message::TelescopeGoto {
+        node: mount,
+        ra_h: 5.919_529,
+        dec_deg: 7.407_064,
+    };
+    tool.send(goto).await;
+    let r = refusal_of(
+        tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Goto))
+            .await,
+    );
+    assert_eq!(r, RefusalCode::Parked);
+    tool.send(Message::TelescopeCommand {
+        node: mount,
+        command: TelescopeCommandKind::Unpark,
+    })
+    .await;
+    let r = refusal_of(
+        tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Unpark))
+            .await,
+    );
+    assert_eq!(r, RefusalCode::None);
+    tool.send(goto).await;
+    let r = refusal_of(
+        tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Goto))
+            .await,
+    );
+    assert_eq!(r, RefusalCode::None);
+    // The slew (about 70 s of simulated time), then tracking on pier side west.
+    let tracking = tool
+        .wait_for(Duration::from_secs(900), |m| {
+            matches!(
+                m,
+                Message::TelescopeStatus {
+                    state: TelescopeState::Tracking,
+                    ..
+                }
+            )
+        })
+        .await;
+    assert!(
+        matches!(
+            tracking,
+            Some(Message::TelescopeStatus {
+                pier_side: PierSideCode::West,
+                ..
+            })
+        ),
+        "{tracking:?}"
+    );
+    tool.send(Message::TelescopeGoto {
+        node: mount,
+        ra_h: 17.0,
+        dec_deg: -20.0,
+    })
+    .await;
+    let r = refusal_of(
+        tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Goto))
+            .await,
+    );
+    assert_eq!(r, RefusalCode::BelowHorizon);
+    // Still tracking the first target.
+    let st = tool
+        .wait_for(HANG_GUARD, |m| matches!(m, Message::TelescopeStatus { .. }))
+        .await;
+    assert!(
+        matches!(
+            st,
+            Some(Message::TelescopeStatus {
+                state: TelescopeState::Tracking,
+                ..
+            })
+        ),
+        "{st:?}"
+    );
+    let report = stack.stop("mount");
+    assert_eq!(report["accepted"], 2, "{report}");
+    assert_eq!(report["refused"], 2, "{report}");
+}
