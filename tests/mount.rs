@@ -255,7 +255,10 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
     );
     let rms0 = (e0.iter().map(|x| x * x).sum::<f64>() / e0.len() as f64).sqrt();
     eprintln!("over all 10 minutes: RMS {rms0:.1}″, max {transient:.1}″");
-    assert!(transient < 600.0, "acquisition transient {transient}″");
+    assert!(
+        transient < 60.0 && rms0 < 15.0,
+        "acquisition: RMS {rms0}″, max {transient}″"
+    );
     assert!(e.len() >= 900, "{}", e.len());
     // Well inside one encoder count: the loop tracks between counts.
     assert!(rms < 4.0 && max < 10.0, "RMS {rms}″, max {max}″");

@@ -93,7 +93,7 @@ struct Axis {
     since_status: Option<u32>,
     driver_state: DriveState,
     last_u: f64,
-    /// Applied command low-passed over ~10 periods: what a takeover starts from. At low speed
+    /// Applied command low-passed over ~50 periods: what a takeover starts from. At low speed
     /// the velocity loop dithers between counts (±8 kHz at sidereal rate); starting a slow
     /// position loop's integral from one dither peak would push the axis off for minutes.
     mean_u: f64,
@@ -211,7 +211,7 @@ impl AxisControllerNode {
                                 0.0
                             };
                             a.last_u = u;
-                            a.mean_u += 0.1 * (u - a.mean_u);
+                            a.mean_u += 0.02 * (u - a.mean_u);
                             let hz = if u.is_finite() { u.round().clamp(-350_000.0, 350_000.0) as i32 } else { 0 };
                             port.send(Message::DriveCommand { node: self.driver, hz, seq }).await;
                             latency.record(received.elapsed());

@@ -56,7 +56,7 @@ const SLEW_KP: f64 = 2.0;
 const SETTLE_TOL_DEG: f64 = 0.003;
 const SETTLE_MAX_S: f64 = 8.0;
 /// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
-const SETTLE_CYCLES: u32 = 30;
+const SETTLE_CYCLES: u32 = 100;
 /// Cycles between status frames (10 Hz) and between target frames (1 Hz).
 const STATUS_EVERY: u64 = 10;
 const TARGET_EVERY: u64 = 100;
