@@ -1848,6 +1848,53 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!({"n": w.len(), "p50": at(0.5), "p99": at(0.99), "max": at(1.0), "fallbacks": timed.inner.fallbacks()}),
         );
     }
+    // The telescope layer: one full SOFA pointing (ICRS → observed; the mount node does one
+    // per second), one inverse kinematics, one working-area check of a target.
+    {
+        use torus_control::astro::{Star, Utc, observe};
+        let utc = Utc::parse_rfc3339("2026-12-12T03:00:00Z")?;
+        let star = Star::at(5.919_529, 7.407_064);
+        let reps = (n / 1000).clamp(100, 10_000);
+        let start = Instant::now();
+        for k in 0..reps {
+            black_box(observe(
+                &cfg.site,
+                utc.plus_seconds(k as f64),
+                black_box(&star),
+            )?);
+        }
+        figures.insert(
+            "pointing_observe_us".into(),
+            json!(start.elapsed().as_secs_f64() * 1e6 / reps as f64),
+        );
+        let g = cfg.mount.geometry;
+        let q = torus_control::kinematics::JointAngles {
+            theta1_deg: -60.0,
+            theta2_deg: 60.0,
+        };
+        let p = torus_control::kinematics::forward(&g, q);
+        let start = Instant::now();
+        for _ in 0..n {
+            black_box(torus_control::kinematics::inverse(
+                &g,
+                black_box(p),
+                torus_control::kinematics::Branch::Positive,
+            )?);
+        }
+        figures.insert(
+            "kinematics_inverse_ns".into(),
+            json!(start.elapsed().as_secs_f64() * 1e9 / n as f64),
+        );
+        let area = cfg.mount.working_area();
+        let start = Instant::now();
+        for k in 0..reps {
+            let _ = black_box(area.pose_for(black_box(-30.0 + (k % 60) as f64), 10.0, None));
+        }
+        figures.insert(
+            "working_area_target_check_us".into(),
+            json!(start.elapsed().as_secs_f64() * 1e6 / reps as f64),
+        );
+    }
     let start = Instant::now();
     for kind in ControllerKind::PAPER {
         for axis in Axis::ALL {
