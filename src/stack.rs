@@ -564,6 +564,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     if live {
         eprintln!("\r{}", status_line(f64::from(seen) * ts, &view));
     }
+    // The run's figures cover the cycles counted above, not the ones SYNC keeps stepping
+    // while the axes are disabled and the nodes shut down.
+    let end: Vec<u32> = (0..2)
+        .map(|i| lock(&sys.plant).cycle(i).unwrap_or(u32::MAX))
+        .collect();
     // Stop the motion before reporting.
     tool.send(Message::MountCommand {
         command: MountCommandKind::Disable,
@@ -579,7 +584,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         let h: Vec<_> = p
             .history(i)
             .iter()
-            .filter(|s| s.cycle >= start)
+            .filter(|s| s.cycle >= start && s.cycle <= end[i])
             .copied()
             .collect();
         let lp = if sp.mode == SetpointMode::Position {

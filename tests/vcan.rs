@@ -1009,7 +1009,8 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     assert_ne!(dated, text, "mount.epoch line not found");
     std::fs::write(&stack.config, dated).expect("config");
     let mut tool = tool(&iface);
-    stack.start(&mut tool).await;
+    // The mount process first: starting a process in the VM (a large binary over 9p) can
+    // stall the others long enough to fault a running axis' supervision.
     let mount = NodeIds::default().mount;
     stack.spawn("mount", &["node", "mount", "--can", &iface, "--stepped"]);
     tool.wait_for(
@@ -1018,12 +1019,15 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     )
     .await
     .expect("mount node heartbeat");
-    tool.send(Message::MountCommand {
-        command: MountCommandKind::Enable,
-        axes: AxisMask::BOTH,
-    })
-    .await;
-    tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC");
+    stack.start(&mut tool).await;
+    for command in [MountCommandKind::ClearFaults, MountCommandKind::Enable] {
+        tool.send(Message::MountCommand {
+            command,
+            axes: AxisMask::BOTH,
+        })
+        .await;
+        tool.wait_syncs(3, HANG_GUARD).await.expect("SYNC");
+    }
     let reply = |request: TelescopeRequest| move |m: &Message| matches!(m, Message::TelescopeReply { request: r, .. } if *r == request);
     let refusal_of = |m: Option<Message>| match m {
         Some(Message::TelescopeReply { refusal, .. }) => refusal,
