@@ -1,27 +1,9 @@
 //! The `torus` binary as a user runs it: real processes, real files, JSON parsed back.
 
-use std::process::Command;
+mod common;
 
+use common::{json, torus};
 use serde_json::Value;
-
-fn torus(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_torus"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run torus");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn json(args: &[&str]) -> Value {
-    let (ok, out, err) = torus(args);
-    assert!(ok, "torus {args:?} failed: {err}");
-    serde_json::from_str(&out).unwrap_or_else(|e| panic!("torus {args:?}: bad JSON ({e}): {out}"))
-}
 
 #[test]
 fn paper_json_has_all_16_scenarios_with_documented_keys() {

@@ -1,26 +1,8 @@
 //! The telescope layer's tools through the CLI: kinematics, pointing, working area.
 
-use std::process::Command;
+mod common;
 
-use serde_json::Value;
-
-fn torus(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_torus"))
-        .args(args)
-        .output()
-        .expect("run torus");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn json(args: &[&str]) -> Value {
-    let (ok, out, err) = torus(args);
-    assert!(ok, "torus {args:?} failed: {err}");
-    serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"))
-}
+use common::{json, torus};
 
 #[test]
 fn kinematics_forward_and_inverse_round_trip_through_the_cli() {

@@ -54,3 +54,24 @@ pub fn tolerant_config() -> String {
     assert!(cfg.contains("driver_timeout_periods = 50") && cfg.contains("sync_loss_ms = 3000"));
     cfg
 }
+
+/// Run `torus ARGS` from the package root: (success, stdout, stderr).
+pub fn torus(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run torus");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `torus ARGS` that must succeed and print one JSON document.
+pub fn json(args: &[&str]) -> serde_json::Value {
+    let (ok, out, err) = torus(args);
+    assert!(ok, "torus {args:?} failed: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("torus {args:?}: bad JSON ({e}): {out}"))
+}
