@@ -356,13 +356,10 @@ pub fn sidereal_time(site: &Site, utc: Utc) -> Result<(f64, f64, f64), AstroErro
     Ok((hours(gmst), hours(gast), hours(last)))
 }
 
-/// The whole chain for one star and instant.
-pub fn observe(site: &Site, utc: Utc, star: &Star) -> Result<Observed, AstroError> {
+/// SOFA's ICRS → observed step: (azimuth, zenith distance, hour angle, declination), rad.
+fn observed(site: &Site, utc: Utc, star: &Star) -> Result<[f64; 4], AstroError> {
     site.validate()?;
     star.validate()?;
-    let (tt, _) = utc.tt_ut1(site.dut1_s)?;
-    let (ra_app_h, dec_app_deg) = apparent_place_tt(tt, star);
-    let (_, _, lst_h) = sidereal_time(site, utc)?;
     let (rc, dc, pr, pd, px, rv) = star.sofa();
     let (aob, zob, hob, dob, _rob, _eo) = sofars::astro::atco13(
         rc,
@@ -385,6 +382,22 @@ pub fn observe(site: &Site, utc: Utc, star: &Star) -> Result<Observed, AstroErro
         site.wavelength_um,
     )
     .map_err(AstroError::BadDate)?;
+    Ok([aob, zob, hob, dob])
+}
+
+/// Observed hour angle (deg, −180..180) and declination (deg) only: what the mount node
+/// needs every second, without the apparent place and sidereal time `observe` adds.
+pub fn observed_hadec(site: &Site, utc: Utc, star: &Star) -> Result<(f64, f64), AstroError> {
+    let [_, _, hob, dob] = observed(site, utc, star)?;
+    Ok((wrap180(hob.to_degrees()), dob.to_degrees()))
+}
+
+/// The whole chain for one star and instant.
+pub fn observe(site: &Site, utc: Utc, star: &Star) -> Result<Observed, AstroError> {
+    let [aob, zob, hob, dob] = observed(site, utc, star)?;
+    let (tt, _) = utc.tt_ut1(site.dut1_s)?;
+    let (ra_app_h, dec_app_deg) = apparent_place_tt(tt, star);
+    let (_, _, lst_h) = sidereal_time(site, utc)?;
     Ok(Observed {
         lst_h,
         ra_app_h,

@@ -261,8 +261,8 @@ impl MountCoordinator {
             let utc = self.utc_at(sec as f64).ok_or("no time reference yet")?;
             // Non-sidereal rates: the place drifts against the stars.
             let drifted = drift(star, self.ra_rate, self.dec_rate, sec as f64 - since);
-            let o = astro::observe(&self.setup.site, utc, &drifted).map_err(|e| e.to_string())?;
-            let v = (o.ha_h * 15.0, o.dec_obs_deg);
+            let v = astro::observed_hadec(&self.setup.site, utc, &drifted)
+                .map_err(|e| e.to_string())?;
             self.cache[slot] = Some((sec, v));
             Ok(v)
         };
@@ -403,14 +403,7 @@ impl MountCoordinator {
                     self.setup.slew_velocity_deg_s,
                     self.setup.slew_acceleration_deg_s2,
                 );
-                self.settled_cycles = 0;
-                self.activity = Activity::Slewing {
-                    slew,
-                    start: t,
-                    then: After::Park,
-                    flip: false,
-                };
-                self.time_to_target_s = slew.duration();
+                self.start_slew(slew, t, After::Park, false);
             }
             TelescopeCommand::Goto(star) => {
                 if let Err(e) = star.validate() {
@@ -431,14 +424,7 @@ impl MountCoordinator {
                 match self.plan_to_target(t, None) {
                     Ok((slew, side)) => {
                         self.side = Some(side);
-                        self.settled_cycles = 0;
-                        self.activity = Activity::Slewing {
-                            slew,
-                            start: t,
-                            then: After::Track,
-                            flip: false,
-                        };
-                        self.time_to_target_s = slew.duration();
+                        self.start_slew(slew, t, After::Track, false);
                         tracing::info!(
                             ra_h = star.ra_h,
                             dec = star.dec_deg,
@@ -520,6 +506,18 @@ impl MountCoordinator {
         }
         self.report.accepted += 1;
         Ok(())
+    }
+
+    /// Every slew starts here: the settle count starts afresh with it.
+    fn start_slew(&mut self, slew: Slew, t: f64, then: After, flip: bool) {
+        self.settled_cycles = 0;
+        self.activity = Activity::Slewing {
+            slew,
+            start: t,
+            then,
+            flip,
+        };
+        self.time_to_target_s = slew.duration();
     }
 
     fn park_axes(&self) -> AxisAngles {
@@ -676,13 +674,7 @@ impl MountCoordinator {
                             tracing::info!(ha, seconds = slew.duration(), "meridian flip");
                             self.side = Some(s);
                             self.report.flips += 1;
-                            self.settled_cycles = 0;
-                            self.activity = Activity::Slewing {
-                                slew,
-                                start: t,
-                                then: After::Track,
-                                flip: true,
-                            };
+                            self.start_slew(slew, t, After::Track, true);
                             return self.step(t);
                         }
                         Err((_, reason)) => {
