@@ -256,6 +256,8 @@ pub struct SimulationConfig {
     pub position_noise_deg: f64,
     pub velocity_noise_deg_s: f64,
     pub seed: u64,
+    /// The simulated encoder interface times count edges (M/T velocity on the nodes).
+    pub edge_timing: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -733,6 +735,7 @@ impl TorusConfig {
             position_noise_deg: self.simulation.position_noise_deg,
             velocity_noise_deg_s: self.simulation.velocity_noise_deg_s,
             seed: self.simulation.seed,
+            edge_timing: self.simulation.edge_timing,
         }
     }
 }
@@ -913,6 +916,10 @@ impl TorusConfig {
                         LoopKind::Position => OutputSampling::Instant,
                     },
                     measurement_std: std.max(floor),
+                    // Edge-timed samples: the angle at the edge is known to the timer's 1 µs
+                    // (0.003 count at 10 deg/s); a hundredth of a count leaves room for the
+                    // model's second-order back-extrapolation over the edge's age.
+                    timed_std: (b.lp == LoopKind::Velocity && m.quantise).then_some(0.01 * count),
                     realtime: b.realtime,
                 };
                 if !b.u_limit.is_finite() {

@@ -170,7 +170,7 @@ pub async fn jog(
     let mut drive = open_drive(name, b, cfg.control.u_limit_hz)?;
     let mut enc = open_encoder(name, b)?;
     let period = Duration::from_secs_f64(cfg.control.period_s);
-    let start = enc.read(0).await? as f64 * deg_per_count;
+    let start = enc.read(0).await?.counts as f64 * deg_per_count;
     enc.expect_motion(hz != 0.0);
     drive.set_enabled(true).await?;
     let mut tick = tokio::time::interval(period);
@@ -183,7 +183,7 @@ pub async fn jog(
                 _ = tick.tick() => {}
                 _ = crate::stack::shutdown_signal() => { reason = "interrupted"; break; }
             }
-            pos = enc.read(k).await? as f64 * deg_per_count;
+            pos = enc.read(k).await?.counts as f64 * deg_per_count;
             if pos < lim.min_position_deg || pos > lim.max_position_deg {
                 reason = "position limit";
                 break;

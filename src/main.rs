@@ -1763,6 +1763,9 @@ impl<C: LoopController> LoopController for TimedUpdates<C> {
     fn preview_horizon(&self) -> usize {
         self.inner.preview_horizon()
     }
+    fn set_encoder_angle(&mut self, angle: torus_control::encoder::EncoderAngle) {
+        self.inner.set_encoder_angle(angle)
+    }
     fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
         let t = Instant::now();
         let u = self.inner.update_previewed(future, measurement);
@@ -1822,11 +1825,14 @@ fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
         );
     }
     // MPC: wall time of every update (observer + QP solve) over long runs of both loops with
-    // a load step, which is when the constraints are active.
+    // a load step, which is when the constraints are active; measured as on a node (whole
+    // counts, edge-timed).
     for lp in LoopKind::ALL {
-        let b = cfg.loop_build(Axis::Ascension, lp, ControllerKind::Mpc);
+        let mut b = cfg.loop_build(Axis::Ascension, lp, ControllerKind::Mpc);
+        b.measurement.quantise = true;
         let (c, _) = cfg.controller(&b)?;
         let mut spec = cfg.scenario(&b, TestKind::Disturbance);
+        spec.measurement.quantise = true;
         if lp == LoopKind::Velocity {
             // 100 repetitions' worth of updates.
             spec.duration_s *= 100.0;

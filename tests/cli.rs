@@ -61,22 +61,55 @@ fn mpc_meets_table_1_in_all_8_paper_scenarios() {
 }
 
 /// The same scenarios through the node stack (encoder, driver, controller nodes on the
-/// in-memory bus, stepped SYNC, quantising encoder). Tracking and the position loops meet
-/// Table 1; the velocity loops' load steps cannot, for any causal controller: with whole
-/// counts every 10 ms a load is seen two periods late at the earliest, and the smallest peak
-/// deviation possible is then 5.2 % (ascension) — README "MPC". The bound is asserted, so a
-/// better observer shows up here.
+/// in-memory bus, stepped SYNC, whole encoder counts): with the encoder interface timing its
+/// count edges (the shipped simulation), MPC meets Table 1 in all 8 scenarios.
 #[test]
-fn mpc_over_the_bus_meets_table_1_except_quantisation_bounded_load_steps() {
+fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
     let v = json(&["paper", "--controller", "mpc", "--bus", "--json"]);
+    let rows = v["scenarios"].as_array().expect("scenarios");
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        for k in ["tss", "overshoot", "ess"] {
+            assert_eq!(r["meets"][k], true, "meets.{k}: {r}");
+        }
+        assert!(r["u_max_hz"].as_f64().expect("u_max") <= 350_000.0, "{r}");
+    }
+}
+
+/// Counts only (`edge_timing = false`, like the sysfs counter backend): the velocity loops'
+/// load steps cannot meet Table 1 for any causal controller. With whole counts every 10 ms a
+/// load is seen two periods late at the earliest, and the smallest peak deviation possible is
+/// then 5.2 % (ascension) — README "MPC". Everything else still meets it.
+#[test]
+fn mpc_on_counts_only_misses_just_the_quantisation_bounded_load_steps() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let shipped =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
+            .expect("config");
+    assert!(shipped.contains("\nedge_timing = true"));
+    let cfg = dir.path().join("torus.toml");
+    std::fs::write(
+        &cfg,
+        shipped.replacen("\nedge_timing = true", "\nedge_timing = false", 1),
+    )
+    .expect("write");
+    let c = cfg.to_str().expect("utf8");
+    let v = json(&[
+        "--config",
+        c,
+        "paper",
+        "--controller",
+        "mpc",
+        "--bus",
+        "--json",
+    ]);
     let rows = v["scenarios"].as_array().expect("scenarios");
     assert_eq!(rows.len(), 8);
     for r in rows {
         let all = ["tss", "overshoot", "ess"]
             .iter()
             .all(|k| r["meets"][*k] == true);
-        let bounded = r["loop"] == "velocity" && r["test"] == "disturbance";
-        if bounded {
+        if r["loop"] == "velocity" && r["test"] == "disturbance" {
             assert!(
                 r["meets"]["tss"] == true && r["meets"]["ess"] == true,
                 "{r}"

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::encoder::EncoderAngle;
 use crate::mpc::Mpc;
 use crate::pid::Pid;
 use crate::state_feedback::StateFeedback;
@@ -64,6 +65,10 @@ pub trait LoopController {
     fn fallbacks(&self) -> u64 {
         0
     }
+    /// The encoder angle behind the next measurement, where a node has it: laws with a
+    /// measurement model (MPC's filter) measure it directly, at the edge when one was timed,
+    /// instead of rebuilding it from the velocity.
+    fn set_encoder_angle(&mut self, _angle: EncoderAngle) {}
 }
 
 /// Either law, chosen at run time from the configuration.
@@ -120,6 +125,12 @@ impl LoopController for Controller {
         match self {
             Controller::Mpc(c) => c.update_previewed(future, measurement),
             _ => self.update(future.first().copied().unwrap_or(f64::NAN), measurement),
+        }
+    }
+
+    fn set_encoder_angle(&mut self, angle: EncoderAngle) {
+        if let Controller::Mpc(c) = self {
+            c.set_encoder_angle(angle);
         }
     }
 

@@ -11,6 +11,7 @@ pub mod astro;
 pub mod axis;
 pub mod controller;
 pub mod design;
+pub mod encoder;
 pub mod error;
 pub mod identify;
 pub mod kinematics;

@@ -34,6 +34,7 @@ use nalgebra::{DMatrix, DVector, Matrix4};
 use serde::{Deserialize, Serialize};
 
 use crate::axis::{AxisModel, LoopKind};
+use crate::encoder::EncoderAngle;
 use crate::error::{ControlError, finite};
 use crate::identify::OutputSampling;
 
@@ -131,6 +132,11 @@ pub struct MpcSetup {
     /// Standard deviation of what the filter measures (deg for an angle, deg/s for an
     /// instantaneous velocity): `(360°/cpr)/√12` for an encoder's counts. Must be > 0.
     pub measurement_std: f64,
+    /// Velocity loop on count differences, where the encoder also times its edges (M/T
+    /// velocity): the standard deviation of the angle rebuilt from edge-timed velocities, deg.
+    /// The filter then has a second, faster gain for the samples the node flags as timed
+    /// ([`Mpc::set_edge_timed`]); untimed samples keep the ½-count gain. `None`: one gain.
+    pub timed_std: Option<f64>,
     /// A real-time node: solves are held to `time_limit_s`. In a simulation (offline or
     /// stepped SYNC) the plant waits for the controller, so no deadline applies and results
     /// never depend on how busy the machine is.
@@ -160,6 +166,12 @@ pub struct Mpc {
     bo: DVector<f64>,
     co: DVector<f64>,
     lo: DVector<f64>,
+    /// Gain for edge-timed samples.
+    lo_timed: Option<DVector<f64>>,
+    /// The encoder angle of this sample, where the node gave it.
+    encoder: Option<EncoderAngle>,
+    /// Where the measured angle's zero is (keeps the numbers small).
+    angle_origin: Option<f64>,
     /// Index of the prediction state `x_p` inside the observer state.
     xp_at: usize,
     /// Velocity loop on count differences: the angle rebuilt from them.
@@ -376,15 +388,31 @@ impl Mpc {
         ao[(id, id)] = 1.0;
         let mut co = DVector::zeros(no);
         co[0] = 1.0;
-        let r_meas = setup.measurement_std * setup.measurement_std;
         // Steady Kalman gain of the current estimator: process noise on the load only (and a
         // trace on the states so the Riccati iteration is well posed).
-        let mut qn = DMatrix::identity(no, no) * (1e-9 * r_meas);
-        let drift = tuning.load_drift_hz / u;
-        qn[(id, id)] = drift * drift;
-        let pe = dare(&ao.transpose(), &co, &qn, r_meas)?;
-        let pc = &pe * &co;
-        let lo = &pc / (r_meas + co.dot(&pc));
+        let gain = |std: f64| -> Result<DVector<f64>, ControlError> {
+            let r_meas = std * std;
+            let mut qn = DMatrix::identity(no, no) * (1e-9 * r_meas);
+            let drift = tuning.load_drift_hz / u;
+            qn[(id, id)] = drift * drift;
+            let pe = dare(&ao.transpose(), &co, &qn, r_meas)?;
+            let pc = &pe * &co;
+            Ok(&pc / (r_meas + co.dot(&pc)))
+        };
+        let lo = gain(setup.measurement_std)?;
+        let lo_timed = match setup.timed_std {
+            Some(std) if measures_angle && setup.loop_kind == LoopKind::Velocity => {
+                finite("timed_std", std)?;
+                if std <= 0.0 {
+                    return Err(ControlError::OutOfRange {
+                        what: "timed_std",
+                        reason: "must be > 0".into(),
+                    });
+                }
+                Some(gain(std)?)
+            }
+            _ => None,
+        };
 
         // Condensed prediction with blocked inputs.
         let n = tuning.horizon;
@@ -489,6 +517,9 @@ impl Mpc {
             bo,
             co,
             lo,
+            lo_timed,
+            encoder: None,
+            angle_origin: None,
             xp_at,
             angle: 0.0,
             wz,
@@ -539,6 +570,18 @@ impl Mpc {
         self.setup.loop_kind == LoopKind::Position || self.xp_at == 1
     }
 
+    /// The encoder angle behind the next measurement (a velocity loop on a node): the filter
+    /// measures it instead of rebuilding the angle from velocities, and, when an edge was
+    /// timed, measures the edge's angle at its time with the timed gain (`timed_std`).
+    /// Ignored by a loop that does not measure the angle.
+    pub fn set_encoder_angle(&mut self, angle: EncoderAngle) {
+        let ok = angle.angle_deg.is_finite()
+            && angle
+                .edge
+                .is_none_or(|e| e.age_s.is_finite() && e.age_s >= 0.0 && e.offset_deg.is_finite());
+        self.encoder = ok.then_some(angle);
+    }
+
     /// Observer gain (for reports and tests).
     pub fn observer_gain(&self) -> &DVector<f64> {
         &self.lo
@@ -555,18 +598,34 @@ impl Mpc {
 
     /// Observer: predict with the input applied last period, correct with `y`.
     fn observe(&mut self, y: f64) {
-        let y = if self.setup.loop_kind == LoopKind::Velocity && self.xp_at == 1 {
-            // Count difference → angle. Keep it small (f64 resolution), shifting the estimate
-            // with it: the loop does not care where the axis is.
-            self.angle += y * self.setup.ts;
-            if self.angle.abs() > 3600.0 {
-                let shift = self.angle;
-                self.angle -= shift;
-                self.x_hat[0] -= shift;
+        let rebuilds_angle = self.setup.loop_kind == LoopKind::Velocity && self.xp_at == 1;
+        let encoder = self.encoder.take().filter(|_| rebuilds_angle);
+        let mut edge = None;
+        let y = match encoder {
+            // The node's encoder angle, relative to an origin kept near it (f64 resolution).
+            Some(e) => {
+                let origin = *self.angle_origin.get_or_insert(e.angle_deg);
+                let mut rel = e.angle_deg - origin;
+                if rel.abs() > 3600.0 {
+                    self.angle_origin = Some(origin + rel);
+                    self.x_hat[0] -= rel;
+                    rel = 0.0;
+                }
+                edge = e.edge.filter(|_| self.lo_timed.is_some());
+                rel + edge.map_or(0.0, |c| c.offset_deg)
             }
-            self.angle
-        } else {
-            y
+            None if rebuilds_angle => {
+                // Count difference → angle. Keep it small (f64 resolution), shifting the
+                // estimate with it: the loop does not care where the axis is.
+                self.angle += y * self.setup.ts;
+                if self.angle.abs() > 3600.0 {
+                    let shift = self.angle;
+                    self.angle -= shift;
+                    self.x_hat[0] -= shift;
+                }
+                self.angle
+            }
+            None => y,
         };
         if !self.initialised {
             // Start at rest at the measurement: no transient from a zero initial guess.
@@ -579,8 +638,16 @@ impl Mpc {
             return;
         }
         let pred = &self.ao * &self.x_hat + &self.bo * self.v_prev;
-        let innov = y - self.co.dot(&pred);
-        self.x_hat = pred + &self.lo * innov;
+        let (innov, lo) = match (&self.lo_timed, edge) {
+            // The edge was crossed `a` before the sample: compare with the predicted angle
+            // then (θ − aω + ½a²ω̇; a is under a period: the edge is since the last sample).
+            (Some(l), Some(c)) => {
+                let a = c.age_s;
+                (y - (pred[0] - a * pred[1] + 0.5 * a * a * pred[2]), l)
+            }
+            _ => (y - self.co.dot(&pred), &self.lo),
+        };
+        self.x_hat = pred + lo * innov;
     }
 
     /// One period with the reference known over the horizon: `future[i]` is the reference
@@ -688,6 +755,8 @@ impl Mpc {
     pub fn reset(&mut self) {
         self.x_hat.fill(0.0);
         self.angle = 0.0;
+        self.angle_origin = None;
+        self.encoder = None;
         self.v_prev = 0.0;
         self.initialised = false;
         self.plan.clear();
@@ -737,6 +806,7 @@ mod tests {
             u_limit: 350_000.0,
             measurement: OutputSampling::Instant,
             measurement_std: 0.01,
+            timed_std: None,
             realtime: false,
         }
     }
@@ -835,6 +905,60 @@ mod tests {
             "estimate {}",
             c.load_estimate_hz()
         );
+    }
+
+    /// Peak velocity deviation (deg/s) after a −35 kHz load at 10 deg/s, the loop on whole
+    /// counts from an encoder that does or does not time its edges.
+    fn load_peak_on_counts(edge_timing: bool) -> f64 {
+        use crate::encoder::EncoderTracker;
+        use crate::plant::{AxisPlant, EdgeTimer};
+        let q = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
+        let s = MpcSetup {
+            measurement: OutputSampling::PeriodAverage,
+            measurement_std: q / 12f64.sqrt(),
+            timed_std: Some(0.01 * q),
+            ..setup(LoopKind::Velocity)
+        };
+        let t = MpcTuning {
+            input_weight: 0.01,
+            rate_weight: 0.1,
+            load_drift_hz: 1500.0,
+            ..tuning()
+        };
+        let mut c = Mpc::new(s, t).expect("design");
+        let dt = 0.001;
+        let mut plant = AxisPlant::new(&s.model, dt, 350_000.0).expect("plant");
+        let (mut edges, mut tracker) = (EdgeTimer::new(q), EncoderTracker::new(q, 0.01));
+        let mut peak: f64 = 0.0;
+        for k in 0..300 {
+            let tk = f64::from(k) * 0.01;
+            let counts = (plant.position() / q).round() as i64;
+            let est = tracker.update(counts, 1, edges.age(tk).filter(|_| edge_timing));
+            c.set_encoder_angle(est.angle);
+            let u = c.update(10.0, est.velocity_deg_s);
+            let load = if k >= 150 { -35_000.0 } else { 0.0 };
+            for j in 0..10 {
+                let before = (plant.position(), plant.velocity());
+                plant.step(u, load);
+                let after = (plant.position(), plant.velocity());
+                edges.advance(tk + f64::from(j) * dt, dt, before, after);
+                if k >= 150 {
+                    peak = peak.max((after.1 - 10.0).abs());
+                }
+            }
+        }
+        peak
+    }
+
+    /// The measurement is the limit: with edge times the load step stays inside Table 1's 5 %;
+    /// on counts alone it cannot (README "Edge-timed encoder").
+    #[test]
+    fn edge_timed_counts_let_the_velocity_loop_meet_the_load_step() {
+        let timed = load_peak_on_counts(true);
+        let counts = load_peak_on_counts(false);
+        eprintln!("load step peak: edge-timed {timed:.3} deg/s, counts only {counts:.3} deg/s");
+        assert!(timed < 0.5, "edge-timed: peak {timed} deg/s");
+        assert!(counts > 0.518, "counts only: peak {counts} deg/s");
     }
 
     #[test]

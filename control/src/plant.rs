@@ -103,6 +103,14 @@ pub struct MeasurementConfig {
     /// Standard deviation of additive velocity noise (deg/s), used when not quantising.
     pub velocity_noise_deg_s: f64,
     pub seed: u64,
+    /// The encoder interface times count edges (a counter-timer capture), so a node can
+    /// measure an M/T velocity; `false`: counts only.
+    #[serde(default = "edge_timing_default")]
+    pub edge_timing: bool,
+}
+
+fn edge_timing_default() -> bool {
+    true
 }
 
 impl Default for MeasurementConfig {
@@ -113,6 +121,7 @@ impl Default for MeasurementConfig {
             position_noise_deg: 0.0,
             velocity_noise_deg_s: 0.0,
             seed: 1,
+            edge_timing: true,
         }
     }
 }
@@ -176,9 +185,89 @@ impl EncoderModel {
     }
 }
 
+/// The time of the last count edge, as an encoder interface with a counter-timer latches it
+/// (the M/T method: velocity = counts between two edges ÷ the time between them, free of the
+/// ±1-count error of a count difference). Edges are found on the true trajectory of each
+/// integration step by cubic Hermite interpolation of position and velocity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeTimer {
+    deg_per_count: f64,
+    last_edge_s: Option<f64>,
+}
+
+impl EdgeTimer {
+    pub fn new(deg_per_count: f64) -> Self {
+        Self {
+            deg_per_count,
+            last_edge_s: None,
+        }
+    }
+
+    /// Account for one integration step of length `h` from time `t0`: position/velocity
+    /// `(p0, v0)` before and `(p1, v1)` after. Counts are nearest-count (edges at ±½ count).
+    pub fn advance(&mut self, t0: f64, h: f64, (p0, v0): (f64, f64), (p1, v1): (f64, f64)) {
+        let q = self.deg_per_count;
+        let (c0, c1) = ((p0 / q).round(), (p1 / q).round());
+        if c0 == c1 || h.is_nan() || h <= 0.0 {
+            return;
+        }
+        // The boundary crossed last: just below the new count when rising, above when falling.
+        let edge = if c1 > c0 { c1 - 0.5 } else { c1 + 0.5 } * q;
+        let at = |s: f64| {
+            let (s2, s3) = (s * s, s * s * s);
+            (2.0 * s3 - 3.0 * s2 + 1.0) * p0
+                + (s3 - 2.0 * s2 + s) * h * v0
+                + (-2.0 * s3 + 3.0 * s2) * p1
+                + (s3 - s2) * h * v1
+                - edge
+        };
+        // f(0) and f(1) lie on either side of the edge: bisect to well below a microsecond.
+        let (mut lo, mut hi) = (0.0, 1.0);
+        let rising_at_end = at(1.0) >= 0.0;
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if (at(mid) >= 0.0) == rising_at_end {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        self.last_edge_s = Some(t0 + 0.5 * (lo + hi) * h);
+    }
+
+    /// Time from the last edge to `now`, s (`None` before the first edge).
+    pub fn age(&self, now: f64) -> Option<f64> {
+        self.last_edge_s.map(|t| (now - t).max(0.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn edge_timer_finds_the_crossing_time() {
+        let q = 360.0 / GURLEY_COUNTS_PER_REV;
+        let mut e = EdgeTimer::new(q);
+        assert_eq!(e.age(1.0), None);
+        // Steady 1 deg/s from just below the 0.5-count edge: crossed at (0.5q − p0)/v.
+        let (v, p0, h) = (1.0, 0.4 * q, 0.001);
+        e.advance(2.0, h, (p0, v), (p0 + v * h, v));
+        let crossed = 2.0 + (0.5 * q - p0) / v;
+        let age = e.age(2.0 + h).expect("an edge was crossed");
+        assert!((age - (2.0 + h - crossed)).abs() < 1e-9, "{age}");
+        // Falling through several edges in one step: the last one (nearest the end) counts.
+        let (v, mut e) = (10.0, EdgeTimer::new(q));
+        e.advance(0.0, h, (3.0 * q, -v), (3.0 * q - v * h, -v));
+        let last_edge = (3.0 * q - v * h) / q;
+        let edge = (last_edge.round() + 0.5) * q;
+        let crossed = (3.0 * q - edge) / v;
+        let age = e.age(h).expect("edges crossed");
+        assert!((age - (h - crossed)).abs() < 1e-9, "{age}");
+        // No new count: the old edge stays, and ages.
+        e.advance(h, h, (edge - 0.1 * q, 0.0), (edge - 0.2 * q, 0.0));
+        assert!((e.age(2.0 * h).expect("kept") - (2.0 * h - crossed)).abs() < 1e-9);
+    }
 
     #[test]
     fn constant_drive_reaches_dc_velocity() {

@@ -13,9 +13,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::axis::{AxisModel, LoopKind};
 use crate::controller::LoopController;
+use crate::encoder::EncoderTracker;
 use crate::error::{ControlError, finite};
 use crate::metrics::{self, StepInfo};
-use crate::plant::{AxisPlant, EncoderModel, MeasurementConfig};
+use crate::plant::{AxisPlant, EdgeTimer, EncoderModel, MeasurementConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
@@ -157,6 +158,12 @@ pub fn simulate(
     let dt = spec.ts / spec.substeps as f64;
     let mut plant = AxisPlant::new(model, dt, spec.u_limit)?;
     let mut encoder = EncoderModel::new(spec.measurement)?;
+    // Whole counts are processed as the axis-controller node does (M/T velocity where the
+    // interface times edges), so in-process and bus runs measure alike.
+    let m = spec.measurement;
+    let q = encoder.deg_per_count();
+    let mut edges = EdgeTimer::new(q);
+    let mut tracker = EncoderTracker::new(q, spec.ts);
     let periods = (spec.duration_s / spec.ts).round() as usize;
     let n = periods * spec.substeps + 1;
     let mut tr = Trace {
@@ -173,7 +180,16 @@ pub fn simulate(
     let mut preview = Vec::with_capacity(horizon + 1);
     for k in 0..periods {
         let tk = k as f64 * spec.ts;
-        let (pos_m, vel_m) = encoder.measure(plant.position(), plant.velocity(), spec.ts);
+        let (pos_m, vel_m) = if m.quantise {
+            let age = edges.age(tk).filter(|_| m.edge_timing);
+            let est = tracker.update(encoder.counts(plant.position()), 1, age);
+            if spec.loop_kind == LoopKind::Velocity {
+                controller.set_encoder_angle(est.angle);
+            }
+            (est.angle.angle_deg, est.velocity_deg_s)
+        } else {
+            encoder.measure(plant.position(), plant.velocity(), spec.ts)
+        };
         let y_m = match spec.loop_kind {
             LoopKind::Velocity => vel_m,
             LoopKind::Position => pos_m,
@@ -187,7 +203,9 @@ pub fn simulate(
             tr.t.push(t);
             tr.r.push(spec.reference_at(t));
             tr.y.push(output(&plant));
+            let before = (plant.position(), plant.velocity());
             let applied = plant.step(u, spec.load_at(t));
+            edges.advance(t, dt, before, (plant.position(), plant.velocity()));
             tr.u.push(applied);
         }
     }

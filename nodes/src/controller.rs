@@ -11,9 +11,11 @@
 
 use serde::Deserialize;
 use torus_control::controller::{Controller, LoopController};
+use torus_control::encoder::EncoderTracker;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, FaultCode, MountCommandKind, NodeRole, NodeState, SetpointMode,
+    AxisState, DriveState, EDGE_AGE_UNKNOWN, FaultCode, MountCommandKind, NodeRole, NodeState,
+    SetpointMode,
 };
 
 use crate::bus::{BusError, CanBus};
@@ -86,6 +88,8 @@ struct Axis {
     mode: SetpointMode,
     setpoint: f64,
     counts: Option<(i32, i64)>,
+    /// Angle and velocity from the samples (M/T where the encoder times its edges).
+    tracker: EncoderTracker,
     position_deg: f64,
     velocity_deg_s: f64,
     last_seq: Option<u16>,
@@ -130,6 +134,7 @@ impl AxisControllerNode {
             mode: SetpointMode::Stop,
             setpoint: 0.0,
             counts: None,
+            tracker: EncoderTracker::new(deg_per_count, ts),
             position_deg: 0.0,
             velocity_deg_s: 0.0,
             last_seq: None,
@@ -179,7 +184,7 @@ impl AxisControllerNode {
                                 port.send(Message::DriveCommand { node: self.driver, hz: 0, seq: cycle as u16 }).await;
                             }
                         }
-                        Message::EncoderSample { node, counts, seq, .. } if node == self.encoder => {
+                        Message::EncoderSample { node, counts, seq, edge_age_us } if node == self.encoder => {
                             let received = std::time::Instant::now();
                             let steps = match a.last_seq {
                                 Some(prev) if seq == prev => { r.stale_samples += 1; continue; }
@@ -192,11 +197,12 @@ impl AxisControllerNode {
                                 Some((raw, total)) => total + i64::from(counts.wrapping_sub(raw)),
                                 None => i64::from(counts),
                             };
-                            let first = a.counts.is_none();
                             a.counts = Some((counts, total));
-                            let pos = total as f64 * deg_per_count;
-                            a.velocity_deg_s = if first { 0.0 } else { (pos - a.position_deg) / (f64::from(steps) * ts) };
-                            a.position_deg = pos;
+                            let age = (edge_age_us != EDGE_AGE_UNKNOWN).then(|| f64::from(edge_age_us) * 1e-6);
+                            let est = a.tracker.update(total, steps, age);
+                            a.velocity_deg_s = est.velocity_deg_s;
+                            a.position_deg = est.angle.angle_deg;
+                            self.velocity.set_encoder_angle(est.angle);
                             let y = |mode: SetpointMode, a: &Axis| if mode == SetpointMode::Velocity { a.velocity_deg_s } else { a.position_deg };
                             let drive_ready = matches!(a.driver_state, DriveState::Ready | DriveState::Enabled);
                             let u = if a.state == AxisState::Running && drive_ready {

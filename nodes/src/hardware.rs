@@ -23,10 +23,20 @@ pub enum HwError {
     Protocol(String),
 }
 
-/// An incremental encoder: counts since power-up.
+/// One encoder sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EncoderReading {
+    /// Counts since power-up.
+    pub counts: i64,
+    /// Time from the last count edge to the sample, s, where the interface timestamps edges
+    /// (a counter-timer capture: the M/T velocity measurement); `None` where it cannot.
+    pub edge_age_s: Option<f64>,
+}
+
+/// An incremental encoder.
 pub trait EncoderHardware: Send {
     /// Sample for control cycle `cycle`.
-    fn read(&mut self, cycle: u32) -> impl Future<Output = Result<i64, HwError>> + Send;
+    fn read(&mut self, cycle: u32) -> impl Future<Output = Result<EncoderReading, HwError>> + Send;
 }
 
 /// A PWM-frequency drive with an enable line.
@@ -44,10 +54,11 @@ pub struct SimEncoder {
 }
 
 impl EncoderHardware for SimEncoder {
-    async fn read(&mut self, cycle: u32) -> Result<i64, HwError> {
-        lock(&self.plant)
+    async fn read(&mut self, cycle: u32) -> Result<EncoderReading, HwError> {
+        let (counts, edge_age_s) = lock(&self.plant)
             .read_encoder(self.axis, cycle)
-            .ok_or_else(|| HwError::Protocol(format!("no axis {}", self.axis)))
+            .ok_or_else(|| HwError::Protocol(format!("no axis {}", self.axis)))?;
+        Ok(EncoderReading { counts, edge_age_s })
     }
 }
 
@@ -147,7 +158,7 @@ pub struct LinkEncoder {
 }
 
 impl EncoderHardware for LinkEncoder {
-    async fn read(&mut self, cycle: u32) -> Result<i64, HwError> {
+    async fn read(&mut self, cycle: u32) -> Result<EncoderReading, HwError> {
         match self
             .link
             .call(PlantRequest::ReadEncoder {
@@ -156,7 +167,14 @@ impl EncoderHardware for LinkEncoder {
             })
             .await?
         {
-            PlantReply::Encoder { counts, .. } => Ok(counts),
+            PlantReply::Encoder {
+                counts, edge_age_s, ..
+            } => match edge_age_s {
+                Some(a) if !(a.is_finite() && a >= 0.0) => {
+                    Err(HwError::Protocol(format!("edge age {a} s is not a time")))
+                }
+                _ => Ok(EncoderReading { counts, edge_age_s }),
+            },
             other => Err(HwError::Protocol(format!(
                 "expected Encoder, got {other:?}"
             ))),
@@ -241,10 +259,11 @@ fn answer(plant: &SharedPlant, req: PlantRequest) -> PlantReply {
     let mut p = lock(plant);
     match req {
         PlantRequest::ReadEncoder { axis, cycle } => match p.read_encoder(axis.into(), cycle) {
-            Some(counts) => PlantReply::Encoder {
+            Some((counts, edge_age_s)) => PlantReply::Encoder {
                 axis,
                 cycle,
                 counts,
+                edge_age_s,
             },
             None => PlantReply::Error(format!("no axis {axis}")),
         },

@@ -16,7 +16,7 @@ use std::io;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::hardware::{DriveHardware, EncoderHardware, HwError};
+use crate::hardware::{DriveHardware, EncoderHardware, EncoderReading, HwError};
 
 /// The sysfs operations the backends need.
 pub trait Sysfs: Send {
@@ -366,8 +366,12 @@ impl<S: Sysfs> CounterEncoder<S> {
 }
 
 impl<S: Sysfs> EncoderHardware for CounterEncoder<S> {
-    async fn read(&mut self, _cycle: u32) -> Result<i64, HwError> {
-        self.read_counts()
+    /// The sysfs count carries no edge time (the counter chrdev's timestamped events would).
+    async fn read(&mut self, _cycle: u32) -> Result<EncoderReading, HwError> {
+        Ok(EncoderReading {
+            counts: self.read_counts()?,
+            edge_age_s: None,
+        })
     }
 }
 

@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 
 use torus_control::ControlError;
 use torus_control::axis::AxisModel;
-use torus_control::plant::{AxisPlant, EncoderModel, MeasurementConfig};
+use torus_control::plant::{AxisPlant, EdgeTimer, EncoderModel, MeasurementConfig};
 
 /// One recorded control period of one axis (true values, not measurements).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -60,6 +60,9 @@ pub fn run_figures(
 struct AxisSim {
     plant: AxisPlant,
     encoder: EncoderModel,
+    edges: EdgeTimer,
+    /// Whether the simulated interface reports edge times.
+    edge_timing: bool,
     cycle: u32,
     substeps: usize,
     drive_hz: f64,
@@ -80,8 +83,13 @@ impl AxisSim {
                 self.load_at = None;
             }
             let mut applied = 0.0;
-            for _ in 0..self.substeps {
+            let h = self.plant.dt();
+            for i in 0..self.substeps {
+                let before = (self.plant.position(), self.plant.velocity());
                 applied = self.plant.step(self.drive_hz, self.load_hz);
+                let t0 = (f64::from(self.cycle) * self.substeps as f64 + i as f64) * h;
+                let after = (self.plant.position(), self.plant.velocity());
+                self.edges.advance(t0, h, before, after);
             }
             self.cycle += 1;
             if self.record {
@@ -117,6 +125,8 @@ impl PlantSim {
             axes.push(AxisSim {
                 plant: AxisPlant::new(m, ts / substeps.max(1) as f64, u_limit)?,
                 encoder: EncoderModel::new(meas)?,
+                edges: EdgeTimer::new(360.0 / meas.counts_per_rev),
+                edge_timing: meas.edge_timing,
                 cycle: 0,
                 substeps: substeps.max(1),
                 drive_hz: 0.0,
@@ -148,12 +158,18 @@ impl PlantSim {
         self.axes.get_mut(axis)
     }
 
-    /// Encoder counts at the start of `cycle`.
-    pub fn read_encoder(&mut self, axis: usize, cycle: u32) -> Option<i64> {
+    /// Encoder counts at the start of `cycle`, and the time since the last count edge (s; on
+    /// the noiseless trajectory, as the interface's counter-timer sees the encoder's lines).
+    pub fn read_encoder(&mut self, axis: usize, cycle: u32) -> Option<(i64, Option<f64>)> {
+        let ts = self.ts;
         let a = self.axis(axis)?;
         a.advance_to(cycle);
         let p = a.plant.position();
-        Some(a.encoder.counts(p))
+        let age = a
+            .edges
+            .age(f64::from(a.cycle) * ts)
+            .filter(|_| a.edge_timing);
+        Some((a.encoder.counts(p), age))
     }
 
     /// Drive input from `cycle` on (a late input applies from the plant's current cycle).

@@ -139,11 +139,16 @@ async fn counter_unwraps_and_detects_jumps_and_stuck_counts() {
     )
     .expect("counter");
     k.set_count(65_530);
-    assert_eq!(c.read(0).await.expect("read"), 0);
+    assert_eq!(c.read(0).await.expect("read").counts, 0);
     k.set_count(5); // over the 65535 ceiling: +11
-    assert_eq!(c.read(1).await.expect("read"), 11);
+    assert_eq!(c.read(1).await.expect("read").counts, 11);
     k.set_count(65_534); // back under: −7
-    assert_eq!(c.read(2).await.expect("read"), 4);
+    assert_eq!(c.read(2).await.expect("read").counts, 4);
+    assert_eq!(
+        c.read(3).await.expect("read").edge_age_s,
+        None,
+        "sysfs counts carry no edge time"
+    );
     k.set_count(30_000);
     assert!(
         c.read(3)

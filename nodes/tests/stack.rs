@@ -487,3 +487,72 @@ async fn out_of_limit_setpoints_are_refused() {
     let rep = sys.shutdown().await;
     assert_eq!(rep.controllers[0].expect("report").rejected_setpoints, 2);
 }
+
+/// Telemetry velocities of the ascension controller at a steady 10 deg/s, and how far they
+/// stray from the plant's true velocity over the same cycles.
+async fn steady_velocity_error(edge_timing: bool) -> f64 {
+    let s = setup_measured(
+        stepped(),
+        false,
+        MeasurementConfig {
+            quantise: true,
+            edge_timing,
+            ..Default::default()
+        },
+    );
+    let sys = RunningSystem::spawn(s);
+    let ids = NodeIds::default();
+    let mut tool = sys.tool(ids.tool).expect("tool");
+    tool.wait_syncs(5, LONG).await;
+    enable(&mut tool).await;
+    tool.wait_syncs(2, LONG).await;
+    tool.send(Message::Setpoint {
+        node: ids.ascension.controller,
+        mode: SetpointMode::Velocity,
+        seq: 1,
+        value: 10.0,
+    })
+    .await;
+    tool.wait_syncs(150, LONG).await; // 1.5 s: long settled
+    let mut measured = Vec::new();
+    while measured.len() < 100 {
+        let m = tool
+            .wait_for(LONG, |m| {
+                matches!(m, Message::AxisTelemetry { node, .. } if *node == ids.ascension.controller)
+            })
+            .await;
+        if let Some(Message::AxisTelemetry { velocity_deg_s, .. }) = m {
+            measured.push(f64::from(velocity_deg_s));
+        }
+    }
+    let truth: Vec<f64> = {
+        let p = lock(&sys.plant);
+        let h = p.history(0);
+        h[h.len() - 100..]
+            .iter()
+            .map(|s| s.velocity_deg_s)
+            .collect()
+    };
+    let _ = sys.shutdown().await;
+    let (lo, hi) = truth
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+    measured
+        .iter()
+        .map(|v| (v - hi).max(lo - v).max(0.0))
+        .fold(0.0, f64::max)
+}
+
+/// The encoder node times its count edges and the controller measures an M/T velocity:
+/// within 0.01 deg/s (0.1 %) of the true velocity at 10 deg/s, where a count difference is off
+/// by up to a count per period (0.35 deg/s).
+#[tokio::test(start_paused = true)]
+async fn edge_timed_velocity_is_accurate_where_count_differences_are_not() {
+    let timed = steady_velocity_error(true).await;
+    let counts = steady_velocity_error(false).await;
+    assert!(
+        timed < 0.01,
+        "M/T velocity strays {timed} deg/s from the truth"
+    );
+    assert!(counts > 0.1, "count differences stray {counts} deg/s");
+}

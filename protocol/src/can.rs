@@ -13,7 +13,9 @@
 use thiserror::Error;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
+/// `EncoderSample::edge_age_us` when no edge time is known.
+pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 /// The broadcast address.
 pub const BROADCAST: u8 = 0;
 /// Highest node id that fits the 6-bit field.
@@ -346,12 +348,15 @@ pub enum Message {
         code: FaultCode,
         detail: u32,
     },
-    /// `seq` = low 16 bits of the SYNC cycle sampled; `offset_us` = time from SYNC to sample.
+    /// `seq` = low 16 bits of the SYNC cycle sampled; `edge_age_us` = time from the last
+    /// count edge to the sample, µs, or [`EDGE_AGE_UNKNOWN`] when the interface does not time
+    /// edges or the last edge is 65.535 ms or more old. Consumers derive an M/T velocity from
+    /// it (counts between edges ÷ the time between them).
     EncoderSample {
         node: u8,
         counts: i32,
         seq: u16,
-        offset_us: u16,
+        edge_age_us: u16,
     },
     /// To driver `node`: PWM frequency, signed, for cycle `seq`.
     DriveCommand { node: u8, hz: i32, seq: u16 },
@@ -466,7 +471,7 @@ const LAYOUT_FAULT: &[Field] = &[f("code", U16, ""), f("detail", U32, "")];
 const LAYOUT_ENCODER_SAMPLE: &[Field] = &[
     f("counts", I32, "counts"),
     f("seq", U16, ""),
-    f("offset_us", U16, "us"),
+    f("edge_age_us", U16, "us"),
 ];
 const LAYOUT_DRIVE_COMMAND: &[Field] = &[f("hz", I32, "Hz"), f("seq", U16, "")];
 const LAYOUT_DRIVE_STATUS: &[Field] = &[
@@ -754,10 +759,10 @@ impl Message {
             Message::EncoderSample {
                 counts,
                 seq,
-                offset_us,
+                edge_age_us,
                 ..
             } => {
-                w.i32(counts).u16(seq).u16(offset_us);
+                w.i32(counts).u16(seq).u16(edge_age_us);
             }
             Message::DriveCommand { hz, seq, .. } => {
                 check_hz(name, "hz", hz)?;
@@ -904,7 +909,7 @@ impl Message {
                 node,
                 counts: r.i32(),
                 seq: r.u16(),
-                offset_us: r.u16(),
+                edge_age_us: r.u16(),
             },
             Command::DriveCommand => {
                 let hz = r.i32();
@@ -1049,7 +1054,7 @@ mod tests {
                 node: 1,
                 counts: -123_456,
                 seq: 65_535,
-                offset_us: 120,
+                edge_age_us: 120,
             },
             Message::DriveCommand {
                 node: 2,
@@ -1325,9 +1330,9 @@ mod tests {
                 Message::EncoderSample {
                     counts,
                     seq,
-                    offset_us,
+                    edge_age_us,
                     ..
-                } => vec![counts.into(), seq.into(), offset_us.into()],
+                } => vec![counts.into(), seq.into(), edge_age_us.into()],
                 Message::DriveCommand { hz, seq, .. } => vec![hz.into(), seq.into()],
                 Message::DriveStatus {
                     state,

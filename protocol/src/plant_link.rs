@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Largest datagram either side sends.
 pub const MAX_DATAGRAM: usize = 256;
 
@@ -30,6 +30,8 @@ pub enum PlantReply {
         axis: u8,
         cycle: u32,
         counts: i64,
+        /// Time from the last count edge to the sample, s (`None` before the first edge).
+        edge_age_s: Option<f64>,
     },
     Ack,
     Truth {

@@ -63,11 +63,20 @@ pub fn limits() -> AxisLimits {
 }
 
 pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> SystemSetup {
-    let ids = NodeIds::default();
     let meas = MeasurementConfig {
         quantise: true,
         ..Default::default()
     };
+    setup_measured(sync_mode, wall_clock, meas)
+}
+
+/// [`setup`] with the simulated encoder's measurement model given.
+pub fn setup_measured(
+    sync_mode: SyncMode,
+    wall_clock: bool,
+    meas: MeasurementConfig,
+) -> SystemSetup {
+    let ids = NodeIds::default();
     let plant = PlantSim::new(
         [
             AxisModel::paper(Axis::Ascension),
