@@ -570,7 +570,8 @@ struct PaperArgs {
     plots: Option<PathBuf>,
     /// Run every scenario through the distributed stack instead: encoder, driver and
     /// axis-controller nodes on the in-memory CAN bus with stepped SYNC, the encoder
-    /// quantising to whole counts, figures from the plant's true trajectory.
+    /// quantising to whole counts and timing its count edges (`[simulation] edge_timing`),
+    /// figures from the plant's true trajectory.
     #[arg(long, conflicts_with_all = ["plots", "period", "discretisation"])]
     bus: bool,
     #[command(flatten)]

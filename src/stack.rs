@@ -1194,8 +1194,9 @@ pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_js
 }
 
 /// The paper's scenario for one loop and law through the node stack: every node a task on the
-/// in-memory bus, stepped SYNC, the encoder quantising as the real one does. Both axes run at
-/// once; the figures come from the plant's true trajectory, one sample per cycle.
+/// in-memory bus, stepped SYNC, the encoder quantising as the real one does (and timing edges
+/// where `[simulation] edge_timing` says so). Both axes run at once; the figures come from the
+/// plant's true trajectory, one sample per cycle.
 pub async fn scenario_over_bus(
     cfg: &TorusConfig,
     lp: LoopKind,
@@ -1227,13 +1228,33 @@ pub async fn scenario_over_bus(
             LoopKind::Velocity => SetpointMode::Velocity,
             LoopKind::Position => SetpointMode::Position,
         };
+        let ts = cfg.control.period_s;
         let mut specs = Vec::new();
-        let mut start = [0u32; 2];
-        for (i, axis) in Axis::ALL.into_iter().enumerate() {
+        for axis in Axis::ALL {
             let b = cfg.loop_build(axis, lp, kind);
             let mut spec = cfg.scenario(&b, test);
             spec.substeps = 1;
             spec.measurement.quantise = true;
+            specs.push((b, spec));
+        }
+        let periods = (specs[0].1.duration_s / ts).round() as u32;
+        // t = 0 is the cycle in which the step's first command reaches the drive, and the load
+        // comes a fixed number of cycles after it, whichever cycle the bus delivers the
+        // setpoint in: the plant marks both, so nothing depends on when this task looks.
+        let sent = {
+            let mut p = lock(&plant);
+            [0, 1].map(|i| {
+                p.mark_first_actuation(
+                    i,
+                    specs[i]
+                        .1
+                        .load
+                        .map(|l| ((l.at_s / ts).round() as u32, l.hz)),
+                );
+                p.cycle(i).unwrap_or(0)
+            })
+        };
+        for (i, (_, spec)) in specs.iter().enumerate() {
             tool.send(Message::Setpoint {
                 node: ids.axis(i as u8).controller,
                 mode,
@@ -1241,23 +1262,21 @@ pub async fn scenario_over_bus(
                 value: spec.reference as f32,
             })
             .await;
-            start[i] = lock(&plant).cycle(i).unwrap_or(0) + 1;
-            specs.push((b, spec));
         }
-        let ts = cfg.control.period_s;
-        let periods = (specs[0].1.duration_s / ts).round() as u32;
-        if let Some(load) = specs[0].1.load {
-            let at = (load.at_s / ts).round() as u32;
-            let mut p = lock(&plant);
-            for (i, s) in start.iter().enumerate() {
-                p.schedule_load(i, s + at, load.hz);
-            }
-        }
-        while lock(&plant).cycle(0).unwrap_or(0) < start[0] + periods + 1
-            || lock(&plant).cycle(1).unwrap_or(0) < start[1] + periods + 1
-        {
+        let start = loop {
             tool.wait_syncs(1, long).await.context("SYNC stopped")?;
-        }
+            let p = lock(&plant);
+            let start = [0, 1].map(|i| p.first_actuation(i));
+            if let [Some(a), Some(d)] = start
+                && p.cycle(0).unwrap_or(0) > a + periods
+                && p.cycle(1).unwrap_or(0) > d + periods
+            {
+                break [a, d];
+            }
+            if start.iter().any(Option::is_none) && p.cycle(0).unwrap_or(0) > sent[0] + 1000 {
+                bail!("the step never reached the drives (setpoint refused?)");
+            }
+        };
         let mut rows = Vec::new();
         for (i, (b, spec)) in specs.into_iter().enumerate() {
             let p = lock(&plant);

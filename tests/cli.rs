@@ -66,6 +66,10 @@ fn mpc_meets_table_1_in_all_8_paper_scenarios() {
 #[test]
 fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
     let v = json(&["paper", "--controller", "mpc", "--bus", "--json"]);
+    // Deterministic: the step and the load are placed by the plant, not by when the
+    // scenario's task gets to run.
+    let again = json(&["paper", "--controller", "mpc", "--bus", "--json"]);
+    assert_eq!(v, again, "two runs over the bus differ");
     let rows = v["scenarios"].as_array().expect("scenarios");
     assert_eq!(rows.len(), 8);
     for r in rows {

@@ -7,12 +7,15 @@
 //! * **Offset-free.** A current-estimator Kalman filter estimates the state and `d` from the
 //!   encoder; the plan is made for the estimated `d` and the steady input `u_ss(r, d)`, so a
 //!   constant load leaves no steady error (Muske & Badgwell; Pannocchia & Rawlings).
-//! * **Measurement.** `Instant` (the simulated velocity at the sample) or `PeriodAverage` (the
-//!   count-difference velocity the encoder node reports). Count differences are summed back
-//!   into the encoder angle and the filter measures that angle: its quantisation error is white
-//!   (±½ count), where the differences' error is not, so the filter stays optimal. The
-//!   measurement noise is the sensor's (`MpcSetup::measurement_std`): ½-count quantisation
-//!   for the encoder, or the simulation's noise.
+//! * **Measurement.** `Instant` (the simulated velocity at the sample) or `PeriodAverage`
+//!   (encoder counts). On counts the filter measures the encoder angle, given by the node
+//!   ([`Mpc::set_encoder_angle`]) or summed back from count differences: its quantisation
+//!   error is white (±½ count), where the differences' error is not, so the filter stays
+//!   optimal. The measurement noise is the sensor's (`MpcSetup::measurement_std`): ½-count
+//!   quantisation for the encoder, or the simulation's noise. When the encoder timed an edge
+//!   since the last sample, the filter measures the edge's angle, exact, at its time
+//!   (θ − aω + ½a²ω̇ for an edge `a` before the sample) with a second gain for
+//!   `MpcSetup::timed_std`: this is what lets the velocity loop see a load step in time.
 //! * **Cost** over `N` steps, input normalised by the drive limit `U` (`v = u/U`):
 //!   `Σ q (z − r)² + (x_N − x_ss)ᵀ P (x_N − x_ss) + Σ ρ (v − v_ss)² + Σ σ (v_j − v_{j−1})²`,
 //!   `P` the LQR Riccati solution (the unconstrained tail beyond `N`). Inputs are blocked:
@@ -132,10 +135,10 @@ pub struct MpcSetup {
     /// Standard deviation of what the filter measures (deg for an angle, deg/s for an
     /// instantaneous velocity): `(360°/cpr)/√12` for an encoder's counts. Must be > 0.
     pub measurement_std: f64,
-    /// Velocity loop on count differences, where the encoder also times its edges (M/T
-    /// velocity): the standard deviation of the angle rebuilt from edge-timed velocities, deg.
-    /// The filter then has a second, faster gain for the samples the node flags as timed
-    /// ([`Mpc::set_edge_timed`]); untimed samples keep the ½-count gain. `None`: one gain.
+    /// Velocity loop on encoder counts whose edges may be timed: the standard deviation of
+    /// an edge's angle measured at the edge's time, deg. The filter then has a second, faster
+    /// gain for the samples whose encoder angle ([`Mpc::set_encoder_angle`]) carries an edge;
+    /// the others keep the ½-count gain. `None`: one gain.
     pub timed_std: Option<f64>,
     /// A real-time node: solves are held to `time_limit_s`. In a simulation (offline or
     /// stepped SYNC) the plant waits for the controller, so no deadline applies and results
@@ -611,6 +614,8 @@ impl Mpc {
                     self.x_hat[0] -= rel;
                     rel = 0.0;
                 }
+                // A later sample without the angle goes on from here.
+                self.angle = rel;
                 edge = e.edge.filter(|_| self.lo_timed.is_some());
                 rel + edge.map_or(0.0, |c| c.offset_deg)
             }

@@ -205,7 +205,9 @@ pub fn simulate(
             tr.y.push(output(&plant));
             let before = (plant.position(), plant.velocity());
             let applied = plant.step(u, spec.load_at(t));
-            edges.advance(t, dt, before, (plant.position(), plant.velocity()));
+            if m.quantise && m.edge_timing {
+                edges.advance(t, dt, before, (plant.position(), plant.velocity()));
+            }
             tr.u.push(applied);
         }
     }

@@ -69,6 +69,11 @@ struct AxisSim {
     load_hz: f64,
     /// A load step due at a cycle: `(cycle, hz)`, applied from that cycle on.
     load_at: Option<(u32, f64)>,
+    /// Watching for the first nonzero drive input: `Some(load)` while waiting, with a load
+    /// step to schedule `(cycles after it, hz)`.
+    actuation_watch: Option<Option<(u32, f64)>>,
+    /// The cycle whose interval first had a nonzero drive input since the watch began.
+    first_actuation: Option<u32>,
     history: Vec<TruthSample>,
     record: bool,
 }
@@ -81,6 +86,12 @@ impl AxisSim {
             {
                 self.load_hz = hz;
                 self.load_at = None;
+            }
+            if self.drive_hz != 0.0
+                && let Some(load) = self.actuation_watch.take()
+            {
+                self.first_actuation = Some(self.cycle);
+                self.load_at = load.map(|(after, hz)| (self.cycle + after, hz));
             }
             let mut applied = 0.0;
             let h = self.plant.dt();
@@ -132,6 +143,8 @@ impl PlantSim {
                 drive_hz: 0.0,
                 load_hz: 0.0,
                 load_at: None,
+                actuation_watch: None,
+                first_actuation: None,
                 history: Vec::new(),
                 record: true,
             });
@@ -186,12 +199,20 @@ impl PlantSim {
         Some(())
     }
 
-    /// Apply a load of `hz` from `cycle` on, exactly, however the nodes' messages interleave
-    /// with the caller (a scenario's disturbance over the bus).
-    pub fn schedule_load(&mut self, axis: usize, cycle: u32, hz: f64) -> Option<()> {
+    /// From now on, note the first cycle with a nonzero drive input ([`Self::first_actuation`])
+    /// and, given `load = (after, hz)`, apply a load of `hz` from `after` cycles after it: a
+    /// scenario's step and load, exactly, however the nodes' messages interleave with the caller.
+    pub fn mark_first_actuation(&mut self, axis: usize, load: Option<(u32, f64)>) -> Option<()> {
         let a = self.axis(axis)?;
-        a.load_at = Some((cycle, if hz.is_finite() { hz } else { 0.0 }));
+        a.actuation_watch =
+            Some(load.map(|(after, hz)| (after, if hz.is_finite() { hz } else { 0.0 })));
+        a.first_actuation = None;
         Some(())
+    }
+
+    /// The cycle found by [`Self::mark_first_actuation`]: its state is the step's t = 0.
+    pub fn first_actuation(&self, axis: usize) -> Option<u32> {
+        self.axes.get(axis).and_then(|a| a.first_actuation)
     }
 
     pub fn cycle(&self, axis: usize) -> Option<u32> {
