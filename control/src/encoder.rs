@@ -30,7 +30,7 @@ pub struct EdgeCrossing {
 pub struct EncoderEstimate {
     pub angle: EncoderAngle,
     pub velocity_deg_s: f64,
-    /// The velocity came from edge times (M/T, or held between edges), not a count difference.
+    /// The velocity came from two edge times (M/T), not a count difference.
     pub velocity_timed: bool,
 }
 

@@ -14,8 +14,8 @@ use torus_control::controller::{Controller, LoopController};
 use torus_control::encoder::EncoderTracker;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, EDGE_AGE_UNKNOWN, FaultCode, MountCommandKind, NodeRole, NodeState,
-    SetpointMode,
+    AxisState, DriveState, FaultCode, MountCommandKind, NodeRole, NodeState, SetpointMode,
+    edge_age_from_wire,
 };
 
 use crate::bus::{BusError, CanBus};
@@ -198,7 +198,7 @@ impl AxisControllerNode {
                                 None => i64::from(counts),
                             };
                             a.counts = Some((counts, total));
-                            let age = (edge_age_us != EDGE_AGE_UNKNOWN).then(|| f64::from(edge_age_us) * 1e-6);
+                            let age = edge_age_from_wire(edge_age_us);
                             let est = a.tracker.update(total, steps, age);
                             a.velocity_deg_s = est.velocity_deg_s;
                             a.position_deg = est.angle.angle_deg;

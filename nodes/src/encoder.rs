@@ -1,7 +1,7 @@
 //! Encoder node: on every SYNC, sample the encoder and publish the counts.
 
 use torus_protocol::Message;
-use torus_protocol::can::{EDGE_AGE_UNKNOWN, FaultCode, NodeRole, NodeState};
+use torus_protocol::can::{FaultCode, NodeRole, NodeState, edge_age_to_wire};
 
 use crate::bus::{BusError, CanBus};
 use crate::hardware::{EncoderHardware, EncoderReading};
@@ -60,7 +60,7 @@ impl<H: EncoderHardware> EncoderNode<H> {
                             if jump > self.max_step_counts {
                                 Some((FaultCode::EncoderJump, jump.min(u32::MAX.into()) as u32))
                             } else {
-                                let edge_age_us = edge_age_us(edge_age_s);
+                                let edge_age_us = edge_age_to_wire(edge_age_s);
                                 // Counts travel modulo 2³²; consumers unwrap the difference.
                                 let counts = counts as i32;
                                 port.send(Message::EncoderSample { node: self.id, counts, seq: cycle as u16, edge_age_us }).await;
@@ -89,33 +89,5 @@ impl<H: EncoderHardware> EncoderNode<H> {
                 }
             }
         }
-    }
-}
-
-/// The wire's edge age: whole microseconds, [`EDGE_AGE_UNKNOWN`] when none is known or it does
-/// not fit (an edge 65.535 ms or more old says little about the velocity now).
-pub fn edge_age_us(age_s: Option<f64>) -> u16 {
-    match age_s {
-        Some(a) if a.is_finite() && a >= 0.0 && a * 1e6 < f64::from(EDGE_AGE_UNKNOWN) - 0.5 => {
-            (a * 1e6).round() as u16
-        }
-        _ => EDGE_AGE_UNKNOWN,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn edge_age_on_the_wire() {
-        assert_eq!(edge_age_us(Some(0.000_123_4)), 123);
-        assert_eq!(edge_age_us(Some(0.0)), 0);
-        assert_eq!(edge_age_us(Some(0.065_534)), 65_534);
-        assert_eq!(edge_age_us(Some(0.065_535)), EDGE_AGE_UNKNOWN);
-        assert_eq!(edge_age_us(Some(3.0)), EDGE_AGE_UNKNOWN);
-        assert_eq!(edge_age_us(None), EDGE_AGE_UNKNOWN);
-        assert_eq!(edge_age_us(Some(f64::NAN)), EDGE_AGE_UNKNOWN);
-        assert_eq!(edge_age_us(Some(-1e-6)), EDGE_AGE_UNKNOWN);
     }
 }

@@ -16,6 +16,22 @@ use thiserror::Error;
 pub const VERSION: u8 = 2;
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
+
+/// An edge age (s) as the wire carries it: whole microseconds, [`EDGE_AGE_UNKNOWN`] when none
+/// is known or it does not fit (an edge 65.535 ms or more old says little about the velocity).
+pub fn edge_age_to_wire(age_s: Option<f64>) -> u16 {
+    match age_s {
+        Some(a) if a.is_finite() && a >= 0.0 && a * 1e6 < f64::from(EDGE_AGE_UNKNOWN) - 0.5 => {
+            (a * 1e6).round() as u16
+        }
+        _ => EDGE_AGE_UNKNOWN,
+    }
+}
+
+/// The edge age (s) a wire value stands for.
+pub fn edge_age_from_wire(us: u16) -> Option<f64> {
+    (us != EDGE_AGE_UNKNOWN).then(|| f64::from(us) * 1e-6)
+}
 /// The broadcast address.
 pub const BROADCAST: u8 = 0;
 /// Highest node id that fits the 6-bit field.
@@ -1029,6 +1045,21 @@ impl Message {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn edge_age_on_the_wire() {
+        assert_eq!(edge_age_to_wire(Some(0.000_123_4)), 123);
+        assert_eq!(edge_age_to_wire(Some(0.0)), 0);
+        assert_eq!(edge_age_to_wire(Some(0.065_534)), 65_534);
+        assert_eq!(edge_age_to_wire(Some(0.065_535)), EDGE_AGE_UNKNOWN);
+        assert_eq!(edge_age_to_wire(Some(3.0)), EDGE_AGE_UNKNOWN);
+        assert_eq!(edge_age_to_wire(None), EDGE_AGE_UNKNOWN);
+        assert_eq!(edge_age_to_wire(Some(f64::NAN)), EDGE_AGE_UNKNOWN);
+        assert_eq!(edge_age_to_wire(Some(-1e-6)), EDGE_AGE_UNKNOWN);
+        let back = edge_age_from_wire(123).expect("known");
+        assert!((back - 123e-6).abs() < 1e-15, "{back}");
+        assert_eq!(edge_age_from_wire(EDGE_AGE_UNKNOWN), None);
+    }
 
     pub(crate) fn samples() -> Vec<Message> {
         vec![
