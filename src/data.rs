@@ -3,13 +3,15 @@
 //!
 //! Header comments carry `key: value` facts; `velocity: count-difference` says the velocity
 //! column is a difference of encoder positions over one period (how the nodes measure it),
-//! which identification must model.
+//! which identification must model; `initial_state: operating` says the file starts
+//! mid-motion (a recording of normal operation), so identification estimates the initial
+//! state instead of assuming rest.
 
 use std::io::Write as _;
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use torus_control::identify::{Dataset, OutputSampling};
+use torus_control::identify::{Dataset, InitialState, OutputSampling};
 
 pub const COLUMNS: [&str; 4] = ["t_s", "u_hz", "position_deg", "velocity_deg_s"];
 
@@ -36,6 +38,16 @@ impl Record {
             .iter()
             .position(|c| c == name)
             .with_context(|| format!("no column `{name}` (columns: {})", self.columns.join(", ")))
+    }
+
+    /// The file's own word on its first sample: `initial_state: operating` (as `torus record`
+    /// writes) is mid-motion; `rest`, or no such line (experiments), is at rest.
+    pub fn initial_state(&self) -> anyhow::Result<InitialState> {
+        match self.comment("initial_state") {
+            None | Some("rest") => Ok(InitialState::Rest),
+            Some("operating") => Ok(InitialState::Estimate),
+            Some(other) => bail!("`# initial_state: {other}`: expected `rest` or `operating`"),
+        }
     }
 
     /// Input/output pair for identification, checked: finite values, increasing uniformly

@@ -129,6 +129,12 @@ enum HwCommand {
 }
 
 #[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus record --axis declination --can can0 --out dec.csv                 # until Ctrl-C\n  \
+    torus record --axis ascension --can can0 --trigger setpoint --cycles 300 --out step.csv\n\n\
+    With --trigger setpoint the recorder says `armed` on stderr once it holds --pretrigger \
+    cycles; the next setpoint to the axis (from `torus remote`, the mount node, a script) starts \
+    the --cycles count. The file's `# trigger:` line names the row the setpoint went by.")]
 struct RecordCliArgs {
     #[arg(long, value_enum)]
     axis: AxisArg,
@@ -139,11 +145,23 @@ struct RecordCliArgs {
     /// Also write every frame here, candump -L format.
     #[arg(long, value_name = "FILE.log")]
     raw: Option<PathBuf>,
-    /// Stop after N SYNC cycles [default: until Ctrl-C].
+    /// Stop after N SYNC cycles (after the trigger, with --trigger) [default: until Ctrl-C].
     #[arg(long, value_name = "N")]
     cycles: Option<u32>,
+    /// `setpoint`: wait for the next setpoint to this axis' controller and record from there
+    /// (with the --pretrigger cycles before it), like a data logger's trigger.
+    #[arg(long, value_enum)]
+    trigger: Option<RecordTriggerArg>,
+    /// Cycles kept from before the trigger: the steady state the response starts from.
+    #[arg(long, value_name = "N", default_value_t = 100, requires = "trigger")]
+    pretrigger: usize,
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum RecordTriggerArg {
+    Setpoint,
 }
 
 #[derive(Args)]
@@ -221,8 +239,19 @@ struct IdentifyCliArgs {
     /// the file header, or `--average false` to force instantaneous samples.
     #[arg(long)]
     average: Option<bool>,
+    /// The system's state at the first sample: `rest` (an experiment from standstill) or
+    /// `estimate` (a recording that starts mid-motion) [default: as the file's
+    /// `# initial_state:` line says; `torus record` writes `operating`, i.e. estimate].
+    #[arg(long, value_enum)]
+    initial: Option<InitialArg>,
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InitialArg {
+    Rest,
+    Estimate,
 }
 
 #[derive(Args)]
@@ -995,6 +1024,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out: a.out.clone(),
                 raw: a.raw.clone(),
                 cycles: a.cycles,
+                trigger: match a.trigger {
+                    None => torus::record::Trigger::Immediate,
+                    Some(RecordTriggerArg::Setpoint) => torus::record::Trigger::Setpoint {
+                        pretrigger: a.pretrigger,
+                    },
+                },
             };
             let rt = runtime()?;
             let out = rt.block_on(torus::stack::record(&cfg, args))?;
@@ -1057,6 +1092,10 @@ fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
         validate: a.validate.clone(),
         min_input_hz: a.min_input,
         average: a.average,
+        initial: a.initial.map(|i| match i {
+            InitialArg::Rest => torus_control::identify::InitialState::Rest,
+            InitialArg::Estimate => torus_control::identify::InitialState::Estimate,
+        }),
     };
     let out = torus::sysid::identify_files(&args)?;
     if a.json {

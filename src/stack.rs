@@ -1108,37 +1108,37 @@ pub struct RecordArgs {
     pub out: PathBuf,
     pub raw: Option<PathBuf>,
     pub cycles: Option<u32>,
+    pub trigger: crate::record::Trigger,
 }
 
 /// `torus record`: what an axis did during normal operation, as an experiment file (the
 /// command from the drive's status, position and count-difference velocity from the encoder),
 /// and optionally every raw frame in candump `-L` format.
 pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_json::Value> {
+    use crate::record::{AxisRecorder, Progress, Trigger};
     let ts = cfg.control.period_s;
     let ids = cfg.bus.nodes.axis(axis_index(a.axis));
     let mut bus = open_bus(&a.iface)?;
-    // Scripts (and the vcan test) wait for this line to know the socket is open.
+    // Scripts (and the vcan test) wait for these lines: the socket is open; the trigger armed.
     eprintln!("recording {} axis on {}", a.axis, a.iface);
+    if let Trigger::Setpoint { pretrigger } = a.trigger {
+        eprintln!(
+            "waiting for {pretrigger} cycles of history, then for a setpoint to the {} controller (node {})",
+            a.axis, ids.controller
+        );
+    }
     let mut raw = match &a.raw {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
         )),
         None => None,
     };
-    let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
-    let mut rows: Vec<[f64; 4]> = Vec::new();
-    let mut pending: Option<(u16, f64, f64)> = None; // sample waiting for its drive status
-    let mut counts: Option<(i32, i64)> = None;
-    let mut first_seq: Option<u16> = None;
-    let mut prev_pos = 0.0;
+    let mut rec = AxisRecorder::new(ids, cfg.encoder.counts_per_rev, ts, a.trigger, a.cycles);
     let mut syncs = 0u32;
     let started = std::time::SystemTime::now();
     let interrupted = tokio::select! {
         r = async {
             loop {
-                if a.cycles.is_some_and(|c| syncs >= c) {
-                    return Ok::<(), anyhow::Error>(());
-                }
                 let frame = match bus.recv().await {
                     Ok(f) => f,
                     Err(e) if e.is_fatal() => return Err(e.into()),
@@ -1149,24 +1149,15 @@ pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_js
                     let hex: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
                     writeln!(w, "({t:.6}) {} {:03X}#{hex}", a.iface, frame.id)?;
                 }
-                match Message::decode(&frame) {
-                    Ok(Message::Sync { .. }) => syncs += 1,
-                    Ok(Message::EncoderSample { node, counts: c, seq, .. }) if node == ids.encoder => {
-                        let total = match counts { Some((r, t)) => t + i64::from(c.wrapping_sub(r)), None => i64::from(c) };
-                        let first = counts.is_none();
-                        counts = Some((c, total));
-                        let pos = total as f64 * deg_per_count;
-                        let vel = if first { 0.0 } else { (pos - prev_pos) / ts };
-                        prev_pos = pos;
-                        pending = Some((seq, pos, vel));
-                    }
-                    Ok(Message::DriveStatus { node, seq, applied_hz, .. }) if node == ids.driver => {
-                        if let Some((s, pos, vel)) = pending.take().filter(|(s, ..)| *s == seq) {
-                            let k0 = *first_seq.get_or_insert(s);
-                            rows.push([f64::from(s.wrapping_sub(k0)) * ts, f64::from(applied_hz), pos, vel]);
-                        }
-                    }
-                    _ => {}
+                let Ok(m) = Message::decode(&frame) else { continue };
+                if matches!(m, Message::Sync { .. }) {
+                    syncs += 1;
+                }
+                match rec.observe(&m) {
+                    Progress::Armed => eprintln!("armed: a setpoint now starts the recording"),
+                    Progress::Triggered => eprintln!("triggered by {m:?}"),
+                    Progress::Done => return Ok::<(), anyhow::Error>(()),
+                    Progress::Nothing => {}
                 }
             }
         } => { r?; false }
@@ -1179,18 +1170,41 @@ pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_js
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
         .unwrap_or(0);
+    let rows = rec.rows();
+    let missing = rec.missing();
+    if missing > 0 {
+        tracing::warn!(
+            missing,
+            "cycles missing from the recording (frames lost: a busy bus or this process too slow); `torus identify` refuses files with gaps"
+        );
+    }
+    let trigger_row = rec.trigger_row();
+    let trigger_text = match (a.trigger, trigger_row) {
+        (Trigger::Immediate, _) => "none".to_string(),
+        (Trigger::Setpoint { .. }, Some(k)) => format!("setpoint at row {k}"),
+        (Trigger::Setpoint { .. }, None) => "setpoint, never seen".to_string(),
+    };
     let comments = [
         ("torus record", format!("axis {} on {}", a.axis, a.iface)),
         ("axis", a.axis.to_string()),
         ("sample_time_s", ts.to_string()),
         ("source", format!("bus {} from unix time {when}", a.iface)),
         ("velocity", "count-difference".to_string()),
+        // Recorded mid-motion: identification estimates the initial state.
+        ("initial_state", "operating".to_string()),
+        ("trigger", trigger_text),
+        ("missing_cycles", missing.to_string()),
         ("interrupted", interrupted.to_string()),
     ];
     crate::data::write(&a.out, &comments, &rows)?;
-    Ok(
-        json!({"out": a.out.display().to_string(), "samples": rows.len(), "cycles": syncs, "interrupted": interrupted}),
-    )
+    Ok(json!({
+        "out": a.out.display().to_string(),
+        "samples": rows.len(),
+        "cycles": syncs,
+        "trigger_row": trigger_row,
+        "missing_cycles": missing,
+        "interrupted": interrupted,
+    }))
 }
 
 /// The paper's scenario for one loop and law through the node stack: every node a task on the

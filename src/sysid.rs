@@ -8,7 +8,7 @@ use torus_control::Complex;
 use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::controller::ControllerKind;
 use torus_control::design::{self, PoleRule};
-use torus_control::identify::{self, IdOptions, Identified, OutputSampling};
+use torus_control::identify::{self, IdOptions, Identified, InitialState, OutputSampling};
 use torus_control::scenario::TestKind;
 
 use crate::config::{TorusConfig, complex_pairs};
@@ -23,6 +23,8 @@ pub struct IdentifyArgs {
     pub validate: Option<PathBuf>,
     pub min_input_hz: f64,
     pub average: Option<bool>,
+    /// `None`: as the file says (`# initial_state:`).
+    pub initial: Option<InitialState>,
 }
 
 /// Identify every file, rank them as the paper's Table 2 (fit, then FPE, then MSE), keep the
@@ -31,7 +33,7 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
     if a.files.is_empty() {
         bail!("give at least one experiment file");
     }
-    let mut results: Vec<(String, Identified, OutputSampling)> = Vec::new();
+    let mut results: Vec<(String, Identified, OutputSampling, InitialState)> = Vec::new();
     let mut skipped = Vec::new();
     for f in &a.files {
         let rec = crate::data::read(f)?;
@@ -48,15 +50,22 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             Some(false) => OutputSampling::Instant,
             None => detected,
         };
+        let initial = match a.initial {
+            Some(i) => i,
+            None => rec
+                .initial_state()
+                .with_context(|| format!("in {}", f.display()))?,
+        };
         let opts = IdOptions {
             poles: a.poles,
             zeros: a.zeros,
             max_iterations: 200,
             sampling,
+            initial,
         };
         let id = identify::identify(&data, opts)
             .with_context(|| format!("identifying {}", f.display()))?;
-        results.push((f.display().to_string(), id, sampling));
+        results.push((f.display().to_string(), id, sampling, initial));
     }
     if results.is_empty() {
         bail!("no data set left to identify ({} skipped)", skipped.len());
@@ -67,11 +76,12 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             .then(x.1.fpe.total_cmp(&y.1.fpe))
             .then(x.1.mse.total_cmp(&y.1.mse))
     });
-    let (best_file, best, sampling) = results[0].clone();
+    let (best_file, best, sampling, initial) = results[0].clone();
     let mut out = json!({
         "num": best.num, "den": best.den, "fit_pct": best.fit_pct, "fpe": best.fpe, "mse": best.mse,
         "n_samples": best.n_samples, "kept": best_file, "output_sampling": sampling,
-        "ranking": results.iter().map(|(f, r, _)| json!({"file": f, "fit_pct": r.fit_pct, "fpe": r.fpe, "mse": r.mse, "num": r.num, "den": r.den})).collect::<Vec<_>>(),
+        "initial_state": initial,
+        "ranking": results.iter().map(|(f, r, _, i)| json!({"file": f, "fit_pct": r.fit_pct, "fpe": r.fpe, "mse": r.mse, "num": r.num, "den": r.den, "initial_state": i})).collect::<Vec<_>>(),
         "skipped": skipped,
     });
     if a.poles == 2 && a.zeros == 0 {
@@ -85,8 +95,14 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
         let (data, _) = rec
             .dataset(&a.input, &a.output)
             .with_context(|| format!("in {}", v.display()))?;
+        let v_initial = match a.initial {
+            Some(i) => i,
+            None => rec
+                .initial_state()
+                .with_context(|| format!("in {}", v.display()))?,
+        };
         let tf = best.tf()?;
-        let yhat = identify::simulate_sampled(&tf, data.ts, &data.u, sampling)?;
+        let yhat = identify::simulate_fitted(&tf, data.ts, &data.u, &data.y, sampling, v_initial)?;
         let (fit, mse, fpe) =
             identify::fit_metrics(&data.y, &yhat, best.num.len() + best.den.len() - 1);
         out["validation"] =

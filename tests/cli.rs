@@ -475,6 +475,40 @@ fn identify_names_the_bad_line() {
     assert!(!ok && err.contains("line 2"), "{err}");
 }
 
+/// A recording of normal operation (closed loop, starting mid-motion, taken by `torus record`
+/// over vcan) identifies the declination model: the file's `initial_state: operating` makes
+/// the fit estimate the initial state. A bad `initial_state` line is refused by name.
+#[test]
+fn identify_a_recording_of_operation() {
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/recorded-declination-step.csv"
+    );
+    let (ok, out, err) = torus(&["identify", "--json", file]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    assert_eq!(v["initial_state"], "estimate");
+    let (k, a1, a0) = (
+        v["num"][0].as_f64().expect("K"),
+        v["den"][1].as_f64().expect("a1"),
+        v["den"][2].as_f64().expect("a0"),
+    );
+    for (got, want) in [(k / a0, 0.1267 / 2018.0), (a1, 34.72), (a0, 2018.0)] {
+        assert!((got - want).abs() / want < 0.02, "K {k} a1 {a1} a0 {a0}");
+    }
+    assert!(v["fit_pct"].as_f64().expect("fit") > 95.0, "{v}");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("bad.csv");
+    let text = std::fs::read_to_string(file).expect("read");
+    std::fs::write(
+        &bad,
+        text.replace("# initial_state: operating", "# initial_state: moving"),
+    )
+    .expect("write");
+    let (ok, _, err) = torus(&["identify", bad.to_str().expect("utf8")]);
+    assert!(!ok && err.contains("initial_state: moving"), "{err}");
+}
+
 /// `torus hw check` on a box whose devices are a fake sysfs tree: finds the PWM chip and the
 /// counter, reports the missing GPIO chip by its config key, exits non-zero.
 #[test]

@@ -917,8 +917,9 @@ async fn experiment_over_can_records_data_that_identifies_the_model() {
     }
 }
 
-/// `torus record` of normal operation (a closed-loop velocity step) gives a file that
-/// `torus identify` reads, and a raw candump-format log.
+/// `torus record --trigger setpoint` of normal operation (a closed-loop velocity step from
+/// 5 deg/s) gives a file from which `torus identify` recovers the declination model, and a
+/// raw candump-format log.
 #[tokio::test]
 async fn record_during_operation_feeds_identification() {
     let Some((stack, mut tool)) = moving_stack(47_820).await else {
@@ -935,8 +936,12 @@ async fn record_during_operation_feeds_identification() {
             "declination",
             "--can",
             &stack.iface,
+            "--trigger",
+            "setpoint",
+            "--pretrigger",
+            "100",
             "--cycles",
-            "300",
+            "200",
             "--out",
         ])
         .arg(&csv)
@@ -946,11 +951,21 @@ async fn record_during_operation_feeds_identification() {
         .stdout(Stdio::piped())
         .spawn()
         .expect("record");
-    // Wait for the recorder to say it listens (a line on its stderr), then step the axis.
-    let mut line = String::new();
+    // Wait for the recorder to say it is armed (a line on its stderr: it holds 100 cycles of
+    // the steady state), then step the axis: the step is in the file however slowly this
+    // process gets to send it.
     let mut err = std::io::BufReader::new(rec.stderr.take().expect("stderr"));
-    std::io::BufRead::read_line(&mut err, &mut line).expect("read");
-    assert!(line.starts_with("recording"), "{line}");
+    let mut said = String::new();
+    loop {
+        let mut line = String::new();
+        let n = std::io::BufRead::read_line(&mut err, &mut line).expect("read");
+        assert!(n > 0, "the recorder exited before arming: {said}");
+        said.push_str(&line);
+        if line.starts_with("armed") {
+            break;
+        }
+    }
+    assert!(said.starts_with("recording"), "{said}");
     tool.send(Message::Setpoint {
         node: controller_of(1),
         mode: SetpointMode::Velocity,
@@ -965,6 +980,8 @@ async fn record_during_operation_feeds_identification() {
         text.lines().filter(|l| !l.starts_with('#')).count() > 250,
         "{text}"
     );
+    assert!(text.contains("# trigger: setpoint at row 100"), "{text}");
+    assert!(text.contains("# missing_cycles: 0"), "{text}");
     assert!(
         std::fs::read_to_string(&raw)
             .expect("raw")
@@ -982,12 +999,21 @@ async fn record_during_operation_feeds_identification() {
         String::from_utf8_lossy(&id.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&id.stdout).expect("json");
-    let dc = v["num"][0].as_f64().expect("K") / v["den"][2].as_f64().expect("a0");
     eprintln!("identified from recorded operation: {v}");
-    assert!(
-        (dc - 0.1267 / 2018.0).abs() / (0.1267 / 2018.0) < 0.05,
-        "DC gain {dc}"
+    // Closed loop, starting mid-motion: the initial state is estimated (the file says so).
+    assert_eq!(v["initial_state"], "estimate", "{v}");
+    let (k, a1, a0) = (
+        v["num"][0].as_f64().expect("K"),
+        v["den"][1].as_f64().expect("a1"),
+        v["den"][2].as_f64().expect("a0"),
     );
+    for (got, want) in [(k / a0, 0.1267 / 2018.0), (a1, 34.72), (a0, 2018.0)] {
+        assert!(
+            (got - want).abs() / want < 0.03,
+            "K {k} a1 {a1} a0 {a0} from\n{text}"
+        );
+    }
+    assert!(v["fit_pct"].as_f64().expect("fit") > 90.0, "{v}");
 }
 
 /// The telescope layer as deployed: `torus node mount` among the axis processes. Parked at

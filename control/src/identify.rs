@@ -20,7 +20,8 @@ use crate::error::ControlError;
 use crate::lti::TransferFunction;
 use crate::poly;
 
-/// Uniformly sampled input/output record, system at rest at the first sample.
+/// Uniformly sampled input/output record (at rest at the first sample unless the options
+/// say [`InitialState::Estimate`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
     pub ts: f64,
@@ -43,12 +44,27 @@ pub enum OutputSampling {
     PeriodAverage,
 }
 
+/// What the system was doing at the first sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialState {
+    /// At rest: an experiment that starts from standstill, as the paper's did.
+    #[default]
+    Rest,
+    /// Unknown, e.g. a recording of normal operation that starts mid-motion: each candidate
+    /// model is simulated from the initial state that fits the data best (its free responses
+    /// by least squares), as `tfest`'s `InitialCondition = 'estimate'` does. From rest, a
+    /// lightly damped model's own start-up transient would be fitted as if it were data.
+    Estimate,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IdOptions {
     pub poles: usize,
     pub zeros: usize,
     pub max_iterations: usize,
     pub sampling: OutputSampling,
+    pub initial: InitialState,
 }
 
 impl Default for IdOptions {
@@ -58,6 +74,7 @@ impl Default for IdOptions {
             zeros: 0,
             max_iterations: 200,
             sampling: OutputSampling::Instant,
+            initial: InitialState::Rest,
         }
     }
 }
@@ -104,25 +121,107 @@ pub fn fit_metrics(y: &[f64], yhat: &[f64], d: usize) -> (f64, f64, f64) {
     (fit, mse, fpe)
 }
 
-/// Model output as the data samples it (see [`OutputSampling`]).
+/// Model output as the data samples it (see [`OutputSampling`]), from rest.
 pub fn simulate_sampled(
     tf: &TransferFunction,
     ts: f64,
     u: &[f64],
     sampling: OutputSampling,
 ) -> Result<Vec<f64>, ControlError> {
+    let d = sampled_model(tf, ts, sampling)?;
+    let x0 = vec![0.0; d.order()];
+    Ok(as_sampled(simulate_discrete(&d, u, &x0), ts, sampling))
+}
+
+/// Model output as the data samples it, from rest or (with [`InitialState::Estimate`]) from
+/// the initial state whose free response best explains what the forced response leaves of
+/// `y`.
+pub fn simulate_fitted(
+    tf: &TransferFunction,
+    ts: f64,
+    u: &[f64],
+    y: &[f64],
+    sampling: OutputSampling,
+    initial: InitialState,
+) -> Result<Vec<f64>, ControlError> {
+    let d = sampled_model(tf, ts, sampling)?;
+    let n = d.order();
+    let forced = as_sampled(simulate_discrete(&d, u, &vec![0.0; n]), ts, sampling);
+    if initial == InitialState::Rest || forced.len() != y.len() {
+        return Ok(forced);
+    }
+    let zeros = vec![0.0; u.len()];
+    let mut free = DMatrix::<f64>::zeros(y.len(), n);
+    let mut scale = vec![0.0; n];
+    for i in 0..n {
+        let mut x0 = vec![0.0; n];
+        x0[i] = 1.0;
+        let col = as_sampled(simulate_discrete(&d, &zeros, &x0), ts, sampling);
+        let norm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
+        // Normalised columns keep the least squares well scaled; a state whose free response
+        // the sampling cannot see (the position of a differenced model) stays out.
+        if norm.is_finite() && norm > 1e-300 && col.len() == y.len() {
+            scale[i] = norm;
+            for (k, v) in col.iter().enumerate() {
+                free[(k, i)] = v / norm;
+            }
+        }
+    }
+    let mut rest = DVector::from_iterator(y.len(), y.iter().zip(&forced).map(|(a, b)| a - b));
+    let skip = unknown_first(sampling);
+    for k in 0..skip.min(y.len()) {
+        rest[k] = 0.0;
+        free.row_mut(k).fill(0.0);
+    }
+    let Ok(coef) = free.clone().svd(true, true).solve(&rest, 1e-10) else {
+        return Ok(forced);
+    };
+    let fit = &free * coef;
+    let mut out: Vec<f64> = forced.iter().zip(fit.iter()).map(|(a, b)| a + b).collect();
+    out[..skip.min(y.len())].copy_from_slice(&y[..skip.min(y.len())]);
+    if out.iter().all(|v| v.is_finite()) {
+        Ok(out)
+    } else {
+        Ok(forced)
+    }
+}
+
+/// Leading samples a mid-motion record cannot be fitted on: a one-period average's first value
+/// needs the position before the record began.
+fn unknown_first(sampling: OutputSampling) -> usize {
     match sampling {
-        OutputSampling::Instant => simulate_tf(tf, ts, u),
+        OutputSampling::Instant => 0,
+        OutputSampling::PeriodAverage => 1,
+    }
+}
+
+/// The discrete model whose output the data samples: `tf` itself, or for a one-period
+/// average its integral (differenced afterwards by [`as_sampled`]).
+fn sampled_model(
+    tf: &TransferFunction,
+    ts: f64,
+    sampling: OutputSampling,
+) -> Result<crate::lti::DiscreteStateSpace, ControlError> {
+    let m = match sampling {
+        OutputSampling::Instant => tf.clone(),
+        OutputSampling::PeriodAverage => TransferFunction {
+            num: tf.num.clone(),
+            den: poly::mul(&tf.den, &[1.0, 0.0]),
+        },
+    };
+    m.to_state_space().discretise_zoh(ts)
+}
+
+fn as_sampled(out: Vec<f64>, ts: f64, sampling: OutputSampling) -> Vec<f64> {
+    match sampling {
+        OutputSampling::Instant => out,
         OutputSampling::PeriodAverage => {
-            let integral = TransferFunction {
-                num: tf.num.clone(),
-                den: poly::mul(&tf.den, &[1.0, 0.0]),
-            };
-            let pos = simulate_tf(&integral, ts, u)?;
-            let mut out = Vec::with_capacity(pos.len());
-            out.push(0.0);
-            out.extend(pos.windows(2).map(|w| (w[1] - w[0]) / ts));
-            Ok(out)
+            let mut v = Vec::with_capacity(out.len());
+            if !out.is_empty() {
+                v.push(0.0);
+            }
+            v.extend(out.windows(2).map(|w| (w[1] - w[0]) / ts));
+            v
         }
     }
 }
@@ -130,11 +229,19 @@ pub fn simulate_sampled(
 /// Output of `tf` driven by `u` (piecewise constant over `ts`) from rest.
 pub fn simulate_tf(tf: &TransferFunction, ts: f64, u: &[f64]) -> Result<Vec<f64>, ControlError> {
     let d = tf.to_state_space().discretise_zoh(ts)?;
+    let x0 = vec![0.0; d.order()];
+    Ok(simulate_discrete(&d, u, &x0))
+}
+
+/// Output of a discrete model driven by `u` from state `x0`; stops at the first non-finite
+/// output.
+fn simulate_discrete(d: &crate::lti::DiscreteStateSpace, u: &[f64], x0: &[f64]) -> Vec<f64> {
     let n = d.order();
     let phi: Vec<f64> = d.a.iter().copied().collect(); // column-major
     let gamma: Vec<f64> = d.b.iter().copied().collect();
     let c: Vec<f64> = d.c.iter().copied().collect();
-    let mut x = vec![0.0; n];
+    let mut x = x0.to_vec();
+    x.resize(n, 0.0);
     let mut next = vec![0.0; n];
     let mut out = Vec::with_capacity(u.len());
     for &uk in u {
@@ -155,7 +262,7 @@ pub fn simulate_tf(tf: &TransferFunction, ts: f64, u: &[f64]) -> Result<Vec<f64>
             break;
         }
     }
-    Ok(out)
+    out
 }
 
 fn check(data: &Dataset, o: &IdOptions) -> Result<(), ControlError> {
@@ -287,6 +394,100 @@ fn d2c(a: &[f64], b: &[f64], ts: f64, zeros: usize) -> Option<(Vec<f64>, Vec<f64
     Some((num, den))
 }
 
+/// Candidate denominators of degree `n` spread over the frequencies a `ts` record can show:
+/// a dominant real pole (n = 1) or pair (ω from about 1/(300 ts) to beyond Nyquist, damping
+/// 0.1 to 1.5), further poles at 10ω.
+fn grid_denominators(n: usize, ts: f64) -> Vec<Vec<f64>> {
+    let nyquist = std::f64::consts::PI / ts;
+    let omegas: Vec<f64> = (0..24)
+        .map(|i| nyquist * 3.0 * 2f64.powf(-(i as f64) / 2.0))
+        .collect();
+    let mut out = Vec::new();
+    for &w in &omegas {
+        if n == 1 {
+            out.push(vec![1.0, w]);
+            continue;
+        }
+        for zeta in [0.1, 0.25, 0.4, 0.6, 0.8, 1.0, 1.5] {
+            let mut den = vec![1.0, 2.0 * zeta * w, w * w];
+            for _ in 2..n {
+                den = poly::mul(&den, &[1.0, 10.0 * w]);
+            }
+            out.push(den);
+        }
+    }
+    out
+}
+
+/// For a fixed denominator the sampled output is linear in the numerator's coefficients (and
+/// in the initial state): the least-squares numerator and its cost `Σ(y − ŷ)²`.
+fn linear_fit(den: &[f64], data: &Dataset, o: &IdOptions) -> Option<(f64, Vec<f64>)> {
+    let len = data.y.len();
+    let mut cols: Vec<Vec<f64>> = Vec::new();
+    for j in (0..=o.zeros).rev() {
+        // s^j / den, highest power first as the numerator is stored.
+        let mut num = vec![0.0; j + 1];
+        num[0] = 1.0;
+        let tf = TransferFunction {
+            num,
+            den: den.to_vec(),
+        };
+        let d = sampled_model(&tf, data.ts, o.sampling).ok()?;
+        let x0 = vec![0.0; d.order()];
+        cols.push(as_sampled(
+            simulate_discrete(&d, &data.u, &x0),
+            data.ts,
+            o.sampling,
+        ));
+    }
+    let forced = cols.len();
+    if o.initial == InitialState::Estimate {
+        let tf = TransferFunction {
+            num: vec![1.0],
+            den: den.to_vec(),
+        };
+        let d = sampled_model(&tf, data.ts, o.sampling).ok()?;
+        let zeros = vec![0.0; len];
+        for i in 0..d.order() {
+            let mut x0 = vec![0.0; d.order()];
+            x0[i] = 1.0;
+            cols.push(as_sampled(
+                simulate_discrete(&d, &zeros, &x0),
+                data.ts,
+                o.sampling,
+            ));
+        }
+    }
+    let mut m = DMatrix::<f64>::zeros(len, cols.len());
+    let mut scale = vec![0.0; cols.len()];
+    for (j, col) in cols.iter().enumerate() {
+        let norm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if col.len() != len || !norm.is_finite() {
+            return None;
+        }
+        if norm > 1e-300 {
+            scale[j] = norm;
+            for (k, v) in col.iter().enumerate() {
+                m[(k, j)] = v / norm;
+            }
+        } else if j < forced {
+            return None; // the input does not reach the output: no numerator to fit
+        }
+    }
+    let mut y = DVector::from_column_slice(&data.y);
+    if o.initial == InitialState::Estimate {
+        for k in 0..unknown_first(o.sampling).min(len) {
+            y[k] = 0.0;
+            m.row_mut(k).fill(0.0);
+        }
+    }
+    let coef = m.clone().svd(true, true).solve(&y, 1e-10).ok()?;
+    let r = &y - &m * &coef;
+    let num: Vec<f64> = (0..forced).map(|j| coef[j] / scale[j]).collect();
+    let c = r.norm_squared();
+    (c.is_finite() && num.iter().all(|v| v.is_finite())).then_some((c, num))
+}
+
 /// θ = [den[1..], num] ↔ transfer function.
 fn unpack(theta: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
     let den: Vec<f64> = std::iter::once(1.0)
@@ -300,13 +501,17 @@ fn cost(
     n: usize,
     data: &Dataset,
     sampling: OutputSampling,
+    initial: InitialState,
 ) -> Option<(f64, Vec<f64>)> {
     let (num, den) = unpack(theta, n);
     let tf = TransferFunction { num, den };
     if !tf.is_stable() {
         return None;
     }
-    let yhat = simulate_sampled(&tf, data.ts, &data.u, sampling).ok()?;
+    let yhat = simulate_fitted(&tf, data.ts, &data.u, &data.y, sampling, initial).ok()?;
+    if yhat.len() != data.y.len() {
+        return None; // diverged
+    }
     let r: Vec<f64> = data.y.iter().zip(&yhat).map(|(a, b)| a - b).collect();
     let c = r.iter().map(|v| v * v).sum::<f64>();
     c.is_finite().then_some((c, r))
@@ -320,7 +525,7 @@ fn refine(
     o: IdOptions,
 ) -> Option<(Vec<f64>, f64, usize)> {
     let p = theta.len();
-    let (mut c, mut r) = cost(&theta, n, data, o.sampling)?;
+    let (mut c, mut r) = cost(&theta, n, data, o.sampling, o.initial)?;
     let mut lambda = 1e-3;
     let mut iterations = 0;
     for _ in 0..o.max_iterations {
@@ -331,7 +536,7 @@ fn refine(
             let h = 1e-6 * theta[j].abs().max(1e-6);
             let mut t = theta.clone();
             t[j] += h;
-            let Some((_, rj)) = cost(&t, n, data, o.sampling) else {
+            let Some((_, rj)) = cost(&t, n, data, o.sampling, o.initial) else {
                 continue;
             };
             for (i, (a, b)) in rj.iter().zip(&r).enumerate() {
@@ -350,7 +555,7 @@ fn refine(
                 break;
             };
             let cand: Vec<f64> = theta.iter().zip(step.iter()).map(|(t, s)| t + s).collect();
-            match cost(&cand, n, data, o.sampling) {
+            match cost(&cand, n, data, o.sampling, o.initial) {
                 Some((cc, rr)) if cc < c => {
                     let rel = (c - cc) / c.max(1e-300);
                     theta = cand;
@@ -380,7 +585,9 @@ pub fn identify(data: &Dataset, o: IdOptions) -> Result<Identified, ControlError
     let (num0, den0) =
         d2c(&a, &b, data.ts, o.zeros).ok_or_else(|| fail("no usable initial model"))?;
     // Output-error costs have local minima: refine from the IV estimate and from it with every
-    // pole scaled by ½ and 2 (same DC gain), keep the lowest cost.
+    // pole scaled by ½ and 2 (same DC gain), and from the best few of a grid of denominators
+    // (closed-loop data, as a recording of operation is, can lead IV to a wrong basin); keep
+    // the lowest cost.
     let mut starts = Vec::new();
     for scale in [1.0, 0.5, 2.0] {
         let poles: Vec<Complex<f64>> = poly::roots(&den0).iter().map(|p| p * scale).collect();
@@ -389,6 +596,15 @@ pub fn identify(data: &Dataset, o: IdOptions) -> Result<Identified, ControlError
         let num: Vec<f64> = num0.iter().map(|c| c * k).collect();
         starts.push(den[1..].iter().chain(&num).copied().collect::<Vec<f64>>());
     }
+    let mut grid: Vec<(f64, Vec<f64>)> = grid_denominators(n, data.ts)
+        .into_iter()
+        .filter_map(|den| {
+            let (c, num) = linear_fit(&den, data, &o)?;
+            Some((c, den[1..].iter().chain(&num).copied().collect()))
+        })
+        .collect();
+    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    starts.extend(grid.into_iter().take(3).map(|(_, theta)| theta));
     let mut best: Option<(f64, Vec<f64>, usize)> = None;
     for theta0 in starts {
         let Some((theta, c, it)) = refine(theta0, n, data, o) else {
@@ -402,8 +618,14 @@ pub fn identify(data: &Dataset, o: IdOptions) -> Result<Identified, ControlError
     let p = theta.len();
     let (num, den) = unpack(&theta, n);
     let tf = TransferFunction::new(&num, &den)?;
-    let yhat = simulate_sampled(&tf, data.ts, &data.u, o.sampling)?;
-    let (fit_pct, mse, fpe) = fit_metrics(&data.y, &yhat, p);
+    let yhat = simulate_fitted(&tf, data.ts, &data.u, &data.y, o.sampling, o.initial)?;
+    // The initial state's n values are estimated parameters too.
+    let d = p + if o.initial == InitialState::Estimate {
+        n
+    } else {
+        0
+    };
+    let (fit_pct, mse, fpe) = fit_metrics(&data.y, &yhat, d);
     Ok(Identified {
         num: tf.num,
         den: tf.den,
@@ -453,6 +675,34 @@ mod tests {
         );
         assert!((id.num[0] - 0.09809).abs() < 1e-5, "{id:?}");
         assert!(id.fit_pct > 99.99);
+    }
+
+    #[test]
+    fn estimates_the_initial_state_of_a_record_that_starts_mid_motion() {
+        // The declination model (lightly damped), cut 3 samples after a step: from rest, its
+        // own start-up would be fitted as if it were data.
+        let m = AxisModel::paper(Axis::Declination);
+        let u = steps(&[80e3, 240e3, 120e3, 300e3], 150, 0);
+        let y = simulate_tf(&m.velocity_tf(), 0.01, &u).expect("sim");
+        let cut = 153;
+        let data = Dataset {
+            ts: 0.01,
+            u: u[cut..].to_vec(),
+            y: y[cut..].to_vec(),
+        };
+        let estimate = IdOptions {
+            initial: InitialState::Estimate,
+            ..IdOptions::default()
+        };
+        let id = identify(&data, estimate).expect("identify");
+        assert!(
+            (id.den[1] - 34.72).abs() < 1e-2 && (id.den[2] - 2018.0).abs() < 1.0,
+            "{id:?}"
+        );
+        assert!((id.num[0] - 0.1267).abs() < 1e-4, "{id:?}");
+        assert!(id.fit_pct > 99.9, "{id:?}");
+        let from_rest = identify(&data, IdOptions::default()).expect("identify");
+        assert!(from_rest.fit_pct < id.fit_pct - 1.0, "{from_rest:?}");
     }
 
     #[test]

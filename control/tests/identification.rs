@@ -1,7 +1,7 @@
 //! Identification recovers the paper's models from data simulated with realistic noise.
 
 use torus_control::axis::{Axis, AxisModel};
-use torus_control::identify::{Dataset, IdOptions, OutputSampling, identify};
+use torus_control::identify::{Dataset, IdOptions, InitialState, OutputSampling, identify};
 use torus_control::plant::{AxisPlant, EncoderModel, MeasurementConfig};
 
 /// Open-loop experiment as the encoder node measures it: velocity from whole-count differences
@@ -38,6 +38,7 @@ const AVERAGED: IdOptions = IdOptions {
     zeros: 0,
     max_iterations: 200,
     sampling: OutputSampling::PeriodAverage,
+    initial: InitialState::Rest,
 };
 
 fn rel(a: f64, b: f64) -> f64 {
