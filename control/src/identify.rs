@@ -173,7 +173,7 @@ pub fn simulate_fitted(
         rest[k] = 0.0;
         free.row_mut(k).fill(0.0);
     }
-    let Ok(coef) = free.clone().svd(true, true).solve(&rest, 1e-10) else {
+    let Some(coef) = least_squares(&free, &rest) else {
         return Ok(forced);
     };
     let fit = &free * coef;
@@ -184,6 +184,15 @@ pub fn simulate_fitted(
     } else {
         Ok(forced)
     }
+}
+
+/// `argmin ‖m·c − y‖` for a tall `m` with unit-norm columns (or zero ones): through the small
+/// Gram matrix, whose SVD drops directions the data cannot tell apart. A long record's SVD
+/// would cost more than every simulation of the fit.
+fn least_squares(m: &DMatrix<f64>, y: &DVector<f64>) -> Option<DVector<f64>> {
+    let gram = m.transpose() * m;
+    let rhs = m.transpose() * y;
+    gram.svd(true, true).solve(&rhs, 1e-12).ok()
 }
 
 /// Leading samples a mid-motion record cannot be fitted on: a one-period average's first value
@@ -399,16 +408,14 @@ fn d2c(a: &[f64], b: &[f64], ts: f64, zeros: usize) -> Option<(Vec<f64>, Vec<f64
 /// 0.1 to 1.5), further poles at 10ω.
 fn grid_denominators(n: usize, ts: f64) -> Vec<Vec<f64>> {
     let nyquist = std::f64::consts::PI / ts;
-    let omegas: Vec<f64> = (0..24)
-        .map(|i| nyquist * 3.0 * 2f64.powf(-(i as f64) / 2.0))
-        .collect();
+    let omegas: Vec<f64> = (0..12).map(|i| nyquist * 3.0 * 2f64.powi(-i)).collect();
     let mut out = Vec::new();
     for &w in &omegas {
         if n == 1 {
             out.push(vec![1.0, w]);
             continue;
         }
-        for zeta in [0.1, 0.25, 0.4, 0.6, 0.8, 1.0, 1.5] {
+        for zeta in [0.15, 0.4, 0.7, 1.0, 1.5] {
             let mut den = vec![1.0, 2.0 * zeta * w, w * w];
             for _ in 2..n {
                 den = poly::mul(&den, &[1.0, 10.0 * w]);
@@ -458,33 +465,36 @@ fn linear_fit(den: &[f64], data: &Dataset, o: &IdOptions) -> Option<(f64, Vec<f6
             ));
         }
     }
-    let mut m = DMatrix::<f64>::zeros(len, cols.len());
-    let mut scale = vec![0.0; cols.len()];
-    for (j, col) in cols.iter().enumerate() {
-        let norm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if col.len() != len || !norm.is_finite() {
-            return None;
-        }
-        if norm > 1e-300 {
-            scale[j] = norm;
-            for (k, v) in col.iter().enumerate() {
-                m[(k, j)] = v / norm;
-            }
-        } else if j < forced {
-            return None; // the input does not reach the output: no numerator to fit
+    // Normal equations on normalised columns by dot products: no N×k matrix per candidate.
+    let skip = match o.initial {
+        InitialState::Estimate => unknown_first(o.sampling).min(len),
+        InitialState::Rest => 0,
+    };
+    if cols.iter().any(|c| c.len() != len) {
+        return None; // diverged
+    }
+    let dot = |a: &[f64], b: &[f64]| -> f64 {
+        a[skip..].iter().zip(&b[skip..]).map(|(x, y)| x * y).sum()
+    };
+    let norms: Vec<f64> = cols.iter().map(|c| dot(c, c).sqrt()).collect();
+    if norms.iter().any(|v| !v.is_finite()) || norms[..forced].iter().any(|v| *v <= 1e-300) {
+        return None; // the input does not reach the output: no numerator to fit
+    }
+    let k = cols.len();
+    let mut gram = DMatrix::<f64>::zeros(k, k);
+    let mut rhs = DVector::<f64>::zeros(k);
+    for i in (0..k).filter(|i| norms[*i] > 1e-300) {
+        rhs[i] = dot(&cols[i], &data.y) / norms[i];
+        for j in (0..=i).filter(|j| norms[*j] > 1e-300) {
+            let g = dot(&cols[i], &cols[j]) / (norms[i] * norms[j]);
+            gram[(i, j)] = g;
+            gram[(j, i)] = g;
         }
     }
-    let mut y = DVector::from_column_slice(&data.y);
-    if o.initial == InitialState::Estimate {
-        for k in 0..unknown_first(o.sampling).min(len) {
-            y[k] = 0.0;
-            m.row_mut(k).fill(0.0);
-        }
-    }
-    let coef = m.clone().svd(true, true).solve(&y, 1e-10).ok()?;
-    let r = &y - &m * &coef;
-    let num: Vec<f64> = (0..forced).map(|j| coef[j] / scale[j]).collect();
-    let c = r.norm_squared();
+    let coef = gram.svd(true, true).solve(&rhs, 1e-12).ok()?;
+    // At the least-squares solution ‖y − ŷ‖² = yᵀy − bᵀc.
+    let c = (dot(&data.y, &data.y) - rhs.dot(&coef)).max(0.0);
+    let num: Vec<f64> = (0..forced).map(|j| coef[j] / norms[j]).collect();
     (c.is_finite() && num.iter().all(|v| v.is_finite())).then_some((c, num))
 }
 
@@ -604,7 +614,18 @@ pub fn identify(data: &Dataset, o: IdOptions) -> Result<Identified, ControlError
         })
         .collect();
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
-    starts.extend(grid.into_iter().take(3).map(|(_, theta)| theta));
+    // Only grid points that start better than every IV start are worth refining (open-loop
+    // steps from rest: none are, and the fit costs what it did without the grid).
+    let iv_best = starts
+        .iter()
+        .filter_map(|t| cost(t, n, data, o.sampling, o.initial).map(|(c, _)| c))
+        .fold(f64::INFINITY, f64::min);
+    starts.extend(
+        grid.into_iter()
+            .take(3)
+            .filter(|(c, _)| *c < iv_best)
+            .map(|(_, theta)| theta),
+    );
     let mut best: Option<(f64, Vec<f64>, usize)> = None;
     for theta0 in starts {
         let Some((theta, c, it)) = refine(theta0, n, data, o) else {
@@ -703,6 +724,35 @@ mod tests {
         assert!(id.fit_pct > 99.9, "{id:?}");
         let from_rest = identify(&data, IdOptions::default()).expect("identify");
         assert!(from_rest.fit_pct < id.fit_pct - 1.0, "{from_rest:?}");
+    }
+
+    #[test]
+    fn a_fixed_denominator_gets_its_least_squares_numerator() {
+        let m = AxisModel::paper(Axis::Declination);
+        let u = steps(&[80e3, 240e3, 120e3], 100, 20);
+        for (sampling, initial) in [
+            (OutputSampling::Instant, InitialState::Rest),
+            (OutputSampling::PeriodAverage, InitialState::Rest),
+            (OutputSampling::PeriodAverage, InitialState::Estimate),
+        ] {
+            let y = simulate_sampled(&m.velocity_tf(), 0.01, &u, sampling).expect("sim");
+            let data = Dataset {
+                ts: 0.01,
+                u: u.clone(),
+                y,
+            };
+            let o = IdOptions {
+                sampling,
+                initial,
+                ..IdOptions::default()
+            };
+            let (c, num) = linear_fit(&[1.0, 34.72, 2018.0], &data, &o).expect("fit");
+            assert!((num[0] - 0.1267).abs() < 1e-9, "{sampling:?} {num:?}");
+            assert!(c < 1e-6, "{sampling:?} {c}"); // Σy² ≈ 5·10⁴
+            // A wrong denominator fits worse.
+            let (wrong, _) = linear_fit(&[1.0, 10.0, 2018.0], &data, &o).expect("fit");
+            assert!(wrong > 1.0, "{wrong}");
+        }
     }
 
     #[test]
