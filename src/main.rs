@@ -1108,11 +1108,16 @@ fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
         out["den"]
     );
     println!(
-        "fit {:.2} %, FPE {:.4}, MSE {:.4}, {} samples",
+        "fit {:.2} %, FPE {:.4}, MSE {:.4}, {} samples, {}",
         out["fit_pct"].as_f64().unwrap_or(f64::NAN),
         out["fpe"].as_f64().unwrap_or(f64::NAN),
         out["mse"].as_f64().unwrap_or(f64::NAN),
-        out["n_samples"]
+        out["n_samples"],
+        if out["initial_state"] == "estimate" {
+            "initial state estimated (the file starts mid-motion)"
+        } else {
+            "from rest"
+        }
     );
     println!("\nranking (fit, FPE, MSE):");
     for r in out["ranking"].as_array().into_iter().flatten() {

@@ -380,6 +380,22 @@ fn bad_arguments_get_clear_errors() {
     assert!(!ok && err.contains("--duration"), "{err}");
     let (ok, _, err) = torus(&["simulate", "--axis", "north", "--loop", "velocity"]);
     assert!(!ok && err.contains("invalid value 'north'"), "{err}");
+    // record: a pretrigger needs a trigger; a missing interface is named, with the fix, once.
+    let record = [
+        "record",
+        "--axis",
+        "declination",
+        "--out",
+        "/nonexistent/x.csv",
+    ];
+    let (ok, _, err) = torus(&[&record[..], &["--pretrigger", "5"]].concat());
+    assert!(!ok && err.contains("--trigger"), "{err}");
+    let (ok, _, err) = torus(&[&record[..], &["--can", "notacan0"]].concat());
+    assert!(
+        !ok && err.contains("is `notacan0` up?")
+            && err.matches("opening CAN interface notacan0").count() == 1,
+        "{err}"
+    );
 }
 
 /// experiment → identify → design, as a person on the mount would run it (simulated plant).

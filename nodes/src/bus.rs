@@ -10,8 +10,10 @@ use torus_protocol::RawFrame;
 
 #[derive(Debug, Error)]
 pub enum BusError {
+    // The message carries the I/O error (nodes log `{e}`), so it is not also a `source`: a
+    // report of the chain would say it twice.
     #[error("bus I/O failed: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
     #[error("bus closed")]
     Closed,
     /// The reader fell behind and the bus dropped frames (socket buffer or hub capacity).
@@ -20,6 +22,12 @@ pub enum BusError {
     /// A frame this stack does not use (extended id, remote or error frame, CAN FD).
     #[error("foreign frame ignored: {0}")]
     Foreign(String),
+}
+
+impl From<std::io::Error> for BusError {
+    fn from(e: std::io::Error) -> Self {
+        BusError::Io(e)
+    }
 }
 
 impl BusError {
