@@ -23,7 +23,9 @@ pub enum Trigger {
 /// One recorded cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
-    pub seq: u16,
+    /// Cycles since the first sample, unwrapped from the 16-bit `seq` (which wraps every
+    /// 65 536 cycles, 11 minutes at 10 ms).
+    pub cycle: u64,
     pub u_hz: f64,
     pub position_deg: f64,
     pub velocity_deg_s: f64,
@@ -47,10 +49,10 @@ pub struct AxisRecorder {
     cycles: Option<u32>,
     /// Unwrapped counts: (last raw value, total).
     counts: Option<(i32, i64)>,
-    /// The last sample: (seq, position).
-    last: Option<(u16, f64)>,
-    /// Samples waiting for their drive status, by seq (a few at most).
-    pending: VecDeque<(u16, f64, f64)>,
+    /// The last sample: (seq, unwrapped cycle, position).
+    last: Option<(u16, u64, f64)>,
+    /// Samples waiting for their drive status: (seq, cycle, position, velocity), a few at most.
+    pending: VecDeque<(u16, u64, f64, f64)>,
     rows: VecDeque<Row>,
     armed: bool,
     triggered: bool,
@@ -113,8 +115,12 @@ impl AxisRecorder {
     }
 
     fn sample(&mut self, counts: i32, seq: u16) {
-        if self.last.is_some_and(|(s, _)| s == seq) {
-            return; // a repeat
+        // A repeat, or an older sample (a replay): the recording goes forward only.
+        if self
+            .last
+            .is_some_and(|(s, ..)| seq == s || seq.wrapping_sub(s) >= 0x8000)
+        {
+            return;
         }
         let total = match self.counts {
             Some((raw, total)) => total + i64::from(counts.wrapping_sub(raw)),
@@ -125,10 +131,15 @@ impl AxisRecorder {
         // A count difference over however many cycles passed (lost samples included). The
         // first sample has none: it only starts the differences (no row claims a velocity
         // that was not measured).
-        let last = self.last.replace((seq, pos));
-        let Some((s, p)) = last else { return };
-        let vel = (pos - p) / (self.ts * f64::from(seq.wrapping_sub(s).max(1)));
-        self.pending.push_back((seq, pos, vel));
+        let Some((s, c, p)) = self.last else {
+            self.last = Some((seq, 0, pos));
+            return;
+        };
+        let steps = seq.wrapping_sub(s).max(1);
+        let cycle = c + u64::from(steps);
+        self.last = Some((seq, cycle, pos));
+        let vel = (pos - p) / (self.ts * f64::from(steps));
+        self.pending.push_back((seq, cycle, pos, vel));
         while self.pending.len() > 4 {
             self.pending.pop_front();
         }
@@ -138,11 +149,11 @@ impl AxisRecorder {
         let Some(i) = self.pending.iter().position(|(s, ..)| *s == seq) else {
             return Progress::Nothing;
         };
-        let (_, pos, vel) = self.pending[i];
+        let (_, cycle, pos, vel) = self.pending[i];
         // Samples older than this one will not be answered any more.
         self.pending.drain(..=i);
         self.rows.push_back(Row {
-            seq,
+            cycle,
             u_hz: f64::from(applied_hz),
             position_deg: pos,
             velocity_deg_s: vel,
@@ -169,8 +180,9 @@ impl AxisRecorder {
         self.rows
             .iter()
             .zip(self.rows.iter().skip(1))
-            .map(|(a, b)| u32::from(b.seq.wrapping_sub(a.seq).saturating_sub(1)))
-            .sum()
+            .map(|(a, b)| b.cycle.saturating_sub(a.cycle).saturating_sub(1))
+            .sum::<u64>()
+            .min(u32::MAX.into()) as u32
     }
 
     /// Index of the first row at or after the trigger.
@@ -180,14 +192,14 @@ impl AxisRecorder {
 
     /// `t_s, u_hz, position_deg, velocity_deg_s`, time from the first kept row.
     pub fn rows(&self) -> Vec<[f64; 4]> {
-        let Some(first) = self.rows.front().map(|r| r.seq) else {
+        let Some(first) = self.rows.front().map(|r| r.cycle) else {
             return Vec::new();
         };
         self.rows
             .iter()
             .map(|r| {
                 [
-                    f64::from(r.seq.wrapping_sub(first)) * self.ts,
+                    (r.cycle - first) as f64 * self.ts,
                     r.u_hz,
                     r.position_deg,
                     r.velocity_deg_s,
@@ -265,6 +277,7 @@ mod tests {
         r.observe(&status(2, 5)); // a repeat is no second row
         r.observe(&sample(3, 20)); // its status is lost
         r.observe(&sample(4, 30));
+        r.observe(&sample(2, 10)); // replayed: ignored
         r.observe(&status(4, 7));
         let rows = r.rows();
         assert_eq!(rows.len(), 2, "{rows:?}");
@@ -344,6 +357,25 @@ mod tests {
         assert_eq!(rows[0][0], 0.0);
         assert_eq!(rows[0][1], 16_000.0);
         assert!((rows[6][0] - 0.06).abs() < 1e-12);
+        assert_eq!(r.missing(), 0);
+    }
+
+    #[test]
+    fn time_runs_on_across_the_16_bit_seq_wrap() {
+        // 70 000 cycles (11.7 min) through seq = 65 535 → 0.
+        let mut r = AxisRecorder::new(IDS, 101_600.0, 0.01, Trigger::Immediate, None);
+        for k in 0..70_000u32 {
+            let seq = k as u16;
+            r.observe(&sample(seq, k as i32));
+            r.observe(&status(seq, 0));
+        }
+        let rows = r.rows();
+        assert_eq!(rows.len(), 69_999);
+        assert!(
+            rows.windows(2)
+                .all(|w| (w[1][0] - w[0][0] - 0.01).abs() < 1e-9)
+        );
+        assert!((rows[69_998][0] - 699.98).abs() < 1e-6);
         assert_eq!(r.missing(), 0);
     }
 
