@@ -50,12 +50,7 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             Some(false) => OutputSampling::Instant,
             None => detected,
         };
-        let initial = match a.initial {
-            Some(i) => i,
-            None => rec
-                .initial_state()
-                .with_context(|| format!("in {}", f.display()))?,
-        };
+        let initial = initial_state(a, &rec, f)?;
         let opts = IdOptions {
             poles: a.poles,
             zeros: a.zeros,
@@ -95,12 +90,7 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
         let (data, _) = rec
             .dataset(&a.input, &a.output)
             .with_context(|| format!("in {}", v.display()))?;
-        let v_initial = match a.initial {
-            Some(i) => i,
-            None => rec
-                .initial_state()
-                .with_context(|| format!("in {}", v.display()))?,
-        };
+        let v_initial = initial_state(a, &rec, v)?;
         let tf = best.tf()?;
         let yhat = identify::simulate_fitted(&tf, data.ts, &data.u, &data.y, sampling, v_initial)?;
         let (fit, mse, fpe) =
@@ -109,6 +99,20 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             json!({"file": v.display().to_string(), "fit_pct": fit, "mse": mse, "fpe": fpe});
     }
     Ok(out)
+}
+
+/// `--initial` if given, else what the file's `# initial_state:` line says.
+fn initial_state(
+    a: &IdentifyArgs,
+    rec: &crate::data::Record,
+    file: &std::path::Path,
+) -> anyhow::Result<InitialState> {
+    match a.initial {
+        Some(i) => Ok(i),
+        None => rec
+            .initial_state()
+            .with_context(|| format!("in {}", file.display())),
+    }
 }
 
 pub struct DesignArgs {

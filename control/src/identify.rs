@@ -145,40 +145,27 @@ pub fn simulate_fitted(
     initial: InitialState,
 ) -> Result<Vec<f64>, ControlError> {
     let d = sampled_model(tf, ts, sampling)?;
-    let n = d.order();
-    let forced = as_sampled(simulate_discrete(&d, u, &vec![0.0; n]), ts, sampling);
+    let forced = as_sampled(
+        simulate_discrete(&d, u, &vec![0.0; d.order()]),
+        ts,
+        sampling,
+    );
     if initial == InitialState::Rest || forced.len() != y.len() {
         return Ok(forced);
     }
-    let zeros = vec![0.0; u.len()];
-    let mut free = DMatrix::<f64>::zeros(y.len(), n);
-    let mut scale = vec![0.0; n];
-    for i in 0..n {
-        let mut x0 = vec![0.0; n];
-        x0[i] = 1.0;
-        let col = as_sampled(simulate_discrete(&d, &zeros, &x0), ts, sampling);
-        let norm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
-        // Normalised columns keep the least squares well scaled; a state whose free response
-        // the sampling cannot see (the position of a differenced model) stays out.
-        if norm.is_finite() && norm > 1e-300 && col.len() == y.len() {
-            scale[i] = norm;
-            for (k, v) in col.iter().enumerate() {
-                free[(k, i)] = v / norm;
-            }
-        }
-    }
-    let mut rest = DVector::from_iterator(y.len(), y.iter().zip(&forced).map(|(a, b)| a - b));
-    let skip = unknown_first(sampling);
-    for k in 0..skip.min(y.len()) {
-        rest[k] = 0.0;
-        free.row_mut(k).fill(0.0);
-    }
-    let Some(coef) = least_squares(&free, &rest) else {
+    let free = free_responses(&d, y.len(), ts, sampling);
+    let rest: Vec<f64> = y.iter().zip(&forced).map(|(a, b)| a - b).collect();
+    let skip = unknown_first(sampling).min(y.len());
+    let Some((coef, _)) = fit_columns(&free, &rest, skip, 0) else {
         return Ok(forced);
     };
-    let fit = &free * coef;
-    let mut out: Vec<f64> = forced.iter().zip(fit.iter()).map(|(a, b)| a + b).collect();
-    out[..skip.min(y.len())].copy_from_slice(&y[..skip.min(y.len())]);
+    let mut out = forced.clone();
+    for (col, c) in free.iter().zip(&coef) {
+        for (o, v) in out.iter_mut().zip(col) {
+            *o += c * v;
+        }
+    }
+    out[..skip].copy_from_slice(&y[..skip]);
     if out.iter().all(|v| v.is_finite()) {
         Ok(out)
     } else {
@@ -186,13 +173,69 @@ pub fn simulate_fitted(
     }
 }
 
-/// `argmin ‖m·c − y‖` for a tall `m` with unit-norm columns (or zero ones): through the small
-/// Gram matrix, whose SVD drops directions the data cannot tell apart. A long record's SVD
-/// would cost more than every simulation of the fit.
-fn least_squares(m: &DMatrix<f64>, y: &DVector<f64>) -> Option<DVector<f64>> {
-    let gram = m.transpose() * m;
-    let rhs = m.transpose() * y;
-    gram.svd(true, true).solve(&rhs, 1e-12).ok()
+/// The zero-input response of `d` from each unit initial state, as the data samples it.
+fn free_responses(
+    d: &crate::lti::DiscreteStateSpace,
+    len: usize,
+    ts: f64,
+    sampling: OutputSampling,
+) -> Vec<Vec<f64>> {
+    let zeros = vec![0.0; len];
+    (0..d.order())
+        .map(|i| {
+            let mut x0 = vec![0.0; d.order()];
+            x0[i] = 1.0;
+            as_sampled(simulate_discrete(d, &zeros, &x0), ts, sampling)
+        })
+        .collect()
+}
+
+/// Least squares of `y` on the columns `cols`, over the samples from `skip` on: the
+/// coefficients and `Σ(y − ŷ)²`. Normal equations on normalised columns, by dot products (no
+/// N×k matrix: a long record's SVD would cost more than the fit's simulations); the small
+/// Gram matrix's SVD drops directions the data cannot tell apart. A column without energy
+/// (a state the sampling cannot see, such as a differenced model's position) gets 0, except
+/// that the first `required` must have some. `None` if a column diverged.
+fn fit_columns(
+    cols: &[Vec<f64>],
+    y: &[f64],
+    skip: usize,
+    required: usize,
+) -> Option<(Vec<f64>, f64)> {
+    if cols.iter().any(|c| c.len() != y.len()) {
+        return None; // diverged
+    }
+    let dot = |a: &[f64], b: &[f64]| -> f64 {
+        a[skip..].iter().zip(&b[skip..]).map(|(x, y)| x * y).sum()
+    };
+    let norms: Vec<f64> = cols.iter().map(|c| dot(c, c).sqrt()).collect();
+    if norms.iter().any(|v| !v.is_finite()) || norms[..required].iter().any(|v| *v <= 1e-300) {
+        return None;
+    }
+    let k = cols.len();
+    let mut gram = DMatrix::<f64>::zeros(k, k);
+    let mut rhs = DVector::<f64>::zeros(k);
+    for i in (0..k).filter(|i| norms[*i] > 1e-300) {
+        rhs[i] = dot(&cols[i], y) / norms[i];
+        for j in (0..=i).filter(|j| norms[*j] > 1e-300) {
+            let g = dot(&cols[i], &cols[j]) / (norms[i] * norms[j]);
+            gram[(i, j)] = g;
+            gram[(j, i)] = g;
+        }
+    }
+    let coef = gram.svd(true, true).solve(&rhs, 1e-12).ok()?;
+    // At the least-squares solution ‖y − ŷ‖² = yᵀy − bᵀc.
+    let cost = (dot(y, y) - rhs.dot(&coef)).max(0.0);
+    let coef: Vec<f64> = (0..k)
+        .map(|j| {
+            if norms[j] > 1e-300 {
+                coef[j] / norms[j]
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    (cost.is_finite() && coef.iter().all(|v| v.is_finite())).then_some((coef, cost))
 }
 
 /// Leading samples a mid-motion record cannot be fitted on: a one-period average's first value
@@ -404,8 +447,8 @@ fn d2c(a: &[f64], b: &[f64], ts: f64, zeros: usize) -> Option<(Vec<f64>, Vec<f64
 }
 
 /// Candidate denominators of degree `n` spread over the frequencies a `ts` record can show:
-/// a dominant real pole (n = 1) or pair (ω from about 1/(300 ts) to beyond Nyquist, damping
-/// 0.1 to 1.5), further poles at 10ω.
+/// a dominant real pole (n = 1) or pair (ω by octaves from 3× Nyquist down to about
+/// 1/(300 ts), damping 0.15 to 1.5), further poles at 10ω.
 fn grid_denominators(n: usize, ts: f64) -> Vec<Vec<f64>> {
     let nyquist = std::f64::consts::PI / ts;
     let omegas: Vec<f64> = (0..12).map(|i| nyquist * 3.0 * 2f64.powi(-i)).collect();
@@ -439,63 +482,22 @@ fn linear_fit(den: &[f64], data: &Dataset, o: &IdOptions) -> Option<(f64, Vec<f6
             num,
             den: den.to_vec(),
         };
-        let d = sampled_model(&tf, data.ts, o.sampling).ok()?;
-        let x0 = vec![0.0; d.order()];
-        cols.push(as_sampled(
-            simulate_discrete(&d, &data.u, &x0),
-            data.ts,
-            o.sampling,
-        ));
+        cols.push(simulate_sampled(&tf, data.ts, &data.u, o.sampling).ok()?);
     }
     let forced = cols.len();
+    let mut skip = 0;
     if o.initial == InitialState::Estimate {
         let tf = TransferFunction {
             num: vec![1.0],
             den: den.to_vec(),
         };
         let d = sampled_model(&tf, data.ts, o.sampling).ok()?;
-        let zeros = vec![0.0; len];
-        for i in 0..d.order() {
-            let mut x0 = vec![0.0; d.order()];
-            x0[i] = 1.0;
-            cols.push(as_sampled(
-                simulate_discrete(&d, &zeros, &x0),
-                data.ts,
-                o.sampling,
-            ));
-        }
+        cols.extend(free_responses(&d, len, data.ts, o.sampling));
+        skip = unknown_first(o.sampling).min(len);
     }
-    // Normal equations on normalised columns by dot products: no N×k matrix per candidate.
-    let skip = match o.initial {
-        InitialState::Estimate => unknown_first(o.sampling).min(len),
-        InitialState::Rest => 0,
-    };
-    if cols.iter().any(|c| c.len() != len) {
-        return None; // diverged
-    }
-    let dot = |a: &[f64], b: &[f64]| -> f64 {
-        a[skip..].iter().zip(&b[skip..]).map(|(x, y)| x * y).sum()
-    };
-    let norms: Vec<f64> = cols.iter().map(|c| dot(c, c).sqrt()).collect();
-    if norms.iter().any(|v| !v.is_finite()) || norms[..forced].iter().any(|v| *v <= 1e-300) {
-        return None; // the input does not reach the output: no numerator to fit
-    }
-    let k = cols.len();
-    let mut gram = DMatrix::<f64>::zeros(k, k);
-    let mut rhs = DVector::<f64>::zeros(k);
-    for i in (0..k).filter(|i| norms[*i] > 1e-300) {
-        rhs[i] = dot(&cols[i], &data.y) / norms[i];
-        for j in (0..=i).filter(|j| norms[*j] > 1e-300) {
-            let g = dot(&cols[i], &cols[j]) / (norms[i] * norms[j]);
-            gram[(i, j)] = g;
-            gram[(j, i)] = g;
-        }
-    }
-    let coef = gram.svd(true, true).solve(&rhs, 1e-12).ok()?;
-    // At the least-squares solution ‖y − ŷ‖² = yᵀy − bᵀc.
-    let c = (dot(&data.y, &data.y) - rhs.dot(&coef)).max(0.0);
-    let num: Vec<f64> = (0..forced).map(|j| coef[j] / norms[j]).collect();
-    (c.is_finite() && num.iter().all(|v| v.is_finite())).then_some((c, num))
+    // A forced column without energy: the input does not reach the output, no numerator.
+    let (coef, cost) = fit_columns(&cols, &data.y, skip, forced)?;
+    Some((cost, coef[..forced].to_vec()))
 }
 
 /// θ = [den[1..], num] ↔ transfer function.
