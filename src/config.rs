@@ -601,6 +601,12 @@ impl TorusConfig {
         }
     }
 
+    /// The drive's output clamp (Hz): `control.u_limit_hz`, at most what the drive takes.
+    pub fn drive_limit_hz(&self) -> i32 {
+        let drive = f64::from(torus_protocol::can::DRIVE_LIMIT_HZ);
+        self.control.u_limit_hz.min(drive) as i32
+    }
+
     /// Node timing at the control period; `wall_clock` supervision for real-time SYNC.
     pub fn timing(&self, wall_clock: bool) -> Timing {
         Timing {
@@ -644,7 +650,6 @@ impl TorusConfig {
         (10.0 * fastest * self.control.period_s * self.encoder.counts_per_rev / 360.0).ceil() as i64
     }
 
-    /// The simulated telescope (both axes).
     /// The mount node's setup; `stepped` SYNC runs faster than real time, so its clock is
     /// simulated (from `mount.epoch`, or now).
     pub fn mount_setup(&self, stepped: bool) -> anyhow::Result<torus_nodes::mount::MountSetup> {
@@ -715,7 +720,7 @@ impl TorusConfig {
         Ok(torus_nodes::system::SystemSetup {
             timing: self.timing(wall_clock),
             counts_per_rev: self.encoder.counts_per_rev,
-            limit_hz: self.control.u_limit_hz.min(350_000.0) as i32,
+            limit_hz: self.drive_limit_hz(),
             max_step_counts: self.max_step_counts(),
             plant,
             axes: [

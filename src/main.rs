@@ -133,7 +133,7 @@ enum HwCommand {
     torus record --axis declination --can can0 --out dec.csv                 # until Ctrl-C\n  \
     torus record --axis ascension --can can0 --trigger setpoint --cycles 300 --out step.csv\n\n\
     With --trigger setpoint the recorder says `armed` on stderr once it holds --pretrigger \
-    cycles; the next setpoint to the axis (from `torus remote`, the mount node, a script) starts \
+    cycles; the next setpoint to the axis (from `torus client setpoint`, the mount node, a script) starts \
     the --cycles count. The file's `# trigger:` line names the row the setpoint went by.")]
 struct RecordCliArgs {
     #[arg(long, value_enum)]
@@ -897,6 +897,8 @@ fn init_tracing(verbose: u8) {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        // Colour only for a person at a terminal: `torus sim 2> log` stays plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
 }
 
@@ -1219,7 +1221,7 @@ enum StackCommand {
     Can(CanArgs),
 }
 
-/// The async commands: one single-threaded runtime (a node is one loop; determinism helps).
+/// The stack commands, on the one-worker runtime of [`runtime`].
 fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
     use torus::stack::{self, NodeKind};
     use torus_protocol::Message;
@@ -1301,11 +1303,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                     can,
                 } => {
                     let axis: Axis = axis.into();
-                    let node = if axis == Axis::Ascension {
-                        cfg.bus.nodes.ascension.controller
-                    } else {
-                        cfg.bus.nodes.declination.controller
-                    };
+                    let node = cfg.bus.nodes.axis(axis.index()).controller;
                     let mode = match mode {
                         SetpointModeArg::Velocity => SetpointMode::Velocity,
                         SetpointModeArg::Position => SetpointMode::Position,
@@ -1320,7 +1318,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                         Message::Setpoint {
                             node,
                             mode,
-                            seq: 0,
+                            seq: 1,
                             value: value as f32,
                         },
                     )
@@ -1354,7 +1352,7 @@ fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Resu
     Ok(())
 }
 
-/// The async commands' runtime: single-threaded (a node is one loop; determinism helps).
+/// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
 fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
     use torus::remote::{self, ClientOptions};
     use torus_protocol::can::SetpointMode;

@@ -10,6 +10,7 @@
 use std::collections::VecDeque;
 
 use torus_protocol::Message;
+use torus_protocol::can::CountUnwrapper;
 use torus_protocol::nodes::AxisNodes;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,8 +48,7 @@ pub struct AxisRecorder {
     ts: f64,
     trigger: Trigger,
     cycles: Option<u32>,
-    /// Unwrapped counts: (last raw value, total).
-    counts: Option<(i32, i64)>,
+    counts: CountUnwrapper,
     /// The last sample: (seq, unwrapped cycle, position).
     last: Option<(u16, u64, f64)>,
     /// Samples waiting for their drive status: (seq, cycle, position, velocity), a few at most.
@@ -76,7 +76,7 @@ impl AxisRecorder {
             ts,
             trigger,
             cycles,
-            counts: None,
+            counts: CountUnwrapper::default(),
             last: None,
             pending: VecDeque::new(),
             rows: VecDeque::new(),
@@ -122,11 +122,7 @@ impl AxisRecorder {
         {
             return;
         }
-        let total = match self.counts {
-            Some((raw, total)) => total + i64::from(counts.wrapping_sub(raw)),
-            None => i64::from(counts),
-        };
-        self.counts = Some((counts, total));
+        let total = self.counts.unwrap(counts);
         let pos = total as f64 * self.deg_per_count;
         // A count difference over however many cycles passed (lost samples included). The
         // first sample has none: it only starts the differences (no row claims a velocity

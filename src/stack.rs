@@ -17,7 +17,9 @@ use torus_nodes::node::Port;
 use torus_nodes::plant::lock;
 use torus_nodes::sync::{SyncMode, SyncNode};
 use torus_nodes::system::{Attach, RunningSystem, Tool};
-use torus_protocol::can::{AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode};
+use torus_protocol::can::{
+    AxisMask, AxisState, CountUnwrapper, DRIVE_LIMIT_HZ, DriveState, MountCommandKind, SetpointMode,
+};
 use torus_protocol::{Message, RawFrame};
 
 use crate::config::{SyncProducerRole, TorusConfig};
@@ -55,13 +57,6 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term => {}
-    }
-}
-
-fn axis_index(axis: Axis) -> u8 {
-    match axis {
-        Axis::Ascension => 0,
-        Axis::Declination => 1,
     }
 }
 
@@ -170,7 +165,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Encoder => {
             let axis = need_axis()?;
-            let id = ids.axis(axis_index(axis)).encoder;
+            let id = ids.axis(axis.index()).encoder;
             let timing = cfg.timing(!a.stepped);
             let bus = open_bus(&a.iface)?;
             let steps = cfg.max_step_counts();
@@ -183,7 +178,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                     let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
                     let hw = LinkEncoder {
                         link,
-                        axis: axis_index(axis),
+                        axis: axis.index(),
                     };
                     run_encoder(id, hw, timing, steps, bus).await?
                 }
@@ -192,9 +187,9 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
         }
         NodeKind::Driver => {
             let axis = need_axis()?;
-            let id = ids.axis(axis_index(axis)).driver;
+            let id = ids.axis(axis.index()).driver;
             let timing = cfg.timing(!a.stepped);
-            let limit_hz = cfg.control.u_limit_hz.min(350_000.0) as i32;
+            let limit_hz = cfg.drive_limit_hz();
             let bus = open_bus(&a.iface)?;
             let r = match linux {
                 Some((name, b)) => {
@@ -204,22 +199,22 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                         );
                     }
                     let hw = crate::hw::open_drive(name, b, f64::from(limit_hz))?;
-                    run_driver(id, axis_index(axis), hw, timing, limit_hz, bus).await?
+                    run_driver(id, axis.index(), hw, timing, limit_hz, bus).await?
                 }
                 None => {
                     let link = PlantLink::connect(cfg.plant_link()?, link_timeout).await?;
-                    let hw = LinkDrive::new(link, axis_index(axis));
-                    run_driver(id, axis_index(axis), hw, timing, limit_hz, bus).await?
+                    let hw = LinkDrive::new(link, axis.index());
+                    run_driver(id, axis.index(), hw, timing, limit_hz, bus).await?
                 }
             };
             print_report("driver", &r)
         }
         NodeKind::Controller => {
             let axis = need_axis()?;
-            let axis_ids = ids.axis(axis_index(axis));
+            let axis_ids = ids.axis(axis.index());
             let node = AxisControllerNode {
                 id: axis_ids.controller,
-                axis: axis_index(axis),
+                axis: axis.index(),
                 encoder: axis_ids.encoder,
                 driver: axis_ids.driver,
                 timing: cfg.timing(!a.stepped),
@@ -502,11 +497,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         .context("SYNC stopped")?;
     let mut starts = Vec::new();
     for sp in &a.setpoints {
-        let node = if sp.axis == Axis::Ascension {
-            ids.ascension.controller
-        } else {
-            ids.declination.controller
-        };
+        let node = ids.axis(sp.axis.index()).controller;
         tool.send(Message::Setpoint {
             node,
             mode: sp.mode,
@@ -514,7 +505,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
             value: sp.value as f32,
         })
         .await;
-        let i = axis_index(sp.axis) as usize;
+        let i = sp.axis.index() as usize;
         starts.push((*sp, lock(&sys.plant).cycle(i).unwrap_or(0) + 1));
     }
     let cycles = (a.duration_s / ts).round() as u32;
@@ -522,16 +513,8 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let mut view = [AxisView::default(); 2];
     let mut seen = 0u32;
     let mut last_draw = tokio::time::Instant::now();
-    let ctrl_of = |n: u8| {
-        (n == ids.ascension.controller)
-            .then_some(0)
-            .or((n == ids.declination.controller).then_some(1))
-    };
-    let drv_of = |n: u8| {
-        (n == ids.ascension.driver)
-            .then_some(0)
-            .or((n == ids.declination.driver).then_some(1))
-    };
+    let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
+    let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
     let interrupted = tokio::select! {
         _ = async {
             while seen < cycles {
@@ -579,7 +562,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let report = sys.shutdown().await;
     let mut axes = Vec::new();
     for (sp, start) in starts {
-        let i = axis_index(sp.axis) as usize;
+        let i = sp.axis.index() as usize;
         let p = lock(&plant);
         let h: Vec<_> = p
             .history(i)
@@ -942,7 +925,7 @@ pub async fn run_experiment(
                 port: Port::new(open_bus(iface)?, cfg.bus.nodes.tool),
             };
             if a.lp == LoopKind::Velocity {
-                let ctrl = cfg.bus.nodes.axis(axis_index(a.axis)).controller;
+                let ctrl = cfg.bus.nodes.axis(a.axis.index()).controller;
                 let heard = tool
                     .wait_for(Duration::from_millis(500), |m| matches!(m, Message::AxisStatus { node, .. } | Message::Heartbeat { node, .. } if *node == ctrl))
                     .await;
@@ -961,7 +944,7 @@ pub async fn run_experiment(
             let plant = cfg.plant_sim()?.shared();
             let mode = stepped_sync(&ids);
             let mut setup = cfg.system_setup(plant, mode)?;
-            setup.axes[axis_index(a.axis) as usize].run_controller = a.lp == LoopKind::Position;
+            setup.axes[a.axis.index() as usize].run_controller = a.lp == LoopKind::Position;
             let sys = RunningSystem::spawn(setup);
             let mut tool = sys.tool(cfg.bus.nodes.tool)?;
             let out = experiment_with(cfg, &mut tool, &a).await;
@@ -977,13 +960,9 @@ async fn experiment_with<B: CanBus>(
     a: &ExperimentArgs,
 ) -> anyhow::Result<serde_json::Value> {
     let ts = cfg.control.period_s;
-    let ids = cfg.bus.nodes.axis(axis_index(a.axis));
+    let ids = cfg.bus.nodes.axis(a.axis.index());
     let long = Duration::from_secs(30);
-    let mask = if a.axis == Axis::Ascension {
-        AxisMask::ASCENSION
-    } else {
-        AxisMask::DECLINATION
-    };
+    let mask = AxisMask::only(a.axis.index()).context("no such axis")?;
     tool.wait_syncs(5, long)
         .await
         .context("no SYNC on the bus")?;
@@ -991,7 +970,7 @@ async fn experiment_with<B: CanBus>(
     let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
     let mut rows: Vec<[f64; 4]> = Vec::new();
     let mut k0: Option<u16> = None;
-    let mut prev: Option<(i32, i64)> = None;
+    let mut counts_seen = CountUnwrapper::default();
     let mut prev_pos = 0.0;
     let mut applied = 0.0;
     let mut last_setpoint: Option<f64> = None;
@@ -1017,16 +996,16 @@ async fn experiment_with<B: CanBus>(
                     Message::EncoderSample { node, counts, seq, .. } if node == ids.encoder => {
                         let start = *k0.get_or_insert(seq);
                         let k = u32::from(seq.wrapping_sub(start));
-                        let total = match prev { Some((raw, t)) => t + i64::from(counts.wrapping_sub(raw)), None => i64::from(counts) };
-                        let first = prev.is_none();
-                        prev = Some((counts, total));
+                        let first = counts_seen.last().is_none();
+                        let total = counts_seen.unwrap(counts);
                         let pos = total as f64 * deg_per_count;
                         let vel = if first { 0.0 } else { (pos - prev_pos) / ts };
                         prev_pos = pos;
                         let Some(level) = schedule(a, ts, k) else { return Ok::<(), anyhow::Error>(()) };
                         let u = match a.lp {
                             LoopKind::Velocity => {
-                                let hz = level.round().clamp(-350_000.0, 350_000.0) as i32;
+                                let limit = f64::from(DRIVE_LIMIT_HZ);
+                                let hz = level.round().clamp(-limit, limit) as i32;
                                 tool.send(Message::DriveCommand { node: ids.driver, hz, seq }).await;
                                 f64::from(hz)
                             }
@@ -1117,7 +1096,7 @@ pub struct RecordArgs {
 pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_json::Value> {
     use crate::record::{AxisRecorder, Progress, Trigger};
     let ts = cfg.control.period_s;
-    let ids = cfg.bus.nodes.axis(axis_index(a.axis));
+    let ids = cfg.bus.nodes.axis(a.axis.index());
     let mut bus = open_bus(&a.iface)?;
     // Scripts (and the vcan test) wait for these lines: the socket is open; the trigger armed.
     eprintln!("recording {} axis on {}", a.axis, a.iface);

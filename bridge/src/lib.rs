@@ -91,29 +91,6 @@ pub struct BridgeReport {
     pub bus: BusCounters,
 }
 
-/// Names nodes the way the key space does: `ascension-encoder`, `sync`, …
-pub fn node_name(ids: &NodeIds, node: u8) -> String {
-    for (i, axis) in AXES.iter().enumerate() {
-        let a = ids.axis(i as u8);
-        for (id, kind) in [
-            (a.encoder, "encoder"),
-            (a.driver, "driver"),
-            (a.controller, "controller"),
-        ] {
-            if id == node {
-                return format!("{axis}-{kind}");
-            }
-        }
-    }
-    match node {
-        n if n == ids.sync => "sync".into(),
-        n if n == ids.bridge => "bridge".into(),
-        n if n == ids.tool => "tool".into(),
-        n if n == ids.mount => "mount".into(),
-        n => format!("node-{n}"),
-    }
-}
-
 #[derive(Default, Clone, Copy)]
 struct AxisView {
     cycle: u32,
@@ -257,7 +234,7 @@ impl Bridge {
                             if let Some(e) = alive.get_mut(&node) {
                                 e.0 = now;
                             } else {
-                                let key = format!("{p}/node/{}", node_name(&cfg.ids, node));
+                                let key = format!("{p}/node/{}", cfg.ids.key_name(node));
                                 match session.liveliness().declare_token(key).await {
                                     Ok(t) => { alive.insert(node, (now, t)); }
                                     Err(e) => tracing::warn!(node, "liveliness token: {e}"),
@@ -467,7 +444,7 @@ impl Bridge {
                     if asked.intersects(&zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/status")).map_err(z)?) {
                         let s = serde_json::json!({
                             "axis_state": axes.iter().map(|a| a.state).collect::<Vec<_>>(),
-                            "nodes_alive": alive.keys().map(|n| node_name(&cfg.ids, *n)).collect::<Vec<_>>(),
+                            "nodes_alive": alive.keys().map(|n| cfg.ids.key_name(*n)).collect::<Vec<_>>(),
                             "bridge": &report,
                         });
                         let _ = query

@@ -22,6 +22,14 @@ impl Axis {
             Axis::Declination => "declination",
         }
     }
+
+    /// 0 for ascension, 1 for declination: the axis' place in pairs, masks and node tables.
+    pub fn index(self) -> u8 {
+        match self {
+            Axis::Ascension => 0,
+            Axis::Declination => 1,
+        }
+    }
 }
 
 impl std::fmt::Display for Axis {

@@ -9,19 +9,21 @@
 //! * Changing mode or starting from idle is bumpless: the new loop takes over from the command
 //!   being applied.
 
+use std::time::Duration;
+
 use serde::Deserialize;
 use torus_control::controller::{Controller, LoopController};
 use torus_control::encoder::EncoderTracker;
 use torus_protocol::Message;
+use torus_protocol::can::CountUnwrapper;
 use torus_protocol::can::{
-    AxisState, DriveState, FaultCode, MountCommandKind, NodeRole, NodeState, SetpointMode,
-    edge_age_from_wire,
+    AxisState, DRIVE_LIMIT_HZ, DriveState, FaultCode, MountCommandKind, NodeRole, NodeState,
+    SetpointMode, edge_age_from_wire,
 };
 
 use crate::bus::{BusError, CanBus};
-use crate::node::{
-    BusCounters, Heartbeat, LatencyHistogram, LatencySummary, Port, Timing, cycle_after,
-};
+use crate::node::{BusCounters, LatencySummary, Timing, cycle_after};
+use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
 
 /// What setpoints an axis accepts (`[limits.<axis>]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -82,12 +84,26 @@ pub struct ControllerReport {
     pub bus: BusCounters,
 }
 
-struct Axis {
+impl AxisControllerNode {
+    pub async fn run<B: CanBus>(
+        self,
+        bus: B,
+        stop: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<ControllerReport, BusError> {
+        let period = self.timing.heartbeat_period();
+        runtime::run(AxisController::new(self), bus, NoHardware, period, stop).await
+    }
+}
+
+/// The axis controller's state and reactions: its loops, its setpoint, the supervision of its
+/// encoder and driver.
+pub struct AxisController {
+    node: AxisControllerNode,
     state: AxisState,
     fault: Option<FaultCode>,
     mode: SetpointMode,
     setpoint: f64,
-    counts: Option<(i32, i64)>,
+    counts: CountUnwrapper,
     /// Angle and velocity from the samples (M/T where the encoder times its edges).
     tracker: EncoderTracker,
     position_deg: f64,
@@ -96,247 +112,501 @@ struct Axis {
     since_sample: Option<u32>,
     since_status: Option<u32>,
     driver_state: DriveState,
-    last_u: f64,
     /// Applied command low-passed over ~50 periods: what a takeover starts from. At low speed
     /// the velocity loop dithers between counts (±8 kHz at sidereal rate); starting a slow
     /// position loop's integral from one dither peak would push the axis off for minutes.
     mean_u: f64,
-    hb_encoder: Option<tokio::time::Instant>,
-    hb_driver: Option<tokio::time::Instant>,
+    hb_encoder: Option<Duration>,
+    hb_driver: Option<Duration>,
+    last_cycle: Option<u32>,
+    telemetry_countdown: u32,
+    r: ControllerReport,
 }
 
-impl AxisControllerNode {
-    fn loop_for(&mut self, mode: SetpointMode) -> Option<&mut Controller> {
-        match mode {
-            SetpointMode::Velocity => Some(&mut self.velocity),
-            SetpointMode::Position => Some(&mut self.position),
-            SetpointMode::Stop => None,
-        }
-    }
-
-    pub async fn run<B: CanBus>(
-        mut self,
-        bus: B,
-        stop: impl std::future::Future<Output = ()> + Send,
-    ) -> Result<ControllerReport, BusError> {
-        tokio::pin!(stop);
-        let mut port = Port::new(bus, self.id);
-        let mut hb = Heartbeat::new(NodeRole::AxisController);
-        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
-        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let hb_timeout = std::time::Duration::from_millis(self.timing.heartbeat_timeout_ms);
-        let deg_per_count = 360.0 / self.counts_per_rev;
-        let ts = self.timing.period_s;
-        let id = self.id;
-        let mut a = Axis {
+impl AxisController {
+    pub fn new(node: AxisControllerNode) -> Self {
+        let tracker = EncoderTracker::new(360.0 / node.counts_per_rev, node.timing.period_s);
+        Self {
+            node,
             state: AxisState::Idle,
             fault: None,
             mode: SetpointMode::Stop,
             setpoint: 0.0,
-            counts: None,
-            tracker: EncoderTracker::new(deg_per_count, ts),
+            counts: CountUnwrapper::default(),
+            tracker,
             position_deg: 0.0,
             velocity_deg_s: 0.0,
             last_seq: None,
             since_sample: None,
             since_status: None,
             driver_state: DriveState::Disabled,
-            last_u: 0.0,
             mean_u: 0.0,
             hb_encoder: None,
             hb_driver: None,
-        };
-        let mut r = ControllerReport::default();
-        let mut last_cycle: Option<u32> = None;
-        let mut telemetry_countdown = 0u32;
-        let mut latency = LatencyHistogram::default();
-        loop {
-            r.bus = port.counters;
-            r.cycle_latency = latency.summary();
-            r.state = Some(a.state as u8);
-            r.fault = a.fault.map(|f| f as u8);
-            let mut new_fault: Option<(FaultCode, u32)> = None;
-            tokio::select! {
-                _ = &mut stop => return Ok(r),
-                m = port.recv() => {
-                    let Some(m) = m? else { continue };
-                    match m {
-                        Message::Sync { cycle } => {
-                            if last_cycle.is_some_and(|c| !cycle_after(cycle, c)) {
-                                continue;
-                            }
-                            last_cycle = Some(cycle);
-                            // Report a supervision fault once; the latch holds it afterwards.
-                            let faulted = matches!(a.state, AxisState::Fault | AxisState::EStopped);
-                            for (counter, limit, code) in [
-                                (&mut a.since_sample, self.timing.encoder_timeout_periods, FaultCode::EncoderTimeout),
-                                (&mut a.since_status, self.timing.driver_timeout_periods, FaultCode::DriverLost),
-                            ] {
-                                if let Some(n) = counter {
-                                    *n += 1;
-                                    if *n > limit && new_fault.is_none() && !faulted {
-                                        new_fault = Some((code, *n - 1));
-                                    }
-                                }
-                            }
-                            // A faulted axis without samples still holds its drive at zero.
-                            if matches!(a.state, AxisState::Fault | AxisState::EStopped) && a.since_sample.is_some_and(|n| n > 0) {
-                                port.send(Message::DriveCommand { node: self.driver, hz: 0, seq: cycle as u16 }).await;
-                            }
-                        }
-                        Message::EncoderSample { node, counts, seq, edge_age_us } if node == self.encoder => {
-                            let received = std::time::Instant::now();
-                            let steps = match a.last_seq {
-                                Some(prev) if seq == prev => { r.stale_samples += 1; continue; }
-                                Some(prev) => u32::from(seq.wrapping_sub(prev)).max(1),
-                                None => 1,
-                            };
-                            a.last_seq = Some(seq);
-                            a.since_sample = Some(0);
-                            let total = match a.counts {
-                                Some((raw, total)) => total + i64::from(counts.wrapping_sub(raw)),
-                                None => i64::from(counts),
-                            };
-                            a.counts = Some((counts, total));
-                            let age = edge_age_from_wire(edge_age_us);
-                            let est = a.tracker.update(total, steps, age);
-                            a.velocity_deg_s = est.velocity_deg_s;
-                            a.position_deg = est.angle.angle_deg;
-                            self.velocity.set_encoder_angle(est.angle);
-                            let y = |mode: SetpointMode, a: &Axis| if mode == SetpointMode::Velocity { a.velocity_deg_s } else { a.position_deg };
-                            let drive_ready = matches!(a.driver_state, DriveState::Ready | DriveState::Enabled);
-                            let u = if a.state == AxisState::Running && drive_ready {
-                                let (mode, sp) = (a.mode, a.setpoint);
-                                let ym = y(mode, &a);
-                                self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym))
-                            } else {
-                                // Not driving: keep every loop ready for a bumpless start from 0.
-                                let (yv, yp) = (a.velocity_deg_s, a.position_deg);
-                                self.velocity.track(0.0, yv, yv);
-                                self.position.track(0.0, yp, yp);
-                                0.0
-                            };
-                            a.last_u = u;
-                            a.mean_u += 0.02 * (u - a.mean_u);
-                            let hz = if u.is_finite() { u.round().clamp(-350_000.0, 350_000.0) as i32 } else { 0 };
-                            port.send(Message::DriveCommand { node: self.driver, hz, seq }).await;
-                            latency.record(received.elapsed());
-                            r.cycles += 1;
-                            if telemetry_countdown == 0 {
-                                telemetry_countdown = self.timing.telemetry_every;
-                                let clamp = |v: f64| v.clamp(-99_999.0, 99_999.0) as f32;
-                                port.send(Message::AxisTelemetry { node: id, position_deg: clamp(a.position_deg), velocity_deg_s: clamp(a.velocity_deg_s) }).await;
-                                port.send(Message::AxisStatus { node: id, mode: a.mode, state: a.state, faults: a.fault.map_or(0, |f| f.bit() as u16), setpoint: clamp(a.setpoint) }).await;
-                            }
-                            telemetry_countdown -= 1;
-                        }
-                        Message::DriveStatus { node, state, faults, .. } if node == self.driver => {
-                            a.since_status = Some(0);
-                            a.driver_state = state;
-                            if state == DriveState::Fault && a.state == AxisState::Running {
-                                new_fault = Some((FaultCode::DriverLost, u32::from(faults)));
-                            }
-                        }
-                        Message::Heartbeat { node, .. } if node == self.encoder => a.hb_encoder = Some(tokio::time::Instant::now()),
-                        Message::Heartbeat { node, .. } if node == self.driver => a.hb_driver = Some(tokio::time::Instant::now()),
-                        Message::Setpoint { node, mode, value, .. } if node == id => {
-                            let value = f64::from(value);
-                            let refusal = match a.state {
-                                AxisState::Fault | AxisState::EStopped => Some(format!("axis is {:?}: clear faults first", a.state)),
-                                _ => self.limits.check(mode, value).err(),
-                            };
-                            if let Some(why) = refusal {
-                                r.rejected_setpoints += 1;
-                                tracing::warn!(node = id, ?mode, value, "setpoint refused: {why}");
-                                continue;
-                            }
-                            if mode == SetpointMode::Stop {
-                                a.state = AxisState::Idle;
-                                a.mode = SetpointMode::Stop;
-                                continue;
-                            }
-                            if mode != a.mode || a.state != AxisState::Running {
-                                // Take over at the present state with zero error; the new
-                                // setpoint then acts as a step, as it would on a running loop.
-                                let (u, ym) = (a.mean_u, if mode == SetpointMode::Velocity { a.velocity_deg_s } else { a.position_deg });
-                                if let Some(c) = self.loop_for(mode) {
-                                    c.track(u, ym, ym);
-                                }
-                            }
-                            a.mode = mode;
-                            a.setpoint = value;
-                            a.state = AxisState::Running;
-                        }
-                        Message::EStop { source } if a.state != AxisState::EStopped => {
-                            a.state = AxisState::EStopped;
-                            a.fault = Some(FaultCode::EStop);
-                            new_fault = Some((FaultCode::EStop, u32::from(source)));
-                        }
-                        Message::MountCommand { command, axes } if axes.contains(self.axis) => match command {
-                            MountCommandKind::Stop if a.state == AxisState::Running => {
-                                a.state = AxisState::Idle;
-                                a.mode = SetpointMode::Stop;
-                            }
-                            MountCommandKind::ClearFaults if matches!(a.state, AxisState::Fault | AxisState::EStopped) => {
-                                a.state = AxisState::Idle;
-                                a.mode = SetpointMode::Stop;
-                                a.fault = None;
-                                // Re-arm supervision from scratch.
-                                a.since_sample = a.since_sample.map(|_| 0);
-                                a.since_status = a.since_status.map(|_| 0);
-                            }
-                            _ => {}
-                        },
-                        _ => {}
-                    }
-                }
-                _ = beat.tick() => {
-                    if self.timing.wall_clock && self.timing.heartbeat_timeout_ms > 0 && !matches!(a.state, AxisState::Fault | AxisState::EStopped) {
-                        let now = tokio::time::Instant::now();
-                        for (seen, code) in [(a.hb_encoder, FaultCode::EncoderTimeout), (a.hb_driver, FaultCode::DriverLost)] {
-                            if let Some(t) = seen
-                                && now.duration_since(t) > hb_timeout && new_fault.is_none() {
-                                new_fault = Some((code, now.duration_since(t).as_millis().min(u32::MAX.into()) as u32));
-                            }
-                        }
-                    }
-                    let (state, errors) = match a.fault {
-                        Some(f) => (NodeState::Fault, f.bit()),
-                        None => (NodeState::Operational, 0),
-                    };
-                    let m = hb.message(id, state, errors);
-                    port.send(m).await;
-                }
-            }
-            if let Some((code, detail)) = new_fault {
-                if code != FaultCode::EStop {
-                    a.state = AxisState::Fault;
-                    a.fault = Some(code);
-                }
-                a.mode = SetpointMode::Stop;
-                a.last_u = 0.0;
-                a.mean_u = 0.0;
-                tracing::warn!(
-                    node = id,
-                    ?code,
-                    detail,
-                    "axis faulted: commanding zero until cleared"
-                );
-                port.send(Message::Fault {
-                    node: id,
-                    code,
-                    detail,
-                })
-                .await;
-                if let Some(c) = last_cycle {
-                    port.send(Message::DriveCommand {
-                        node: self.driver,
-                        hz: 0,
-                        seq: c as u16,
-                    })
-                    .await;
+            last_cycle: None,
+            telemetry_countdown: 0,
+            r: ControllerReport::default(),
+        }
+    }
+
+    fn faulted(&self) -> bool {
+        matches!(self.state, AxisState::Fault | AxisState::EStopped)
+    }
+
+    fn loop_for(&mut self, mode: SetpointMode) -> Option<&mut Controller> {
+        match mode {
+            SetpointMode::Velocity => Some(&mut self.node.velocity),
+            SetpointMode::Position => Some(&mut self.node.position),
+            SetpointMode::Stop => None,
+        }
+    }
+
+    fn measured(&self, mode: SetpointMode) -> f64 {
+        if mode == SetpointMode::Velocity {
+            self.velocity_deg_s
+        } else {
+            self.position_deg
+        }
+    }
+
+    fn drive(&self, hz: i32, seq: u16) -> Message {
+        Message::DriveCommand {
+            node: self.node.driver,
+            hz,
+            seq,
+        }
+    }
+
+    /// Latch a fault (once: the latch holds it afterwards), command zero, say so.
+    fn fault_now(&mut self, code: FaultCode, detail: u32, out: &mut Effects) {
+        if code != FaultCode::EStop {
+            self.state = AxisState::Fault;
+            self.fault = Some(code);
+        }
+        self.mode = SetpointMode::Stop;
+        self.mean_u = 0.0;
+        let id = self.node.id;
+        tracing::warn!(
+            node = id,
+            ?code,
+            detail,
+            "axis faulted: commanding zero until cleared"
+        );
+        out.send(Message::Fault {
+            node: id,
+            code,
+            detail,
+        });
+        if let Some(c) = self.last_cycle {
+            out.send(self.drive(0, c as u16));
+        }
+    }
+
+    fn on_sync(&mut self, cycle: u32, out: &mut Effects) {
+        if self.last_cycle.is_some_and(|c| !cycle_after(cycle, c)) {
+            return;
+        }
+        self.last_cycle = Some(cycle);
+        // Report a supervision fault once; the latch holds it afterwards.
+        let faulted = self.faulted();
+        let mut new_fault = None;
+        for (counter, limit, code) in [
+            (
+                &mut self.since_sample,
+                self.node.timing.encoder_timeout_periods,
+                FaultCode::EncoderTimeout,
+            ),
+            (
+                &mut self.since_status,
+                self.node.timing.driver_timeout_periods,
+                FaultCode::DriverLost,
+            ),
+        ] {
+            if let Some(n) = counter {
+                *n += 1;
+                if *n > limit && new_fault.is_none() && !faulted {
+                    new_fault = Some((code, *n - 1));
                 }
             }
         }
+        // A faulted axis without samples still holds its drive at zero.
+        if faulted && self.since_sample.is_some_and(|n| n > 0) {
+            out.send(self.drive(0, cycle as u16));
+        }
+        if let Some((code, detail)) = new_fault {
+            self.fault_now(code, detail, out);
+        }
+    }
+
+    fn on_sample(&mut self, counts: i32, seq: u16, edge_age_us: u16, out: &mut Effects) {
+        let steps = match self.last_seq {
+            Some(prev) if seq == prev => {
+                self.r.stale_samples += 1;
+                return;
+            }
+            Some(prev) => u32::from(seq.wrapping_sub(prev)).max(1),
+            None => 1,
+        };
+        self.last_seq = Some(seq);
+        self.since_sample = Some(0);
+        let total = self.counts.unwrap(counts);
+        let est = self
+            .tracker
+            .update(total, steps, edge_age_from_wire(edge_age_us));
+        self.velocity_deg_s = est.velocity_deg_s;
+        self.position_deg = est.angle.angle_deg;
+        self.node.velocity.set_encoder_angle(est.angle);
+        let drive_ready = matches!(self.driver_state, DriveState::Ready | DriveState::Enabled);
+        let u = if self.state == AxisState::Running && drive_ready {
+            let (mode, sp) = (self.mode, self.setpoint);
+            let ym = self.measured(mode);
+            self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym))
+        } else {
+            // Not driving: keep every loop ready for a bumpless start from 0.
+            let (yv, yp) = (self.velocity_deg_s, self.position_deg);
+            self.node.velocity.track(0.0, yv, yv);
+            self.node.position.track(0.0, yp, yp);
+            0.0
+        };
+        self.mean_u += 0.02 * (u - self.mean_u);
+        out.send(self.drive(drive_hz(u), seq));
+        out.mark_latency();
+        self.r.cycles += 1;
+        if self.telemetry_countdown == 0 {
+            self.telemetry_countdown = self.node.timing.telemetry_every;
+            let clamp = |v: f64| v.clamp(-99_999.0, 99_999.0) as f32;
+            let id = self.node.id;
+            out.send(Message::AxisTelemetry {
+                node: id,
+                position_deg: clamp(self.position_deg),
+                velocity_deg_s: clamp(self.velocity_deg_s),
+            });
+            out.send(Message::AxisStatus {
+                node: id,
+                mode: self.mode,
+                state: self.state,
+                faults: self.fault.map_or(0, |f| f.bit() as u16),
+                setpoint: clamp(self.setpoint),
+            });
+        }
+        self.telemetry_countdown -= 1;
+    }
+
+    fn on_setpoint(&mut self, mode: SetpointMode, value: f64) {
+        let refusal = if self.faulted() {
+            Some(format!("axis is {:?}: clear faults first", self.state))
+        } else {
+            self.node.limits.check(mode, value).err()
+        };
+        if let Some(why) = refusal {
+            self.r.rejected_setpoints += 1;
+            tracing::warn!(node = self.node.id, ?mode, value, "setpoint refused: {why}");
+            return;
+        }
+        if mode == SetpointMode::Stop {
+            self.state = AxisState::Idle;
+            self.mode = SetpointMode::Stop;
+            return;
+        }
+        if mode != self.mode || self.state != AxisState::Running {
+            // Take over at the present state with zero error; the new setpoint then acts as a
+            // step, as it would on a running loop.
+            let (u, ym) = (self.mean_u, self.measured(mode));
+            if let Some(c) = self.loop_for(mode) {
+                c.track(u, ym, ym);
+            }
+        }
+        self.mode = mode;
+        self.setpoint = value;
+        self.state = AxisState::Running;
+    }
+
+    fn on_mount_command(&mut self, command: MountCommandKind) {
+        match command {
+            MountCommandKind::Stop if self.state == AxisState::Running => {
+                self.state = AxisState::Idle;
+                self.mode = SetpointMode::Stop;
+            }
+            MountCommandKind::ClearFaults if self.faulted() => {
+                self.state = AxisState::Idle;
+                self.mode = SetpointMode::Stop;
+                self.fault = None;
+                // Re-arm supervision from scratch.
+                self.since_sample = self.since_sample.map(|_| 0);
+                self.since_status = self.since_status.map(|_| 0);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// The drive command for a loop output: rounded, clamped to the drive, zero if not finite.
+fn drive_hz(u: f64) -> i32 {
+    let limit = f64::from(DRIVE_LIMIT_HZ);
+    if u.is_finite() {
+        u.round().clamp(-limit, limit) as i32
+    } else {
+        0
+    }
+}
+
+impl NodeCore for AxisController {
+    type Report = ControllerReport;
+    const ROLE: NodeRole = NodeRole::AxisController;
+
+    fn id(&self) -> u8 {
+        self.node.id
+    }
+
+    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
+        let (id, encoder, driver) = (self.node.id, self.node.encoder, self.node.driver);
+        match msg {
+            Message::Sync { cycle } => self.on_sync(cycle, out),
+            Message::EncoderSample {
+                node,
+                counts,
+                seq,
+                edge_age_us,
+            } if node == encoder => self.on_sample(counts, seq, edge_age_us, out),
+            Message::DriveStatus {
+                node,
+                state,
+                faults,
+                ..
+            } if node == driver => {
+                self.since_status = Some(0);
+                self.driver_state = state;
+                if state == DriveState::Fault && self.state == AxisState::Running {
+                    self.fault_now(FaultCode::DriverLost, u32::from(faults), out);
+                }
+            }
+            Message::Heartbeat { node, .. } if node == encoder => {
+                self.hb_encoder = Some(now.since_start)
+            }
+            Message::Heartbeat { node, .. } if node == driver => {
+                self.hb_driver = Some(now.since_start)
+            }
+            Message::Setpoint {
+                node, mode, value, ..
+            } if node == id => self.on_setpoint(mode, f64::from(value)),
+            Message::EStop { source } if self.state != AxisState::EStopped => {
+                self.state = AxisState::EStopped;
+                self.fault = Some(FaultCode::EStop);
+                self.fault_now(FaultCode::EStop, u32::from(source), out);
+            }
+            Message::MountCommand { command, axes } if axes.contains(self.node.axis) => {
+                self.on_mount_command(command)
+            }
+            _ => {}
+        }
+    }
+
+    fn on_heartbeat(&mut self, now: NodeTime, out: &mut Effects) {
+        let t = &self.node.timing;
+        if t.wall_clock && t.heartbeat_timeout_ms > 0 && !self.faulted() {
+            let timeout = Duration::from_millis(t.heartbeat_timeout_ms);
+            let silent = [
+                (self.hb_encoder, FaultCode::EncoderTimeout),
+                (self.hb_driver, FaultCode::DriverLost),
+            ]
+            .into_iter()
+            .find_map(|(seen, code)| {
+                let quiet = now.since_start.saturating_sub(seen?);
+                (quiet > timeout).then_some((code, quiet))
+            });
+            if let Some((code, quiet)) = silent {
+                let ms = quiet.as_millis().min(u32::MAX.into()) as u32;
+                self.fault_now(code, ms, out);
+            }
+        }
+        match self.fault {
+            Some(f) => out.heartbeat(NodeState::Fault, f.bit()),
+            None => out.heartbeat(NodeState::Operational, 0),
+        }
+    }
+
+    fn report(&self, stats: &RuntimeStats) -> ControllerReport {
+        ControllerReport {
+            state: Some(self.state as u8),
+            fault: self.fault.map(|f| f as u8),
+            cycle_latency: stats.latency,
+            bus: stats.bus,
+            ..self.r
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use torus_control::pid::{AntiWindup, DerivativeOn, Pid, PidGains, PidOptions};
+    use torus_protocol::can::AxisMask;
+
+    fn pid(kp: f64) -> Controller {
+        let gains = PidGains {
+            kp,
+            ki: 0.0,
+            kd: 0.0,
+            tf: 0.0,
+        };
+        let options = PidOptions {
+            derivative_on: DerivativeOn::Error,
+            anti_windup: AntiWindup::None,
+            u_limit: 350_000.0,
+            setpoint_weight: 1.0,
+        };
+        Controller::Pid(Pid::new(gains, options, 0.01).expect("valid gains"))
+    }
+
+    fn core() -> AxisController {
+        AxisController::new(AxisControllerNode {
+            id: 3,
+            axis: 0,
+            encoder: 1,
+            driver: 2,
+            timing: Timing::for_tests(true),
+            counts_per_rev: 101_600.0,
+            limits: AxisLimits {
+                max_velocity_deg_s: 10.0,
+                min_position_deg: -180.0,
+                max_position_deg: 180.0,
+            },
+            velocity: pid(10_000.0),
+            position: pid(1_000.0),
+        })
+    }
+
+    fn on(c: &mut AxisController, t: f64, m: Message) -> Vec<Message> {
+        let mut out = Effects::default();
+        c.on_message(NodeTime::at(t), m, &mut out);
+        out.messages()
+    }
+
+    fn cycle(c: &mut AxisController, k: u32, counts: i32) -> Vec<Message> {
+        let mut sent = on(c, 0.0, Message::Sync { cycle: k });
+        let status = Message::DriveStatus {
+            node: 2,
+            state: DriveState::Enabled,
+            faults: 0,
+            seq: k as u16,
+            applied_hz: 0,
+        };
+        sent.extend(on(c, 0.0, status));
+        let sample = Message::EncoderSample {
+            node: 1,
+            counts,
+            seq: k as u16,
+            edge_age_us: torus_protocol::can::EDGE_AGE_UNKNOWN,
+        };
+        sent.extend(on(c, 0.0, sample));
+        sent
+    }
+
+    fn drive_hz(sent: &[Message]) -> Option<i32> {
+        sent.iter().find_map(|m| match m {
+            Message::DriveCommand { hz, .. } => Some(*hz),
+            _ => None,
+        })
+    }
+
+    fn setpoint(mode: SetpointMode, value: f32) -> Message {
+        Message::Setpoint {
+            node: 3,
+            mode,
+            seq: 1,
+            value,
+        }
+    }
+
+    #[test]
+    fn idle_commands_zero_then_a_setpoint_drives_the_loop() {
+        let mut c = core();
+        assert_eq!(drive_hz(&cycle(&mut c, 1, 0)), Some(0));
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+        assert_eq!(c.state, AxisState::Running);
+        let hz = drive_hz(&cycle(&mut c, 2, 0)).expect("a drive command every sample");
+        assert!(hz > 0, "5 °/s asked from rest: {hz}");
+        let sent = cycle(&mut c, 3, 0);
+        assert!(
+            sent.iter()
+                .any(|m| matches!(m, Message::AxisTelemetry { node: 3, .. })),
+            "telemetry every cycle with telemetry_every = 1"
+        );
+    }
+
+    #[test]
+    fn setpoints_outside_the_limits_are_refused() {
+        let mut c = core();
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 50.0));
+        on(&mut c, 0.0, setpoint(SetpointMode::Position, 200.0));
+        assert_eq!(c.state, AxisState::Idle);
+        assert_eq!(c.r.rejected_setpoints, 2);
+    }
+
+    #[test]
+    fn a_silent_encoder_faults_the_axis_until_cleared() {
+        let mut c = core();
+        cycle(&mut c, 1, 0);
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 1.0));
+        let mut sent = vec![];
+        for k in 2..=6 {
+            sent.extend(on(&mut c, 0.0, Message::Sync { cycle: k }));
+        }
+        assert!(
+            sent.iter().any(|m| matches!(
+                m,
+                Message::Fault {
+                    code: FaultCode::EncoderTimeout,
+                    ..
+                }
+            )),
+            "{sent:?}"
+        );
+        assert_eq!(c.state, AxisState::Fault);
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 1.0));
+        assert_eq!(c.state, AxisState::Fault, "refused while faulted");
+        let clear = Message::MountCommand {
+            command: MountCommandKind::ClearFaults,
+            axes: AxisMask::ASCENSION,
+        };
+        on(&mut c, 0.0, clear);
+        assert_eq!((c.state, c.fault), (AxisState::Idle, None));
+    }
+
+    #[test]
+    fn silent_heartbeats_fault_in_real_time() {
+        let mut c = core();
+        on(
+            &mut c,
+            0.0,
+            Message::Heartbeat {
+                node: 1,
+                role: NodeRole::Encoder,
+                state: NodeState::Operational,
+                errors: 0,
+                counter: 1,
+            },
+        );
+        let mut out = Effects::default();
+        c.on_heartbeat(NodeTime::at(0.4), &mut out);
+        assert!(c.fault.is_none(), "400 ms is inside the 500 ms window");
+        c.on_heartbeat(NodeTime::at(0.6), &mut out);
+        assert_eq!(c.fault, Some(FaultCode::EncoderTimeout));
+    }
+
+    #[test]
+    fn e_stop_latches() {
+        let mut c = core();
+        let sent = on(&mut c, 0.0, Message::EStop { source: 9 });
+        assert!(matches!(
+            sent[0],
+            Message::Fault {
+                code: FaultCode::EStop,
+                detail: 9,
+                ..
+            }
+        ));
+        assert_eq!(c.state, AxisState::EStopped);
+        assert!(on(&mut c, 0.0, Message::EStop { source: 9 }).is_empty());
     }
 }

@@ -11,14 +11,16 @@
 //! in a transmit queue while the bus was down and arrive in a burst when it comes back — are
 //! counted as stale and never applied.
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use torus_protocol::Message;
 use torus_protocol::can::{DriveState, FaultCode, MountCommandKind, NodeRole, NodeState};
 
 use crate::bus::{BusError, CanBus};
-use crate::hardware::DriveHardware;
-use crate::node::{BusCounters, Heartbeat, Port, Timing, cycle_after};
+use crate::hardware::{DriveHardware, HwError};
+use crate::node::{BusCounters, Timing, cycle_after};
+use crate::runtime::{self, DriveBackend, Effects, HwDone, HwRequest, NodeCore, NodeTime};
 
 pub struct DriverNode<H> {
     pub id: u8,
@@ -46,215 +48,519 @@ pub struct DriverReport {
     pub bus: BusCounters,
 }
 
-struct Drive<H> {
-    hw: H,
-    state: DriveState,
-    fault: Option<FaultCode>,
-    applied_hz: i32,
-    cycle: Option<u32>,
-    /// SYNCs seen since the last valid command (while Ready/Enabled).
-    missed: u32,
-    last_command: tokio::time::Instant,
-    status_sent_for: Option<u32>,
-}
-
-impl<H: DriveHardware> Drive<H> {
-    async fn output(&mut self, hz: i32) {
-        let cycle = self.cycle.unwrap_or(0);
-        if let Err(e) = self.hw.write(cycle, f64::from(hz)).await {
-            tracing::error!("drive write failed: {e}");
-            self.fault_now(FaultCode::Hardware).await;
-            return;
-        }
-        self.applied_hz = hz;
-    }
-
-    /// Zero, disable, latch. Returns true if this is a new fault.
-    async fn fault_now(&mut self, code: FaultCode) -> bool {
-        let new = self.state != DriveState::Fault;
-        self.state = DriveState::Fault;
-        self.fault.get_or_insert(code);
-        self.applied_hz = 0;
-        let cycle = self.cycle.unwrap_or(0);
-        // Best effort: even if these fail the enable line is what stops the motor.
-        let _ = self.hw.write(cycle, 0.0).await;
-        let _ = self.hw.set_enabled(false).await;
-        new
-    }
-}
-
 impl<H: DriveHardware> DriverNode<H> {
     pub async fn run<B: CanBus>(
         self,
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<DriverReport, BusError> {
-        tokio::pin!(stop);
-        let mut port = Port::new(bus, self.id);
-        let mut hb = Heartbeat::new(NodeRole::Driver);
-        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
-        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        // Wall-clock backstop (SYNC loss): `sync_loss_ms`, and never less than the period
-        // watchdog plus half a period of slack.
-        let periods = Duration::from_secs_f64(
-            self.timing.period_s * (f64::from(self.timing.watchdog_periods) + 0.5),
-        );
-        let wall_timeout = periods.max(Duration::from_millis(self.timing.sync_loss_ms));
-        let mut watchdog = tokio::time::interval(self.timing.period());
-        watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let mut d = Drive {
-            hw: self.hw,
+        let core = DriverCore::new(self.id, self.axis, &self.timing, self.limit_hz);
+        let period = self.timing.heartbeat_period();
+        runtime::run(core, bus, DriveBackend(self.hw), period, stop).await
+    }
+}
+
+/// Why the core asked for a hardware request: what its outcome means.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Purpose {
+    /// A drive command for cycle `seq`: on success the drive is Enabled and reports it.
+    Command { hz: i32, seq: u16 },
+    /// Enable on request: on success, Ready at 0 Hz.
+    Enable,
+    /// A zero output that must work (after an enable, on a disable).
+    Zero,
+    /// Stopping the motor on a fault or exit: best effort, the enable line is what stops it.
+    BestEffort,
+}
+
+/// The driver node's state machine.
+pub struct DriverCore {
+    id: u8,
+    axis: u8,
+    watchdog_periods: u32,
+    /// Wall-clock backstop for when SYNC itself is lost (`None` when SYNC is stepped).
+    wall_timeout: Option<Duration>,
+    limit: i32,
+    state: DriveState,
+    fault: Option<FaultCode>,
+    applied_hz: i32,
+    cycle: Option<u32>,
+    /// SYNCs seen since the last valid command (while Ready/Enabled).
+    missed: u32,
+    last_command: Duration,
+    /// Hardware requests asked for and not yet answered, oldest first.
+    asked: VecDeque<Purpose>,
+    r: DriverReport,
+}
+
+impl DriverCore {
+    pub fn new(id: u8, axis: u8, timing: &Timing, limit_hz: i32) -> Self {
+        // The backstop: `sync_loss_ms`, and never less than the period watchdog plus half a
+        // period of slack.
+        let periods =
+            Duration::from_secs_f64(timing.period_s * (f64::from(timing.watchdog_periods) + 0.5));
+        let wall_timeout = periods.max(Duration::from_millis(timing.sync_loss_ms));
+        Self {
+            id,
+            axis,
+            watchdog_periods: timing.watchdog_periods,
+            wall_timeout: timing.wall_clock.then_some(wall_timeout),
+            limit: limit_hz.clamp(0, torus_protocol::can::DRIVE_LIMIT_HZ),
             state: DriveState::Disabled,
             fault: None,
             applied_hz: 0,
             cycle: None,
             missed: 0,
-            last_command: tokio::time::Instant::now(),
-            status_sent_for: None,
-        };
-        // Power-up: enable line low, output zero.
-        let _ = d.hw.set_enabled(false).await;
-        let mut r = DriverReport::default();
-        let id = self.id;
-        let limit = self.limit_hz.clamp(0, torus_protocol::can::DRIVE_LIMIT_HZ);
-        loop {
-            r.bus = port.counters;
-            r.state = Some(d.state as u8);
-            r.fault = d.fault.map(|f| f as u8);
-            r.last_applied_hz = d.applied_hz;
-            let mut new_fault = None;
-            tokio::select! {
-                _ = &mut stop => {
-                    let _ = d.fault_now(FaultCode::Hardware).await; // process exit: stop the motor
-                    return Ok(r);
-                }
-                m = port.recv() => {
-                    let Some(m) = m? else { continue };
-                    match m {
-                        Message::Sync { cycle } => {
-                            if d.cycle.is_some_and(|c| !cycle_after(cycle, c)) {
-                                r.stale_syncs += 1;
-                                continue;
-                            }
-                            d.cycle = Some(cycle);
-                            if matches!(d.state, DriveState::Ready | DriveState::Enabled) {
-                                d.missed += 1;
-                                if d.missed > self.timing.watchdog_periods && d.fault_now(FaultCode::CommandTimeout).await {
-                                    new_fault = Some((FaultCode::CommandTimeout, d.missed - 1));
-                                }
-                            }
-                            // Nothing to wait for in these states: report the cycle now.
-                            if matches!(d.state, DriveState::Disabled | DriveState::Fault) {
-                                d.status_sent_for = Some(cycle);
-                                port.send(Message::DriveStatus { node: id, state: d.state, faults: d.fault.map_or(0, |f| f as u8), seq: cycle as u16, applied_hz: 0 }).await;
-                            }
-                        }
-                        Message::DriveCommand { node, hz, seq } if node == id => {
-                            match (d.state, d.cycle) {
-                                (DriveState::Ready | DriveState::Enabled, Some(c)) if seq == c as u16 => {
-                                    let clamped = hz.clamp(-limit, limit);
-                                    if clamped != hz {
-                                        r.clamped_commands += 1;
-                                    }
-                                    d.output(clamped).await;
-                                    if d.state == DriveState::Fault {
-                                        new_fault = Some((FaultCode::Hardware, 0));
-                                    } else {
-                                        d.state = DriveState::Enabled;
-                                        d.missed = 0;
-                                        d.last_command = tokio::time::Instant::now();
-                                        r.applied_commands += 1;
-                                        d.status_sent_for = Some(c);
-                                        port.send(Message::DriveStatus { node: id, state: d.state, faults: 0, seq, applied_hz: d.applied_hz }).await;
-                                    }
-                                }
-                                (state @ (DriveState::Ready | DriveState::Enabled), _) => {
-                                    r.stale_commands += 1;
-                                    if state == DriveState::Enabled {
-                                        r.stale_while_enabled += 1;
-                                    }
-                                    tracing::debug!(node = id, seq, cycle = ?d.cycle, "stale drive command not applied");
-                                }
-                                _ => r.ignored_commands += 1,
-                            }
-                        }
-                        Message::MountCommand { command, axes } if axes.contains(self.axis) => match command {
-                            MountCommandKind::Enable if d.state == DriveState::Disabled => {
-                                match d.hw.set_enabled(true).await {
-                                    Ok(()) => {
-                                        d.state = DriveState::Ready;
-                                        d.missed = 0;
-                                        d.last_command = tokio::time::Instant::now();
-                                        d.output(0).await;
-                                    }
-                                    Err(e) => {
-                                        tracing::error!(node = id, "enable failed: {e}");
-                                        if d.fault_now(FaultCode::Hardware).await {
-                                            new_fault = Some((FaultCode::Hardware, 0));
-                                        }
-                                    }
-                                }
-                            }
-                            MountCommandKind::Disable if d.state != DriveState::Fault => {
-                                d.output(0).await;
-                                let _ = d.hw.set_enabled(false).await;
-                                d.state = DriveState::Disabled;
-                            }
-                            MountCommandKind::ClearFaults if d.state == DriveState::Fault => {
-                                d.state = DriveState::Disabled;
-                                d.fault = None;
-                            }
-                            _ => {}
-                        },
-                        Message::EStop { .. } => {
-                            let first = d.fault_now(FaultCode::EStop).await;
-                            new_fault = first.then_some((FaultCode::EStop, 0));
-                        }
-                        _ => {}
-                    }
-                }
-                _ = watchdog.tick(), if self.timing.wall_clock => {
-                    if matches!(d.state, DriveState::Ready | DriveState::Enabled) {
-                        let silent = d.last_command.elapsed();
-                        if silent > wall_timeout && d.fault_now(FaultCode::CommandTimeout).await {
-                            new_fault = Some((FaultCode::CommandTimeout, silent.as_millis().min(u32::MAX.into()) as u32));
-                        }
-                    }
-                }
-                _ = beat.tick() => {
-                    let state = match d.state {
-                        DriveState::Disabled => NodeState::PreOperational,
-                        DriveState::Ready | DriveState::Enabled => NodeState::Operational,
-                        DriveState::Fault => NodeState::Fault,
-                    };
-                    let m = hb.message(id, state, d.fault.map_or(0, |f| f.bit()));
-                    port.send(m).await;
-                }
-            }
-            if let Some((code, detail)) = new_fault {
-                tracing::warn!(
-                    node = id,
-                    ?code,
-                    detail,
-                    "drive faulted: output zero, enable low, latched"
-                );
-                port.send(Message::Fault {
-                    node: id,
-                    code,
-                    detail,
-                })
-                .await;
-                if let Some(c) = d.cycle {
-                    port.send(Message::DriveStatus {
-                        node: id,
-                        state: d.state,
-                        faults: code as u8,
-                        seq: c as u16,
-                        applied_hz: 0,
-                    })
-                    .await;
-                }
+            last_command: Duration::ZERO,
+            asked: VecDeque::new(),
+            r: DriverReport::default(),
+        }
+    }
+
+    fn ask(&mut self, request: HwRequest, purpose: Purpose, out: &mut Effects) {
+        self.asked.push_back(purpose);
+        out.hardware(request);
+    }
+
+    fn write(&mut self, hz: i32, purpose: Purpose, out: &mut Effects) {
+        let cycle = self.cycle.unwrap_or(0);
+        let hz = f64::from(hz);
+        self.ask(HwRequest::Write { cycle, hz }, purpose, out);
+    }
+
+    /// Zero, disable, latch, and report the fault if it is new.
+    fn fault_now(&mut self, code: FaultCode, detail: u32, out: &mut Effects) {
+        let new = self.state != DriveState::Fault;
+        self.state = DriveState::Fault;
+        self.fault.get_or_insert(code);
+        self.applied_hz = 0;
+        self.stop_motor(out);
+        if !new {
+            return;
+        }
+        tracing::warn!(
+            node = self.id,
+            ?code,
+            detail,
+            "drive faulted: output zero, enable low, latched"
+        );
+        out.send(Message::Fault {
+            node: self.id,
+            code,
+            detail,
+        });
+        if let Some(c) = self.cycle {
+            out.send(self.status(c as u16, code as u8, 0));
+        }
+    }
+
+    fn stop_motor(&mut self, out: &mut Effects) {
+        self.write(0, Purpose::BestEffort, out);
+        self.ask(HwRequest::Enable(false), Purpose::BestEffort, out);
+    }
+
+    fn status(&self, seq: u16, faults: u8, applied_hz: i32) -> Message {
+        Message::DriveStatus {
+            node: self.id,
+            state: self.state,
+            faults,
+            seq,
+            applied_hz,
+        }
+    }
+
+    fn live(&self) -> bool {
+        matches!(self.state, DriveState::Ready | DriveState::Enabled)
+    }
+
+    fn on_sync(&mut self, cycle: u32, out: &mut Effects) {
+        if self.cycle.is_some_and(|c| !cycle_after(cycle, c)) {
+            self.r.stale_syncs += 1;
+            return;
+        }
+        self.cycle = Some(cycle);
+        if self.live() {
+            self.missed += 1;
+            if self.missed > self.watchdog_periods {
+                self.fault_now(FaultCode::CommandTimeout, self.missed - 1, out);
             }
         }
+        // Nothing to wait for in these states: report the cycle now.
+        if matches!(self.state, DriveState::Disabled | DriveState::Fault) {
+            let faults = self.fault.map_or(0, |f| f as u8);
+            out.send(self.status(cycle as u16, faults, 0));
+        }
+    }
+
+    fn on_command(&mut self, hz: i32, seq: u16, out: &mut Effects) {
+        match (self.state, self.cycle) {
+            (DriveState::Ready | DriveState::Enabled, Some(c)) if seq == c as u16 => {
+                let clamped = hz.clamp(-self.limit, self.limit);
+                if clamped != hz {
+                    self.r.clamped_commands += 1;
+                }
+                self.write(clamped, Purpose::Command { hz: clamped, seq }, out);
+            }
+            (state @ (DriveState::Ready | DriveState::Enabled), _) => {
+                self.r.stale_commands += 1;
+                if state == DriveState::Enabled {
+                    self.r.stale_while_enabled += 1;
+                }
+                tracing::debug!(node = self.id, seq, cycle = ?self.cycle, "stale drive command not applied");
+            }
+            _ => self.r.ignored_commands += 1,
+        }
+    }
+
+    fn on_mount_command(&mut self, command: MountCommandKind, out: &mut Effects) {
+        match command {
+            MountCommandKind::Enable if self.state == DriveState::Disabled => {
+                self.ask(HwRequest::Enable(true), Purpose::Enable, out);
+            }
+            MountCommandKind::Disable if self.state != DriveState::Fault => {
+                self.write(0, Purpose::Zero, out);
+                self.ask(HwRequest::Enable(false), Purpose::BestEffort, out);
+                self.applied_hz = 0;
+                self.state = DriveState::Disabled;
+            }
+            MountCommandKind::ClearFaults if self.state == DriveState::Fault => {
+                self.state = DriveState::Disabled;
+                self.fault = None;
+            }
+            _ => {}
+        }
+    }
+}
+
+impl NodeCore for DriverCore {
+    type Report = DriverReport;
+    const ROLE: NodeRole = NodeRole::Driver;
+
+    fn id(&self) -> u8 {
+        self.id
+    }
+
+    /// Power-up: enable line low, output zero.
+    fn on_start(&mut self, out: &mut Effects) {
+        self.ask(HwRequest::Enable(false), Purpose::BestEffort, out);
+    }
+
+    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
+        let _ = now;
+        match msg {
+            Message::Sync { cycle } => self.on_sync(cycle, out),
+            Message::DriveCommand { node, hz, seq } if node == self.id => {
+                self.on_command(hz, seq, out)
+            }
+            Message::MountCommand { command, axes } if axes.contains(self.axis) => {
+                self.on_mount_command(command, out)
+            }
+            Message::EStop { .. } => self.fault_now(FaultCode::EStop, 0, out),
+            _ => {}
+        }
+    }
+
+    fn on_hardware(
+        &mut self,
+        now: NodeTime,
+        _request: HwRequest,
+        result: Result<HwDone, HwError>,
+        out: &mut Effects,
+    ) {
+        let Some(purpose) = self.asked.pop_front() else {
+            return;
+        };
+        match (purpose, result) {
+            (Purpose::BestEffort, _) => {}
+            (Purpose::Command { hz, seq }, Ok(_)) => {
+                // A fault (e-stop, watchdog) between the ask and now leaves it latched.
+                if !self.live() {
+                    return;
+                }
+                self.applied_hz = hz;
+                self.state = DriveState::Enabled;
+                self.missed = 0;
+                self.last_command = now.since_start;
+                self.r.applied_commands += 1;
+                out.send(self.status(seq, 0, hz));
+            }
+            (Purpose::Enable, Ok(_)) => {
+                self.state = DriveState::Ready;
+                self.missed = 0;
+                self.last_command = now.since_start;
+                self.write(0, Purpose::Zero, out);
+            }
+            (Purpose::Zero, Ok(_)) => self.applied_hz = 0,
+            (Purpose::Enable, Err(e)) => {
+                tracing::error!(node = self.id, "enable failed: {e}");
+                self.fault_now(FaultCode::Hardware, 0, out);
+            }
+            (Purpose::Command { .. } | Purpose::Zero, Err(e)) => {
+                tracing::error!(node = self.id, "drive write failed: {e}");
+                self.fault_now(FaultCode::Hardware, 0, out);
+            }
+        }
+    }
+
+    fn deadline(&self) -> Option<Duration> {
+        let timeout = self.wall_timeout?;
+        self.live().then(|| self.last_command + timeout)
+    }
+
+    fn on_deadline(&mut self, now: NodeTime, out: &mut Effects) {
+        let Some(timeout) = self.wall_timeout else {
+            return;
+        };
+        let silent = now.since_start.saturating_sub(self.last_command);
+        if self.live() && silent >= timeout {
+            let ms = silent.as_millis().min(u32::MAX.into()) as u32;
+            self.fault_now(FaultCode::CommandTimeout, ms, out);
+        }
+    }
+
+    fn on_heartbeat(&mut self, _now: NodeTime, out: &mut Effects) {
+        let state = match self.state {
+            DriveState::Disabled => NodeState::PreOperational,
+            DriveState::Ready | DriveState::Enabled => NodeState::Operational,
+            DriveState::Fault => NodeState::Fault,
+        };
+        out.heartbeat(state, self.fault.map_or(0, |f| f.bit()));
+    }
+
+    /// Process exit: stop the motor (the report still says how the drive stood).
+    fn on_stop(&mut self, out: &mut Effects) {
+        self.stop_motor(out);
+    }
+
+    fn report(&self, stats: &runtime::RuntimeStats) -> DriverReport {
+        DriverReport {
+            state: Some(self.state as u8),
+            fault: self.fault.map(|f| f as u8),
+            last_applied_hz: self.applied_hz,
+            bus: stats.bus,
+            ..self.r
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::Effect;
+    use torus_protocol::can::AxisMask;
+
+    /// A core and a stand-in for the shell that answers every hardware request with `ok`.
+    struct Bench {
+        core: DriverCore,
+        hw_ok: bool,
+        writes: Vec<f64>,
+        enables: Vec<bool>,
+    }
+
+    impl Bench {
+        fn new(wall_clock: bool) -> Self {
+            let mut b = Self {
+                core: DriverCore::new(2, 0, &Timing::for_tests(wall_clock), 300_000),
+                hw_ok: true,
+                writes: vec![],
+                enables: vec![],
+            };
+            let mut out = Effects::default();
+            b.core.on_start(&mut out);
+            b.carry_out(0.0, out);
+            b
+        }
+
+        fn carry_out(&mut self, t: f64, mut out: Effects) -> Vec<Message> {
+            let mut queue: VecDeque<Effect> = out.take().into();
+            let mut sent = vec![];
+            while let Some(e) = queue.pop_front() {
+                match e {
+                    Effect::Send(m) => sent.push(m),
+                    Effect::Hardware(r) => {
+                        match r {
+                            HwRequest::Write { hz, .. } => self.writes.push(hz),
+                            HwRequest::Enable(on) => self.enables.push(on),
+                            HwRequest::Read { .. } => unreachable!("a drive does not read"),
+                        }
+                        let result = if self.hw_ok {
+                            Ok(HwDone::Written)
+                        } else {
+                            Err(HwError::Protocol("unplugged".into()))
+                        };
+                        let mut more = Effects::default();
+                        self.core.on_hardware(NodeTime::at(t), r, result, &mut more);
+                        queue.extend(more.take());
+                    }
+                    _ => {}
+                }
+            }
+            sent
+        }
+
+        fn msg(&mut self, t: f64, m: Message) -> Vec<Message> {
+            let mut out = Effects::default();
+            self.core.on_message(NodeTime::at(t), m, &mut out);
+            self.carry_out(t, out)
+        }
+
+        fn enable(&mut self) {
+            let m = Message::MountCommand {
+                command: MountCommandKind::Enable,
+                axes: AxisMask::ASCENSION,
+            };
+            self.msg(0.0, m);
+        }
+
+        fn command(&mut self, t: f64, hz: i32, seq: u16) -> Vec<Message> {
+            self.msg(t, Message::DriveCommand { node: 2, hz, seq })
+        }
+    }
+
+    #[test]
+    fn powers_up_disabled_and_reports_each_cycle() {
+        let mut b = Bench::new(false);
+        assert_eq!(b.enables, [false]);
+        let sent = b.msg(0.0, Message::Sync { cycle: 1 });
+        assert!(matches!(
+            sent[..],
+            [Message::DriveStatus {
+                state: DriveState::Disabled,
+                seq: 1,
+                ..
+            }]
+        ));
+        assert!(b.command(0.0, 1000, 1).is_empty(), "disabled: not applied");
+        assert_eq!(b.core.r.ignored_commands, 1);
+    }
+
+    #[test]
+    fn enable_then_commands_for_the_current_cycle_only() {
+        let mut b = Bench::new(false);
+        b.enable();
+        assert_eq!(b.enables, [false, true]);
+        assert_eq!(b.core.state, DriveState::Ready);
+        b.msg(0.01, Message::Sync { cycle: 1 });
+        let sent = b.command(0.01, 400_000, 1);
+        assert_eq!(
+            sent,
+            [Message::DriveStatus {
+                node: 2,
+                state: DriveState::Enabled,
+                faults: 0,
+                seq: 1,
+                applied_hz: 300_000
+            }],
+            "clamped to the configured limit"
+        );
+        assert_eq!(b.writes.last(), Some(&300_000.0));
+        assert!(
+            b.command(0.01, 1000, 0).is_empty(),
+            "another cycle's command is stale"
+        );
+        assert_eq!((b.core.r.stale_commands, b.core.r.clamped_commands), (1, 1));
+    }
+
+    #[test]
+    fn watchdog_e_stop_and_clear() {
+        let mut b = Bench::new(false);
+        b.enable();
+        let mut faults = vec![];
+        for cycle in 1..=4 {
+            faults.extend(b.msg(0.0, Message::Sync { cycle }));
+        }
+        assert!(
+            faults.iter().any(|m| matches!(
+                m,
+                Message::Fault {
+                    code: FaultCode::CommandTimeout,
+                    detail: 3,
+                    ..
+                }
+            )),
+            "{faults:?}"
+        );
+        assert_eq!(b.core.state, DriveState::Fault);
+        assert_eq!(b.enables.last(), Some(&false), "enable dropped");
+        // Latched: enable does nothing until a clear, which leaves it Disabled.
+        b.enable();
+        assert_eq!(b.core.state, DriveState::Fault);
+        b.msg(
+            0.0,
+            Message::MountCommand {
+                command: MountCommandKind::ClearFaults,
+                axes: AxisMask::BOTH,
+            },
+        );
+        assert_eq!(b.core.state, DriveState::Disabled);
+        b.enable();
+        let sent = b.msg(0.0, Message::EStop { source: 9 });
+        assert!(matches!(
+            sent[0],
+            Message::Fault {
+                code: FaultCode::EStop,
+                ..
+            }
+        ));
+        assert!(
+            b.msg(0.0, Message::EStop { source: 9 }).is_empty(),
+            "reported once"
+        );
+    }
+
+    #[test]
+    fn a_failed_write_faults_the_drive() {
+        let mut b = Bench::new(false);
+        b.enable();
+        b.msg(0.0, Message::Sync { cycle: 1 });
+        b.hw_ok = false;
+        let sent = b.command(0.0, 1000, 1);
+        assert!(matches!(
+            sent[..],
+            [
+                Message::Fault {
+                    code: FaultCode::Hardware,
+                    ..
+                },
+                Message::DriveStatus {
+                    state: DriveState::Fault,
+                    ..
+                }
+            ]
+        ));
+    }
+
+    #[test]
+    fn wall_clock_backstop_when_sync_is_lost() {
+        let mut b = Bench::new(true);
+        assert_eq!(b.core.deadline(), None, "disabled: nothing to supervise");
+        b.enable();
+        // max(3.5 periods, 200 ms) after the enable.
+        assert_eq!(b.core.deadline(), Some(Duration::from_millis(200)));
+        let mut out = Effects::default();
+        b.core.on_deadline(NodeTime::at(0.25), &mut out);
+        let sent = b.carry_out(0.25, out);
+        assert!(matches!(
+            sent[0],
+            Message::Fault {
+                code: FaultCode::CommandTimeout,
+                detail: 250,
+                ..
+            }
+        ));
+        assert_eq!(b.core.deadline(), None);
+    }
+
+    #[test]
+    fn stopping_stops_the_motor_but_reports_the_drive_as_it_stood() {
+        let mut b = Bench::new(false);
+        b.enable();
+        let mut out = Effects::default();
+        b.core.on_stop(&mut out);
+        b.carry_out(0.0, out);
+        assert_eq!(b.writes.last(), Some(&0.0));
+        assert_eq!(b.enables.last(), Some(&false));
+        let r = b.core.report(&runtime::RuntimeStats::default());
+        assert_eq!((r.state, r.fault), (Some(DriveState::Ready as u8), None));
     }
 }

@@ -1,8 +1,11 @@
 //! The Torus mount's bus nodes, each written once against [`bus::CanBus`]:
 //! [`encoder::EncoderNode`], [`driver::DriverNode`], [`controller::AxisControllerNode`],
 //! [`sync::SyncNode`], and the simulated plant behind the encoder/driver hardware traits.
-//! Every node is a plain loop over typed events (frames, timers) with its state machine in
-//! one place; the `torus node <kind>` commands run one per process.
+//! Each node is a pure core — its state and its reactions to typed events (a frame, the
+//! heartbeat timer, its own deadline, a hardware outcome), with an explicit clock and no I/O —
+//! run by the one shell in [`runtime`], which owns the bus port, the timers, the hardware and
+//! shutdown. The cores are tested by calling them; the `torus node <kind>` commands run one
+//! node per process.
 
 pub mod bus;
 pub mod controller;
@@ -13,5 +16,6 @@ pub mod linux;
 pub mod mount;
 pub mod node;
 pub mod plant;
+pub mod runtime;
 pub mod sync;
 pub mod system;

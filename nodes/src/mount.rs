@@ -12,7 +12,8 @@
 //! * Every refused command is answered by a status frame carrying the refusal code at once.
 //!
 //! [`MountCoordinator`] is the whole behaviour with an explicit clock (seconds since the node's
-//! reference instant) and no I/O; [`MountNode`] is the bus loop around it.
+//! reference instant) and no I/O; [`MountCore`] translates the bus to it, and [`MountNode`] runs
+//! that on the node runtime.
 
 use torus_control::astro::{self, Site, Star, Utc};
 use torus_control::mount::{
@@ -26,7 +27,8 @@ use torus_protocol::can::{
 use torus_protocol::nodes::NodeIds;
 
 use crate::bus::{BusError, CanBus};
-use crate::node::{BusCounters, Heartbeat, Port, Timing};
+use crate::node::{BusCounters, Timing};
+use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
 
 /// Where UTC comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -751,123 +753,204 @@ impl MountNode {
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<MountReport, BusError> {
-        tokio::pin!(stop);
-        let mut port = Port::new(bus, self.id);
-        let mut hb = Heartbeat::new(NodeRole::Mount);
-        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
-        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let (id, ids) = (self.id, self.ids);
-        let clock = self.setup.clock;
-        let period = self.setup.period_s;
-        let mut c = MountCoordinator::new(self.setup);
-        let mut t = 0.0;
-        let mut cycles: u64 = 0;
-        let mut last_cycle: Option<u32> = None;
-        let mut wall_ref: Option<std::time::SystemTime> = None;
-        let axis_of = |n: u8| {
-            (n == ids.ascension.controller)
-                .then_some(0)
-                .or((n == ids.declination.controller).then_some(1))
-        };
-        let drive_of = |n: u8| {
-            (n == ids.ascension.driver)
-                .then_some(0)
-                .or((n == ids.declination.driver).then_some(1))
-        };
-        loop {
-            c.report.bus = port.counters;
-            c.report.state = Some(c.state() as u8);
-            tokio::select! {
-                _ = &mut stop => return Ok(c.report),
-                m = port.recv() => {
-                    let m = match m {
-                        Ok(Some(m)) => m,
-                        Ok(None) => continue,
-                        Err(e) if e.is_fatal() => return Err(e),
-                        Err(_) => continue,
-                    };
-                    let mut answer = false;
-                    match m {
-                        Message::Sync { cycle } => {
-                            // Time: simulated from the SYNC count, or the system clock.
-                            match (clock, last_cycle) {
-                                (MountClock::Simulated { epoch }, None) => c.set_reference(epoch),
-                                (MountClock::System, None) => {
-                                    let now = std::time::SystemTime::now();
-                                    wall_ref = Some(now);
-                                    let secs = now.duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
-                                    match Utc::from_unix(secs) {
-                                        Ok(u) => c.set_reference(u),
-                                        Err(e) => tracing::error!("system clock: {e}"),
-                                    }
-                                }
-                                _ => {}
-                            }
-                            t = match clock {
-                                MountClock::Simulated { .. } => f64::from(cycle) * period,
-                                MountClock::System => wall_ref
-                                    .and_then(|r| r.elapsed().ok())
-                                    .map_or(t, |d| d.as_secs_f64()),
-                            };
-                            last_cycle = Some(cycle);
-                            cycles += 1;
-                            if let Some(sp) = c.step(t) {
-                                for (k, (mode, value)) in sp.into_iter().enumerate() {
-                                    port.send(Message::Setpoint { node: ids.axis(k as u8).controller, mode, seq: cycle as u16, value: value as f32 }).await;
-                                }
-                            }
-                            answer = cycles.is_multiple_of(STATUS_EVERY);
-                            if cycles.is_multiple_of(TARGET_EVERY) && let Some((ra_h, dec_deg)) = c.target_place(t) {
-                                port.send(Message::TelescopeTarget { node: id, ra_h: ra_h as f32, dec_deg: dec_deg as f32 }).await;
-                            }
-                        }
-                        Message::AxisTelemetry { node, position_deg, .. } => if let Some(k) = axis_of(node) {
-                            c.measured[k] = Some(f64::from(position_deg));
-                        },
-                        Message::AxisStatus { node, state, .. } => if let Some(k) = axis_of(node) {
-                            c.axis_state[k] = Some(state);
-                        },
-                        Message::DriveStatus { node, state, .. } => if let Some(k) = drive_of(node) {
-                            c.drive_state[k] = Some(state);
-                        },
-                        Message::TelescopeGoto { node, ra_h, dec_deg } if node == id => {
-                            let _ = c.command(t, TelescopeCommand::Goto(Star::at(f64::from(ra_h), f64::from(dec_deg))));
-                            answer = true;
-                            port.send(Message::TelescopeReply { node: id, request: TelescopeRequest::Goto, refusal: c.refusal }).await;
-                            if let Some((ra_h, dec_deg)) = c.target_place(t) {
-                                port.send(Message::TelescopeTarget { node: id, ra_h: ra_h as f32, dec_deg: dec_deg as f32 }).await;
-                            }
-                        }
-                        Message::TelescopeTrack { node, mode, ra_rate_arcsec_s, dec_rate_arcsec_s } if node == id => {
-                            let _ = c.command(t, TelescopeCommand::Track { mode, ra_rate: f64::from(ra_rate_arcsec_s), dec_rate: f64::from(dec_rate_arcsec_s) });
-                            answer = true;
-                            port.send(Message::TelescopeReply { node: id, request: TelescopeRequest::Track, refusal: c.refusal }).await;
-                        }
-                        Message::TelescopeCommand { node, command } if node == id => {
-                            let (cmd, request) = match command {
-                                TelescopeCommandKind::Stop => (TelescopeCommand::Stop, TelescopeRequest::Stop),
-                                TelescopeCommandKind::Park => (TelescopeCommand::Park, TelescopeRequest::Park),
-                                TelescopeCommandKind::Unpark => (TelescopeCommand::Unpark, TelescopeRequest::Unpark),
-                            };
-                            let _ = c.command(t, cmd);
-                            answer = true;
-                            port.send(Message::TelescopeReply { node: id, request, refusal: c.refusal }).await;
-                        }
-                        Message::EStop { .. } => {
-                            c.stop_here();
-                            answer = true;
-                        }
-                        _ => {}
-                    }
-                    if answer {
-                        port.send(c.status(id)).await;
-                    }
-                }
-                _ = beat.tick() => {
-                    let m = hb.message(id, NodeState::Operational, 0);
-                    port.send(m).await;
+        let period = self.timing.heartbeat_period();
+        runtime::run(MountCore::new(self), bus, NoHardware, period, stop).await
+    }
+}
+
+/// The mount node on the bus: telescope frames in, axis setpoints and status out, around the
+/// [`MountCoordinator`]; it also keeps the node's clock (SYNC count or system clock → UTC).
+pub struct MountCore {
+    id: u8,
+    ids: NodeIds,
+    clock: MountClock,
+    period: f64,
+    c: MountCoordinator,
+    /// Seconds since the reference instant.
+    t: f64,
+    cycles: u64,
+    last_cycle: Option<u32>,
+    wall_ref: Option<std::time::SystemTime>,
+    /// Setpoints sent (their `seq`).
+    setpoints: u16,
+}
+
+impl MountCore {
+    pub fn new(n: MountNode) -> Self {
+        Self {
+            id: n.id,
+            ids: n.ids,
+            clock: n.setup.clock,
+            period: n.setup.period_s,
+            c: MountCoordinator::new(n.setup),
+            t: 0.0,
+            cycles: 0,
+            last_cycle: None,
+            wall_ref: None,
+            setpoints: 0,
+        }
+    }
+
+    pub fn coordinator(&self) -> &MountCoordinator {
+        &self.c
+    }
+
+    fn axis_of(&self, n: u8) -> Option<usize> {
+        self.ids.axis_of_controller(n).map(usize::from)
+    }
+
+    fn on_sync(&mut self, now: NodeTime, cycle: u32, out: &mut Effects) -> bool {
+        // Time: simulated from the SYNC count, or the system clock.
+        match (self.clock, self.last_cycle) {
+            (MountClock::Simulated { epoch }, None) => self.c.set_reference(epoch),
+            (MountClock::System, None) => {
+                self.wall_ref = Some(now.wall);
+                let secs = now
+                    .wall
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs_f64())
+                    .unwrap_or(0.0);
+                match Utc::from_unix(secs) {
+                    Ok(u) => self.c.set_reference(u),
+                    Err(e) => tracing::error!("system clock: {e}"),
                 }
             }
+            _ => {}
+        }
+        self.t = match self.clock {
+            MountClock::Simulated { .. } => f64::from(cycle) * self.period,
+            MountClock::System => self
+                .wall_ref
+                .and_then(|r| now.wall.duration_since(r).ok())
+                .map_or(self.t, |d| d.as_secs_f64()),
+        };
+        self.last_cycle = Some(cycle);
+        self.cycles += 1;
+        if let Some(sp) = self.c.step(self.t) {
+            for (k, (mode, value)) in sp.into_iter().enumerate() {
+                self.setpoints = self.setpoints.wrapping_add(1);
+                out.send(Message::Setpoint {
+                    node: self.ids.axis(k as u8).controller,
+                    mode,
+                    seq: self.setpoints,
+                    value: value as f32,
+                });
+            }
+        }
+        if self.cycles.is_multiple_of(TARGET_EVERY) {
+            self.send_target(out);
+        }
+        self.cycles.is_multiple_of(STATUS_EVERY)
+    }
+
+    fn send_target(&self, out: &mut Effects) {
+        if let Some((ra_h, dec_deg)) = self.c.target_place(self.t) {
+            out.send(Message::TelescopeTarget {
+                node: self.id,
+                ra_h: ra_h as f32,
+                dec_deg: dec_deg as f32,
+            });
+        }
+    }
+
+    /// Carry out a telescope command and answer it (the verdict, in the order received).
+    fn command(&mut self, cmd: TelescopeCommand, request: TelescopeRequest, out: &mut Effects) {
+        let _ = self.c.command(self.t, cmd);
+        out.send(Message::TelescopeReply {
+            node: self.id,
+            request,
+            refusal: self.c.refusal,
+        });
+    }
+}
+
+impl NodeCore for MountCore {
+    type Report = MountReport;
+    const ROLE: NodeRole = NodeRole::Mount;
+
+    fn id(&self) -> u8 {
+        self.id
+    }
+
+    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
+        let id = self.id;
+        let answer = match msg {
+            Message::Sync { cycle } => self.on_sync(now, cycle, out),
+            Message::AxisTelemetry {
+                node, position_deg, ..
+            } => {
+                if let Some(k) = self.axis_of(node) {
+                    self.c.measured[k] = Some(f64::from(position_deg));
+                }
+                false
+            }
+            Message::AxisStatus { node, state, .. } => {
+                if let Some(k) = self.axis_of(node) {
+                    self.c.axis_state[k] = Some(state);
+                }
+                false
+            }
+            Message::DriveStatus { node, state, .. } => {
+                if let Some(k) = self.ids.axis_of_driver(node) {
+                    self.c.drive_state[usize::from(k)] = Some(state);
+                }
+                false
+            }
+            Message::TelescopeGoto {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == id => {
+                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
+                self.command(TelescopeCommand::Goto(star), TelescopeRequest::Goto, out);
+                self.send_target(out);
+                true
+            }
+            Message::TelescopeTrack {
+                node,
+                mode,
+                ra_rate_arcsec_s,
+                dec_rate_arcsec_s,
+            } if node == id => {
+                let cmd = TelescopeCommand::Track {
+                    mode,
+                    ra_rate: f64::from(ra_rate_arcsec_s),
+                    dec_rate: f64::from(dec_rate_arcsec_s),
+                };
+                self.command(cmd, TelescopeRequest::Track, out);
+                true
+            }
+            Message::TelescopeCommand { node, command } if node == id => {
+                let (cmd, request) = match command {
+                    TelescopeCommandKind::Stop => (TelescopeCommand::Stop, TelescopeRequest::Stop),
+                    TelescopeCommandKind::Park => (TelescopeCommand::Park, TelescopeRequest::Park),
+                    TelescopeCommandKind::Unpark => {
+                        (TelescopeCommand::Unpark, TelescopeRequest::Unpark)
+                    }
+                };
+                self.command(cmd, request, out);
+                true
+            }
+            Message::EStop { .. } => {
+                self.c.stop_here();
+                true
+            }
+            _ => false,
+        };
+        if answer {
+            out.send(self.c.status(id));
+        }
+    }
+
+    fn on_heartbeat(&mut self, _now: NodeTime, out: &mut Effects) {
+        out.heartbeat(NodeState::Operational, 0);
+    }
+
+    fn report(&self, stats: &RuntimeStats) -> MountReport {
+        MountReport {
+            bus: stats.bus,
+            state: Some(self.c.state() as u8),
+            ..self.c.report
         }
     }
 }

@@ -70,6 +70,22 @@ impl Timing {
     pub fn period(&self) -> std::time::Duration {
         std::time::Duration::from_secs_f64(self.period_s)
     }
+
+    /// 10 ms timing with short supervision windows, for the cores' unit tests.
+    #[cfg(test)]
+    pub(crate) fn for_tests(wall_clock: bool) -> Self {
+        Self {
+            period_s: 0.01,
+            heartbeat_period_ms: 100,
+            watchdog_periods: 3,
+            encoder_timeout_periods: 3,
+            driver_timeout_periods: 3,
+            heartbeat_timeout_ms: 500,
+            sync_loss_ms: 200,
+            telemetry_every: 1,
+            wall_clock,
+        }
+    }
 }
 
 /// Counters every node keeps; a dropped frame is counted, never silently ignored.
@@ -161,10 +177,14 @@ impl<B: CanBus> Port<B> {
     }
 
     /// Send; a failure is counted and logged, not fatal (the bus may be down for a while).
-    pub async fn send(&mut self, msg: Message) {
+    /// Returns whether the frame went out.
+    pub async fn send(&mut self, msg: Message) -> bool {
         match msg.encode() {
             Ok(frame) => match self.bus.send(frame).await {
-                Ok(()) => self.counters.sent += 1,
+                Ok(()) => {
+                    self.counters.sent += 1;
+                    true
+                }
                 Err(e) => {
                     self.counters.send_errors += 1;
                     if self.counters.send_errors.is_power_of_two() {
@@ -174,6 +194,7 @@ impl<B: CanBus> Port<B> {
                             "send failed: {e}"
                         );
                     }
+                    false
                 }
             },
             Err(e) => {
@@ -184,6 +205,7 @@ impl<B: CanBus> Port<B> {
                     ?msg,
                     "refusing to send invalid message: {e}"
                 );
+                false
             }
         }
     }

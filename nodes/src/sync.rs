@@ -6,13 +6,15 @@
 //!   nodes compute, and since every node's notion of time is the cycle number, a stepped run
 //!   gives the same trajectory as a real-time one. Only for simulated hardware.
 
+use std::collections::HashMap;
 use std::time::Duration;
 
 use torus_protocol::Message;
 use torus_protocol::can::{NodeRole, NodeState};
 
 use crate::bus::{BusError, CanBus};
-use crate::node::{BusCounters, Heartbeat, Port, Timing};
+use crate::node::{BusCounters, Timing};
+use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum SyncMode {
@@ -59,110 +61,320 @@ impl SyncNode {
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<SyncReport, BusError> {
-        tokio::pin!(stop);
-        let mut port = Port::new(bus, self.id);
-        let mut hb = Heartbeat::new(NodeRole::SyncProducer);
-        let mut r = SyncReport::default();
-        let mut tick = tokio::time::interval(self.timing.period());
-        // Keep the phase: a late tick is sent late, the next one on schedule, and a whole
-        // missed period is skipped rather than sent as a burst of catch-up SYNCs. (`Delay`
-        // would shift every later tick by each lateness: 1 ms timer granularity alone then
-        // stretches the 10 ms cycle to ~11.9 ms.)
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        let mut beat = tokio::time::interval(self.timing.heartbeat_period());
-        beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let mut cycle: u32 = 0;
-        // Stepped mode: when each node was last heard, and each driver last commanded.
-        let mut heard: std::collections::HashMap<u8, tokio::time::Instant> = Default::default();
-        let mut commanded: std::collections::HashMap<u8, tokio::time::Instant> = Default::default();
-        loop {
-            r.bus = port.counters;
-            r.cycles = cycle;
-            if self.max_cycles.is_some_and(|m| cycle >= m) {
-                return Ok(r);
+        let period = self.timing.heartbeat_period();
+        runtime::run(SyncProducer::new(self), bus, NoHardware, period, stop).await
+    }
+}
+
+/// Stepped mode: the cycle being waited on.
+#[derive(Debug, Default)]
+struct Step {
+    /// Drivers and encoders whose report for this cycle has not come yet.
+    pending: Vec<u8>,
+    sampling: Vec<u8>,
+    /// Give up on the cycle at this time.
+    give_up: Duration,
+    /// Next liveness check (and SYNC resend, if it did not go out).
+    check: Duration,
+    sync_sent: bool,
+    /// When each node was last heard (answering SYNC), and each driver last commanded.
+    heard: HashMap<u8, Duration>,
+    commanded: HashMap<u8, Duration>,
+}
+
+/// The SYNC producer's state and reactions.
+pub struct SyncProducer {
+    id: u8,
+    period: Duration,
+    mode: SyncMode,
+    max_cycles: Option<u32>,
+    cycle: u32,
+    /// Real time: when the next SYNC is due.
+    next_tick: Duration,
+    step: Step,
+    r: SyncReport,
+}
+
+impl SyncProducer {
+    pub fn new(n: SyncNode) -> Self {
+        Self {
+            id: n.id,
+            period: n.timing.period(),
+            mode: n.mode,
+            max_cycles: n.max_cycles,
+            cycle: 0,
+            next_tick: Duration::ZERO,
+            step: Step::default(),
+            r: SyncReport::default(),
+        }
+    }
+
+    fn done(&self) -> bool {
+        self.max_cycles.is_some_and(|m| self.cycle >= m)
+    }
+
+    /// Stepped: close the cycle (a heartbeat every 10) and open the next one.
+    fn next_step(&mut self, now: Duration, out: &mut Effects) {
+        let SyncMode::Stepped {
+            drivers,
+            encoders,
+            liveness,
+            max_wait,
+        } = &self.mode
+        else {
+            return;
+        };
+        self.step.pending.clear();
+        self.step.sampling.clear();
+        if self.cycle > 0 && self.cycle.is_multiple_of(10) {
+            out.heartbeat(NodeState::Operational, 0);
+        }
+        if self.done() {
+            return;
+        }
+        self.cycle = self.cycle.wrapping_add(1);
+        out.send(Message::Sync { cycle: self.cycle });
+        let s = &mut self.step;
+        s.sync_sent = true;
+        s.pending.clone_from(drivers);
+        s.sampling.clone_from(encoders);
+        s.give_up = now + *max_wait;
+        s.check = now + *liveness / 4;
+    }
+
+    fn waiting(&self) -> bool {
+        !self.step.pending.is_empty() || !self.step.sampling.is_empty()
+    }
+}
+
+impl NodeCore for SyncProducer {
+    type Report = SyncReport;
+    const ROLE: NodeRole = NodeRole::SyncProducer;
+
+    fn id(&self) -> u8 {
+        self.id
+    }
+
+    fn on_start(&mut self, out: &mut Effects) {
+        if !self.done() {
+            self.next_step(Duration::ZERO, out);
+        }
+    }
+
+    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
+        if !matches!(self.mode, SyncMode::Stepped { .. }) {
+            return;
+        }
+        let (now, seq, s) = (now.since_start, self.cycle as u16, &mut self.step);
+        // Liveness is answering SYNC (a status, a sample), not merely heartbeating: a faulted
+        // encoder or a lost SYNC must not be waited for until max_wait on every cycle.
+        match msg {
+            Message::DriveCommand { node, .. } => {
+                s.commanded.insert(node, now);
             }
-            match &self.mode {
-                SyncMode::RealTime => {
-                    tokio::select! {
-                        _ = &mut stop => return Ok(r),
-                        scheduled = tick.tick() => {
-                            let late = scheduled.elapsed().as_micros().min(u128::from(u64::MAX)) as u64;
-                            r.max_late_us = r.max_late_us.max(late);
-                            cycle = cycle.wrapping_add(1);
-                            port.send(Message::Sync { cycle }).await;
-                        }
-                        _ = beat.tick() => {
-                            let m = hb.message(self.id, NodeState::Operational, 0);
-                            port.send(m).await;
-                        }
-                    }
+            Message::DriveStatus { node, seq: got, .. } => {
+                s.heard.insert(node, now);
+                if got == seq {
+                    s.pending.retain(|d| *d != node);
                 }
-                SyncMode::Stepped {
-                    drivers,
-                    encoders,
-                    liveness,
-                    max_wait,
-                } => {
-                    cycle = cycle.wrapping_add(1);
-                    // A SYNC that could not be sent (link down) is retried at every check.
-                    let errors = port.counters.send_errors;
-                    port.send(Message::Sync { cycle }).await;
-                    let mut sync_sent = port.counters.send_errors == errors;
-                    let mut pending: Vec<u8> = drivers.clone();
-                    let mut sampling: Vec<u8> = encoders.clone();
-                    let deadline = tokio::time::Instant::now() + *max_wait;
-                    // First check one period from now (an interval's first tick is immediate).
-                    let every = *liveness / 4;
-                    let mut check =
-                        tokio::time::interval_at(tokio::time::Instant::now() + every, every);
-                    while !pending.is_empty() || !sampling.is_empty() {
-                        tokio::select! {
-                            _ = &mut stop => return Ok(r),
-                            _ = tokio::time::sleep_until(deadline) => { r.timeouts += 1; break; }
-                            _ = check.tick() => {
-                                if !sync_sent {
-                                    let errors = port.counters.send_errors;
-                                    port.send(Message::Sync { cycle }).await;
-                                    sync_sent = port.counters.send_errors == errors;
-                                }
-                                let now = tokio::time::Instant::now();
-                                let live = |t: Option<&tokio::time::Instant>| t.is_some_and(|t| now.duration_since(*t) < *liveness);
-                                let before = pending.len() + sampling.len();
-                                pending.retain(|d| live(heard.get(d)) && live(commanded.get(d)));
-                                sampling.retain(|e| live(heard.get(e)));
-                                r.timeouts += (before - pending.len() - sampling.len()) as u32;
-                            }
-                            m = port.recv() => {
-                                let Some(m) = m? else { continue };
-                                let now = tokio::time::Instant::now();
-                                // Liveness is answering SYNC (a status, a sample), not merely
-                                // heartbeating: a faulted encoder or a lost SYNC must not be
-                                // waited for until max_wait on every cycle.
-                                match m {
-                                    Message::DriveCommand { node, .. } => { commanded.insert(node, now); }
-                                    Message::DriveStatus { node, seq, .. } => {
-                                        heard.insert(node, now);
-                                        if seq == cycle as u16 {
-                                            pending.retain(|d| *d != node);
-                                        }
-                                    }
-                                    Message::EncoderSample { node, seq, .. } => {
-                                        heard.insert(node, now);
-                                        if seq == cycle as u16 {
-                                            sampling.retain(|e| *e != node);
-                                        }
-                                    }
-                                    _ => {}
-                                }
-                            }
-                        }
-                    }
-                    if cycle.is_multiple_of(10) {
-                        let m = hb.message(self.id, NodeState::Operational, 0);
-                        port.send(m).await;
-                    }
+            }
+            Message::EncoderSample { node, seq: got, .. } => {
+                s.heard.insert(node, now);
+                if got == seq {
+                    s.sampling.retain(|e| *e != node);
                 }
+            }
+            _ => return,
+        }
+        if !self.waiting() {
+            self.next_step(now, out);
+        }
+    }
+
+    fn on_send_failed(&mut self, msg: &Message) {
+        if matches!(msg, Message::Sync { cycle } if *cycle == self.cycle) {
+            self.step.sync_sent = false;
+        }
+    }
+
+    fn deadline(&self) -> Option<Duration> {
+        match self.mode {
+            SyncMode::Stepped { .. } if self.waiting() => {
+                Some(self.step.give_up.min(self.step.check))
+            }
+            _ if self.done() => None,
+            SyncMode::RealTime => Some(self.next_tick),
+            // Nothing to wait for (no drivers or encoders listed): the next cycle at once.
+            SyncMode::Stepped { .. } => Some(Duration::ZERO),
+        }
+    }
+
+    fn on_deadline(&mut self, now: NodeTime, out: &mut Effects) {
+        let now = now.since_start;
+        let SyncMode::Stepped { liveness, .. } = self.mode else {
+            // Keep the phase: a late tick is sent late, the next one on schedule, and a whole
+            // missed period is skipped rather than sent as a burst of catch-up SYNCs (shifting
+            // every later tick by each lateness would stretch the 10 ms cycle by the timer's
+            // granularity).
+            let late = now.saturating_sub(self.next_tick);
+            self.r.max_late_us = self.r.max_late_us.max(late.as_micros() as u64);
+            self.cycle = self.cycle.wrapping_add(1);
+            out.send(Message::Sync { cycle: self.cycle });
+            self.next_tick += self.period;
+            if self.next_tick <= now {
+                let behind = (now - self.next_tick).as_nanos() / self.period.as_nanos().max(1);
+                self.next_tick += self.period * (behind as u32 + 1);
+            }
+            return;
+        };
+        if !self.waiting() {
+            return self.next_step(now, out);
+        }
+        if now >= self.step.give_up {
+            self.r.timeouts += 1;
+            return self.next_step(now, out);
+        }
+        if now >= self.step.check {
+            let s = &mut self.step;
+            s.check += liveness / 4;
+            if !s.sync_sent {
+                s.sync_sent = true;
+                out.send(Message::Sync { cycle: self.cycle });
+            }
+            let live = |t: Option<&Duration>| t.is_some_and(|t| now.saturating_sub(*t) < liveness);
+            let before = s.pending.len() + s.sampling.len();
+            let (heard, commanded) = (&s.heard, &s.commanded);
+            s.pending
+                .retain(|d| live(heard.get(d)) && live(commanded.get(d)));
+            s.sampling.retain(|e| live(heard.get(e)));
+            self.r.timeouts += (before - s.pending.len() - s.sampling.len()) as u32;
+            if !self.waiting() {
+                self.next_step(now, out);
             }
         }
+    }
+
+    fn on_heartbeat(&mut self, _now: NodeTime, out: &mut Effects) {
+        // Stepped SYNC paces its heartbeats by cycles (see `next_step`).
+        if self.mode == SyncMode::RealTime {
+            out.heartbeat(NodeState::Operational, 0);
+        }
+    }
+
+    /// The last cycle is waited for like every other before the producer stops.
+    fn finished(&self) -> bool {
+        self.done() && !self.waiting()
+    }
+
+    fn report(&self, stats: &RuntimeStats) -> SyncReport {
+        SyncReport {
+            cycles: self.cycle,
+            bus: stats.bus,
+            ..self.r
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::Effect;
+    use torus_protocol::can::DriveState;
+
+    fn producer(mode: SyncMode, max_cycles: Option<u32>) -> SyncProducer {
+        SyncProducer::new(SyncNode {
+            id: 7,
+            timing: Timing::for_tests(false),
+            mode,
+            max_cycles,
+        })
+    }
+
+    fn stepped() -> SyncMode {
+        SyncMode::Stepped {
+            drivers: vec![2],
+            encoders: vec![1],
+            liveness: Duration::from_secs(4),
+            max_wait: Duration::from_secs(60),
+        }
+    }
+
+    fn syncs(out: &mut Effects) -> Vec<u32> {
+        out.messages()
+            .into_iter()
+            .filter_map(|m| match m {
+                Message::Sync { cycle } => Some(cycle),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn real_time_keeps_its_phase_and_skips_missed_periods() {
+        let mut p = producer(SyncMode::RealTime, None);
+        let mut out = Effects::default();
+        assert_eq!(p.deadline(), Some(Duration::ZERO));
+        p.on_deadline(NodeTime::at(0.0), &mut out);
+        assert_eq!(p.deadline(), Some(Duration::from_millis(10)));
+        // 3 ms late: sent late, the next one still on the 10 ms grid.
+        p.on_deadline(NodeTime::at(0.013), &mut out);
+        assert_eq!(p.deadline(), Some(Duration::from_millis(20)));
+        // 25 ms late: the missed periods are skipped, not sent as a burst.
+        p.on_deadline(NodeTime::at(0.045), &mut out);
+        assert_eq!(p.deadline(), Some(Duration::from_millis(50)));
+        assert_eq!(syncs(&mut out), [1, 2, 3]);
+        assert_eq!(p.r.max_late_us, 25_000);
+    }
+
+    #[test]
+    fn stepped_waits_for_every_driver_and_encoder() {
+        let mut p = producer(stepped(), Some(2));
+        let mut out = Effects::default();
+        p.on_start(&mut out);
+        assert_eq!(syncs(&mut out), [1]);
+        let t = NodeTime::at(0.001);
+        let status = |seq| Message::DriveStatus {
+            node: 2,
+            state: DriveState::Enabled,
+            faults: 0,
+            seq,
+            applied_hz: 0,
+        };
+        let sample = |seq| Message::EncoderSample {
+            node: 1,
+            counts: 0,
+            seq,
+            edge_age_us: 0,
+        };
+        p.on_message(t, status(1), &mut out);
+        assert!(syncs(&mut out).is_empty(), "the encoder has not sampled");
+        p.on_message(t, sample(0), &mut out);
+        assert!(syncs(&mut out).is_empty(), "an old sample does not count");
+        p.on_message(t, sample(1), &mut out);
+        assert_eq!(syncs(&mut out), [2]);
+        assert!(!p.finished(), "the last cycle is waited for too");
+        p.on_message(t, sample(2), &mut out);
+        p.on_message(t, status(2), &mut out);
+        assert!(syncs(&mut out).is_empty());
+        assert!(p.finished());
+        assert_eq!(p.report(&RuntimeStats::default()).cycles, 2);
+    }
+
+    #[test]
+    fn stepped_steps_past_silent_nodes_and_resends_a_lost_sync() {
+        let mut p = producer(stepped(), None);
+        let mut out = Effects::default();
+        p.on_start(&mut out);
+        let first = out.take();
+        let Some(Effect::Send(sync1)) = first.first().cloned() else {
+            panic!("{first:?}")
+        };
+        p.on_send_failed(&sync1);
+        // The first check, a quarter of the liveness window on: resend; nobody was ever
+        // heard, so nobody is waited for.
+        assert_eq!(p.deadline(), Some(Duration::from_secs(1)));
+        p.on_deadline(NodeTime::at(1.0), &mut out);
+        assert_eq!(syncs(&mut out), [1, 2]);
+        assert_eq!(p.r.timeouts, 2);
     }
 }

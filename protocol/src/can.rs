@@ -14,6 +14,8 @@ use thiserror::Error;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
 pub const VERSION: u8 = 2;
+/// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
+const VERSION_EXPECTED: &str = "this protocol version (2)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -32,12 +34,39 @@ pub fn edge_age_to_wire(age_s: Option<f64>) -> u16 {
 pub fn edge_age_from_wire(us: u16) -> Option<f64> {
     (us != EDGE_AGE_UNKNOWN).then(|| f64::from(us) * 1e-6)
 }
+/// `EncoderSample::counts` travel modulo 2³²; this recovers the running count from them. Each
+/// difference between consecutive samples is taken modulo 2³² (an encoder cannot turn 2³¹
+/// counts, 21 000 revolutions, in one period), so the count never jumps at the wrap.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CountUnwrapper {
+    last: Option<(i32, i64)>,
+}
+
+impl CountUnwrapper {
+    /// The running count for the next sample's wire counts.
+    pub fn unwrap(&mut self, counts: i32) -> i64 {
+        let total = match self.last {
+            Some((raw, total)) => total + i64::from(counts.wrapping_sub(raw)),
+            None => i64::from(counts),
+        };
+        self.last = Some((counts, total));
+        total
+    }
+
+    /// The running count of the last sample, if there was one.
+    pub fn last(&self) -> Option<i64> {
+        self.last.map(|(_, t)| t)
+    }
+}
+
 /// The broadcast address.
 pub const BROADCAST: u8 = 0;
 /// Highest node id that fits the 6-bit field.
 pub const MAX_NODE: u8 = 63;
 /// Drive command limit of the SSt-1500-R input (Hz).
 pub const DRIVE_LIMIT_HZ: i32 = 350_000;
+/// [`DRIVE_LIMIT_HZ`] as error texts say it (a test keeps the two equal).
+const DRIVE_RANGE: &str = "-350000..=350000 Hz";
 /// Largest |setpoint| accepted on the wire (deg or deg/s); nodes apply their configured limits.
 pub const SETPOINT_WIRE_LIMIT: f32 = 100_000.0;
 
@@ -326,6 +355,11 @@ impl AxisMask {
     pub const DECLINATION: AxisMask = AxisMask(0b10);
     pub const BOTH: AxisMask = AxisMask(0b11);
 
+    /// The mask of axis `index` alone (0 ascension, 1 declination).
+    pub fn only(index: u8) -> Option<Self> {
+        (index < 2).then(|| AxisMask(1 << index))
+    }
+
     pub fn new(bits: u8) -> Option<Self> {
         (bits != 0 && bits & !0b11 == 0).then_some(AxisMask(bits))
     }
@@ -384,7 +418,8 @@ pub enum Message {
         seq: u16,
         applied_hz: i32,
     },
-    /// To controller `node`.
+    /// To controller `node`. `seq` is the sender's running count of the setpoints it has sent
+    /// (wrapping, from 1), so a bus log tells them apart; receivers do not act on it.
     Setpoint {
         node: u8,
         mode: SetpointMode,
@@ -640,7 +675,7 @@ fn check_node(message: &'static str, node: u8) -> Result<(), DecodeError> {
 
 fn check_hz(message: &'static str, field: &'static str, hz: i32) -> Result<(), DecodeError> {
     if hz.unsigned_abs() > DRIVE_LIMIT_HZ as u32 {
-        return Err(range(message, field, hz, "-350000..=350000 Hz"));
+        return Err(range(message, field, hz, DRIVE_RANGE));
     }
     Ok(())
 }
@@ -899,7 +934,7 @@ impl Message {
                 let counter = r.u8();
                 let version = r.u8();
                 if version != VERSION {
-                    return Err(range(name, "version", version, "this protocol version (1)"));
+                    return Err(range(name, "version", version, VERSION_EXPECTED));
                 }
                 Message::Heartbeat {
                     node,
@@ -1045,6 +1080,36 @@ impl Message {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn axis_masks() {
+        assert_eq!(AxisMask::only(0), Some(AxisMask::ASCENSION));
+        assert_eq!(AxisMask::only(1), Some(AxisMask::DECLINATION));
+        assert_eq!(AxisMask::only(2), None);
+        assert!(AxisMask::BOTH.contains(1) && !AxisMask::ASCENSION.contains(1));
+    }
+
+    #[test]
+    fn texts_name_the_constants() {
+        assert!(VERSION_EXPECTED.ends_with(&format!("({VERSION})")));
+        assert_eq!(
+            DRIVE_RANGE,
+            format!("-{DRIVE_LIMIT_HZ}..={DRIVE_LIMIT_HZ} Hz")
+        );
+    }
+
+    #[test]
+    fn counts_unwrap_across_the_32_bit_wrap() {
+        let mut u = CountUnwrapper::default();
+        assert_eq!(u.last(), None);
+        assert_eq!(u.unwrap(i32::MAX - 1), i64::from(i32::MAX) - 1);
+        assert_eq!(u.unwrap(i32::MIN + 1), i64::from(i32::MAX) + 2);
+        assert_eq!(u.unwrap(i32::MAX), i64::from(i32::MAX));
+        assert_eq!(u.last(), Some(i64::from(i32::MAX)));
+        let mut d = CountUnwrapper::default();
+        assert_eq!(d.unwrap(-5), -5);
+        assert_eq!(d.unwrap(7), 7);
+    }
 
     #[test]
     fn edge_age_on_the_wire() {

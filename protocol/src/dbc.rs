@@ -193,7 +193,10 @@ pub fn generate(ids: &NodeIds) -> String {
                 FieldKind::U16 => (0.0, 65535.0 * scale),
                 FieldKind::I16 => (-32768.0 * scale, 32767.0 * scale),
                 FieldKind::U32 => (0.0, 4294967295.0),
-                FieldKind::I32 if fl.unit == "Hz" => (-350000.0, 350000.0),
+                FieldKind::I32 if fl.unit == "Hz" => {
+                    let limit = f64::from(can::DRIVE_LIMIT_HZ);
+                    (-limit, limit)
+                }
                 FieldKind::I32 => (-2147483648.0, 2147483647.0),
                 FieldKind::F32 => (-100000.0, 100000.0),
             };

@@ -56,20 +56,71 @@ impl NodeIds {
         }
     }
 
+    /// Every node: its id, its DBC name and its name in the Zenoh key space.
+    pub fn table(&self) -> [(u8, &'static str, &'static str); 10] {
+        [
+            (self.ascension.encoder, "AscEncoder", "ascension-encoder"),
+            (self.ascension.driver, "AscDriver", "ascension-driver"),
+            (
+                self.ascension.controller,
+                "AscController",
+                "ascension-controller",
+            ),
+            (
+                self.declination.encoder,
+                "DecEncoder",
+                "declination-encoder",
+            ),
+            (self.declination.driver, "DecDriver", "declination-driver"),
+            (
+                self.declination.controller,
+                "DecController",
+                "declination-controller",
+            ),
+            (self.sync, "Sync", "sync"),
+            (self.bridge, "Bridge", "bridge"),
+            (self.tool, "Tool", "tool"),
+            (self.mount, "Mount", "mount"),
+        ]
+    }
+
     /// `(id, name)` of every node, names as used in the DBC.
     pub fn named(&self) -> Vec<(u8, &'static str)> {
-        vec![
-            (self.ascension.encoder, "AscEncoder"),
-            (self.ascension.driver, "AscDriver"),
-            (self.ascension.controller, "AscController"),
-            (self.declination.encoder, "DecEncoder"),
-            (self.declination.driver, "DecDriver"),
-            (self.declination.controller, "DecController"),
-            (self.sync, "Sync"),
-            (self.bridge, "Bridge"),
-            (self.tool, "Tool"),
-            (self.mount, "Mount"),
-        ]
+        self.table()
+            .into_iter()
+            .map(|(id, dbc, _)| (id, dbc))
+            .collect()
+    }
+
+    /// The node's name in the key space (`ascension-encoder`, `sync`, …; `node-N` if unknown).
+    pub fn key_name(&self, id: u8) -> String {
+        self.table()
+            .into_iter()
+            .find(|(i, ..)| *i == id)
+            .map_or_else(|| format!("node-{id}"), |(.., key)| key.to_string())
+    }
+
+    /// The axis (0 ascension, 1 declination) whose node `pick` is `id`.
+    fn axis_where(&self, id: u8, pick: fn(&AxisNodes) -> u8) -> Option<u8> {
+        [self.ascension, self.declination]
+            .iter()
+            .position(|a| pick(a) == id)
+            .map(|i| i as u8)
+    }
+
+    /// The axis whose controller is `id`.
+    pub fn axis_of_controller(&self, id: u8) -> Option<u8> {
+        self.axis_where(id, |a| a.controller)
+    }
+
+    /// The axis whose driver is `id`.
+    pub fn axis_of_driver(&self, id: u8) -> Option<u8> {
+        self.axis_where(id, |a| a.driver)
+    }
+
+    /// The axis whose encoder is `id`.
+    pub fn axis_of_encoder(&self, id: u8) -> Option<u8> {
+        self.axis_where(id, |a| a.encoder)
     }
 
     /// Every id in 1..=63 and no two alike.
@@ -89,9 +140,29 @@ impl NodeIds {
     }
 
     pub fn name_of(&self, id: u8) -> Option<&'static str> {
-        self.named()
+        self.table()
             .into_iter()
-            .find(|(i, _)| *i == id)
-            .map(|(_, n)| n)
+            .find(|(i, ..)| *i == id)
+            .map(|(_, dbc, _)| dbc)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_and_axes_by_id() {
+        let ids = NodeIds::default();
+        assert_eq!(ids.name_of(5), Some("DecDriver"));
+        assert_eq!(ids.key_name(5), "declination-driver");
+        assert_eq!(ids.key_name(10), "mount");
+        assert_eq!(ids.key_name(42), "node-42");
+        assert_eq!(ids.axis_of_controller(3), Some(0));
+        assert_eq!(ids.axis_of_controller(6), Some(1));
+        assert_eq!(ids.axis_of_controller(5), None);
+        assert_eq!(ids.axis_of_driver(5), Some(1));
+        assert_eq!(ids.axis_of_encoder(1), Some(0));
+        assert!(ids.validate().is_ok());
     }
 }
