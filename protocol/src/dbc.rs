@@ -3,166 +3,54 @@
 
 use std::fmt::Write as _;
 
-use crate::can::{self, Command, FieldKind, frame_id, layout};
+use crate::can::{self, Carriers, Command, FieldKind, Sender, frame_id, layout};
 use crate::nodes::NodeIds;
 
-/// Which node transmits each per-node message, given the addressed/sending node.
-fn transmitter(ids: &NodeIds, node: u8, c: Command) -> String {
-    let name = |id| ids.name_of(id).unwrap_or("Vector__XXX").to_string();
+/// The node ids a message exists at.
+fn carriers(ids: &NodeIds, c: Carriers) -> Vec<u8> {
+    let axes = [ids.ascension, ids.declination];
     match c {
-        // Addressed to a driver: sent by that axis' controller.
-        Command::DriveCommand => {
-            let ctrl = if node == ids.ascension.driver {
-                ids.ascension.controller
-            } else {
-                ids.declination.controller
-            };
-            name(ctrl)
-        }
-        // Addressed to a controller: sent by the bridge, a tool or the mount node.
-        Command::Setpoint => name(ids.bridge),
-        // Addressed to the mount node: sent by the bridge.
-        Command::TelescopeGoto | Command::TelescopeTrack | Command::TelescopeCommand => {
-            name(ids.bridge)
-        }
-        _ => name(node),
+        Carriers::Broadcast => vec![can::BROADCAST],
+        Carriers::Every => ids.table().iter().map(|(id, ..)| *id).collect(),
+        Carriers::AxisNodes => axes
+            .iter()
+            .flat_map(|a| [a.encoder, a.driver, a.controller])
+            .collect(),
+        Carriers::Encoders => axes.iter().map(|a| a.encoder).collect(),
+        Carriers::Drivers => axes.iter().map(|a| a.driver).collect(),
+        Carriers::Controllers => axes.iter().map(|a| a.controller).collect(),
+        Carriers::Mount => vec![ids.mount],
     }
 }
 
-fn value_table(c: Command, field: &str) -> Option<Vec<(u8, &'static str)>> {
-    use can::*;
-    fn table<T: Copy>(
-        all: &[T],
-        v: fn(T) -> u8,
-        n: fn(T) -> &'static str,
-    ) -> Vec<(u8, &'static str)> {
-        all.iter().map(|x| (v(*x), n(*x))).collect()
-    }
-    Some(match (c, field) {
-        (Command::MountCommand, "command") => {
-            table(MountCommandKind::ALL, |x| x as u8, MountCommandKind::name)
-        }
-        (Command::Heartbeat, "role") => table(NodeRole::ALL, |x| x as u8, NodeRole::name),
-        (Command::Heartbeat, "state") => table(NodeState::ALL, |x| x as u8, NodeState::name),
-        (Command::Fault, "code") => table(FaultCode::ALL, |x| x as u8, FaultCode::name),
-        (Command::DriveStatus, "state") => table(DriveState::ALL, |x| x as u8, DriveState::name),
-        (Command::Setpoint | Command::AxisStatus, "mode") => {
-            table(SetpointMode::ALL, |x| x as u8, SetpointMode::name)
-        }
-        (Command::AxisStatus, "state") => table(AxisState::ALL, |x| x as u8, AxisState::name),
-        (Command::TelescopeTrack | Command::TelescopeStatus, "mode" | "track") => {
-            table(TrackMode::ALL, |x| x as u8, TrackMode::name)
-        }
-        (Command::TelescopeCommand, "command") => table(
-            TelescopeCommandKind::ALL,
-            |x| x as u8,
-            TelescopeCommandKind::name,
-        ),
-        (Command::TelescopeStatus, "state") => {
-            table(TelescopeState::ALL, |x| x as u8, TelescopeState::name)
-        }
-        (Command::TelescopeStatus, "pier_side") => {
-            table(PierSideCode::ALL, |x| x as u8, PierSideCode::name)
-        }
-        (Command::TelescopeReply, "request") => {
-            table(TelescopeRequest::ALL, |x| x as u8, TelescopeRequest::name)
-        }
-        (Command::TelescopeStatus | Command::TelescopeReply, "refusal") => {
-            table(RefusalCode::ALL, |x| x as u8, RefusalCode::name)
-        }
-        _ => return None,
-    })
+/// Who transmits message `c` at node `node`.
+fn transmitter(ids: &NodeIds, node: u8, c: Command) -> String {
+    let sender = match c.sender() {
+        Sender::Anyone => None,
+        Sender::SyncNode => Some(ids.sync),
+        Sender::Itself => Some(node),
+        Sender::AxisController => ids.axis_of_driver(node).map(|a| ids.axis(a).controller),
+        Sender::Bridge => Some(ids.bridge),
+    };
+    sender
+        .and_then(|id| ids.name_of(id))
+        .unwrap_or("Vector__XXX")
+        .to_string()
 }
 
+/// Every frame of the catalogue at this node assignment: (id, DBC name, command, transmitter),
+/// by id.
 fn messages(ids: &NodeIds) -> Vec<(u16, String, Command, String)> {
     let mut out = Vec::new();
-    for c in Command::ALL.into_iter().filter(|c| c.is_broadcast()) {
-        let tx = if c == Command::Sync {
-            ids.name_of(ids.sync).unwrap_or("Vector__XXX")
-        } else {
-            "Vector__XXX"
-        };
-        out.push((frame_id(0, c), c.name().to_string(), c, tx.to_string()));
-    }
-    let per_node: [(u8, &[Command]); 8] = [
-        (
-            ids.ascension.encoder,
-            &[Command::Heartbeat, Command::Fault, Command::EncoderSample],
-        ),
-        (
-            ids.ascension.driver,
-            &[
-                Command::Heartbeat,
-                Command::Fault,
-                Command::DriveCommand,
-                Command::DriveStatus,
-            ],
-        ),
-        (
-            ids.ascension.controller,
-            &[
-                Command::Heartbeat,
-                Command::Fault,
-                Command::Setpoint,
-                Command::AxisStatus,
-                Command::AxisTelemetry,
-            ],
-        ),
-        (
-            ids.declination.encoder,
-            &[Command::Heartbeat, Command::Fault, Command::EncoderSample],
-        ),
-        (
-            ids.declination.driver,
-            &[
-                Command::Heartbeat,
-                Command::Fault,
-                Command::DriveCommand,
-                Command::DriveStatus,
-            ],
-        ),
-        (
-            ids.declination.controller,
-            &[
-                Command::Heartbeat,
-                Command::Fault,
-                Command::Setpoint,
-                Command::AxisStatus,
-                Command::AxisTelemetry,
-            ],
-        ),
-        (ids.sync, &[Command::Heartbeat]),
-        (
-            ids.mount,
-            &[
-                Command::Heartbeat,
-                Command::TelescopeGoto,
-                Command::TelescopeTrack,
-                Command::TelescopeCommand,
-                Command::TelescopeStatus,
-                Command::TelescopeTarget,
-                Command::TelescopeReply,
-            ],
-        ),
-    ];
-    for (node, cmds) in per_node {
-        let node_name = ids.name_of(node).unwrap_or("Node");
-        for &c in cmds {
-            out.push((
-                frame_id(node, c),
-                format!("{node_name}_{}", c.name()),
-                c,
-                transmitter(ids, node, c),
-            ));
+    for c in Command::ALL {
+        for node in carriers(ids, c.carriers()) {
+            let name = if c.is_broadcast() {
+                c.name().to_string()
+            } else {
+                format!("{}_{}", ids.name_of(node).unwrap_or("Node"), c.name())
+            };
+            out.push((frame_id(node, c), name, c, transmitter(ids, node, c)));
         }
-    }
-    for (node, name) in [(ids.bridge, "Bridge"), (ids.tool, "Tool")] {
-        out.push((
-            frame_id(node, Command::Heartbeat),
-            format!("{name}_Heartbeat"),
-            Command::Heartbeat,
-            name.to_string(),
-        ));
     }
     out.sort_by_key(|m| m.0);
     out
@@ -212,7 +100,7 @@ pub fn generate(ids: &NodeIds) -> String {
         s.push('\n');
     }
     for (id, _, c, _) in &msgs {
-        let _ = writeln!(s, "CM_ BO_ {id} \"{}\";", comment(*c));
+        let _ = writeln!(s, "CM_ BO_ {id} \"{}\";", c.comment());
     }
     s.push('\n');
     for (id, _, c, _) in &msgs {
@@ -223,43 +111,11 @@ pub fn generate(ids: &NodeIds) -> String {
     s.push('\n');
     for (id, _, c, _) in &msgs {
         for fl in layout(*c) {
-            if let Some(t) = value_table(*c, fl.name) {
+            if let Some(t) = c.value_table(fl.name) {
                 let entries: Vec<String> = t.iter().map(|(v, n)| format!("{v} \"{n}\"")).collect();
                 let _ = writeln!(s, "VAL_ {id} {} {} ;", fl.name, entries.join(" "));
             }
         }
     }
     s
-}
-
-fn comment(c: Command) -> &'static str {
-    match c {
-        Command::EStop => {
-            "Emergency stop: every driver zeroes its output and latches a fault until cleared"
-        }
-        Command::Sync => "Control-cycle tick (10 ms): encoders sample, controllers run once",
-        Command::MountCommand => {
-            "Stop, clear faults, enable or disable the axes in the mask (bit0 ascension, bit1 declination)"
-        }
-        Command::Heartbeat => "Node alive, every 100 ms: role, NMT-like state, fault bits",
-        Command::Fault => "Emergency report, sent once when the node faults",
-        Command::EncoderSample => "Encoder counts sampled on SYNC seq (101600 counts/rev)",
-        Command::DriveCommand => {
-            "PWM frequency for the addressed drive, valid for SYNC cycle seq only"
-        }
-        Command::DriveStatus => "Drive state and the command that reached the drive in cycle seq",
-        Command::Setpoint => "Setpoint for the addressed axis controller",
-        Command::AxisStatus => "Axis-controller mode, state, fault bits and setpoint",
-        Command::AxisTelemetry => "Axis position and velocity as the controller measures them",
-        Command::TelescopeGoto => "Slew to this ICRS place (RA h, Dec deg), then track it",
-        Command::TelescopeTrack => {
-            "Tracking rate: off, sidereal, lunar, solar or custom (RA, Dec arcsec/s)"
-        }
-        Command::TelescopeCommand => "Stop, park or unpark the telescope",
-        Command::TelescopeStatus => {
-            "Telescope state, pier side, tracking, last refusal, slew time left, following error"
-        }
-        Command::TelescopeTarget => "The mount node's current target (ICRS RA h, Dec deg)",
-        Command::TelescopeReply => "Verdict on each telescope command, in the order received",
-    }
 }

@@ -1,0 +1,371 @@
+//! The catalogue: every message declared once. The `catalogue!` macro turns the declarations
+//! at the end of this file into [`Command`], [`Message`], their encoding and decoding,
+//! [`layout`] and what the DBC needs.
+
+use super::codec::*;
+use super::*;
+
+/// Which nodes a message exists at: the node ids its frame ids carry (for the DBC).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Carriers {
+    /// Node 0 only.
+    Broadcast,
+    /// Every node on the bus.
+    Every,
+    /// The encoder, driver and controller of both axes.
+    AxisNodes,
+    Encoders,
+    Drivers,
+    Controllers,
+    Mount,
+}
+
+/// Who transmits a message, given the node id in its frame id (for the DBC).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sender {
+    /// Any node (e-stop, mount commands from tools, the bridge, a panel).
+    Anyone,
+    /// The SYNC producer.
+    SyncNode,
+    /// The node whose id the frame carries.
+    Itself,
+    /// The controller of the addressed driver's axis.
+    AxisController,
+    /// The Zenoh bridge (on behalf of remote clients; tools and the mount node send them too).
+    Bridge,
+}
+
+macro_rules! count {
+    ($($x:tt)*) => { 0 $(+ { let _ = stringify!($x); 1 })* };
+}
+
+/// A binding in a pattern, typed by its field (the type only selects visible fields).
+macro_rules! bind {
+    ($f:ident, $t:ty) => {
+        $f
+    };
+}
+
+macro_rules! put_field {
+    ($w:ident, $at:expr, $f:ident : $t:ty, $codec:ty) => {
+        <$codec as Codec>::put($f, &mut $w, $at)?
+    };
+    ($w:ident, $at:expr, $f:ident, $codec:ty) => {
+        <$codec as Codec>::put((), &mut $w, $at)?
+    };
+}
+
+macro_rules! get_field {
+    ($r:ident, $at:expr, $f:ident : $t:ty, $codec:ty) => {
+        let $f: $t = <$codec as Codec>::get(&mut $r, $at)?;
+    };
+    ($r:ident, $at:expr, $f:ident, $codec:ty) => {
+        <$codec as Codec>::get(&mut $r, $at)?;
+    };
+}
+
+/// The catalogue: each message declared once — its command number, addressing, DBC comment,
+/// carriers and sender, and its fields in wire order, each `name: Type => Codec, "wire name",
+/// "unit"` (`name => Codec, …` for bytes only the wire has: reserved, version). From this come
+/// [`Command`], [`Message`], their encoding and decoding, [`layout`] and the DBC.
+macro_rules! catalogue {
+    ($(
+        $(#[$doc:meta])*
+        $name:ident = $cmd:literal, broadcast: $broadcast:literal, $carriers:ident, $sender:ident,
+            $comment:literal {
+            $( $field:ident $(: $ty:ty)? => $codec:ty, $wire:literal, $unit:literal; )*
+        }
+    )*) => {
+        /// Command numbers (the low 5 bits of the id).
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        #[repr(u8)]
+        pub enum Command {
+            $($name = $cmd,)*
+        }
+
+        impl Command {
+            pub const ALL: [Command; count!($($name)*)] = [$(Command::$name,)*];
+
+            pub fn from_u8(v: u8) -> Option<Command> {
+                match v {
+                    $($cmd => Some(Command::$name),)*
+                    _ => None,
+                }
+            }
+
+            /// Broadcast commands exist only at node 0; all others only at nodes 1–63.
+            pub fn is_broadcast(self) -> bool {
+                match self {
+                    $(Command::$name => $broadcast,)*
+                }
+            }
+
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Command::$name => stringify!($name),)*
+                }
+            }
+
+            /// Exact payload length.
+            pub fn dlc(self) -> usize {
+                match self {
+                    $(Command::$name => 0 $(+ <$codec as Codec>::BYTES)*,)*
+                }
+            }
+
+            /// What the message is for, as the DBC says it.
+            pub fn comment(self) -> &'static str {
+                match self {
+                    $(Command::$name => $comment,)*
+                }
+            }
+
+            pub fn carriers(self) -> Carriers {
+                match self {
+                    $(Command::$name => Carriers::$carriers,)*
+                }
+            }
+
+            pub fn sender(self) -> Sender {
+                match self {
+                    $(Command::$name => Sender::$sender,)*
+                }
+            }
+
+            /// The DBC value table of a field that holds an enumeration.
+            pub fn value_table(self, field: &str) -> Option<Vec<(u8, &'static str)>> {
+                match self {
+                    $(Command::$name => {
+                        $(if field == $wire {
+                            return <$codec as Codec>::values();
+                        })*
+                        None
+                    })*
+                }
+            }
+        }
+
+        /// Payload layout of each command, in byte order (little-endian fields, no padding).
+        pub fn layout(c: Command) -> Vec<Field> {
+            match c {
+                $(Command::$name => [$(
+                    <$codec as Codec>::KIND.map(|kind| Field { name: $wire, kind, unit: $unit }),
+                )*]
+                .into_iter()
+                .flatten()
+                .collect(),)*
+            }
+        }
+
+        /// Every message of the catalogue, decoded.
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        pub enum Message {
+            $(
+                $(#[$doc])*
+                $name { $($( $field: $ty, )?)* },
+            )*
+        }
+
+        impl Message {
+            pub fn command(&self) -> Command {
+                match self {
+                    $(Message::$name { .. } => Command::$name,)*
+                }
+            }
+
+            /// Node id in the frame id (0 for broadcasts).
+            pub fn node(&self) -> u8 {
+                match *self {
+                    $(Message::$name { $($( $field: bind!($field, $ty), )?)* } => {
+                        let ids: [Option<u8>; 0 $($(+ { let _ = stringify!($ty); 1 })?)*] =
+                            [$($( <$codec as Codec>::node_id(std::convert::identity::<$ty>($field)), )?)*];
+                        ids.into_iter().flatten().next().unwrap_or(BROADCAST)
+                    })*
+                }
+            }
+
+            /// Validate and lay out the frame.
+            pub fn encode(&self) -> Result<RawFrame, EncodeError> {
+                let command = self.command();
+                let message = command.name();
+                let node = self.node();
+                if !command.is_broadcast() {
+                    check_node(message, node)?;
+                }
+                let mut w = Writer::new();
+                match *self {
+                    $(Message::$name { $($( $field: bind!($field, $ty), )?)* } => {
+                        $(put_field!(w, At { message, field: $wire, node }, $field $(: $ty)?, $codec);)*
+                    })*
+                }
+                RawFrame::new(frame_id(node, command), &w.buf[..w.at])
+            }
+
+            /// Identify, length-check and validate a frame.
+            pub fn decode(frame: &RawFrame) -> Result<Message, DecodeError> {
+                let node = frame.node();
+                let unknown = DecodeError::UnknownId {
+                    id: frame.id,
+                    node,
+                    command: frame.command_bits(),
+                };
+                let command = Command::from_u8(frame.command_bits()).ok_or(unknown.clone())?;
+                if command.is_broadcast() != (node == BROADCAST) {
+                    return Err(unknown);
+                }
+                let message = command.name();
+                let data = frame.data();
+                if data.len() != command.dlc() {
+                    return Err(DecodeError::WrongLength {
+                        message,
+                        expected: command.dlc(),
+                        got: data.len(),
+                    });
+                }
+                let mut r = Reader { data, at: 0 };
+                Ok(match command {
+                    $(Command::$name => {
+                        $(get_field!(r, At { message, field: $wire, node }, $field $(: $ty)?, $codec);)*
+                        Message::$name { $($( $field: std::convert::identity::<$ty>($field), )?)* }
+                    })*
+                })
+            }
+        }
+    };
+}
+
+catalogue! {
+    /// Broadcast emergency stop: every driver zeroes and latches, every controller latches.
+    EStop = 0x00, broadcast: true, Broadcast, Anyone,
+        "Emergency stop: every driver zeroes its output and latches a fault until cleared" {
+        source: u8 => Plain<u8>, "source", "";
+    }
+    /// The cycle tick: every encoder samples, every controller runs once per SYNC.
+    Sync = 0x01, broadcast: true, Broadcast, SyncNode,
+        "Control-cycle tick (10 ms): encoders sample, controllers run once" {
+        cycle: u32 => Plain<u32>, "cycle", "";
+    }
+    MountCommand = 0x02, broadcast: true, Broadcast, Anyone,
+        "Stop, clear faults, enable or disable the axes in the mask (bit0 ascension, bit1 declination)" {
+        command: MountCommandKind => Enum<MountCommandKind>, "command", "";
+        axes: AxisMask => Axes, "axes", "";
+    }
+    Heartbeat = 0x03, broadcast: false, Every, Itself,
+        "Node alive, every 100 ms: role, NMT-like state, fault bits" {
+        node: u8 => NodeId, "node", "";
+        role: NodeRole => Enum<NodeRole>, "role", "";
+        state: NodeState => Enum<NodeState>, "state", "";
+        errors: u32 => Plain<u32>, "errors", "";
+        counter: u8 => Plain<u8>, "counter", "";
+        version => Version, "version", "";
+    }
+    /// Emergency report (CANopen EMCY): sent once when a node faults.
+    Fault = 0x04, broadcast: false, AxisNodes, Itself,
+        "Emergency report, sent once when the node faults" {
+        node: u8 => NodeId, "node", "";
+        code: FaultCode => FaultCode16, "code", "";
+        detail: u32 => Plain<u32>, "detail", "";
+    }
+    /// `seq` = low 16 bits of the SYNC cycle sampled; `edge_age_us` = time from the last
+    /// count edge to the sample, µs, or [`EDGE_AGE_UNKNOWN`] when the interface does not time
+    /// edges or the last edge is 65.535 ms or more old. Consumers derive an M/T velocity from
+    /// it (counts between edges ÷ the time between them).
+    EncoderSample = 0x05, broadcast: false, Encoders, Itself,
+        "Encoder counts sampled on SYNC seq (101600 counts/rev)" {
+        node: u8 => NodeId, "node", "";
+        counts: i32 => Plain<i32>, "counts", "counts";
+        seq: u16 => Plain<u16>, "seq", "";
+        edge_age_us: u16 => Plain<u16>, "edge_age_us", "us";
+    }
+    /// To driver `node`: PWM frequency, signed, for cycle `seq`.
+    DriveCommand = 0x06, broadcast: false, Drivers, AxisController,
+        "PWM frequency for the addressed drive, valid for SYNC cycle seq only" {
+        node: u8 => NodeId, "node", "";
+        hz: i32 => DriveHz, "hz", "Hz";
+        seq: u16 => Plain<u16>, "seq", "";
+    }
+    /// From driver `node`, once per cycle after applying: what reached the drive.
+    DriveStatus = 0x07, broadcast: false, Drivers, Itself,
+        "Drive state and the command that reached the drive in cycle seq" {
+        node: u8 => NodeId, "node", "";
+        state: DriveState => Enum<DriveState>, "state", "";
+        faults: u8 => Plain<u8>, "faults", "";
+        seq: u16 => Plain<u16>, "seq", "";
+        applied_hz: i32 => DriveHz, "applied_hz", "Hz";
+    }
+    /// To controller `node`. `seq` is the sender's running count of the setpoints it has sent
+    /// (wrapping, from 1), so a bus log tells them apart; receivers do not act on it.
+    Setpoint = 0x08, broadcast: false, Controllers, Bridge,
+        "Setpoint for the addressed axis controller" {
+        node: u8 => NodeId, "node", "";
+        mode: SetpointMode => Enum<SetpointMode>, "mode", "";
+        reserved => Reserved, "reserved", "";
+        seq: u16 => Plain<u16>, "seq", "";
+        value: f32 => Real<Bounded>, "value", "deg|deg/s";
+    }
+    AxisStatus = 0x09, broadcast: false, Controllers, Itself,
+        "Axis-controller mode, state, fault bits and setpoint" {
+        node: u8 => NodeId, "node", "";
+        mode: SetpointMode => Enum<SetpointMode>, "mode", "";
+        state: AxisState => Enum<AxisState>, "state", "";
+        faults: u16 => Plain<u16>, "faults", "";
+        setpoint: f32 => Real<Bounded>, "setpoint", "deg|deg/s";
+    }
+    /// Controller `node`'s view of its axis (deg, deg/s).
+    AxisTelemetry = 0x0A, broadcast: false, Controllers, Itself,
+        "Axis position and velocity as the controller measures them" {
+        node: u8 => NodeId, "node", "";
+        position_deg: f32 => Real<Bounded>, "position", "deg";
+        velocity_deg_s: f32 => Real<Bounded>, "velocity", "deg/s";
+    }
+    /// To mount node `node`: slew to this ICRS place, then track it.
+    TelescopeGoto = 0x0B, broadcast: false, Mount, Bridge,
+        "Slew to this ICRS place (RA h, Dec deg), then track it" {
+        node: u8 => NodeId, "node", "";
+        ra_h: f32 => Real<RaHours>, "ra", "h";
+        dec_deg: f32 => Real<DecDeg>, "dec", "deg";
+    }
+    /// To mount node `node`: tracking rate (`ra_rate` ″/s of RA, `dec_rate` ″/s; used by Custom).
+    TelescopeTrack = 0x0C, broadcast: false, Mount, Bridge,
+        "Tracking rate: off, sidereal, lunar, solar or custom (RA, Dec arcsec/s)" {
+        node: u8 => NodeId, "node", "";
+        mode: TrackMode => Enum<TrackMode>, "mode", "";
+        reserved => Reserved, "reserved", "";
+        dec_rate_arcsec_s: f32 => DecRate, "dec_rate", "0.01 arcsec/s";
+        ra_rate_arcsec_s: f32 => Real<RaRate>, "ra_rate", "arcsec/s";
+    }
+    /// To mount node `node`.
+    TelescopeCommand = 0x0D, broadcast: false, Mount, Bridge,
+        "Stop, park or unpark the telescope" {
+        node: u8 => NodeId, "node", "";
+        command: TelescopeCommandKind => Enum<TelescopeCommandKind>, "command", "";
+    }
+    /// From mount node `node`, 10 Hz and on every change: what the telescope is doing.
+    /// `time_to_target_s`: slew time left, s (0.1 s resolution, ≤ 6553.5);
+    /// `following_error_arcsec`: sky distance between target and the measured pointing,
+    /// arcsec (0.1″, ≤ 6553.5).
+    TelescopeStatus = 0x0E, broadcast: false, Mount, Itself,
+        "Telescope state, pier side, tracking, last refusal, slew time left, following error" {
+        node: u8 => NodeId, "node", "";
+        state: TelescopeState => Enum<TelescopeState>, "state", "";
+        pier_side: PierSideCode => Enum<PierSideCode>, "pier_side", "";
+        track: TrackMode => Enum<TrackMode>, "track", "";
+        refusal: RefusalCode => Enum<RefusalCode>, "refusal", "";
+        time_to_target_s: f32 => Tenths, "time_to_target", "0.1 s";
+        following_error_arcsec: f32 => Tenths, "following_error", "0.1 arcsec";
+    }
+    /// From mount node `node`, 1 Hz and on a new target: the target's ICRS place.
+    TelescopeTarget = 0x0F, broadcast: false, Mount, Itself,
+        "The mount node's current target (ICRS RA h, Dec deg)" {
+        node: u8 => NodeId, "node", "";
+        ra_h: f32 => Real<RaHours>, "ra", "h";
+        dec_deg: f32 => Real<DecDeg>, "dec", "deg";
+    }
+    /// From mount node `node`: the verdict on each telescope command, in the order received.
+    TelescopeReply = 0x10, broadcast: false, Mount, Itself,
+        "Verdict on each telescope command, in the order received" {
+        node: u8 => NodeId, "node", "";
+        request: TelescopeRequest => Enum<TelescopeRequest>, "request", "";
+        refusal: RefusalCode => Enum<RefusalCode>, "refusal", "";
+    }
+}
