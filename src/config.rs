@@ -9,11 +9,10 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use thiserror::Error;
 use torus_control::axis::{Axis, AxisModel, LoopKind};
+use torus_control::build::{self, DesignReport, LoopBuild, LoopLaws, PidLaw, SfLaw};
 use torus_control::controller::{Controller, ControllerKind};
-use torus_control::design::{self, Discretisation};
-use torus_control::identify::OutputSampling;
-use torus_control::mpc::{Mpc, MpcSetup};
-use torus_control::pid::{AntiWindup, DerivativeOn, PidGains, PidOptions};
+use torus_control::design::Discretisation;
+use torus_control::pid::{AntiWindup, DerivativeOn, PidGains};
 use torus_control::plant::MeasurementConfig;
 use torus_control::scenario::{LoadStep, ScenarioSpec, TestKind};
 use torus_nodes::controller::AxisLimits;
@@ -773,49 +772,6 @@ impl PidConfig {
     }
 }
 
-/// What was built for a loop and how (for reports and `--json`).
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct DesignReport {
-    /// How the discrete law was obtained: the discretisation of the paper's gains, or "mpc".
-    pub method: String,
-    pub note: String,
-    /// Discrete gains actually run: `kp, ki, kd, tf` for PID; `k1…, k2` for SF.
-    pub gains: serde_json::Value,
-    pub continuous_poles: Vec<[f64; 2]>,
-    pub discrete_poles: Vec<[f64; 2]>,
-    pub spectral_radius: f64,
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub observer_poles: Vec<[f64; 2]>,
-}
-
-pub fn discretisation_name(d: Discretisation) -> &'static str {
-    match d {
-        Discretisation::Direct => "direct",
-        Discretisation::PoleMatched => "pole-matched",
-    }
-}
-
-pub fn complex_pairs(p: &[torus_control::Complex<f64>]) -> Vec<[f64; 2]> {
-    p.iter().map(|z| [z.re, z.im]).collect()
-}
-
-/// How a loop is to be built: from config, with optional overrides from the command line.
-#[derive(Debug, Clone, Copy)]
-pub struct LoopBuild {
-    pub axis: Axis,
-    pub lp: LoopKind,
-    pub kind: ControllerKind,
-    pub period_s: f64,
-    pub discretisation: Discretisation,
-    pub u_limit: f64,
-    /// What the loop measures: quantised = encoder counts, velocity as a count difference
-    /// (what the encoder node reports); otherwise the simulated signal plus its noise. The
-    /// MPC's observer models it.
-    pub measurement: MeasurementConfig,
-    /// Built for a real-time node (MPC solves get a deadline) rather than a simulation.
-    pub realtime: bool,
-}
-
 impl TorusConfig {
     pub fn loop_build(&self, axis: Axis, lp: LoopKind, kind: ControllerKind) -> LoopBuild {
         LoopBuild {
@@ -830,131 +786,36 @@ impl TorusConfig {
         }
     }
 
+    /// Every law configured for one loop.
+    pub fn loop_laws(&self, axis: Axis, lp: LoopKind) -> LoopLaws {
+        let a = self.axis(axis);
+        let l = a.loop_config(lp);
+        LoopLaws {
+            model: a.model,
+            pid: PidLaw {
+                gains: l.pid.gains(),
+                derivative_on: l.pid.derivative_on,
+                anti_windup: l.pid.anti_windup(),
+                setpoint_weight: l.pid.setpoint_weight.unwrap_or(1.0),
+            },
+            sf: SfLaw {
+                k1: l.sf.k1.clone(),
+                k2: l.sf.k2,
+                observer_speed: l.sf.observer_speed,
+            },
+            mpc: l.mpc,
+        }
+    }
+
     /// The discrete controller for one loop, with the report of how its gains were obtained.
     pub fn controller(&self, b: &LoopBuild) -> anyhow::Result<(Controller, DesignReport)> {
         use anyhow::Context;
-        let a = self.axis(b.axis);
-        let l = a.loop_config(b.lp);
-        let plant = a.model.loop_tf(b.lp);
-        let key = format!("axis.{}.{}.{}", b.axis, b.lp, b.kind);
-        match b.kind {
-            ControllerKind::Pid => {
-                let opts = PidOptions {
-                    derivative_on: l.pid.derivative_on,
-                    anti_windup: l.pid.anti_windup(),
-                    u_limit: b.u_limit,
-                    setpoint_weight: l.pid.setpoint_weight.unwrap_or(1.0),
-                };
-                let (c, d) = design::pid_controller(
-                    &plant,
-                    l.pid.gains(),
-                    opts,
-                    b.period_s,
-                    b.discretisation,
-                )
-                .with_context(|| format!("designing the discrete controller for `{key}`"))?;
-                let g = d.gains;
-                Ok((
-                    c,
-                    DesignReport {
-                        method: discretisation_name(d.method).into(),
-                        note: d.note,
-                        gains: serde_json::json!({"kp": g.kp, "ki": g.ki, "kd": g.kd, "tf": g.tf}),
-                        continuous_poles: complex_pairs(&d.continuous_poles),
-                        spectral_radius: design::spectral_radius(&d.discrete_poles),
-                        discrete_poles: complex_pairs(&d.discrete_poles),
-                        observer_poles: Vec::new(),
-                    },
-                ))
-            }
-            ControllerKind::StateFeedback => {
-                let (c, d) = design::sf_controller(
-                    &plant,
-                    &l.sf.k1,
-                    l.sf.k2,
-                    b.u_limit,
-                    b.period_s,
-                    b.discretisation,
-                    l.sf.observer_speed,
-                )
-                .with_context(|| format!("designing the discrete controller for `{key}`"))?;
-                Ok((
-                    c,
-                    DesignReport {
-                        method: discretisation_name(d.method).into(),
-                        note: d.note,
-                        gains: serde_json::json!({"k1": d.law.k1.iter().collect::<Vec<_>>(), "k2": d.law.k2}),
-                        continuous_poles: complex_pairs(&d.continuous_poles),
-                        spectral_radius: design::spectral_radius(&d.discrete_poles),
-                        discrete_poles: complex_pairs(&d.discrete_poles),
-                        observer_poles: complex_pairs(&d.observer_poles),
-                    },
-                ))
-            }
-            ControllerKind::Mpc => {
-                let m = b.measurement;
-                let count = 360.0 / m.counts_per_rev;
-                let (sampling, std) = match (b.lp, m.quantise) {
-                    // Counts: the filter measures the angle, ½-count uniform error.
-                    (_, true) => (
-                        OutputSampling::PeriodAverage,
-                        (count * count / 12.0 + m.position_noise_deg.powi(2)).sqrt(),
-                    ),
-                    (LoopKind::Position, false) => (OutputSampling::Instant, m.position_noise_deg),
-                    (LoopKind::Velocity, false) => {
-                        (OutputSampling::Instant, m.velocity_noise_deg_s)
-                    }
-                };
-                // A noiseless simulation still needs R > 0: a hundredth of a count (per period).
-                let floor = match b.lp {
-                    LoopKind::Position => 0.01 * count,
-                    LoopKind::Velocity if m.quantise => 0.01 * count,
-                    LoopKind::Velocity => 0.01 * count / b.period_s,
-                };
-                let setup = MpcSetup {
-                    model: a.model,
-                    loop_kind: b.lp,
-                    ts: b.period_s,
-                    u_limit: b.u_limit,
-                    measurement: match b.lp {
-                        LoopKind::Velocity => sampling,
-                        LoopKind::Position => OutputSampling::Instant,
-                    },
-                    measurement_std: std.max(floor),
-                    // Edge-timed samples: the angle at the edge is known to the timer's 1 µs
-                    // (0.003 count at 10 deg/s); a hundredth of a count leaves room for the
-                    // model's second-order back-extrapolation over the edge's age.
-                    timed_std: (b.lp == LoopKind::Velocity && m.quantise).then_some(0.01 * count),
-                    realtime: b.realtime,
-                };
-                if !b.u_limit.is_finite() {
-                    anyhow::bail!(
-                        "`{key}`: MPC is designed for the drive limit and needs a finite one (no --no-saturation)"
-                    );
-                }
-                let mpc = Mpc::new(setup, l.mpc)
-                    .with_context(|| format!("designing the MPC for `{key}`"))?;
-                let t = l.mpc;
-                let report = DesignReport {
-                    method: "mpc".into(),
-                    note: format!(
-                        "constrained MPC (Clarabel QP) on the exact ZOH model, Kalman load observer; horizon {} periods in {} blocked moves; {} velocity measurement",
-                        t.horizon,
-                        mpc.block_starts().len(),
-                        match setup.measurement {
-                            OutputSampling::Instant => "instantaneous",
-                            OutputSampling::PeriodAverage => "count-difference",
-                        }
-                    ),
-                    gains: serde_json::to_value(t)?,
-                    continuous_poles: Vec::new(),
-                    spectral_radius: f64::NAN,
-                    discrete_poles: Vec::new(),
-                    observer_poles: Vec::new(),
-                };
-                Ok((Controller::Mpc(Box::new(mpc)), report))
-            }
-        }
+        build::controller(b, &self.loop_laws(b.axis, b.lp)).with_context(|| {
+            format!(
+                "designing the discrete controller for `axis.{}.{}.{}`",
+                b.axis, b.lp, b.kind
+            )
+        })
     }
 
     /// The paper's scenario for one loop, as configured.

@@ -14,8 +14,9 @@ use torus_control::lti::TransferFunction;
 use torus_control::metrics;
 use torus_control::scenario::{self, TestKind};
 
-use torus::config::{TorusConfig, complex_pairs};
+use torus::config::TorusConfig;
 use torus::report::{self, Overrides};
+use torus_control::build::complex_pairs;
 
 #[derive(Parser)]
 #[command(
@@ -1339,7 +1340,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
     })
 }
 
-fn apply_timing(b: &mut torus::config::LoopBuild, t: LoopTiming) -> anyhow::Result<()> {
+fn apply_timing(b: &mut torus_control::build::LoopBuild, t: LoopTiming) -> anyhow::Result<()> {
     if let Some(p) = t.period {
         if !(p.is_finite() && p > 0.0 && p <= 1.0) {
             bail!("--period must be between 0 and 1 s, got {p}");

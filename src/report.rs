@@ -13,7 +13,9 @@ use torus_control::scenario::{
     self, DisturbanceMetrics, ScenarioSpec, SiderealMetrics, TestKind, Trace,
 };
 
-use crate::config::{DesignReport, LoopBuild, TorusConfig};
+use torus_control::build::{DesignReport, LoopBuild};
+
+use crate::config::TorusConfig;
 use crate::plot::{self, Panel, Series};
 
 /// `ess` counts as zero within this fraction of the reference (Table 1 asks for ess = 0; a

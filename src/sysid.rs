@@ -11,7 +11,9 @@ use torus_control::design::{self, PoleRule};
 use torus_control::identify::{self, IdOptions, Identified, InitialState, OutputSampling};
 use torus_control::scenario::TestKind;
 
-use crate::config::{TorusConfig, complex_pairs};
+use torus_control::build::complex_pairs;
+
+use crate::config::TorusConfig;
 use crate::report::{self, Overrides};
 
 pub struct IdentifyArgs {

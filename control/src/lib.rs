@@ -9,6 +9,7 @@
 
 pub mod astro;
 pub mod axis;
+pub mod build;
 pub mod controller;
 pub mod design;
 pub mod encoder;
