@@ -1,0 +1,691 @@
+//! The bridge's behaviour without Zenoh: what it makes of each frame, each remote request and
+//! each tick, as [`Out`]s for the shell in [`crate::Bridge::run`] to publish, send or declare.
+//! The views of the axes and the telescope, the liveliness bookkeeping, request validation and
+//! the telescope commands waiting for the mount's verdict all live here, and are tested by
+//! calling them.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::time::Duration;
+
+use torus_nodes::node::Heartbeat;
+use torus_protocol::Message;
+use torus_protocol::can::{
+    AxisMask, AxisState, NodeRole, NodeState, RefusalCode, SetpointMode, TelescopeCommandKind,
+    TelescopeRequest, TrackMode,
+};
+use torus_protocol::remote::{
+    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
+    TelescopeCommandMsg, TelescopeStatusMsg, VERSION, refusal_text,
+};
+
+use crate::{AXES, BridgeConfig, BridgeReport};
+
+/// How long the mount node has to answer a forwarded command.
+pub const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// What the shell does for the core.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Out {
+    /// Put this frame on the bus.
+    Send(Message),
+    /// Publish on `axis/<axis>/state`.
+    AxisState(usize, AxisStateMsg),
+    /// Publish on `mount/status`.
+    MountStatus(MountStatusMsg),
+    /// Publish on `mount/telescope/status`.
+    TelescopeStatus(TelescopeStatusMsg),
+    /// A node is heard (first time, or again after silence): declare its liveliness token.
+    NodeUp(u8),
+    /// A node went silent: undeclare its token.
+    NodeDown(u8),
+}
+
+/// A telescope command forwarded to the mount node, waiting for its `TelescopeReply`.
+struct Pending {
+    key: String,
+    request: TelescopeRequest,
+    since: Duration,
+}
+
+#[derive(Default, Clone, Copy)]
+struct AxisView {
+    cycle: u32,
+    mode: u8,
+    state: Option<u8>,
+    setpoint: f32,
+    faults: u16,
+    drive_faults: u8,
+    position: f32,
+    velocity: f32,
+    applied_hz: f32,
+    reports: u32,
+}
+
+/// Why a request was refused.
+struct Refusal {
+    malformed: bool,
+    reason: String,
+}
+
+impl Refusal {
+    fn new(reason: impl Into<String>) -> Self {
+        Self {
+            malformed: false,
+            reason: reason.into(),
+        }
+    }
+
+    fn malformed(reason: impl Into<String>) -> Self {
+        Self {
+            malformed: true,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The bridge's state. Time is the shell's monotonic time since start.
+pub struct BridgeCore {
+    cfg: BridgeConfig,
+    prefix: String,
+    heartbeat: Heartbeat,
+    axes: [AxisView; 2],
+    /// Nodes heard, and when last.
+    alive: BTreeMap<u8, Duration>,
+    last_setpoint: [Option<Duration>; 2],
+    /// Setpoints sent (their `seq`).
+    setpoints: u16,
+    pending: VecDeque<Pending>,
+    target: Option<(f32, f32)>,
+    telescope_reason: String,
+    last_rejection: String,
+    /// What happened; the shell adds what it publishes and the bus counters.
+    pub report: BridgeReport,
+}
+
+impl BridgeCore {
+    pub fn new(cfg: BridgeConfig) -> Self {
+        let prefix = cfg.prefix.trim_end_matches('/').to_string();
+        Self {
+            cfg,
+            prefix,
+            heartbeat: Heartbeat::new(NodeRole::Bridge),
+            axes: [AxisView::default(); 2],
+            alive: BTreeMap::new(),
+            last_setpoint: [None; 2],
+            setpoints: 0,
+            pending: VecDeque::new(),
+            target: None,
+            telescope_reason: String::new(),
+            last_rejection: String::new(),
+            report: BridgeReport::default(),
+        }
+    }
+
+    /// The key prefix, without a trailing `/`.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    pub fn config(&self) -> &BridgeConfig {
+        &self.cfg
+    }
+
+    /// The summary published on `mount/status`.
+    pub fn mount_status(&self) -> MountStatusMsg {
+        let a = &self.axes;
+        MountStatusMsg {
+            version: VERSION,
+            time_s: f64::from(a[0].cycle.max(a[1].cycle)) * self.cfg.period_s,
+            axis_state: [a[0].state.unwrap_or(255), a[1].state.unwrap_or(255)],
+            nodes_alive: self.alive.keys().copied().collect(),
+            accepted: self.report.accepted,
+            rejected: self.report.rejected,
+            malformed: self.report.malformed,
+            last_rejection: self.last_rejection.clone(),
+        }
+    }
+
+    /// The answer to a `config/status` query.
+    pub fn status_document(&self) -> serde_json::Value {
+        serde_json::json!({
+            "axis_state": self.axes.iter().map(|a| a.state).collect::<Vec<_>>(),
+            "nodes_alive": self.alive.keys().map(|n| self.cfg.ids.key_name(*n)).collect::<Vec<_>>(),
+            "bridge": &self.report,
+        })
+    }
+
+    /// Count and log a refusal; `mount/status` then carries it.
+    fn refuse(&mut self, key: &str, r: Refusal, out: &mut Vec<Out>) {
+        if r.malformed {
+            self.report.malformed += 1;
+        }
+        self.report.rejected += 1;
+        let text = format!("{key}: {}", r.reason);
+        tracing::warn!("refused {text}");
+        self.last_rejection = text;
+        out.push(Out::MountStatus(self.mount_status()));
+    }
+
+    /// The heartbeat timer: our heartbeat, and nodes gone silent lose their token.
+    pub fn on_heartbeat_tick(&mut self, now: Duration, out: &mut Vec<Out>) {
+        let id = self.cfg.id;
+        out.push(Out::Send(self.heartbeat.message(
+            id,
+            NodeState::Operational,
+            0,
+        )));
+        let timeout = self.cfg.heartbeat_timeout;
+        let gone: Vec<u8> = self
+            .alive
+            .iter()
+            .filter(|(_, seen)| now.saturating_sub(**seen) > timeout)
+            .map(|(node, _)| *node)
+            .collect();
+        for node in gone {
+            tracing::info!(node, "node went silent");
+            self.alive.remove(&node);
+            out.push(Out::NodeDown(node));
+        }
+    }
+
+    /// The shell could not declare a node's token: forget the node, so that its next
+    /// heartbeat tries again.
+    pub fn token_failed(&mut self, node: u8) {
+        self.alive.remove(&node);
+    }
+
+    /// Once a second: commands the mount never answered are refused, and the summary goes out.
+    pub fn on_status_tick(&mut self, now: Duration, out: &mut Vec<Out>) {
+        while self
+            .pending
+            .front()
+            .is_some_and(|q| now.saturating_sub(q.since) > REPLY_TIMEOUT)
+        {
+            if let Some(q) = self.pending.pop_front() {
+                let reason = format!(
+                    "{:?}: no answer from the mount node within {} s (is `torus node mount` running?)",
+                    q.request,
+                    REPLY_TIMEOUT.as_secs()
+                );
+                self.refuse(&q.key, Refusal::new(reason), out);
+            }
+        }
+        out.push(Out::MountStatus(self.mount_status()));
+    }
+
+    /// A frame from the bus.
+    pub fn on_frame(&mut self, now: Duration, m: Message, out: &mut Vec<Out>) {
+        let ids = self.cfg.ids;
+        match m {
+            Message::Heartbeat { node, .. } if node != self.cfg.id => self.heard(node, now, out),
+            Message::Sync { cycle } => {
+                for a in &mut self.axes {
+                    a.cycle = cycle;
+                }
+            }
+            Message::TelescopeReply {
+                node,
+                request,
+                refusal,
+            } if node == ids.mount => self.on_reply(request, refusal, out),
+            Message::TelescopeTarget {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == ids.mount => self.target = Some((ra_h, dec_deg)),
+            Message::TelescopeStatus {
+                node,
+                state,
+                pier_side,
+                track,
+                refusal,
+                time_to_target_s,
+                following_error_arcsec,
+            } if node == ids.mount => {
+                let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
+                if let Some(t) = &self.cfg.telescope {
+                    let p = [self.axes[0].position, self.axes[1].position];
+                    let a = t.frame.axes(p.map(f64::from));
+                    (ra, dec) = (a.ra_deg, a.dec_deg);
+                    (alt, az) = t.area.altaz(a);
+                }
+                if refusal == RefusalCode::TargetLost && self.telescope_reason.is_empty() {
+                    self.telescope_reason = refusal_text(refusal).to_string();
+                }
+                let target = self.target;
+                out.push(Out::TelescopeStatus(TelescopeStatusMsg {
+                    version: VERSION,
+                    time_s: f64::from(self.axes[0].cycle) * self.cfg.period_s,
+                    state: state as u8,
+                    pier_side: pier_side as u8,
+                    track: track as u8,
+                    refusal: refusal as u8,
+                    reason: if refusal == RefusalCode::None {
+                        String::new()
+                    } else {
+                        self.telescope_reason.clone()
+                    },
+                    has_target: u8::from(target.is_some()),
+                    target_ra_h: target.map_or(0.0, |t| f64::from(t.0)),
+                    target_dec_deg: target.map_or(0.0, |t| f64::from(t.1)),
+                    time_to_target_s,
+                    following_error_arcsec,
+                    axis_ra_deg: ra,
+                    axis_dec_deg: dec,
+                    alt_deg: alt,
+                    az_deg: az,
+                }));
+            }
+            Message::DriveStatus {
+                node,
+                faults,
+                applied_hz,
+                ..
+            } => {
+                if let Some(i) = ids.axis_of_driver(node) {
+                    let a = &mut self.axes[usize::from(i)];
+                    a.applied_hz = applied_hz as f32;
+                    a.drive_faults = faults;
+                }
+            }
+            Message::AxisStatus {
+                node,
+                mode,
+                state,
+                faults,
+                setpoint,
+            } => {
+                if let Some(i) = ids.axis_of_controller(node) {
+                    let a = &mut self.axes[usize::from(i)];
+                    a.mode = mode as u8;
+                    a.state = Some(state as u8);
+                    a.faults = faults;
+                    a.setpoint = setpoint;
+                }
+            }
+            Message::AxisTelemetry {
+                node,
+                position_deg,
+                velocity_deg_s,
+            } => {
+                if let Some(i) = ids.axis_of_controller(node) {
+                    self.on_telemetry(usize::from(i), position_deg, velocity_deg_s, out);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// A node's heartbeat: a node heard for the first time gets its token.
+    fn heard(&mut self, node: u8, now: Duration, out: &mut Vec<Out>) {
+        if self.alive.insert(node, now).is_none() {
+            out.push(Out::NodeUp(node));
+        }
+    }
+
+    fn on_telemetry(&mut self, i: usize, position: f32, velocity: f32, out: &mut Vec<Out>) {
+        let a = &mut self.axes[i];
+        a.position = position;
+        a.velocity = velocity;
+        a.reports = a.reports.wrapping_add(1);
+        if !a.reports.is_multiple_of(self.cfg.telemetry_every.max(1)) {
+            return;
+        }
+        out.push(Out::AxisState(
+            i,
+            AxisStateMsg {
+                version: VERSION,
+                axis: i as u8,
+                time_s: f64::from(a.cycle) * self.cfg.period_s,
+                mode: a.mode,
+                state: a.state.unwrap_or(AxisState::Idle as u8),
+                setpoint: a.setpoint,
+                position_deg: a.position,
+                velocity_deg_s: a.velocity,
+                command_hz: a.applied_hz,
+                faults: a.faults | (u16::from(a.drive_faults) << 8),
+            },
+        ));
+    }
+
+    fn on_reply(&mut self, request: TelescopeRequest, refusal: RefusalCode, out: &mut Vec<Out>) {
+        // Replies come in the order the commands were sent.
+        let key = match self.pending.pop_front() {
+            Some(q) if q.request == request => q.key,
+            Some(q) => {
+                tracing::warn!(?request, expected = ?q.request, "telescope reply out of order");
+                q.key
+            }
+            None => format!("{}/mount/telescope/command", self.prefix),
+        };
+        if refusal == RefusalCode::None {
+            self.report.accepted += 1;
+            self.telescope_reason.clear();
+            tracing::info!(%key, ?request, "telescope command accepted");
+            out.push(Out::MountStatus(self.mount_status()));
+        } else {
+            let reason = format!(
+                "{:?} refused by the mount: {}",
+                request,
+                refusal_text(refusal)
+            );
+            self.telescope_reason.clone_from(&reason);
+            self.refuse(&key, Refusal::new(reason), out);
+        }
+    }
+
+    /// A setpoint sample from a client: validated completely before anything goes on the bus.
+    pub fn on_setpoint(&mut self, now: Duration, key: &str, payload: &[u8], out: &mut Vec<Out>) {
+        match self.setpoint_request(now, key, payload) {
+            Ok((axis, mode, value)) => {
+                self.setpoints = self.setpoints.wrapping_add(1);
+                out.push(Out::Send(Message::Setpoint {
+                    node: self.cfg.ids.axis(axis).controller,
+                    mode,
+                    seq: self.setpoints,
+                    value: value as f32,
+                }));
+                self.report.accepted += 1;
+                tracing::info!(%key, ?mode, value, "setpoint accepted");
+            }
+            Err(r) => self.refuse(key, r, out),
+        }
+    }
+
+    fn setpoint_request(
+        &mut self,
+        now: Duration,
+        key: &str,
+        payload: &[u8],
+    ) -> Result<(u8, SetpointMode, f64), Refusal> {
+        let axis_name = key
+            .strip_prefix(&self.prefix)
+            .and_then(|k| k.strip_prefix("/axis/"))
+            .and_then(|k| k.strip_suffix("/setpoint"))
+            .unwrap_or("");
+        let Some(axis) = AXES.iter().position(|a| *a == axis_name) else {
+            return Err(Refusal::new(format!(
+                "unknown axis {axis_name:?} (ascension or declination)"
+            )));
+        };
+        let m = SetpointMsg::decode(payload).map_err(|e| Refusal::malformed(e.to_string()))?;
+        let mode = m.mode();
+        self.cfg.limits[axis]
+            .check(mode, m.value)
+            .map_err(Refusal::new)?;
+        if let Some(prev) = self.last_setpoint[axis]
+            && now.saturating_sub(prev) < self.cfg.min_setpoint_interval
+        {
+            return Err(Refusal::new(format!(
+                "more than one setpoint per {} ms for {axis_name}",
+                self.cfg.min_setpoint_interval.as_millis()
+            )));
+        }
+        // A setpoint refused by the working area still counts against the rate.
+        self.last_setpoint[axis] = Some(now);
+        self.working_area_check(axis, mode, m.value)?;
+        Ok((axis as u8, mode, m.value))
+    }
+
+    /// A position setpoint moves one axis with the other where it is: every pose on the way and
+    /// at the end must clear the axis ranges, the pier and the configured zones. (The horizon
+    /// limit guards sky targets, `mount/telescope/command`; park itself is below the horizon at
+    /// low latitudes.)
+    fn working_area_check(
+        &self,
+        axis: usize,
+        mode: SetpointMode,
+        value: f64,
+    ) -> Result<(), Refusal> {
+        let Some(t) = &self.cfg.telescope else {
+            return Ok(());
+        };
+        if mode != SetpointMode::Position {
+            return Ok(());
+        }
+        if self.axes.iter().any(|a| a.reports == 0) {
+            return Err(Refusal::new(
+                "no telemetry from both axes yet: the working area cannot be checked",
+            ));
+        }
+        let positions = [self.axes[0].position, self.axes[1].position].map(f64::from);
+        let from = t.frame.axes(positions);
+        let mut to_loop = positions;
+        to_loop[axis] = value;
+        let to = t.frame.axes(to_loop);
+        t.area
+            .check_path(from, to)
+            .map_err(|e| Refusal::new(format!("outside the working area: {}", e.reason)))
+    }
+
+    /// A mount command (stop, clear, enable, disable, e-stop) from a client.
+    pub fn on_mount_command(&mut self, key: &str, payload: &[u8], out: &mut Vec<Out>) {
+        match MountCommandMsg::decode(payload) {
+            Ok(m) => {
+                let axes = AxisMask::new(m.axes).unwrap_or(AxisMask::BOTH);
+                let msg = match m.command() {
+                    Some(RemoteCommand::EStop) | None => Message::EStop {
+                        source: self.cfg.id,
+                    },
+                    Some(RemoteCommand::Mount(command)) => Message::MountCommand { command, axes },
+                };
+                out.push(Out::Send(msg));
+                self.report.accepted += 1;
+                tracing::info!(%key, command = m.command, axes = m.axes, "command accepted");
+            }
+            Err(e) => self.refuse(key, Refusal::malformed(e.to_string()), out),
+        }
+    }
+
+    /// A telescope command from a client: forwarded to the mount node, whose reply is the
+    /// verdict.
+    pub fn on_telescope_command(
+        &mut self,
+        now: Duration,
+        key: &str,
+        payload: &[u8],
+        out: &mut Vec<Out>,
+    ) {
+        let m = match TelescopeCommandMsg::decode(payload) {
+            Ok(m) => m,
+            Err(e) => return self.refuse(key, Refusal::malformed(e.to_string()), out),
+        };
+        let node = self.cfg.ids.mount;
+        let request = m.request().unwrap_or(TelescopeRequest::Stop);
+        let command = |command| Message::TelescopeCommand { node, command };
+        let msg = match request {
+            TelescopeRequest::Goto => Message::TelescopeGoto {
+                node,
+                ra_h: m.ra_h as f32,
+                dec_deg: m.dec_deg as f32,
+            },
+            TelescopeRequest::Track => Message::TelescopeTrack {
+                node,
+                mode: m.track_mode().unwrap_or(TrackMode::Off),
+                ra_rate_arcsec_s: m.ra_rate_arcsec_s as f32,
+                dec_rate_arcsec_s: m.dec_rate_arcsec_s as f32,
+            },
+            TelescopeRequest::Stop => command(TelescopeCommandKind::Stop),
+            TelescopeRequest::Park => command(TelescopeCommandKind::Park),
+            TelescopeRequest::Unpark => command(TelescopeCommandKind::Unpark),
+        };
+        // f32 on the wire: an RA just below 24 h may round up to 24.
+        if msg.encode().is_err() {
+            let r = Refusal::new(format!("{msg:?} does not fit the CAN frame"));
+            return self.refuse(key, r, out);
+        }
+        out.push(Out::Send(msg));
+        self.pending.push_back(Pending {
+            key: key.to_string(),
+            request,
+            since: now,
+        });
+        tracing::info!(%key, ?request, "telescope command forwarded");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use torus_nodes::controller::AxisLimits;
+    use torus_protocol::nodes::NodeIds;
+
+    fn core() -> BridgeCore {
+        let limits = AxisLimits {
+            max_velocity_deg_s: 10.0,
+            min_position_deg: -180.0,
+            max_position_deg: 180.0,
+        };
+        BridgeCore::new(BridgeConfig {
+            id: 8,
+            ids: NodeIds::default(),
+            prefix: "torus/".into(),
+            period_s: 0.01,
+            telemetry_every: 2,
+            limits: [limits; 2],
+            heartbeat_timeout: Duration::from_millis(500),
+            heartbeat_period: Duration::from_millis(100),
+            min_setpoint_interval: Duration::from_millis(50),
+            documents: BTreeMap::new(),
+            telescope: None,
+        })
+    }
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    fn sent(out: &[Out]) -> Vec<Message> {
+        out.iter()
+            .filter_map(|o| match o {
+                Out::Send(m) => Some(*m),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn valid_setpoints_go_on_the_bus_and_bad_ones_are_refused_with_reasons() {
+        let mut c = core();
+        let mut out = vec![];
+        let ok = SetpointMsg::new(SetpointMode::Velocity, 5.0).encode();
+        c.on_setpoint(ms(0), "torus/axis/declination/setpoint", &ok, &mut out);
+        assert_eq!(
+            sent(&out),
+            [Message::Setpoint {
+                node: 6,
+                mode: SetpointMode::Velocity,
+                seq: 1,
+                value: 5.0
+            }]
+        );
+        out.clear();
+        // Too soon after the last one, too fast, unknown axis, garbage: nothing is sent.
+        c.on_setpoint(ms(10), "torus/axis/declination/setpoint", &ok, &mut out);
+        let fast = SetpointMsg::new(SetpointMode::Velocity, 50.0).encode();
+        c.on_setpoint(ms(100), "torus/axis/ascension/setpoint", &fast, &mut out);
+        c.on_setpoint(ms(200), "torus/axis/polar/setpoint", &ok, &mut out);
+        c.on_setpoint(
+            ms(300),
+            "torus/axis/ascension/setpoint",
+            &[1, 2, 3],
+            &mut out,
+        );
+        assert!(sent(&out).is_empty());
+        let r = &c.report;
+        assert_eq!((r.accepted, r.rejected, r.malformed), (1, 4, 1));
+        let Some(Out::MountStatus(s)) = out.last() else {
+            panic!("{out:?}")
+        };
+        assert!(
+            s.last_rejection
+                .starts_with("torus/axis/ascension/setpoint:"),
+            "{s:?}"
+        );
+    }
+
+    #[test]
+    fn liveliness_follows_heartbeats() {
+        let mut c = core();
+        let hb = |node| Message::Heartbeat {
+            node,
+            role: NodeRole::Encoder,
+            state: NodeState::Operational,
+            errors: 0,
+            counter: 1,
+        };
+        let mut out = vec![];
+        c.on_frame(ms(0), hb(1), &mut out);
+        c.on_frame(ms(100), hb(1), &mut out);
+        c.on_frame(ms(100), hb(8), &mut out);
+        assert_eq!(
+            out,
+            [Out::NodeUp(1)],
+            "once, and never for the bridge itself"
+        );
+        out.clear();
+        c.on_heartbeat_tick(ms(500), &mut out);
+        assert_eq!(sent(&out).len(), 1, "our own heartbeat");
+        assert!(!out.contains(&Out::NodeDown(1)));
+        c.on_heartbeat_tick(ms(700), &mut out);
+        assert!(out.contains(&Out::NodeDown(1)));
+        assert!(c.mount_status().nodes_alive.is_empty());
+    }
+
+    #[test]
+    fn telemetry_is_published_every_nth_report() {
+        let mut c = core();
+        let mut out = vec![];
+        let t = Message::AxisTelemetry {
+            node: 3,
+            position_deg: 1.0,
+            velocity_deg_s: 2.0,
+        };
+        for _ in 0..4 {
+            c.on_frame(ms(0), t, &mut out);
+        }
+        assert_eq!(out.len(), 2);
+        assert!(matches!(&out[0], Out::AxisState(0, m) if m.position_deg == 1.0));
+    }
+
+    #[test]
+    fn telescope_commands_wait_for_the_mounts_verdict() {
+        let mut c = core();
+        let mut out = vec![];
+        let key = "torus/mount/telescope/command";
+        c.on_telescope_command(
+            ms(0),
+            key,
+            &TelescopeCommandMsg::goto(5.9, 7.4).encode(),
+            &mut out,
+        );
+        assert!(matches!(
+            sent(&out)[..],
+            [Message::TelescopeGoto { node: 10, .. }]
+        ));
+        let refused = Message::TelescopeReply {
+            node: 10,
+            request: TelescopeRequest::Goto,
+            refusal: RefusalCode::BelowHorizon,
+        };
+        c.on_frame(ms(100), refused, &mut out);
+        assert_eq!(c.report.rejected, 1);
+        assert!(
+            c.mount_status()
+                .last_rejection
+                .contains("refused by the mount")
+        );
+        // A command nobody answers is refused after the timeout.
+        let park = TelescopeCommandMsg::new(TelescopeRequest::Park).encode();
+        c.on_telescope_command(ms(1000), key, &park, &mut out);
+        c.on_status_tick(ms(2500), &mut out);
+        assert_eq!(c.report.rejected, 1, "not yet");
+        c.on_status_tick(ms(3100), &mut out);
+        assert_eq!(c.report.rejected, 2);
+        assert!(
+            c.mount_status()
+                .last_rejection
+                .contains("no answer from the mount node")
+        );
+    }
+}
