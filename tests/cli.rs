@@ -83,7 +83,7 @@ fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
 /// Counts only (`edge_timing = false`, like the sysfs counter backend): the velocity loops'
 /// load steps cannot meet Table 1 for any causal controller. With whole counts every 10 ms a
 /// load is seen two periods late at the earliest, and the smallest peak deviation possible is
-/// then 5.2 % (ascension) — README "MPC". Everything else still meets it.
+/// then 5.2 % (ascension) — docs/controllers.md, "MPC". Everything else still meets it.
 #[test]
 fn mpc_on_counts_only_misses_just_the_quantisation_bounded_load_steps() {
     let dir = tempfile::tempdir().expect("tempdir");

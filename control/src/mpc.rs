@@ -956,7 +956,7 @@ mod tests {
     }
 
     /// The measurement is the limit: with edge times the load step stays inside Table 1's 5 %;
-    /// on counts alone it cannot (README "Edge-timed encoder").
+    /// on counts alone it cannot (docs/controllers.md, "Edge-timed encoder").
     #[test]
     fn edge_timed_counts_let_the_velocity_loop_meet_the_load_step() {
         let timed = load_peak_on_counts(true);
