@@ -13,6 +13,7 @@ use torus_control::design::Discretisation;
 use torus_control::lti::TransferFunction;
 use torus_control::metrics;
 use torus_control::scenario::{self, TestKind};
+use torus_protocol::can::{MountCommandKind, SetpointMode, TrackMode};
 
 use torus::config::TorusConfig;
 use torus::report::{self, Overrides};
@@ -116,7 +117,7 @@ enum HwCommand {
         #[arg(long = "box", value_name = "NAME", required_unless_present = "axis")]
         box_name: Option<String>,
         #[arg(long, value_enum, conflicts_with = "box_name")]
-        axis: Option<AxisArg>,
+        axis: Option<Axis>,
         #[arg(long, allow_negative_numbers = true)]
         hz: f64,
         #[arg(long, default_value_t = 1.0)]
@@ -138,7 +139,7 @@ enum HwCommand {
     the --cycles count. The file's `# trigger:` line names the row the setpoint went by.")]
 struct RecordCliArgs {
     #[arg(long, value_enum)]
-    axis: AxisArg,
+    axis: Axis,
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
     #[arg(long, value_name = "FILE.csv")]
@@ -174,9 +175,9 @@ enum RecordTriggerArg {
     this tool then commands the drive itself. Ctrl-C stops the axis and keeps what was recorded.")]
 struct ExperimentCliArgs {
     #[arg(long, value_enum)]
-    axis: AxisArg,
+    axis: Axis,
     #[arg(long = "loop", value_enum, default_value = "velocity")]
-    lp: LoopArg,
+    lp: LoopKind,
     /// The simulated plant in this process (the default).
     #[arg(long)]
     sim: bool,
@@ -244,15 +245,9 @@ struct IdentifyCliArgs {
     /// `estimate` (a recording that starts mid-motion) [default: as the file's
     /// `# initial_state:` line says; `torus record` writes `operating`, i.e. estimate].
     #[arg(long, value_enum)]
-    initial: Option<InitialArg>,
+    initial: Option<torus_control::identify::InitialState>,
     #[arg(long)]
     json: bool,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum InitialArg {
-    Rest,
-    Estimate,
 }
 
 #[derive(Args)]
@@ -267,11 +262,11 @@ Examples:\n  \
 )]
 struct DesignCliArgs {
     #[arg(long, value_enum)]
-    axis: AxisArg,
+    axis: Axis,
     #[arg(long = "loop", value_enum)]
-    lp: LoopArg,
+    lp: LoopKind,
     #[arg(long, value_enum, default_value = "pid")]
-    controller: SingleController,
+    controller: ControllerKind,
     /// 2 % settling time, s [default: Table 1].
     #[arg(long, value_name = "S")]
     tss: Option<f64>,
@@ -324,19 +319,6 @@ struct SimCliArgs {
     zenoh_listen: Vec<String>,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum NodeKindArg {
-    Encoder,
-    Driver,
-    Controller,
-    Sync,
-    Plant,
-    /// The Zenoh bridge ([bridge] in the config).
-    Bridge,
-    /// The mount coordinator: GOTO, tracking, park ([mount] and [site] in the config).
-    Mount,
-}
-
 #[derive(Args)]
 #[command(
     after_help = "A node runs until SIGINT/SIGTERM, then stops its motor (driver), prints a JSON \
@@ -347,10 +329,10 @@ report of what it counted and exits 0.\n\nExamples:\n  \
 )]
 struct NodeCliArgs {
     #[arg(value_enum)]
-    kind: NodeKindArg,
+    kind: torus::stack::NodeKind,
     /// Axis of encoder, driver and controller nodes.
     #[arg(long, value_enum)]
-    axis: Option<AxisArg>,
+    axis: Option<Axis>,
     /// Run this box's part ([boxes.NAME] in the config): its axis and hardware backend.
     #[arg(long = "box", value_name = "NAME")]
     box_name: Option<String>,
@@ -409,9 +391,9 @@ enum ClientCommand {
     /// One setpoint for one axis; prints whether the bridge accepted it, or why not.
     Setpoint {
         #[arg(long, value_enum)]
-        axis: AxisArg,
+        axis: Axis,
         #[arg(long, value_enum)]
-        mode: ModeArg,
+        mode: SetpointMode,
         /// deg/s (velocity) or deg (position).
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         value: f64,
@@ -420,7 +402,7 @@ enum ClientCommand {
     Command {
         name: String,
         #[arg(long, value_enum)]
-        axis: Option<AxisArg>,
+        axis: Option<Axis>,
     },
     /// The bridge's configuration, models, gains and status (its queryables).
     Status,
@@ -434,7 +416,7 @@ enum ClientCommand {
     /// Tracking rate: sidereal, lunar, solar, off, or custom with --ra-rate/--dec-rate (″/s).
     Track {
         #[arg(value_enum)]
-        mode: TrackArg,
+        mode: TrackMode,
         /// Custom RA rate, arcsec/s (15.041067 = sidereal).
         #[arg(long, allow_negative_numbers = true, default_value_t = 15.041067)]
         ra_rate: f64,
@@ -448,22 +430,6 @@ enum ClientCommand {
     Unpark,
     /// Abort a slew or stop tracking; the axes hold where they are.
     Stop,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum TrackArg {
-    Off,
-    Sidereal,
-    Lunar,
-    Solar,
-    Custom,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum ModeArg {
-    Stop,
-    Velocity,
-    Position,
 }
 
 #[derive(Args)]
@@ -504,7 +470,7 @@ enum CanCommand {
     /// Send a mount command: stop, clear, enable or disable.
     Command {
         #[arg(value_enum)]
-        command: MountCommandArg,
+        command: MountCommandKind,
         #[arg(long, value_enum, default_value = "both")]
         axes: AxesArg,
         #[arg(long, value_name = "IFACE")]
@@ -513,9 +479,9 @@ enum CanCommand {
     /// Send a setpoint to an axis controller.
     Setpoint {
         #[arg(long, value_enum)]
-        axis: AxisArg,
+        axis: Axis,
         #[arg(long, value_enum)]
-        mode: SetpointModeArg,
+        mode: SetpointMode,
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         value: f64,
         #[arg(long, value_name = "IFACE")]
@@ -529,25 +495,10 @@ enum CanCommand {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
-enum MountCommandArg {
-    Stop,
-    Clear,
-    Enable,
-    Disable,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
 enum AxesArg {
     Ascension,
     Declination,
     Both,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum SetpointModeArg {
-    Velocity,
-    Position,
-    Stop,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -561,21 +512,6 @@ enum ControllerChoice {
     All,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum DiscretisationArg {
-    Direct,
-    PoleMatched,
-}
-
-impl From<DiscretisationArg> for Discretisation {
-    fn from(d: DiscretisationArg) -> Self {
-        match d {
-            DiscretisationArg::Direct => Discretisation::Direct,
-            DiscretisationArg::PoleMatched => Discretisation::PoleMatched,
-        }
-    }
-}
-
 /// Settings shared by every command that runs a loop.
 #[derive(Args, Clone, Copy)]
 struct LoopTiming {
@@ -585,7 +521,7 @@ struct LoopTiming {
     period: Option<f64>,
     /// How continuous gains become discrete [default: control.discretisation].
     #[arg(long, value_enum)]
-    discretisation: Option<DiscretisationArg>,
+    discretisation: Option<Discretisation>,
 }
 
 #[derive(Args)]
@@ -611,13 +547,13 @@ struct PaperArgs {
 #[derive(Args)]
 struct SimulateArgs {
     #[arg(long, value_enum)]
-    axis: AxisArg,
+    axis: Axis,
     #[arg(long = "loop", value_enum)]
-    lp: LoopArg,
+    lp: LoopKind,
     #[arg(long, value_enum, default_value = "pid")]
-    controller: SingleController,
+    controller: ControllerKind,
     #[arg(long, value_enum, default_value = "tracking")]
-    test: TestArg,
+    test: TestKind,
     /// Step size (deg/s or deg), or ramp rate for sidereal [default: Table 1 / sidereal rate].
     #[arg(long, value_name = "X", allow_negative_numbers = true)]
     reference: Option<f64>,
@@ -640,70 +576,6 @@ struct SimulateArgs {
     plot: Option<PathBuf>,
     #[command(flatten)]
     timing: LoopTiming,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum AxisArg {
-    Ascension,
-    Declination,
-}
-
-impl From<AxisArg> for Axis {
-    fn from(a: AxisArg) -> Self {
-        match a {
-            AxisArg::Ascension => Axis::Ascension,
-            AxisArg::Declination => Axis::Declination,
-        }
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum LoopArg {
-    Velocity,
-    Position,
-}
-
-impl From<LoopArg> for LoopKind {
-    fn from(l: LoopArg) -> Self {
-        match l {
-            LoopArg::Velocity => LoopKind::Velocity,
-            LoopArg::Position => LoopKind::Position,
-        }
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum SingleController {
-    Pid,
-    Sf,
-    Mpc,
-}
-
-impl From<SingleController> for ControllerKind {
-    fn from(c: SingleController) -> Self {
-        match c {
-            SingleController::Pid => ControllerKind::Pid,
-            SingleController::Sf => ControllerKind::StateFeedback,
-            SingleController::Mpc => ControllerKind::Mpc,
-        }
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum TestArg {
-    Tracking,
-    Disturbance,
-    Sidereal,
-}
-
-impl From<TestArg> for TestKind {
-    fn from(t: TestArg) -> Self {
-        match t {
-            TestArg::Tracking => TestKind::Tracking,
-            TestArg::Disturbance => TestKind::Disturbance,
-            TestArg::Sidereal => TestKind::Sidereal,
-        }
-    }
 }
 
 #[derive(Args)]
@@ -738,9 +610,9 @@ struct StepArgs {
 #[derive(Args)]
 struct ModelArgs {
     #[arg(long, value_enum)]
-    axis: AxisArg,
+    axis: Axis,
     #[arg(long = "loop", value_enum)]
-    lp: LoopArg,
+    lp: LoopKind,
     /// Also show the zero-order-hold discretisation at the control period.
     #[arg(long)]
     discrete: bool,
@@ -809,23 +681,8 @@ enum KinematicsCommand {
         z: f64,
         /// positive: the paper's root, θ2 in [0°, 180°]; negative: θ2 in [−180°, 0°].
         #[arg(long, value_enum, default_value = "positive")]
-        branch: BranchArg,
+        branch: torus_control::kinematics::Branch,
     },
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum BranchArg {
-    Positive,
-    Negative,
-}
-
-impl From<BranchArg> for torus_control::kinematics::Branch {
-    fn from(b: BranchArg) -> Self {
-        match b {
-            BranchArg::Positive => Self::Positive,
-            BranchArg::Negative => Self::Negative,
-        }
-    }
 }
 
 #[derive(Args)]
@@ -921,7 +778,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 torus::telescope::forward(&cfg()?, theta1, theta2, a.json)
             }
             KinematicsCommand::Inverse { x, y, z, branch } => {
-                torus::telescope::inverse(&cfg()?, [x, y, z], branch.into(), a.json)
+                torus::telescope::inverse(&cfg()?, [x, y, z], branch, a.json)
             }
         },
         Command::Workspace(a) => {
@@ -994,7 +851,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     let box_name = match (box_name, axis) {
                         (Some(b), _) => b,
                         (None, Some(a)) => {
-                            let axis: Axis = a.into();
+                            let axis: Axis = a;
                             cfg.boxes
                                 .iter()
                                 .find(|(_, b)| b.axis == axis)
@@ -1022,7 +879,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Record(a) => {
             let cfg = cfg()?;
             let args = torus::stack::RecordArgs {
-                axis: a.axis.into(),
+                axis: a.axis,
                 iface: a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone()),
                 out: a.out.clone(),
                 raw: a.raw.clone(),
@@ -1067,8 +924,8 @@ fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Result<()> {
         .map(|l| parse_level(l))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let args = torus::stack::ExperimentArgs {
-        axis: a.axis.into(),
-        lp: a.lp.into(),
+        axis: a.axis,
+        lp: a.lp,
         levels,
         prbs: matches!(a.input, InputArg::Prbs),
         hold_s: a.hold,
@@ -1096,8 +953,12 @@ fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
         min_input_hz: a.min_input,
         average: a.average,
         initial: a.initial.map(|i| match i {
-            InitialArg::Rest => torus_control::identify::InitialState::Rest,
-            InitialArg::Estimate => torus_control::identify::InitialState::Estimate,
+            torus_control::identify::InitialState::Rest => {
+                torus_control::identify::InitialState::Rest
+            }
+            torus_control::identify::InitialState::Estimate => {
+                torus_control::identify::InitialState::Estimate
+            }
         }),
     };
     let out = torus::sysid::identify_files(&args)?;
@@ -1169,8 +1030,8 @@ fn parse_pole(s: &str) -> anyhow::Result<torus_control::Complex<f64>> {
 }
 
 fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()> {
-    let axis: Axis = a.axis.into();
-    let lp: LoopKind = a.lp.into();
+    let axis: Axis = a.axis;
+    let lp: LoopKind = a.lp;
     let req = torus_control::paper::requirement(axis, lp);
     let poles = a
         .poles
@@ -1180,7 +1041,7 @@ fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()> {
     let args = torus::sysid::DesignArgs {
         axis,
         lp,
-        kind: a.controller.into(),
+        kind: a.controller,
         tss_s: a.tss.unwrap_or(req.tss_s),
         overshoot_pct: a.overshoot.unwrap_or(req.overshoot_pct),
         zeta: a.zeta,
@@ -1196,11 +1057,7 @@ fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()> {
         .iter()
         .filter_map(|k| out.get(*k).map(|v| format!("{k} = {v}")))
         .collect();
-    println!(
-        "{axis} {lp} {}: {}",
-        ControllerKind::from(a.controller),
-        gains.join(", ")
-    );
+    println!("{axis} {lp} {}: {}", a.controller, gains.join(", "));
     println!("poles: {}", out["poles"]);
     let s = &out["simulation"];
     println!(
@@ -1226,7 +1083,7 @@ enum StackCommand {
 fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
     use torus::stack::{self, NodeKind};
     use torus_protocol::Message;
-    use torus_protocol::can::{AxisMask, MountCommandKind, SetpointMode};
+    use torus_protocol::can::AxisMask;
     let rt = runtime()?;
     let iface = |o: Option<String>| o.unwrap_or_else(|| cfg.bus.interface.clone());
     rt.block_on(async {
@@ -1256,17 +1113,17 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
             }
             StackCommand::Node(a) => {
                 let kind = match a.kind {
-                    NodeKindArg::Encoder => NodeKind::Encoder,
-                    NodeKindArg::Driver => NodeKind::Driver,
-                    NodeKindArg::Controller => NodeKind::Controller,
-                    NodeKindArg::Sync => NodeKind::Sync,
-                    NodeKindArg::Plant => NodeKind::Plant,
-                    NodeKindArg::Bridge => NodeKind::Bridge,
-                    NodeKindArg::Mount => NodeKind::Mount,
+                    torus::stack::NodeKind::Encoder => NodeKind::Encoder,
+                    torus::stack::NodeKind::Driver => NodeKind::Driver,
+                    torus::stack::NodeKind::Controller => NodeKind::Controller,
+                    torus::stack::NodeKind::Sync => NodeKind::Sync,
+                    torus::stack::NodeKind::Plant => NodeKind::Plant,
+                    torus::stack::NodeKind::Bridge => NodeKind::Bridge,
+                    torus::stack::NodeKind::Mount => NodeKind::Mount,
                 };
                 let args = stack::NodeArgs {
                     kind,
-                    axis: a.axis.map(Into::into),
+                    axis: a.axis,
                     box_name: a.box_name,
                     iface: iface(a.can),
                     stepped: a.stepped,
@@ -1284,12 +1141,6 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                     Ok(())
                 }
                 CanCommand::Command { command, axes, can } => {
-                    let command = match command {
-                        MountCommandArg::Stop => MountCommandKind::Stop,
-                        MountCommandArg::Clear => MountCommandKind::ClearFaults,
-                        MountCommandArg::Enable => MountCommandKind::Enable,
-                        MountCommandArg::Disable => MountCommandKind::Disable,
-                    };
                     let axes = match axes {
                         AxesArg::Ascension => AxisMask::ASCENSION,
                         AxesArg::Declination => AxisMask::DECLINATION,
@@ -1303,13 +1154,7 @@ fn stack_command(cfg: &TorusConfig, c: StackCommand) -> anyhow::Result<()> {
                     value,
                     can,
                 } => {
-                    let axis: Axis = axis.into();
                     let node = cfg.bus.nodes.axis(axis.index()).controller;
-                    let mode = match mode {
-                        SetpointModeArg::Velocity => SetpointMode::Velocity,
-                        SetpointModeArg::Position => SetpointMode::Position,
-                        SetpointModeArg::Stop => SetpointMode::Stop,
-                    };
                     cfg.axis_limits(axis)
                         .check(mode, value)
                         .map_err(anyhow::Error::msg)?;
@@ -1348,7 +1193,7 @@ fn apply_timing(b: &mut torus_control::build::LoopBuild, t: LoopTiming) -> anyho
         b.period_s = p;
     }
     if let Some(d) = t.discretisation {
-        b.discretisation = d.into();
+        b.discretisation = d;
     }
     Ok(())
 }
@@ -1356,7 +1201,6 @@ fn apply_timing(b: &mut torus_control::build::LoopBuild, t: LoopTiming) -> anyho
 /// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
 fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
     use torus::remote::{self, ClientOptions};
-    use torus_protocol::can::SetpointMode;
     let o = ClientOptions {
         connect: remote::endpoints(&a.connect),
         prefix: a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
@@ -1369,18 +1213,13 @@ fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             return rt.block_on(remote::client_watch(&o, a.json, count));
         }
         ClientCommand::Setpoint { axis, mode, value } => {
-            let mode = match mode {
-                ModeArg::Stop => SetpointMode::Stop,
-                ModeArg::Velocity => SetpointMode::Velocity,
-                ModeArg::Position => SetpointMode::Position,
-            };
-            rt.block_on(remote::client_setpoint(&o, axis.into(), mode, value))?
+            rt.block_on(remote::client_setpoint(&o, axis, mode, value))?
         }
         ClientCommand::Command { name, axis } => {
             let Some(command) = torus_bridge::parse_command(&name) else {
                 bail!("unknown command {name:?}: stop, clear, enable, disable or estop");
             };
-            let axes = match axis.map(Axis::from) {
+            let axes = match axis {
                 None => 0b11,
                 Some(Axis::Ascension) => 0b01,
                 Some(Axis::Declination) => 0b10,
@@ -1397,14 +1236,6 @@ fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             ra_rate,
             dec_rate,
         } => {
-            use torus_protocol::can::TrackMode;
-            let mode = match mode {
-                TrackArg::Off => TrackMode::Off,
-                TrackArg::Sidereal => TrackMode::Sidereal,
-                TrackArg::Lunar => TrackMode::Lunar,
-                TrackArg::Solar => TrackMode::Solar,
-                TrackArg::Custom => TrackMode::Custom,
-            };
             let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
             rt.block_on(remote::client_telescope(&o, m))?
         }
@@ -1552,7 +1383,7 @@ fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
 }
 
 fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()> {
-    let mut b = cfg.loop_build(a.axis.into(), a.lp.into(), a.controller.into());
+    let mut b = cfg.loop_build(a.axis, a.lp, a.controller);
     apply_timing(&mut b, a.timing)?;
     if let Some(d) = a.duration
         && !(d.is_finite() && d > 0.0)
@@ -1570,7 +1401,7 @@ fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()> {
         no_saturation: a.no_saturation,
         quantise: a.quantise,
     };
-    let run = report::run(cfg, &b, a.test.into(), ov)?;
+    let run = report::run(cfg, &b, a.test, ov)?;
     if let Some(p) = &a.csv {
         report::write_csv(p, &run)?;
     }
@@ -1655,8 +1486,8 @@ fn matrix_rows(m: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
 }
 
 fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
-    let axis: Axis = a.axis.into();
-    let lp: LoopKind = a.lp.into();
+    let axis: Axis = a.axis;
+    let lp: LoopKind = a.lp;
     let g = cfg.axis(axis).model.loop_tf(lp);
     let ss = g.to_state_space();
     let states = match lp {

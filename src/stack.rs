@@ -85,14 +85,16 @@ pub struct NodeArgs {
     pub record: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum NodeKind {
     Encoder,
     Driver,
     Controller,
     Sync,
     Plant,
+    /// The Zenoh bridge ([bridge] in the config).
     Bridge,
+    /// The mount coordinator: GOTO, tracking, park ([mount] and [site] in the config).
     Mount,
 }
 

@@ -8,6 +8,7 @@ use crate::lti::TransferFunction;
 /// One of the two axes of the German equatorial mount.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Axis {
     Ascension,
     Declination,
@@ -41,6 +42,7 @@ impl std::fmt::Display for Axis {
 /// Which quantity a loop controls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum LoopKind {
     /// Output deg/s; model `K/(s² + a1 s + a0)`.
     Velocity,

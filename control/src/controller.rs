@@ -10,9 +10,11 @@ use crate::state_feedback::StateFeedback;
 /// Control law families of the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ControllerKind {
     Pid,
     #[serde(rename = "sf")]
+    #[cfg_attr(feature = "clap", value(name = "sf"))]
     StateFeedback,
     /// Constrained model predictive control (not in the paper; its conclusion asks for it).
     Mpc,

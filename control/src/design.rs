@@ -25,6 +25,7 @@ use crate::state_feedback::StateFeedbackLaw;
 /// How continuous gains become discrete ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Discretisation {
     /// Use the continuous gains as they are in the discrete algorithm.
     Direct,

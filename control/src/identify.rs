@@ -47,6 +47,7 @@ pub enum OutputSampling {
 /// What the system was doing at the first sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum InitialState {
     /// At rest: an experiment that starts from standstill, as the paper's did.
     #[default]

@@ -88,6 +88,7 @@ pub struct JointAngles {
 /// other one (θ2 in [−180°, 0°]), reached with the declination axis turned the other way.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Branch {
     Positive,
     Negative,

@@ -20,6 +20,7 @@ use crate::plant::{AxisPlant, EdgeTimer, EncoderModel, MeasurementConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum TestKind {
     Tracking,
     Disturbance,

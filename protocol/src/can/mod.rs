@@ -161,6 +161,7 @@ macro_rules! wire_enum {
     ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $variant:ident = $v:expr),+ $(,)? }) => {
         $(#[$m])*
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+        #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
         #[repr(u8)]
         pub enum $name { $($(#[$vm])* $variant = $v),+ }
         impl $name {
@@ -206,7 +207,13 @@ wire_enum!(
     }
 );
 wire_enum!(
-    MountCommandKind { Stop = 0, ClearFaults = 1, Enable = 2, Disable = 3 }
+    MountCommandKind {
+        Stop = 0,
+        #[cfg_attr(feature = "clap", value(name = "clear"))]
+        ClearFaults = 1,
+        Enable = 2,
+        Disable = 3,
+    }
 );
 wire_enum!(
     /// How the mount node tracks (`TelescopeTrack.mode`).
