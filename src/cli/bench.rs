@@ -1,0 +1,271 @@
+//! `torus bench`: throughput and latency figures.
+
+use std::time::Instant;
+
+use clap::Args;
+use serde_json::json;
+use torus::config::TorusConfig;
+use torus::report::{self, Overrides};
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::{ControllerKind, LoopController};
+use torus_control::scenario::{self, TestKind};
+
+use super::{network_runtime, print_json, runtime};
+
+#[derive(Args)]
+pub(crate) struct BenchArgs {
+    #[arg(long)]
+    json: bool,
+    /// Controller updates per measurement.
+    #[arg(long, default_value_t = 5_000_000)]
+    iterations: u64,
+    /// Stack cycles for the bus benchmark (both axes, stepped SYNC).
+    #[arg(long, default_value_t = 5_000)]
+    cycles: u32,
+    /// Also run the bus benchmark on this SocketCAN interface.
+    #[arg(long, value_name = "IFACE")]
+    can: Option<String>,
+    /// Only the Zenoh bridge: CAN frame → subscriber latency with 1 and 50 subscribers, and
+    /// CPU use at 100 Hz for two axes (loopback TCP, ports 47950–47951).
+    #[arg(long)]
+    bridge: bool,
+}
+
+/// A loop controller whose every update is timed (for `torus bench`).
+pub(crate) struct TimedUpdates<C> {
+    inner: C,
+    wall_s: Vec<f64>,
+}
+
+impl<C: LoopController> LoopController for TimedUpdates<C> {
+    fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        self.update_previewed(&[reference], measurement)
+    }
+    fn reset(&mut self) {
+        self.inner.reset()
+    }
+    fn track(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        self.inner.track(u_applied, reference, measurement)
+    }
+    fn kind(&self) -> ControllerKind {
+        self.inner.kind()
+    }
+    fn preview_horizon(&self) -> usize {
+        self.inner.preview_horizon()
+    }
+    fn set_encoder_angle(&mut self, angle: torus_control::encoder::EncoderAngle) {
+        self.inner.set_encoder_angle(angle)
+    }
+    fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
+        let t = Instant::now();
+        let u = self.inner.update_previewed(future, measurement);
+        self.wall_s.push(t.elapsed().as_secs_f64());
+        u
+    }
+}
+
+pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
+    use std::hint::black_box;
+    if a.bridge {
+        let rt = network_runtime()?;
+        let one = rt.block_on(torus::remote::bench_bridge(cfg, 1, 10.0, 47_950))?;
+        let fifty = rt.block_on(torus::remote::bench_bridge(cfg, 50, 10.0, 47_951))?;
+        let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let n = a.iterations.max(1);
+    let mut figures = serde_json::Map::new();
+    for kind in ControllerKind::PAPER {
+        let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
+        let (mut c, _) = cfg.controller(&b)?;
+        let start = Instant::now();
+        let mut y = 0.0;
+        for k in 0..n {
+            let u = c.update(black_box(90.0), black_box(y));
+            y = black_box(u * 1e-9 + (k % 7) as f64 * 1e-3);
+        }
+        let secs = start.elapsed().as_secs_f64();
+        figures.insert(
+            format!("{}_updates_per_s", kind.name()),
+            json!(n as f64 / secs),
+        );
+        figures.insert(
+            format!("{}_ns_per_update", kind.name()),
+            json!(secs * 1e9 / n as f64),
+        );
+    }
+    for kind in ControllerKind::ALL {
+        let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
+        let (mut c, _) = cfg.controller(&b)?;
+        let mut spec = cfg.scenario(&b, TestKind::Tracking);
+        spec.duration_s = 60.0;
+        let model = cfg.axis(Axis::Ascension).model;
+        let start = Instant::now();
+        let tr = scenario::simulate(&spec, &model, &mut c)?;
+        let secs = start.elapsed().as_secs_f64();
+        black_box(&tr);
+        figures.insert(
+            format!("position_60s_{}_wall_ms", kind.name()),
+            json!(secs * 1e3),
+        );
+        figures.insert(
+            format!("position_60s_{}_realtime_factor", kind.name()),
+            json!(60.0 / secs),
+        );
+    }
+    // MPC: wall time of every update (observer + QP solve) over long runs of both loops with
+    // a load step, which is when the constraints are active; measured as on a node (whole
+    // counts, edge-timed).
+    for lp in LoopKind::ALL {
+        let mut b = cfg.loop_build(Axis::Ascension, lp, ControllerKind::Mpc);
+        b.measurement.quantise = true;
+        let (c, _) = cfg.controller(&b)?;
+        let mut spec = cfg.scenario(&b, TestKind::Disturbance);
+        spec.measurement.quantise = true;
+        if lp == LoopKind::Velocity {
+            // 100 repetitions' worth of updates.
+            spec.duration_s *= 100.0;
+            spec.load = spec.load.map(|l| torus_control::scenario::LoadStep {
+                at_s: spec.duration_s / 2.0,
+                ..l
+            });
+        }
+        let mut timed = TimedUpdates {
+            inner: c,
+            wall_s: Vec::new(),
+        };
+        scenario::simulate(&spec, &cfg.axis(Axis::Ascension).model, &mut timed)?;
+        let mut w = std::mem::take(&mut timed.wall_s);
+        w.sort_by(f64::total_cmp);
+        let at = |p: f64| w[((w.len() - 1) as f64 * p).round() as usize] * 1e6;
+        figures.insert(
+            format!("mpc_{lp}_update_us"),
+            json!({"n": w.len(), "p50": at(0.5), "p99": at(0.99), "max": at(1.0), "fallbacks": timed.inner.fallbacks()}),
+        );
+    }
+    // The telescope layer: one full SOFA pointing (ICRS → observed; the mount node does one
+    // per second), one inverse kinematics, one working-area check of a target.
+    {
+        use torus_control::astro::{Star, Utc, observe};
+        let utc = Utc::parse_rfc3339("2026-12-12T03:00:00Z")?;
+        let star = Star::at(5.919_529, 7.407_064);
+        let reps = (n / 1000).clamp(100, 10_000);
+        let start = Instant::now();
+        for k in 0..reps {
+            black_box(observe(
+                &cfg.site,
+                utc.plus_seconds(k as f64),
+                black_box(&star),
+            )?);
+        }
+        figures.insert(
+            "pointing_observe_us".into(),
+            json!(start.elapsed().as_secs_f64() * 1e6 / reps as f64),
+        );
+        let g = cfg.mount.geometry;
+        let q = torus_control::kinematics::JointAngles {
+            theta1_deg: -60.0,
+            theta2_deg: 60.0,
+        };
+        let p = torus_control::kinematics::forward(&g, q);
+        let start = Instant::now();
+        for _ in 0..n {
+            black_box(torus_control::kinematics::inverse(
+                &g,
+                black_box(p),
+                torus_control::kinematics::Branch::Positive,
+            )?);
+        }
+        figures.insert(
+            "kinematics_inverse_ns".into(),
+            json!(start.elapsed().as_secs_f64() * 1e9 / n as f64),
+        );
+        let area = cfg.mount.working_area();
+        let start = Instant::now();
+        for k in 0..reps {
+            let _ = black_box(area.pose_for(black_box(-30.0 + (k % 60) as f64), 10.0, None));
+        }
+        figures.insert(
+            "working_area_target_check_us".into(),
+            json!(start.elapsed().as_secs_f64() * 1e6 / reps as f64),
+        );
+    }
+    let start = Instant::now();
+    for kind in ControllerKind::PAPER {
+        for axis in Axis::ALL {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    black_box(report::run(
+                        cfg,
+                        &cfg.loop_build(axis, lp, kind),
+                        test,
+                        Overrides::default(),
+                    )?);
+                }
+            }
+        }
+    }
+    figures.insert(
+        "paper_16_scenarios_wall_ms".into(),
+        json!(start.elapsed().as_secs_f64() * 1e3),
+    );
+    figures.insert(
+        "build_profile".into(),
+        json!(if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        }),
+    );
+    // Identification of 10⁵ samples (steps 50–350 kHz on the ascension model, exact data).
+    {
+        use torus_control::identify::{Dataset, IdOptions, identify, simulate_tf};
+        let m = cfg.axis(Axis::Ascension).model;
+        let mut u = Vec::with_capacity(100_000);
+        while u.len() < 100_000 {
+            for level in [50e3, 150e3, 250e3, 350e3, 100e3] {
+                u.extend(std::iter::repeat_n(level, 200));
+                u.extend(std::iter::repeat_n(0.0, 100));
+            }
+        }
+        u.truncate(100_000);
+        let y = simulate_tf(&m.velocity_tf(), cfg.control.period_s, &u)?;
+        let data = Dataset {
+            ts: cfg.control.period_s,
+            u,
+            y,
+        };
+        let start = Instant::now();
+        let id = identify(&data, IdOptions::default())?;
+        figures.insert(
+            "identify_1e5_samples_ms".into(),
+            json!(start.elapsed().as_secs_f64() * 1e3),
+        );
+        figures.insert("identify_1e5_iterations".into(), json!(id.iterations));
+    }
+    let rt = runtime()?;
+    // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
+    // the 10 ms period, for the frames per cycle and bus load the mount will see.
+    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles, false))?;
+    figures.insert("stack_memory_stepped".into(), stack);
+    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, 300, true))?;
+    figures.insert("stack_memory_real_time".into(), stack);
+    if let Some(iface) = &a.can {
+        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), a.cycles, false))?;
+        figures.insert(format!("stack_{iface}_stepped"), stack);
+        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), 300, true))?;
+        figures.insert(format!("stack_{iface}_real_time"), stack);
+    }
+    if a.json {
+        return print_json(&figures);
+    }
+    for (k, v) in &figures {
+        match v.as_f64() {
+            Some(x) => println!("{k:<36} {x:>14.1}"),
+            None if v.is_object() => println!("{k:<36} {}", serde_json::to_string_pretty(v)?),
+            None => println!("{k:<36} {v:>14}"),
+        }
+    }
+    Ok(())
+}

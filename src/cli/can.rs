@@ -1,0 +1,113 @@
+//! `torus can`: tools on a CAN interface.
+
+use clap::{Args, Subcommand, ValueEnum};
+use torus::config::TorusConfig;
+use torus_control::axis::Axis;
+use torus_protocol::can::{MountCommandKind, SetpointMode};
+
+use super::runtime;
+
+#[derive(Args)]
+pub(crate) struct CanArgs {
+    #[command(subcommand)]
+    command: CanCommand,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum CanCommand {
+    /// Decode live frames with the catalogue (like candump with the DBC).
+    Dump {
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+        /// Stop after N frames.
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the DBC of the configured node ids (`torus can dbc > protocol/torus.dbc`).
+    Dbc,
+    /// Send a mount command: stop, clear, enable or disable.
+    Command {
+        #[arg(value_enum)]
+        command: MountCommandKind,
+        #[arg(long, value_enum, default_value = "both")]
+        axes: AxesArg,
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+    /// Send a setpoint to an axis controller.
+    Setpoint {
+        #[arg(long, value_enum)]
+        axis: Axis,
+        #[arg(long, value_enum)]
+        mode: SetpointMode,
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        value: f64,
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+    /// Broadcast an emergency stop (latched by every driver and controller until cleared).
+    Estop {
+        #[arg(long, value_name = "IFACE")]
+        can: Option<String>,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum AxesArg {
+    Ascension,
+    Declination,
+    Both,
+}
+
+/// `torus can dump|dbc|command|setpoint|estop`.
+pub(crate) fn run(cfg: &TorusConfig, a: CanArgs) -> anyhow::Result<()> {
+    use torus::stack;
+    use torus_protocol::Message;
+    use torus_protocol::can::AxisMask;
+    let iface = |o: Option<String>| o.unwrap_or_else(|| cfg.bus.interface.clone());
+    let rt = runtime()?;
+    match a.command {
+        CanCommand::Dump { can, count, json } => {
+            rt.block_on(stack::can_dump(cfg, &iface(can), count, json))
+        }
+        CanCommand::Dbc => {
+            print!("{}", torus_protocol::dbc::generate(&cfg.bus.nodes));
+            Ok(())
+        }
+        CanCommand::Command { command, axes, can } => {
+            let axes = match axes {
+                AxesArg::Ascension => AxisMask::ASCENSION,
+                AxesArg::Declination => AxisMask::DECLINATION,
+                AxesArg::Both => AxisMask::BOTH,
+            };
+            let m = Message::MountCommand { command, axes };
+            rt.block_on(stack::can_send(cfg, &iface(can), m))
+        }
+        CanCommand::Setpoint {
+            axis,
+            mode,
+            value,
+            can,
+        } => {
+            let node = cfg.bus.nodes.axis(axis.index()).controller;
+            cfg.axis_limits(axis)
+                .check(mode, value)
+                .map_err(anyhow::Error::msg)?;
+            let m = Message::Setpoint {
+                node,
+                mode,
+                seq: 1,
+                value: value as f32,
+            };
+            rt.block_on(stack::can_send(cfg, &iface(can), m))
+        }
+        CanCommand::Estop { can } => {
+            let m = Message::EStop {
+                source: cfg.bus.nodes.tool,
+            };
+            rt.block_on(stack::can_send(cfg, &iface(can), m))
+        }
+    }
+}

@@ -1,0 +1,154 @@
+//! `torus client`: a remote client of the mount over Zenoh.
+
+use anyhow::bail;
+use clap::{Args, Subcommand};
+use torus::config::TorusConfig;
+use torus_control::axis::Axis;
+use torus_protocol::can::{SetpointMode, TrackMode};
+
+use super::{network_runtime, print_json};
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus sim --duration 600 &                                  # the stack, with the bridge on loopback\n  \
+    torus client watch --connect tcp/127.0.0.1:7447\n  \
+    torus client setpoint --axis ascension --mode position --value 45 --connect tcp/127.0.0.1:7447\n  \
+    torus client command enable --connect tcp/observatory:7447 --user operator --password …\n  \
+    torus client status --connect tcp/127.0.0.1:7447 --json\n  \
+    torus client unpark --connect tcp/127.0.0.1:7447\n  \
+    torus client goto --ra 5.9195 --dec 7.4071 --connect tcp/127.0.0.1:7447   # Betelgeuse\n  \
+    torus client track lunar --connect tcp/127.0.0.1:7447\n  \
+    torus client park --connect tcp/127.0.0.1:7447")]
+pub(crate) struct ClientArgs {
+    #[command(subcommand)]
+    command: ClientCommand,
+    /// Zenoh endpoint of the bridge or router (repeatable, or comma-separated).
+    #[arg(long, global = true, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Key prefix [default: bridge.prefix].
+    #[arg(long, global = true)]
+    prefix: Option<String>,
+    /// User name for the router's user/password authentication.
+    #[arg(long, global = true)]
+    user: Option<String>,
+    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    #[arg(long, global = true, env = "TORUS_PASSWORD", hide_env_values = true)]
+    password: Option<String>,
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum ClientCommand {
+    /// Live axis state (position, velocity, drive command, state) and which nodes are alive.
+    Watch {
+        /// Stop after N state messages.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// One setpoint for one axis; prints whether the bridge accepted it, or why not.
+    Setpoint {
+        #[arg(long, value_enum)]
+        axis: Axis,
+        #[arg(long, value_enum)]
+        mode: SetpointMode,
+        /// deg/s (velocity) or deg (position).
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        value: f64,
+    },
+    /// stop | clear | enable | disable | estop, for both axes unless --axis.
+    Command {
+        name: String,
+        #[arg(long, value_enum)]
+        axis: Option<Axis>,
+    },
+    /// The bridge's configuration, models, gains and status (its queryables).
+    Status,
+    /// Slew to an ICRS place (J2000 RA hours, Dec degrees), then track it.
+    Goto {
+        #[arg(long)]
+        ra: f64,
+        #[arg(long, allow_negative_numbers = true)]
+        dec: f64,
+    },
+    /// Tracking rate: sidereal, lunar, solar, off, or custom with --ra-rate/--dec-rate (″/s).
+    Track {
+        #[arg(value_enum)]
+        mode: TrackMode,
+        /// Custom RA rate, arcsec/s (15.041067 = sidereal).
+        #[arg(long, allow_negative_numbers = true, default_value_t = 15.041067)]
+        ra_rate: f64,
+        /// Custom Dec rate, arcsec/s.
+        #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+        dec_rate: f64,
+    },
+    /// Slew to the park position (RA 0°, Dec −90°) and stay there.
+    Park,
+    /// Leave park (required before a GOTO).
+    Unpark,
+    /// Abort a slew or stop tracking; the axes hold where they are.
+    Stop,
+}
+
+/// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
+pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
+    use torus::remote::{self, ClientOptions};
+    let o = ClientOptions {
+        connect: remote::endpoints(&a.connect),
+        prefix: a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
+        user: a.user,
+        password: a.password,
+    };
+    let rt = network_runtime()?;
+    let out = match a.command {
+        ClientCommand::Watch { count } => {
+            return rt.block_on(remote::client_watch(&o, a.json, count));
+        }
+        ClientCommand::Setpoint { axis, mode, value } => {
+            rt.block_on(remote::client_setpoint(&o, axis, mode, value))?
+        }
+        ClientCommand::Command { name, axis } => {
+            let Some(command) = torus_bridge::parse_command(&name) else {
+                bail!("unknown command {name:?}: stop, clear, enable, disable or estop");
+            };
+            let axes = match axis {
+                None => 0b11,
+                Some(Axis::Ascension) => 0b01,
+                Some(Axis::Declination) => 0b10,
+            };
+            rt.block_on(remote::client_command(&o, command, axes))?
+        }
+        ClientCommand::Status => rt.block_on(remote::client_status(&o))?,
+        ClientCommand::Goto { ra, dec } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::goto(ra, dec);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Track {
+            mode,
+            ra_rate,
+            dec_rate,
+        } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Park | ClientCommand::Unpark | ClientCommand::Stop => {
+            use torus_protocol::can::TelescopeRequest;
+            let r = match a.command {
+                ClientCommand::Park => TelescopeRequest::Park,
+                ClientCommand::Unpark => TelescopeRequest::Unpark,
+                _ => TelescopeRequest::Stop,
+            };
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(r);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+    };
+    if a.json {
+        print_json(&out)?;
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    if out["verdict"] == "refused" {
+        bail!("refused: {}", out["reason"].as_str().unwrap_or_default());
+    }
+    Ok(())
+}

@@ -1,0 +1,109 @@
+//! `torus identify`: a transfer function from experiment files.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::print_json;
+
+#[derive(Args)]
+#[command(after_help = "Examples:\n  \
+    torus identify run-250k.csv run-325k.csv --min-input 50000\n  \
+    torus identify steps.csv --validate prbs.csv --json > model.json\n\n\
+    Files are CSV with a header (t_s,u_hz,position_deg,velocity_deg_s) and `#` comments, as \
+    `torus experiment` writes them. A `# velocity: count-difference` comment (written by the \
+    stack) makes the fit model the velocity as the encoder node measures it: a position \
+    difference over one period.")]
+pub(crate) struct IdentifyCliArgs {
+    #[arg(required = true, value_name = "FILE.csv")]
+    files: Vec<PathBuf>,
+    #[arg(long, default_value = "u_hz")]
+    input: String,
+    #[arg(long, default_value = "velocity_deg_s")]
+    output: String,
+    #[arg(long, default_value_t = 2)]
+    poles: usize,
+    #[arg(long, default_value_t = 0)]
+    zeros: usize,
+    /// Check the kept model on this file (fit, MSE, FPE).
+    #[arg(long, value_name = "FILE.csv")]
+    validate: Option<PathBuf>,
+    /// Skip data sets whose peak input is below this (Hz); the paper used 50 kHz.
+    #[arg(long, default_value_t = 0.0)]
+    min_input: f64,
+    /// Treat the output as a one-period average (a count-difference velocity) regardless of
+    /// the file header, or `--average false` to force instantaneous samples.
+    #[arg(long)]
+    average: Option<bool>,
+    /// The system's state at the first sample: `rest` (an experiment from standstill) or
+    /// `estimate` (a recording that starts mid-motion) [default: as the file's
+    /// `# initial_state:` line says; `torus record` writes `operating`, i.e. estimate].
+    #[arg(long, value_enum)]
+    initial: Option<torus_control::identify::InitialState>,
+    #[arg(long)]
+    json: bool,
+}
+
+pub(crate) fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
+    let args = torus::sysid::IdentifyArgs {
+        files: a.files.clone(),
+        input: a.input.clone(),
+        output: a.output.clone(),
+        poles: a.poles,
+        zeros: a.zeros,
+        validate: a.validate.clone(),
+        min_input_hz: a.min_input,
+        average: a.average,
+        initial: a.initial.map(|i| match i {
+            torus_control::identify::InitialState::Rest => {
+                torus_control::identify::InitialState::Rest
+            }
+            torus_control::identify::InitialState::Estimate => {
+                torus_control::identify::InitialState::Estimate
+            }
+        }),
+    };
+    let out = torus::sysid::identify_files(&args)?;
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "kept {}: G(s) = {} / {}",
+        out["kept"].as_str().unwrap_or_default(),
+        out["num"],
+        out["den"]
+    );
+    println!(
+        "fit {:.2} %, FPE {:.4}, MSE {:.4}, {} samples, {}",
+        out["fit_pct"].as_f64().unwrap_or(f64::NAN),
+        out["fpe"].as_f64().unwrap_or(f64::NAN),
+        out["mse"].as_f64().unwrap_or(f64::NAN),
+        out["n_samples"],
+        if out["initial_state"] == "estimate" {
+            "initial state estimated (the file starts mid-motion)"
+        } else {
+            "from rest"
+        }
+    );
+    println!("\nranking (fit, FPE, MSE):");
+    for r in out["ranking"].as_array().into_iter().flatten() {
+        println!(
+            "  {:<40} {:>7.2} % {:>10.4} {:>10.4}",
+            r["file"].as_str().unwrap_or_default(),
+            r["fit_pct"].as_f64().unwrap_or(f64::NAN),
+            r["fpe"].as_f64().unwrap_or(f64::NAN),
+            r["mse"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(v) = out.get("validation") {
+        println!(
+            "validation on {}: fit {:.2} %",
+            v["file"].as_str().unwrap_or_default(),
+            v["fit_pct"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(b) = out["config_block"].as_str() {
+        println!("\nfor config/torus.toml ([axis.<axis>.model]):\n{b}");
+    }
+    Ok(())
+}

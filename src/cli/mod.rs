@@ -1,0 +1,89 @@
+//! The `torus` commands, one file each (its arguments beside its handler), and what they share.
+
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use torus_control::design::Discretisation;
+
+pub(crate) mod bench;
+pub(crate) mod can;
+pub(crate) mod client;
+pub(crate) mod design;
+pub(crate) mod experiment;
+pub(crate) mod hw;
+pub(crate) mod identify;
+pub(crate) mod kinematics;
+pub(crate) mod model;
+pub(crate) mod node;
+pub(crate) mod paper;
+pub(crate) mod pointing;
+pub(crate) mod poles;
+pub(crate) mod record;
+pub(crate) mod router;
+pub(crate) mod sim;
+pub(crate) mod simulate;
+pub(crate) mod step;
+pub(crate) mod workspace;
+
+/// One worker thread: the nodes' tasks interleave as on a single core, and Zenoh (the bridge)
+/// refuses tokio's current-thread scheduler.
+pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    multi_thread_runtime(Some(1))
+}
+
+/// A worker per core, for commands that are only Zenoh clients or a router.
+pub(crate) fn network_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    multi_thread_runtime(None)
+}
+
+fn multi_thread_runtime(workers: Option<usize>) -> anyhow::Result<tokio::runtime::Runtime> {
+    let mut b = tokio::runtime::Builder::new_multi_thread();
+    if let Some(n) = workers {
+        b.worker_threads(n);
+    }
+    b.enable_all().build().context("starting the async runtime")
+}
+
+/// `{"out": …, "samples": …}` from experiment and record, for a person.
+pub(crate) fn print_written(out: &serde_json::Value) {
+    let file = out["out"].as_str().unwrap_or_default();
+    println!("{} samples written to {file}", out["samples"]);
+}
+
+pub(crate) fn print_json(v: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}
+
+pub(crate) fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Settings shared by every command that runs a loop.
+#[derive(Args, Clone, Copy)]
+pub(crate) struct LoopTiming {
+    /// Control period in s [default: control.period_s]. 0.001 emulates the paper's
+    /// continuous-time simulation with the same gains.
+    #[arg(long, value_name = "S")]
+    period: Option<f64>,
+    /// How continuous gains become discrete [default: control.discretisation].
+    #[arg(long, value_enum)]
+    discretisation: Option<Discretisation>,
+}
+
+pub(crate) fn apply_timing(
+    b: &mut torus_control::build::LoopBuild,
+    t: LoopTiming,
+) -> anyhow::Result<()> {
+    if let Some(p) = t.period {
+        if !(p.is_finite() && p > 0.0 && p <= 1.0) {
+            bail!("--period must be between 0 and 1 s, got {p}");
+        }
+        b.period_s = p;
+    }
+    if let Some(d) = t.discretisation {
+        b.discretisation = d;
+    }
+    Ok(())
+}

@@ -1,0 +1,132 @@
+//! `torus paper`: the paper's tables recomputed.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use serde_json::json;
+use torus::config::TorusConfig;
+use torus::report::{self, Overrides};
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::ControllerKind;
+use torus_control::scenario::TestKind;
+
+use super::{LoopTiming, apply_timing, print_json, runtime, write_file};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum ControllerChoice {
+    Pid,
+    Sf,
+    /// Constrained MPC (the paper's proposed remedy for saturation).
+    Mpc,
+    /// The paper's two laws only.
+    Paper,
+    All,
+}
+
+#[derive(Args)]
+pub(crate) struct PaperArgs {
+    #[arg(long, value_enum, default_value = "all")]
+    controller: ControllerChoice,
+    /// Print JSON: {"scenarios":[…]}.
+    #[arg(long)]
+    json: bool,
+    /// Write one SVG per scenario into DIR (created if missing).
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
+    /// Run every scenario through the distributed stack instead: encoder, driver and
+    /// axis-controller nodes on the in-memory CAN bus with stepped SYNC, the encoder
+    /// quantising to whole counts and timing its count edges (`[simulation] edge_timing`),
+    /// figures from the plant's true trajectory.
+    #[arg(long, conflicts_with_all = ["plots", "period", "discretisation"])]
+    bus: bool,
+    #[command(flatten)]
+    timing: LoopTiming,
+}
+
+pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
+    let kinds: &[ControllerKind] = match a.controller {
+        ControllerChoice::Pid => &[ControllerKind::Pid],
+        ControllerChoice::Sf => &[ControllerKind::StateFeedback],
+        ControllerChoice::Mpc => &[ControllerKind::Mpc],
+        ControllerChoice::Paper => &ControllerKind::PAPER,
+        ControllerChoice::All => &ControllerKind::ALL,
+    };
+    if let Some(dir) = &a.plots {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut rows = Vec::new();
+    if a.bus {
+        let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+        for &kind in kinds {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    if progress {
+                        eprint!("\rover the bus: {kind} {lp} {}        ", test.name());
+                    }
+                    rows.extend(
+                        runtime()?
+                            .block_on(torus::stack::scenario_over_bus(cfg, lp, kind, test))?,
+                    );
+                }
+            }
+        }
+        if progress {
+            eprintln!();
+        }
+        rows.sort_by_key(|r| (r.controller, r.axis, r.lp, r.test));
+    }
+    for &kind in kinds.iter().filter(|_| !a.bus) {
+        for axis in Axis::ALL {
+            for lp in LoopKind::ALL {
+                for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    let mut b = cfg.loop_build(axis, lp, kind);
+                    apply_timing(&mut b, a.timing)?;
+                    let run = report::run(cfg, &b, test, Overrides::default())?;
+                    if let Some(dir) = &a.plots {
+                        let name = format!("{axis}-{lp}-{}-{}.svg", kind.name(), test.name());
+                        write_file(&dir.join(name), &report::figure(&run))?;
+                    }
+                    rows.push(run.row);
+                }
+            }
+        }
+    }
+    if a.json {
+        return print_json(&json!({ "scenarios": rows }));
+    }
+    let b = {
+        let mut b = cfg.loop_build(Axis::Ascension, LoopKind::Velocity, ControllerKind::Pid);
+        apply_timing(&mut b, a.timing)?;
+        b
+    };
+    println!(
+        "Paper Tables 6 (tracking), 7 (disturbance) and 8 (u_max), recomputed at Ts = {} ms, {:?} discretisation{}.\n\
+         Our value, ✓/✗ against Table 1, (the paper's value).\n",
+        b.period_s * 1000.0,
+        b.discretisation,
+        if a.bus {
+            ", through the node stack on the in-memory bus (quantising encoder)"
+        } else {
+            ""
+        }
+    );
+    print!("{}", report::table(&rows));
+    for &kind in kinds {
+        let mine: Vec<_> = rows.iter().filter(|r| r.controller == kind).collect();
+        let met = mine
+            .iter()
+            .filter(|r| r.meets.is_some_and(|m| m.tss && m.overshoot && m.ess))
+            .count();
+        println!("{kind}: meets Table 1 in {met} of {} scenarios", mine.len());
+    }
+    println!("\n{}", report::requirements_footer());
+    println!(
+        "Disturbance rows: tss = recovery time after a {} Hz load step, %OS = peak deviation as % of the reference, ess = residual.",
+        cfg.scenario.load_hz
+    );
+    if let Some(dir) = &a.plots {
+        println!("Figures written to {}", dir.display());
+    }
+    Ok(())
+}
