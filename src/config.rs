@@ -170,6 +170,21 @@ pub struct BoxConfig {
     pub jog_limit_hz: f64,
 }
 
+impl BoxConfig {
+    /// The box's devices, as the nodes open them.
+    pub fn devices(&self) -> torus_nodes::linux::BoxDevices {
+        torus_nodes::linux::BoxDevices {
+            pwm_chip: self.pwm_chip.clone(),
+            pwm_channel: self.pwm_channel,
+            duty: self.duty,
+            gpio_chip: self.gpio_chip.clone(),
+            direction_line: self.direction_line,
+            enable_line: self.enable_line,
+            counter: self.counter.clone(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LimitsConfig {
@@ -660,7 +675,7 @@ impl TorusConfig {
                     .map_err(|err| anyhow::anyhow!("mount.epoch: {err}"))?,
             },
             (None, true) => MountClock::Simulated {
-                epoch: crate::telescope::utc_at(None)?,
+                epoch: crate::clock::utc_at(None)?,
             },
             (None, false) => MountClock::System,
         };

@@ -1,47 +1,12 @@
-//! `torus hw check` and `torus hw jog`, and opening a box's Linux devices for its nodes.
+//! `torus hw check` and `torus hw jog`: a box's devices probed, and a guarded first move.
 
 use std::time::Duration;
 
 use anyhow::{Context, bail};
 use serde_json::json;
 use torus_nodes::hardware::{DriveHardware, EncoderHardware};
-use torus_nodes::linux::{CounterEncoder, GpioLine, LinuxDrive, PwmChannel, RealSysfs};
 
-use crate::config::{BoxConfig, TorusConfig};
-
-pub type Drive = LinuxDrive<RealSysfs, GpioLine>;
-
-/// The box's drive: PWM channel, direction and enable lines. Errors name the config key.
-pub fn open_drive(name: &str, b: &BoxConfig, max_hz: f64) -> anyhow::Result<Drive> {
-    let key = |k: &str| format!("boxes.{name}.{k}");
-    let pwm = PwmChannel::open(
-        RealSysfs,
-        &b.pwm_chip,
-        b.pwm_channel,
-        &key("pwm_chip/pwm_channel"),
-    )?;
-    let dir = GpioLine::request(
-        &b.gpio_chip,
-        b.direction_line,
-        "torus-direction",
-        &key("direction_line"),
-    )?;
-    let en = GpioLine::request(
-        &b.gpio_chip,
-        b.enable_line,
-        "torus-enable",
-        &key("enable_line"),
-    )?;
-    Ok(LinuxDrive::new(pwm, dir, en, b.duty, max_hz)?)
-}
-
-pub fn open_encoder(name: &str, b: &BoxConfig) -> anyhow::Result<CounterEncoder<RealSysfs>> {
-    Ok(CounterEncoder::open(
-        RealSysfs,
-        &b.counter,
-        &format!("boxes.{name}.counter"),
-    )?)
-}
+use crate::config::TorusConfig;
 
 fn probe<T>(
     what: &str,
@@ -167,8 +132,9 @@ pub async fn jog(
     }
     let lim = cfg.axis_limits(b.axis);
     let deg_per_count = 360.0 / cfg.encoder.counts_per_rev;
-    let mut drive = open_drive(name, b, cfg.control.u_limit_hz)?;
-    let mut enc = open_encoder(name, b)?;
+    let key = format!("boxes.{name}");
+    let mut drive = b.devices().open_drive(&key, cfg.control.u_limit_hz)?;
+    let mut enc = b.devices().open_encoder(&key)?;
     let period = Duration::from_secs_f64(cfg.control.period_s);
     let start = enc.read(0).await?.counts as f64 * deg_per_count;
     enc.expect_motion(hz != 0.0);
@@ -181,7 +147,7 @@ pub async fn jog(
         for k in 0..cycles {
             tokio::select! {
                 _ = tick.tick() => {}
-                _ = crate::stack::shutdown_signal() => { reason = "interrupted"; break; }
+                _ = torus_nodes::runtime::shutdown_signal() => { reason = "interrupted"; break; }
             }
             pos = enc.read(k).await?.counts as f64 * deg_per_count;
             if pos < lim.min_position_deg || pos > lim.max_position_deg {

@@ -126,7 +126,7 @@ pub async fn run_router(listen: &[String], file: Option<&std::path::Path>) -> an
         .context("starting the router")?;
     tracing::info!(?listen, zid = %session.zid(), "router running");
     eprintln!("Zenoh router listening on {listen:?}; Ctrl-C stops it.");
-    crate::stack::shutdown_signal().await;
+    torus_nodes::runtime::shutdown_signal().await;
     session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
 }
@@ -345,7 +345,7 @@ pub async fn client_watch(
     let mut latest: [Option<AxisStateMsg>; 2] = [None, None];
     let mut alive = std::collections::BTreeSet::new();
     let mut seen = 0u64;
-    let stop = crate::stack::shutdown_signal();
+    let stop = torus_nodes::runtime::shutdown_signal();
     tokio::pin!(stop);
     loop {
         tokio::select! {

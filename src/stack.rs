@@ -22,6 +22,8 @@ use torus_protocol::can::{
 };
 use torus_protocol::{Message, RawFrame};
 
+use torus_nodes::runtime::shutdown_signal;
+
 use crate::config::{SyncProducerRole, TorusConfig};
 
 /// Stepped SYNC: a drive that is alive and commanded is waited for up to `STEP_MAX_WAIT`; one
@@ -38,25 +40,6 @@ pub fn stepped_sync(ids: &torus_protocol::nodes::NodeIds) -> SyncMode {
         encoders: vec![ids.ascension.encoder, ids.declination.encoder],
         liveness: STEP_LIVENESS,
         max_wait: STEP_MAX_WAIT,
-    }
-}
-
-/// Resolves on SIGINT or SIGTERM: a node then stops its motor, prints its report and exits 0.
-pub async fn shutdown_signal() {
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(e) => {
-                tracing::warn!("cannot watch SIGTERM: {e}");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = term => {}
     }
 }
 
@@ -173,7 +156,7 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
             let steps = cfg.max_step_counts();
             let r = match linux {
                 Some((name, b)) => {
-                    let hw = crate::hw::open_encoder(name, b)?;
+                    let hw = b.devices().open_encoder(&format!("boxes.{name}"))?;
                     run_encoder(id, hw, timing, steps, bus).await?
                 }
                 None => {
@@ -200,7 +183,9 @@ pub async fn run_node(cfg: &TorusConfig, a: NodeArgs) -> anyhow::Result<()> {
                             "--stepped is for the simulated plant only: real hardware runs in real time"
                         );
                     }
-                    let hw = crate::hw::open_drive(name, b, f64::from(limit_hz))?;
+                    let hw = b
+                        .devices()
+                        .open_drive(&format!("boxes.{name}"), f64::from(limit_hz))?;
                     run_driver(id, axis.index(), hw, timing, limit_hz, bus).await?
                 }
                 None => {

@@ -4,25 +4,14 @@ use std::fmt::Write as _;
 
 use anyhow::Context;
 use serde_json::json;
-use torus_control::astro::{self, Star, Utc};
+use torus_control::astro::{self, Star};
 use torus_control::kinematics::{self, Branch, JointAngles};
 use torus_control::mount::{AxisAngles, PierSide, Refusal, WorkingArea};
 
+use crate::clock::utc_at;
 use crate::config::TorusConfig;
 
 /// The UTC instant of `--time`, or now.
-pub fn utc_at(time: Option<&str>) -> anyhow::Result<Utc> {
-    match time {
-        Some(t) => Ok(Utc::parse_rfc3339(t)?),
-        None => {
-            let now = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .context("system clock before 1970")?;
-            Ok(Utc::from_unix(now.as_secs_f64())?)
-        }
-    }
-}
-
 pub fn forward(cfg: &TorusConfig, theta1: f64, theta2: f64, json_out: bool) -> anyhow::Result<()> {
     anyhow::ensure!(
         theta1.is_finite() && theta2.is_finite(),

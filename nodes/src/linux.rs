@@ -18,6 +18,57 @@ use std::time::Duration;
 
 use crate::hardware::{DriveHardware, EncoderHardware, EncoderReading, HwError};
 
+/// The devices of one box on the mount (`[boxes.NAME]` in the configuration): the PWM
+/// channel, direction and enable lines that drive the SSt-1500-R, and the counter that counts
+/// the Gurley encoder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxDevices {
+    pub pwm_chip: PathBuf,
+    pub pwm_channel: u32,
+    /// Fraction of the period the step pulse is high.
+    pub duty: f64,
+    pub gpio_chip: PathBuf,
+    pub direction_line: u32,
+    pub enable_line: u32,
+    /// The counter's count directory (`…/counterN/countM`).
+    pub counter: PathBuf,
+}
+
+/// The drive of a box, on the real kernel.
+pub type BoxDrive = LinuxDrive<RealSysfs, GpioLine>;
+
+impl BoxDevices {
+    /// The box's drive: PWM channel, direction and enable lines. Errors name the
+    /// configuration key under `key` (e.g. `boxes.ra`).
+    pub fn open_drive(&self, key: &str, max_hz: f64) -> Result<BoxDrive, HwError> {
+        let k = |field: &str| format!("{key}.{field}");
+        let pwm = PwmChannel::open(
+            RealSysfs,
+            &self.pwm_chip,
+            self.pwm_channel,
+            &k("pwm_chip/pwm_channel"),
+        )?;
+        let dir = GpioLine::request(
+            &self.gpio_chip,
+            self.direction_line,
+            "torus-direction",
+            &k("direction_line"),
+        )?;
+        let en = GpioLine::request(
+            &self.gpio_chip,
+            self.enable_line,
+            "torus-enable",
+            &k("enable_line"),
+        )?;
+        LinuxDrive::new(pwm, dir, en, self.duty, max_hz)
+    }
+
+    /// The box's encoder counter.
+    pub fn open_encoder(&self, key: &str) -> Result<CounterEncoder<RealSysfs>, HwError> {
+        CounterEncoder::open(RealSysfs, &self.counter, &format!("{key}.counter"))
+    }
+}
+
 /// The sysfs operations the backends need.
 pub trait Sysfs: Send {
     fn read(&self, path: &Path) -> io::Result<String>;
