@@ -6,7 +6,6 @@ pub mod config;
 pub mod data;
 pub mod hw;
 pub mod plot;
-pub mod record;
 pub mod remote;
 pub mod report;
 pub mod stack;

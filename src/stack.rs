@@ -1074,14 +1074,14 @@ pub struct RecordArgs {
     pub out: PathBuf,
     pub raw: Option<PathBuf>,
     pub cycles: Option<u32>,
-    pub trigger: crate::record::Trigger,
+    pub trigger: torus_nodes::recorder::Trigger,
 }
 
 /// `torus record`: what an axis did during normal operation, as an experiment file (the
 /// command from the drive's status, position and count-difference velocity from the encoder),
 /// and optionally every raw frame in candump `-L` format.
 pub async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<serde_json::Value> {
-    use crate::record::{AxisRecorder, Progress, Trigger};
+    use torus_nodes::recorder::{AxisRecorder, Progress, Trigger};
     let ts = cfg.control.period_s;
     let ids = cfg.bus.nodes.axis(a.axis.index());
     let mut bus = open_bus(&a.iface)?;

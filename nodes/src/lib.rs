@@ -16,6 +16,7 @@ pub mod linux;
 pub mod mount;
 pub mod node;
 pub mod plant;
+pub mod recorder;
 pub mod runtime;
 pub mod sync;
 pub mod system;

@@ -53,8 +53,8 @@ pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
         raw: a.raw.clone(),
         cycles: a.cycles,
         trigger: match a.trigger {
-            None => torus::record::Trigger::Immediate,
-            Some(RecordTriggerArg::Setpoint) => torus::record::Trigger::Setpoint {
+            None => torus_nodes::recorder::Trigger::Immediate,
+            Some(RecordTriggerArg::Setpoint) => torus_nodes::recorder::Trigger::Setpoint {
                 pretrigger: a.pretrigger,
             },
         },

@@ -1,4 +1,5 @@
-//! What `torus record` keeps of one axis: the bus's messages in, experiment-file rows out.
+//! The recorder, a bus tool: what `torus record` keeps of one axis, the bus's messages in and
+//! experiment-file rows out. Pure: the caller feeds it messages and writes its rows.
 //!
 //! Each row pairs a cycle's encoder sample with the drive status that answers it (same `seq`);
 //! a cycle whose sample or status was lost is missing, and counted. A trigger makes a recording start at a moment worth
