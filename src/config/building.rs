@@ -1,0 +1,295 @@
+//! What the configuration builds: node timing, controllers, the mount's and the plant's
+//! setups, scenarios.
+
+use super::*;
+
+impl MountConfig {
+    pub fn working_area(&self) -> torus_control::mount::WorkingArea {
+        torus_control::mount::WorkingArea {
+            geometry: self.geometry,
+            ra_range_deg: self.ra_range_deg,
+            dec_range_deg: self.dec_range_deg,
+            horizon_deg: self.horizon_deg,
+            flip_limit_deg: self.flip_limit_deg,
+            pier: self.pier,
+            zones: self.zones.clone(),
+        }
+    }
+
+    pub fn frame(&self) -> torus_control::mount::MountFrame {
+        torus_control::mount::MountFrame { park: self.park }
+    }
+}
+
+impl BoxConfig {
+    /// The box's devices, as the nodes open them.
+    pub fn devices(&self) -> torus_nodes::linux::BoxDevices {
+        torus_nodes::linux::BoxDevices {
+            pwm_chip: self.pwm_chip.clone(),
+            pwm_channel: self.pwm_channel,
+            duty: self.duty,
+            gpio_chip: self.gpio_chip.clone(),
+            direction_line: self.direction_line,
+            enable_line: self.enable_line,
+            counter: self.counter.clone(),
+        }
+    }
+}
+
+impl PidConfig {
+    pub fn gains(&self) -> PidGains {
+        PidGains {
+            kp: self.kp,
+            ki: self.ki,
+            kd: self.kd,
+            tf: self.tf,
+        }
+    }
+
+    pub fn anti_windup(&self) -> AntiWindup {
+        match self.anti_windup {
+            AntiWindupKind::None => AntiWindup::None,
+            AntiWindupKind::BackCalculation => AntiWindup::BackCalculation { tt: self.tt },
+            AntiWindupKind::Conditional => AntiWindup::Conditional,
+        }
+    }
+}
+
+impl TorusConfig {
+    pub fn axis_limits(&self, axis: Axis) -> AxisLimits {
+        match axis {
+            Axis::Ascension => self.limits.ascension,
+            Axis::Declination => self.limits.declination,
+        }
+    }
+
+    /// The drive's output clamp (Hz): `control.u_limit_hz`, at most what the drive takes.
+    pub fn drive_limit_hz(&self) -> i32 {
+        let drive = f64::from(torus_protocol::can::DRIVE_LIMIT_HZ);
+        self.control.u_limit_hz.min(drive) as i32
+    }
+
+    /// Node timing at the control period; `wall_clock` supervision for real-time SYNC.
+    pub fn timing(&self, wall_clock: bool) -> Timing {
+        Timing {
+            period_s: self.control.period_s,
+            wall_clock,
+            ..self.bus.timing
+        }
+    }
+
+    pub fn plant_link(&self) -> anyhow::Result<std::net::SocketAddr> {
+        use anyhow::Context;
+        self.bus
+            .plant_link
+            .parse()
+            .with_context(|| format!("bus.plant_link = {:?}", self.bus.plant_link))
+    }
+
+    /// The loop controller a node runs for `axis`/`lp`, with the law chosen in the config. Its
+    /// velocity input is the encoder node's count difference; `realtime` = SYNC from the
+    /// wall clock (MPC solves then have a deadline).
+    pub fn node_controller(
+        &self,
+        axis: Axis,
+        lp: LoopKind,
+        realtime: bool,
+    ) -> anyhow::Result<Controller> {
+        let kind = self.axis(axis).loop_config(lp).controller;
+        let mut b = self.loop_build(axis, lp, kind);
+        b.measurement.quantise = true;
+        b.realtime = realtime;
+        Ok(self.controller(&b)?.0)
+    }
+
+    /// Largest believable encoder change in one period: 10× the fastest the drive can turn
+    /// either axis (DC gain × limit).
+    pub fn max_step_counts(&self) -> i64 {
+        let fastest = Axis::ALL
+            .iter()
+            .map(|a| self.axis(*a).model.dc_gain() * self.control.u_limit_hz)
+            .fold(0.0, f64::max);
+        (10.0 * fastest * self.control.period_s * self.encoder.counts_per_rev / 360.0).ceil() as i64
+    }
+
+    /// The mount node's setup; `stepped` SYNC runs faster than real time, so its clock is
+    /// simulated (from `mount.epoch`, or now).
+    pub fn mount_setup(&self, stepped: bool) -> anyhow::Result<torus_nodes::mount::MountSetup> {
+        use torus_control::astro::Utc;
+        use torus_nodes::mount::MountClock;
+        let clock = match (&self.mount.epoch, stepped) {
+            (Some(e), _) => MountClock::Simulated {
+                epoch: Utc::parse_rfc3339(e)
+                    .map_err(|err| anyhow::anyhow!("mount.epoch: {err}"))?,
+            },
+            (None, true) => MountClock::Simulated {
+                epoch: crate::clock::utc_at(None)?,
+            },
+            (None, false) => MountClock::System,
+        };
+        Ok(torus_nodes::mount::MountSetup {
+            area: self.mount.working_area(),
+            frame: self.mount.frame(),
+            site: self.site,
+            clock,
+            period_s: self.control.period_s,
+            slew_velocity_deg_s: self.mount.slew_velocity_deg_s,
+            slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
+        })
+    }
+
+    /// The mount coordinator node (`torus node mount`, and inside `torus sim`).
+    pub fn mount_node(&self, stepped: bool) -> anyhow::Result<torus_nodes::mount::MountNode> {
+        Ok(torus_nodes::mount::MountNode {
+            id: self.bus.nodes.mount,
+            ids: self.bus.nodes,
+            timing: self.timing(!stepped),
+            setup: self.mount_setup(stepped)?,
+        })
+    }
+
+    pub fn plant_sim(&self) -> anyhow::Result<torus_nodes::plant::PlantSim> {
+        let models = [
+            self.axis(Axis::Ascension).model,
+            self.axis(Axis::Declination).model,
+        ];
+        Ok(torus_nodes::plant::PlantSim::new(
+            models,
+            self.control.period_s,
+            self.simulation.substeps,
+            self.control.u_limit_hz,
+            self.measurement(),
+        )?)
+    }
+
+    /// Everything `RunningSystem` needs, from this file.
+    pub fn system_setup(
+        &self,
+        plant: torus_nodes::plant::SharedPlant,
+        sync_mode: torus_nodes::sync::SyncMode,
+    ) -> anyhow::Result<torus_nodes::system::SystemSetup> {
+        use torus_nodes::system::AxisSetup;
+        let wall_clock = sync_mode == torus_nodes::sync::SyncMode::RealTime;
+        let axis = |a: Axis, ids| -> anyhow::Result<AxisSetup> {
+            Ok(AxisSetup {
+                ids,
+                run_controller: true,
+                velocity: self.node_controller(a, LoopKind::Velocity, wall_clock)?,
+                position: self.node_controller(a, LoopKind::Position, wall_clock)?,
+                limits: self.axis_limits(a),
+            })
+        };
+        Ok(torus_nodes::system::SystemSetup {
+            timing: self.timing(wall_clock),
+            counts_per_rev: self.encoder.counts_per_rev,
+            limit_hz: self.drive_limit_hz(),
+            max_step_counts: self.max_step_counts(),
+            plant,
+            axes: [
+                axis(Axis::Ascension, self.bus.nodes.ascension)?,
+                axis(Axis::Declination, self.bus.nodes.declination)?,
+            ],
+            sync_id: self.bus.nodes.sync,
+            sync_mode,
+            hub_capacity: 8192,
+        })
+    }
+
+    pub fn measurement(&self) -> MeasurementConfig {
+        MeasurementConfig {
+            quantise: self.simulation.quantise,
+            counts_per_rev: self.encoder.counts_per_rev,
+            position_noise_deg: self.simulation.position_noise_deg,
+            velocity_noise_deg_s: self.simulation.velocity_noise_deg_s,
+            seed: self.simulation.seed,
+            edge_timing: self.simulation.edge_timing,
+        }
+    }
+}
+
+impl TorusConfig {
+    pub fn loop_build(&self, axis: Axis, lp: LoopKind, kind: ControllerKind) -> LoopBuild {
+        LoopBuild {
+            axis,
+            lp,
+            kind,
+            period_s: self.control.period_s,
+            discretisation: self.control.discretisation,
+            u_limit: self.control.u_limit_hz,
+            measurement: self.measurement(),
+            realtime: false,
+        }
+    }
+
+    /// Every law configured for one loop.
+    pub fn loop_laws(&self, axis: Axis, lp: LoopKind) -> LoopLaws {
+        let a = self.axis(axis);
+        let l = a.loop_config(lp);
+        LoopLaws {
+            model: a.model,
+            pid: PidLaw {
+                gains: l.pid.gains(),
+                derivative_on: l.pid.derivative_on,
+                anti_windup: l.pid.anti_windup(),
+                setpoint_weight: l.pid.setpoint_weight.unwrap_or(1.0),
+            },
+            sf: SfLaw {
+                k1: l.sf.k1.clone(),
+                k2: l.sf.k2,
+                observer_speed: l.sf.observer_speed,
+            },
+            mpc: l.mpc,
+        }
+    }
+
+    /// The discrete controller for one loop, with the report of how its gains were obtained.
+    pub fn controller(&self, b: &LoopBuild) -> anyhow::Result<(Controller, DesignReport)> {
+        use anyhow::Context;
+        torus_control::build::controller(b, &self.loop_laws(b.axis, b.lp)).with_context(|| {
+            format!(
+                "designing the discrete controller for `axis.{}.{}.{}`",
+                b.axis, b.lp, b.kind
+            )
+        })
+    }
+
+    /// The paper's scenario for one loop, as configured.
+    pub fn scenario(&self, b: &LoopBuild, test: TestKind) -> ScenarioSpec {
+        let s = &self.scenario;
+        let base = match b.lp {
+            LoopKind::Velocity => s.velocity_duration_s,
+            LoopKind::Position => s.position_duration_s,
+        };
+        let reference = match test {
+            TestKind::Sidereal => s.sidereal_rate_deg_s,
+            _ => torus_control::paper::requirement(b.axis, b.lp).reference,
+        };
+        let (duration_s, load) = match test {
+            TestKind::Tracking => (base, None),
+            TestKind::Disturbance => (
+                2.0 * base,
+                Some(LoadStep {
+                    at_s: base,
+                    hz: s.load_hz,
+                }),
+            ),
+            TestKind::Sidereal => (s.sidereal_duration_s, None),
+        };
+        let mut measurement = self.measurement();
+        if test == TestKind::Sidereal {
+            measurement.quantise = true;
+        }
+        ScenarioSpec {
+            loop_kind: b.lp,
+            test,
+            reference,
+            duration_s,
+            load,
+            u_limit: b.u_limit,
+            measurement,
+            ts: b.period_s,
+            substeps: self.simulation.substeps,
+            settle_s: s.sidereal_settle_s,
+        }
+    }
+}
