@@ -245,8 +245,7 @@ impl NodeCore for DriverCore {
         self.ask(HwRequest::Enable(false), Purpose::BestEffort, out);
     }
 
-    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
-        let _ = now;
+    fn on_message(&mut self, _now: NodeTime, msg: Message, out: &mut Effects) {
         match msg {
             Message::Sync { cycle } => self.on_sync(cycle, out),
             Message::DriveCommand { node, hz, seq } if node == self.id => {

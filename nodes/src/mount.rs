@@ -791,10 +791,6 @@ impl MountCore {
         }
     }
 
-    pub fn coordinator(&self) -> &MountCoordinator {
-        &self.c
-    }
-
     fn axis_of(&self, n: u8) -> Option<usize> {
         self.ids.axis_of_controller(n).map(usize::from)
     }
