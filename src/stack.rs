@@ -482,18 +482,25 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     tool.enable(AxisMask::BOTH, long)
         .await
         .context("SYNC stopped")?;
+    // t = 0 of a step is the cycle its first command reaches the drive, which the plant marks:
+    // on a real bus the setpoint may be delivered cycles after this task sent it, and a window
+    // that began on the rise would measure the overshoot from there.
     let mut starts = Vec::new();
     for sp in &a.setpoints {
-        let node = ids.axis(sp.axis.index()).controller;
+        let i = sp.axis.index() as usize;
+        let sent = {
+            let mut p = lock(&sys.plant);
+            p.mark_first_actuation(i, None);
+            p.cycle(i).unwrap_or(0) + 1
+        };
         tool.send(Message::Setpoint {
-            node,
+            node: ids.axis(sp.axis.index()).controller,
             mode: sp.mode,
             seq: 1,
             value: sp.value as f32,
         })
         .await;
-        let i = sp.axis.index() as usize;
-        starts.push((*sp, lock(&sys.plant).cycle(i).unwrap_or(0) + 1));
+        starts.push((*sp, sent));
     }
     let cycles = (a.duration_s / ts).round() as u32;
     let live = !a.json && std::io::stderr().is_terminal();
@@ -548,9 +555,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let plant = sys.plant.clone();
     let report = sys.shutdown().await;
     let mut axes = Vec::new();
-    for (sp, start) in starts {
+    for (sp, sent) in starts {
         let i = sp.axis.index() as usize;
         let p = lock(&plant);
+        // A setpoint that never moved the drive (zero, or refused) is measured from its sending.
+        let start = p.first_actuation(i).unwrap_or(sent);
         let h: Vec<_> = p
             .history(i)
             .iter()

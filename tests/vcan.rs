@@ -795,7 +795,8 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     };
     let on_can = run(&["--can", &iface]);
     let in_memory = run(&[]);
-    // Same tolerance as the other bus comparisons: the setpoint may land one cycle apart.
+    // The step's t = 0 is the cycle it reaches the drive, wherever the bus delivers the
+    // setpoint; the tolerance of the other bus comparisons stays.
     for (k, tol) in [
         ("tss_s", 2.0 * TS + 1e-9),
         ("overshoot_pct", 0.5),
@@ -812,7 +813,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
             );
             assert!(
                 (a - b).abs() <= tol,
-                "axis {axis} {k}: can {a} vs memory {b}"
+                "axis {axis} {k}: can {a} vs memory {b}\non CAN: {on_can:#}\nin memory: {in_memory:#}"
             );
         }
     }
