@@ -8,6 +8,5 @@ pub mod hw;
 pub mod plot;
 pub mod remote;
 pub mod report;
-pub mod stack;
 pub mod sysid;
 pub mod telescope;

@@ -82,3 +82,20 @@ fn unreadable_file_names_the_path() {
 fn built_in_copy_equals_the_shipped_file() {
     assert_eq!(torus::config::BUILTIN, SHIPPED);
 }
+
+/// The observatory's reference values in `torus_control::paper` (which the nodes' tests use
+/// without a configuration file) are the shipped file's.
+#[test]
+fn shipped_site_and_mount_are_the_papers() {
+    use torus_control::paper;
+    let cfg = load_variant(|s| s.to_string()).expect("valid");
+    assert_eq!(cfg.site, paper::site());
+    assert_eq!(cfg.mount.working_area(), paper::working_area());
+    assert_eq!(cfg.mount.frame().park, paper::PARK_DEG);
+    let setup = cfg.mount_setup(true).expect("mount setup");
+    assert_eq!(
+        (setup.slew_velocity_deg_s, setup.slew_acceleration_deg_s2),
+        (4.0, 2.0),
+        "nodes/tests/common's mount setup"
+    );
+}

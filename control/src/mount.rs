@@ -497,25 +497,9 @@ mod tests {
     use super::*;
     use crate::astro::hadec_to_altaz;
 
+    /// The shipped working area (the paper's links and the observatory's limits).
     pub(crate) fn area() -> WorkingArea {
-        WorkingArea {
-            geometry: MountGeometry {
-                alpha_deg: 90.0 - 4.6015,
-                l1_m: 0.35,
-                l2_m: 1.1,
-                rear_m: 0.45,
-                tube_radius_m: 0.2,
-            },
-            ra_range_deg: [-100.0, 100.0],
-            dec_range_deg: [-180.0, 180.0],
-            horizon_deg: 10.0,
-            flip_limit_deg: 5.0,
-            pier: Pier {
-                radius_m: 0.12,
-                top_m: -0.5,
-            },
-            zones: vec![],
-        }
+        crate::paper::working_area()
     }
 
     #[test]

@@ -132,3 +132,46 @@ pub fn reported(
         u_max_hz,
     })
 }
+
+/// The observatory of the paper: Observatorio Astronómico, Universidad Sergio Arboleda,
+/// Bogotá, with a typical night's air for refraction. The shipped `[site]` holds the same
+/// (`tests/config.rs` keeps them equal); a deployment's configuration is what the mount uses.
+pub fn site() -> crate::astro::Site {
+    crate::astro::Site {
+        latitude_deg: 4.6015,
+        longitude_deg: -74.0661,
+        height_m: 2640.0,
+        dut1_s: 0.0,
+        pressure_hpa: 750.0,
+        temperature_c: 14.0,
+        relative_humidity: 0.7,
+        wavelength_um: 0.55,
+    }
+}
+
+/// The paper's park (section VI): RA 0°, Dec −90°, counterweight down and the tube on the
+/// polar axis; the incremental encoders count from here.
+pub const PARK_DEG: [f64; 2] = [0.0, -90.0];
+
+/// The mount's working area with the paper's links (section VI) and the shipped limits
+/// (`[mount]`; `tests/config.rs` keeps them equal).
+pub fn working_area() -> crate::mount::WorkingArea {
+    crate::mount::WorkingArea {
+        geometry: crate::kinematics::MountGeometry {
+            alpha_deg: 85.3985,
+            l1_m: 0.35,
+            l2_m: 1.1,
+            rear_m: 0.45,
+            tube_radius_m: 0.2,
+        },
+        ra_range_deg: [-100.0, 100.0],
+        dec_range_deg: [-180.0, 180.0],
+        horizon_deg: 10.0,
+        flip_limit_deg: 5.0,
+        pier: crate::mount::Pier {
+            radius_m: 0.12,
+            top_m: -0.5,
+        },
+        zones: Vec::new(),
+    }
+}

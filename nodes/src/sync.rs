@@ -36,6 +36,25 @@ pub enum SyncMode {
     },
 }
 
+/// Stepped SYNC: a drive that is alive and commanded is waited for up to `STEP_MAX_WAIT`; one
+/// whose commander (or itself) has been silent for `STEP_LIVENESS` is stepped past. Generous,
+/// so that a loaded machine or a VM under TCG never breaks the lock-step (3 s was exceeded once
+/// in 6 000 cycles with eight node processes under TCG).
+const STEP_LIVENESS: Duration = Duration::from_secs(10);
+const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
+
+impl SyncMode {
+    /// Stepped SYNC over both axes' drives and encoders.
+    pub fn stepped(ids: &torus_protocol::nodes::NodeIds) -> Self {
+        SyncMode::Stepped {
+            drivers: vec![ids.ascension.driver, ids.declination.driver],
+            encoders: vec![ids.ascension.encoder, ids.declination.encoder],
+            liveness: STEP_LIVENESS,
+            max_wait: STEP_MAX_WAIT,
+        }
+    }
+}
+
 pub struct SyncNode {
     pub id: u8,
     pub timing: Timing,

@@ -8,54 +8,18 @@ use std::time::Duration;
 
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
-use torus_control::controller::Controller;
-use torus_protocol::nodes::AxisNodes;
+use torus_control::axis::Axis;
 use torus_protocol::{Message, RawFrame};
 
 use crate::bus::{BusError, CanBus, MemoryBus, MemoryHub};
-use crate::controller::{AxisControllerNode, AxisLimits, ControllerReport};
-use crate::driver::{DriverNode, DriverReport};
-use crate::encoder::{EncoderNode, EncoderReport};
+use crate::controller::ControllerReport;
+use crate::driver::DriverReport;
+use crate::encoder::EncoderReport;
 use crate::hardware::{SimDrive, SimEncoder};
-use crate::node::{Port, Timing};
+use crate::node::Port;
+use crate::plan::{Attach, NodePlan, StopSignal};
 use crate::plant::SharedPlant;
-use crate::sync::{SyncMode, SyncNode, SyncReport};
-
-pub struct AxisSetup {
-    pub ids: AxisNodes,
-    /// Run this axis' controller node (off for open-loop experiments, where a tool drives).
-    pub run_controller: bool,
-    pub velocity: Controller,
-    pub position: Controller,
-    pub limits: AxisLimits,
-}
-
-pub struct SystemSetup {
-    pub timing: Timing,
-    pub counts_per_rev: f64,
-    pub limit_hz: i32,
-    pub max_step_counts: i64,
-    pub plant: SharedPlant,
-    pub axes: [AxisSetup; 2],
-    pub sync_id: u8,
-    pub sync_mode: SyncMode,
-    pub hub_capacity: usize,
-}
-
-/// A stop signal every node task listens to.
-#[derive(Clone)]
-pub struct StopSignal(watch::Receiver<bool>);
-
-impl StopSignal {
-    pub fn pair() -> (watch::Sender<bool>, StopSignal) {
-        let (tx, rx) = watch::channel(false);
-        (tx, StopSignal(rx))
-    }
-
-    pub async fn wait(mut self) {
-        let _ = self.0.wait_for(|s| *s).await;
-    }
-}
+use crate::sync::SyncReport;
 
 /// Handles of one axis' node tasks; each can be aborted alone to simulate a dead process.
 pub struct AxisTasks {
@@ -63,9 +27,6 @@ pub struct AxisTasks {
     pub driver: JoinHandle<Result<DriverReport, BusError>>,
     pub controller: JoinHandle<Result<ControllerReport, BusError>>,
 }
-
-/// Opens a new connection to the bus for one node.
-pub type Attach<B> = std::sync::Arc<dyn Fn() -> Result<B, BusError> + Send + Sync>;
 
 pub struct RunningSystem<B = MemoryBus> {
     attach: Attach<B>,
@@ -84,71 +45,55 @@ pub struct SystemReport {
 }
 
 impl RunningSystem<MemoryBus> {
-    /// Spawn every node on a fresh in-memory hub. Must run inside a tokio runtime.
-    pub fn spawn(setup: SystemSetup) -> Self {
-        let hub = MemoryHub::new(setup.hub_capacity);
+    /// Spawn every node of `plan` on a fresh in-memory hub, on the simulated `plant`. Must run
+    /// inside a tokio runtime.
+    pub fn spawn(plan: NodePlan, plant: SharedPlant) -> Self {
+        let hub = MemoryHub::new(HUB_CAPACITY);
         let attach: Attach<MemoryBus> = std::sync::Arc::new(move || Ok(hub.attach()));
-        match Self::spawn_on(setup, attach) {
+        match Self::spawn_on(plan, plant, attach) {
             Ok(s) => s,
             Err(_) => unreachable!("attaching to a memory hub cannot fail"),
         }
     }
 }
 
+/// Frames a slow reader of the in-memory hub may fall behind before it is told it lagged.
+const HUB_CAPACITY: usize = 8192;
+
 impl<B: CanBus + 'static> RunningSystem<B> {
-    /// Spawn every node, each on its own connection from `attach` (e.g. one SocketCAN socket
-    /// per node, as separate processes would have).
-    pub fn spawn_on(setup: SystemSetup, attach: Attach<B>) -> Result<Self, BusError> {
+    /// Spawn every node of `plan` on the simulated `plant`, each on its own connection from
+    /// `attach` (e.g. one SocketCAN socket per node, as separate processes would have).
+    pub fn spawn_on(
+        plan: NodePlan,
+        plant: SharedPlant,
+        attach: Attach<B>,
+    ) -> Result<Self, BusError> {
         let (stop, signal) = StopSignal::pair();
         let mut axes = Vec::new();
-        for (i, ax) in setup.axes.into_iter().enumerate() {
-            let encoder = EncoderNode {
-                id: ax.ids.encoder,
-                hw: SimEncoder {
-                    plant: setup.plant.clone(),
+        for (i, axis) in Axis::ALL.into_iter().enumerate() {
+            let encoder = plan.encoder(
+                axis,
+                SimEncoder {
+                    plant: plant.clone(),
                     axis: i,
                 },
-                timing: setup.timing,
-                max_step_counts: setup.max_step_counts,
-            };
-            let driver = DriverNode {
-                id: ax.ids.driver,
-                axis: i as u8,
-                hw: SimDrive::new(setup.plant.clone(), i),
-                timing: setup.timing,
-                limit_hz: setup.limit_hz,
-            };
-            let controller = AxisControllerNode {
-                id: ax.ids.controller,
-                axis: i as u8,
-                encoder: ax.ids.encoder,
-                driver: ax.ids.driver,
-                timing: setup.timing,
-                counts_per_rev: setup.counts_per_rev,
-                limits: ax.limits,
-                velocity: ax.velocity,
-                position: ax.position,
-            };
+            );
+            let driver = plan.driver(axis, SimDrive::new(plant.clone(), i));
+            let controller = plan.controller(axis);
             axes.push(AxisTasks {
                 encoder: tokio::spawn(encoder.run(attach()?, signal.clone().wait())),
                 driver: tokio::spawn(driver.run(attach()?, signal.clone().wait())),
-                controller: if ax.run_controller {
+                controller: if plan.axes[i].run_controller {
                     tokio::spawn(controller.run(attach()?, signal.clone().wait()))
                 } else {
                     tokio::spawn(async { Ok(ControllerReport::default()) })
                 },
             });
         }
-        let sync = SyncNode {
-            id: setup.sync_id,
-            timing: setup.timing,
-            mode: setup.sync_mode,
-            max_cycles: None,
-        };
-        let sync = tokio::spawn(sync.run(attach()?, signal.wait()));
+        let sync = tokio::spawn(plan.sync_node().run(attach()?, signal.wait()));
         Ok(Self {
             attach,
-            plant: setup.plant,
+            plant,
             axes,
             sync,
             stop,
@@ -180,6 +125,88 @@ impl<B: CanBus + 'static> RunningSystem<B> {
         }
         rep.sync = self.sync.await.ok().and_then(Result::ok);
         rep
+    }
+}
+
+/// One axis' step for [`RunningSystem::step_both`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepRequest {
+    pub mode: torus_protocol::can::SetpointMode,
+    pub reference: f64,
+    /// A load step at the plant input: `(cycles after the step, Hz)`.
+    pub load: Option<(u32, f64)>,
+    /// Cycles to record after the step.
+    pub periods: u32,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("SYNC stopped (no SYNC for {0:?})")]
+    SyncStopped(Duration),
+    #[error("the step never reached the drives (setpoint refused?)")]
+    NeverActuated,
+}
+
+impl<B: CanBus + 'static> RunningSystem<B> {
+    /// Enable both axes, step each to its reference at once and return each axis' true
+    /// trajectory: `periods + 1` samples from the cycle its first command reached the drive
+    /// (the step's t = 0), whichever cycle the bus delivered the setpoint in. The load comes a
+    /// fixed number of cycles after that, marked by the plant itself, so nothing depends on
+    /// when this task looks. `within`: the longest the bus may go without a SYNC.
+    pub async fn step_both(
+        &self,
+        tool_id: u8,
+        ids: &torus_protocol::nodes::NodeIds,
+        steps: [StepRequest; 2],
+        within: Duration,
+    ) -> Result<[Vec<crate::plant::TruthSample>; 2], StepError> {
+        use crate::plant::lock;
+        let mut tool = self.tool(tool_id)?;
+        let stopped = || StepError::SyncStopped(within);
+        tool.wait_syncs(5, within).await.ok_or_else(stopped)?;
+        tool.enable(torus_protocol::can::AxisMask::BOTH, within)
+            .await
+            .ok_or_else(stopped)?;
+        let sent = {
+            let mut p = lock(&self.plant);
+            [0, 1].map(|i| {
+                p.mark_first_actuation(i, steps[i].load);
+                p.cycle(i).unwrap_or(0)
+            })
+        };
+        for (i, step) in steps.iter().enumerate() {
+            tool.send(Message::Setpoint {
+                node: ids.axis(i as u8).controller,
+                mode: step.mode,
+                seq: 1,
+                value: step.reference as f32,
+            })
+            .await;
+        }
+        let start = loop {
+            tool.wait_syncs(1, within).await.ok_or_else(stopped)?;
+            let p = lock(&self.plant);
+            let start = [0, 1].map(|i| p.first_actuation(i));
+            if let [Some(a), Some(d)] = start
+                && p.cycle(0).unwrap_or(0) > a + steps[0].periods
+                && p.cycle(1).unwrap_or(0) > d + steps[1].periods
+            {
+                break [a, d];
+            }
+            if start.iter().any(Option::is_none) && p.cycle(0).unwrap_or(0) > sent[0] + 1000 {
+                return Err(StepError::NeverActuated);
+            }
+        };
+        let p = lock(&self.plant);
+        Ok([0, 1].map(|i| {
+            p.history(i)
+                .iter()
+                .filter(|s| s.cycle >= start[i] && s.cycle <= start[i] + steps[i].periods)
+                .copied()
+                .collect()
+        }))
     }
 }
 

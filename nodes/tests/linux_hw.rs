@@ -11,7 +11,8 @@ use torus_nodes::hardware::{DriveHardware, EncoderHardware};
 use torus_nodes::linux::fake::{FakeKernel, FakeLine};
 use torus_nodes::linux::{CounterEncoder, LinuxDrive, OutputLine, PwmChannel};
 use torus_nodes::node::Port;
-use torus_nodes::system::{StopSignal, Tool};
+use torus_nodes::plan::StopSignal;
+use torus_nodes::system::Tool;
 use torus_protocol::Message;
 use torus_protocol::can::{AxisMask, DriveState, FaultCode, MountCommandKind};
 

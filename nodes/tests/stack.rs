@@ -71,7 +71,7 @@ fn reference_run(axis: Axis, lp: LoopKind, duration: f64) -> (metrics::StepInfo,
 /// within 2 periods, overshoot within 0.5 percentage points, u_max within 1 kHz (the bus
 /// carries whole Hz and the setpoint lands one cycle after the controller's first sample).
 async fn step_matches_in_process(lp: LoopKind, duration: f64, sync: SyncMode) {
-    let sys = RunningSystem::spawn(setup(sync, false));
+    let sys = spawn(setup(sync, false));
     let ids = NodeIds::default();
     let mut tool = sys.tool(ids.tool).expect("tool");
     // Let every node come up and be heard.
@@ -158,7 +158,7 @@ async fn running_velocity_system(
     RunningSystem,
     torus_nodes::system::Tool<torus_nodes::bus::MemoryBus>,
 ) {
-    let sys = RunningSystem::spawn(setup(SyncMode::RealTime, wall_clock));
+    let sys = spawn(setup(SyncMode::RealTime, wall_clock));
     let ids = NodeIds::default();
     let mut tool = sys.tool(ids.tool).expect("tool");
     tool.wait_syncs(5, LONG).await;
@@ -500,7 +500,7 @@ async fn steady_velocity_error(edge_timing: bool) -> f64 {
             ..Default::default()
         },
     );
-    let sys = RunningSystem::spawn(s);
+    let sys = spawn(s);
     let ids = NodeIds::default();
     let mut tool = sys.tool(ids.tool).expect("tool");
     tool.wait_syncs(5, LONG).await;

@@ -1,6 +1,8 @@
 //! `torus bench`: throughput and latency figures.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
 
 use clap::Args;
 use serde_json::json;
@@ -10,7 +12,13 @@ use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::{ControllerKind, LoopController};
 use torus_control::scenario::{self, TestKind};
 
-use super::{network_runtime, print_json, runtime};
+use torus_nodes::bus::{CanBus, SocketCanBus};
+use torus_nodes::plan::Attach;
+use torus_nodes::system::RunningSystem;
+use torus_protocol::Message;
+use torus_protocol::can::{AxisMask, MountCommandKind, SetpointMode};
+
+use super::{network_runtime, open_bus, print_json, runtime};
 
 #[derive(Args)]
 pub(crate) struct BenchArgs {
@@ -247,14 +255,14 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     let rt = runtime()?;
     // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
     // the 10 ms period, for the frames per cycle and bus load the mount will see.
-    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, a.cycles, false))?;
+    let stack = rt.block_on(bench_stack(cfg, None, a.cycles, false))?;
     figures.insert("stack_memory_stepped".into(), stack);
-    let stack = rt.block_on(torus::stack::bench_stack(cfg, None, 300, true))?;
+    let stack = rt.block_on(bench_stack(cfg, None, 300, true))?;
     figures.insert("stack_memory_real_time".into(), stack);
     if let Some(iface) = &a.can {
-        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), a.cycles, false))?;
+        let stack = rt.block_on(bench_stack(cfg, Some(iface), a.cycles, false))?;
         figures.insert(format!("stack_{iface}_stepped"), stack);
-        let stack = rt.block_on(torus::stack::bench_stack(cfg, Some(iface), 300, true))?;
+        let stack = rt.block_on(bench_stack(cfg, Some(iface), 300, true))?;
         figures.insert(format!("stack_{iface}_real_time"), stack);
     }
     if a.json {
@@ -268,4 +276,162 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Bits on the wire of a classic 11-bit data frame with `n` data bytes: 47 fixed bits
+/// (SOF, id, control, CRC, ACK, EOF, intermission) + 8n, plus worst-case stuffing of the
+/// 34 + 8n stuffable bits (one stuff bit per 4 after the first).
+fn frame_bits(n: usize, worst_case: bool) -> f64 {
+    let data = 8 * n;
+    let stuff = if worst_case { (34 + data - 1) / 4 } else { 0 };
+    (47 + data + stuff) as f64
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Latency from an axis' encoder sample to its drive command (as a bus observer sees them),
+/// and frames/bus load per cycle, over `cycles` stepped cycles of both axes moving.
+///
+/// `real_time`: SYNC from the period timer (heartbeats then arrive at their true rate relative
+/// to cycles, so frames per cycle and bus load are the mount's); otherwise stepped.
+async fn bench_stack(
+    cfg: &TorusConfig,
+    iface: Option<&str>,
+    cycles: u32,
+    real_time: bool,
+) -> anyhow::Result<serde_json::Value> {
+    let plant = cfg.plant_sim()?.shared();
+    let plan = cfg.node_plan(!real_time, None)?;
+    match iface {
+        None => {
+            bench_on(
+                cfg,
+                RunningSystem::spawn(plan, plant),
+                cycles,
+                "memory",
+                real_time,
+            )
+            .await
+        }
+        Some(i) => {
+            let name = i.to_string();
+            open_bus(i)?;
+            let attach: Attach<SocketCanBus> =
+                std::sync::Arc::new(move || SocketCanBus::open(&name));
+            bench_on(
+                cfg,
+                RunningSystem::spawn_on(plan, plant, attach)?,
+                cycles,
+                i,
+                real_time,
+            )
+            .await
+        }
+    }
+}
+
+async fn bench_on<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    cycles: u32,
+    bus: &str,
+    real_time: bool,
+) -> anyhow::Result<serde_json::Value> {
+    let sync_label = if real_time { "real-time" } else { "stepped" };
+    let ids = cfg.bus.nodes;
+    let mut tool = sys.tool(ids.tool)?;
+    let long = Duration::from_secs(30);
+    tool.wait_syncs(5, long).await.context("no SYNC")?;
+    tool.enable(AxisMask::BOTH, long)
+        .await
+        .context("SYNC stopped")?;
+    for node in [ids.ascension.controller, ids.declination.controller] {
+        tool.send(Message::Setpoint {
+            node,
+            mode: SetpointMode::Velocity,
+            seq: 1,
+            value: 5.0,
+        })
+        .await;
+    }
+    tool.wait_syncs(10, long).await.context("SYNC stopped")?;
+    let enc = [ids.ascension.encoder, ids.declination.encoder];
+    let drv = [ids.ascension.driver, ids.declination.driver];
+    let mut sample_at: [Option<(u16, tokio::time::Instant)>; 2] = [None, None];
+    let mut latencies = Vec::with_capacity(2 * cycles as usize);
+    let mut frames = 0u64;
+    let mut bits_nominal = 0.0;
+    let mut bits_worst = 0.0;
+    let mut seen = 0u32;
+    let started = tokio::time::Instant::now();
+    while seen < cycles {
+        let frame = match tokio::time::timeout(long, tool.port.bus.recv()).await {
+            Ok(Ok(f)) => f,
+            Ok(Err(e)) if e.is_fatal() => return Err(e.into()),
+            Ok(Err(_)) => continue,
+            Err(_) => bail!("bus went quiet"),
+        };
+        let now = tokio::time::Instant::now();
+        frames += 1;
+        bits_nominal += frame_bits(frame.data().len(), false);
+        bits_worst += frame_bits(frame.data().len(), true);
+        match Message::decode(&frame) {
+            Ok(Message::Sync { .. }) => seen += 1,
+            Ok(Message::EncoderSample { node, seq, .. }) => {
+                if let Some(i) = enc.iter().position(|e| *e == node) {
+                    sample_at[i] = Some((seq, now));
+                }
+            }
+            Ok(Message::DriveCommand { node, seq, .. }) => {
+                if let Some(i) = drv.iter().position(|d| *d == node)
+                    && let Some((s, t)) = sample_at[i]
+                    && s == seq
+                {
+                    latencies.push(now.duration_since(t).as_secs_f64() * 1e6);
+                }
+            }
+            _ => {}
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    // Disable before stopping the nodes, or the drives' watchdogs fault (rightly) on the way out.
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, long).await;
+    let report = sys.shutdown().await;
+    let inside: Vec<_> = report
+        .controllers
+        .iter()
+        .flatten()
+        .map(|c| c.cycle_latency)
+        .collect();
+    latencies.sort_by(f64::total_cmp);
+    // The observer does not hear its own frames; every node's frames reach it.
+    let per_cycle = frames as f64 / f64::from(cycles);
+    let period = cfg.control.period_s;
+    let load = |bitrate: f64, bits: f64| 100.0 * bits / f64::from(cycles) / (bitrate * period);
+    Ok(json!({
+        "bus": bus,
+        "sync": sync_label,
+        "cycles": cycles,
+        "wall_s": wall,
+        "cycles_per_s": f64::from(cycles) / wall,
+        "controller_latency_us": inside,
+        "observer_latency_us": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last(), "n": latencies.len()},
+        "frames_per_cycle": per_cycle,
+        "bits_per_cycle": {"nominal": bits_nominal / f64::from(cycles), "worst_case_stuffing": bits_worst / f64::from(cycles)},
+        "bus_load_pct": {
+            "1000kbit": {"nominal": load(1e6, bits_nominal), "worst": load(1e6, bits_worst)},
+            "500kbit": {"nominal": load(5e5, bits_nominal), "worst": load(5e5, bits_worst)},
+        },
+    }))
 }

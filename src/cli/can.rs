@@ -1,11 +1,17 @@
 //! `torus can`: tools on a CAN interface.
 
+use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
+use serde_json::json;
 use torus::config::TorusConfig;
 use torus_control::axis::Axis;
+use torus_nodes::bus::{BusError, CanBus};
+use torus_nodes::node::Port;
+use torus_nodes::runtime::shutdown_signal;
 use torus_protocol::can::{MountCommandKind, SetpointMode};
+use torus_protocol::{Message, RawFrame};
 
-use super::runtime;
+use super::{open_bus, runtime};
 
 #[derive(Args)]
 pub(crate) struct CanArgs {
@@ -63,14 +69,12 @@ pub(crate) enum AxesArg {
 
 /// `torus can dump|dbc|command|setpoint|estop`.
 pub(crate) fn run(cfg: &TorusConfig, a: CanArgs) -> anyhow::Result<()> {
-    use torus::stack;
-    use torus_protocol::Message;
     use torus_protocol::can::AxisMask;
     let iface = |o: Option<String>| o.unwrap_or_else(|| cfg.bus.interface.clone());
     let rt = runtime()?;
     match a.command {
         CanCommand::Dump { can, count, json } => {
-            rt.block_on(stack::can_dump(cfg, &iface(can), count, json))
+            rt.block_on(can_dump(cfg, &iface(can), count, json))
         }
         CanCommand::Dbc => {
             print!("{}", torus_protocol::dbc::generate(&cfg.bus.nodes));
@@ -83,7 +87,7 @@ pub(crate) fn run(cfg: &TorusConfig, a: CanArgs) -> anyhow::Result<()> {
                 AxesArg::Both => AxisMask::BOTH,
             };
             let m = Message::MountCommand { command, axes };
-            rt.block_on(stack::can_send(cfg, &iface(can), m))
+            rt.block_on(can_send(cfg, &iface(can), m))
         }
         CanCommand::Setpoint {
             axis,
@@ -101,13 +105,77 @@ pub(crate) fn run(cfg: &TorusConfig, a: CanArgs) -> anyhow::Result<()> {
                 seq: 1,
                 value: value as f32,
             };
-            rt.block_on(stack::can_send(cfg, &iface(can), m))
+            rt.block_on(can_send(cfg, &iface(can), m))
         }
         CanCommand::Estop { can } => {
             let m = Message::EStop {
                 source: cfg.bus.nodes.tool,
             };
-            rt.block_on(stack::can_send(cfg, &iface(can), m))
+            rt.block_on(can_send(cfg, &iface(can), m))
         }
     }
+}
+
+/// `torus can dump`: decode live frames with the catalogue, like candump with the DBC.
+async fn can_dump(
+    cfg: &TorusConfig,
+    iface: &str,
+    count: Option<u64>,
+    json_out: bool,
+) -> anyhow::Result<()> {
+    let mut bus = open_bus(iface)?;
+    let mut n = 0u64;
+    let start = tokio::time::Instant::now();
+    let names = cfg.bus.nodes;
+    loop {
+        if count.is_some_and(|c| n >= c) {
+            return Ok(());
+        }
+        let frame = tokio::select! {
+            f = bus.recv() => f,
+            _ = shutdown_signal() => return Ok(()),
+        };
+        let t = start.elapsed().as_secs_f64();
+        match frame {
+            Ok(f) => {
+                n += 1;
+                let decoded = Message::decode(&f);
+                let who = names.name_of(f.node()).unwrap_or(if f.node() == 0 {
+                    "broadcast"
+                } else {
+                    "?"
+                });
+                if json_out {
+                    let v = match &decoded {
+                        Ok(m) => {
+                            json!({"t": t, "id": f.id, "data": f.data(), "node": who, "message": format!("{m:?}")})
+                        }
+                        Err(e) => {
+                            json!({"t": t, "id": f.id, "data": f.data(), "node": who, "error": e.to_string()})
+                        }
+                    };
+                    println!("{v}");
+                } else {
+                    match decoded {
+                        Ok(m) => println!("{t:>10.4}  {f:<32} {who:<14} {m:?}"),
+                        Err(e) => println!("{t:>10.4}  {f:<32} {who:<14} INVALID: {e}"),
+                    }
+                }
+            }
+            Err(BusError::Foreign(what)) => println!("{t:>10.4}  (not ours) {what}"),
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+/// `torus can command|setpoint|estop`: put one operator frame on the bus.
+async fn can_send(cfg: &TorusConfig, iface: &str, msg: Message) -> anyhow::Result<()> {
+    let frame: RawFrame = msg.encode().context("refusing to send")?;
+    let mut port = Port::new(open_bus(iface)?, cfg.bus.nodes.tool);
+    port.bus
+        .send(frame)
+        .await
+        .with_context(|| format!("sending on {iface}"))?;
+    println!("sent {frame}  {msg:?}");
+    Ok(())
 }

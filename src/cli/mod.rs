@@ -45,10 +45,11 @@ fn multi_thread_runtime(workers: Option<usize>) -> anyhow::Result<tokio::runtime
     b.enable_all().build().context("starting the async runtime")
 }
 
-/// `{"out": …, "samples": …}` from experiment and record, for a person.
-pub(crate) fn print_written(out: &serde_json::Value) {
-    let file = out["out"].as_str().unwrap_or_default();
-    println!("{} samples written to {file}", out["samples"]);
+/// A SocketCAN interface, with the command that brings it up if it is not.
+pub(crate) fn open_bus(iface: &str) -> anyhow::Result<torus_nodes::bus::SocketCanBus> {
+    torus_nodes::bus::SocketCanBus::open(iface).with_context(|| {
+        format!("is `{iface}` up? (`ip link show {iface}`; for tests: `ip link add {iface} type vcan && ip link set up {iface}`)")
+    })
 }
 
 pub(crate) fn print_json(v: &impl serde::Serialize) -> anyhow::Result<()> {

@@ -1,12 +1,20 @@
 //! `torus node`: one node of the stack in this process.
 
-use std::path::PathBuf;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
-use clap::Args;
-use torus::config::TorusConfig;
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use torus::config::{Backend as BoxBackend, TorusConfig};
 use torus_control::axis::Axis;
+use torus_nodes::bus::SocketCanBus;
+use torus_nodes::hardware::serve_plant;
+use torus_nodes::plan::{Attach, Backend, BusNode, StopSignal};
+use torus_nodes::plant::{SharedPlant, lock};
+use torus_nodes::runtime::shutdown_signal;
 
-use super::runtime;
+use super::{open_bus, runtime};
 
 #[derive(Args)]
 #[command(
@@ -18,7 +26,7 @@ report of what it counted and exits 0.\n\nExamples:\n  \
 )]
 pub(crate) struct NodeCliArgs {
     #[arg(value_enum)]
-    kind: torus::stack::NodeKind,
+    kind: NodeKind,
     /// Axis of encoder, driver and controller nodes.
     #[arg(long, value_enum)]
     axis: Option<Axis>,
@@ -39,16 +47,171 @@ pub(crate) struct NodeCliArgs {
     record: Option<PathBuf>,
 }
 
-/// `torus node KIND`.
+/// Which program this process is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum NodeKind {
+    Encoder,
+    Driver,
+    Controller,
+    Sync,
+    /// The simulated telescope, serving the plant link ([simulation] in the config).
+    Plant,
+    /// The Zenoh bridge ([bridge] in the config).
+    Bridge,
+    /// The mount coordinator: GOTO, tracking, park ([mount] and [site] in the config).
+    Mount,
+}
+
+impl NodeKind {
+    fn name(self) -> String {
+        format!("{self:?}").to_lowercase()
+    }
+}
+
+/// Simulation only: generous, so a loaded machine (or a VM under TCG) does not fault the
+/// encoder; a dead plant answers "connection refused" at once anyway.
+const PLANT_LINK_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// `torus node KIND`: until SIGINT/SIGTERM.
 pub(crate) fn run(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
-    let args = torus::stack::NodeArgs {
-        kind: a.kind,
-        axis: a.axis,
-        box_name: a.box_name,
-        iface: a.can.unwrap_or_else(|| cfg.bus.interface.clone()),
-        stepped: a.stepped,
-        cycles: a.cycles,
-        record: a.record,
+    runtime()?.block_on(run_node(cfg, a))
+}
+
+async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
+    let iface = a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone());
+    let bx = match &a.box_name {
+        Some(n) => Some((n.clone(), cfg.box_config(n)?.clone())),
+        None => None,
     };
-    runtime()?.block_on(torus::stack::run_node(cfg, args))
+    if let (Some((n, b)), Some(axis)) = (&bx, a.axis)
+        && b.axis != axis
+    {
+        bail!("--axis {axis} but box `{n}` drives the {} axis", b.axis);
+    }
+    if let Some((n, b)) = &bx
+        && !b.nodes.contains(&a.kind.name())
+    {
+        bail!(
+            "box `{n}` does not run the {} node (boxes.{n}.nodes = {:?})",
+            a.kind.name(),
+            b.nodes
+        );
+    }
+    let axis = a.axis.or(bx.as_ref().map(|(_, b)| b.axis));
+    let axis = || {
+        axis.context(
+            "this node belongs to an axis: pass --axis ascension|declination or --box NAME",
+        )
+    };
+    let node = match a.kind {
+        NodeKind::Mount => {
+            let bus = open_bus(&iface)?;
+            let r = cfg
+                .mount_node(a.stepped)?
+                .run(bus, shutdown_signal())
+                .await?;
+            return print_report("mount", &r);
+        }
+        NodeKind::Bridge => {
+            let bus = open_bus(&iface)?;
+            let session = torus::remote::bridge_session(cfg, None).await?;
+            let r = torus::remote::run_bridge(cfg, bus, session, shutdown_signal()).await?;
+            return print_report("bridge", &r);
+        }
+        NodeKind::Plant => return run_plant(cfg, a.record.as_deref()).await,
+        NodeKind::Encoder => BusNode::Encoder(axis()?),
+        NodeKind::Driver => BusNode::Driver(axis()?),
+        NodeKind::Controller => BusNode::Controller(axis()?),
+        NodeKind::Sync => BusNode::Sync,
+    };
+    let backend = match bx {
+        Some((name, b)) if b.backend == BoxBackend::Linux => Backend::Devices {
+            devices: b.devices(),
+            key: format!("boxes.{name}"),
+        },
+        _ => Backend::PlantLink {
+            addr: cfg.plant_link()?,
+            timeout: PLANT_LINK_TIMEOUT,
+        },
+    };
+    open_bus(&iface)?; // fail early with the helpful message
+    let attach: Attach<SocketCanBus> = std::sync::Arc::new(move || SocketCanBus::open(&iface));
+    let plan = cfg.node_plan(a.stepped, a.cycles)?;
+    let report = plan
+        .run(node, backend, attach, StopSignal::on_shutdown())
+        .await?;
+    match report {
+        torus_nodes::plan::NodeReport::Controller {
+            controller,
+            sync: Some(sync),
+        } => {
+            print_report("sync", &sync)?;
+            print_report("controller", &controller)
+        }
+        torus_nodes::plan::NodeReport::Controller { controller, .. } => {
+            print_report("controller", &controller)
+        }
+        r => print_report(&a.kind.name(), &r),
+    }
+}
+
+fn print_report(kind: &str, report: &impl serde::Serialize) -> anyhow::Result<()> {
+    #[derive(serde::Serialize)]
+    struct Line<'a, R> {
+        node: &'a str,
+        report: &'a R,
+    }
+    println!("{}", serde_json::to_string(&Line { node: kind, report })?);
+    Ok(())
+}
+
+/// The simulated telescope, serving encoder reads and drive writes on the plant link.
+async fn run_plant(cfg: &TorusConfig, record: Option<&Path>) -> anyhow::Result<()> {
+    let addr = cfg.plant_link()?;
+    let socket = tokio::net::UdpSocket::bind(addr)
+        .await
+        .with_context(|| format!("binding the plant link on {addr}"))?;
+    let mut sim = cfg.plant_sim()?;
+    sim.set_recording(record.is_some());
+    let plant = sim.shared();
+    tracing::info!(%addr, "plant simulator serving");
+    tokio::select! {
+        r = serve_plant(socket, plant.clone()) => r.context("plant link")?,
+        _ = shutdown_signal() => {}
+    }
+    if let Some(path) = record {
+        write_truth(path, &plant)?;
+    }
+    #[derive(serde::Serialize)]
+    struct PlantReport {
+        cycles: [Option<u32>; 2],
+    }
+    let p = lock(&plant);
+    print_report(
+        "plant",
+        &PlantReport {
+            cycles: [p.cycle(0), p.cycle(1)],
+        },
+    )
+}
+
+/// The plant's true trajectory of both axes, CSV.
+fn write_truth(path: &Path, plant: &SharedPlant) -> anyhow::Result<()> {
+    let p = lock(plant);
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(w, "# torus plant truth: cycle period {} s", p.ts())?;
+    writeln!(w, "axis,cycle,position_deg,velocity_deg_s,applied_hz")?;
+    for axis in 0..2 {
+        for s in p.history(axis) {
+            writeln!(
+                w,
+                "{axis},{},{},{},{}",
+                s.cycle, s.position_deg, s.velocity_deg_s, s.applied_hz
+            )?;
+        }
+    }
+    w.flush()?;
+    Ok(())
 }

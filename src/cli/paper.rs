@@ -1,15 +1,18 @@
 //! `torus paper`: the paper's tables recomputed.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use serde_json::json;
 use torus::config::TorusConfig;
 use torus::report::{self, Overrides};
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
-use torus_control::scenario::TestKind;
+use torus_control::scenario::{self, TestKind, Trace};
+use torus_nodes::system::{RunningSystem, StepRequest};
+use torus_protocol::can::SetpointMode;
 
 use super::{LoopTiming, apply_timing, print_json, runtime, write_file};
 
@@ -64,10 +67,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
                     if progress {
                         eprint!("\rover the bus: {kind} {lp} {}        ", test.name());
                     }
-                    rows.extend(
-                        runtime()?
-                            .block_on(torus::stack::scenario_over_bus(cfg, lp, kind, test))?,
-                    );
+                    rows.extend(runtime()?.block_on(scenario_over_bus(cfg, lp, kind, test))?);
                 }
             }
         }
@@ -129,4 +129,65 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         println!("Figures written to {}", dir.display());
     }
     Ok(())
+}
+
+/// The paper's scenario for one loop and law through the node stack: every node a task on the
+/// in-memory bus, stepped SYNC, the encoder quantising as the real one does (and timing edges
+/// where `[simulation] edge_timing` says so). Both axes run at once; the figures come from the
+/// plant's true trajectory, one sample per cycle.
+async fn scenario_over_bus(
+    cfg: &TorusConfig,
+    lp: LoopKind,
+    kind: ControllerKind,
+    test: TestKind,
+) -> anyhow::Result<Vec<report::ScenarioRow>> {
+    if test == TestKind::Sidereal {
+        bail!("the sidereal test is not one of the paper's scenarios");
+    }
+    let mut cfg = cfg.clone();
+    for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
+        match lp {
+            LoopKind::Velocity => axis.velocity.controller = kind,
+            LoopKind::Position => axis.position.controller = kind,
+        }
+    }
+    let ts = cfg.control.period_s;
+    let specs = Axis::ALL.map(|axis| {
+        let b = cfg.loop_build(axis, lp, kind);
+        let mut spec = cfg.scenario(&b, test);
+        spec.substeps = 1;
+        spec.measurement.quantise = true;
+        (b, spec)
+    });
+    let mode = match lp {
+        LoopKind::Velocity => SetpointMode::Velocity,
+        LoopKind::Position => SetpointMode::Position,
+    };
+    let steps = specs.each_ref().map(|(_, spec)| StepRequest {
+        mode,
+        reference: spec.reference,
+        load: spec.load.map(|l| ((l.at_s / ts).round() as u32, l.hz)),
+        periods: (spec.duration_s / ts).round() as u32,
+    });
+    let sys = RunningSystem::spawn(cfg.node_plan(true, None)?, cfg.plant_sim()?.shared());
+    let ids = cfg.bus.nodes;
+    let run = sys
+        .step_both(ids.tool, &ids, steps, Duration::from_secs(600))
+        .await;
+    let _ = sys.shutdown().await;
+    let mut rows = Vec::new();
+    for ((b, spec), samples) in specs.into_iter().zip(run?) {
+        let mut tr = Trace::default();
+        let t0 = samples.first().map_or(0, |s| s.cycle);
+        for s in &samples {
+            tr.t.push(f64::from(s.cycle - t0) * ts);
+            tr.r.push(spec.reference);
+            tr.y.push(s.output(lp));
+            tr.u.push(s.applied_hz);
+        }
+        let m = scenario::evaluate(&spec, &tr);
+        let (_, design) = cfg.controller(&b)?;
+        rows.push(report::row(&b, test, &spec, &m, design));
+    }
+    Ok(rows)
 }

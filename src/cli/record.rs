@@ -1,12 +1,17 @@
 //! `torus record`: record an axis of a running stack for identification.
 
+use std::io::Write as _;
 use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::{Args, ValueEnum};
 use torus::config::TorusConfig;
 use torus_control::axis::Axis;
+use torus_nodes::bus::CanBus;
+use torus_nodes::runtime::shutdown_signal;
+use torus_protocol::Message;
 
-use super::{print_json, print_written, runtime};
+use super::{open_bus, print_json, runtime};
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
@@ -46,7 +51,7 @@ pub(crate) enum RecordTriggerArg {
 
 /// `torus record`.
 pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
-    let args = torus::stack::RecordArgs {
+    let args = RecordArgs {
         axis: a.axis,
         iface: a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone()),
         out: a.out.clone(),
@@ -59,10 +64,128 @@ pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
             },
         },
     };
-    let out = runtime()?.block_on(torus::stack::record(cfg, args))?;
+    let out = runtime()?.block_on(record(cfg, args))?;
     if a.json {
         return print_json(&out);
     }
-    print_written(&out);
+    println!("{} samples written to {}", out.samples, out.out);
     Ok(())
+}
+
+/// What `torus record --json` prints.
+#[derive(serde::Serialize)]
+struct Recorded {
+    out: String,
+    samples: usize,
+    /// SYNC cycles seen.
+    cycles: u32,
+    /// The row the trigger's setpoint went by.
+    trigger_row: Option<usize>,
+    missing_cycles: u32,
+    interrupted: bool,
+}
+
+struct RecordArgs {
+    axis: Axis,
+    iface: String,
+    out: PathBuf,
+    raw: Option<PathBuf>,
+    cycles: Option<u32>,
+    trigger: torus_nodes::recorder::Trigger,
+}
+
+/// `torus record`: what an axis did during normal operation, as an experiment file (the
+/// command from the drive's status, position and count-difference velocity from the encoder),
+/// and optionally every raw frame in candump `-L` format.
+async fn record(cfg: &TorusConfig, a: RecordArgs) -> anyhow::Result<Recorded> {
+    use torus_nodes::recorder::{AxisRecorder, Progress, Trigger};
+    let ts = cfg.control.period_s;
+    let ids = cfg.bus.nodes.axis(a.axis.index());
+    let mut bus = open_bus(&a.iface)?;
+    // Scripts (and the vcan test) wait for these lines: the socket is open; the trigger armed.
+    eprintln!("recording {} axis on {}", a.axis, a.iface);
+    if let Trigger::Setpoint { pretrigger } = a.trigger {
+        eprintln!(
+            "waiting for {pretrigger} cycles of history, then for a setpoint to the {} controller (node {})",
+            a.axis, ids.controller
+        );
+    }
+    let mut raw = match &a.raw {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let mut rec = AxisRecorder::new(ids, cfg.encoder.counts_per_rev, ts, a.trigger, a.cycles);
+    let mut syncs = 0u32;
+    let started = std::time::SystemTime::now();
+    let interrupted = tokio::select! {
+        r = async {
+            loop {
+                let frame = match bus.recv().await {
+                    Ok(f) => f,
+                    Err(e) if e.is_fatal() => return Err(e.into()),
+                    Err(_) => continue,
+                };
+                if let Some(w) = raw.as_mut() {
+                    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+                    let hex: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
+                    writeln!(w, "({t:.6}) {} {:03X}#{hex}", a.iface, frame.id)?;
+                }
+                let Ok(m) = Message::decode(&frame) else { continue };
+                if matches!(m, Message::Sync { .. }) {
+                    syncs += 1;
+                }
+                match rec.observe(&m) {
+                    Progress::Armed => eprintln!("armed: a setpoint now starts the recording"),
+                    Progress::Triggered => eprintln!("triggered by {m:?}"),
+                    Progress::Done => return Ok::<(), anyhow::Error>(()),
+                    Progress::Nothing => {}
+                }
+            }
+        } => { r?; false }
+        _ = shutdown_signal() => true,
+    };
+    if let Some(w) = raw.as_mut() {
+        w.flush()?;
+    }
+    let when = started
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let rows = rec.rows();
+    let missing = rec.missing();
+    if missing > 0 {
+        tracing::warn!(
+            missing,
+            "cycles missing from the recording (frames lost: a busy bus or this process too slow); `torus identify` refuses files with gaps"
+        );
+    }
+    let trigger_row = rec.trigger_row();
+    let trigger_text = match (a.trigger, trigger_row) {
+        (Trigger::Immediate, _) => "none".to_string(),
+        (Trigger::Setpoint { .. }, Some(k)) => format!("setpoint at row {k}"),
+        (Trigger::Setpoint { .. }, None) => "setpoint, never seen".to_string(),
+    };
+    let comments = [
+        ("torus record", format!("axis {} on {}", a.axis, a.iface)),
+        ("axis", a.axis.to_string()),
+        ("sample_time_s", ts.to_string()),
+        ("source", format!("bus {} from unix time {when}", a.iface)),
+        ("velocity", "count-difference".to_string()),
+        // Recorded mid-motion: identification estimates the initial state.
+        ("initial_state", "operating".to_string()),
+        ("trigger", trigger_text),
+        ("missing_cycles", missing.to_string()),
+        ("interrupted", interrupted.to_string()),
+    ];
+    torus::data::write(&a.out, &comments, &rows)?;
+    Ok(Recorded {
+        out: a.out.display().to_string(),
+        samples: rows.len(),
+        cycles: syncs,
+        trigger_row,
+        missing_cycles: missing,
+        interrupted,
+    })
 }

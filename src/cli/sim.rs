@@ -1,9 +1,22 @@
 //! `torus sim`: the whole stack on the simulated telescope.
 
+use std::io::IsTerminal;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
 use clap::Args;
 use torus::config::TorusConfig;
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::ControllerKind;
+use torus_nodes::bus::{CanBus, SocketCanBus};
+use torus_nodes::plan::Attach;
+use torus_nodes::plant::lock;
+use torus_nodes::runtime::shutdown_signal;
+use torus_nodes::system::{RunningSystem, SystemReport, Tool};
+use torus_protocol::Message;
+use torus_protocol::can::{AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode};
 
-use super::runtime;
+use super::{open_bus, print_json, runtime};
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
@@ -22,7 +35,7 @@ pub(crate) struct SimCliArgs {
     can: Option<String>,
     /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop) [default: both axes velocity 10].
     #[arg(long = "setpoint", value_name = "AXIS:MODE:VALUE")]
-    setpoints: Vec<torus::stack::SetpointArg>,
+    setpoints: Vec<SetpointArg>,
     /// Print metrics per axis (same keys as `torus simulate`) and node reports as JSON.
     #[arg(long)]
     json: bool,
@@ -36,23 +49,339 @@ pub(crate) struct SimCliArgs {
 }
 
 /// `torus sim`.
-pub(crate) fn run(cfg: &TorusConfig, a: SimCliArgs) -> anyhow::Result<()> {
-    let setpoints = if a.setpoints.is_empty() {
-        ["ascension:velocity:10", "declination:velocity:10"]
+pub(crate) fn run(cfg: &TorusConfig, mut a: SimCliArgs) -> anyhow::Result<()> {
+    if a.setpoints.is_empty() {
+        a.setpoints = ["ascension:velocity:10", "declination:velocity:10"]
             .iter()
             .filter_map(|s| s.parse().ok())
-            .collect()
+            .collect();
+    }
+    runtime()?.block_on(run_sim(cfg, &a))
+}
+
+/// One setpoint given on the command line: `AXIS:MODE:VALUE`, e.g. `ascension:velocity:10`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetpointArg {
+    pub axis: Axis,
+    pub mode: SetpointMode,
+    pub value: f64,
+}
+
+impl std::str::FromStr for SetpointArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let [axis, mode, value] = parts[..] else {
+            return Err(format!(
+                "{s:?}: expected AXIS:MODE:VALUE, e.g. ascension:velocity:10"
+            ));
+        };
+        let axis = match axis {
+            "ascension" | "ra" => Axis::Ascension,
+            "declination" | "dec" => Axis::Declination,
+            _ => return Err(format!("{axis:?}: axis is ascension or declination")),
+        };
+        let mode = match mode {
+            "velocity" => SetpointMode::Velocity,
+            "position" => SetpointMode::Position,
+            "stop" => SetpointMode::Stop,
+            _ => return Err(format!("{mode:?}: mode is velocity, position or stop")),
+        };
+        let value: f64 = value
+            .parse()
+            .map_err(|_| format!("{value:?} is not a number"))?;
+        if !value.is_finite() {
+            return Err(format!("{value} is not finite"));
+        }
+        Ok(Self { axis, mode, value })
+    }
+}
+
+/// What the status line shows for one axis.
+#[derive(Default, Clone, Copy)]
+struct AxisView {
+    mode: Option<SetpointMode>,
+    state: Option<AxisState>,
+    setpoint: f32,
+    position: f32,
+    velocity: f32,
+    command: i32,
+    drive: Option<DriveState>,
+}
+
+/// What `torus sim --json` prints.
+#[derive(serde::Serialize)]
+struct SimReport {
+    duration_s: f64,
+    interrupted: bool,
+    /// `stepped` or `real-time`.
+    sync: &'static str,
+    /// `memory` or the CAN interface.
+    bus: String,
+    axes: Vec<AxisFigures>,
+    nodes: SystemReport,
+}
+
+/// One step's figures (the keys of `torus simulate --json`).
+#[derive(serde::Serialize)]
+struct AxisFigures {
+    axis: Axis,
+    #[serde(rename = "loop")]
+    lp: LoopKind,
+    controller: ControllerKind,
+    reference: f64,
+    /// NaN (null) if it never settled.
+    tss_s: f64,
+    overshoot_pct: f64,
+    ess: f64,
+    u_max_hz: f64,
+    rise_s: f64,
+    saturated_s: f64,
+}
+
+/// The whole stack in this process, on the in-memory bus or on `--can IFACE`.
+pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
+    if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 86_400.0) {
+        bail!(
+            "--duration must be between 0 and 86400 s, got {}",
+            a.duration
+        );
+    }
+    let plan = cfg.node_plan(a.fast, None)?;
+    let plant = cfg.plant_sim()?.shared();
+    match &a.can {
+        None => {
+            let sys = RunningSystem::spawn(plan, plant);
+            drive_sim(cfg, sys, a).await
+        }
+        Some(iface) => {
+            let name = iface.clone();
+            open_bus(iface)?; // fail early with the helpful message
+            let attach: Attach<SocketCanBus> =
+                std::sync::Arc::new(move || SocketCanBus::open(&name));
+            let sys = RunningSystem::spawn_on(plan, plant, attach)?;
+            drive_sim(cfg, sys, a).await
+        }
+    }
+}
+
+async fn drive_sim<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    a: &SimCliArgs,
+) -> anyhow::Result<()> {
+    let ids = cfg.bus.nodes;
+    // The bridge rides on the same bus, like any node; it stops with the run.
+    let (stop_bridge, bridge_stopped) = tokio::sync::watch::channel(false);
+    let bridge = if !a.no_bridge {
+        let listen = (!a.zenoh_listen.is_empty()).then_some(a.zenoh_listen.as_slice());
+        let session = torus::remote::bridge_session(cfg, listen)
+            .await
+            .context("starting the Zenoh bridge (--no-bridge runs without it)")?;
+        let bus = sys.tool(ids.bridge)?.port.bus;
+        let cfg = cfg.clone();
+        let mut rx = bridge_stopped.clone();
+        let eps = listen.unwrap_or(&cfg.bridge.listen);
+        eprintln!(
+            "Zenoh bridge listening on {eps:?}: torus client watch --connect {}",
+            eps.first().map_or("…", |s| s.as_str())
+        );
+        Some(tokio::spawn(async move {
+            torus::remote::run_bridge(&cfg, bus, session, async move {
+                let _ = rx.wait_for(|s| *s).await;
+            })
+            .await
+        }))
     } else {
-        a.setpoints
+        None
     };
-    let args = torus::stack::SimArgs {
-        duration_s: a.duration,
-        fast: a.fast,
-        iface: a.can,
-        json: a.json,
-        setpoints,
-        bridge: !a.no_bridge,
-        zenoh_listen: a.zenoh_listen,
+    // The mount coordinator too, so a client can GOTO, track and park the simulated telescope.
+    let mount = {
+        let node = cfg.mount_node(a.fast)?;
+        let bus = sys.attach()?;
+        let mut rx = bridge_stopped.clone();
+        tokio::spawn(node.run(bus, async move {
+            let _ = rx.wait_for(|s| *s).await;
+        }))
     };
-    runtime()?.block_on(torus::stack::run_sim(cfg, args))
+    let out = drive_sim_inner(cfg, sys, a).await;
+    let _ = stop_bridge.send(true);
+    match mount.await {
+        Ok(Ok(r)) => tracing::info!(?r, "mount node stopped"),
+        Ok(Err(e)) => tracing::warn!("mount node: {e}"),
+        Err(e) => tracing::warn!("mount node task: {e}"),
+    }
+    if let Some(b) = bridge {
+        match b.await {
+            Ok(Ok(r)) => tracing::info!(?r, "bridge stopped"),
+            Ok(Err(e)) => tracing::warn!("bridge: {e:#}"),
+            Err(e) => tracing::warn!("bridge task: {e}"),
+        }
+    }
+    drop(bridge_stopped);
+    out
+}
+
+async fn drive_sim_inner<B: CanBus + 'static>(
+    cfg: &TorusConfig,
+    sys: RunningSystem<B>,
+    a: &SimCliArgs,
+) -> anyhow::Result<()> {
+    let ids = cfg.bus.nodes;
+    let ts = cfg.control.period_s;
+    let mut tool: Tool<B> = sys.tool(ids.tool)?;
+    let long = Duration::from_secs(30);
+    // Let every node be heard, then enable and command.
+    tool.wait_syncs(5, long)
+        .await
+        .context("no SYNC on the bus: is the stack running?")?;
+    tool.enable(AxisMask::BOTH, long)
+        .await
+        .context("SYNC stopped")?;
+    // t = 0 of a step is the cycle its first command reaches the drive, which the plant marks:
+    // on a real bus the setpoint may be delivered cycles after this task sent it, and a window
+    // that began on the rise would measure the overshoot from there.
+    let mut starts = Vec::new();
+    for sp in &a.setpoints {
+        let i = sp.axis.index() as usize;
+        let sent = {
+            let mut p = lock(&sys.plant);
+            p.mark_first_actuation(i, None);
+            p.cycle(i).unwrap_or(0) + 1
+        };
+        tool.send(Message::Setpoint {
+            node: ids.axis(sp.axis.index()).controller,
+            mode: sp.mode,
+            seq: 1,
+            value: sp.value as f32,
+        })
+        .await;
+        starts.push((*sp, sent));
+    }
+    let cycles = (a.duration / ts).round() as u32;
+    let live = !a.json && std::io::stderr().is_terminal();
+    let mut view = [AxisView::default(); 2];
+    let mut seen = 0u32;
+    let mut last_draw = tokio::time::Instant::now();
+    let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
+    let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
+    let interrupted = tokio::select! {
+        _ = async {
+            while seen < cycles {
+                let Ok(Some(m)) = tool.port.recv().await else { continue };
+                match m {
+                    Message::Sync { .. } => seen += 1,
+                    Message::AxisTelemetry { node, position_deg, velocity_deg_s } => if let Some(i) = ctrl_of(node) {
+                        view[i].position = position_deg;
+                        view[i].velocity = velocity_deg_s;
+                    },
+                    Message::AxisStatus { node, mode, state, setpoint, .. } => if let Some(i) = ctrl_of(node) {
+                        view[i].mode = Some(mode);
+                        view[i].state = Some(state);
+                        view[i].setpoint = setpoint;
+                    },
+                    Message::DriveStatus { node, state, applied_hz, .. } => if let Some(i) = drv_of(node) {
+                        view[i].drive = Some(state);
+                        view[i].command = applied_hz;
+                    },
+                    _ => {}
+                }
+                if live && last_draw.elapsed() > Duration::from_millis(200) {
+                    last_draw = tokio::time::Instant::now();
+                    eprint!("\r{}", status_line(f64::from(seen) * ts, &view));
+                }
+            }
+        } => false,
+        _ = shutdown_signal() => true,
+    };
+    if live {
+        eprintln!("\r{}", status_line(f64::from(seen) * ts, &view));
+    }
+    // The run's figures cover the cycles counted above, not the ones SYNC keeps stepping
+    // while the axes are disabled and the nodes shut down.
+    let end: Vec<u32> = (0..2)
+        .map(|i| lock(&sys.plant).cycle(i).unwrap_or(u32::MAX))
+        .collect();
+    // Stop the motion before reporting.
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    let plant = sys.plant.clone();
+    let report = sys.shutdown().await;
+    let mut axes = Vec::new();
+    for (sp, sent) in starts {
+        let i = sp.axis.index() as usize;
+        let p = lock(&plant);
+        // A setpoint that never moved the drive (zero, or refused) is measured from its sending.
+        let start = p.first_actuation(i).unwrap_or(sent);
+        let h: Vec<_> = p
+            .history(i)
+            .iter()
+            .filter(|s| s.cycle >= start && s.cycle <= end[i])
+            .copied()
+            .collect();
+        let lp = if sp.mode == SetpointMode::Position {
+            LoopKind::Position
+        } else {
+            LoopKind::Velocity
+        };
+        let fig = torus_nodes::plant::run_figures(&h, lp, ts, sp.value, cfg.control.u_limit_hz);
+        axes.push(AxisFigures {
+            axis: sp.axis,
+            lp,
+            controller: cfg.axis(sp.axis).loop_config(lp).controller,
+            reference: sp.value,
+            tss_s: fig.info.tss_s,
+            overshoot_pct: fig.info.overshoot_pct,
+            ess: fig.ess,
+            u_max_hz: fig.u_max_hz,
+            rise_s: fig.info.rise_s,
+            saturated_s: fig.saturated_s,
+        });
+    }
+    let out = SimReport {
+        duration_s: f64::from(seen) * ts,
+        interrupted,
+        sync: if a.fast { "stepped" } else { "real-time" },
+        bus: a.can.clone().unwrap_or_else(|| "memory".into()),
+        axes,
+        nodes: report,
+    };
+    if a.json {
+        return print_json(&out);
+    }
+    for ax in &out.axes {
+        println!(
+            "{} {}: tss {:.3} s, overshoot {:.2} %, ess {:.4}, u_max {:.1} kHz",
+            ax.axis,
+            ax.lp,
+            ax.tss_s,
+            ax.overshoot_pct,
+            ax.ess,
+            ax.u_max_hz / 1000.0
+        );
+    }
+    Ok(())
+}
+
+fn status_line(t: f64, v: &[AxisView; 2]) -> String {
+    let one = |name: &str, a: &AxisView| {
+        let mode = a.mode.map_or("-", |m| m.name());
+        let state = a.state.map_or("-", |s| s.name());
+        let drive = a.drive.map_or("-", |d| d.name());
+        format!(
+            "{name} {mode:>8} sp {:>8.3} pos {:>9.3}° vel {:>7.3}°/s cmd {:>7.1} kHz {state}/{drive}",
+            a.setpoint,
+            a.position,
+            a.velocity,
+            f64::from(a.command) / 1000.0
+        )
+    };
+    format!(
+        "t {t:>7.2} s │ {} │ {}",
+        one("RA", &v[0]),
+        one("DEC", &v[1])
+    )
 }

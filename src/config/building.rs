@@ -162,36 +162,43 @@ impl TorusConfig {
         )?)
     }
 
-    /// Everything `RunningSystem` needs, from this file.
-    pub fn system_setup(
+    /// The bus's node set, from this file: real-time SYNC and wall-clock supervision, or
+    /// `stepped` (simulation only) with SYNC as fast as the drives answer; the SYNC producer
+    /// stops after `max_cycles` if given.
+    pub fn node_plan(
         &self,
-        plant: torus_nodes::plant::SharedPlant,
-        sync_mode: torus_nodes::sync::SyncMode,
-    ) -> anyhow::Result<torus_nodes::system::SystemSetup> {
-        use torus_nodes::system::AxisSetup;
-        let wall_clock = sync_mode == torus_nodes::sync::SyncMode::RealTime;
-        let axis = |a: Axis, ids| -> anyhow::Result<AxisSetup> {
-            Ok(AxisSetup {
-                ids,
+        stepped: bool,
+        max_cycles: Option<u32>,
+    ) -> anyhow::Result<torus_nodes::plan::NodePlan> {
+        use torus_nodes::plan::{AxisPlan, NodePlan, SyncPlan};
+        use torus_nodes::sync::SyncMode;
+        let wall_clock = !stepped;
+        let axis = |a: Axis| -> anyhow::Result<AxisPlan> {
+            Ok(AxisPlan {
+                ids: self.bus.nodes.axis(a.index()),
                 run_controller: true,
                 velocity: self.node_controller(a, LoopKind::Velocity, wall_clock)?,
                 position: self.node_controller(a, LoopKind::Position, wall_clock)?,
                 limits: self.axis_limits(a),
             })
         };
-        Ok(torus_nodes::system::SystemSetup {
+        let mode = if stepped {
+            SyncMode::stepped(&self.bus.nodes)
+        } else {
+            SyncMode::RealTime
+        };
+        Ok(NodePlan {
             timing: self.timing(wall_clock),
             counts_per_rev: self.encoder.counts_per_rev,
             limit_hz: self.drive_limit_hz(),
             max_step_counts: self.max_step_counts(),
-            plant,
-            axes: [
-                axis(Axis::Ascension, self.bus.nodes.ascension)?,
-                axis(Axis::Declination, self.bus.nodes.declination)?,
-            ],
-            sync_id: self.bus.nodes.sync,
-            sync_mode,
-            hub_capacity: 8192,
+            axes: [axis(Axis::Ascension)?, axis(Axis::Declination)?],
+            sync: SyncPlan {
+                id: self.bus.nodes.sync,
+                mode,
+                producer: self.bus.sync_producer,
+                max_cycles,
+            },
         })
     }
 

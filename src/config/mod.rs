@@ -64,14 +64,7 @@ pub struct TorusConfig {
     pub origin: String,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SyncProducerRole {
-    /// Its own process: `torus node sync`.
-    Node,
-    /// A task inside the ascension axis-controller process.
-    AscensionController,
-}
+pub use torus_nodes::plan::SyncProducerRole;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -11,9 +11,11 @@ use torus_control::pid::{AntiWindup, DerivativeOn, PidOptions};
 use torus_control::plant::MeasurementConfig;
 use torus_nodes::controller::AxisLimits;
 use torus_nodes::node::Timing;
+use torus_nodes::plan::{AxisPlan, NodePlan, SyncPlan, SyncProducerRole};
 use torus_nodes::plant::PlantSim;
+use torus_nodes::plant::SharedPlant;
 use torus_nodes::sync::SyncMode;
-use torus_nodes::system::{AxisSetup, SystemSetup};
+use torus_nodes::system::RunningSystem;
 use torus_protocol::nodes::NodeIds;
 
 pub const TS: f64 = 0.01;
@@ -62,7 +64,10 @@ pub fn limits() -> AxisLimits {
     }
 }
 
-pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> SystemSetup {
+/// The paper's stack and its simulated plant.
+pub type Setup = (NodePlan, SharedPlant);
+
+pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> Setup {
     let meas = MeasurementConfig {
         quantise: true,
         ..Default::default()
@@ -71,11 +76,7 @@ pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> SystemSetup {
 }
 
 /// [`setup`] with the simulated encoder's measurement model given.
-pub fn setup_measured(
-    sync_mode: SyncMode,
-    wall_clock: bool,
-    meas: MeasurementConfig,
-) -> SystemSetup {
+pub fn setup_measured(sync_mode: SyncMode, wall_clock: bool, meas: MeasurementConfig) -> Setup {
     let ids = NodeIds::default();
     let plant = PlantSim::new(
         [
@@ -89,27 +90,35 @@ pub fn setup_measured(
     )
     .expect("plant")
     .shared();
-    let axis = |a: Axis, ids| AxisSetup {
+    let axis = |a: Axis, ids| AxisPlan {
         ids,
         run_controller: true,
         velocity: pid(a, LoopKind::Velocity),
         position: pid(a, LoopKind::Position),
         limits: limits(),
     };
-    SystemSetup {
+    let plan = NodePlan {
         timing: timing(wall_clock),
         counts_per_rev: 101_600.0,
         limit_hz: 350_000,
         max_step_counts: 5_000,
-        plant,
         axes: [
             axis(Axis::Ascension, ids.ascension),
             axis(Axis::Declination, ids.declination),
         ],
-        sync_id: ids.sync,
-        sync_mode,
-        hub_capacity: 4096,
-    }
+        sync: SyncPlan {
+            id: ids.sync,
+            mode: sync_mode,
+            producer: SyncProducerRole::Node,
+            max_cycles: None,
+        },
+    };
+    (plan, plant)
+}
+
+/// Every node of `setup` a task on a fresh in-memory hub.
+pub fn spawn((plan, plant): Setup) -> RunningSystem {
+    RunningSystem::spawn(plan, plant)
 }
 
 pub fn stepped() -> SyncMode {
@@ -119,5 +128,21 @@ pub fn stepped() -> SyncMode {
         encoders: vec![ids.ascension.encoder, ids.declination.encoder],
         liveness: Duration::from_secs(1),
         max_wait: Duration::from_secs(60),
+    }
+}
+
+/// The mount coordinator's setup at the observatory of the paper, its clock simulated from
+/// `epoch` (SYNC cycle 0), the shipped slew limits.
+pub fn mount_setup(epoch: torus_control::astro::Utc) -> torus_nodes::mount::MountSetup {
+    torus_nodes::mount::MountSetup {
+        area: paper::working_area(),
+        frame: torus_control::mount::MountFrame {
+            park: paper::PARK_DEG,
+        },
+        site: paper::site(),
+        clock: torus_nodes::mount::MountClock::Simulated { epoch },
+        period_s: TS,
+        slew_velocity_deg_s: 4.0,
+        slew_acceleration_deg_s2: 2.0,
     }
 }

@@ -2,18 +2,23 @@
 //! in-memory hub, stepped SYNC and tokio's paused clock, so ten minutes of tracking take
 //! seconds and every run is the same. The encoder quantises (whole counts, 12.76″).
 
+mod common;
+
 use std::time::Duration;
 
-use torus::config::TorusConfig;
+use common::*;
 use torus_control::astro::{self, Star, Utc};
-use torus_control::mount::{AxisAngles, separation_arcsec};
+use torus_control::mount::{AxisAngles, AxisZone, separation_arcsec};
+use torus_control::plant::MeasurementConfig;
 use torus_nodes::bus::MemoryBus;
+use torus_nodes::mount::{MountNode, MountSetup};
 use torus_nodes::plant::lock;
 use torus_nodes::system::{RunningSystem, Tool};
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisMask, PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeState,
 };
+use torus_protocol::nodes::NodeIds;
 
 const LONG: Duration = Duration::from_secs(3600);
 /// 2026-12-12 03:00 UTC, 22:00 in Bogotá.
@@ -21,22 +26,13 @@ const EPOCH: &str = "2026-12-12T03:00:00Z";
 /// Betelgeuse (Hipparcos, ICRS): about 2.5 h east of the meridian at the epoch.
 const BETELGEUSE: (f64, f64) = (5.919_529, 7.407_064);
 
-fn config(extra: &str) -> TorusConfig {
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
-    let text = shipped
-        .replace("quantise = false", "quantise = true")
-        .replace(
-            "# epoch = \"2026-12-12T05:00:00Z\"",
-            &format!("epoch = \"{EPOCH}\""),
-        );
-    assert!(text.contains("quantise = true") && text.contains(EPOCH));
-    TorusConfig::parse(&format!("{text}\n{extra}"), "test").expect("config")
+/// The mount at the observatory, its simulated clock starting at [`EPOCH`].
+fn mount() -> MountSetup {
+    mount_setup(Utc::parse_rfc3339(EPOCH).expect("epoch"))
 }
 
 struct Telescope {
-    cfg: TorusConfig,
+    setup: MountSetup,
     sys: RunningSystem,
     tool: Tool<MemoryBus>,
     mount: tokio::task::JoinHandle<
@@ -46,15 +42,20 @@ struct Telescope {
 }
 
 impl Telescope {
-    async fn start(cfg: TorusConfig) -> Self {
-        let ids = cfg.bus.nodes;
-        let plant = cfg.plant_sim().expect("plant").shared();
-        let setup = cfg
-            .system_setup(plant, torus::stack::stepped_sync(&ids))
-            .expect("setup");
-        let sys = RunningSystem::spawn(setup);
+    async fn start(setup: MountSetup) -> Self {
+        let ids = NodeIds::default();
+        let meas = MeasurementConfig {
+            quantise: true,
+            ..Default::default()
+        };
+        let sys = spawn(setup_measured(stepped(), false, meas));
         let (stop, mut rx) = tokio::sync::watch::channel(false);
-        let node = cfg.mount_node(true).expect("mount node");
+        let node = MountNode {
+            id: ids.mount,
+            ids,
+            timing: timing(false),
+            setup: setup.clone(),
+        };
         let bus = sys.attach().expect("attach");
         let mount = tokio::spawn(node.run(bus, async move {
             let _ = rx.wait_for(|s| *s).await;
@@ -64,7 +65,7 @@ impl Telescope {
         tool.enable(AxisMask::BOTH, LONG).await.expect("enable");
         tool.wait_syncs(5, LONG).await.expect("SYNC");
         Self {
-            cfg,
+            setup,
             sys,
             tool,
             mount,
@@ -73,14 +74,14 @@ impl Telescope {
     }
 
     async fn command(&mut self, command: TelescopeCommandKind) {
-        let node = self.cfg.bus.nodes.mount;
+        let node = NodeIds::default().mount;
         self.tool
             .send(Message::TelescopeCommand { node, command })
             .await;
     }
 
     async fn goto(&mut self, ra_h: f64, dec_deg: f64) {
-        let node = self.cfg.bus.nodes.mount;
+        let node = NodeIds::default().mount;
         let (ra_h, dec_deg) = (ra_h as f32, dec_deg as f32);
         self.tool
             .send(Message::TelescopeGoto {
@@ -135,9 +136,9 @@ impl Telescope {
     /// interpolation.
     fn tracking_errors(&self, star: Star, from: u32) -> Vec<f64> {
         let p = lock(&self.sys.plant);
-        let frame = self.cfg.mount.frame();
+        let frame = self.setup.frame;
         let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
-        let ts = self.cfg.control.period_s;
+        let ts = TS;
         let (ra, dec) = (p.history(0), p.history(1));
         // The mount node's simulated clock: the epoch is SYNC cycle 0.
         ra.iter()
@@ -145,8 +146,8 @@ impl Telescope {
             .filter(|(a, _)| a.cycle >= from && a.cycle % 50 == 0)
             .map(|(a, d)| {
                 let t = f64::from(a.cycle) * ts;
-                let o =
-                    astro::observe(&self.cfg.site, epoch.plus_seconds(t), &star).expect("observe");
+                let o = astro::observe(&self.setup.site, epoch.plus_seconds(t), &star)
+                    .expect("observe");
                 let (h, dd, _) = frame.axes([a.position_deg, d.position_deg]).to_hadec();
                 separation_arcsec((o.ha_h * 15.0, o.dec_obs_deg), (h, dd))
             })
@@ -175,7 +176,7 @@ fn state_of(m: &Message) -> Option<(TelescopeState, RefusalCode, PierSideCode)> 
 
 #[tokio::test(start_paused = true)]
 async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
-    let mut scope = Telescope::start(config("")).await;
+    let mut scope = Telescope::start(mount()).await;
     // Parked at power-up: a GOTO is refused until unparked.
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     let st = scope
@@ -273,23 +274,21 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
 #[tokio::test(start_paused = true)]
 async fn unreachable_targets_are_refused_with_the_reason_and_nothing_moves() {
     // A collision zone around where Betelgeuse is at the epoch (pier side west).
-    let cfg = config("");
+    let mut setup = mount();
     let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
     let o =
-        astro::observe(&cfg.site, epoch, &Star::at(BETELGEUSE.0, BETELGEUSE.1)).expect("observe");
+        astro::observe(&setup.site, epoch, &Star::at(BETELGEUSE.0, BETELGEUSE.1)).expect("observe");
     let a = AxisAngles::from_hadec(
         o.ha_h * 15.0,
         o.dec_obs_deg,
         torus_control::mount::PierSide::West,
     );
-    let zone = format!(
-        "[[mount.zones]]\nname = \"test strut\"\nra_deg = [{}, {}]\ndec_deg = [{}, {}]\n",
-        a.ra_deg - 10.0,
-        a.ra_deg + 10.0,
-        a.dec_deg - 10.0,
-        (a.dec_deg + 10.0).min(180.0)
-    );
-    let mut scope = Telescope::start(config(&zone)).await;
+    setup.area.zones.push(AxisZone {
+        name: "test strut".into(),
+        ra_deg: [a.ra_deg - 10.0, a.ra_deg + 10.0],
+        dec_deg: [a.dec_deg - 10.0, (a.dec_deg + 10.0).min(180.0)],
+    });
+    let mut scope = Telescope::start(setup).await;
     scope.command(TelescopeCommandKind::Unpark).await;
     scope
         .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped))
@@ -329,16 +328,13 @@ async fn unreachable_targets_are_refused_with_the_reason_and_nothing_moves() {
 #[tokio::test(start_paused = true)]
 async fn tracking_flips_at_the_meridian_limit_and_parks() {
     // A star 3 min east of the meridian at the epoch; flip 1° (4 min) past it.
-    let cfg = config("");
+    let mut setup = mount();
     let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
-    let (_, _, lst) = astro::sidereal_time(&cfg.site, epoch).expect("lst");
+    let (_, _, lst) = astro::sidereal_time(&setup.site, epoch).expect("lst");
     let ra = (lst + 0.05).rem_euclid(24.0);
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-        .expect("config");
-    assert!(text.contains("flip_limit_deg = 5.0"));
-    let mut cfg = cfg;
-    cfg.mount.flip_limit_deg = 1.0;
-    let mut scope = Telescope::start(cfg).await;
+    assert_eq!(setup.area.flip_limit_deg, 5.0);
+    setup.area.flip_limit_deg = 1.0;
+    let mut scope = Telescope::start(setup).await;
     scope.command(TelescopeCommandKind::Unpark).await;
     scope
         .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped))
