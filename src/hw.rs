@@ -3,27 +3,75 @@
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use serde_json::json;
+use serde::Serialize;
+use torus_control::axis::Axis;
 use torus_nodes::hardware::{DriveHardware, EncoderHardware};
 
-use crate::config::TorusConfig;
+use crate::config::{Backend, TorusConfig};
+
+/// What `torus hw check` found of one device.
+#[derive(Debug, Serialize)]
+pub struct DeviceProbe {
+    /// `pwm`, `gpio` or `counter`.
+    pub device: &'static str,
+    /// The configuration key that names it.
+    pub key: String,
+    pub ok: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub found: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// `torus hw check`: a box's devices.
+#[derive(Debug, Serialize)]
+pub struct BoxCheck {
+    #[serde(rename = "box")]
+    pub box_name: String,
+    pub axis: Axis,
+    pub backend: Backend,
+    /// Every device usable.
+    pub ok: bool,
+    pub devices: Vec<DeviceProbe>,
+}
+
+/// `torus hw jog`: how far the axis went, and why it stopped.
+#[derive(Debug, Serialize)]
+pub struct Jogged {
+    #[serde(rename = "box")]
+    pub box_name: String,
+    pub axis: Axis,
+    pub hz: f64,
+    pub start_deg: f64,
+    pub end_deg: f64,
+    pub moved_deg: f64,
+    /// `done`, `interrupted` or `position limit`.
+    pub stopped: &'static str,
+}
 
 fn probe<T>(
-    what: &str,
+    device: &'static str,
     key: String,
     r: anyhow::Result<T>,
     show: impl Fn(&T) -> String,
-) -> serde_json::Value {
-    match r {
-        Ok(v) => json!({"device": what, "key": key, "ok": true, "found": show(&v)}),
-        Err(e) => json!({"device": what, "key": key, "ok": false, "error": format!("{e:#}")}),
+) -> DeviceProbe {
+    let (ok, found, error) = match r {
+        Ok(v) => (true, Some(show(&v)), None),
+        Err(e) => (false, None, Some(format!("{e:#}"))),
+    };
+    DeviceProbe {
+        device,
+        key,
+        ok,
+        found,
+        error,
     }
 }
 
 /// Probe the box's devices without moving anything: the PWM chip and channel (and whether the
 /// export file is writable), the GPIO chip and both lines (information only, nothing is
 /// requested), and the counter (its value and function).
-pub fn check(cfg: &TorusConfig, name: &str) -> anyhow::Result<serde_json::Value> {
+pub fn check(cfg: &TorusConfig, name: &str) -> anyhow::Result<BoxCheck> {
     let b = cfg.box_config(name)?;
     let key = |k: &str| format!("boxes.{name}.{k}");
     let mut items = Vec::new();
@@ -101,8 +149,13 @@ pub fn check(cfg: &TorusConfig, name: &str) -> anyhow::Result<serde_json::Value>
         })(),
         |(c, f)| format!("{} = {c} counts, function {f}", b.counter.display()),
     ));
-    let ok = items.iter().all(|i| i["ok"] == true);
-    Ok(json!({"box": name, "axis": b.axis, "backend": b.backend, "ok": ok, "devices": items}))
+    Ok(BoxCheck {
+        box_name: name.to_string(),
+        axis: b.axis,
+        backend: b.backend,
+        ok: items.iter().all(|i| i.ok),
+        devices: items,
+    })
 }
 
 /// A guarded manual move for commissioning: refuses without `yes`, refuses above the box's
@@ -113,7 +166,7 @@ pub async fn jog(
     hz: f64,
     seconds: f64,
     yes: bool,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<Jogged> {
     let b = cfg.box_config(name)?;
     if !yes {
         bail!(
@@ -163,7 +216,13 @@ pub async fn jog(
     let stop = drive.set_enabled(false).await;
     result?;
     stop?;
-    Ok(
-        json!({"box": name, "axis": b.axis, "hz": hz, "start_deg": start, "end_deg": pos, "moved_deg": pos - start, "stopped": reason}),
-    )
+    Ok(Jogged {
+        box_name: name.to_string(),
+        axis: b.axis,
+        hz,
+        start_deg: start,
+        end_deg: pos,
+        moved_deg: pos - start,
+        stopped: reason,
+    })
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
-use serde_json::json;
+use serde::Serialize;
 use torus_control::Complex;
 use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::controller::ControllerKind;
@@ -12,9 +12,109 @@ use torus_control::identify::{self, IdOptions, Identified, InitialState, OutputS
 use torus_control::scenario::TestKind;
 
 use torus_control::build::complex_pairs;
+use torus_control::design::Discretisation;
 
 use crate::config::TorusConfig;
-use crate::report::{self, Overrides};
+use crate::report::{self, Meets, Overrides};
+
+/// `torus identify`: the model kept, how every file ranked, and its validation.
+#[derive(Debug, Serialize)]
+pub struct Identification {
+    /// The kept model, highest power first, denominator monic.
+    pub num: Vec<f64>,
+    pub den: Vec<f64>,
+    pub fit_pct: f64,
+    pub fpe: f64,
+    pub mse: f64,
+    pub n_samples: usize,
+    /// The file it came from.
+    pub kept: String,
+    pub output_sampling: OutputSampling,
+    pub initial_state: InitialState,
+    /// Every file identified, best first (fit, then FPE, then MSE, as the paper's Table 2).
+    pub ranking: Vec<Ranked>,
+    pub skipped: Vec<Skipped>,
+    /// The model as `[axis.<axis>.model]` lines (second order without zeros only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub config_block: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub validation: Option<Validation>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Ranked {
+    pub file: String,
+    pub fit_pct: f64,
+    pub fpe: f64,
+    pub mse: f64,
+    pub num: Vec<f64>,
+    pub den: Vec<f64>,
+    pub initial_state: InitialState,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Skipped {
+    pub file: String,
+    pub reason: String,
+}
+
+/// The kept model simulated on a file it was not fitted to.
+#[derive(Debug, Serialize)]
+pub struct Validation {
+    pub file: String,
+    pub fit_pct: f64,
+    pub mse: f64,
+    pub fpe: f64,
+}
+
+/// `torus design`: the gains, where they put the poles, and the design simulated.
+#[derive(Debug, Serialize)]
+pub struct Design {
+    #[serde(flatten)]
+    pub gains: DesignedGains,
+    /// Closed-loop poles placed, `[re, im]`.
+    pub poles: Vec<[f64; 2]>,
+    pub rule: RuleUsed,
+    pub simulation: DesignCheck,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum DesignedGains {
+    Pid { kp: f64, ki: f64, kd: f64 },
+    StateFeedback { k1: Vec<f64>, k2: f64 },
+}
+
+impl std::fmt::Display for DesignedGains {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DesignedGains::Pid { kp, ki, kd } => write!(f, "kp = {kp}, ki = {ki}, kd = {kd}"),
+            DesignedGains::StateFeedback { k1, k2 } => write!(f, "k1 = {k1:?}, k2 = {k2}"),
+        }
+    }
+}
+
+/// The pole rule as applied.
+#[derive(Debug, Serialize)]
+pub struct RuleUsed {
+    pub sigma: f64,
+    pub wn: Option<f64>,
+    pub zeta: f64,
+    pub far_factor: f64,
+    pub explicit_poles: bool,
+}
+
+/// The design's tracking run, with saturation, against Table 1.
+#[derive(Debug, Serialize)]
+pub struct DesignCheck {
+    pub tss_s: f64,
+    pub overshoot_pct: f64,
+    pub ess: f64,
+    pub u_max_hz: f64,
+    pub meets: Option<Meets>,
+    pub period_s: f64,
+    pub discretisation: Discretisation,
+}
 
 pub struct IdentifyArgs {
     pub files: Vec<PathBuf>,
@@ -31,7 +131,7 @@ pub struct IdentifyArgs {
 
 /// Identify every file, rank them as the paper's Table 2 (fit, then FPE, then MSE), keep the
 /// best; optionally check it on a validation file.
-pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
+pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<Identification> {
     if a.files.is_empty() {
         bail!("give at least one experiment file");
     }
@@ -44,7 +144,13 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             .with_context(|| format!("in {}", f.display()))?;
         let peak = data.u.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         if peak < a.min_input_hz {
-            skipped.push(json!({"file": f.display().to_string(), "reason": format!("peak input {peak:.0} Hz below --min-input {}", a.min_input_hz)}));
+            skipped.push(Skipped {
+                file: f.display().to_string(),
+                reason: format!(
+                    "peak input {peak:.0} Hz below --min-input {}",
+                    a.min_input_hz
+                ),
+            });
             continue;
         }
         let sampling = match a.average {
@@ -74,32 +180,60 @@ pub fn identify_files(a: &IdentifyArgs) -> anyhow::Result<serde_json::Value> {
             .then(x.1.mse.total_cmp(&y.1.mse))
     });
     let (best_file, best, sampling, initial) = results[0].clone();
-    let mut out = json!({
-        "num": best.num, "den": best.den, "fit_pct": best.fit_pct, "fpe": best.fpe, "mse": best.mse,
-        "n_samples": best.n_samples, "kept": best_file, "output_sampling": sampling,
-        "initial_state": initial,
-        "ranking": results.iter().map(|(f, r, _, i)| json!({"file": f, "fit_pct": r.fit_pct, "fpe": r.fpe, "mse": r.mse, "num": r.num, "den": r.den, "initial_state": i})).collect::<Vec<_>>(),
-        "skipped": skipped,
-    });
-    if a.poles == 2 && a.zeros == 0 {
-        out["config_block"] = json!(format!(
+    let ranking = results
+        .iter()
+        .map(|(file, r, _, i)| Ranked {
+            file: file.clone(),
+            fit_pct: r.fit_pct,
+            fpe: r.fpe,
+            mse: r.mse,
+            num: r.num.clone(),
+            den: r.den.clone(),
+            initial_state: *i,
+        })
+        .collect();
+    let config_block = (a.poles == 2 && a.zeros == 0).then(|| {
+        format!(
             "gain = {:.6}\na1 = {:.4}\na0 = {:.3}",
             best.num[0], best.den[1], best.den[2]
-        ));
-    }
-    if let Some(v) = &a.validate {
-        let rec = crate::data::read(v)?;
-        let (data, _) = rec
-            .dataset(&a.input, &a.output)
-            .with_context(|| format!("in {}", v.display()))?;
-        let v_initial = initial_state(a, &rec, v)?;
-        let tf = best.tf()?;
-        let yhat = identify::simulate_fitted(&tf, data.ts, &data.u, &data.y, sampling, v_initial)?;
-        let (fit, mse, fpe) =
-            identify::fit_metrics(&data.y, &yhat, best.num.len() + best.den.len() - 1);
-        out["validation"] =
-            json!({"file": v.display().to_string(), "fit_pct": fit, "mse": mse, "fpe": fpe});
-    }
+        )
+    });
+    let validation = match &a.validate {
+        None => None,
+        Some(v) => {
+            let rec = crate::data::read(v)?;
+            let (data, _) = rec
+                .dataset(&a.input, &a.output)
+                .with_context(|| format!("in {}", v.display()))?;
+            let v_initial = initial_state(a, &rec, v)?;
+            let tf = best.tf()?;
+            let yhat =
+                identify::simulate_fitted(&tf, data.ts, &data.u, &data.y, sampling, v_initial)?;
+            let (fit_pct, mse, fpe) =
+                identify::fit_metrics(&data.y, &yhat, best.num.len() + best.den.len() - 1);
+            Some(Validation {
+                file: v.display().to_string(),
+                fit_pct,
+                mse,
+                fpe,
+            })
+        }
+    };
+    let out = Identification {
+        num: best.num,
+        den: best.den,
+        fit_pct: best.fit_pct,
+        fpe: best.fpe,
+        mse: best.mse,
+        n_samples: best.n_samples,
+        kept: best_file,
+        output_sampling: sampling,
+        initial_state: initial,
+        ranking,
+        skipped,
+        config_block,
+        validation,
+    };
     Ok(out)
 }
 
@@ -131,7 +265,7 @@ pub struct DesignArgs {
 
 /// Pole placement from the specification (or explicit poles), then a simulation of the design
 /// with saturation against Table 1.
-pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::Value> {
+pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<Design> {
     let model = match &a.model {
         None => cfg.axis(a.axis).model,
         Some(p) => model_from_file(p)?,
@@ -171,57 +305,84 @@ pub fn design(cfg: &TorusConfig, a: &DesignArgs) -> anyhow::Result<serde_json::V
         LoopKind::Velocity => &mut ax.velocity,
         LoopKind::Position => &mut ax.position,
     };
-    let (mut out, placed) = match (a.lp, a.kind) {
+    let (gains, placed) = match (a.lp, a.kind) {
         (LoopKind::Velocity, ControllerKind::Pid | ControllerKind::Mpc) => {
             let g = design::velocity_pid(&model, &poles)?;
             (lc.pid.kp, lc.pid.ki, lc.pid.kd) = (g.kp, g.ki, g.kd);
-            (json!({"kp": g.kp, "ki": g.ki, "kd": g.kd}), poles.clone())
+            let gains = DesignedGains::Pid {
+                kp: g.kp,
+                ki: g.ki,
+                kd: g.kd,
+            };
+            (gains, poles.clone())
         }
         (LoopKind::Velocity, ControllerKind::StateFeedback) => {
             let (k1, k2) = design::velocity_sf(&model, &poles)?;
             (lc.sf.k1, lc.sf.k2) = (k1.clone(), k2);
-            (json!({"k1": k1, "k2": k2}), poles.clone())
+            (DesignedGains::StateFeedback { k1, k2 }, poles.clone())
         }
         (LoopKind::Position, ControllerKind::StateFeedback) => {
             let (k1, k2) = design::position_sf(&model, &poles)?;
             (lc.sf.k1, lc.sf.k2) = (k1.clone(), k2);
-            (json!({"k1": k1, "k2": k2}), poles.clone())
+            (DesignedGains::StateFeedback { k1, k2 }, poles.clone())
         }
         (LoopKind::Position, _) => {
             let (g, all) = design::position_pi(&model, &poles)?;
             (lc.pid.kp, lc.pid.ki, lc.pid.kd) = (g.kp, g.ki, 0.0);
-            (json!({"kp": g.kp, "ki": g.ki, "kd": 0.0}), all)
+            let gains = DesignedGains::Pid {
+                kp: g.kp,
+                ki: g.ki,
+                kd: 0.0,
+            };
+            (gains, all)
         }
     };
     if placed.iter().any(|p| p.re >= 0.0) {
         bail!("the design is unstable: closed-loop poles {:?}", placed);
     }
-    out["poles"] = json!(complex_pairs(&placed));
-    out["rule"] = json!({"sigma": a.wn.map_or(4.0 / a.tss_s, |w| rule.damping() * w), "wn": a.wn, "zeta": rule.damping(), "far_factor": 10.0, "explicit_poles": !a.poles.is_empty()});
+    let rule = RuleUsed {
+        sigma: a.wn.map_or(4.0 / a.tss_s, |w| rule.damping() * w),
+        wn: a.wn,
+        zeta: rule.damping(),
+        far_factor: 10.0,
+        explicit_poles: !a.poles.is_empty(),
+    };
     let b = cfg.loop_build(a.axis, a.lp, a.kind);
     let run = report::run(&cfg, &b, TestKind::Tracking, Overrides::default())?;
-    out["simulation"] = json!({
-        "tss_s": run.row.tss_s, "overshoot_pct": run.row.overshoot_pct, "ess": run.row.ess,
-        "u_max_hz": run.row.u_max_hz, "meets": run.row.meets, "period_s": run.row.period_s,
-        "discretisation": run.row.discretisation,
-    });
-    Ok(out)
+    let r = &run.row;
+    Ok(Design {
+        gains,
+        poles: complex_pairs(&placed),
+        rule,
+        simulation: DesignCheck {
+            tss_s: r.tss_s,
+            overshoot_pct: r.overshoot_pct,
+            ess: r.ess,
+            u_max_hz: r.u_max_hz,
+            meets: r.meets,
+            period_s: r.period_s,
+            discretisation: r.discretisation,
+        },
+    })
 }
 
 /// A model from `torus identify --json` output or a `[axis.X.model]`-style TOML block.
 fn model_from_file(p: &std::path::Path) -> anyhow::Result<AxisModel> {
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
-        let num = v["num"].as_array().context("`num` array")?;
-        let den = v["den"].as_array().context("`den` array")?;
-        let f = |x: &serde_json::Value| x.as_f64().context("a number");
-        if num.len() != 1 || den.len() != 3 {
+    // `torus identify --json` output: its `num` and `den`.
+    #[derive(serde::Deserialize)]
+    struct Fitted {
+        num: Vec<f64>,
+        den: Vec<f64>,
+    }
+    if let Ok(m) = serde_json::from_str::<Fitted>(&text) {
+        let ([gain], [_, a1, a0]) = (m.num.as_slice(), m.den.as_slice()) else {
             bail!("{}: the model must be K/(s² + a1 s + a0)", p.display());
-        }
+        };
         return Ok(AxisModel {
-            gain: f(&num[0])?,
-            a1: f(&den[1])?,
-            a0: f(&den[2])?,
+            gain: *gain,
+            a1: *a1,
+            a0: *a0,
         });
     }
     toml::from_str::<AxisModel>(&text).with_context(|| {

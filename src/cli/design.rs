@@ -95,22 +95,27 @@ pub(crate) fn design(cfg: &TorusConfig, a: &DesignCliArgs) -> anyhow::Result<()>
     if a.json {
         return print_json(&out);
     }
-    let gains: Vec<String> = ["kp", "ki", "kd", "k1", "k2"]
+    println!("{axis} {lp} {}: {}", a.controller, out.gains);
+    let poles: Vec<String> = out
+        .poles
         .iter()
-        .filter_map(|k| out.get(*k).map(|v| format!("{k} = {v}")))
+        .map(|[re, im]| format!("{re:.4}{im:+.4}i"))
         .collect();
-    println!("{axis} {lp} {}: {}", a.controller, gains.join(", "));
-    println!("poles: {}", out["poles"]);
-    let s = &out["simulation"];
+    println!("poles: {}", poles.join(", "));
+    let s = &out.simulation;
+    let met = match s.meets {
+        Some(m) if m.tss && m.overshoot && m.ess => "yes".to_string(),
+        Some(m) => format!("no (tss {}, %OS {}, ess {})", m.tss, m.overshoot, m.ess),
+        None => "no requirement".to_string(),
+    };
     println!(
-        "simulated at Ts = {} s ({}): tss {:.3} s, %OS {:.2}, ess {:.4}, u_max {:.1} kHz; Table 1 met: {}",
-        s["period_s"],
-        s["discretisation"],
-        s["tss_s"].as_f64().unwrap_or(f64::NAN),
-        s["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
-        s["ess"].as_f64().unwrap_or(f64::NAN),
-        s["u_max_hz"].as_f64().unwrap_or(f64::NAN) / 1000.0,
-        s["meets"]
+        "simulated at Ts = {} s ({}): tss {:.3} s, %OS {:.2}, ess {:.4}, u_max {:.1} kHz; Table 1 met: {met}",
+        s.period_s,
+        torus_control::build::discretisation_name(s.discretisation),
+        s.tss_s,
+        s.overshoot_pct,
+        s.ess,
+        s.u_max_hz / 1000.0,
     );
     Ok(())
 }

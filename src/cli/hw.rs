@@ -68,11 +68,7 @@ pub(crate) fn run(cfg: &TorusConfig, a: HwArgs) -> anyhow::Result<()> {
             if json {
                 return print_json(&out);
             }
-            println!(
-                "moved {:.4}° ({})",
-                out["moved_deg"].as_f64().unwrap_or(f64::NAN),
-                out["stopped"].as_str().unwrap_or_default()
-            );
+            println!("moved {:.4}° ({})", out.moved_deg, out.stopped);
             Ok(())
         }
     }
@@ -85,24 +81,19 @@ fn check(cfg: &TorusConfig, box_name: &str, json: bool) -> anyhow::Result<()> {
     } else {
         println!(
             "box {box_name} ({} axis, backend {}):",
-            out["axis"].as_str().unwrap_or_default(),
-            out["backend"].as_str().unwrap_or_default()
+            out.axis,
+            out.backend.name()
         );
-        for d in out["devices"].as_array().into_iter().flatten() {
-            let (mark, text) = if d["ok"] == true {
-                ("ok  ", d["found"].as_str())
-            } else {
-                ("FAIL", d["error"].as_str())
+        for d in &out.devices {
+            let (mark, text) = match (&d.found, &d.error) {
+                (Some(found), _) if d.ok => ("ok  ", found.as_str()),
+                (_, Some(error)) => ("FAIL", error.as_str()),
+                _ => ("?   ", ""),
             };
-            println!(
-                "  {mark} {:<8} {:<28} {}",
-                d["device"].as_str().unwrap_or_default(),
-                d["key"].as_str().unwrap_or_default(),
-                text.unwrap_or_default()
-            );
+            println!("  {mark} {:<8} {:<28} {text}", d.device, d.key);
         }
     }
-    if out["ok"] != true {
+    if !out.ok {
         bail!("box {box_name}: some devices are missing or unusable (see above)");
     }
     Ok(())

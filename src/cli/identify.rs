@@ -54,55 +54,40 @@ pub(crate) fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
         validate: a.validate.clone(),
         min_input_hz: a.min_input,
         average: a.average,
-        initial: a.initial.map(|i| match i {
-            torus_control::identify::InitialState::Rest => {
-                torus_control::identify::InitialState::Rest
-            }
-            torus_control::identify::InitialState::Estimate => {
-                torus_control::identify::InitialState::Estimate
-            }
-        }),
+        initial: a.initial,
     };
     let out = torus::sysid::identify_files(&args)?;
     if a.json {
         return print_json(&out);
     }
-    println!(
-        "kept {}: G(s) = {} / {}",
-        out["kept"].as_str().unwrap_or_default(),
-        out["num"],
-        out["den"]
-    );
+    println!("kept {}: G(s) = {:?} / {:?}", out.kept, out.num, out.den);
     println!(
         "fit {:.2} %, FPE {:.4}, MSE {:.4}, {} samples, {}",
-        out["fit_pct"].as_f64().unwrap_or(f64::NAN),
-        out["fpe"].as_f64().unwrap_or(f64::NAN),
-        out["mse"].as_f64().unwrap_or(f64::NAN),
-        out["n_samples"],
-        if out["initial_state"] == "estimate" {
-            "initial state estimated (the file starts mid-motion)"
-        } else {
-            "from rest"
+        out.fit_pct,
+        out.fpe,
+        out.mse,
+        out.n_samples,
+        match out.initial_state {
+            torus_control::identify::InitialState::Estimate => {
+                "initial state estimated (the file starts mid-motion)"
+            }
+            torus_control::identify::InitialState::Rest => "from rest",
         }
     );
     println!("\nranking (fit, FPE, MSE):");
-    for r in out["ranking"].as_array().into_iter().flatten() {
+    for r in &out.ranking {
         println!(
             "  {:<40} {:>7.2} % {:>10.4} {:>10.4}",
-            r["file"].as_str().unwrap_or_default(),
-            r["fit_pct"].as_f64().unwrap_or(f64::NAN),
-            r["fpe"].as_f64().unwrap_or(f64::NAN),
-            r["mse"].as_f64().unwrap_or(f64::NAN)
+            r.file, r.fit_pct, r.fpe, r.mse
         );
     }
-    if let Some(v) = out.get("validation") {
-        println!(
-            "validation on {}: fit {:.2} %",
-            v["file"].as_str().unwrap_or_default(),
-            v["fit_pct"].as_f64().unwrap_or(f64::NAN)
-        );
+    for s in &out.skipped {
+        println!("  skipped {}: {}", s.file, s.reason);
     }
-    if let Some(b) = out["config_block"].as_str() {
+    if let Some(v) = &out.validation {
+        println!("validation on {}: fit {:.2} %", v.file, v.fit_pct);
+    }
+    if let Some(b) = &out.config_block {
         println!("\nfor config/torus.toml ([axis.<axis>.model]):\n{b}");
     }
     Ok(())

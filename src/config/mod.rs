@@ -128,6 +128,16 @@ pub enum Backend {
     Linux,
 }
 
+impl Backend {
+    /// As in the file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Sim => "sim",
+            Backend::Linux => "linux",
+        }
+    }
+}
+
 /// One Linux box on the mount: which axis it drives and with which devices.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
