@@ -25,6 +25,7 @@ pub mod paper;
 pub mod pid;
 pub mod place;
 pub mod plant;
+pub mod pointing;
 pub mod poly;
 pub mod scenario;
 pub mod state_feedback;

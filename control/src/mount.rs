@@ -35,7 +35,7 @@ impl PierSide {
 }
 
 /// Mechanical axis angles, deg.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AxisAngles {
     pub ra_deg: f64,
     pub dec_deg: f64,
