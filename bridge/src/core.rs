@@ -11,7 +11,7 @@ use torus_nodes::node::Heartbeat;
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisMask, AxisState, NodeRole, NodeState, RefusalCode, SetpointMode, TelescopeCommandKind,
-    TelescopeRequest, TrackMode,
+    TelescopeRequest, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
@@ -96,6 +96,8 @@ pub struct BridgeCore {
     setpoints: u16,
     pending: VecDeque<Pending>,
     target: Option<(f32, f32)>,
+    /// The mount's state from its last status (`None`: no mount heard).
+    mount_state: Option<TelescopeState>,
     telescope_reason: String,
     last_rejection: String,
     /// What happened; the shell adds what it publishes and the bus counters.
@@ -115,6 +117,7 @@ impl BridgeCore {
             setpoints: 0,
             pending: VecDeque::new(),
             target: None,
+            mount_state: None,
             telescope_reason: String::new(),
             last_rejection: String::new(),
             report: BridgeReport::default(),
@@ -242,6 +245,7 @@ impl BridgeCore {
                 time_to_target_s,
                 following_error_arcsec,
             } if node == ids.mount => {
+                self.mount_state = Some(state);
                 let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
                 if let Some(t) = &self.cfg.telescope {
                     let p = [self.axes[0].position, self.axes[1].position];
@@ -410,6 +414,13 @@ impl BridgeCore {
         };
         let m = SetpointMsg::decode(payload).map_err(|e| Refusal::malformed(e.to_string()))?;
         let mode = m.mode();
+        // The one authority over the axes (as the controllers enforce it on the bus): a
+        // parked mount keeps them; otherwise a direct setpoint takes them over (Manual).
+        if self.mount_state == Some(TelescopeState::Parked) && mode != SetpointMode::Stop {
+            return Err(Refusal::new(
+                "the mount is parked: unpark it first (mount/telescope/command unpark); while parked the mount has the axes",
+            ));
+        }
         self.cfg.limits[axis]
             .check(mode, m.value)
             .map_err(Refusal::new)?;
@@ -602,6 +613,38 @@ mod tests {
                 .starts_with("torus/axis/ascension/setpoint:"),
             "{s:?}"
         );
+    }
+
+    #[test]
+    fn a_parked_mount_keeps_the_axes_from_zenoh_clients_too() {
+        let mut c = core();
+        let mut out = vec![];
+        let status = |state| Message::TelescopeStatus {
+            node: NodeIds::default().mount,
+            state,
+            pier_side: torus_protocol::can::PierSideCode::Unknown,
+            track: TrackMode::Sidereal,
+            refusal: RefusalCode::None,
+            time_to_target_s: 0.0,
+            following_error_arcsec: 0.0,
+        };
+        c.on_frame(ms(0), status(TelescopeState::Parked), &mut out);
+        let go = SetpointMsg::new(SetpointMode::Velocity, 5.0).encode();
+        c.on_setpoint(ms(100), "torus/axis/ascension/setpoint", &go, &mut out);
+        assert!(sent(&out).is_empty());
+        let Some(Out::MountStatus(s)) = out.last() else {
+            panic!("{out:?}")
+        };
+        assert!(s.last_rejection.contains("parked"), "{s:?}");
+        // Stop is always taken; unparked, setpoints go out (and the mount goes Manual).
+        let stop = SetpointMsg::new(SetpointMode::Stop, 0.0).encode();
+        out.clear();
+        c.on_setpoint(ms(200), "torus/axis/ascension/setpoint", &stop, &mut out);
+        assert_eq!(sent(&out).len(), 1);
+        c.on_frame(ms(250), status(TelescopeState::Stopped), &mut out);
+        out.clear();
+        c.on_setpoint(ms(300), "torus/axis/ascension/setpoint", &go, &mut out);
+        assert_eq!(sent(&out).len(), 1);
     }
 
     #[test]

@@ -18,7 +18,7 @@ use torus_protocol::Message;
 use torus_protocol::can::CountUnwrapper;
 use torus_protocol::can::{
     AxisState, DRIVE_LIMIT_HZ, DriveState, FaultCode, MountCommandKind, NodeRole, NodeState,
-    SetpointMode, edge_age_from_wire,
+    SetpointMode, TelescopeState, edge_age_from_wire,
 };
 
 use crate::bus::{BusError, CanBus};
@@ -65,6 +65,9 @@ pub struct AxisControllerNode {
     pub axis: u8,
     pub encoder: u8,
     pub driver: u8,
+    /// The mount node: while its `TelescopeStatus` says parked, direct setpoints are refused
+    /// (the one authority over the axes is the mount's; see `mount.rs`).
+    pub mount: u8,
     pub timing: Timing,
     pub counts_per_rev: f64,
     pub limits: AxisLimits,
@@ -120,6 +123,8 @@ pub struct AxisController {
     hb_driver: Option<Duration>,
     last_cycle: Option<u32>,
     telemetry_countdown: u32,
+    /// The mount's last status said parked.
+    mount_parked: bool,
     r: ControllerReport,
 }
 
@@ -145,6 +150,7 @@ impl AxisController {
             hb_driver: None,
             last_cycle: None,
             telemetry_countdown: 0,
+            mount_parked: false,
             r: ControllerReport::default(),
         }
     }
@@ -295,6 +301,8 @@ impl AxisController {
     fn on_setpoint(&mut self, mode: SetpointMode, value: f64) {
         let refusal = if self.faulted() {
             Some(format!("axis is {:?}: clear faults first", self.state))
+        } else if self.mount_parked && mode != SetpointMode::Stop {
+            Some("the mount is parked: unpark it first (the mount has the axes)".to_string())
         } else {
             self.node.limits.check(mode, value).err()
         };
@@ -397,6 +405,9 @@ impl NodeCore for AxisController {
             Message::MountCommand { command, axes } if axes.contains(self.node.axis) => {
                 self.on_mount_command(command)
             }
+            Message::TelescopeStatus { node, state, .. } if node == self.node.mount => {
+                self.mount_parked = state == TelescopeState::Parked;
+            }
             _ => {}
         }
     }
@@ -464,6 +475,7 @@ mod tests {
             axis: 0,
             encoder: 1,
             driver: 2,
+            mount: 10,
             timing: Timing::for_tests(true),
             counts_per_rev: 101_600.0,
             limits: AxisLimits {
@@ -541,6 +553,43 @@ mod tests {
         on(&mut c, 0.0, setpoint(SetpointMode::Position, 200.0));
         assert_eq!(c.state, AxisState::Idle);
         assert_eq!(c.r.rejected_setpoints, 2);
+    }
+
+    fn mount_status(state: TelescopeState) -> Message {
+        Message::TelescopeStatus {
+            node: 10,
+            state,
+            pier_side: torus_protocol::can::PierSideCode::Unknown,
+            track: torus_protocol::can::TrackMode::Sidereal,
+            refusal: torus_protocol::can::RefusalCode::None,
+            time_to_target_s: 0.0,
+            following_error_arcsec: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_parked_mount_has_the_axes_direct_setpoints_are_refused() {
+        let mut c = core();
+        on(&mut c, 0.0, mount_status(TelescopeState::Parked));
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+        on(&mut c, 0.0, setpoint(SetpointMode::Position, 10.0));
+        assert_eq!((c.state, c.r.rejected_setpoints), (AxisState::Idle, 2));
+        assert_eq!(drive_hz(&cycle(&mut c, 1, 0)), Some(0), "nothing moves");
+        // Stop is always taken.
+        on(&mut c, 0.0, setpoint(SetpointMode::Stop, 0.0));
+        assert_eq!(c.r.rejected_setpoints, 2);
+        // Unparked (any other state): setpoints are taken again.
+        on(&mut c, 0.0, mount_status(TelescopeState::Stopped));
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+        assert_eq!(c.state, AxisState::Running);
+        // Another node's status is not the mount's.
+        let mut other = mount_status(TelescopeState::Parked);
+        if let Message::TelescopeStatus { node, .. } = &mut other {
+            *node = 11;
+        }
+        on(&mut c, 0.0, other);
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 2.0));
+        assert_eq!(c.setpoint, 2.0);
     }
 
     #[test]

@@ -48,6 +48,9 @@ pub struct MountSetup {
     pub period_s: f64,
     pub slew_velocity_deg_s: f64,
     pub slew_acceleration_deg_s2: f64,
+    /// Power up parked (the mount: the encoders count from park), or in Manual, for runs
+    /// that drive the axes with direct setpoints from the start (`torus sim --setpoint`).
+    pub starts_parked: bool,
 }
 
 /// Gain of the position feedback on the slew profile, 1/s.
@@ -104,6 +107,9 @@ enum Activity {
         flip: bool,
     },
     Tracking,
+    /// A direct axis setpoint took the axes over: nothing is commanded until the next
+    /// telescope command takes them back.
+    Manual,
 }
 
 /// What to send this cycle: one setpoint per axis (loop coordinates).
@@ -115,6 +121,8 @@ pub struct MountReport {
     pub refused: u64,
     pub flips: u64,
     pub targets_lost: u64,
+    /// Direct axis setpoints that took the axes over (the mount went to Manual).
+    pub takeovers: u64,
     pub state: Option<u8>,
     pub bus: BusCounters,
 }
@@ -166,12 +174,18 @@ fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
 }
 
 impl MountCoordinator {
-    /// Powered up parked (the incremental encoders count from the park position).
+    /// Powered up parked (the incremental encoders count from the park position), or in
+    /// manual where the setup says so (runs that drive the axes directly).
     pub fn new(setup: MountSetup) -> Self {
+        let activity = if setup.starts_parked {
+            Activity::Parked
+        } else {
+            Activity::Manual
+        };
         Self {
             setup,
             reference: None,
-            activity: Activity::Parked,
+            activity,
             target: None,
             track: TrackMode::Sidereal,
             ra_rate: astro::rates::SIDEREAL,
@@ -211,7 +225,27 @@ impl MountCoordinator {
             Activity::Slewing { flip: true, .. } => TelescopeState::Flipping,
             Activity::Slewing { .. } => TelescopeState::Slewing,
             Activity::Tracking => TelescopeState::Tracking,
+            Activity::Manual => TelescopeState::Manual,
         }
+    }
+
+    /// Someone else sent an axis a setpoint. The one rule: while parked the axis controllers
+    /// refuse it (the mount keeps the axes); otherwise it takes the axes over, and the mount
+    /// stops commanding them (Manual) until the next telescope command. True if the state
+    /// changed.
+    pub fn direct_setpoint(&mut self) -> bool {
+        if matches!(self.activity, Activity::Parked | Activity::Manual) {
+            return false;
+        }
+        tracing::warn!(
+            from = ?self.state(),
+            "a direct axis setpoint took the axes over: the mount commands nothing until the next telescope command"
+        );
+        self.activity = Activity::Manual;
+        self.time_to_target_s = 0.0;
+        self.following_error_arcsec = 0.0;
+        self.report.takeovers += 1;
+        true
     }
 
     pub fn pier_side(&self) -> Option<PierSide> {
@@ -480,7 +514,7 @@ impl MountCoordinator {
                     (_, Activity::Parked) => {}
                     (TrackMode::Off, Activity::Tracking) => self.stop_here(),
                     (TrackMode::Off, _) => {}
-                    (_, Activity::Stopped { .. }) => {
+                    (_, Activity::Stopped { .. } | Activity::Manual) => {
                         if let Err(e) = self.ready() {
                             return self.refuse(RefusalCode::NotReady, e);
                         }
@@ -564,15 +598,21 @@ impl MountCoordinator {
         }
         match self.activity {
             Activity::Parked => {
-                // At power-up the mount node keeps its hands off (tools and `torus sim` may
-                // drive the axes directly); after a park slew it holds the park position.
+                // After a park slew: one position setpoint to the park pose, which the
+                // controllers then hold (they take no other setpoint while the mount is
+                // parked). At power-up the axes stand at park already.
                 let hold = self.setup.frame.loop_positions(self.park_axes());
                 if self.park_hold && self.ready().is_ok() {
-                    self.hold(t, hold)
+                    self.park_hold = false;
+                    Some([
+                        (SetpointMode::Position, hold[0]),
+                        (SetpointMode::Position, hold[1]),
+                    ])
                 } else {
                     None
                 }
             }
+            Activity::Manual => None,
             Activity::Stopped { hold } => {
                 self.following_error_arcsec = 0.0;
                 if self.ready().is_ok() {
@@ -891,6 +931,10 @@ impl NodeCore for MountCore {
                     self.c.drive_state[usize::from(k)] = Some(state);
                 }
                 false
+            }
+            // A node never hears its own frames: a setpoint on the bus is someone else's.
+            Message::Setpoint { node, .. } if self.axis_of(node).is_some() => {
+                self.c.direct_setpoint()
             }
             Message::TelescopeGoto {
                 node,

@@ -66,6 +66,8 @@ pub struct NodePlan {
     /// Index 0 = ascension, 1 = declination.
     pub axes: [AxisPlan; 2],
     pub sync: SyncPlan,
+    /// The mount node, whose parked status locks the controllers' setpoints.
+    pub mount_id: u8,
 }
 
 /// Where an encoder's or a drive's hardware is.
@@ -176,6 +178,7 @@ impl NodePlan {
             axis: axis.index(),
             encoder: a.ids.encoder,
             driver: a.ids.driver,
+            mount: self.mount_id,
             timing: self.timing,
             counts_per_rev: self.counts_per_rev,
             limits: a.limits,

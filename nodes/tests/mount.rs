@@ -402,3 +402,73 @@ async fn tracking_flips_at_the_meridian_limit_and_parks() {
     let r = scope.shutdown().await;
     assert_eq!(r.flips, 1, "{r:?}");
 }
+
+/// One authority over the axes: while parked the controllers refuse direct setpoints and
+/// nothing moves; otherwise a direct setpoint takes the axes over (the mount goes to Manual and
+/// commands nothing), until a telescope command takes them back.
+#[tokio::test(start_paused = true)]
+async fn a_parked_mount_keeps_the_axes_and_a_direct_setpoint_takes_them_over_otherwise() {
+    let ids = NodeIds::default();
+    let direct = |value: f32| Message::Setpoint {
+        node: ids.ascension.controller,
+        mode: torus_protocol::can::SetpointMode::Velocity,
+        seq: 1,
+        value,
+    };
+    let mut scope = Telescope::start(mount()).await;
+    // The controllers learn the state from the mount's status (10 Hz).
+    scope
+        .until(20, |m| state_of(m).is_some())
+        .await
+        .expect("status");
+    scope.tool.send(direct(5.0)).await;
+    scope.tool.wait_syncs(200, LONG).await.expect("SYNC");
+    let moved = {
+        let p = lock(&scope.sys.plant);
+        p.history(0)
+            .iter()
+            .map(|s| s.position_deg.abs())
+            .fold(0.0, f64::max)
+    };
+    assert!(moved < 1e-3, "parked, yet moved {moved}°");
+    assert_eq!(
+        state_of(&scope.status().await).map(|s| s.0),
+        Some(TelescopeState::Parked)
+    );
+    // Unparked and slewing: a direct setpoint takes over.
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until(50, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing)
+        })
+        .await
+        .expect("slewing");
+    scope.tool.send(direct(0.0)).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Slewing))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Manual));
+    // The mount commands nothing now: the ascension axis follows the direct 0 °/s, while
+    // declination keeps the last velocity the slew gave it.
+    scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
+    let drift = {
+        let p = lock(&scope.sys.plant);
+        let h = p.history(0);
+        let last = h.len() - 1;
+        h[last].position_deg - h[last - 100].position_deg
+    };
+    // (The slew ran at up to 4 °/s; a loop holding 0 °/s dithers between counts.)
+    assert!(
+        drift.abs() < 0.05,
+        "ascension moved {drift}° in the last second"
+    );
+    // A telescope command takes the axes back.
+    scope.command(TelescopeCommandKind::Stop).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 != TelescopeState::Manual))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Stopped));
+    let r = scope.shutdown().await;
+    assert_eq!(r.takeovers, 1, "{r:?}");
+}

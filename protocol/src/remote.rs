@@ -348,7 +348,7 @@ pub struct TelescopeStatusMsg {
     pub version: u8,
     pub time_s: f64,
     /// [`TelescopeState`] value: 0 parked, 1 stopped, 2 slewing, 3 tracking, 4 parking,
-    /// 5 flipping.
+    /// 5 flipping, 6 manual (a direct axis setpoint took over).
     pub state: u8,
     /// [`PierSideCode`] value: 0 east, 1 west, 2 unknown.
     pub pier_side: u8,

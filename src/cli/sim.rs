@@ -196,8 +196,17 @@ async fn drive_sim<B: CanBus + 'static>(
         None
     };
     // The mount coordinator too, so a client can GOTO, track and park the simulated telescope.
+    // Scripted steps drive the axes directly, which a parked mount forbids: then it starts
+    // unparked, in Manual, and the first telescope command takes the axes back. Stop-only
+    // scripts (`--setpoint ascension:stop:0 …`) run the telescope as it powers up: parked.
     let mount = {
-        let node = cfg.mount_node(a.fast)?;
+        let mut node = cfg.mount_node(a.fast)?;
+        node.setup.starts_parked = a.setpoints.iter().all(|s| s.mode == SetpointMode::Stop);
+        if !node.setup.starts_parked {
+            eprintln!(
+                "the mount starts unparked, in manual: --setpoint drives the axes directly until a telescope command (goto, track, stop, park) takes them back"
+            );
+        }
         let bus = sys.attach()?;
         let mut rx = bridge_stopped.clone();
         tokio::spawn(node.run(bus, async move {

@@ -135,6 +135,7 @@ impl TorusConfig {
             period_s: self.control.period_s,
             slew_velocity_deg_s: self.mount.slew_velocity_deg_s,
             slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
+            starts_parked: true,
         })
     }
 
@@ -199,6 +200,7 @@ impl TorusConfig {
                 producer: self.bus.sync_producer,
                 max_cycles,
             },
+            mount_id: self.bus.nodes.mount,
         })
     }
 

@@ -112,6 +112,7 @@ pub fn setup_measured(sync_mode: SyncMode, wall_clock: bool, meas: MeasurementCo
             producer: SyncProducerRole::Node,
             max_cycles: None,
         },
+        mount_id: ids.mount,
     };
     (plan, plant)
 }
@@ -144,5 +145,6 @@ pub fn mount_setup(epoch: torus_control::astro::Utc) -> torus_nodes::mount::Moun
         period_s: TS,
         slew_velocity_deg_s: 4.0,
         slew_acceleration_deg_s2: 2.0,
+        starts_parked: true,
     }
 }

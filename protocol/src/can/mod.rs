@@ -22,9 +22,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (2)";
+const VERSION_EXPECTED: &str = "this protocol version (3)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -239,7 +239,18 @@ wire_enum!(
 );
 wire_enum!(
     /// Mount-node state (`TelescopeStatus.state`).
-    TelescopeState { Parked = 0, Stopped = 1, Slewing = 2, Tracking = 3, Parking = 4, Flipping = 5 }
+    TelescopeState {
+        /// Axis controllers refuse direct setpoints (`Setpoint`) while the mount says so.
+        Parked = 0,
+        Stopped = 1,
+        Slewing = 2,
+        Tracking = 3,
+        Parking = 4,
+        Flipping = 5,
+        /// A direct axis setpoint took the axes over: the mount node commands nothing until
+        /// the next telescope command (protocol 3).
+        Manual = 6,
+    }
 );
 wire_enum!(
     PierSideCode { East = 0, West = 1, Unknown = 2 }

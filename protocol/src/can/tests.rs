@@ -181,14 +181,15 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 }
 
 /// The frames of [`samples`] byte for byte, as protocol version 2 laid them out before the
-/// catalogue was a single declaration: the wire format must not move.
+/// catalogue was a single declaration: the wire format must not move. (Version 3 only added
+/// `TelescopeState::Manual`; the heartbeat carries the version, 3.)
 #[test]
 fn frames_are_byte_identical_to_protocol_v2() {
     let golden: [(u16, &str); 17] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000702"),
+        (0x043, "0202010000000703"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
