@@ -69,6 +69,8 @@ enum Command {
     Workspace(cli::workspace::WorkspaceArgs),
     /// Where a catalogue star is now (or at --time) and the axis angles that point at it.
     Pointing(cli::pointing::PointingCliArgs),
+    /// The mount's pointing model (TPOINT terms fitted from syncs): show, fit, clear.
+    PointingModel(cli::pointing_model::PointingModelArgs),
     /// Identify a continuous transfer function from experiment files (IV estimate + output
     /// error), ranked as the paper's Table 2.
     Identify(cli::identify::IdentifyCliArgs),
@@ -130,6 +132,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Kinematics(a) => cli::kinematics::run(&cfg()?, a),
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),
+        Command::PointingModel(a) => cli::pointing_model::run(&cfg()?, a),
         Command::Identify(a) => cli::identify::identify(&a),
         Command::Design(a) => cli::design::design(&cfg()?, &a),
         Command::Experiment(a) => cli::experiment::experiment(&cfg()?, a),

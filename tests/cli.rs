@@ -655,3 +655,76 @@ fn gpio_lines_on_gpio_sim_when_available() {
     let _ = std::fs::remove_dir(&bank);
     let _ = std::fs::remove_dir(&dev);
 }
+
+/// `torus pointing-model fit|show|clear` on files: the fit recovers the terms that made the
+/// observations, a file that is not observations is refused and the model stays.
+#[test]
+fn pointing_model_fit_show_and_clear() {
+    use torus_control::mount::{AxisAngles, PierSide};
+    use torus_control::pointing::{Observation, PointingTerms};
+    let truth = PointingTerms {
+        ih: 200.0,
+        id: -100.0,
+        ma: 60.0,
+        me: -40.0,
+        ..Default::default()
+    };
+    let obs: Vec<Observation> = (0..12)
+        .map(|k| {
+            let ha = -60.0 + 10.0 * f64::from(k);
+            let dec = -30.0 + 7.0 * f64::from(k);
+            let side = if ha < 0.0 {
+                PierSide::West
+            } else {
+                PierSide::East
+            };
+            let sky = AxisAngles::from_hadec(ha, dec, side);
+            Observation {
+                mount: truth.to_mount(sky, 4.6015),
+                sky,
+            }
+        })
+        .collect();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (obs_file, model) = (dir.path().join("obs.json"), dir.path().join("model.json"));
+    std::fs::write(&obs_file, serde_json::to_string(&obs).expect("json")).expect("write");
+    let m = model.to_str().expect("utf8");
+    let v = json(&[
+        "pointing-model",
+        "fit",
+        obs_file.to_str().expect("utf8"),
+        "--file",
+        m,
+        "--json",
+    ]);
+    assert!(
+        (v["terms"]["ih"].as_f64().expect("ih") - 200.0).abs() < 1e-6,
+        "{v}"
+    );
+    assert!(
+        (v["terms"]["me"].as_f64().expect("me") + 40.0).abs() < 1e-6,
+        "{v}"
+    );
+    let (ok, out, _) = torus(&["pointing-model", "show", "--file", m]);
+    assert!(
+        ok && out.contains("IH") && out.contains("12 observations"),
+        "{out}"
+    );
+    // Not observations: refused, and the model file stays as it was.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{\"not\": \"observations\"}").expect("write");
+    let before = std::fs::read_to_string(&model).expect("model");
+    let (ok, _, err) = torus(&[
+        "pointing-model",
+        "fit",
+        bad.to_str().expect("utf8"),
+        "--file",
+        m,
+    ]);
+    assert!(!ok && err.contains("neither a model file"), "{err}");
+    assert_eq!(std::fs::read_to_string(&model).expect("model"), before);
+    let (ok, _, err) = torus(&["pointing-model", "clear", "--file", m]);
+    assert!(ok, "{err}");
+    let v = json(&["pointing-model", "show", "--file", m, "--json"]);
+    assert!(v["terms"]["ih"] == 0.0, "{v}");
+}

@@ -519,6 +519,12 @@ impl BridgeCore {
             TelescopeRequest::Stop => command(TelescopeCommandKind::Stop),
             TelescopeRequest::Park => command(TelescopeCommandKind::Park),
             TelescopeRequest::Unpark => command(TelescopeCommandKind::Unpark),
+            TelescopeRequest::ClearModel => command(TelescopeCommandKind::ClearModel),
+            TelescopeRequest::Sync => Message::TelescopeSync {
+                node,
+                ra_h: m.ra_h as f32,
+                dec_deg: m.dec_deg as f32,
+            },
         };
         // f32 on the wire: an RA just below 24 h may round up to 24.
         if msg.encode().is_err() {

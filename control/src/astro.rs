@@ -409,6 +409,37 @@ pub fn observe(site: &Site, utc: Utc, star: &Star) -> Result<Observed, AstroErro
     })
 }
 
+/// The ICRS place (RA h, Dec deg) seen at observed hour angle `ha_deg` and declination
+/// `dec_deg` from the site at `utc`: the inverse of [`observed_hadec`] (SOFA's atoc13), what
+/// a plate solve of the sky the tube sees reports.
+pub fn icrs_of_observed(
+    site: &Site,
+    utc: Utc,
+    ha_deg: f64,
+    dec_deg: f64,
+) -> Result<(f64, f64), AstroError> {
+    site.validate()?;
+    let (rc, dc) = sofars::astro::atoc13(
+        "H",
+        ha_deg.to_radians(),
+        dec_deg.to_radians(),
+        utc.jd1,
+        utc.jd2,
+        site.dut1_s,
+        site.longitude_deg.to_radians(),
+        site.latitude_deg.to_radians(),
+        site.height_m,
+        0.0,
+        0.0,
+        site.pressure_hpa,
+        site.temperature_c,
+        site.relative_humidity,
+        site.wavelength_um,
+    )
+    .map_err(AstroError::BadDate)?;
+    Ok((hours(rc), dc.to_degrees()))
+}
+
 /// Hour angle/declination to altitude/azimuth (north = 0°, east = 90°), degrees.
 pub fn hadec_to_altaz(ha_deg: f64, dec_deg: f64, latitude_deg: f64) -> (f64, f64) {
     let [az, el] = sofars::coords::hd2ae(
@@ -570,5 +601,20 @@ mod tests {
             .validate()
             .is_err()
         );
+    }
+
+    #[test]
+    fn observed_back_to_icrs_round_trips() {
+        let site = Site::bogota();
+        let utc = Utc::parse_rfc3339("2026-12-12T03:00:00Z").expect("utc");
+        for (ra, dec) in [(5.919_529, 7.407_064), (18.0, -40.0), (2.5, 60.0)] {
+            let (ha, d) = observed_hadec(&site, utc, &Star::at(ra, dec)).expect("observe");
+            let (r2, d2) = icrs_of_observed(&site, utc, ha, d).expect("inverse");
+            assert!(
+                ((r2 - ra) * 15.0 * dec.to_radians().cos()).abs() * 3600.0 < 0.05
+                    && (d2 - dec).abs() * 3600.0 < 0.05,
+                "{ra} {dec} → {r2} {d2}"
+            );
+        }
     }
 }

@@ -419,6 +419,50 @@ fn well_conditioned(a: &DMatrix<f64>) -> bool {
     max > 0.0 && min / max > 0.02
 }
 
+/// What the mount node keeps of its pointing: the model in force, the observations it was
+/// fitted from, and that fit. Persisted as JSON (the mount node reads it at start and writes
+/// it on every change).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointingModel {
+    pub terms: PointingTerms,
+    #[serde(default)]
+    pub observations: Vec<Observation>,
+    #[serde(default)]
+    pub fit: Option<Fit>,
+}
+
+/// Observations kept: the oldest go first (a night's syncs are far fewer).
+pub const MAX_OBSERVATIONS: usize = 200;
+
+impl PointingModel {
+    /// Parse and check a model file's text.
+    pub fn parse(text: &str) -> Result<Self, PointingError> {
+        let m: PointingModel = serde_json::from_str(text)
+            .map_err(|e| PointingError::Fit(format!("not a pointing model: {e}")))?;
+        m.terms.validate()?;
+        Ok(m)
+    }
+
+    pub fn to_json(&self) -> String {
+        // A struct of numbers and enums always serialises.
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Add an observation and refit; on a refused fit nothing changes.
+    pub fn add(&mut self, obs: Observation, lat_deg: f64) -> Result<&Fit, PointingError> {
+        let mut all = self.observations.clone();
+        all.push(obs);
+        if all.len() > MAX_OBSERVATIONS {
+            all.remove(0);
+        }
+        let f = fit(&all, lat_deg)?;
+        self.terms = f.model;
+        self.observations = all;
+        Ok(self.fit.insert(f))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

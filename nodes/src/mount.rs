@@ -19,6 +19,7 @@ use torus_control::astro::{self, Site, Star, Utc};
 use torus_control::mount::{
     AxisAngles, MountFrame, PierSide, Refusal, Slew, WorkingArea, separation_arcsec,
 };
+use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisState, DriveState, NodeRole, NodeState, PierSideCode, RefusalCode, SetpointMode,
@@ -51,6 +52,8 @@ pub struct MountSetup {
     /// Power up parked (the mount: the encoders count from park), or in Manual, for runs
     /// that drive the axes with direct setpoints from the start (`torus sim --setpoint`).
     pub starts_parked: bool,
+    /// The pointing model in force at start (its file, read by the caller).
+    pub pointing: PointingModel,
 }
 
 /// Gain of the position feedback on the slew profile, 1/s.
@@ -60,6 +63,9 @@ const SLEW_KP: f64 = 2.0;
 /// waiting after `SETTLE_MAX_S`.
 const SETTLE_TOL_DEG: f64 = 0.003;
 const SETTLE_MAX_S: f64 = 8.0;
+/// A sync farther than this from where the mount points is a wrong plate solve (or a wrong
+/// time or site), not a pointing error.
+const MAX_SYNC_DEG: f64 = 5.0;
 /// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
 const SETTLE_CYCLES: u32 = 100;
 /// Cycles between status frames (10 Hz) and between target frames (1 Hz).
@@ -78,6 +84,10 @@ pub enum TelescopeCommand {
     Stop,
     Park,
     Unpark,
+    /// The tube points at this catalogue place now: a pointing observation.
+    Sync(Star),
+    /// Forget the pointing model and its observations.
+    ClearModel,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -149,6 +159,8 @@ pub struct MountCoordinator {
     last_hold_sent: f64,
     settled_cycles: u32,
     park_hold: bool,
+    /// Set when the pointing model changed (the shell persists it).
+    pointing_changed: bool,
     pub report: MountReport,
 }
 
@@ -202,6 +214,7 @@ impl MountCoordinator {
             last_hold_sent: f64::NEG_INFINITY,
             settled_cycles: 0,
             park_hold: false,
+            pointing_changed: false,
             report: MountReport::default(),
         }
     }
@@ -258,6 +271,92 @@ impl MountCoordinator {
                 .frame
                 .axes([self.measured[0]?, self.measured[1]?]),
         )
+    }
+
+    /// Where the axes must go for the tube to point where the ideal pose `ideal` would.
+    fn through_model(&self, ideal: AxisAngles) -> AxisAngles {
+        self.setup
+            .pointing
+            .terms
+            .to_mount(ideal, self.setup.site.latitude_deg)
+    }
+
+    /// The ideal pose (and so the sky place) the tube points at with the axes at `mount`.
+    fn sky_of(&self, mount: AxisAngles) -> AxisAngles {
+        self.setup
+            .pointing
+            .terms
+            .to_ideal(mount, self.setup.site.latitude_deg)
+    }
+
+    pub fn pointing(&self) -> &PointingModel {
+        &self.setup.pointing
+    }
+
+    /// The model, once, if it changed since the last call.
+    pub fn take_changed_pointing(&mut self) -> Option<&PointingModel> {
+        std::mem::take(&mut self.pointing_changed).then_some(&self.setup.pointing)
+    }
+
+    /// What a GOTO and a sync ask first: a valid place, unparked, both axes ready.
+    fn may_point_at(&mut self, star: &Star) -> Result<(), String> {
+        if let Err(e) = star.validate() {
+            return self.refuse(RefusalCode::InvalidTarget, e.to_string());
+        }
+        if self.activity == Activity::Parked {
+            return self.refuse(
+                RefusalCode::Parked,
+                "the telescope is parked: unpark first".into(),
+            );
+        }
+        if let Err(e) = self.ready() {
+            return self.refuse(RefusalCode::NotReady, e);
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self, t: f64, star: Star) -> Result<(), String> {
+        self.may_point_at(&star)?;
+        let Some(mount) = self.measured_axes() else {
+            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+        };
+        let Some(utc) = self.utc_at(t) else {
+            return self.refuse(RefusalCode::NotReady, "no time reference yet".into());
+        };
+        let (ha, dec) = match astro::observed_hadec(&self.setup.site, utc, &star) {
+            Ok(v) => v,
+            Err(e) => return self.refuse(RefusalCode::InvalidTarget, e.to_string()),
+        };
+        // The place on the side of the pier the tube is on.
+        let (_, _, side) = self.sky_of(mount).to_hadec();
+        let sky = AxisAngles::from_hadec(ha, dec, side);
+        let want = self.through_model(sky);
+        let off =
+            separation_arcsec((want.ra_deg, want.dec_deg), (mount.ra_deg, mount.dec_deg)) / 3600.0;
+        if off > MAX_SYNC_DEG {
+            return self.refuse(
+                RefusalCode::BadSync,
+                format!(
+                    "the sync place is {off:.2}° from where the mount points (more than {MAX_SYNC_DEG}°): a wrong plate solve or a wrong time/site?"
+                ),
+            );
+        }
+        let lat = self.setup.site.latitude_deg;
+        match self.setup.pointing.add(Observation { mount, sky }, lat) {
+            Ok(f) => {
+                tracing::info!(
+                    observations = f.observations,
+                    terms = f.terms.len(),
+                    rms_before = f.rms_before_arcsec,
+                    rms_after = f.rms_after_arcsec,
+                    "synced: pointing model refitted"
+                );
+                self.pointing_changed = true;
+                self.cache = [None; 2];
+                Ok(())
+            }
+            Err(e) => self.refuse(RefusalCode::BadSync, e.to_string()),
+        }
     }
 
     fn ready(&self) -> Result<(), String> {
@@ -379,6 +478,8 @@ impl MountCoordinator {
                     .pose_for(ha, dec, None)
                     .map_err(|e| (Self::code_of(e.code), e.reason))?,
             };
+            // Where the axes must go for the tube to see it (the pointing model).
+            let to = self.through_model(to);
             let slew = Slew::new(from, to, v, a);
             arrive = t + slew.duration();
             plan = Some((slew, side));
@@ -404,6 +505,12 @@ impl MountCoordinator {
         self.refusal = RefusalCode::None;
         self.reason.clear();
         match cmd {
+            TelescopeCommand::Sync(star) => self.sync(t, star)?,
+            TelescopeCommand::ClearModel => {
+                self.setup.pointing = PointingModel::default();
+                self.pointing_changed = true;
+                tracing::info!("pointing model cleared");
+            }
             TelescopeCommand::Unpark => {
                 if self.activity == Activity::Parked {
                     let hold = self.setup.frame.loop_positions(self.park_axes());
@@ -442,18 +549,7 @@ impl MountCoordinator {
                 self.start_slew(slew, t, After::Park, false);
             }
             TelescopeCommand::Goto(star) => {
-                if let Err(e) = star.validate() {
-                    return self.refuse(RefusalCode::InvalidTarget, e.to_string());
-                }
-                if self.activity == Activity::Parked {
-                    return self.refuse(
-                        RefusalCode::Parked,
-                        "the telescope is parked: unpark first".into(),
-                    );
-                }
-                if let Err(e) = self.ready() {
-                    return self.refuse(RefusalCode::NotReady, e);
-                }
+                self.may_point_at(&star)?;
                 let previous = self.target;
                 self.target = Some(Target::Place { star, since: t });
                 self.cache = [None; 2];
@@ -519,7 +615,8 @@ impl MountCoordinator {
                             return self.refuse(RefusalCode::NotReady, e);
                         }
                         // Track from here: the current pointing becomes the target.
-                        let Some((ha, dec, side)) = self.measured_axes().map(AxisAngles::to_hadec)
+                        let Some((ha, dec, side)) =
+                            self.measured_axes().map(|m| self.sky_of(m).to_hadec())
                         else {
                             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
                         };
@@ -634,7 +731,7 @@ impl MountCoordinator {
                             let side = self.side.unwrap_or(PierSide::East);
                             self.target_hadec(t).ok().map(|(ha, dec)| {
                                 (
-                                    AxisAngles::from_hadec(ha, dec, side),
+                                    self.through_model(AxisAngles::from_hadec(ha, dec, side)),
                                     [self.ra_rate / 3600.0, 0.0],
                                 )
                             })
@@ -725,13 +822,13 @@ impl MountCoordinator {
                         }
                     }
                 }
-                let axes = AxisAngles::from_hadec(ha, dec, side);
+                let axes = self.through_model(AxisAngles::from_hadec(ha, dec, side));
                 if let Err(e) = self.setup.area.check_target(axes) {
                     self.target_lost(e.reason);
                     return None;
                 }
                 if let Some(m) = self.measured_axes() {
-                    let (mh, md, _) = m.to_hadec();
+                    let (mh, md, _) = self.sky_of(m).to_hadec();
                     self.following_error_arcsec = separation_arcsec((ha, dec), (mh, md));
                 }
                 self.time_to_target_s = 0.0;
@@ -785,6 +882,8 @@ pub struct MountNode {
     pub ids: NodeIds,
     pub timing: Timing,
     pub setup: MountSetup,
+    /// Where the pointing model is written on every change (`None`: kept in memory only).
+    pub pointing_file: Option<std::path::PathBuf>,
 }
 
 impl MountNode {
@@ -794,8 +893,41 @@ impl MountNode {
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<MountReport, BusError> {
         let period = self.timing.heartbeat_period();
-        runtime::run(MountCore::new(self), bus, NoHardware, period, stop).await
+        let file = self.pointing_file.clone();
+        let mut core = MountCore::new(self);
+        // The core publishes each new model; this task writes it, so the core does no I/O.
+        let writer = file.map(|path| {
+            let (tx, mut rx) = tokio::sync::watch::channel(core.c.pointing().clone());
+            rx.mark_unchanged();
+            core.persist = Some(tx);
+            tokio::spawn(async move {
+                while rx.changed().await.is_ok() {
+                    let m = rx.borrow_and_update().clone();
+                    if let Err(e) = write_pointing(&path, &m).await {
+                        tracing::error!(path = %path.display(), "pointing model not saved: {e}");
+                    }
+                }
+            })
+        });
+        let r = runtime::run(core, bus, NoHardware, period, stop).await;
+        // The core (and its sender) is gone: the writer saves the last model and ends.
+        if let Some(w) = writer {
+            let _ = w.await;
+        }
+        r
     }
+}
+
+/// Write the model atomically: a crash mid-write leaves the previous file.
+async fn write_pointing(path: &std::path::Path, m: &PointingModel) -> std::io::Result<()> {
+    let (path, text) = (path.to_path_buf(), m.to_json());
+    tokio::task::spawn_blocking(move || {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, text)?;
+        std::fs::rename(&tmp, &path)
+    })
+    .await
+    .map_err(std::io::Error::other)?
 }
 
 /// The mount node on the bus: telescope frames in, axis setpoints and status out, around the
@@ -813,6 +945,8 @@ pub struct MountCore {
     wall_ref: Option<std::time::SystemTime>,
     /// Setpoints sent (their `seq`).
     setpoints: u16,
+    /// Where a changed pointing model goes (to be saved).
+    persist: Option<tokio::sync::watch::Sender<PointingModel>>,
 }
 
 impl MountCore {
@@ -828,6 +962,7 @@ impl MountCore {
             last_cycle: None,
             wall_ref: None,
             setpoints: 0,
+            persist: None,
         }
     }
 
@@ -892,6 +1027,11 @@ impl MountCore {
     /// Carry out a telescope command and answer it (the verdict, in the order received).
     fn command(&mut self, cmd: TelescopeCommand, request: TelescopeRequest, out: &mut Effects) {
         let _ = self.c.command(self.t, cmd);
+        if let Some(m) = self.c.take_changed_pointing()
+            && let Some(tx) = &self.persist
+        {
+            tx.send_replace(m.clone());
+        }
         out.send(Message::TelescopeReply {
             node: self.id,
             request,
@@ -967,8 +1107,20 @@ impl NodeCore for MountCore {
                     TelescopeCommandKind::Unpark => {
                         (TelescopeCommand::Unpark, TelescopeRequest::Unpark)
                     }
+                    TelescopeCommandKind::ClearModel => {
+                        (TelescopeCommand::ClearModel, TelescopeRequest::ClearModel)
+                    }
                 };
                 self.command(cmd, request, out);
+                true
+            }
+            Message::TelescopeSync {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == id => {
+                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
+                self.command(TelescopeCommand::Sync(star), TelescopeRequest::Sync, out);
                 true
             }
             Message::EStop { .. } => {

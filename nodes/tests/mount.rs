@@ -10,13 +10,14 @@ use common::*;
 use torus_control::astro::{self, Star, Utc};
 use torus_control::mount::{AxisAngles, AxisZone, separation_arcsec};
 use torus_control::plant::MeasurementConfig;
+use torus_control::pointing::{PointingModel, PointingTerms};
 use torus_nodes::bus::MemoryBus;
 use torus_nodes::mount::{MountNode, MountSetup};
 use torus_nodes::plant::lock;
 use torus_nodes::system::{RunningSystem, Tool};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeState,
+    AxisMask, PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeRequest, TelescopeState,
 };
 use torus_protocol::nodes::NodeIds;
 
@@ -43,6 +44,11 @@ struct Telescope {
 
 impl Telescope {
     async fn start(setup: MountSetup) -> Self {
+        Self::start_with(setup, None).await
+    }
+
+    /// With the mount node writing its pointing model to `pointing_file`.
+    async fn start_with(setup: MountSetup, pointing_file: Option<std::path::PathBuf>) -> Self {
         let ids = NodeIds::default();
         let meas = MeasurementConfig {
             quantise: true,
@@ -55,6 +61,7 @@ impl Telescope {
             ids,
             timing: timing(false),
             setup: setup.clone(),
+            pointing_file,
         };
         let bus = sys.attach().expect("attach");
         let mount = tokio::spawn(node.run(bus, async move {
@@ -471,4 +478,183 @@ async fn a_parked_mount_keeps_the_axes_and_a_direct_setpoint_takes_them_over_oth
     assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Stopped));
     let r = scope.shutdown().await;
     assert_eq!(r.takeovers, 1, "{r:?}");
+}
+
+/// Where the tube truly points, observed (HA deg, Dec deg), with the plant's shafts where
+/// they are and the mount's mechanical errors `truth`.
+fn true_pointing(scope: &Telescope, truth: &PointingTerms) -> (f64, f64, u32) {
+    let p = lock(&scope.sys.plant);
+    let (a, d) = (p.truth(0).expect("ra"), p.truth(1).expect("dec"));
+    let cycle = p.cycle(0).expect("cycle");
+    let shafts = scope.setup.frame.axes([a.0, d.0]);
+    let (ha, dec, _) = truth
+        .to_ideal(shafts, scope.setup.site.latitude_deg)
+        .to_hadec();
+    (ha, dec, cycle)
+}
+
+/// Stars spread over the sky the mount can reach at the epoch: HA −50..50°, Dec −40..60°.
+fn spread(n: usize, seed: u64, setup: &MountSetup) -> Vec<Star> {
+    let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
+    let (_, _, lst) = astro::sidereal_time(&setup.site, epoch).expect("lst");
+    let mut s = seed;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    (0..n)
+        .map(|_| {
+            let ha = -50.0 + 100.0 * next();
+            let dec = -40.0 + 100.0 * next();
+            Star::at((lst - ha / 15.0).rem_euclid(24.0), dec)
+        })
+        .collect()
+}
+
+/// GOTO each star; once tracking, how far the tube truly points from it (arcsec), and the
+/// plate solve of where it does point (ICRS).
+async fn goto_and_solve(
+    scope: &mut Telescope,
+    star: Star,
+    truth: &PointingTerms,
+    settle: u32,
+) -> (f64, (f64, f64)) {
+    scope.goto(star.ra_h, star.dec_deg).await;
+    // (A status sent before the GOTO took effect still says Tracking.)
+    scope
+        .until(100, |m| {
+            state_of(m)
+                .is_some_and(|s| matches!(s.0, TelescopeState::Slewing | TelescopeState::Flipping))
+        })
+        .await
+        .expect("slewing");
+    scope
+        .until(30_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking after the GOTO");
+    // Past the acquisition transient (the position loop's PI tail, tens of arcseconds for
+    // the first minute, as `goto_a_star_then_ten_minutes_of_sidereal_tracking` measures).
+    scope.tool.wait_syncs(settle, LONG).await.expect("SYNC");
+    let (ha, dec, cycle) = true_pointing(scope, truth);
+    let utc = Utc::parse_rfc3339(EPOCH)
+        .expect("epoch")
+        .plus_seconds(f64::from(cycle) * TS);
+    let want = astro::observed_hadec(&scope.setup.site, utc, &star).expect("observe");
+    let miss = separation_arcsec(want, (ha, dec));
+    let solved = astro::icrs_of_observed(&scope.setup.site, utc, ha, dec).expect("solve");
+    (miss, solved)
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// The workflow of NINA or Ekos: GOTO, plate-solve, sync, on 20 stars; the model fitted from
+/// them; then GOTOs to 20 other stars land within two encoder counts (26″). The mount's
+/// mechanical errors are arcminutes, as a real mount's; a plate solve of the true pointing
+/// stands in for the camera.
+#[tokio::test(start_paused = true)]
+async fn syncs_on_twenty_stars_fit_a_model_that_lands_the_next_twenty_gotos() {
+    let truth = PointingTerms {
+        ih: 300.0,
+        id: -240.0,
+        ch: 90.0,
+        np: -45.0,
+        ma: 120.0,
+        me: -150.0,
+        tf: 30.0,
+        daf: -15.0,
+    };
+    let setup = mount();
+    let (first, second) = (spread(20, 1, &setup), spread(20, 2, &setup));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("pointing-model.json");
+    let mut scope = Telescope::start_with(setup, Some(file.clone())).await;
+    let node = NodeIds::default().mount;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    // Without a model: where 20 GOTOs land.
+    let mut before = Vec::new();
+    for star in &first {
+        before.push(goto_and_solve(&mut scope, *star, &truth, 6000).await.0);
+    }
+    // The same stars again, each synced on its plate solve.
+    for star in &first {
+        let (_, (ra_h, dec_deg)) = goto_and_solve(&mut scope, *star, &truth, 500).await;
+        let (ra_h, dec_deg) = (ra_h as f32, dec_deg as f32);
+        scope
+            .tool
+            .send(Message::TelescopeSync {
+                node,
+                ra_h,
+                dec_deg,
+            })
+            .await;
+        let reply = scope
+            .tool
+            .wait_for(LONG, |m| {
+                matches!(
+                    m,
+                    Message::TelescopeReply {
+                        request: TelescopeRequest::Sync,
+                        ..
+                    }
+                )
+            })
+            .await;
+        assert!(
+            matches!(
+                reply,
+                Some(Message::TelescopeReply {
+                    refusal: RefusalCode::None,
+                    ..
+                })
+            ),
+            "{reply:?}"
+        );
+    }
+    let mut after = Vec::new();
+    for star in second {
+        after.push(goto_and_solve(&mut scope, star, &truth, 6000).await.0);
+    }
+    let max = after.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "GOTO miss (true pointing 60 s into tracking) without a model: RMS {:.1}″ (max {:.1}″); 20 other stars after 20 syncs: RMS {:.1}″ (max {max:.1}″)",
+        rms(&before),
+        before.iter().copied().fold(0.0, f64::max),
+        rms(&after)
+    );
+    assert!(
+        rms(&before) > 120.0,
+        "the errors are arcminutes: {before:?}"
+    );
+    assert!(rms(&after) <= 26.0, "{after:?}");
+    let r = scope.shutdown().await;
+    assert_eq!(r.refused, 0, "{r:?}");
+    // The mount node saved the model it fitted: every term, near the truth.
+    let model =
+        PointingModel::parse(&std::fs::read_to_string(&file).expect("saved")).expect("parses");
+    let fit = model.fit.expect("a fit");
+    assert_eq!((fit.observations, fit.terms.len()), (20, 8), "{fit:?}");
+    for t in &fit.terms {
+        eprintln!(
+            "{:<4} fitted {:>8.1}″ ± {:>4.1}″, truth {:>7.1}″",
+            t.term.name(),
+            t.value,
+            t.sigma,
+            truth.get(t.term)
+        );
+        assert!(
+            (t.value - truth.get(t.term)).abs() < 30.0,
+            "{t:?} vs {}",
+            truth.get(t.term)
+        );
+    }
+    eprintln!(
+        "fit: RMS {:.1}″ before, {:.1}″ after",
+        fit.rms_before_arcsec, fit.rms_after_arcsec
+    );
 }

@@ -252,9 +252,10 @@ impl Payload for MountStatusMsg {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TelescopeCommandMsg {
     pub version: u8,
-    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop, 3 park, 4 unpark.
+    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop, 3 park, 4 unpark, 5 sync,
+    /// 6 clear the pointing model.
     pub request: u8,
-    /// GOTO: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
+    /// GOTO and sync: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
     pub ra_h: f64,
     pub dec_deg: f64,
     /// Track: [`TrackMode`] value (0 off, 1 sidereal, 2 lunar, 3 solar, 4 custom).
@@ -285,6 +286,15 @@ impl TelescopeCommandMsg {
         }
     }
 
+    /// The tube points at this ICRS place now (a plate solve): a pointing observation.
+    pub fn sync(ra_h: f64, dec_deg: f64) -> Self {
+        Self {
+            ra_h,
+            dec_deg,
+            ..Self::new(TelescopeRequest::Sync)
+        }
+    }
+
     pub fn track(mode: TrackMode, ra_rate_arcsec_s: f64, dec_rate_arcsec_s: f64) -> Self {
         Self {
             track: mode as u8,
@@ -308,7 +318,7 @@ impl Payload for TelescopeCommandMsg {
     fn check(&self) -> Result<(), String> {
         let r = self
             .request()
-            .ok_or(format!("request {} is not 0..=4", self.request))?;
+            .ok_or(format!("request {} is not 0..=6", self.request))?;
         for (n, v) in [
             ("ra_h", self.ra_h),
             ("dec_deg", self.dec_deg),
@@ -318,7 +328,7 @@ impl Payload for TelescopeCommandMsg {
             finite(n, v)?;
         }
         match r {
-            TelescopeRequest::Goto => {
+            TelescopeRequest::Goto | TelescopeRequest::Sync => {
                 if !(0.0..24.0).contains(&self.ra_h) {
                     return Err(format!("ra_h {} is outside 0 ≤ ra < 24 h", self.ra_h));
                 }
@@ -408,6 +418,9 @@ pub fn refusal_text(code: RefusalCode) -> &'static str {
             "an axis is faulted or its drive is not enabled (clear faults, then enable)"
         }
         RefusalCode::TargetLost => "tracking stopped: the target left the working area",
+        RefusalCode::BadSync => {
+            "the sync is too far from where the mount points, or its model fit was refused"
+        }
     }
 }
 

@@ -18,6 +18,8 @@ use super::{network_runtime, print_json};
     torus client unpark --connect tcp/127.0.0.1:7447\n  \
     torus client goto --ra 5.9195 --dec 7.4071 --connect tcp/127.0.0.1:7447   # Betelgeuse\n  \
     torus client track lunar --connect tcp/127.0.0.1:7447\n  \
+    torus client sync --ra 5.9212 --dec 7.4102 --connect tcp/127.0.0.1:7447   # a plate solve
+  \
     torus client park --connect tcp/127.0.0.1:7447")]
 pub(crate) struct ClientArgs {
     #[command(subcommand)]
@@ -88,6 +90,16 @@ pub(crate) enum ClientCommand {
     Unpark,
     /// Abort a slew or stop tracking; the axes hold where they are.
     Stop,
+    /// The telescope points at this ICRS place now (a plate solve): a pointing observation;
+    /// the mount refits its model (one sync: an offset).
+    Sync {
+        #[arg(long)]
+        ra: f64,
+        #[arg(long, allow_negative_numbers = true)]
+        dec: f64,
+    },
+    /// Forget the pointing model and its observations.
+    ClearModel,
 }
 
 /// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
@@ -131,11 +143,19 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
             rt.block_on(remote::client_telescope(&o, m))?
         }
-        ClientCommand::Park | ClientCommand::Unpark | ClientCommand::Stop => {
+        ClientCommand::Sync { ra, dec } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::sync(ra, dec);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Park
+        | ClientCommand::Unpark
+        | ClientCommand::Stop
+        | ClientCommand::ClearModel => {
             use torus_protocol::can::TelescopeRequest;
             let r = match a.command {
                 ClientCommand::Park => TelescopeRequest::Park,
                 ClientCommand::Unpark => TelescopeRequest::Unpark,
+                ClientCommand::ClearModel => TelescopeRequest::ClearModel,
                 _ => TelescopeRequest::Stop,
             };
             let m = torus_protocol::remote::TelescopeCommandMsg::new(r);

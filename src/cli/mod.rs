@@ -18,6 +18,7 @@ pub(crate) mod model;
 pub(crate) mod node;
 pub(crate) mod paper;
 pub(crate) mod pointing;
+pub(crate) mod pointing_model;
 pub(crate) mod poles;
 pub(crate) mod record;
 pub(crate) mod router;

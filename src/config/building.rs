@@ -136,7 +136,26 @@ impl TorusConfig {
             slew_velocity_deg_s: self.mount.slew_velocity_deg_s,
             slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
             starts_parked: true,
+            pointing: self.pointing_model()?,
         })
+    }
+
+    /// The pointing model in `mount.pointing_model` (none yet: a perfect mount); a file that
+    /// does not parse is refused with the reason.
+    pub fn pointing_model(&self) -> anyhow::Result<torus_control::pointing::PointingModel> {
+        use anyhow::Context;
+        let Some(path) = &self.mount.pointing_model else {
+            return Ok(Default::default());
+        };
+        match std::fs::read_to_string(path) {
+            Ok(text) => torus_control::pointing::PointingModel::parse(&text)
+                .with_context(|| format!("mount.pointing_model {}", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Default::default()),
+            Err(e) => Err(anyhow::anyhow!(
+                "mount.pointing_model {}: {e}",
+                path.display()
+            )),
+        }
     }
 
     /// The mount coordinator node (`torus node mount`, and inside `torus sim`).
@@ -146,6 +165,7 @@ impl TorusConfig {
             ids: self.bus.nodes,
             timing: self.timing(!stepped),
             setup: self.mount_setup(stepped)?,
+            pointing_file: self.mount.pointing_model.clone(),
         })
     }
 

@@ -93,6 +93,11 @@ pub struct MountConfig {
     /// node reads the system clock (real-time SYNC) or starts from now (stepped SYNC).
     #[serde(default)]
     pub epoch: Option<String>,
+    /// The pointing model's file: the mount node reads it at start and writes it on every
+    /// sync or clear (`torus pointing-model show|fit|clear`). Without it the model lives in
+    /// the mount node's memory only.
+    #[serde(default)]
+    pub pointing_model: Option<std::path::PathBuf>,
     pub geometry: torus_control::kinematics::MountGeometry,
     pub pier: torus_control::mount::Pier,
     #[serde(default)]

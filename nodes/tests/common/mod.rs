@@ -146,5 +146,6 @@ pub fn mount_setup(epoch: torus_control::astro::Utc) -> torus_nodes::mount::Moun
         slew_velocity_deg_s: 4.0,
         slew_acceleration_deg_s2: 2.0,
         starts_parked: true,
+        pointing: Default::default(),
     }
 }

@@ -368,4 +368,12 @@ catalogue! {
         request: TelescopeRequest => Enum<TelescopeRequest>, "request", "";
         refusal: RefusalCode => Enum<RefusalCode>, "refusal", "";
     }
+    /// To mount node `node`: the telescope points at this ICRS place now (a plate solve, or a
+    /// centred star): a pointing observation for the model (protocol 3).
+    TelescopeSync = 0x11, broadcast: false, Mount, Bridge,
+        "Sync: the tube points at this ICRS place (RA h, Dec deg) now" {
+        node: u8 => NodeId, "node", "";
+        ra_h: f32 => Real<RaHours>, "ra", "h";
+        dec_deg: f32 => Real<DecDeg>, "dec", "deg";
+    }
 }

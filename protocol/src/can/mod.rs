@@ -231,11 +231,17 @@ wire_enum!(
     }
 );
 wire_enum!(
-    TelescopeCommandKind { Stop = 0, Park = 1, Unpark = 2 }
+    TelescopeCommandKind {
+        Stop = 0,
+        Park = 1,
+        Unpark = 2,
+        /// Forget the pointing model and its observations (protocol 3).
+        ClearModel = 3,
+    }
 );
 wire_enum!(
     /// Which command a `TelescopeReply` answers.
-    TelescopeRequest { Goto = 0, Track = 1, Stop = 2, Park = 3, Unpark = 4 }
+    TelescopeRequest { Goto = 0, Track = 1, Stop = 2, Park = 3, Unpark = 4, Sync = 5, ClearModel = 6 }
 );
 wire_enum!(
     /// Mount-node state (`TelescopeStatus.state`).
@@ -270,6 +276,9 @@ wire_enum!(
         NotReady = 6,
         /// Tracking stopped because the target left the working area.
         TargetLost = 7,
+        /// A sync too far from where the mount points (a wrong plate solve), or one whose
+        /// model fit is refused; the model in force stays (protocol 3).
+        BadSync = 8,
     }
 );
 wire_enum!(

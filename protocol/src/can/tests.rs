@@ -135,6 +135,11 @@ pub(crate) fn samples() -> Vec<Message> {
             request: TelescopeRequest::Goto,
             refusal: RefusalCode::Collision,
         },
+        Message::TelescopeSync {
+            node: 10,
+            ra_h: 5.9195,
+            dec_deg: 7.4071,
+        },
     ]
 }
 
@@ -185,7 +190,7 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// `TelescopeState::Manual`; the heartbeat carries the version, 3.)
 #[test]
 fn frames_are_byte_identical_to_protocol_v2() {
-    let golden: [(u16, &str); 17] = [
+    let golden: [(u16, &str); 18] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
@@ -203,6 +208,8 @@ fn frames_are_byte_identical_to_protocol_v2() {
         (0x14E, "030101017D000F00"),
         (0x14F, "000000000000B442"),
         (0x150, "0002"),
+        // Protocol 3: TelescopeSync.
+        (0x151, "8B6CBD40F706ED40"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -424,7 +431,8 @@ fn layout_table_describes_the_encoded_bytes() {
                 ..
             } => vec![position_deg.into(), velocity_deg_s.into()],
             Message::TelescopeGoto { ra_h, dec_deg, .. }
-            | Message::TelescopeTarget { ra_h, dec_deg, .. } => {
+            | Message::TelescopeTarget { ra_h, dec_deg, .. }
+            | Message::TelescopeSync { ra_h, dec_deg, .. } => {
                 vec![ra_h.into(), dec_deg.into()]
             }
             Message::TelescopeTrack {
