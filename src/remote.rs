@@ -324,6 +324,34 @@ pub async fn client_status(o: &ClientOptions) -> anyhow::Result<serde_json::Valu
     Ok(serde_json::Value::Object(docs))
 }
 
+/// `torus client solve`: a simulated plate solve of where the tube points now (only where a
+/// plant is simulated: a real mount serves no such key).
+pub async fn client_solve(
+    o: &ClientOptions,
+) -> anyhow::Result<torus_protocol::remote::PlateSolveMsg> {
+    use torus_protocol::remote::{Payload, PlateSolveMsg};
+    let s = client_session(o).await?;
+    let key = format!("{}/sim/solve", o.prefix);
+    let replies = s
+        .get(&key)
+        .timeout(Duration::from_secs(3))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The first reply is the answer (one simulator serves the key).
+    let Ok(r) = replies.recv_async().await else {
+        bail!(
+            "no plate solve from {key}: only a simulated telescope answers it (`torus sim`), and the router lets operators ask"
+        )
+    };
+    match r.result() {
+        Ok(sample) => Ok(PlateSolveMsg::decode(&sample.payload().to_bytes())?),
+        Err(e) => bail!(
+            "the plate solve failed: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        ),
+    }
+}
+
 /// `torus client watch`: live axis state in the terminal (or JSON lines).
 pub async fn client_watch(
     o: &ClientOptions,

@@ -466,7 +466,7 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
         .args([
             "sim",
             "--duration",
-            "120",
+            "300",
             "--zenoh-listen",
             &format!("tcp/127.0.0.1:{port}"),
             "--setpoint",
@@ -551,6 +551,32 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
             .expect("reason")
             .contains("working area"),
         "{out}"
+    );
+    // The simulated camera: a plate solve of where the tube points, then a sync on it. While
+    // the mount slews the sync is refused with the reason; once it tracks, it is accepted.
+    let (ok, out, err) = client(port, &["solve"]);
+    assert!(ok, "solve: {err} {out}");
+    let solved = &json(&out)["solve"];
+    assert!(
+        (0.0..24.0).contains(&solved["ra_h"].as_f64().expect("ra"))
+            && solved["sigma_arcsec"] == 1.0,
+        "{out}"
+    );
+    let mut refused_while_slewing = false;
+    // (The slew from park turns the declination axis 260°: over a minute.)
+    let synced = (0..400).find_map(|_| {
+        let (ok, out, _) = client(port, &["solve", "--sync"]);
+        let v = json(&out);
+        let reason = v["sync"]["reason"].as_str().unwrap_or("").to_string();
+        // (The bus carries the refusal code; its text is the code's.)
+        refused_while_slewing |= reason.contains("the mount is slewing");
+        ok.then_some(v)
+    });
+    let v = synced.expect("a sync once the GOTO tracks");
+    assert_eq!(v["sync"]["verdict"], "accepted", "{v}");
+    assert!(
+        refused_while_slewing,
+        "the first tries came during the slew"
     );
     let (ok, out, err) = client(port, &["park"]);
     assert!(ok, "park: {err} {out}");

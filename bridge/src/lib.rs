@@ -314,3 +314,39 @@ pub fn parse_command(name: &str) -> Option<RemoteCommand> {
         _ => return None,
     })
 }
+
+/// Serve simulated plate solves on `{prefix}/sim/solve` until `stop`: each query is answered
+/// with `solve()` (a [`PlateSolveMsg`](torus_protocol::remote::PlateSolveMsg)), or an error
+/// reply with the reason. Only where a plant is simulated; the router lets operators ask.
+pub async fn serve_plate_solves(
+    session: &zenoh::Session,
+    prefix: &str,
+    mut solve: impl FnMut() -> Result<torus_protocol::remote::PlateSolveMsg, String>,
+    stop: impl std::future::Future<Output = ()>,
+) -> Result<(), String> {
+    use torus_protocol::remote::{Payload, PlateSolveMsg};
+    let key = format!("{}/sim/solve", prefix.trim_end_matches('/'));
+    let queryable = session
+        .declare_queryable(&key)
+        .await
+        .map_err(|e| format!("declaring {key}: {e}"))?;
+    tokio::pin!(stop);
+    loop {
+        tokio::select! {
+            _ = &mut stop => return Ok(()),
+            q = queryable.recv_async() => {
+                let Ok(query) = q else { return Err(format!("{key}: queryable closed")) };
+                let sent = match solve() {
+                    Ok(m) => query
+                        .reply(&key, m.encode())
+                        .encoding(Encoding::APPLICATION_OCTET_STREAM.with_schema(PlateSolveMsg::schema()))
+                        .await,
+                    Err(e) => query.reply_err(e).await,
+                };
+                if let Err(e) = sent {
+                    tracing::warn!("plate solve reply: {e}");
+                }
+            }
+        }
+    }
+}

@@ -224,6 +224,12 @@ impl Utc {
         })
     }
 
+    /// Seconds since the Unix epoch (leap seconds not counted): the inverse of
+    /// [`Self::from_unix`].
+    pub fn unix_seconds(self) -> f64 {
+        ((self.jd1 - 2_440_587.5) + self.jd2) * 86_400.0
+    }
+
     pub fn plus_seconds(self, s: f64) -> Self {
         Self {
             jd1: self.jd1,

@@ -20,5 +20,6 @@ pub mod plan;
 pub mod plant;
 pub mod recorder;
 pub mod runtime;
+pub mod sky;
 pub mod sync;
 pub mod system;

@@ -317,6 +317,12 @@ impl MountCoordinator {
 
     fn sync(&mut self, t: f64, star: Star) -> Result<(), String> {
         self.may_point_at(&star)?;
+        if matches!(self.activity, Activity::Slewing { .. }) {
+            return self.refuse(
+                RefusalCode::BadSync,
+                "the mount is slewing: sync once it points where the image was taken".into(),
+            );
+        }
         let Some(mount) = self.measured_axes() else {
             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
         };

@@ -12,6 +12,7 @@
 //! | `{prefix}/mount/telescope/status` | bridge → clients | [`TelescopeStatusMsg`] |
 //! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
 //! | `{prefix}/config/{config\|models\|gains\|status}` | queryable | JSON |
+//! | `{prefix}/sim/solve` | queryable, simulation only | [`PlateSolveMsg`] |
 //!
 //! Encoding: [postcard](https://postcard.jamesmunns.com/wire-format) 1.x; every payload is a
 //! struct whose fields follow in declaration order with no framing:
@@ -86,6 +87,42 @@ pub trait Payload: Serialize + for<'de> Deserialize<'de> {
         msg.check()
             .map_err(|reason| RemoteError::Invalid { what, reason })?;
         Ok(msg)
+    }
+}
+
+/// A simulated plate solve (`{prefix}/sim/solve`, served where a plant is simulated, never
+/// by a real mount): where the tube truly points, as a camera and a plate solver would report
+/// it, with the simulator's mechanical errors and the solver's noise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlateSolveMsg {
+    pub version: u8,
+    /// The instant of the "exposure", Unix seconds (UTC).
+    pub utc_unix_s: f64,
+    /// ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
+    pub ra_h: f64,
+    pub dec_deg: f64,
+    /// The noise added to the true place (σ per axis on the sky), arcsec.
+    pub sigma_arcsec: f64,
+}
+
+impl Payload for PlateSolveMsg {
+    const NAME: &'static str = "PlateSolveMsg";
+    fn check(&self) -> Result<(), String> {
+        for (n, v) in [
+            ("utc_unix_s", self.utc_unix_s),
+            ("ra_h", self.ra_h),
+            ("dec_deg", self.dec_deg),
+            ("sigma_arcsec", self.sigma_arcsec),
+        ] {
+            finite(n, v)?;
+        }
+        if !(0.0..24.0).contains(&self.ra_h) || !(-90.0..=90.0).contains(&self.dec_deg) {
+            return Err(format!(
+                "place {} h, {}° is not on the sky",
+                self.ra_h, self.dec_deg
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -419,7 +456,7 @@ pub fn refusal_text(code: RefusalCode) -> &'static str {
         }
         RefusalCode::TargetLost => "tracking stopped: the target left the working area",
         RefusalCode::BadSync => {
-            "the sync is too far from where the mount points, or its model fit was refused"
+            "sync refused: the mount is slewing, or the place is too far from where the mount points, or its model fit was refused"
         }
     }
 }

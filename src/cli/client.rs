@@ -100,6 +100,13 @@ pub(crate) enum ClientCommand {
     },
     /// Forget the pointing model and its observations.
     ClearModel,
+    /// Simulated telescope only: plate-solve where the tube truly points (ICRS, with the
+    /// simulator's mechanical errors and ~1″ noise), as a camera and solver would.
+    Solve {
+        /// Then sync the mount on the solved place (GOTO, solve, sync: the NINA workflow).
+        #[arg(long)]
+        sync: bool,
+    },
 }
 
 /// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
@@ -143,6 +150,16 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
             rt.block_on(remote::client_telescope(&o, m))?
         }
+        ClientCommand::Solve { sync } => {
+            let solved = rt.block_on(remote::client_solve(&o))?;
+            let mut out = serde_json::json!({ "solve": solved });
+            if sync {
+                let m =
+                    torus_protocol::remote::TelescopeCommandMsg::sync(solved.ra_h, solved.dec_deg);
+                out["sync"] = rt.block_on(remote::client_telescope(&o, m))?;
+            }
+            out
+        }
         ClientCommand::Sync { ra, dec } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::sync(ra, dec);
             rt.block_on(remote::client_telescope(&o, m))?
@@ -167,8 +184,13 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
     } else {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
-    if out["verdict"] == "refused" {
-        bail!("refused: {}", out["reason"].as_str().unwrap_or_default());
+    // A solve-and-sync carries the sync's verdict.
+    let verdict = out.get("sync").unwrap_or(&out);
+    if verdict["verdict"] == "refused" {
+        bail!(
+            "refused: {}",
+            verdict["reason"].as_str().unwrap_or_default()
+        );
     }
     Ok(())
 }

@@ -186,6 +186,31 @@ async fn drive_sim<B: CanBus + 'static>(
             "Zenoh bridge listening on {eps:?}: torus client watch --connect {}",
             eps.first().map_or("…", |s| s.as_str())
         );
+        // The simulator also stands in for the camera and plate solver (`torus client solve`).
+        let mut solver = torus_nodes::sky::PlateSolver {
+            plant: sys.plant.clone(),
+            frame: cfg.mount.frame(),
+            truth: cfg.simulation.pointing_errors,
+            site: cfg.site,
+            clock: cfg.mount_setup(a.fast)?.clock,
+            period_s: cfg.control.period_s,
+            sigma_arcsec: cfg.simulation.plate_solve_noise_arcsec,
+            rng: cfg.simulation.seed,
+        };
+        let (solves, prefix, mut solve_rx) = (
+            session.clone(),
+            cfg.bridge.prefix.clone(),
+            bridge_stopped.clone(),
+        );
+        tokio::spawn(async move {
+            let stop = async move {
+                let _ = solve_rx.wait_for(|s| *s).await;
+            };
+            let solve = move || solver.solve(std::time::SystemTime::now());
+            if let Err(e) = torus_bridge::serve_plate_solves(&solves, &prefix, solve, stop).await {
+                tracing::warn!("simulated plate solves: {e}");
+            }
+        });
         Some(tokio::spawn(async move {
             torus::remote::run_bridge(&cfg, bus, session, async move {
                 let _ = rx.wait_for(|s| *s).await;

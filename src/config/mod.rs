@@ -248,6 +248,11 @@ pub struct SimulationConfig {
     pub seed: u64,
     /// The simulated encoder interface times count edges (M/T velocity on the nodes).
     pub edge_timing: bool,
+    /// The simulated plate solve's noise, σ per axis on the sky, arcsec.
+    pub plate_solve_noise_arcsec: f64,
+    /// The simulated mount's mechanical truth: its pointing errors (TPOINT terms, arcsec),
+    /// seen only through the simulated plate solve. All zero: a perfect mount.
+    pub pointing_errors: torus_control::pointing::PointingTerms,
 }
 
 #[derive(Debug, Clone, Deserialize)]

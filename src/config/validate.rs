@@ -207,6 +207,20 @@ impl TorusConfig {
             "simulation.velocity_noise_deg_s",
             self.simulation.velocity_noise_deg_s,
         )?;
+        c.non_negative(
+            "simulation.plate_solve_noise_arcsec",
+            self.simulation.plate_solve_noise_arcsec,
+        )?;
+        self.simulation
+            .pointing_errors
+            .validate()
+            .map_err(|e| c.fail("simulation.pointing_errors", e.to_string()))?;
+        if self.simulation.plate_solve_noise_arcsec > 60.0 {
+            return Err(c.fail(
+                "simulation.plate_solve_noise_arcsec",
+                "at most 60″ (a plate solve is better than an arcminute)",
+            ));
+        }
         let s = &self.scenario;
         c.positive("scenario.velocity_duration_s", s.velocity_duration_s)?;
         c.positive("scenario.position_duration_s", s.position_duration_s)?;

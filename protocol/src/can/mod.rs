@@ -276,8 +276,8 @@ wire_enum!(
         NotReady = 6,
         /// Tracking stopped because the target left the working area.
         TargetLost = 7,
-        /// A sync too far from where the mount points (a wrong plate solve), or one whose
-        /// model fit is refused; the model in force stays (protocol 3).
+        /// A sync during a slew, too far from where the mount points (a wrong plate solve), or
+        /// one whose model fit is refused; the model in force stays (protocol 3).
         BadSync = 8,
     }
 );
