@@ -485,13 +485,8 @@ mod tests {
 
     /// Stars spread over the sky: HA −75..75°, Dec −50..70°, both pier sides.
     fn sky(n: usize, seed: u64) -> Vec<AxisAngles> {
-        let mut s = seed;
-        let mut next = || {
-            s = s
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut g = crate::noise::Gaussian::new(seed);
+        let mut next = || g.uniform();
         (0..n)
             .map(|_| {
                 let ha = -75.0 + 150.0 * next();

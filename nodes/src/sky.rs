@@ -10,6 +10,7 @@ use std::time::SystemTime;
 
 use torus_control::astro::{self, Site, Utc};
 use torus_control::mount::MountFrame;
+use torus_control::noise::Gaussian;
 use torus_control::pointing::PointingTerms;
 use torus_protocol::remote::{PlateSolveMsg, VERSION};
 
@@ -27,8 +28,8 @@ pub struct PlateSolver {
     pub period_s: f64,
     /// σ per axis on the sky, arcsec.
     pub sigma_arcsec: f64,
-    /// Noise generator state (deterministic from the configuration's seed).
-    pub rng: u64,
+    /// The solver's noise (seeded from the configuration: repeatable).
+    pub noise: Gaussian,
 }
 
 impl PlateSolver {
@@ -56,7 +57,7 @@ impl PlateSolver {
             .to_hadec();
         let (ra_h, dec_deg) =
             astro::icrs_of_observed(&self.site, utc, ha, dec).map_err(|e| e.to_string())?;
-        let (ex, ey) = (self.gauss(), self.gauss());
+        let (ex, ey) = (self.noise.sample(), self.noise.sample());
         let s = self.sigma_arcsec / 3600.0;
         let cd = dec_deg.to_radians().cos().max(1e-6);
         Ok(PlateSolveMsg {
@@ -66,19 +67,6 @@ impl PlateSolver {
             dec_deg: (dec_deg + ey * s).clamp(-90.0, 90.0),
             sigma_arcsec: self.sigma_arcsec,
         })
-    }
-
-    /// A standard normal deviate (Box–Muller on a 64-bit LCG).
-    fn gauss(&mut self) -> f64 {
-        let mut uniform = || {
-            self.rng = self
-                .rng
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((self.rng >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (u, v) = (uniform(), uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
     }
 }
 
@@ -112,7 +100,7 @@ mod tests {
             },
             period_s: 0.01,
             sigma_arcsec: sigma,
-            rng: 1,
+            noise: Gaussian::new(1),
         }
     }
 

@@ -497,13 +497,8 @@ fn true_pointing(scope: &Telescope, truth: &PointingTerms) -> (f64, f64, u32) {
 fn spread(n: usize, seed: u64, setup: &MountSetup) -> Vec<Star> {
     let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
     let (_, _, lst) = astro::sidereal_time(&setup.site, epoch).expect("lst");
-    let mut s = seed;
-    let mut next = || {
-        s = s
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut g = torus_control::noise::Gaussian::new(seed);
+    let mut next = || g.uniform();
     (0..n)
         .map(|_| {
             let ha = -50.0 + 100.0 * next();

@@ -1,9 +1,11 @@
 //! `torus model`: an axis model as transfer function and state space.
 
 use clap::Args;
+use nalgebra::{DMatrix, DVector, RowDVector};
 use torus::config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::build::complex_pairs;
+use torus_control::lti::TransferFunction;
 
 use super::print_json;
 
@@ -34,14 +36,9 @@ struct ModelReport {
     lp: LoopKind,
     input: &'static str,
     output: &'static str,
-    num: Vec<f64>,
-    den: Vec<f64>,
-    a: Vec<Vec<f64>>,
-    b: Vec<f64>,
-    c: Vec<f64>,
-    d: f64,
     state_order: String,
-    poles: Vec<[f64; 2]>,
+    #[serde(flatten)]
+    system: LinearSystem,
     #[serde(skip_serializing_if = "Option::is_none")]
     discrete: Option<DiscreteModel>,
 }
@@ -51,6 +48,13 @@ struct ModelReport {
 struct DiscreteModel {
     ts: f64,
     method: &'static str,
+    #[serde(flatten)]
+    system: LinearSystem,
+}
+
+/// One system, both ways: transfer function, state space, poles.
+#[derive(serde::Serialize)]
+struct LinearSystem {
     num: Vec<f64>,
     den: Vec<f64>,
     a: Vec<Vec<f64>>,
@@ -58,6 +62,27 @@ struct DiscreteModel {
     c: Vec<f64>,
     d: f64,
     poles: Vec<[f64; 2]>,
+}
+
+impl LinearSystem {
+    /// `tf` with its state-space matrices (continuous or discrete).
+    fn new(
+        tf: &TransferFunction,
+        a: &DMatrix<f64>,
+        b: &DVector<f64>,
+        c: &RowDVector<f64>,
+        d: f64,
+    ) -> Self {
+        Self {
+            num: tf.num.clone(),
+            den: tf.den.clone(),
+            a: matrix_rows(a),
+            b: b.iter().copied().collect(),
+            c: c.iter().copied().collect(),
+            d,
+            poles: complex_pairs(&tf.poles()),
+        }
+    }
 }
 
 pub(crate) fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
@@ -76,13 +101,7 @@ pub(crate) fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
         Some(DiscreteModel {
             ts,
             method: "zoh",
-            a: matrix_rows(&dz.a),
-            b: dz.b.iter().copied().collect(),
-            c: dz.c.iter().copied().collect(),
-            d: dz.d,
-            poles: complex_pairs(&gz.poles()),
-            num: gz.num,
-            den: gz.den,
+            system: LinearSystem::new(&gz, &dz.a, &dz.b, &dz.c, dz.d),
         })
     } else {
         None
@@ -92,16 +111,10 @@ pub(crate) fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
         lp,
         input: "drive frequency, Hz",
         output: lp.unit(),
-        num: g.num.clone(),
-        den: g.den.clone(),
-        a: matrix_rows(&ss.a),
-        b: ss.b.iter().copied().collect(),
-        c: ss.c.iter().copied().collect(),
-        d: ss.d,
         state_order: format!(
             "MATLAB tf2ss (controllable canonical, highest derivative first): x = {states}"
         ),
-        poles: complex_pairs(&g.poles()),
+        system: LinearSystem::new(&g, &ss.a, &ss.b, &ss.c, ss.d),
         discrete,
     };
     if a.json {
@@ -116,14 +129,17 @@ pub(crate) fn model(cfg: &TorusConfig, a: &ModelArgs) -> anyhow::Result<()> {
     println!("state order: {}", out.state_order);
     println!(
         "A = {:?}\nB = {:?}\nC = {:?}\nD = {}",
-        out.a, out.b, out.c, out.d
+        out.system.a, out.system.b, out.system.c, out.system.d
     );
     if let Some(d) = &out.discrete {
         println!(
             "\nZOH at Ts = {} s:\nG(z) = {:?} / {:?}",
-            d.ts, d.num, d.den
+            d.ts, d.system.num, d.system.den
         );
-        println!("Φ = {:?}\nΓ = {:?}\nC = {:?}", d.a, d.b, d.c);
+        println!(
+            "Φ = {:?}\nΓ = {:?}\nC = {:?}",
+            d.system.a, d.system.b, d.system.c
+        );
     }
     Ok(())
 }

@@ -195,7 +195,7 @@ async fn drive_sim<B: CanBus + 'static>(
             clock: cfg.mount_setup(a.fast)?.clock,
             period_s: cfg.control.period_s,
             sigma_arcsec: cfg.simulation.plate_solve_noise_arcsec,
-            rng: cfg.simulation.seed,
+            noise: torus_control::noise::Gaussian::new(cfg.simulation.seed),
         };
         let (solves, prefix, mut solve_rx) = (
             session.clone(),
