@@ -171,6 +171,8 @@ async fn drive_sim<B: CanBus + 'static>(
     a: &SimCliArgs,
 ) -> anyhow::Result<()> {
     let ids = cfg.bus.nodes;
+    // The mount coordinator (built here: the plate solver keeps the mount's clock).
+    let mut node = cfg.mount_node(a.fast)?;
     // The bridge rides on the same bus, like any node; it stops with the run.
     let (stop_bridge, bridge_stopped) = tokio::sync::watch::channel(false);
     let bridge = if !a.no_bridge {
@@ -192,7 +194,7 @@ async fn drive_sim<B: CanBus + 'static>(
             frame: cfg.mount.frame(),
             truth: cfg.simulation.pointing_errors,
             site: cfg.site,
-            clock: cfg.mount_setup(a.fast)?.clock,
+            clock: node.setup.clock,
             period_s: cfg.control.period_s,
             sigma_arcsec: cfg.simulation.plate_solve_noise_arcsec,
             noise: torus_control::noise::Gaussian::new(cfg.simulation.seed),
@@ -225,7 +227,6 @@ async fn drive_sim<B: CanBus + 'static>(
     // unparked, in Manual, and the first telescope command takes the axes back. Stop-only
     // scripts (`--setpoint ascension:stop:0 …`) run the telescope as it powers up: parked.
     let mount = {
-        let mut node = cfg.mount_node(a.fast)?;
         node.setup.starts_parked = a.setpoints.iter().all(|s| s.mode == SetpointMode::Stop);
         if !node.setup.starts_parked {
             eprintln!(
