@@ -767,11 +767,22 @@ async fn sync_can_be_a_role_of_the_ascension_controller() {
 async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     let Some(iface) = iface() else { return };
     let torus = env!("CARGO_BIN_EXE_torus");
-    let dump = Command::new(torus)
+    let mut dump = Command::new(torus)
         .args(["can", "dump", "--can", &iface, "--count", "300", "--json"])
         .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("dump");
+    // Start the runs only once the dump listens: under TCG a process can take longer to start
+    // than the stepped run on CAN lasts, and a dump that opened its socket after it would wait
+    // for its 300 frames for ever (the in-memory run puts nothing on the bus).
+    let mut dump_err = std::io::BufReader::new(dump.stderr.take().expect("dump stderr"));
+    let mut line = String::new();
+    while !line.contains("listening on") {
+        line.clear();
+        let n = std::io::BufRead::read_line(&mut dump_err, &mut line).expect("dump stderr");
+        assert!(n > 0, "torus can dump ended before listening");
+    }
     // The VM is not real-time and its stalls exceed the shipped 200 ms SYNC-loss backstop,
     // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
     // out (tests/bridge.rs covers it). This test is about CAN against memory.
@@ -818,6 +829,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
         }
     }
     let out = dump.wait_with_output().expect("dump");
+    drop(dump_err);
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())

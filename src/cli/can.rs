@@ -124,6 +124,8 @@ async fn can_dump(
     json_out: bool,
 ) -> anyhow::Result<()> {
     let mut bus = open_bus(iface)?;
+    // On stderr, so that a script (or a test) knows nothing sent from now on is missed.
+    eprintln!("listening on {iface} (Ctrl-C stops)");
     let mut n = 0u64;
     let start = tokio::time::Instant::now();
     let names = cfg.bus.nodes;

@@ -1,0 +1,297 @@
+//! Mount coordinator node: turns telescope commands (GOTO an ICRS place, track, park, stop,
+//! sync) into axis setpoints, one pair per SYNC.
+//!
+//! [`MountCoordinator`] (in `coordinator.rs`) is the whole behaviour with an explicit clock and
+//! no I/O; [`MountCore`] translates the bus to it and keeps the node's clock, and
+//! [`MountNode`] runs that on the node runtime, with the one piece of I/O the mount has: the
+//! pointing-model file.
+
+mod coordinator;
+
+pub use coordinator::{
+    AxisSetpoints, MountClock, MountCoordinator, MountReport, MountSetup, TelescopeCommand,
+};
+
+use torus_control::astro::{Star, Utc};
+use torus_control::pointing::PointingModel;
+use torus_protocol::Message;
+use torus_protocol::can::{NodeRole, NodeState, TelescopeCommandKind, TelescopeRequest};
+use torus_protocol::nodes::NodeIds;
+
+use crate::bus::{BusError, CanBus};
+use crate::node::Timing;
+use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
+
+/// Cycles between status frames (10 Hz) and between target frames (1 Hz).
+const STATUS_EVERY: u64 = 10;
+const TARGET_EVERY: u64 = 100;
+
+pub struct MountNode {
+    pub id: u8,
+    pub ids: NodeIds,
+    pub timing: Timing,
+    pub setup: MountSetup,
+    /// Where the pointing model is written on every change (`None`: kept in memory only).
+    pub pointing_file: Option<std::path::PathBuf>,
+}
+
+impl MountNode {
+    pub async fn run<B: CanBus>(
+        self,
+        bus: B,
+        stop: impl std::future::Future<Output = ()> + Send,
+    ) -> Result<MountReport, BusError> {
+        let period = self.timing.heartbeat_period();
+        let file = self.pointing_file.clone();
+        let mut core = MountCore::new(self);
+        // The core publishes each new model; this task writes it, so the core does no I/O.
+        let writer = file.map(|path| {
+            let (tx, mut rx) = tokio::sync::watch::channel(core.c.pointing().clone());
+            rx.mark_unchanged();
+            core.persist = Some(tx);
+            tokio::spawn(async move {
+                while rx.changed().await.is_ok() {
+                    let m = rx.borrow_and_update().clone();
+                    if let Err(e) = write_pointing(&path, &m).await {
+                        tracing::error!(path = %path.display(), "pointing model not saved: {e}");
+                    }
+                }
+            })
+        });
+        let r = runtime::run(core, bus, NoHardware, period, stop).await;
+        // The core (and its sender) is gone: the writer saves the last model and ends.
+        if let Some(w) = writer {
+            let _ = w.await;
+        }
+        r
+    }
+}
+
+/// Write the model atomically: a crash mid-write leaves the previous file.
+async fn write_pointing(path: &std::path::Path, m: &PointingModel) -> std::io::Result<()> {
+    let (path, text) = (path.to_path_buf(), m.to_json());
+    tokio::task::spawn_blocking(move || {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, text)?;
+        std::fs::rename(&tmp, &path)
+    })
+    .await
+    .map_err(std::io::Error::other)?
+}
+
+/// The mount node on the bus: telescope frames in, axis setpoints and status out, around the
+/// [`MountCoordinator`]; it also keeps the node's clock (SYNC count or system clock → UTC).
+pub struct MountCore {
+    id: u8,
+    ids: NodeIds,
+    clock: MountClock,
+    period: f64,
+    c: MountCoordinator,
+    /// Seconds since the reference instant.
+    t: f64,
+    cycles: u64,
+    last_cycle: Option<u32>,
+    wall_ref: Option<std::time::SystemTime>,
+    /// Setpoints sent (their `seq`).
+    setpoints: u16,
+    /// Where a changed pointing model goes (to be saved).
+    persist: Option<tokio::sync::watch::Sender<PointingModel>>,
+}
+
+impl MountCore {
+    pub fn new(n: MountNode) -> Self {
+        Self {
+            id: n.id,
+            ids: n.ids,
+            clock: n.setup.clock,
+            period: n.setup.period_s,
+            c: MountCoordinator::new(n.setup),
+            t: 0.0,
+            cycles: 0,
+            last_cycle: None,
+            wall_ref: None,
+            setpoints: 0,
+            persist: None,
+        }
+    }
+
+    fn axis_of(&self, n: u8) -> Option<usize> {
+        self.ids.axis_of_controller(n).map(usize::from)
+    }
+
+    fn on_sync(&mut self, now: NodeTime, cycle: u32, out: &mut Effects) -> bool {
+        // Time: simulated from the SYNC count, or the system clock.
+        match (self.clock, self.last_cycle) {
+            (MountClock::Simulated { epoch }, None) => self.c.set_reference(epoch),
+            (MountClock::System, None) => {
+                self.wall_ref = Some(now.wall);
+                let secs = now
+                    .wall
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs_f64())
+                    .unwrap_or(0.0);
+                match Utc::from_unix(secs) {
+                    Ok(u) => self.c.set_reference(u),
+                    Err(e) => tracing::error!("system clock: {e}"),
+                }
+            }
+            _ => {}
+        }
+        self.t = match self.clock {
+            MountClock::Simulated { .. } => f64::from(cycle) * self.period,
+            MountClock::System => self
+                .wall_ref
+                .and_then(|r| now.wall.duration_since(r).ok())
+                .map_or(self.t, |d| d.as_secs_f64()),
+        };
+        self.last_cycle = Some(cycle);
+        self.cycles += 1;
+        if let Some(sp) = self.c.step(self.t) {
+            for (k, (mode, value)) in sp.into_iter().enumerate() {
+                self.setpoints = self.setpoints.wrapping_add(1);
+                out.send(Message::Setpoint {
+                    node: self.ids.axis(k as u8).controller,
+                    mode,
+                    seq: self.setpoints,
+                    value: value as f32,
+                });
+            }
+        }
+        if self.cycles.is_multiple_of(TARGET_EVERY) {
+            self.send_target(out);
+        }
+        self.cycles.is_multiple_of(STATUS_EVERY)
+    }
+
+    fn send_target(&self, out: &mut Effects) {
+        if let Some((ra_h, dec_deg)) = self.c.target_place(self.t) {
+            out.send(Message::TelescopeTarget {
+                node: self.id,
+                ra_h: ra_h as f32,
+                dec_deg: dec_deg as f32,
+            });
+        }
+    }
+
+    /// Carry out a telescope command and answer it (the verdict, in the order received).
+    fn command(&mut self, cmd: TelescopeCommand, request: TelescopeRequest, out: &mut Effects) {
+        let _ = self.c.command(self.t, cmd);
+        if let Some(m) = self.c.take_changed_pointing()
+            && let Some(tx) = &self.persist
+        {
+            tx.send_replace(m.clone());
+        }
+        out.send(Message::TelescopeReply {
+            node: self.id,
+            request,
+            refusal: self.c.refusal,
+        });
+    }
+}
+
+impl NodeCore for MountCore {
+    type Report = MountReport;
+    const ROLE: NodeRole = NodeRole::Mount;
+
+    fn id(&self) -> u8 {
+        self.id
+    }
+
+    fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
+        let id = self.id;
+        let answer = match msg {
+            Message::Sync { cycle } => self.on_sync(now, cycle, out),
+            Message::AxisTelemetry {
+                node, position_deg, ..
+            } => {
+                if let Some(k) = self.axis_of(node) {
+                    self.c.measured[k] = Some(f64::from(position_deg));
+                }
+                false
+            }
+            Message::AxisStatus { node, state, .. } => {
+                if let Some(k) = self.axis_of(node) {
+                    self.c.axis_state[k] = Some(state);
+                }
+                false
+            }
+            Message::DriveStatus { node, state, .. } => {
+                if let Some(k) = self.ids.axis_of_driver(node) {
+                    self.c.drive_state[usize::from(k)] = Some(state);
+                }
+                false
+            }
+            // A node never hears its own frames: a setpoint on the bus is someone else's.
+            Message::Setpoint { node, .. } if self.axis_of(node).is_some() => {
+                self.c.direct_setpoint()
+            }
+            Message::TelescopeGoto {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == id => {
+                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
+                self.command(TelescopeCommand::Goto(star), TelescopeRequest::Goto, out);
+                self.send_target(out);
+                true
+            }
+            Message::TelescopeTrack {
+                node,
+                mode,
+                ra_rate_arcsec_s,
+                dec_rate_arcsec_s,
+            } if node == id => {
+                let cmd = TelescopeCommand::Track {
+                    mode,
+                    ra_rate: f64::from(ra_rate_arcsec_s),
+                    dec_rate: f64::from(dec_rate_arcsec_s),
+                };
+                self.command(cmd, TelescopeRequest::Track, out);
+                true
+            }
+            Message::TelescopeCommand { node, command } if node == id => {
+                let (cmd, request) = match command {
+                    TelescopeCommandKind::Stop => (TelescopeCommand::Stop, TelescopeRequest::Stop),
+                    TelescopeCommandKind::Park => (TelescopeCommand::Park, TelescopeRequest::Park),
+                    TelescopeCommandKind::Unpark => {
+                        (TelescopeCommand::Unpark, TelescopeRequest::Unpark)
+                    }
+                    TelescopeCommandKind::ClearModel => {
+                        (TelescopeCommand::ClearModel, TelescopeRequest::ClearModel)
+                    }
+                };
+                self.command(cmd, request, out);
+                true
+            }
+            Message::TelescopeSync {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == id => {
+                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
+                self.command(TelescopeCommand::Sync(star), TelescopeRequest::Sync, out);
+                true
+            }
+            Message::EStop { .. } => {
+                self.c.stop_here();
+                true
+            }
+            _ => false,
+        };
+        if answer {
+            out.send(self.c.status(id));
+        }
+    }
+
+    fn on_heartbeat(&mut self, _now: NodeTime, out: &mut Effects) {
+        out.heartbeat(NodeState::Operational, 0);
+    }
+
+    fn report(&self, stats: &RuntimeStats) -> MountReport {
+        MountReport {
+            bus: stats.bus,
+            state: Some(self.c.state() as u8),
+            ..self.c.report
+        }
+    }
+}
