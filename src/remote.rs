@@ -230,6 +230,11 @@ pub fn telescope_json(t: &torus_protocol::remote::TelescopeStatusMsg) -> serde_j
         "following_error_arcsec": t.following_error_arcsec,
         "axis_ra_deg": t.axis_ra_deg, "axis_dec_deg": t.axis_dec_deg,
         "alt_deg": t.alt_deg, "az_deg": t.az_deg,
+        "guiding": {
+            "north": t.guiding & 1 != 0, "south": t.guiding & 2 != 0,
+            "east": t.guiding & 4 != 0, "west": t.guiding & 8 != 0,
+        },
+        "moving": {"ascension": t.moving & 1 != 0, "declination": t.moving & 2 != 0},
     })
 }
 

@@ -143,9 +143,12 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
         .declare_subscriber("torus/mount/status")
         .await
         .expect("subscriber");
-    s.put("torus/axis/ascension/setpoint", vec![1u8, 9, 9])
-        .await
-        .expect("put");
+    s.put(
+        "torus/axis/ascension/setpoint",
+        vec![torus_protocol::remote::VERSION, 9, 9],
+    )
+    .await
+    .expect("put");
     let refused = status_where(&status, "reporting the malformed payload", |m| {
         m.malformed >= 1
     })
@@ -279,9 +282,12 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
 
     // Mount commands: a malformed one is refused with its reason; an e-stop through Zenoh
     // latches both axes.
-    s.put("torus/mount/command", vec![1u8, 7, 3])
-        .await
-        .expect("put");
+    s.put(
+        "torus/mount/command",
+        vec![torus_protocol::remote::VERSION, 7, 3],
+    )
+    .await
+    .expect("put");
     let refused = status_where(&status, "refusing the malformed command", |m| {
         m.last_rejection.contains("torus/mount/command")
     })

@@ -10,8 +10,8 @@ use std::time::Duration;
 use torus_nodes::node::Heartbeat;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, AxisState, NodeRole, NodeState, RefusalCode, SetpointMode, TelescopeCommandKind,
-    TelescopeRequest, TelescopeState, TrackMode,
+    AxisMask, AxisState, GuideDirection, NodeRole, NodeState, RefusalCode, SetpointMode,
+    TelescopeAxis, TelescopeCommandKind, TelescopeRequest, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
@@ -98,6 +98,8 @@ pub struct BridgeCore {
     target: Option<(f32, f32)>,
     /// The mount's state from its last status (`None`: no mount heard).
     mount_state: Option<TelescopeState>,
+    /// The mount's last TelescopeMotion: guiding bits, moving bits.
+    motion: (u8, u8),
     telescope_reason: String,
     last_rejection: String,
     /// What happened; the shell adds what it publishes and the bus counters.
@@ -118,6 +120,7 @@ impl BridgeCore {
             pending: VecDeque::new(),
             target: None,
             mount_state: None,
+            motion: (0, 0),
             telescope_reason: String::new(),
             last_rejection: String::new(),
             report: BridgeReport::default(),
@@ -236,6 +239,12 @@ impl BridgeCore {
                 ra_h,
                 dec_deg,
             } if node == ids.mount => self.target = Some((ra_h, dec_deg)),
+            Message::TelescopeMotion {
+                node,
+                guiding,
+                moving,
+                ..
+            } if node == ids.mount => self.motion = (guiding, moving),
             Message::TelescopeStatus {
                 node,
                 state,
@@ -278,6 +287,8 @@ impl BridgeCore {
                     axis_dec_deg: dec,
                     alt_deg: alt,
                     az_deg: az,
+                    guiding: self.motion.0,
+                    moving: self.motion.1,
                 }));
             }
             Message::DriveStatus {
@@ -524,6 +535,24 @@ impl BridgeCore {
                 node,
                 ra_h: m.ra_h as f32,
                 dec_deg: m.dec_deg as f32,
+            },
+            TelescopeRequest::SetPark => command(TelescopeCommandKind::SetPark),
+            TelescopeRequest::Home => command(TelescopeCommandKind::Home),
+            TelescopeRequest::Guide => Message::TelescopeGuide {
+                node,
+                direction: m.guide_direction().unwrap_or(GuideDirection::North),
+                // Checked to 1..=60000 by decode.
+                duration_ms: u16::try_from(m.duration_ms).unwrap_or(u16::MAX),
+            },
+            TelescopeRequest::Move => Message::TelescopeMove {
+                node,
+                axis: m.move_axis_code().unwrap_or(TelescopeAxis::Ascension),
+                rate_deg_s: m.rate_deg_s as f32,
+            },
+            TelescopeRequest::GotoAltAz => Message::TelescopeGotoAltAz {
+                node,
+                alt_deg: m.alt_deg as f32,
+                az_deg: m.az_deg as f32,
             },
         };
         // f32 on the wire: an RA just below 24 h may round up to 24.

@@ -1,4 +1,4 @@
-"""Python client of the Torus mount's Zenoh bridge (protocol/src/remote.rs, version 1).
+"""Python client of the Torus mount's Zenoh bridge (protocol/src/remote.rs, version 2).
 
 Decodes axis telemetry and mount status and sends setpoints and commands, with the
 `eclipse-zenoh` package (PyPI) and no postcard library: the layouts are simple enough to read
@@ -15,7 +15,7 @@ import struct
 import sys
 import time
 
-VERSION = 1
+VERSION = 2
 MODES = {"stop": 0, "velocity": 1, "position": 2}
 AXIS_STATES = {0: "Idle", 1: "Running", 2: "Fault", 3: "EStopped", 255: "unknown"}
 COMMANDS = {"stop": 0, "clear": 1, "enable": 2, "disable": 3, "estop": 255}

@@ -213,6 +213,18 @@ impl WorkingArea {
         (alt, az)
     }
 
+    /// Hour angle and declination (deg) of an altitude and azimuth (north = 0°, east = 90°),
+    /// for the polar axis this mount has (latitude = 90° − α): the inverse of [`Self::altaz`].
+    pub fn hadec_of_altaz(&self, alt_deg: f64, az_deg: f64) -> (f64, f64) {
+        let lat = (90.0 - self.geometry.alpha_deg).to_radians();
+        let (a, z) = (alt_deg.to_radians(), az_deg.to_radians());
+        let dec = (lat.sin() * a.sin() + lat.cos() * a.cos() * z.cos())
+            .clamp(-1.0, 1.0)
+            .asin();
+        let ha = (-a.cos() * z.sin()).atan2(lat.cos() * a.sin() - lat.sin() * a.cos() * z.cos());
+        (wrap180(ha.to_degrees()), dec.to_degrees())
+    }
+
     /// Pose checks without the horizon: axis ranges, configured zones, tube against the pier.
     pub fn check_pose(&self, a: AxisAngles) -> Result<(), Refused> {
         if !(a.ra_deg.is_finite() && a.dec_deg.is_finite()) {
@@ -663,5 +675,26 @@ mod tests {
         let short = Trapezoid::new(0.0, 1.0, 4.0, 2.0);
         assert!((short.duration() - 2.0 * (0.5f64).sqrt()).abs() < 1e-9);
         assert!(separation_arcsec((10.0, 20.0), (10.0, 20.0 + 1.0 / 3600.0)) - 1.0 < 1e-6);
+    }
+
+    #[test]
+    fn alt_az_goes_back_to_the_hour_angle_and_declination_it_came_from() {
+        let area = crate::paper::working_area();
+        for &(ha, dec) in &[
+            (-60.0, 20.0),
+            (30.0, -35.0),
+            (0.0, 60.0),
+            (100.0, 10.0),
+            (-5.0, -70.0),
+        ] {
+            for side in [PierSide::East, PierSide::West] {
+                let (alt, az) = area.altaz(AxisAngles::from_hadec(ha, dec, side));
+                let (h, d) = area.hadec_of_altaz(alt, az);
+                assert!(
+                    separation_arcsec((h, d), (ha, dec)) < 0.01,
+                    "{ha} {dec} {side:?}: alt {alt} az {az} → {h} {d}"
+                );
+            }
+        }
     }
 }

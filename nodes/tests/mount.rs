@@ -17,7 +17,8 @@ use torus_nodes::plant::lock;
 use torus_nodes::system::{RunningSystem, Tool};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeRequest, TelescopeState,
+    AxisMask, GuideDirection, PierSideCode, RefusalCode, TelescopeAxis, TelescopeCommandKind,
+    TelescopeRequest, TelescopeState,
 };
 use torus_protocol::nodes::NodeIds;
 
@@ -652,4 +653,311 @@ async fn syncs_on_twenty_stars_fit_a_model_that_lands_the_next_twenty_gotos() {
         "fit: RMS {:.1}″ before, {:.1}″ after",
         fit.rms_before_arcsec, fit.rms_after_arcsec
     );
+}
+
+/// Mean offset of the true pointing (plant angles, not the quantised encoder) from `star`
+/// over cycles `from..to`: (hour angle, declination), arcsec.
+fn mean_offset(scope: &Telescope, star: Star, from: u32, to: u32) -> (f64, f64) {
+    let p = lock(&scope.sys.plant);
+    let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
+    let (mut sh, mut sd, mut n) = (0.0, 0.0, 0.0);
+    for (a, d) in p.history(0).iter().zip(p.history(1).iter()) {
+        if a.cycle < from || a.cycle >= to || a.cycle % 5 != 0 {
+            continue;
+        }
+        let t = f64::from(a.cycle) * TS;
+        let o = astro::observe(&scope.setup.site, epoch.plus_seconds(t), &star).expect("observe");
+        let (h, dd, _) = scope
+            .setup
+            .frame
+            .axes([a.position_deg, d.position_deg])
+            .to_hadec();
+        sh += torus_control::kinematics::wrap180(h - o.ha_h * 15.0) * 3600.0;
+        sd += (dd - o.dec_obs_deg) * 3600.0;
+        n += 1.0;
+    }
+    (sh / n, sd / n)
+}
+
+/// Pulse guiding while tracking, measured on the simulator's true angles: each pulse moves the
+/// pointing by rate × duration (0.5× sidereal: 7.52″/s), which the 12.76″ encoder alone could
+/// not show; guiding is reported from the moment a pulse is accepted; guiding while not
+/// tracking, or with a bad duration, is refused with the reason.
+#[tokio::test(start_paused = true)]
+async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
+    let mut scope = Telescope::start(mount()).await;
+    let node = NodeIds::default().mount;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    let guide = |direction, duration_ms| Message::TelescopeGuide {
+        node,
+        direction,
+        duration_ms,
+    };
+    // Not tracking yet: refused.
+    scope.tool.send(guide(GuideDirection::East, 500)).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 != RefusalCode::None))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.1), Some(RefusalCode::NotTracking));
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking");
+    scope.tool.send(guide(GuideDirection::North, 0)).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 != RefusalCode::None))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.1), Some(RefusalCode::BadRequest));
+    // Past the position loop's acquisition tail.
+    scope.tool.wait_syncs(12_000, LONG).await.expect("SYNC");
+    let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
+    let rate = torus_nodes::mount::GUIDE_RATE_DEFAULT;
+    let mut figures = Vec::new();
+    for (direction, ms) in [
+        (GuideDirection::East, 2000u16),
+        (GuideDirection::West, 2000),
+        (GuideDirection::North, 2000),
+        (GuideDirection::South, 2000),
+        (GuideDirection::West, 100),
+        (GuideDirection::East, 100),
+    ] {
+        let before_from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+        scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
+        let before_to = lock(&scope.sys.plant).cycle(0).expect("cycle");
+        scope.tool.send(guide(direction, ms)).await;
+        // Guiding from the answer on (the motion frame right after the reply), over when the
+        // pulse is.
+        let reply = scope
+            .tool
+            .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
+            .await
+            .expect("reply");
+        assert!(
+            matches!(
+                reply,
+                Message::TelescopeReply {
+                    request: TelescopeRequest::Guide,
+                    refusal: RefusalCode::None,
+                    ..
+                }
+            ),
+            "{reply:?}"
+        );
+        let motion = scope
+            .tool
+            .wait_for(LONG, |m| matches!(m, Message::TelescopeMotion { .. }))
+            .await
+            .expect("motion");
+        let Message::TelescopeMotion { guiding, .. } = motion else {
+            unreachable!()
+        };
+        let bit = 1u8 << (direction as u8);
+        assert_eq!(guiding, bit, "{direction:?}: {motion:?}");
+        let done = scope
+            .tool
+            .syncs_until(1000, LONG, |m| {
+                matches!(m, Message::TelescopeMotion { guiding: 0, .. })
+            })
+            .await
+            .expect("the pulse ends");
+        assert!(
+            (u32::from(ms) / 10 - 2..u32::from(ms) / 10 + 12).contains(&done),
+            "{direction:?} {ms} ms: guiding for {done} cycles"
+        );
+        // The position loop's tail, then the same window again.
+        scope.tool.wait_syncs(6000, LONG).await.expect("SYNC");
+        let after_from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+        scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
+        let after_to = lock(&scope.sys.plant).cycle(0).expect("cycle");
+        let a = mean_offset(&scope, star, before_from, before_to);
+        let b = mean_offset(&scope, star, after_from, after_to);
+        // East = +RA = −HA; north = +Dec.
+        let (moved, want) = match direction {
+            GuideDirection::East => (a.0 - b.0, rate * f64::from(ms) / 1000.0),
+            GuideDirection::West => (b.0 - a.0, rate * f64::from(ms) / 1000.0),
+            GuideDirection::North => (b.1 - a.1, rate * f64::from(ms) / 1000.0),
+            GuideDirection::South => (a.1 - b.1, rate * f64::from(ms) / 1000.0),
+        };
+        eprintln!(
+            "guide {direction:?} {ms} ms: moved {moved:.2}″ (rate × duration {want:.2}″, {:+.1} %)",
+            100.0 * (moved - want) / want
+        );
+        figures.push((direction, ms, moved, want));
+    }
+    // RA: within 5 % (100 ms pulses within 30 %: 0.75″ against the 12.76″ count). Dec: the
+    // axis stands still while tracking, so its quantised loop rests on whole encoder counts
+    // and a pulse moves the nearest whole number of counts (the setpoint, and so the sum of
+    // many pulses, is exact; the true angle is within half a count of it).
+    let count = 360.0 * 3600.0 / 101_600.0;
+    for (direction, ms, moved, want) in figures {
+        if matches!(direction, GuideDirection::North | GuideDirection::South) {
+            let counts = (want / count).round() * count;
+            assert!(
+                (moved - counts).abs() <= 0.1 * count,
+                "{direction:?} {ms} ms moved {moved:.2}″, want {counts:.2}″ (whole counts of {want:.2}″)"
+            );
+            continue;
+        }
+        let tol = if ms >= 1000 { 0.05 } else { 0.3 };
+        assert!(
+            (moved - want).abs() <= tol * want,
+            "{direction:?} {ms} ms moved {moved:.2}″, want {want:.2}″ ± {:.0} %",
+            tol * 100.0
+        );
+    }
+    scope.shutdown().await;
+}
+
+/// Manual motion on top of tracking: the axis moves at the rate, `move 0` stops it and
+/// tracking goes on from where it stopped; a rate outside the declared range is refused; a
+/// move towards the edge of the working area stops there by itself with the reason; `stop`
+/// aborts everything. Then an alt/az slew ends stopped at that altitude and azimuth, and home
+/// returns to the power-up pose.
+#[tokio::test(start_paused = true)]
+async fn manual_moves_alt_az_slews_and_home() {
+    let mut scope = Telescope::start(mount()).await;
+    let node = NodeIds::default().mount;
+    let mv = |axis, rate_deg_s| Message::TelescopeMove {
+        node,
+        axis,
+        rate_deg_s,
+    };
+    let true_axes = |scope: &Telescope| {
+        let p = lock(&scope.sys.plant);
+        let last = |i| p.history(i).last().map_or(0.0, |s| s.position_deg);
+        scope.setup.frame.axes([last(0), last(1)])
+    };
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking");
+    scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
+    // Out of range: refused, nothing moves.
+    scope.tool.send(mv(TelescopeAxis::Declination, 50.0)).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.1 != RefusalCode::None))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.1), Some(RefusalCode::BadRequest));
+    // 1°/s on Dec for 3 s, then stop: about 3° further north, tracking again.
+    let (_, dec0, _) = true_axes(&scope).to_hadec();
+    scope.tool.send(mv(TelescopeAxis::Declination, 1.0)).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Moving))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Moving));
+    scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
+    let (_, dec_mid, _) = true_axes(&scope).to_hadec();
+    scope.tool.send(mv(TelescopeAxis::Declination, 0.0)).await;
+    let n = scope
+        .until(3000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking after the move");
+    let (_, dec_end, _) = true_axes(&scope).to_hadec();
+    eprintln!("at the stop Dec {dec_mid:.3}°, tracking after {n} cycles at {dec_end:.3}°");
+    scope.tool.wait_syncs(1500, LONG).await.expect("SYNC");
+    let (_, dec1, _) = true_axes(&scope).to_hadec();
+    eprintln!("moved 1°/s for 3 s: Dec {dec0:.3}° → {dec1:.3}°");
+    assert!(
+        (dec1 - dec0 - 3.0).abs() < 0.3,
+        "Dec {dec0:.3}° → {dec1:.3}°"
+    );
+    // Tracking holds the new place: the true pointing stays there (sidereal).
+    let (h1, d1, _) = true_axes(&scope).to_hadec();
+    scope.tool.wait_syncs(3000, LONG).await.expect("SYNC");
+    let (h2, d2, _) = true_axes(&scope).to_hadec();
+    let sidereal_deg = astro::rates::SIDEREAL * 30.0 / 3600.0;
+    assert!(
+        ((h2 - h1) - sidereal_deg).abs() < 0.01 && (d2 - d1).abs() < 0.01,
+        "HA {h1:.4} → {h2:.4}, Dec {d1:.4} → {d2:.4}"
+    );
+    // Towards the horizon: stops by itself at the edge of the working area, with the reason.
+    scope.tool.send(mv(TelescopeAxis::Declination, -4.0)).await;
+    let stopped_by = std::cell::Cell::new(None);
+    scope
+        .until(30_000, |m| {
+            let s = state_of(m);
+            if let Some((st, code, _)) = s
+                && st != TelescopeState::Moving
+                && code != RefusalCode::None
+            {
+                stopped_by.set(Some(code));
+                return true;
+            }
+            false
+        })
+        .await
+        .expect("the move stops at the edge of the working area");
+    let stopped_by = stopped_by.get();
+    let here = true_axes(&scope);
+    let (alt, _) = scope.setup.area.altaz(here);
+    eprintln!("manual move stopped by {stopped_by:?} at altitude {alt:.2}°, axes {here:?}");
+    assert!(
+        matches!(
+            stopped_by,
+            Some(RefusalCode::BelowHorizon | RefusalCode::Collision | RefusalCode::AxisRange)
+        ),
+        "{stopped_by:?}"
+    );
+    assert!(
+        scope.setup.area.check_target(here).is_ok(),
+        "stopped outside the working area: {here:?}"
+    );
+    // Stop aborts everything; then an alt/az slew.
+    scope.command(TelescopeCommandKind::Stop).await;
+    scope
+        .tool
+        .send(Message::TelescopeGotoAltAz {
+            node,
+            alt_deg: 45.0,
+            az_deg: 120.0,
+        })
+        .await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing))
+        .await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Slewing));
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped)
+        })
+        .await
+        .expect("stopped after the alt/az slew");
+    scope.tool.wait_syncs(2000, LONG).await.expect("SYNC");
+    let (alt, az) = scope.setup.area.altaz(true_axes(&scope));
+    eprintln!("alt/az slew to 45°, 120°: at {alt:.3}°, {az:.3}°");
+    assert!(
+        separation_arcsec((alt, az), (45.0, 120.0)) < 60.0,
+        "at {alt}, {az}"
+    );
+    // Home: the power-up pose, stopped (not parked).
+    scope.command(TelescopeCommandKind::Home).await;
+    scope
+        .until(100, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing)
+        })
+        .await
+        .expect("slewing home");
+    scope
+        .until(30_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped)
+        })
+        .await
+        .expect("home");
+    scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
+    let home = true_axes(&scope);
+    let park = scope.setup.frame.park;
+    assert!(
+        (home.ra_deg - park[0]).abs() < 0.01 && (home.dec_deg - park[1]).abs() < 0.01,
+        "{home:?}"
+    );
+    scope.shutdown().await;
 }

@@ -31,11 +31,11 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::can::{
-    AxisState, MountCommandKind, PierSideCode, RefusalCode, SetpointMode, TelescopeRequest,
-    TelescopeState, TrackMode,
+    AxisState, GuideDirection, MountCommandKind, PierSideCode, RefusalCode, SetpointMode,
+    TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 
 /// Default key prefix.
 pub const PREFIX: &str = "torus";
@@ -289,8 +289,9 @@ impl Payload for MountStatusMsg {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TelescopeCommandMsg {
     pub version: u8,
-    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop, 3 park, 4 unpark, 5 sync,
-    /// 6 clear the pointing model.
+    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop (every motion), 3 park,
+    /// 4 unpark, 5 sync, 6 clear the pointing model, 7 guide, 8 move an axis, 9 goto alt/az,
+    /// 10 set the park position here, 11 home.
     pub request: u8,
     /// GOTO and sync: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
     pub ra_h: f64,
@@ -300,6 +301,16 @@ pub struct TelescopeCommandMsg {
     /// Track custom: RA rate ″/s (15.041067 = sidereal, |·| ≤ 100) and Dec rate ″/s (|·| ≤ 300).
     pub ra_rate_arcsec_s: f64,
     pub dec_rate_arcsec_s: f64,
+    /// Guide: [`GuideDirection`] value (0 north, 1 south, 2 east, 3 west) and the pulse, ms
+    /// (1..=60000). Move: the axis (0 ascension, 1 declination).
+    pub direction: u8,
+    pub duration_ms: u32,
+    pub axis: u8,
+    /// Move: deg/s, positive = RA or Dec increasing; 0 stops the axis (version 2).
+    pub rate_deg_s: f64,
+    /// Goto alt/az: altitude 0..=90°, azimuth 0 ≤ az < 360° (north through east).
+    pub alt_deg: f64,
+    pub az_deg: f64,
 }
 
 impl TelescopeCommandMsg {
@@ -312,7 +323,47 @@ impl TelescopeCommandMsg {
             track: 0,
             ra_rate_arcsec_s: 0.0,
             dec_rate_arcsec_s: 0.0,
+            direction: 0,
+            duration_ms: 0,
+            axis: 0,
+            rate_deg_s: 0.0,
+            alt_deg: 0.0,
+            az_deg: 0.0,
         }
+    }
+
+    /// A guide pulse of `ms` towards `direction`.
+    pub fn guide(direction: GuideDirection, ms: u32) -> Self {
+        Self {
+            direction: direction as u8,
+            duration_ms: ms,
+            ..Self::new(TelescopeRequest::Guide)
+        }
+    }
+
+    /// Move `axis` at `rate_deg_s` (0 stops it).
+    pub fn move_axis(axis: TelescopeAxis, rate_deg_s: f64) -> Self {
+        Self {
+            axis: axis as u8,
+            rate_deg_s,
+            ..Self::new(TelescopeRequest::Move)
+        }
+    }
+
+    pub fn goto_altaz(alt_deg: f64, az_deg: f64) -> Self {
+        Self {
+            alt_deg,
+            az_deg,
+            ..Self::new(TelescopeRequest::GotoAltAz)
+        }
+    }
+
+    pub fn guide_direction(&self) -> Option<GuideDirection> {
+        GuideDirection::from_u8(self.direction)
+    }
+
+    pub fn move_axis_code(&self) -> Option<TelescopeAxis> {
+        TelescopeAxis::from_u8(self.axis)
     }
 
     pub fn goto(ra_h: f64, dec_deg: f64) -> Self {
@@ -355,12 +406,15 @@ impl Payload for TelescopeCommandMsg {
     fn check(&self) -> Result<(), String> {
         let r = self
             .request()
-            .ok_or(format!("request {} is not 0..=6", self.request))?;
+            .ok_or(format!("request {} is not 0..=11", self.request))?;
         for (n, v) in [
             ("ra_h", self.ra_h),
             ("dec_deg", self.dec_deg),
             ("ra_rate_arcsec_s", self.ra_rate_arcsec_s),
             ("dec_rate_arcsec_s", self.dec_rate_arcsec_s),
+            ("rate_deg_s", self.rate_deg_s),
+            ("alt_deg", self.alt_deg),
+            ("az_deg", self.az_deg),
         ] {
             finite(n, v)?;
         }
@@ -382,6 +436,32 @@ impl Payload for TelescopeCommandMsg {
                         self.ra_rate_arcsec_s, self.dec_rate_arcsec_s
                     ));
                 }
+            }
+            TelescopeRequest::Guide => {
+                self.guide_direction()
+                    .ok_or(format!("direction {} is not 0..=3", self.direction))?;
+                if !(1..=60_000).contains(&self.duration_ms) {
+                    return Err(format!(
+                        "duration_ms {} is outside 1..=60000",
+                        self.duration_ms
+                    ));
+                }
+            }
+            TelescopeRequest::Move => {
+                self.move_axis_code()
+                    .ok_or(format!("axis {} is not 0 or 1", self.axis))?;
+                if self.rate_deg_s.abs() > 100.0 {
+                    return Err(format!("rate_deg_s {} exceeds 100 deg/s", self.rate_deg_s));
+                }
+            }
+            TelescopeRequest::GotoAltAz
+                if !(0.0..=90.0).contains(&self.alt_deg)
+                    || !(0.0..360.0).contains(&self.az_deg) =>
+            {
+                return Err(format!(
+                    "alt {}°, az {}°: altitude is 0..=90°, azimuth 0 ≤ az < 360°",
+                    self.alt_deg, self.az_deg
+                ));
             }
             _ => {}
         }
@@ -416,6 +496,10 @@ pub struct TelescopeStatusMsg {
     pub axis_dec_deg: f64,
     pub alt_deg: f64,
     pub az_deg: f64,
+    /// Guide pulses in progress: bits 0–3 = north, south, east, west (version 2).
+    pub guiding: u8,
+    /// Manual motion in progress: bit 0 = ascension, bit 1 = declination.
+    pub moving: u8,
 }
 
 impl Payload for TelescopeStatusMsg {
@@ -458,6 +542,9 @@ pub fn refusal_text(code: RefusalCode) -> &'static str {
         RefusalCode::BadSync => {
             "sync refused: the mount is slewing, or the place is too far from where the mount points, or its model fit was refused"
         }
+        RefusalCode::BadRequest => "a value is out of range (guide duration, move rate, alt/az)",
+        RefusalCode::NotTracking => "guiding needs the mount tracking",
+        RefusalCode::Busy => "the mount is slewing: stop it first, or wait",
     }
 }
 
@@ -506,9 +593,22 @@ mod tests {
             TelescopeCommandMsg::goto(f64::NAN, 0.0),
             TelescopeCommandMsg::track(TrackMode::Custom, 150.0, 0.0),
             TelescopeCommandMsg {
-                request: 9,
+                request: 12,
                 ..TelescopeCommandMsg::new(TelescopeRequest::Stop)
             },
+            TelescopeCommandMsg::guide(GuideDirection::North, 0),
+            TelescopeCommandMsg::guide(GuideDirection::North, 60_001),
+            TelescopeCommandMsg {
+                direction: 4,
+                ..TelescopeCommandMsg::guide(GuideDirection::North, 100)
+            },
+            TelescopeCommandMsg::move_axis(TelescopeAxis::Declination, f64::INFINITY),
+            TelescopeCommandMsg {
+                axis: 2,
+                ..TelescopeCommandMsg::move_axis(TelescopeAxis::Declination, 1.0)
+            },
+            TelescopeCommandMsg::goto_altaz(91.0, 10.0),
+            TelescopeCommandMsg::goto_altaz(45.0, 360.0),
         ] {
             assert!(
                 matches!(
@@ -523,8 +623,8 @@ mod tests {
     #[test]
     fn bad_payloads_are_refused_with_a_reason() {
         assert!(matches!(
-            SetpointMsg::decode(&[2, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
-            Err(RemoteError::Version { got: 2, .. })
+            SetpointMsg::decode(&[1, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
+            Err(RemoteError::Version { got: 1, .. })
         ));
         assert!(matches!(
             SetpointMsg::decode(&[VERSION, 1, 0]),

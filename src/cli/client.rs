@@ -84,12 +84,43 @@ pub(crate) enum ClientCommand {
         #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
         dec_rate: f64,
     },
-    /// Slew to the park position (RA 0°, Dec −90°) and stay there.
+    /// Slew to the park position (the configured one, or the last `set-park`) and stay there.
     Park,
     /// Leave park (required before a GOTO).
     Unpark,
-    /// Abort a slew or stop tracking; the axes hold where they are.
+    /// Abort every motion (slew, tracking, guide pulses, manual moves); the axes hold where
+    /// they are.
     Stop,
+    /// A guide pulse while tracking: north/south move Dec, east/west RA, at the guide rate
+    /// (`mount.guide_rate_sidereal`, 0.5× sidereal by default: 7.5″/s).
+    Guide {
+        #[arg(value_enum)]
+        direction: torus_protocol::can::GuideDirection,
+        /// Pulse length, ms (1..=60000).
+        ms: u32,
+    },
+    /// Manual motion (a hand paddle): move an axis at RATE deg/s (positive = RA or Dec
+    /// increasing) on top of tracking until `move AXIS 0`; tracking resumes from where it
+    /// stops. |RATE| from the guide rate (0.0021°/s) to the slew velocity; the axis stops by
+    /// itself at the edge of the working area.
+    Move {
+        #[arg(value_enum)]
+        axis: torus_protocol::can::TelescopeAxis,
+        #[arg(allow_negative_numbers = true)]
+        rate: f64,
+    },
+    /// Slew to an altitude and azimuth (deg; azimuth north = 0°, east = 90°) and stop there.
+    GotoAltaz {
+        #[arg(long)]
+        alt: f64,
+        #[arg(long)]
+        az: f64,
+    },
+    /// Make the current pose the park position.
+    SetPark,
+    /// Slew to the home pose and stop: the pose the incremental encoders count from at
+    /// power-up (the configured `mount.park`).
+    Home,
     /// The telescope points at this ICRS place now (a plate solve): a pointing observation;
     /// the mount refits its model (one sync: an offset).
     Sync {
@@ -164,15 +195,31 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             let m = torus_protocol::remote::TelescopeCommandMsg::sync(ra, dec);
             rt.block_on(remote::client_telescope(&o, m))?
         }
+        ClientCommand::Guide { direction, ms } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::guide(direction, ms);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Move { axis, rate } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::move_axis(axis, rate);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::GotoAltaz { alt, az } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::goto_altaz(alt, az);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
         ClientCommand::Park
         | ClientCommand::Unpark
         | ClientCommand::Stop
-        | ClientCommand::ClearModel => {
+        | ClientCommand::ClearModel
+        | ClientCommand::SetPark
+        | ClientCommand::Home => {
             use torus_protocol::can::TelescopeRequest;
             let r = match a.command {
                 ClientCommand::Park => TelescopeRequest::Park,
                 ClientCommand::Unpark => TelescopeRequest::Unpark,
                 ClientCommand::ClearModel => TelescopeRequest::ClearModel,
+                ClientCommand::SetPark => TelescopeRequest::SetPark,
+                ClientCommand::Home => TelescopeRequest::Home,
                 _ => TelescopeRequest::Stop,
             };
             let m = torus_protocol::remote::TelescopeCommandMsg::new(r);

@@ -137,6 +137,10 @@ impl TorusConfig {
             slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
             starts_parked: true,
             pointing: self.pointing_model()?,
+            guide_rate_arcsec_s: self
+                .mount
+                .guide_rate_sidereal
+                .map(|r| r * torus_control::astro::rates::SIDEREAL),
         })
     }
 

@@ -89,6 +89,9 @@ pub struct MountConfig {
     pub park: [f64; 2],
     pub slew_velocity_deg_s: f64,
     pub slew_acceleration_deg_s2: f64,
+    /// Pulse-guide rates (RA, Dec) as fractions of the sidereal rate.
+    #[serde(default = "default_guide_rate")]
+    pub guide_rate_sidereal: [f64; 2],
     /// Simulation only: the UTC instant (RFC 3339) of the first SYNC. Without it the mount
     /// node reads the system clock (real-time SYNC) or starts from now (stepped SYNC).
     #[serde(default)]
@@ -102,6 +105,10 @@ pub struct MountConfig {
     pub pier: torus_control::mount::Pier,
     #[serde(default)]
     pub zones: Vec<torus_control::mount::AxisZone>,
+}
+
+fn default_guide_rate() -> [f64; 2] {
+    [0.5, 0.5]
 }
 
 /// `[bridge]`: the Zenoh side of the bridge node.

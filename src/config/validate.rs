@@ -173,6 +173,14 @@ impl TorusConfig {
         }
         c.positive("mount.slew_velocity_deg_s", m.slew_velocity_deg_s)?;
         c.positive("mount.slew_acceleration_deg_s2", m.slew_acceleration_deg_s2)?;
+        for r in m.guide_rate_sidereal {
+            if !(r.is_finite() && r > 0.0 && r <= 4.0) {
+                return Err(c.fail(
+                    "mount.guide_rate_sidereal",
+                    format!("{r} is not a guide rate: 0 < rate ≤ 4 × sidereal"),
+                ));
+            }
+        }
         for axis in Axis::ALL {
             let max = match axis {
                 Axis::Ascension => self.limits.ascension.max_velocity_deg_s,

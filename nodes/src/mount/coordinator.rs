@@ -19,7 +19,8 @@ use torus_control::mount::{
 use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, PierSideCode, RefusalCode, SetpointMode, TelescopeState, TrackMode,
+    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, TelescopeState,
+    TrackMode,
 };
 
 use crate::node::BusCounters;
@@ -47,7 +48,17 @@ pub struct MountSetup {
     pub starts_parked: bool,
     /// The pointing model in force at start (its file, read by the caller).
     pub pointing: PointingModel,
+    /// Guide rates, ″/s: RA (″ of right ascension per second) and Dec.
+    pub guide_rate_arcsec_s: [f64; 2],
 }
+
+/// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
+pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * astro::rates::SIDEREAL;
+/// The longest guide pulse accepted, ms.
+pub const MAX_GUIDE_MS: u32 = 60_000;
+/// Manual motion looks this far ahead of the axis (beyond its stopping distance) for the edge
+/// of the working area, s.
+const MOVE_LOOKAHEAD_S: f64 = 0.5;
 
 /// Gain of the position feedback on the slew profile, 1/s.
 const SLEW_KP: f64 = 2.0;
@@ -78,6 +89,26 @@ pub enum TelescopeCommand {
     Sync(Star),
     /// Forget the pointing model and its observations.
     ClearModel,
+    /// A guide pulse of `ms` at the guide rate (while tracking).
+    Guide {
+        direction: GuideDirection,
+        ms: u32,
+    },
+    /// Move an axis (0 ascension, 1 declination) at this rate, deg/s, positive = RA or Dec
+    /// increasing, on top of tracking; 0 stops it.
+    Move {
+        axis: usize,
+        rate_deg_s: f64,
+    },
+    /// Slew to an altitude and azimuth (deg, azimuth north through east) and stay there.
+    GotoAltAz {
+        alt_deg: f64,
+        az_deg: f64,
+    },
+    /// The current pose becomes the park position.
+    SetPark,
+    /// Slew to the home pose (where the encoders counted from at power-up) and stop.
+    Home,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -86,12 +117,44 @@ enum Target {
     Place { star: Star, since: f64 },
     /// Wherever the mount pointed when tracking started (HA, Dec at `since`).
     Here { ha: f64, dec: f64, since: f64 },
+    /// A fixed hour angle and declination (an alt/az slew): not tracked.
+    Fixed { ha: f64, dec: f64 },
+}
+
+/// A guide pulse on one axis: the target moves at `rate` ″/s (RA: ″ of RA) from `start` to
+/// `end`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Pulse {
+    rate: f64,
+    start: f64,
+    end: f64,
+}
+
+/// Manual motion of one axis: the rate asked for, the rate reached (ramped at the slew
+/// acceleration), and the angle moved so far, on top of the target or the hold position.
+/// Once at rest, the axis stays on the velocity loop until it has settled on the new place,
+/// as after a slew (`settled` cycles within one count, `rest` cycles since it stopped).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct AxisMove {
+    want: f64,
+    rate: f64,
+    offset: f64,
+    settled: u32,
+    rest: u32,
+}
+
+impl AxisMove {
+    fn active(&self) -> bool {
+        self.want != 0.0 || self.rate != 0.0 || (self.offset != 0.0 && self.settled < SETTLE_CYCLES)
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum After {
     Track,
     Park,
+    /// Stay at the end of the slew, not tracking (alt/az slews, home).
+    Stop,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -151,6 +214,14 @@ pub struct MountCoordinator {
     park_hold: bool,
     /// Set when the pointing model changed (the shell persists it).
     pointing_changed: bool,
+    /// Guide pulses in progress per axis, and the offset finished pulses added to the target
+    /// (″: RA, Dec) until the next GOTO.
+    pulses: [Option<Pulse>; 2],
+    guided: [f64; 2],
+    moves: [AxisMove; 2],
+    /// The park position in force (settable); home is `setup.frame.park`.
+    park: AxisAngles,
+    last_t: Option<f64>,
     pub report: MountReport,
 }
 
@@ -184,6 +255,10 @@ impl MountCoordinator {
         } else {
             Activity::Manual
         };
+        let park = AxisAngles {
+            ra_deg: setup.frame.park[0],
+            dec_deg: setup.frame.park[1],
+        };
         Self {
             setup,
             reference: None,
@@ -205,6 +280,11 @@ impl MountCoordinator {
             settled_cycles: 0,
             park_hold: false,
             pointing_changed: false,
+            pulses: [None; 2],
+            guided: [0.0; 2],
+            moves: [AxisMove::default(); 2],
+            park,
+            last_t: None,
             report: MountReport::default(),
         }
     }
@@ -227,6 +307,7 @@ impl MountCoordinator {
             } => TelescopeState::Parking,
             Activity::Slewing { flip: true, .. } => TelescopeState::Flipping,
             Activity::Slewing { .. } => TelescopeState::Slewing,
+            _ if self.moves.iter().any(AxisMove::active) => TelescopeState::Moving,
             Activity::Tracking => TelescopeState::Tracking,
             Activity::Manual => TelescopeState::Manual,
         }
@@ -245,6 +326,7 @@ impl MountCoordinator {
             "a direct axis setpoint took the axes over: the mount commands nothing until the next telescope command"
         );
         self.activity = Activity::Manual;
+        self.clear_motion();
         self.time_to_target_s = 0.0;
         self.following_error_arcsec = 0.0;
         self.report.takeovers += 1;
@@ -408,17 +490,213 @@ impl MountCoordinator {
         ))
     }
 
+    /// The target's observed (HA, Dec) at `t`, moved by guiding.
     fn target_hadec(&mut self, t: f64) -> Result<(f64, f64), String> {
-        match self.target {
-            Some(Target::Place { star, since }) => self.place_hadec(&star, since, t),
+        let (ha, dec) = match self.target {
+            Some(Target::Place { star, since }) => self.place_hadec(&star, since, t)?,
             Some(Target::Here { ha, dec, since }) => {
                 let dt = t - since;
-                Ok((
+                (
                     torus_control::kinematics::wrap180(ha + self.ra_rate * dt / 3600.0),
                     (dec + self.dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
-                ))
+                )
             }
-            None => Err("no target".into()),
+            Some(Target::Fixed { ha, dec }) => (ha, dec),
+            None => return Err("no target".into()),
+        };
+        // Guiding east moves the pointing to larger RA, i.e. smaller hour angle.
+        let g = self.guide_offset(t);
+        Ok((
+            torus_control::kinematics::wrap180(ha - g[0] / 3600.0),
+            (dec + g[1] / 3600.0).clamp(-90.0, 90.0),
+        ))
+    }
+
+    /// What guiding has added to the target by `t`, ″ (RA, Dec).
+    fn guide_offset(&self, t: f64) -> [f64; 2] {
+        let mut g = self.guided;
+        for (k, p) in self.pulses.iter().enumerate() {
+            if let Some(p) = p {
+                g[k] += p.rate * (t.min(p.end) - p.start).max(0.0);
+            }
+        }
+        g
+    }
+
+    /// True while a guide pulse is in progress on the axis (0 RA, 1 Dec).
+    pub fn is_guiding(&self, axis: usize) -> bool {
+        self.pulses.get(axis).is_some_and(Option::is_some)
+    }
+
+    /// Bits 0–3: a pulse north, south, east, west in progress.
+    pub fn guiding_bits(&self) -> u8 {
+        let bit = |k: usize, pos: u8, neg: u8| match self.pulses[k] {
+            Some(p) if p.rate >= 0.0 => pos,
+            Some(_) => neg,
+            None => 0,
+        };
+        bit(1, 1, 2) | bit(0, 4, 8)
+    }
+
+    /// Bit 0: the RA axis moves manually, bit 1: the Dec axis.
+    pub fn moving_bits(&self) -> u8 {
+        u8::from(self.moves[0].active()) | u8::from(self.moves[1].active()) << 1
+    }
+
+    /// Time left of each axis' pulse at `t`, s.
+    pub fn guide_left(&self, t: f64) -> [f64; 2] {
+        self.pulses.map(|p| p.map_or(0.0, |p| (p.end - t).max(0.0)))
+    }
+
+    /// The rates manual motion accepts, deg/s (|rate|; 0 stops): the guide rate to the slew
+    /// velocity.
+    pub fn move_rates(&self) -> (f64, f64) {
+        (
+            astro::rates::SIDEREAL / 2.0 / 3600.0,
+            self.setup.slew_velocity_deg_s,
+        )
+    }
+
+    /// The park position in force, axis angles.
+    pub fn park_pose(&self) -> AxisAngles {
+        self.park
+    }
+
+    /// Forget guiding and manual motion (a new target, a stop, a takeover).
+    fn clear_motion(&mut self) {
+        self.pulses = [None; 2];
+        self.guided = [0.0; 2];
+        self.moves = [AxisMove::default(); 2];
+    }
+
+    /// Finish pulses that are over and ramp manual rates towards what was asked, up to `t`.
+    fn advance(&mut self, t: f64) {
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        for k in 0..2 {
+            if let Some(p) = self.pulses[k]
+                && t >= p.end
+            {
+                self.guided[k] += p.rate * (p.end - p.start);
+                self.pulses[k] = None;
+            }
+            let m = &mut self.moves[k];
+            if m.active() {
+                let dv = self.setup.slew_acceleration_deg_s2 * dt;
+                let before = m.rate;
+                m.rate += (m.want - m.rate).clamp(-dv, dv);
+                m.offset += 0.5 * (before + m.rate) * dt;
+            }
+        }
+    }
+
+    /// `base` moved by manual motion; an axis about to leave the working area is stopped (it
+    /// decelerates) with the reason.
+    fn moved(&mut self, base: AxisAngles) -> AxisAngles {
+        // Sky directions to axis directions: RA grows as the RA axis angle falls (it follows
+        // the hour angle); on pier side West the Dec axis angle is 180° − Dec.
+        let sign = self.move_signs();
+        let pose = |o: [f64; 2]| AxisAngles {
+            ra_deg: base.ra_deg + sign[0] * o[0],
+            dec_deg: base.dec_deg + sign[1] * o[1],
+        };
+        let offsets = [self.moves[0].offset, self.moves[1].offset];
+        for k in 0..2 {
+            let m = self.moves[k];
+            if m.want == 0.0 {
+                continue;
+            }
+            let a = self.setup.slew_acceleration_deg_s2;
+            let ahead = m.rate * m.rate.abs() / (2.0 * a) + m.want * MOVE_LOOKAHEAD_S;
+            let mut probe = offsets;
+            probe[k] += ahead;
+            if let Err(e) = self.setup.area.check_target(pose(probe)) {
+                let axis = ["ascension", "declination"][k];
+                let reason = format!(
+                    "manual motion of the {axis} axis stopped at the edge of the working area: {}",
+                    e.reason
+                );
+                tracing::warn!("{reason}");
+                self.refusal = Self::code_of(e.code);
+                self.reason = reason;
+                self.moves[k].want = 0.0;
+            }
+        }
+        pose(offsets)
+    }
+
+    /// Axis angle per unit of manual motion (positive = RA or Dec increasing).
+    fn move_signs(&self) -> [f64; 2] {
+        let dec = match self.side {
+            Some(PierSide::West) => -1.0,
+            _ => 1.0,
+        };
+        [-1.0, dec]
+    }
+
+    /// Setpoints for `axes` (where the axes should be now) with `vff` the feed-forward
+    /// velocity of the unmoved target, deg/s: velocity setpoints with position feedback on an
+    /// axis in manual motion, position setpoints on the others.
+    fn setpoints_for(&mut self, axes: AxisAngles, vff: [f64; 2]) -> AxisSetpoints {
+        let p = self.setup.frame.loop_positions(axes);
+        let lim = 1.25 * self.setup.slew_velocity_deg_s;
+        let max_rest = (SETTLE_MAX_S / self.setup.period_s) as u32;
+        let mut out = [
+            (SetpointMode::Position, p[0]),
+            (SetpointMode::Position, p[1]),
+        ];
+        let signs = self.move_signs();
+        for k in 0..2 {
+            if self.moves[k].active() {
+                let m = self.measured[k].unwrap_or(p[k]);
+                let mv = &mut self.moves[k];
+                if mv.want == 0.0 && mv.rate == 0.0 {
+                    mv.rest += 1;
+                    if (p[k] - m).abs() <= SETTLE_TOL_DEG {
+                        mv.settled += 1;
+                    } else {
+                        mv.settled = 0;
+                    }
+                    if mv.rest > max_rest {
+                        mv.settled = SETTLE_CYCLES;
+                    }
+                }
+                let rate = signs[k] * self.moves[k].rate;
+                out[k] = (
+                    SetpointMode::Velocity,
+                    (vff[k] + rate + SLEW_KP * (p[k] - m)).clamp(-lim, lim),
+                );
+            }
+        }
+        out
+    }
+
+    /// Manual motion has come to rest with the axes moved: what they point at now becomes the
+    /// target (tracked from here) or the hold position.
+    fn settle_moves(&mut self, t: f64, axes: AxisAngles) {
+        if self.moves.iter().any(AxisMove::active) || self.moves.iter().all(|m| m.offset == 0.0) {
+            return;
+        }
+        self.moves = [AxisMove::default(); 2];
+        match self.activity {
+            Activity::Tracking => {
+                let (ha, dec, side) = self.sky_of(axes).to_hadec();
+                // Guiding so far is in the new target: pulses in progress go on from here.
+                self.guided = [0.0; 2];
+                for p in self.pulses.iter_mut().flatten() {
+                    p.start = t.min(p.end);
+                }
+                self.target = Some(Target::Here { ha, dec, since: t });
+                self.cache = [None; 2];
+                self.side = Some(side);
+            }
+            Activity::Stopped { .. } => {
+                self.activity = Activity::Stopped {
+                    hold: self.setup.frame.loop_positions(axes),
+                };
+                self.last_hold_sent = f64::NEG_INFINITY;
+            }
+            _ => {}
         }
     }
 
@@ -529,7 +807,7 @@ impl MountCoordinator {
                 let Some(from) = self.measured_axes() else {
                     return self.refuse(RefusalCode::NotReady, "no telemetry".into());
                 };
-                let park = self.park_axes();
+                let park = self.park;
                 if let Err(e) = self.setup.area.check_path(from, park) {
                     return self.refuse(
                         Self::code_of(e.code),
@@ -542,11 +820,49 @@ impl MountCoordinator {
                     self.setup.slew_velocity_deg_s,
                     self.setup.slew_acceleration_deg_s2,
                 );
+                self.clear_motion();
                 self.start_slew(slew, t, After::Park, false);
+            }
+            TelescopeCommand::Home => {
+                if self.activity == Activity::Parked {
+                    return self.refuse(
+                        RefusalCode::Parked,
+                        "the telescope is parked: unpark first".into(),
+                    );
+                }
+                if let Err(e) = self.ready() {
+                    return self.refuse(RefusalCode::NotReady, e);
+                }
+                let Some(from) = self.measured_axes() else {
+                    return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+                };
+                let home = self.park_axes();
+                if let Err(e) = self.setup.area.check_path(from, home) {
+                    return self.refuse(
+                        Self::code_of(e.code),
+                        format!("the path home is blocked: {}", e.reason),
+                    );
+                }
+                let slew = Slew::new(
+                    from,
+                    home,
+                    self.setup.slew_velocity_deg_s,
+                    self.setup.slew_acceleration_deg_s2,
+                );
+                self.clear_motion();
+                self.target = None;
+                self.start_slew(slew, t, After::Stop, false);
+            }
+            TelescopeCommand::SetPark => self.set_park()?,
+            TelescopeCommand::Guide { direction, ms } => self.guide(t, direction, ms)?,
+            TelescopeCommand::Move { axis, rate_deg_s } => self.move_axis(axis, rate_deg_s)?,
+            TelescopeCommand::GotoAltAz { alt_deg, az_deg } => {
+                self.goto_altaz(t, alt_deg, az_deg)?
             }
             TelescopeCommand::Goto(star) => {
                 self.may_point_at(&star)?;
-                let previous = self.target;
+                let previous = (self.target, self.pulses, self.guided, self.moves);
+                self.clear_motion();
                 self.target = Some(Target::Place { star, since: t });
                 self.cache = [None; 2];
                 match self.plan_to_target(t, None) {
@@ -562,7 +878,7 @@ impl MountCoordinator {
                         );
                     }
                     Err((code, reason)) => {
-                        self.target = previous;
+                        (self.target, self.pulses, self.guided, self.moves) = previous;
                         self.cache = [None; 2];
                         return self.refuse(code, reason);
                     }
@@ -593,6 +909,11 @@ impl MountCoordinator {
                         dec: hd.1,
                         since: t,
                     });
+                    // The guiding so far is in the new anchor.
+                    self.guided = [0.0; 2];
+                    for p in self.pulses.iter_mut().flatten() {
+                        p.start = t.min(p.end);
+                    }
                 }
                 self.track = mode;
                 self.ra_rate = mode_rate(mode, ra_rate);
@@ -617,6 +938,7 @@ impl MountCoordinator {
                             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
                         };
                         let previous = self.target;
+                        self.clear_motion();
                         self.target = Some(Target::Here { ha, dec, since: t });
                         if let Err(e) = self
                             .setup
@@ -635,6 +957,172 @@ impl MountCoordinator {
         }
         self.report.accepted += 1;
         Ok(())
+    }
+
+    fn set_park(&mut self) -> Result<(), String> {
+        match self.activity {
+            Activity::Parked => return Ok(()),
+            Activity::Slewing { .. } => {
+                return self.refuse(
+                    RefusalCode::Busy,
+                    "the mount is slewing: set the park position once it stands still".into(),
+                );
+            }
+            _ if self.moves.iter().any(AxisMove::active) => {
+                return self.refuse(
+                    RefusalCode::Busy,
+                    "an axis is moving: set the park position once it stands still".into(),
+                );
+            }
+            _ => {}
+        }
+        let Some(here) = self.measured_axes() else {
+            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+        };
+        if let Err(e) = self.setup.area.check_pose(here) {
+            return self.refuse(Self::code_of(e.code), e.reason);
+        }
+        tracing::info!(ra = here.ra_deg, dec = here.dec_deg, "park position set");
+        self.park = here;
+        Ok(())
+    }
+
+    fn guide(&mut self, t: f64, direction: GuideDirection, ms: u32) -> Result<(), String> {
+        if !(1..=MAX_GUIDE_MS).contains(&ms) {
+            return self.refuse(
+                RefusalCode::BadRequest,
+                format!("a guide pulse lasts 1..={MAX_GUIDE_MS} ms, not {ms}"),
+            );
+        }
+        match self.activity {
+            Activity::Parked => {
+                return self.refuse(
+                    RefusalCode::Parked,
+                    "the telescope is parked: unpark first".into(),
+                );
+            }
+            Activity::Slewing { .. } => {
+                return self.refuse(
+                    RefusalCode::Busy,
+                    "the mount is slewing: guide once it tracks".into(),
+                );
+            }
+            Activity::Tracking => {}
+            _ => {
+                return self.refuse(
+                    RefusalCode::NotTracking,
+                    "guiding needs the mount tracking: start tracking first".into(),
+                );
+            }
+        }
+        let (k, sign) = match direction {
+            GuideDirection::North => (1, 1.0),
+            GuideDirection::South => (1, -1.0),
+            GuideDirection::East => (0, 1.0),
+            GuideDirection::West => (0, -1.0),
+        };
+        // A new pulse on an axis replaces the one in progress, which counts up to now.
+        if let Some(p) = self.pulses[k] {
+            self.guided[k] += p.rate * (t.min(p.end) - p.start).max(0.0);
+        }
+        self.pulses[k] = Some(Pulse {
+            rate: sign * self.setup.guide_rate_arcsec_s[k],
+            start: t,
+            end: t + f64::from(ms) / 1000.0,
+        });
+        Ok(())
+    }
+
+    fn move_axis(&mut self, axis: usize, rate: f64) -> Result<(), String> {
+        let (lo, hi) = self.move_rates();
+        if axis > 1 {
+            return self.refuse(
+                RefusalCode::BadRequest,
+                format!("axis {axis}: the mount has axes 0 (ascension) and 1 (declination)"),
+            );
+        }
+        if !(rate == 0.0 || (rate.is_finite() && (lo..=hi).contains(&rate.abs()))) {
+            return self.refuse(
+                RefusalCode::BadRequest,
+                format!("a manual rate is 0 (stop) or {lo:.5}..={hi} deg/s either way, not {rate}"),
+            );
+        }
+        if rate == 0.0 {
+            self.moves[axis].want = 0.0;
+            return Ok(());
+        }
+        match self.activity {
+            Activity::Parked => {
+                return self.refuse(
+                    RefusalCode::Parked,
+                    "the telescope is parked: unpark first".into(),
+                );
+            }
+            Activity::Slewing { .. } => {
+                return self.refuse(
+                    RefusalCode::Busy,
+                    "the mount is slewing: stop it first, or wait".into(),
+                );
+            }
+            // A telescope command takes the axes back from direct setpoints.
+            Activity::Manual => self.stop_here(),
+            _ => {}
+        }
+        if let Err(e) = self.ready() {
+            return self.refuse(RefusalCode::NotReady, e);
+        }
+        let Some(mut probe) = self.measured_axes() else {
+            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+        };
+        let step = self.move_signs()[axis] * rate * MOVE_LOOKAHEAD_S;
+        if axis == 0 {
+            probe.ra_deg += step;
+        } else {
+            probe.dec_deg += step;
+        }
+        if let Err(e) = self.setup.area.check_target(probe) {
+            let name = ["ascension", "declination"][axis];
+            return self.refuse(
+                Self::code_of(e.code),
+                format!("the {name} axis cannot move that way: {}", e.reason),
+            );
+        }
+        self.moves[axis].want = rate;
+        Ok(())
+    }
+
+    fn goto_altaz(&mut self, t: f64, alt: f64, az: f64) -> Result<(), String> {
+        if !((0.0..=90.0).contains(&alt) && (0.0..360.0).contains(&az)) {
+            return self.refuse(
+                RefusalCode::BadRequest,
+                format!("alt {alt}°, az {az}°: altitude is 0..=90°, azimuth 0 ≤ az < 360°"),
+            );
+        }
+        if self.activity == Activity::Parked {
+            return self.refuse(
+                RefusalCode::Parked,
+                "the telescope is parked: unpark first".into(),
+            );
+        }
+        if let Err(e) = self.ready() {
+            return self.refuse(RefusalCode::NotReady, e);
+        }
+        let (ha, dec) = self.setup.area.hadec_of_altaz(alt, az);
+        let previous = (self.target, self.pulses, self.guided, self.moves);
+        self.clear_motion();
+        self.target = Some(Target::Fixed { ha, dec });
+        match self.plan_to_target(t, None) {
+            Ok((slew, side)) => {
+                self.side = Some(side);
+                tracing::info!(alt, az, seconds = slew.duration(), "slewing to alt/az");
+                self.start_slew(slew, t, After::Stop, false);
+                Ok(())
+            }
+            Err((code, reason)) => {
+                (self.target, self.pulses, self.guided, self.moves) = previous;
+                self.refuse(code, reason)
+            }
+        }
     }
 
     /// Every slew starts here: the settle count starts afresh with it.
@@ -663,6 +1151,7 @@ impl MountCoordinator {
             _ => [0.0, 0.0],
         };
         self.activity = Activity::Stopped { hold };
+        self.clear_motion();
         self.last_hold_sent = f64::NEG_INFINITY;
         self.time_to_target_s = 0.0;
     }
@@ -682,8 +1171,10 @@ impl MountCoordinator {
 
     /// One cycle at time `t`: the setpoints to send, if any.
     pub fn step(&mut self, t: f64) -> Option<AxisSetpoints> {
+        self.advance(t);
         // A faulted axis refuses setpoints; stop planning motion it cannot follow.
-        let moving = matches!(self.activity, Activity::Slewing { .. } | Activity::Tracking);
+        let moving = matches!(self.activity, Activity::Slewing { .. } | Activity::Tracking)
+            || self.moves.iter().any(AxisMove::active);
         if moving && let Err(e) = self.ready() {
             self.refusal = RefusalCode::NotReady;
             self.reason = e;
@@ -709,6 +1200,12 @@ impl MountCoordinator {
             Activity::Manual => None,
             Activity::Stopped { hold } => {
                 self.following_error_arcsec = 0.0;
+                if self.moves.iter().any(|m| m.active() || m.offset != 0.0) {
+                    let axes = self.moved(self.setup.frame.axes(hold));
+                    let sp = self.setpoints_for(axes, [0.0; 2]);
+                    self.settle_moves(t, axes);
+                    return Some(sp);
+                }
                 if self.ready().is_ok() {
                     self.hold(t, hold)
                 } else {
@@ -723,7 +1220,8 @@ impl MountCoordinator {
                 if tau >= slew.duration() && tau < slew.duration() + SETTLE_MAX_S {
                     // Settle on the goal (the target as it moves now, or park).
                     let goal = match then {
-                        After::Park => Some((self.park_axes(), [0.0, 0.0])),
+                        After::Park => Some((self.park, [0.0, 0.0])),
+                        After::Stop => Some((slew.at(slew.duration()).0, [0.0, 0.0])),
                         After::Track => {
                             let side = self.side.unwrap_or(PierSide::East);
                             self.target_hadec(t).ok().map(|(ha, dec)| {
@@ -767,6 +1265,13 @@ impl MountCoordinator {
                             self.last_hold_sent = f64::NEG_INFINITY;
                             return self.step(t);
                         }
+                        After::Stop => {
+                            let (end, _) = slew.at(slew.duration());
+                            let hold = self.setup.frame.loop_positions(end);
+                            self.activity = Activity::Stopped { hold };
+                            self.last_hold_sent = f64::NEG_INFINITY;
+                            return self.step(t);
+                        }
                         After::Track if self.track == TrackMode::Off => {
                             let (end, _) = slew.at(slew.duration());
                             let hold = self.setup.frame.loop_positions(end);
@@ -801,7 +1306,9 @@ impl MountCoordinator {
                     }
                 };
                 let side = self.side.unwrap_or(PierSide::East);
+                let manual = self.moves.iter().any(|m| m.active() || m.offset != 0.0);
                 if side == PierSide::West
+                    && !manual
                     && self.setup.area.pier_side_for(ha, Some(side)) == PierSide::East
                 {
                     // Past the flip limit: slew over to pier side East and carry on.
@@ -819,21 +1326,41 @@ impl MountCoordinator {
                         }
                     }
                 }
-                let axes = self.through_model(AxisAngles::from_hadec(ha, dec, side));
+                let unmoved = self.through_model(AxisAngles::from_hadec(ha, dec, side));
+                let axes = if manual { self.moved(unmoved) } else { unmoved };
                 if let Err(e) = self.setup.area.check_target(axes) {
                     self.target_lost(e.reason);
                     return None;
                 }
                 if let Some(m) = self.measured_axes() {
                     let (mh, md, _) = self.sky_of(m).to_hadec();
-                    self.following_error_arcsec = separation_arcsec((ha, dec), (mh, md));
+                    let (th, td, _) = self.sky_of(axes).to_hadec();
+                    self.following_error_arcsec = separation_arcsec((th, td), (mh, md));
                 }
                 self.time_to_target_s = 0.0;
-                let p = self.setup.frame.loop_positions(axes);
-                Some([
-                    (SetpointMode::Position, p[0]),
-                    (SetpointMode::Position, p[1]),
-                ])
+                if !manual {
+                    let p = self.setup.frame.loop_positions(axes);
+                    return Some([
+                        (SetpointMode::Position, p[0]),
+                        (SetpointMode::Position, p[1]),
+                    ]);
+                }
+                // Feed-forward: how the target alone moves the axes.
+                const DT: f64 = 0.1;
+                let vff = match self.target_hadec(t + DT) {
+                    Ok((h, d)) => {
+                        let later = self.through_model(AxisAngles::from_hadec(h, d, side));
+                        [
+                            torus_control::kinematics::wrap180(later.ra_deg - unmoved.ra_deg) / DT,
+                            torus_control::kinematics::wrap180(later.dec_deg - unmoved.dec_deg)
+                                / DT,
+                        ]
+                    }
+                    Err(_) => [0.0; 2],
+                };
+                let sp = self.setpoints_for(axes, vff);
+                self.settle_moves(t, axes);
+                Some(sp)
             }
         }
     }
@@ -859,6 +1386,20 @@ impl MountCoordinator {
             refusal: self.refusal,
             time_to_target_s: self.time_to_target_s as f32,
             following_error_arcsec: self.following_error_arcsec as f32,
+        }
+    }
+
+    /// Guiding and manual motion, for the status that goes with every `status`.
+    pub fn motion(&self, node: u8, t: f64) -> Message {
+        let left = self
+            .guide_left(t)
+            .map(|s| (s * 1000.0).round().min(65535.0) as u16);
+        Message::TelescopeMotion {
+            node,
+            guiding: self.guiding_bits(),
+            moving: self.moving_bits(),
+            guide_left_ra_ms: left[0],
+            guide_left_dec_ms: left[1],
         }
     }
 

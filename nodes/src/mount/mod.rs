@@ -9,7 +9,8 @@
 mod coordinator;
 
 pub use coordinator::{
-    AxisSetpoints, MountClock, MountCoordinator, MountReport, MountSetup, TelescopeCommand,
+    AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MountClock, MountCoordinator, MountReport,
+    MountSetup, TelescopeCommand,
 };
 
 use torus_control::astro::{Star, Utc};
@@ -259,6 +260,10 @@ impl NodeCore for MountCore {
                     TelescopeCommandKind::ClearModel => {
                         (TelescopeCommand::ClearModel, TelescopeRequest::ClearModel)
                     }
+                    TelescopeCommandKind::SetPark => {
+                        (TelescopeCommand::SetPark, TelescopeRequest::SetPark)
+                    }
+                    TelescopeCommandKind::Home => (TelescopeCommand::Home, TelescopeRequest::Home),
                 };
                 self.command(cmd, request, out);
                 true
@@ -272,6 +277,42 @@ impl NodeCore for MountCore {
                 self.command(TelescopeCommand::Sync(star), TelescopeRequest::Sync, out);
                 true
             }
+            Message::TelescopeGuide {
+                node,
+                direction,
+                duration_ms,
+            } if node == id => {
+                let cmd = TelescopeCommand::Guide {
+                    direction,
+                    ms: u32::from(duration_ms),
+                };
+                self.command(cmd, TelescopeRequest::Guide, out);
+                true
+            }
+            Message::TelescopeMove {
+                node,
+                axis,
+                rate_deg_s,
+            } if node == id => {
+                let cmd = TelescopeCommand::Move {
+                    axis: axis as usize,
+                    rate_deg_s: f64::from(rate_deg_s),
+                };
+                self.command(cmd, TelescopeRequest::Move, out);
+                true
+            }
+            Message::TelescopeGotoAltAz {
+                node,
+                alt_deg,
+                az_deg,
+            } if node == id => {
+                let cmd = TelescopeCommand::GotoAltAz {
+                    alt_deg: f64::from(alt_deg),
+                    az_deg: f64::from(az_deg),
+                };
+                self.command(cmd, TelescopeRequest::GotoAltAz, out);
+                true
+            }
             Message::EStop { .. } => {
                 self.c.stop_here();
                 true
@@ -280,6 +321,7 @@ impl NodeCore for MountCore {
         };
         if answer {
             out.send(self.c.status(id));
+            out.send(self.c.motion(id, self.t));
         }
     }
 

@@ -376,4 +376,41 @@ catalogue! {
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
+    /// To mount node `node`: a guide pulse, `duration_ms` at the guide rate in `direction`
+    /// (north = +Dec, east = +RA), while tracking. A pulse on an axis that is already guiding
+    /// replaces it; the two axes guide independently (protocol 4).
+    TelescopeGuide = 0x12, broadcast: false, Mount, Bridge,
+        "Guide pulse: direction (N, S, E, W) for duration_ms at the guide rate, while tracking" {
+        node: u8 => NodeId, "node", "";
+        direction: GuideDirection => Enum<GuideDirection>, "direction", "";
+        duration_ms: u16 => Plain<u16>, "duration", "ms";
+    }
+    /// To mount node `node`: move `axis` at `rate_deg_s` (positive: RA or Dec increasing) on
+    /// top of tracking, until a rate of 0 stops it (hand paddle, ASCOM MoveAxis; protocol 4).
+    TelescopeMove = 0x13, broadcast: false, Mount, Bridge,
+        "Manual motion: move an axis at rate deg/s on top of tracking (0 stops it)" {
+        node: u8 => NodeId, "node", "";
+        axis: TelescopeAxis => Enum<TelescopeAxis>, "axis", "";
+        reserved => Reserved, "reserved", "";
+        rate_deg_s: f32 => Real<Bounded>, "rate", "deg/s";
+    }
+    /// From mount node `node`, with every status: guiding and manual motion. `guiding` bits
+    /// 0–3 = a pulse north, south, east, west in progress; `moving` bit 0 = ascension, bit 1 =
+    /// declination; the time left of each axis' pulse, ms (protocol 4).
+    TelescopeMotion = 0x14, broadcast: false, Mount, Itself,
+        "Guide pulses (bits N S E W) and manual moves (bits RA Dec) in progress, pulse time left" {
+        node: u8 => NodeId, "node", "";
+        guiding: u8 => Plain<u8>, "guiding", "";
+        moving: u8 => Plain<u8>, "moving", "";
+        guide_left_ra_ms: u16 => Plain<u16>, "guide_left_ra", "ms";
+        guide_left_dec_ms: u16 => Plain<u16>, "guide_left_dec", "ms";
+    }
+    /// To mount node `node`: slew to this altitude and azimuth (north = 0°, east = 90°) and
+    /// stay there, not tracking (protocol 4).
+    TelescopeGotoAltAz = 0x15, broadcast: false, Mount, Bridge,
+        "Slew to this altitude, azimuth (deg, azimuth from north through east) and stop there" {
+        node: u8 => NodeId, "node", "";
+        alt_deg: f32 => Real<AltDeg>, "alt", "deg";
+        az_deg: f32 => Real<AzDeg>, "az", "deg";
+    }
 }

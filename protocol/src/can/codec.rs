@@ -303,6 +303,23 @@ impl RealRange for DecDeg {
     const TEXT: &'static str = "-90..=90 deg";
 }
 
+/// An altitude for a slew: 0..=90° (the horizon limit is the mount's to enforce).
+pub(super) struct AltDeg;
+impl RealRange for AltDeg {
+    const LO: f32 = 0.0;
+    const HI: f32 = 90.0;
+    const TEXT: &'static str = "0..=90 deg";
+}
+
+/// An azimuth: 0 ≤ az < 360°.
+pub(super) struct AzDeg;
+impl RealRange for AzDeg {
+    const LO: f32 = 0.0;
+    const HI: f32 = 360.0;
+    const HALF_OPEN: bool = true;
+    const TEXT: &'static str = "0 ≤ az < 360 deg";
+}
+
 /// A tracking rate in right ascension: |x| ≤ 100″/s.
 pub(super) struct RaRate;
 impl RealRange for RaRate {

@@ -22,9 +22,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 3;
+pub const VERSION: u8 = 4;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (3)";
+const VERSION_EXPECTED: &str = "this protocol version (4)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -237,11 +237,29 @@ wire_enum!(
         Unpark = 2,
         /// Forget the pointing model and its observations (protocol 3).
         ClearModel = 3,
+        /// The current pose becomes the park position (protocol 4).
+        SetPark = 4,
+        /// Slew to the home pose and stop there: the pose the incremental encoders count from
+        /// at power-up (the configured park), unlike a park position set since.
+        Home = 5,
     }
 );
 wire_enum!(
     /// Which command a `TelescopeReply` answers.
-    TelescopeRequest { Goto = 0, Track = 1, Stop = 2, Park = 3, Unpark = 4, Sync = 5, ClearModel = 6 }
+    TelescopeRequest {
+        Goto = 0,
+        Track = 1,
+        Stop = 2,
+        Park = 3,
+        Unpark = 4,
+        Sync = 5,
+        ClearModel = 6,
+        Guide = 7,
+        Move = 8,
+        GotoAltAz = 9,
+        SetPark = 10,
+        Home = 11,
+    }
 );
 wire_enum!(
     /// Mount-node state (`TelescopeStatus.state`).
@@ -256,6 +274,8 @@ wire_enum!(
         /// A direct axis setpoint took the axes over: the mount node commands nothing until
         /// the next telescope command (protocol 3).
         Manual = 6,
+        /// Manual motion (hand paddle, MoveAxis) on at least one axis (protocol 4).
+        Moving = 7,
     }
 );
 wire_enum!(
@@ -279,7 +299,21 @@ wire_enum!(
         /// A sync during a slew, too far from where the mount points (a wrong plate solve), or
         /// one whose model fit is refused; the model in force stays (protocol 3).
         BadSync = 8,
+        /// A value out of range (guide duration, move rate, alt/az), protocol 4.
+        BadRequest = 9,
+        /// Guiding needs the mount tracking.
+        NotTracking = 10,
+        /// A slew is in progress: stop it first, or wait.
+        Busy = 11,
     }
+);
+wire_enum!(
+    /// Pulse-guide directions as ASCOM numbers them: north = +Dec, east = +RA.
+    GuideDirection { North = 0, South = 1, East = 2, West = 3 }
+);
+wire_enum!(
+    /// The mount's axes for manual motion (ASCOM's primary and secondary axis).
+    TelescopeAxis { Ascension = 0, Declination = 1 }
 );
 wire_enum!(
     /// Why a node faulted (also the bit number + 1 of the heartbeat error bits).

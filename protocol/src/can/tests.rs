@@ -140,6 +140,28 @@ pub(crate) fn samples() -> Vec<Message> {
             ra_h: 5.9195,
             dec_deg: 7.4071,
         },
+        Message::TelescopeGuide {
+            node: 10,
+            direction: GuideDirection::West,
+            duration_ms: 1500,
+        },
+        Message::TelescopeMove {
+            node: 10,
+            axis: TelescopeAxis::Declination,
+            rate_deg_s: -0.25,
+        },
+        Message::TelescopeMotion {
+            node: 10,
+            guiding: 0b0101,
+            moving: 0b10,
+            guide_left_ra_ms: 120,
+            guide_left_dec_ms: 65535,
+        },
+        Message::TelescopeGotoAltAz {
+            node: 10,
+            alt_deg: 45.5,
+            az_deg: 359.75,
+        },
     ]
 }
 
@@ -187,14 +209,15 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 
 /// The frames of [`samples`] byte for byte, as protocol version 2 laid them out before the
 /// catalogue was a single declaration: the wire format must not move. (Version 3 only added
-/// `TelescopeState::Manual`; the heartbeat carries the version, 3.)
+/// `TelescopeState::Manual`; protocol 4 adds guide, move, motion and alt/az; the heartbeat
+/// carries the version, 4.)
 #[test]
-fn frames_are_byte_identical_to_protocol_v2() {
-    let golden: [(u16, &str); 18] = [
+fn frames_are_byte_identical_to_the_documented_layouts() {
+    let golden: [(u16, &str); 22] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000703"),
+        (0x043, "0202010000000704"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
@@ -210,6 +233,11 @@ fn frames_are_byte_identical_to_protocol_v2() {
         (0x150, "0002"),
         // Protocol 3: TelescopeSync.
         (0x151, "8B6CBD40F706ED40"),
+        // Protocol 4: guide, move, motion, alt/az.
+        (0x152, "03DC05"),
+        (0x153, "0100000080BE"),
+        (0x154, "05027800FFFF"),
+        (0x155, "0000364200E0B343"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -447,6 +475,29 @@ fn layout_table_describes_the_encoded_bytes() {
                 ra_rate_arcsec_s.into(),
             ],
             Message::TelescopeCommand { command, .. } => vec![(command as u8).into()],
+            Message::TelescopeGuide {
+                direction,
+                duration_ms,
+                ..
+            } => vec![(direction as u8).into(), duration_ms.into()],
+            Message::TelescopeMove {
+                axis, rate_deg_s, ..
+            } => vec![(axis as u8).into(), 0.0, rate_deg_s.into()],
+            Message::TelescopeMotion {
+                guiding,
+                moving,
+                guide_left_ra_ms,
+                guide_left_dec_ms,
+                ..
+            } => vec![
+                guiding.into(),
+                moving.into(),
+                guide_left_ra_ms.into(),
+                guide_left_dec_ms.into(),
+            ],
+            Message::TelescopeGotoAltAz {
+                alt_deg, az_deg, ..
+            } => vec![alt_deg.into(), az_deg.into()],
             Message::TelescopeReply {
                 request, refusal, ..
             } => vec![(request as u8).into(), (refusal as u8).into()],
