@@ -69,7 +69,7 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
         min_setpoint_interval: Duration::from_millis(cfg.bridge.min_setpoint_interval_ms),
         documents,
         telescope: Some(torus_bridge::TelescopeView {
-            frame: cfg.mount.frame(),
+            frame: cfg.frame()?,
             area: cfg.mount.working_area(),
         }),
     })
@@ -199,19 +199,37 @@ pub async fn client_telescope(
     o: &ClientOptions,
     m: torus_protocol::remote::TelescopeCommandMsg,
 ) -> anyhow::Result<serde_json::Value> {
-    use torus_protocol::remote::TelescopeStatusMsg;
-    let key = format!("{}/mount/telescope/command", o.prefix);
-    let mut out = request(o, key, "TelescopeCommandMsg", m.encode()).await?;
-    // The telescope's own view, for the person at the terminal.
+    use torus_protocol::can::RefusalCode;
+    use torus_protocol::remote::TelescopeReplyMsg;
+    // The telescope service: the command as a query, the mount's verdict as the reply.
     let s = client_session(o).await?;
-    let sub = s
-        .declare_subscriber(format!("{}/mount/telescope/status", o.prefix))
+    let key = format!("{}/mount/telescope/request", o.prefix);
+    let encoding = zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(format!(
+        "torus/{}/TelescopeCommandMsg",
+        torus_protocol::remote::VERSION
+    ));
+    let replies = s
+        .get(&key)
+        .payload(m.encode())
+        .encoding(encoding)
+        .timeout(Duration::from_secs(5))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_secs(2), sub.recv_async()).await
-        && let Ok(t) = TelescopeStatusMsg::decode(&sample.payload().to_bytes())
-    {
-        out["telescope"] = telescope_json(&t);
+    let Ok(reply) = replies.recv_async().await else {
+        bail!("no answer on {key} within 5 s: is the bridge running, and may you ask it?");
+    };
+    let sample = reply
+        .result()
+        .map_err(|e| anyhow::anyhow!("{key}: {:?}", e.payload().to_bytes()))?;
+    let r = TelescopeReplyMsg::decode(&sample.payload().to_bytes())?;
+    let refusal = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
+    let mut out = if refusal == RefusalCode::None {
+        json!({"verdict": "accepted"})
+    } else {
+        json!({"verdict": "refused", "refusal": refusal.name(), "reason": r.reason})
+    };
+    if let Some(t) = &r.status {
+        out["telescope"] = telescope_json(t);
     }
     Ok(out)
 }
@@ -327,6 +345,45 @@ pub async fn client_status(o: &ClientOptions) -> anyhow::Result<serde_json::Valu
         bail!("no reply from a bridge under {p}/config/** (is it running, and may you query it?)");
     }
     Ok(serde_json::Value::Object(docs))
+}
+
+/// `torus client settings`: the mount's settings as the bridge last heard them (it publishes
+/// them every second).
+pub async fn client_settings(o: &ClientOptions) -> anyhow::Result<serde_json::Value> {
+    use torus_protocol::remote::{Payload, TelescopeSettingsMsg};
+    let s = client_session(o).await?;
+    let key = format!("{}/mount/telescope/settings", o.prefix);
+    let sub = s
+        .declare_subscriber(&key)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
+        .await
+        .map_err(|_| {
+            anyhow::anyhow!(
+                "no settings on {key} within 5 s: is the bridge running, and the mount node?"
+            )
+        })?
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let m = TelescopeSettingsMsg::decode(&sample.payload().to_bytes())?;
+    Ok(settings_json(&m))
+}
+
+pub fn settings_json(m: &torus_protocol::remote::TelescopeSettingsMsg) -> serde_json::Value {
+    use torus_protocol::can::SettingKey;
+    let mut out = serde_json::Map::new();
+    for (k, v) in SettingKey::ALL.iter().zip(m.values()) {
+        // UtcOffset → utc_offset, as `torus client set` spells it (with dashes).
+        let mut name = String::new();
+        for (i, c) in k.name().chars().enumerate() {
+            if c.is_uppercase() && i > 0 {
+                name.push('_');
+            }
+            name.push(c.to_ascii_lowercase());
+        }
+        out.insert(name, json!(v));
+    }
+    serde_json::Value::Object(out)
 }
 
 /// `torus client solve`: a simulated plate solve of where the tube points now (only where a

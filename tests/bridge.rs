@@ -10,7 +10,8 @@ use common::{KillOnDrop, spawn_until, tolerant_config};
 
 use serde_json::Value;
 use torus_bridge::zenoh;
-use torus_protocol::remote::{MountStatusMsg, Payload};
+use torus_protocol::can::TelescopeState;
+use torus_protocol::remote::{MountStatusMsg, Payload, TelescopeStatusMsg};
 
 /// The stack in real time with its bridge on `port`, once the bridge says it listens.
 fn sim(port: u16, dir: &std::path::Path) -> KillOnDrop {
@@ -73,6 +74,21 @@ async fn status_where(
     })
     .await
     .unwrap_or_else(|_| panic!("no mount status {what} within 10 s"))
+}
+
+/// `python3 -m torus_client ARGS`: the Python package (clients/python) from the source tree,
+/// as `pip install clients/python` installs it.
+fn python_client(args: &[&str]) -> std::process::Output {
+    let python = std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into());
+    Command::new(python)
+        .args(["-m", "torus_client"])
+        .args(args)
+        .env(
+            "PYTHONPATH",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/clients/python"),
+        )
+        .output()
+        .expect("python3")
 }
 
 fn json(s: &str) -> Value {
@@ -220,16 +236,8 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
 
     // The Python client (eclipse-zenoh from PyPI; `.ci/run` installs it) decodes telemetry
     // and gets a setpoint accepted.
-    let python = std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into());
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/clients/python/torus_client.py"
-    );
     let ep = format!("tcp/127.0.0.1:{port}");
-    let out = Command::new(&python)
-        .args([script, "watch", "--connect", &ep, "--count", "5"])
-        .output()
-        .expect("python3");
+    let out = python_client(&["watch", "--connect", &ep, "--count", "5"]);
     assert!(
         out.status.success(),
         "python client watch failed (pip install eclipse-zenoh==1.10.2): {}",
@@ -245,21 +253,17 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
             .iter()
             .all(|l| l["position_deg"].is_number() && l["state"].is_string())
     );
-    let out = Command::new(&python)
-        .args([
-            script,
-            "setpoint",
-            "--connect",
-            &ep,
-            "--axis",
-            "declination",
-            "--mode",
-            "position",
-            "--value",
-            "20",
-        ])
-        .output()
-        .expect("python3");
+    let out = python_client(&[
+        "setpoint",
+        "--connect",
+        &ep,
+        "--axis",
+        "declination",
+        "--mode",
+        "position",
+        "--value",
+        "20",
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success() && text.contains("accepted"),
@@ -568,21 +572,82 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
             && solved["sigma_arcsec"] == 1.0,
         "{out}"
     );
-    let mut refused_while_slewing = false;
     // (The slew from park turns the declination axis 260°: over a minute.)
-    let synced = (0..400).find_map(|_| {
-        let (ok, out, _) = client(port, &["solve", "--sync"]);
-        let v = json(&out);
-        let reason = v["sync"]["reason"].as_str().unwrap_or("").to_string();
-        // (The bus carries the refusal code; its text is the code's.)
-        refused_while_slewing |= reason.contains("the mount is slewing");
-        ok.then_some(v)
-    });
-    let v = synced.expect("a sync once the GOTO tracks");
-    assert_eq!(v["sync"]["verdict"], "accepted", "{v}");
+    let (ok, out, _) = client(port, &["solve", "--sync"]);
+    let v = json(&out);
     assert!(
-        refused_while_slewing,
-        "the first tries came during the slew"
+        !ok && v["sync"]["reason"]
+            .as_str()
+            .unwrap_or("")
+            .contains("the mount is slewing"),
+        "a sync during the slew: {out}"
+    );
+    let s = session(port).await;
+    let telescope = s
+        .declare_subscriber("torus/mount/telescope/status")
+        .await
+        .expect("subscriber");
+    tokio::time::timeout(Duration::from_secs(300), async {
+        loop {
+            let sample = telescope.recv_async().await.expect("status");
+            if let Ok(m) = TelescopeStatusMsg::decode(&sample.payload().to_bytes())
+                && m.state == TelescopeState::Tracking as u8
+            {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("tracking within 300 s of the GOTO");
+    let (ok, out, err) = client(port, &["solve", "--sync"]);
+    assert!(ok, "a sync once tracking: {out} {err}");
+    let v = json(&out);
+    assert_eq!(v["sync"]["verdict"], "accepted", "{v}");
+    // The Python package's telescope service: a guide pulse while tracking is accepted and
+    // the status in the answer already shows it; a refused one says why.
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let out = python_client(&[
+        "guide",
+        "--connect",
+        &ep,
+        "--direction",
+        "north",
+        "--ms",
+        "800",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python guide: {text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = json(text.trim());
+    assert_eq!(v["verdict"], "accepted", "{v}");
+    assert_eq!(v["telescope"]["guiding"]["north"], true, "{v}");
+    let out = python_client(&[
+        "guide",
+        "--connect",
+        &ep,
+        "--direction",
+        "east",
+        "--ms",
+        "0",
+    ]);
+    let v = json(String::from_utf8_lossy(&out.stdout).trim());
+    assert!(!out.status.success() && v["refusal"] == "BadRequest", "{v}");
+    // Settings: a clock offset from a client, heard back by `torus client settings` and the
+    // Python package alike.
+    let (ok, out, err) = client(port, &["set", "utc-offset", "1.5"]);
+    assert!(ok, "set: {err} {out}");
+    let (ok, out, err) = client(port, &["settings"]);
+    assert!(ok, "settings: {err} {out}");
+    assert_eq!(json(&out)["utc_offset"], 1.5, "{out}");
+    let out = python_client(&["settings", "--connect", &ep]);
+    let v = json(String::from_utf8_lossy(&out.stdout).trim());
+    assert_eq!(v["utc_offset_s"], 1.5, "{v}");
+    assert!(
+        (v["latitude_deg"].as_f64().expect("lat") - 4.6015).abs() < 1e-4,
+        "{v}"
     );
     let (ok, out, err) = client(port, &["park"]);
     assert!(ok, "park: {err} {out}");

@@ -49,6 +49,8 @@ struct Stack {
     config: PathBuf,
     iface: String,
     children: Vec<(String, Child)>,
+    /// More arguments for `torus node plant` (plate solves).
+    plant_args: Vec<String>,
 }
 
 impl Drop for Stack {
@@ -90,6 +92,7 @@ impl Stack {
             config,
             iface: iface.into(),
             children: Vec::new(),
+            plant_args: Vec::new(),
         }
     }
 
@@ -118,10 +121,10 @@ impl Stack {
     async fn start_without(&mut self, tool: &mut Tool<SocketCanBus>, skip: &[&str]) {
         let truth = self.truth_file();
         let iface = self.iface.clone();
-        self.spawn(
-            "plant",
-            &["node", "plant", "--record", truth.to_str().expect("utf8")],
-        );
+        let mut args = vec!["node", "plant", "--record", truth.to_str().expect("utf8")];
+        let extra = self.plant_args.clone();
+        args.extend(extra.iter().map(String::as_str));
+        self.spawn("plant", &args);
         wait_for_plant(&self.config).await;
         let ids = NodeIds::default();
         let mut pending = Vec::new();
@@ -1031,8 +1034,10 @@ async fn record_during_operation_feeds_identification() {
 
 /// The telescope layer as deployed: `torus node mount` among the axis processes. Parked at
 /// power-up it refuses a GOTO; unparked, a GOTO to Betelgeuse slews on pier side west and
-/// tracks; a target below the horizon is refused. (Stepped SYNC, simulated mount clock from
-/// `mount.epoch`; no timing assertions.)
+/// tracks; a target below the horizon is refused. Then the observing workflow among the
+/// processes: plate solves from the plant process (over Zenoh), syncs to the mount node (over
+/// CAN) on three stars, and a GOTO to a fourth lands far closer than the first did. (Stepped
+/// SYNC, simulated mount clock from `mount.epoch`; no timing assertions.)
 #[tokio::test]
 async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     use torus_protocol::can::{
@@ -1040,6 +1045,11 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     };
     let Some(iface) = iface() else { return };
     let mut stack = Stack::new(&iface, 47_824);
+    // The plant process serves the simulated plate solves (its own Zenoh session, loopback).
+    let solves = "tcp/127.0.0.1:47825";
+    stack.plant_args = ["--solves", "--stepped", "--zenoh-listen", solves]
+        .map(String::from)
+        .to_vec();
     let text = std::fs::read_to_string(&stack.config).expect("config");
     let dated = text.replace(
         "# epoch = \"2026-12-12T05:00:00Z\"",
@@ -1146,7 +1156,86 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         ),
         "{st:?}"
     );
+    // GOTO, solve, sync among the processes: the plate solve comes from the plant process
+    // over Zenoh, the sync goes to the mount node over CAN. Three syncs near Orion fit the
+    // model's offsets; a GOTO to a fourth star lands far closer than the first did.
+    let zc = torus_bridge::zenoh_config("client", &[], &[solves.to_string()], None).expect("zc");
+    let session = torus_bridge::open(zc).await.expect("zenoh session");
+    let solve = || async {
+        use torus_protocol::remote::{Payload, PlateSolveMsg};
+        let replies = session
+            .get("torus/sim/solve")
+            .timeout(Duration::from_secs(60))
+            .await
+            .expect("query");
+        let reply = replies.recv_async().await.expect("a plate solve");
+        let sample = reply.result().expect("solve reply");
+        PlateSolveMsg::decode(&sample.payload().to_bytes()).expect("PlateSolveMsg")
+    };
+    let mut misses = Vec::new();
+    for (i, (ra_h, dec_deg)) in [
+        (5.919_529, 7.407_064),  // Betelgeuse (tracked already)
+        (5.418_851, 6.349_703),  // Bellatrix
+        (5.242_298, -8.201_638), // Rigel
+        (6.628_528, 16.399_280), // Alhena: the check
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        if i > 0 {
+            tool.send(Message::TelescopeGoto {
+                node: mount,
+                ra_h: ra_h as f32,
+                dec_deg: dec_deg as f32,
+            })
+            .await;
+            let r = refusal_of(
+                tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Goto))
+                    .await,
+            );
+            assert_eq!(r, RefusalCode::None, "GOTO {ra_h} h {dec_deg}°");
+            tool.wait_for(Duration::from_secs(900), |m| {
+                matches!(
+                    m,
+                    Message::TelescopeStatus {
+                        state: TelescopeState::Tracking,
+                        ..
+                    }
+                )
+            })
+            .await
+            .expect("tracking");
+        }
+        // Past the position loop's acquisition.
+        tool.wait_syncs(3000, Duration::from_secs(900))
+            .await
+            .expect("SYNC");
+        let s = solve().await;
+        let miss = torus_control::mount::separation_arcsec(
+            (ra_h * 15.0, dec_deg),
+            (s.ra_h * 15.0, s.dec_deg),
+        );
+        eprintln!("GOTO {ra_h:.4} h {dec_deg:+.3}°: plate solve {miss:.1}″ away");
+        misses.push(miss);
+        if i < 3 {
+            tool.send(Message::TelescopeSync {
+                node: mount,
+                ra_h: s.ra_h as f32,
+                dec_deg: s.dec_deg as f32,
+            })
+            .await;
+            let r = refusal_of(
+                tool.wait_for(HANG_GUARD, reply(TelescopeRequest::Sync))
+                    .await,
+            );
+            assert_eq!(r, RefusalCode::None, "sync on {s:?}");
+        }
+    }
+    assert!(
+        misses[3] < 0.3 * misses[0] && misses[3] < 120.0,
+        "GOTO misses {misses:?}: the model from three syncs did not land the fourth"
+    );
     let report = stack.stop("mount");
-    assert_eq!(report["accepted"], 2, "{report}");
+    assert_eq!(report["accepted"], 8, "{report}");
     assert_eq!(report["refused"], 2, "{report}");
 }

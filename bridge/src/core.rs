@@ -11,11 +11,12 @@ use torus_nodes::node::Heartbeat;
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisMask, AxisState, GuideDirection, NodeRole, NodeState, RefusalCode, SetpointMode,
-    TelescopeAxis, TelescopeCommandKind, TelescopeRequest, TelescopeState, TrackMode,
+    SettingKey, TelescopeAxis, TelescopeCommandKind, TelescopeRequest, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
-    TelescopeCommandMsg, TelescopeStatusMsg, VERSION, refusal_text,
+    TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
+    refusal_text,
 };
 
 use crate::{AXES, BridgeConfig, BridgeReport};
@@ -34,6 +35,10 @@ pub enum Out {
     MountStatus(MountStatusMsg),
     /// Publish on `mount/telescope/status`.
     TelescopeStatus(TelescopeStatusMsg),
+    /// Publish on `mount/telescope/settings`.
+    TelescopeSettings(TelescopeSettingsMsg),
+    /// Answer the `mount/telescope/request` query with this id (and forget it).
+    Answer(u64, TelescopeReplyMsg),
     /// A node is heard (first time, or again after silence): declare its liveliness token.
     NodeUp(u8),
     /// A node went silent: undeclare its token.
@@ -45,6 +50,8 @@ struct Pending {
     key: String,
     request: TelescopeRequest,
     since: Duration,
+    /// The `mount/telescope/request` query to answer, if it came as one.
+    query: Option<u64>,
 }
 
 #[derive(Default, Clone, Copy)]
@@ -100,6 +107,13 @@ pub struct BridgeCore {
     mount_state: Option<TelescopeState>,
     /// The mount's last TelescopeMotion: guiding bits, moving bits.
     motion: (u8, u8),
+    /// Queries the mount has answered, waiting for the status it sends right after its
+    /// reply (so the answer carries the state the command led to).
+    answered: Vec<(u64, TelescopeRequest, RefusalCode, String)>,
+    last_telescope: Option<TelescopeStatusMsg>,
+    /// The mount's settings as its TelescopeSetting frames report them (`None` until each
+    /// has been heard once).
+    settings: [Option<f64>; 10],
     telescope_reason: String,
     last_rejection: String,
     /// What happened; the shell adds what it publishes and the bus counters.
@@ -121,6 +135,9 @@ impl BridgeCore {
             target: None,
             mount_state: None,
             motion: (0, 0),
+            answered: Vec::new(),
+            last_telescope: None,
+            settings: [None; 10],
             telescope_reason: String::new(),
             last_rejection: String::new(),
             report: BridgeReport::default(),
@@ -213,10 +230,20 @@ impl BridgeCore {
                     q.request,
                     REPLY_TIMEOUT.as_secs()
                 );
+                if let Some(id) = q.query {
+                    out.push(Out::Answer(
+                        id,
+                        self.reply_msg(q.request, RefusalCode::NotReady, reason.clone()),
+                    ));
+                }
                 self.refuse(&q.key, Refusal::new(reason), out);
             }
         }
         out.push(Out::MountStatus(self.mount_status()));
+        // Every second too, for a client that subscribed after the last change.
+        if let Some(msg) = self.settings_msg() {
+            out.push(Out::TelescopeSettings(msg));
+        }
     }
 
     /// A frame from the bus.
@@ -245,6 +272,14 @@ impl BridgeCore {
                 moving,
                 ..
             } if node == ids.mount => self.motion = (guiding, moving),
+            Message::TelescopeSetting { node, key, value } if node == ids.mount => {
+                let (k, v) = (key as usize, f64::from(value));
+                let changed = self.settings[k] != Some(v);
+                self.settings[k] = Some(v);
+                if changed && let Some(msg) = self.settings_msg() {
+                    out.push(Out::TelescopeSettings(msg));
+                }
+            }
             Message::TelescopeStatus {
                 node,
                 state,
@@ -266,7 +301,7 @@ impl BridgeCore {
                     self.telescope_reason = refusal_text(refusal).to_string();
                 }
                 let target = self.target;
-                out.push(Out::TelescopeStatus(TelescopeStatusMsg {
+                let msg = TelescopeStatusMsg {
                     version: VERSION,
                     time_s: f64::from(self.axes[0].cycle) * self.cfg.period_s,
                     state: state as u8,
@@ -289,7 +324,12 @@ impl BridgeCore {
                     az_deg: az,
                     guiding: self.motion.0,
                     moving: self.motion.1,
-                }));
+                };
+                self.last_telescope = Some(msg.clone());
+                out.push(Out::TelescopeStatus(msg));
+                for (id, request, refusal, reason) in std::mem::take(&mut self.answered) {
+                    out.push(Out::Answer(id, self.reply_msg(request, refusal, reason)));
+                }
             }
             Message::DriveStatus {
                 node,
@@ -363,16 +403,49 @@ impl BridgeCore {
         ));
     }
 
+    /// A reply to a `mount/telescope/request` query, with the telescope's latest status.
+    fn reply_msg(
+        &self,
+        request: TelescopeRequest,
+        refusal: RefusalCode,
+        reason: String,
+    ) -> TelescopeReplyMsg {
+        TelescopeReplyMsg {
+            version: VERSION,
+            request: request as u8,
+            refusal: refusal as u8,
+            reason,
+            status: self.last_telescope.clone(),
+        }
+    }
+
+    /// The settings, once every one has been heard.
+    pub fn settings_msg(&self) -> Option<TelescopeSettingsMsg> {
+        let mut v = [0.0; 10];
+        for (slot, s) in v.iter_mut().zip(self.settings) {
+            *slot = s?;
+        }
+        Some(TelescopeSettingsMsg::from_values(v))
+    }
+
     fn on_reply(&mut self, request: TelescopeRequest, refusal: RefusalCode, out: &mut Vec<Out>) {
         // Replies come in the order the commands were sent.
-        let key = match self.pending.pop_front() {
-            Some(q) if q.request == request => q.key,
+        let (key, query) = match self.pending.pop_front() {
+            Some(q) if q.request == request => (q.key, q.query),
             Some(q) => {
                 tracing::warn!(?request, expected = ?q.request, "telescope reply out of order");
-                q.key
+                (q.key, q.query)
             }
-            None => format!("{}/mount/telescope/command", self.prefix),
+            None => (format!("{}/mount/telescope/command", self.prefix), None),
         };
+        if let Some(id) = query {
+            let reason = if refusal == RefusalCode::None {
+                String::new()
+            } else {
+                refusal_text(refusal).to_string()
+            };
+            self.answered.push((id, request, refusal, reason));
+        }
         if refusal == RefusalCode::None {
             self.report.accepted += 1;
             self.telescope_reason.clear();
@@ -508,9 +581,43 @@ impl BridgeCore {
         payload: &[u8],
         out: &mut Vec<Out>,
     ) {
+        self.forward_telescope(now, key, payload, None, out);
+    }
+
+    /// A `mount/telescope/request` query (the telescope service): forwarded like a command;
+    /// answered with the mount's verdict and the status it led to, or with why not.
+    pub fn on_telescope_request(
+        &mut self,
+        now: Duration,
+        key: &str,
+        id: u64,
+        payload: &[u8],
+        out: &mut Vec<Out>,
+    ) {
+        self.forward_telescope(now, key, payload, Some(id), out);
+    }
+
+    fn forward_telescope(
+        &mut self,
+        now: Duration,
+        key: &str,
+        payload: &[u8],
+        query: Option<u64>,
+        out: &mut Vec<Out>,
+    ) {
         let m = match TelescopeCommandMsg::decode(payload) {
             Ok(m) => m,
-            Err(e) => return self.refuse(key, Refusal::malformed(e.to_string()), out),
+            Err(e) => {
+                if let Some(id) = query {
+                    let reply = self.reply_msg(
+                        TelescopeRequest::Stop,
+                        RefusalCode::BadRequest,
+                        e.to_string(),
+                    );
+                    out.push(Out::Answer(id, reply));
+                }
+                return self.refuse(key, Refusal::malformed(e.to_string()), out);
+            }
         };
         let node = self.cfg.ids.mount;
         let request = m.request().unwrap_or(TelescopeRequest::Stop);
@@ -549,6 +656,11 @@ impl BridgeCore {
                 axis: m.move_axis_code().unwrap_or(TelescopeAxis::Ascension),
                 rate_deg_s: m.rate_deg_s as f32,
             },
+            TelescopeRequest::Set => Message::TelescopeSet {
+                node,
+                key: m.setting_key().unwrap_or(SettingKey::Latitude),
+                value: m.value as f32,
+            },
             TelescopeRequest::GotoAltAz => Message::TelescopeGotoAltAz {
                 node,
                 alt_deg: m.alt_deg as f32,
@@ -557,14 +669,19 @@ impl BridgeCore {
         };
         // f32 on the wire: an RA just below 24 h may round up to 24.
         if msg.encode().is_err() {
-            let r = Refusal::new(format!("{msg:?} does not fit the CAN frame"));
-            return self.refuse(key, r, out);
+            let reason = format!("{msg:?} does not fit the CAN frame");
+            if let Some(id) = query {
+                let reply = self.reply_msg(request, RefusalCode::BadRequest, reason.clone());
+                out.push(Out::Answer(id, reply));
+            }
+            return self.refuse(key, Refusal::new(reason), out);
         }
         out.push(Out::Send(msg));
         self.pending.push_back(Pending {
             key: key.to_string(),
             request,
             since: now,
+            query,
         });
         tracing::info!(%key, ?request, "telescope command forwarded");
     }

@@ -17,7 +17,7 @@ use torus_protocol::can::{MountCommandKind, SetpointMode};
 use torus_protocol::nodes::NodeIds;
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
-    TelescopeStatusMsg, VERSION,
+    TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
 };
 use zenoh::bytes::Encoding;
 
@@ -141,6 +141,19 @@ impl Bridge {
             .congestion_control(zenoh::qos::CongestionControl::Drop)
             .await
             .map_err(z)?;
+        let settings_pub = session
+            .declare_publisher(format!("{p}/mount/telescope/settings"))
+            .encoding(enc(TelescopeSettingsMsg::NAME))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(z)?;
+        let telescope_requests = session
+            .declare_queryable(format!("{p}/mount/telescope/request"))
+            .await
+            .map_err(z)?;
+        // Queries waiting for the mount's verdict, by the id the core knows them by.
+        let mut waiting: BTreeMap<u64, zenoh::query::Query> = BTreeMap::new();
+        let mut next_query = 0u64;
         let queryable = session
             .declare_queryable(format!("{p}/config/**"))
             .await
@@ -182,6 +195,14 @@ impl Bridge {
                     let key = sample.key_expr().as_str();
                     core.on_telescope_command(now, key, &sample.payload().to_bytes(), &mut out);
                 }
+                q = telescope_requests.recv_async() => {
+                    let Ok(query) = q else { return Err(z("telescope request queryable closed")) };
+                    let payload = query.payload().map(|b| b.to_bytes().to_vec()).unwrap_or_default();
+                    let key = query.key_expr().as_str().to_string();
+                    next_query += 1;
+                    waiting.insert(next_query, query);
+                    core.on_telescope_request(now, &key, next_query, &payload, &mut out);
+                }
                 q = queryable.recv_async() => {
                     let Ok(query) = q else { return Err(z("queryable closed")) };
                     core.report.queries += 1;
@@ -207,6 +228,21 @@ impl Bridge {
                     Out::MountStatus(msg) => publish(&status_pub, msg.encode(), report).await,
                     Out::TelescopeStatus(msg) => {
                         publish(&telescope_pub, msg.encode(), report).await
+                    }
+                    Out::TelescopeSettings(msg) => {
+                        publish(&settings_pub, msg.encode(), report).await
+                    }
+                    Out::Answer(id, msg) => {
+                        if let Some(query) = waiting.remove(&id) {
+                            let key = query.key_expr().clone();
+                            if let Err(e) = query
+                                .reply(key, msg.encode())
+                                .encoding(enc(TelescopeReplyMsg::NAME))
+                                .await
+                            {
+                                tracing::warn!("telescope request reply: {e}");
+                            }
+                        }
                     }
                     Out::NodeUp(node) => {
                         let key = format!("{p}/node/{}", cfg.ids.key_name(node));

@@ -474,6 +474,9 @@ pub mod rates {
     pub const SOLAR: f64 = 15.0;
     /// The Moon's mean rate.
     pub const LUNAR: f64 = 14.685;
+    /// King's rate: sidereal corrected for mean refraction near the celestial equator
+    /// (15.0369″/s), which keeps a star centred longer at moderate altitudes.
+    pub const KING: f64 = 15.0369;
 }
 
 #[cfg(test)]

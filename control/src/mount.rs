@@ -504,6 +504,69 @@ impl Slew {
     }
 }
 
+/// What a mount keeps across restarts beside its pointing model, as clients set it at run
+/// time: the site, a clock offset, the guide rates and the park position (the pose the mount
+/// powers up in, so the incremental encoders count from it). JSON, every field checked.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MountSettings {
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub elevation_m: f64,
+    /// Seconds added to the mount's clock.
+    pub utc_offset_s: f64,
+    /// ″/s, RA (″ of RA) and Dec.
+    pub guide_rate_arcsec_s: [f64; 2],
+    /// Axis angles, deg.
+    pub park_deg: [f64; 2],
+}
+
+/// The largest clock offset a client may set, s.
+pub const MAX_UTC_OFFSET_S: f64 = 86_400.0;
+
+impl MountSettings {
+    pub fn validate(&self) -> Result<(), String> {
+        let within = |name: &str, v: f64, lo: f64, hi: f64| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} = {v} is outside {lo}..={hi}"))
+            }
+        };
+        within("latitude_deg", self.latitude_deg, -90.0, 90.0)?;
+        within("longitude_deg", self.longitude_deg, -180.0, 180.0)?;
+        within("elevation_m", self.elevation_m, -500.0, 9000.0)?;
+        within(
+            "utc_offset_s",
+            self.utc_offset_s,
+            -MAX_UTC_OFFSET_S,
+            MAX_UTC_OFFSET_S,
+        )?;
+        for r in self.guide_rate_arcsec_s {
+            if !(r.is_finite() && r > 0.0 && r <= 4.0 * crate::astro::rates::SIDEREAL) {
+                return Err(format!(
+                    "guide rate {r}″/s is outside 0 < rate ≤ 4 × sidereal"
+                ));
+            }
+        }
+        within("park_deg[0]", self.park_deg[0], -180.0, 180.0)?;
+        within("park_deg[1]", self.park_deg[1], -180.0, 180.0)?;
+        Ok(())
+    }
+
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let s: MountSettings =
+            serde_json::from_str(text).map_err(|e| format!("not mount settings: {e}"))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    pub fn to_json(&self) -> String {
+        // A struct of numbers always serialises.
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -695,6 +758,28 @@ mod tests {
                     "{ha} {dec} {side:?}: alt {alt} az {az} → {h} {d}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn mount_settings_round_trip_and_bad_files_are_refused() {
+        let m = MountSettings {
+            latitude_deg: 4.6015,
+            longitude_deg: -74.0661,
+            elevation_m: 2640.0,
+            utc_offset_s: 1.5,
+            guide_rate_arcsec_s: [7.52, 7.52],
+            park_deg: [0.0, -90.0],
+        };
+        assert_eq!(MountSettings::parse(&m.to_json()), Ok(m));
+        for bad in [
+            m.to_json().replace("4.6015", "91.0"),
+            m.to_json().replace("1.5", "1e9"),
+            m.to_json().replace("2640.0", "NaN"),
+            "{}".to_string(),
+            "not json".to_string(),
+        ] {
+            assert!(MountSettings::parse(&bad).is_err(), "{bad}");
         }
     }
 }

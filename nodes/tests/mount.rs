@@ -17,8 +17,8 @@ use torus_nodes::plant::lock;
 use torus_nodes::system::{RunningSystem, Tool};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, GuideDirection, PierSideCode, RefusalCode, TelescopeAxis, TelescopeCommandKind,
-    TelescopeRequest, TelescopeState,
+    AxisMask, GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis,
+    TelescopeCommandKind, TelescopeRequest, TelescopeState,
 };
 use torus_protocol::nodes::NodeIds;
 
@@ -50,6 +50,15 @@ impl Telescope {
 
     /// With the mount node writing its pointing model to `pointing_file`.
     async fn start_with(setup: MountSetup, pointing_file: Option<std::path::PathBuf>) -> Self {
+        Self::start_with_files(setup, pointing_file, None).await
+    }
+
+    /// With the mount node writing its pointing model and its settings to these files.
+    async fn start_with_files(
+        setup: MountSetup,
+        pointing_file: Option<std::path::PathBuf>,
+        settings_file: Option<std::path::PathBuf>,
+    ) -> Self {
         let ids = NodeIds::default();
         let meas = MeasurementConfig {
             quantise: true,
@@ -63,6 +72,7 @@ impl Telescope {
             timing: timing(false),
             setup: setup.clone(),
             pointing_file,
+            settings_file,
         };
         let bus = sys.attach().expect("attach");
         let mount = tokio::spawn(node.run(bus, async move {
@@ -960,4 +970,127 @@ async fn manual_moves_alt_az_slews_and_home() {
         "{home:?}"
     );
     scope.shutdown().await;
+}
+
+/// Settings from a client: refused out of range with the reason; a clock offset, the site and
+/// the guide rates persist (the node writes its settings file) and every listener hears the
+/// new values at once; rate offsets move the tracked place on top of sidereal (comets); King's
+/// rate is a tracking mode.
+#[tokio::test(start_paused = true)]
+async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("mount-settings.json");
+    let mut scope = Telescope::start_with_files(mount(), None, Some(file.clone())).await;
+    let node = NodeIds::default().mount;
+    let set = |key, value| Message::TelescopeSet { node, key, value };
+    let verdict = |m: &Message| match *m {
+        Message::TelescopeReply {
+            request: TelescopeRequest::Set,
+            refusal,
+            ..
+        } => Some(refusal),
+        _ => None,
+    };
+    for (key, value, want) in [
+        (SettingKey::Latitude, 91.0, RefusalCode::BadRequest),
+        (SettingKey::ParkRa, 10.0, RefusalCode::BadRequest),
+        (SettingKey::GuideRateDec, 0.0, RefusalCode::BadRequest),
+        (SettingKey::UtcOffset, 2.5, RefusalCode::None),
+        (SettingKey::GuideRateRa, 10.0, RefusalCode::None),
+        (SettingKey::Elevation, 2650.0, RefusalCode::None),
+    ] {
+        scope.tool.send(set(key, value)).await;
+        let reply = scope
+            .tool
+            .wait_for(LONG, |m| verdict(m).is_some())
+            .await
+            .expect("reply");
+        assert_eq!(verdict(&reply), Some(want), "{key:?} = {value}");
+    }
+    // The value is on the bus right after the reply.
+    let heard = scope
+        .tool
+        .wait_for(LONG, |m| {
+            matches!(
+                m,
+                Message::TelescopeSetting {
+                    key: SettingKey::Elevation,
+                    ..
+                }
+            )
+        })
+        .await
+        .expect("setting frame");
+    assert!(
+        matches!(heard, Message::TelescopeSetting { value, .. } if value == 2650.0),
+        "{heard:?}"
+    );
+    // Rate offsets on top of sidereal: +20″/s in Dec, −30″/s in RA, for 60 s.
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking");
+    scope.tool.wait_syncs(12_000, LONG).await.expect("SYNC");
+    let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
+    let c0 = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
+    let c1 = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    let before = mean_offset(&scope, star, c0, c1);
+    scope.tool.send(set(SettingKey::DecRateOffset, 20.0)).await;
+    scope.tool.send(set(SettingKey::RaRateOffset, -30.0)).await;
+    scope.tool.wait_syncs(6000, LONG).await.expect("SYNC");
+    scope.tool.send(set(SettingKey::DecRateOffset, 0.0)).await;
+    scope.tool.send(set(SettingKey::RaRateOffset, 0.0)).await;
+    scope.tool.wait_syncs(6000, LONG).await.expect("SYNC");
+    let c2 = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
+    let c3 = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    let after = mean_offset(&scope, star, c2, c3);
+    // 60 s: Dec +1200″; RA −1800″ of RA, i.e. hour angle +1800″.
+    let (dha, ddec) = (after.0 - before.0, after.1 - before.1);
+    eprintln!("rate offsets for 60 s: HA {dha:+.1}″ (want +1800), Dec {ddec:+.1}″ (want +1200)");
+    // Dec rests on whole encoder counts before and after (±6.4″ each).
+    assert!((dha - 1800.0).abs() < 20.0 && (ddec - 1200.0).abs() < 30.0);
+    // King's rate.
+    scope
+        .tool
+        .send(Message::TelescopeTrack {
+            node,
+            mode: torus_protocol::can::TrackMode::King,
+            ra_rate_arcsec_s: 0.0,
+            dec_rate_arcsec_s: 0.0,
+        })
+        .await;
+    let st = scope
+        .tool
+        .wait_for(LONG, |m| {
+            matches!(
+                m,
+                Message::TelescopeStatus {
+                    track: torus_protocol::can::TrackMode::King,
+                    ..
+                }
+            )
+        })
+        .await
+        .expect("king");
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Tracking));
+    scope.shutdown().await;
+    // The node wrote what persists (not the rate offsets).
+    let saved = torus_control::mount::MountSettings::parse(
+        &std::fs::read_to_string(&file).expect("settings file"),
+    )
+    .expect("parse");
+    assert_eq!(
+        (
+            saved.utc_offset_s,
+            saved.guide_rate_arcsec_s[0],
+            saved.elevation_m
+        ),
+        (2.5, 10.0, 2650.0)
+    );
 }

@@ -10,6 +10,8 @@
 //! | `{prefix}/mount/status` | bridge → clients | [`MountStatusMsg`] |
 //! | `{prefix}/mount/telescope/command` | operator → bridge | [`TelescopeCommandMsg`] |
 //! | `{prefix}/mount/telescope/status` | bridge → clients | [`TelescopeStatusMsg`] |
+//! | `{prefix}/mount/telescope/settings` | bridge → clients | [`TelescopeSettingsMsg`] |
+//! | `{prefix}/mount/telescope/request` | queryable: [`TelescopeCommandMsg`] in, [`TelescopeReplyMsg`] out | the telescope service |
 //! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
 //! | `{prefix}/config/{config\|models\|gains\|status}` | queryable | JSON |
 //! | `{prefix}/sim/solve` | queryable, simulation only | [`PlateSolveMsg`] |
@@ -32,7 +34,7 @@ use thiserror::Error;
 
 use crate::can::{
     AxisState, GuideDirection, MountCommandKind, PierSideCode, RefusalCode, SetpointMode,
-    TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
+    SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
 pub const VERSION: u8 = 2;
@@ -291,7 +293,7 @@ pub struct TelescopeCommandMsg {
     pub version: u8,
     /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop (every motion), 3 park,
     /// 4 unpark, 5 sync, 6 clear the pointing model, 7 guide, 8 move an axis, 9 goto alt/az,
-    /// 10 set the park position here, 11 home.
+    /// 10 set the park position here, 11 home, 12 change a setting.
     pub request: u8,
     /// GOTO and sync: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
     pub ra_h: f64,
@@ -311,6 +313,9 @@ pub struct TelescopeCommandMsg {
     /// Goto alt/az: altitude 0..=90°, azimuth 0 ≤ az < 360° (north through east).
     pub alt_deg: f64,
     pub az_deg: f64,
+    /// Set: the [`SettingKey`] value and its new value (units as the key says).
+    pub setting: u8,
+    pub value: f64,
 }
 
 impl TelescopeCommandMsg {
@@ -329,7 +334,22 @@ impl TelescopeCommandMsg {
             rate_deg_s: 0.0,
             alt_deg: 0.0,
             az_deg: 0.0,
+            setting: 0,
+            value: 0.0,
         }
+    }
+
+    /// Change a setting.
+    pub fn set(key: SettingKey, value: f64) -> Self {
+        Self {
+            setting: key as u8,
+            value,
+            ..Self::new(TelescopeRequest::Set)
+        }
+    }
+
+    pub fn setting_key(&self) -> Option<SettingKey> {
+        SettingKey::from_u8(self.setting)
     }
 
     /// A guide pulse of `ms` towards `direction`.
@@ -406,7 +426,7 @@ impl Payload for TelescopeCommandMsg {
     fn check(&self) -> Result<(), String> {
         let r = self
             .request()
-            .ok_or(format!("request {} is not 0..=11", self.request))?;
+            .ok_or(format!("request {} is not 0..=12", self.request))?;
         for (n, v) in [
             ("ra_h", self.ra_h),
             ("dec_deg", self.dec_deg),
@@ -415,6 +435,7 @@ impl Payload for TelescopeCommandMsg {
             ("rate_deg_s", self.rate_deg_s),
             ("alt_deg", self.alt_deg),
             ("az_deg", self.az_deg),
+            ("value", self.value),
         ] {
             finite(n, v)?;
         }
@@ -429,7 +450,7 @@ impl Payload for TelescopeCommandMsg {
             }
             TelescopeRequest::Track => {
                 self.track_mode()
-                    .ok_or(format!("track {} is not 0..=4", self.track))?;
+                    .ok_or(format!("track {} is not 0..=5", self.track))?;
                 if self.ra_rate_arcsec_s.abs() > 100.0 || self.dec_rate_arcsec_s.abs() > 300.0 {
                     return Err(format!(
                         "rates {}″/s, {}″/s exceed |RA| ≤ 100, |Dec| ≤ 300",
@@ -452,6 +473,13 @@ impl Payload for TelescopeCommandMsg {
                     .ok_or(format!("axis {} is not 0 or 1", self.axis))?;
                 if self.rate_deg_s.abs() > 100.0 {
                     return Err(format!("rate_deg_s {} exceeds 100 deg/s", self.rate_deg_s));
+                }
+            }
+            TelescopeRequest::Set => {
+                self.setting_key()
+                    .ok_or(format!("setting {} is not 0..=9", self.setting))?;
+                if self.value.abs() > 100_000.0 {
+                    return Err(format!("value {} exceeds |x| ≤ 100000", self.value));
                 }
             }
             TelescopeRequest::GotoAltAz
@@ -519,6 +547,95 @@ impl Payload for TelescopeStatusMsg {
             ("az_deg", self.az_deg),
         ] {
             finite(n, v)?;
+        }
+        Ok(())
+    }
+}
+
+/// The answer to a `{prefix}/mount/telescope/request` query (the telescope service): the
+/// mount's verdict on the [`TelescopeCommandMsg`] in the query, why it was refused, and the
+/// telescope's status right after (so `Slewing` shows at once after an accepted GOTO).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TelescopeReplyMsg {
+    pub version: u8,
+    /// [`TelescopeRequest`] value.
+    pub request: u8,
+    /// [`RefusalCode`] value (0 = accepted).
+    pub refusal: u8,
+    /// Empty when accepted.
+    pub reason: String,
+    /// The status after the verdict; `None` (one byte, 0) before the mount was ever heard.
+    pub status: Option<TelescopeStatusMsg>,
+}
+
+impl Payload for TelescopeReplyMsg {
+    const NAME: &'static str = "TelescopeReplyMsg";
+    fn check(&self) -> Result<(), String> {
+        TelescopeRequest::from_u8(self.request).ok_or(format!("request {}", self.request))?;
+        RefusalCode::from_u8(self.refusal).ok_or(format!("refusal {}", self.refusal))?;
+        if let Some(s) = &self.status {
+            s.check()?;
+        }
+        Ok(())
+    }
+}
+
+/// The mount's settings as it last reported them (published when one changes, and every
+/// second): site, clock offset, guide rates, rate offsets, park. See [`SettingKey`] for units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TelescopeSettingsMsg {
+    pub version: u8,
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub elevation_m: f64,
+    pub utc_offset_s: f64,
+    pub guide_rate_ra_arcsec_s: f64,
+    pub guide_rate_dec_arcsec_s: f64,
+    pub ra_rate_offset_arcsec_s: f64,
+    pub dec_rate_offset_arcsec_s: f64,
+    pub park_ra_deg: f64,
+    pub park_dec_deg: f64,
+}
+
+impl TelescopeSettingsMsg {
+    /// In [`SettingKey`] order.
+    pub fn values(&self) -> [f64; 10] {
+        [
+            self.latitude_deg,
+            self.longitude_deg,
+            self.elevation_m,
+            self.utc_offset_s,
+            self.guide_rate_ra_arcsec_s,
+            self.guide_rate_dec_arcsec_s,
+            self.ra_rate_offset_arcsec_s,
+            self.dec_rate_offset_arcsec_s,
+            self.park_ra_deg,
+            self.park_dec_deg,
+        ]
+    }
+
+    pub fn from_values(v: [f64; 10]) -> Self {
+        Self {
+            version: VERSION,
+            latitude_deg: v[0],
+            longitude_deg: v[1],
+            elevation_m: v[2],
+            utc_offset_s: v[3],
+            guide_rate_ra_arcsec_s: v[4],
+            guide_rate_dec_arcsec_s: v[5],
+            ra_rate_offset_arcsec_s: v[6],
+            dec_rate_offset_arcsec_s: v[7],
+            park_ra_deg: v[8],
+            park_dec_deg: v[9],
+        }
+    }
+}
+
+impl Payload for TelescopeSettingsMsg {
+    const NAME: &'static str = "TelescopeSettingsMsg";
+    fn check(&self) -> Result<(), String> {
+        for (k, v) in SettingKey::ALL.iter().zip(self.values()) {
+            finite(k.name(), v)?;
         }
         Ok(())
     }
@@ -593,8 +710,12 @@ mod tests {
             TelescopeCommandMsg::goto(f64::NAN, 0.0),
             TelescopeCommandMsg::track(TrackMode::Custom, 150.0, 0.0),
             TelescopeCommandMsg {
-                request: 12,
+                request: 13,
                 ..TelescopeCommandMsg::new(TelescopeRequest::Stop)
+            },
+            TelescopeCommandMsg {
+                setting: 10,
+                ..TelescopeCommandMsg::set(SettingKey::Latitude, 4.6)
             },
             TelescopeCommandMsg::guide(GuideDirection::North, 0),
             TelescopeCommandMsg::guide(GuideDirection::North, 60_001),

@@ -73,7 +73,8 @@ pub(crate) enum ClientCommand {
         #[arg(long, allow_negative_numbers = true)]
         dec: f64,
     },
-    /// Tracking rate: sidereal, lunar, solar, off, or custom with --ra-rate/--dec-rate (″/s).
+    /// Tracking rate: sidereal, lunar, solar, king, off, or custom with --ra-rate/--dec-rate
+    /// (″/s). For offsets on top of a rate (comets), `set ra-rate-offset|dec-rate-offset`.
     Track {
         #[arg(value_enum)]
         mode: TrackMode,
@@ -118,6 +119,18 @@ pub(crate) enum ClientCommand {
     },
     /// Make the current pose the park position.
     SetPark,
+    /// Change a mount setting: latitude, longitude (deg, east +), elevation (m), utc-offset
+    /// (s added to the mount's clock), guide-rate-ra, guide-rate-dec (″/s; RA in ″ of RA),
+    /// ra-rate-offset, dec-rate-offset (″/s on top of the tracking rate: comets). Site, clock
+    /// offset and guide rates persist in `mount.settings`.
+    Set {
+        #[arg(value_enum)]
+        key: torus_protocol::can::SettingKey,
+        #[arg(allow_negative_numbers = true)]
+        value: f64,
+    },
+    /// The mount's settings, as it reports them.
+    Settings,
     /// Slew to the home pose and stop: the pose the incremental encoders count from at
     /// power-up (the configured `mount.park`).
     Home,
@@ -203,6 +216,11 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             let m = torus_protocol::remote::TelescopeCommandMsg::move_axis(axis, rate);
             rt.block_on(remote::client_telescope(&o, m))?
         }
+        ClientCommand::Set { key, value } => {
+            let m = torus_protocol::remote::TelescopeCommandMsg::set(key, value);
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
+        ClientCommand::Settings => rt.block_on(remote::client_settings(&o))?,
         ClientCommand::GotoAltaz { alt, az } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::goto_altaz(alt, az);
             rt.block_on(remote::client_telescope(&o, m))?

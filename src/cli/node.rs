@@ -21,6 +21,7 @@ use super::{open_bus, runtime};
     after_help = "A node runs until SIGINT/SIGTERM, then stops its motor (driver), prints a JSON \
 report of what it counted and exits 0.\n\nExamples:\n  \
     torus node plant                                     # simulated telescope on bus.plant_link\n  \
+    torus node plant --solves --zenoh-listen tcp/127.0.0.1:7448   # …and its simulated plate solves\n  \
     torus node driver --axis ascension --can can0\n  \
     torus node sync --can can0 --stepped                  # simulation only: SYNC as fast as the drives answer"
 )]
@@ -45,6 +46,15 @@ pub(crate) struct NodeCliArgs {
     /// Plant node: write the true trajectory (CSV) here on exit.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Plant node: also serve simulated plate solves ({prefix}/sim/solve, `torus client
+    /// solve`) on a Zenoh session like the bridge's ([bridge] in the config). With --stepped
+    /// (the mount's simulated clock) the config must set mount.epoch, so that both processes
+    /// share it.
+    #[arg(long)]
+    solves: bool,
+    /// Plant node with --solves: listen on these Zenoh endpoints instead of bridge.listen.
+    #[arg(long, value_name = "ENDPOINT")]
+    zenoh_listen: Vec<String>,
 }
 
 /// Which program this process is.
@@ -118,7 +128,7 @@ async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
             let r = torus::remote::run_bridge(cfg, bus, session, shutdown_signal()).await?;
             return print_report("bridge", &r);
         }
-        NodeKind::Plant => return run_plant(cfg, a.record.as_deref()).await,
+        NodeKind::Plant => return run_plant(cfg, &a).await,
         NodeKind::Encoder => BusNode::Encoder(axis()?),
         NodeKind::Driver => BusNode::Driver(axis()?),
         NodeKind::Controller => BusNode::Controller(axis()?),
@@ -166,7 +176,13 @@ fn print_report(kind: &str, report: &impl serde::Serialize) -> anyhow::Result<()
 }
 
 /// The simulated telescope, serving encoder reads and drive writes on the plant link.
-async fn run_plant(cfg: &TorusConfig, record: Option<&Path>) -> anyhow::Result<()> {
+async fn run_plant(cfg: &TorusConfig, a: &NodeCliArgs) -> anyhow::Result<()> {
+    let record = a.record.as_deref();
+    if a.solves && a.stepped && cfg.mount.epoch.is_none() {
+        bail!(
+            "--solves --stepped: set mount.epoch in the config, so that the plant's plate solves and the mount node share one simulated clock"
+        );
+    }
     let addr = cfg.plant_link()?;
     let socket = tokio::net::UdpSocket::bind(addr)
         .await
@@ -174,10 +190,52 @@ async fn run_plant(cfg: &TorusConfig, record: Option<&Path>) -> anyhow::Result<(
     let mut sim = cfg.plant_sim()?;
     sim.set_recording(record.is_some());
     let plant = sim.shared();
+    // The simulated camera beside the simulated telescope: nothing else knows where the tube
+    // truly points.
+    let (stop_solves, solves_stopped) = tokio::sync::watch::channel(false);
+    let solves = if a.solves {
+        let listen = (!a.zenoh_listen.is_empty()).then_some(a.zenoh_listen.as_slice());
+        let session = torus::remote::bridge_session(cfg, listen)
+            .await
+            .context("starting the plate solver's Zenoh session")?;
+        let mut solver = torus_nodes::sky::PlateSolver {
+            plant: plant.clone(),
+            frame: cfg.frame()?,
+            truth: cfg.simulation.pointing_errors,
+            site: cfg.site,
+            clock: cfg.mount_setup(a.stepped)?.clock,
+            period_s: cfg.control.period_s,
+            sigma_arcsec: cfg.simulation.plate_solve_noise_arcsec,
+            noise: torus_control::noise::Gaussian::new(cfg.simulation.seed),
+        };
+        let prefix = cfg.bridge.prefix.clone();
+        let mut rx = solves_stopped.clone();
+        eprintln!(
+            "plate solves on {prefix}/sim/solve, Zenoh listening on {:?}",
+            listen.unwrap_or(&cfg.bridge.listen)
+        );
+        Some(tokio::spawn(async move {
+            let stop = async move {
+                let _ = rx.wait_for(|s| *s).await;
+            };
+            let solve = move || solver.solve(std::time::SystemTime::now());
+            torus_bridge::serve_plate_solves(&session, &prefix, solve, stop).await
+        }))
+    } else {
+        None
+    };
     tracing::info!(%addr, "plant simulator serving");
     tokio::select! {
         r = serve_plant(socket, plant.clone()) => r.context("plant link")?,
         _ = shutdown_signal() => {}
+    }
+    let _ = stop_solves.send(true);
+    if let Some(s) = solves {
+        match s.await {
+            Ok(Err(e)) => tracing::warn!("plate solves: {e}"),
+            Err(e) => tracing::warn!("plate solves task: {e}"),
+            Ok(Ok(())) => {}
+        }
     }
     if let Some(path) = record {
         write_truth(path, &plant)?;

@@ -191,7 +191,7 @@ async fn drive_sim<B: CanBus + 'static>(
         // The simulator also stands in for the camera and plate solver (`torus client solve`).
         let mut solver = torus_nodes::sky::PlateSolver {
             plant: sys.plant.clone(),
-            frame: cfg.mount.frame(),
+            frame: cfg.frame()?,
             truth: cfg.simulation.pointing_errors,
             site: cfg.site,
             clock: node.setup.clock,

@@ -127,20 +127,60 @@ impl TorusConfig {
             },
             (None, false) => MountClock::System,
         };
+        let settings = self.mount_settings()?;
+        let mut site = self.site;
+        site.latitude_deg = settings.latitude_deg;
+        site.longitude_deg = settings.longitude_deg;
+        site.height_m = settings.elevation_m;
         Ok(torus_nodes::mount::MountSetup {
             area: self.mount.working_area(),
-            frame: self.mount.frame(),
-            site: self.site,
+            frame: torus_control::mount::MountFrame {
+                park: settings.park_deg,
+            },
+            site,
             clock,
             period_s: self.control.period_s,
             slew_velocity_deg_s: self.mount.slew_velocity_deg_s,
             slew_acceleration_deg_s2: self.mount.slew_acceleration_deg_s2,
             starts_parked: true,
             pointing: self.pointing_model()?,
+            guide_rate_arcsec_s: settings.guide_rate_arcsec_s,
+            utc_offset_s: settings.utc_offset_s,
+        })
+    }
+
+    /// The settings in `mount.settings` (none yet: those of this file); a file that does not
+    /// parse is refused with the reason.
+    pub fn mount_settings(&self) -> anyhow::Result<torus_control::mount::MountSettings> {
+        use anyhow::Context;
+        let here = torus_control::mount::MountSettings {
+            latitude_deg: self.site.latitude_deg,
+            longitude_deg: self.site.longitude_deg,
+            elevation_m: self.site.height_m,
+            utc_offset_s: 0.0,
             guide_rate_arcsec_s: self
                 .mount
                 .guide_rate_sidereal
                 .map(|r| r * torus_control::astro::rates::SIDEREAL),
+            park_deg: self.mount.park,
+        };
+        let Some(path) = &self.mount.settings else {
+            return Ok(here);
+        };
+        match std::fs::read_to_string(path) {
+            Ok(text) => torus_control::mount::MountSettings::parse(&text)
+                .map_err(|e| anyhow::anyhow!(e))
+                .with_context(|| format!("mount.settings {}", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(here),
+            Err(e) => Err(anyhow::anyhow!("mount.settings {}: {e}", path.display())),
+        }
+    }
+
+    /// The mount's frame: the park it powers up in (from `mount.settings` when a client set
+    /// one) is where the incremental encoders count from.
+    pub fn frame(&self) -> anyhow::Result<torus_control::mount::MountFrame> {
+        Ok(torus_control::mount::MountFrame {
+            park: self.mount_settings()?.park_deg,
         })
     }
 
@@ -170,6 +210,7 @@ impl TorusConfig {
             timing: self.timing(!stepped),
             setup: self.mount_setup(stepped)?,
             pointing_file: self.mount.pointing_model.clone(),
+            settings_file: self.mount.settings.clone(),
         })
     }
 

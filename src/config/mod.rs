@@ -101,6 +101,11 @@ pub struct MountConfig {
     /// the mount node's memory only.
     #[serde(default)]
     pub pointing_model: Option<std::path::PathBuf>,
+    /// The settings clients change at run time (site, clock offset, guide rates, park
+    /// position): read at start over the values above, written on every change. Without it
+    /// they last until the mount node stops.
+    #[serde(default)]
+    pub settings: Option<std::path::PathBuf>,
     pub geometry: torus_control::kinematics::MountGeometry,
     pub pier: torus_control::mount::Pier,
     #[serde(default)]

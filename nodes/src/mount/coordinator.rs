@@ -14,13 +14,14 @@
 
 use torus_control::astro::{self, Site, Star, Utc};
 use torus_control::mount::{
-    AxisAngles, MountFrame, PierSide, Refusal, Slew, WorkingArea, separation_arcsec,
+    AxisAngles, MAX_UTC_OFFSET_S, MountFrame, MountSettings, PierSide, Refusal, Slew, WorkingArea,
+    separation_arcsec,
 };
 use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, TelescopeState,
-    TrackMode,
+    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, SettingKey,
+    TelescopeState, TrackMode,
 };
 
 use crate::node::BusCounters;
@@ -50,6 +51,8 @@ pub struct MountSetup {
     pub pointing: PointingModel,
     /// Guide rates, ″/s: RA (″ of right ascension per second) and Dec.
     pub guide_rate_arcsec_s: [f64; 2],
+    /// Seconds added to the clock (a client's correction, persisted with the settings).
+    pub utc_offset_s: f64,
 }
 
 /// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
@@ -109,6 +112,11 @@ pub enum TelescopeCommand {
     SetPark,
     /// Slew to the home pose (where the encoders counted from at power-up) and stop.
     Home,
+    /// Change a run-time setting.
+    Set {
+        key: SettingKey,
+        value: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -198,6 +206,12 @@ pub struct MountCoordinator {
     track: TrackMode,
     ra_rate: f64,
     dec_rate: f64,
+    /// Track custom's own rates (″/s), and the rate offsets on top of any tracking rate.
+    custom: (f64, f64),
+    offsets: [f64; 2],
+    /// Seconds a client added to the clock.
+    utc_offset_s: f64,
+    settings_changed: bool,
     side: Option<PierSide>,
     pub refusal: RefusalCode,
     pub reason: String,
@@ -243,6 +257,7 @@ fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
         TrackMode::Lunar => astro::rates::LUNAR,
         TrackMode::Solar => astro::rates::SOLAR,
         TrackMode::Custom => custom,
+        TrackMode::King => astro::rates::KING,
     }
 }
 
@@ -259,6 +274,7 @@ impl MountCoordinator {
             ra_deg: setup.frame.park[0],
             dec_deg: setup.frame.park[1],
         };
+        let utc_offset_s = setup.utc_offset_s;
         Self {
             setup,
             reference: None,
@@ -267,6 +283,10 @@ impl MountCoordinator {
             track: TrackMode::Sidereal,
             ra_rate: astro::rates::SIDEREAL,
             dec_rate: 0.0,
+            custom: (astro::rates::SIDEREAL, 0.0),
+            offsets: [0.0; 2],
+            utc_offset_s,
+            settings_changed: false,
             side: None,
             refusal: RefusalCode::None,
             reason: String::new(),
@@ -294,8 +314,10 @@ impl MountCoordinator {
         self.reference = Some(utc);
     }
 
+    /// UTC at `t`, with the clock offset a client set.
     pub fn utc_at(&self, t: f64) -> Option<Utc> {
-        self.reference.map(|r| r.plus_seconds(t))
+        self.reference
+            .map(|r| r.plus_seconds(t + self.utc_offset_s))
     }
 
     pub fn state(&self) -> TelescopeState {
@@ -854,6 +876,7 @@ impl MountCoordinator {
                 self.start_slew(slew, t, After::Stop, false);
             }
             TelescopeCommand::SetPark => self.set_park()?,
+            TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
             TelescopeCommand::Guide { direction, ms } => self.guide(t, direction, ms)?,
             TelescopeCommand::Move { axis, rate_deg_s } => self.move_axis(axis, rate_deg_s)?,
             TelescopeCommand::GotoAltAz { alt_deg, az_deg } => {
@@ -895,34 +918,10 @@ impl MountCoordinator {
                         "tracking rates must be finite".into(),
                     );
                 }
-                // Re-anchor a drifting target at the current instant before the rate changes.
-                if let Some(Target::Place { star, since }) = self.target {
-                    let drifted = drift(&star, self.ra_rate, self.dec_rate, t - since);
-                    self.target = Some(Target::Place {
-                        star: drifted,
-                        since: t,
-                    });
-                }
-                if let (Some(Target::Here { .. }), Ok(hd)) = (self.target, self.target_hadec(t)) {
-                    self.target = Some(Target::Here {
-                        ha: hd.0,
-                        dec: hd.1,
-                        since: t,
-                    });
-                    // The guiding so far is in the new anchor.
-                    self.guided = [0.0; 2];
-                    for p in self.pulses.iter_mut().flatten() {
-                        p.start = t.min(p.end);
-                    }
-                }
+                self.reanchor(t);
                 self.track = mode;
-                self.ra_rate = mode_rate(mode, ra_rate);
-                self.dec_rate = if mode == TrackMode::Custom {
-                    dec_rate
-                } else {
-                    0.0
-                };
-                self.cache = [None; 2];
+                self.custom = (ra_rate, dec_rate);
+                self.apply_rates();
                 match (mode, self.activity) {
                     (_, Activity::Parked) => {}
                     (TrackMode::Off, Activity::Tracking) => self.stop_here(),
@@ -984,6 +983,7 @@ impl MountCoordinator {
         }
         tracing::info!(ra = here.ra_deg, dec = here.dec_deg, "park position set");
         self.park = here;
+        self.settings_changed = true;
         Ok(())
     }
 
@@ -1123,6 +1123,141 @@ impl MountCoordinator {
                 self.refuse(code, reason)
             }
         }
+    }
+
+    /// Re-anchor a moving target at `t` before its rates change, so it goes on from where it
+    /// is now.
+    fn reanchor(&mut self, t: f64) {
+        if let Some(Target::Place { star, since }) = self.target {
+            let drifted = drift(&star, self.ra_rate, self.dec_rate, t - since);
+            self.target = Some(Target::Place {
+                star: drifted,
+                since: t,
+            });
+        }
+        if let (Some(Target::Here { .. }), Ok(hd)) = (self.target, self.target_hadec(t)) {
+            self.target = Some(Target::Here {
+                ha: hd.0,
+                dec: hd.1,
+                since: t,
+            });
+            // The guiding so far is in the new anchor.
+            self.guided = [0.0; 2];
+            for p in self.pulses.iter_mut().flatten() {
+                p.start = t.min(p.end);
+            }
+        }
+        self.cache = [None; 2];
+    }
+
+    /// The rates the target moves at: the tracking mode's (or the custom ones) with the rate
+    /// offsets on top (a positive RA offset moves the target to larger RA).
+    fn apply_rates(&mut self) {
+        let on = self.track != TrackMode::Off;
+        let custom_dec = if self.track == TrackMode::Custom {
+            self.custom.1
+        } else {
+            0.0
+        };
+        let (ra_off, dec_off) = if on {
+            (self.offsets[0], self.offsets[1])
+        } else {
+            (0.0, 0.0)
+        };
+        self.ra_rate = mode_rate(self.track, self.custom.0) - ra_off;
+        self.dec_rate = custom_dec + dec_off;
+        self.cache = [None; 2];
+    }
+
+    /// A setting's value now.
+    pub fn setting(&self, key: SettingKey) -> f64 {
+        let site = &self.setup.site;
+        match key {
+            SettingKey::Latitude => site.latitude_deg,
+            SettingKey::Longitude => site.longitude_deg,
+            SettingKey::Elevation => site.height_m,
+            SettingKey::UtcOffset => self.utc_offset_s,
+            SettingKey::GuideRateRa => self.setup.guide_rate_arcsec_s[0],
+            SettingKey::GuideRateDec => self.setup.guide_rate_arcsec_s[1],
+            SettingKey::RaRateOffset => self.offsets[0],
+            SettingKey::DecRateOffset => self.offsets[1],
+            SettingKey::ParkRa => self.park.ra_deg,
+            SettingKey::ParkDec => self.park.dec_deg,
+        }
+    }
+
+    /// What is persisted: site, clock offset, guide rates, park.
+    pub fn settings(&self) -> MountSettings {
+        MountSettings {
+            latitude_deg: self.setup.site.latitude_deg,
+            longitude_deg: self.setup.site.longitude_deg,
+            elevation_m: self.setup.site.height_m,
+            utc_offset_s: self.utc_offset_s,
+            guide_rate_arcsec_s: self.setup.guide_rate_arcsec_s,
+            park_deg: [self.park.ra_deg, self.park.dec_deg],
+        }
+    }
+
+    /// The settings, once, if they changed since the last call.
+    pub fn take_changed_settings(&mut self) -> Option<MountSettings> {
+        std::mem::take(&mut self.settings_changed).then(|| self.settings())
+    }
+
+    fn set(&mut self, t: f64, key: SettingKey, v: f64) -> Result<(), String> {
+        let (lo, hi) = match key {
+            SettingKey::Latitude => (-90.0, 90.0),
+            SettingKey::Longitude => (-180.0, 180.0),
+            SettingKey::Elevation => (-500.0, 9000.0),
+            SettingKey::UtcOffset => (-MAX_UTC_OFFSET_S, MAX_UTC_OFFSET_S),
+            SettingKey::GuideRateRa | SettingKey::GuideRateDec => {
+                (f64::MIN_POSITIVE, 4.0 * astro::rates::SIDEREAL)
+            }
+            SettingKey::RaRateOffset | SettingKey::DecRateOffset => (-100.0, 100.0),
+            SettingKey::ParkRa | SettingKey::ParkDec => {
+                return self.refuse(
+                    RefusalCode::BadRequest,
+                    "the park position is set with set-park (the current pose)".into(),
+                );
+            }
+        };
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return self.refuse(
+                RefusalCode::BadRequest,
+                format!("{} = {v} is outside {lo}..={hi}", key.name()),
+            );
+        }
+        let moves_the_sky = matches!(
+            key,
+            SettingKey::Latitude
+                | SettingKey::Longitude
+                | SettingKey::Elevation
+                | SettingKey::UtcOffset
+        );
+        if moves_the_sky && matches!(self.activity, Activity::Slewing { .. }) {
+            return self.refuse(
+                RefusalCode::Busy,
+                "the mount is slewing: change the site or time once it has arrived".into(),
+            );
+        }
+        match key {
+            SettingKey::Latitude => self.setup.site.latitude_deg = v,
+            SettingKey::Longitude => self.setup.site.longitude_deg = v,
+            SettingKey::Elevation => self.setup.site.height_m = v,
+            SettingKey::UtcOffset => self.utc_offset_s = v,
+            SettingKey::GuideRateRa => self.setup.guide_rate_arcsec_s[0] = v,
+            SettingKey::GuideRateDec => self.setup.guide_rate_arcsec_s[1] = v,
+            SettingKey::RaRateOffset | SettingKey::DecRateOffset => {
+                self.reanchor(t);
+                self.offsets[usize::from(key == SettingKey::DecRateOffset)] = v;
+                self.apply_rates();
+                return Ok(());
+            }
+            SettingKey::ParkRa | SettingKey::ParkDec => {}
+        }
+        tracing::info!(setting = key.name(), value = v, "mount setting changed");
+        self.cache = [None; 2];
+        self.settings_changed = true;
+        Ok(())
     }
 
     /// Every slew starts here: the settle count starts afresh with it.

@@ -14,9 +14,10 @@ pub use coordinator::{
 };
 
 use torus_control::astro::{Star, Utc};
-use torus_control::pointing::PointingModel;
 use torus_protocol::Message;
-use torus_protocol::can::{NodeRole, NodeState, TelescopeCommandKind, TelescopeRequest};
+use torus_protocol::can::{
+    NodeRole, NodeState, SettingKey, TelescopeCommandKind, TelescopeRequest,
+};
 use torus_protocol::nodes::NodeIds;
 
 use crate::bus::{BusError, CanBus};
@@ -34,6 +35,8 @@ pub struct MountNode {
     pub setup: MountSetup,
     /// Where the pointing model is written on every change (`None`: kept in memory only).
     pub pointing_file: Option<std::path::PathBuf>,
+    /// Where the settings (site, clock offset, guide rates, park) are written on every change.
+    pub settings_file: Option<std::path::PathBuf>,
 }
 
 impl MountNode {
@@ -43,34 +46,49 @@ impl MountNode {
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<MountReport, BusError> {
         let period = self.timing.heartbeat_period();
-        let file = self.pointing_file.clone();
+        let (pointing_file, settings_file) =
+            (self.pointing_file.clone(), self.settings_file.clone());
         let mut core = MountCore::new(self);
-        // The core publishes each new model; this task writes it, so the core does no I/O.
-        let writer = file.map(|path| {
-            let (tx, mut rx) = tokio::sync::watch::channel(core.c.pointing().clone());
-            rx.mark_unchanged();
+        // The core publishes each change; these tasks write the files, so the core does no I/O.
+        let pointing = pointing_file.map(|path| {
+            let (tx, rx) = tokio::sync::watch::channel(core.c.pointing().to_json());
             core.persist = Some(tx);
-            tokio::spawn(async move {
-                while rx.changed().await.is_ok() {
-                    let m = rx.borrow_and_update().clone();
-                    if let Err(e) = write_pointing(&path, &m).await {
-                        tracing::error!(path = %path.display(), "pointing model not saved: {e}");
-                    }
-                }
-            })
+            spawn_writer(path, rx, "pointing model")
+        });
+        let settings = settings_file.map(|path| {
+            let (tx, rx) = tokio::sync::watch::channel(core.c.settings().to_json());
+            core.persist_settings = Some(tx);
+            spawn_writer(path, rx, "mount settings")
         });
         let r = runtime::run(core, bus, NoHardware, period, stop).await;
-        // The core (and its sender) is gone: the writer saves the last model and ends.
-        if let Some(w) = writer {
+        // The core (and its senders) are gone: each writer saves the last text and ends.
+        for w in [pointing, settings].into_iter().flatten() {
             let _ = w.await;
         }
         r
     }
 }
 
-/// Write the model atomically: a crash mid-write leaves the previous file.
-async fn write_pointing(path: &std::path::Path, m: &PointingModel) -> std::io::Result<()> {
-    let (path, text) = (path.to_path_buf(), m.to_json());
+/// A task that writes every new text to `path` until its sender is gone.
+fn spawn_writer(
+    path: std::path::PathBuf,
+    mut rx: tokio::sync::watch::Receiver<String>,
+    what: &'static str,
+) -> tokio::task::JoinHandle<()> {
+    rx.mark_unchanged();
+    tokio::spawn(async move {
+        while rx.changed().await.is_ok() {
+            let text = rx.borrow_and_update().clone();
+            if let Err(e) = write_atomically(&path, text).await {
+                tracing::error!(path = %path.display(), "{what} not saved: {e}");
+            }
+        }
+    })
+}
+
+/// Write atomically: a crash mid-write leaves the previous file.
+async fn write_atomically(path: &std::path::Path, text: String) -> std::io::Result<()> {
+    let path = path.to_path_buf();
     tokio::task::spawn_blocking(move || {
         let tmp = path.with_extension("json.tmp");
         std::fs::write(&tmp, text)?;
@@ -95,8 +113,11 @@ pub struct MountCore {
     wall_ref: Option<std::time::SystemTime>,
     /// Setpoints sent (their `seq`).
     setpoints: u16,
-    /// Where a changed pointing model goes (to be saved).
-    persist: Option<tokio::sync::watch::Sender<PointingModel>>,
+    /// Where a changed pointing model and changed settings go (to be saved), as JSON.
+    persist: Option<tokio::sync::watch::Sender<String>>,
+    persist_settings: Option<tokio::sync::watch::Sender<String>>,
+    /// The setting sent with the next status (each in turn).
+    next_setting: usize,
 }
 
 impl MountCore {
@@ -113,6 +134,8 @@ impl MountCore {
             wall_ref: None,
             setpoints: 0,
             persist: None,
+            persist_settings: None,
+            next_setting: 0,
         }
     }
 
@@ -180,13 +203,32 @@ impl MountCore {
         if let Some(m) = self.c.take_changed_pointing()
             && let Some(tx) = &self.persist
         {
-            tx.send_replace(m.clone());
+            tx.send_replace(m.to_json());
+        }
+        let changed = self.c.take_changed_settings();
+        if let (Some(m), Some(tx)) = (changed, &self.persist_settings) {
+            tx.send_replace(m.to_json());
         }
         out.send(Message::TelescopeReply {
             node: self.id,
             request,
             refusal: self.c.refusal,
         });
+        // Every listener learns a change at once (rate offsets are not persisted, so a Set is
+        // answered with all the values either way).
+        if matches!(request, TelescopeRequest::Set | TelescopeRequest::SetPark) {
+            for key in SettingKey::ALL {
+                out.send(self.setting_frame(*key));
+            }
+        }
+    }
+
+    fn setting_frame(&self, key: SettingKey) -> Message {
+        Message::TelescopeSetting {
+            node: self.id,
+            key,
+            value: self.c.setting(key) as f32,
+        }
     }
 }
 
@@ -313,6 +355,14 @@ impl NodeCore for MountCore {
                 self.command(cmd, TelescopeRequest::GotoAltAz, out);
                 true
             }
+            Message::TelescopeSet { node, key, value } if node == id => {
+                let cmd = TelescopeCommand::Set {
+                    key,
+                    value: f64::from(value),
+                };
+                self.command(cmd, TelescopeRequest::Set, out);
+                true
+            }
             Message::EStop { .. } => {
                 self.c.stop_here();
                 true
@@ -320,8 +370,13 @@ impl NodeCore for MountCore {
             _ => false,
         };
         if answer {
-            out.send(self.c.status(id));
+            // Motion first: a listener that builds its view on the status frame has it fresh.
             out.send(self.c.motion(id, self.t));
+            out.send(self.c.status(id));
+            // One setting in turn with each status: all of them within a second.
+            let keys = SettingKey::ALL;
+            self.next_setting = (self.next_setting + 1) % keys.len();
+            out.send(self.setting_frame(keys[self.next_setting]));
         }
     }
 

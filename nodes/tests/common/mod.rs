@@ -143,6 +143,7 @@ pub fn mount_setup(epoch: torus_control::astro::Utc) -> torus_nodes::mount::Moun
         site: paper::site(),
         clock: torus_nodes::mount::MountClock::Simulated { epoch },
         guide_rate_arcsec_s: [torus_nodes::mount::GUIDE_RATE_DEFAULT; 2],
+        utc_offset_s: 0.0,
         period_s: TS,
         slew_velocity_deg_s: 4.0,
         slew_acceleration_deg_s2: 2.0,

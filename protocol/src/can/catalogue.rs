@@ -413,4 +413,25 @@ catalogue! {
         alt_deg: f32 => Real<AltDeg>, "alt", "deg";
         az_deg: f32 => Real<AzDeg>, "az", "deg";
     }
+    /// To mount node `node`: change a run-time setting (protocol 4).
+    TelescopeSet = 0x16, broadcast: false, Mount, Bridge,
+        "Change a mount setting (site, time offset, guide rates, rate offsets)" {
+        node: u8 => NodeId, "node", "";
+        key: SettingKey => Enum<SettingKey>, "key", "";
+        reserved => Reserved, "reserved", "";
+        reserved2 => Reserved, "reserved2", "";
+        reserved3 => Reserved, "reserved3", "";
+        value: f32 => Real<Bounded>, "value", "";
+    }
+    /// From mount node `node`: one setting's value, on every change and one per status in
+    /// turn, so every listener learns them all within a second or two (protocol 4).
+    TelescopeSetting = 0x17, broadcast: false, Mount, Itself,
+        "A mount setting's value (sent on change and in turn with the status)" {
+        node: u8 => NodeId, "node", "";
+        key: SettingKey => Enum<SettingKey>, "key", "";
+        reserved => Reserved, "reserved", "";
+        reserved2 => Reserved, "reserved2", "";
+        reserved3 => Reserved, "reserved3", "";
+        value: f32 => Real<Bounded>, "value", "";
+    }
 }

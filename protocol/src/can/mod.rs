@@ -228,6 +228,8 @@ wire_enum!(
         Solar = 3,
         /// `ra_rate` ″/s (15.041067 = sidereal) and `dec_rate` ″/s.
         Custom = 4,
+        /// 15.0369″/s: sidereal corrected for refraction (protocol 4).
+        King = 5,
     }
 );
 wire_enum!(
@@ -259,6 +261,7 @@ wire_enum!(
         GotoAltAz = 9,
         SetPark = 10,
         Home = 11,
+        Set = 12,
     }
 );
 wire_enum!(
@@ -305,6 +308,32 @@ wire_enum!(
         NotTracking = 10,
         /// A slew is in progress: stop it first, or wait.
         Busy = 11,
+    }
+);
+wire_enum!(
+    /// The mount's run-time settings (`TelescopeSet`, `TelescopeSetting`; protocol 4).
+    /// Site and time are persisted with the park position; the rate offsets last until the
+    /// next GOTO or tracking change.
+    SettingKey {
+        /// Site latitude, deg (−90..=90).
+        Latitude = 0,
+        /// Site longitude, deg east (−180..=180).
+        Longitude = 1,
+        /// Site elevation above sea level, m (−500..=9000).
+        Elevation = 2,
+        /// Seconds added to the mount's clock (|x| ≤ 86400): a client that knows better time.
+        UtcOffset = 3,
+        /// Guide rates, ″/s (RA in ″ of RA), 0 < x ≤ 4 × sidereal.
+        GuideRateRa = 4,
+        GuideRateDec = 5,
+        /// Offsets on top of the tracking rate, ″/s (RA in ″ of RA per second; |x| ≤ 100):
+        /// ASCOM's RightAscensionRate (converted from its seconds of RA per sidereal second)
+        /// and DeclinationRate, INDI's TELESCOPE_TRACK_RATE.
+        RaRateOffset = 6,
+        DecRateOffset = 7,
+        /// The park position, axis angles, deg (read-only: `SetPark` sets it).
+        ParkRa = 8,
+        ParkDec = 9,
     }
 );
 wire_enum!(

@@ -162,6 +162,16 @@ pub(crate) fn samples() -> Vec<Message> {
             alt_deg: 45.5,
             az_deg: 359.75,
         },
+        Message::TelescopeSet {
+            node: 10,
+            key: SettingKey::UtcOffset,
+            value: -2.5,
+        },
+        Message::TelescopeSetting {
+            node: 10,
+            key: SettingKey::Longitude,
+            value: -74.0661,
+        },
     ]
 }
 
@@ -213,7 +223,7 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// carries the version, 4.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
-    let golden: [(u16, &str); 22] = [
+    let golden: [(u16, &str); 24] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
@@ -238,6 +248,8 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x153, "0100000080BE"),
         (0x154, "05027800FFFF"),
         (0x155, "0000364200E0B343"),
+        (0x156, "03000000000020C0"),
+        (0x157, "01000000D82194C2"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -498,6 +510,10 @@ fn layout_table_describes_the_encoded_bytes() {
             Message::TelescopeGotoAltAz {
                 alt_deg, az_deg, ..
             } => vec![alt_deg.into(), az_deg.into()],
+            Message::TelescopeSet { key, value, .. }
+            | Message::TelescopeSetting { key, value, .. } => {
+                vec![(key as u8).into(), 0.0, 0.0, 0.0, value.into()]
+            }
             Message::TelescopeReply {
                 request, refusal, ..
             } => vec![(request as u8).into(), (refusal as u8).into()],

@@ -1,0 +1,129 @@
+"""Command line of the Torus Python client: `python3 -m torus_client COMMAND --connect EP …`.
+
+    python3 -m torus_client watch --connect tcp/127.0.0.1:7447 --count 10
+    python3 -m torus_client setpoint --connect … --axis ascension --mode position --value 45
+    python3 -m torus_client goto --connect … --ra 5.9195 --dec 7.407
+    python3 -m torus_client guide --connect … --direction north --ms 500
+    python3 -m torus_client telescope --connect …      (the telescope's status, as JSON)
+"""
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+from . import Mount, NoAnswer, Refused, open_session, wire
+
+
+def _print(obj):
+    if dataclasses.is_dataclass(obj):
+        obj = dataclasses.asdict(obj)
+    print(json.dumps(obj), flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="torus_client", description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "command",
+        choices=[
+            "watch", "setpoint", "status", "telescope", "settings", "goto", "sync", "guide",
+            "move", "stop", "park", "unpark", "track", "set", "solve",
+        ],
+    )
+    ap.add_argument("--connect", action="append", required=True)
+    ap.add_argument("--prefix", default="torus")
+    ap.add_argument("--user")
+    ap.add_argument("--password")
+    ap.add_argument("--count", type=int, default=10)
+    ap.add_argument("--axis", choices=["ascension", "declination"])
+    ap.add_argument("--mode", choices=list(wire.MODES))
+    ap.add_argument("--value", type=float, default=0.0)
+    ap.add_argument("--ra", type=float)
+    ap.add_argument("--dec", type=float)
+    ap.add_argument("--direction", choices=list(wire.GUIDE_DIRECTIONS))
+    ap.add_argument("--ms", type=int, default=0)
+    ap.add_argument("--rate", type=float, default=0.0)
+    ap.add_argument("--track", default="sidereal")
+    ap.add_argument("--name", choices=wire.SETTINGS)
+    a = ap.parse_args(argv)
+    p = a.prefix
+    if a.command in ("watch", "setpoint", "status"):
+        return _axes(a, p)
+    with Mount(a.connect, a.user, a.password, prefix=p) as m:
+        try:
+            if a.command == "telescope":
+                _print(m.status())
+                return 0
+            if a.command == "settings":
+                _print(m.settings())
+                return 0
+            if a.command == "solve":
+                _print(m.solve())
+                return 0
+            if a.command in ("goto", "sync"):
+                if a.ra is None or a.dec is None:
+                    ap.error(f"{a.command} needs --ra and --dec")
+                r = getattr(m, a.command)(a.ra, a.dec)
+            elif a.command == "guide":
+                if not a.direction:
+                    ap.error("guide needs --direction and --ms")
+                r = m.guide(a.direction, a.ms)
+            elif a.command == "move":
+                if not a.axis:
+                    ap.error("move needs --axis and --rate")
+                r = m.move(a.axis, a.rate)
+            elif a.command == "track":
+                r = m.track(a.track)
+            elif a.command == "set":
+                if not a.name:
+                    ap.error("set needs --name and --value")
+                r = m.set(a.name, a.value)
+            else:
+                r = getattr(m, a.command)()
+        except Refused as e:
+            _print({"verdict": "refused", "refusal": e.code, "reason": e.reason})
+            return 1
+        except NoAnswer as e:
+            _print({"verdict": "unknown", "reason": str(e)})
+            return 2
+        out = {"verdict": "accepted"}
+        if r.status is not None:
+            out["telescope"] = dataclasses.asdict(r.status)
+        _print(out)
+    return 0
+
+
+def _axes(a, p) -> int:
+    """The axis-level commands: telemetry, one setpoint, the bridge's status."""
+    with open_session(a.connect, a.user, a.password) as s:
+        if a.command == "watch":
+            sub = s.declare_subscriber(f"{p}/axis/*/state")
+            for _ in range(a.count):
+                sample = sub.recv()
+                _print(wire.decode_axis_state(sample.payload.to_bytes()))
+        elif a.command == "status":
+            sub = s.declare_subscriber(f"{p}/mount/status")
+            _print(wire.decode_mount_status(sub.recv().payload.to_bytes()))
+        else:
+            if not (a.axis and a.mode):
+                raise SystemExit("setpoint needs --axis and --mode")
+            status = s.declare_subscriber(f"{p}/mount/status")
+            before = wire.decode_mount_status(status.recv().payload.to_bytes())
+            s.put(f"{p}/axis/{a.axis}/setpoint", wire.encode_setpoint(a.mode, a.value))
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                m = wire.decode_mount_status(status.recv().payload.to_bytes())
+                if m["rejected"] > before["rejected"]:
+                    _print({"verdict": "refused", "reason": m["last_rejection"]})
+                    return 1
+                if m["accepted"] > before["accepted"]:
+                    _print({"verdict": "accepted"})
+                    return 0
+            _print({"verdict": "unknown"})
+            return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
