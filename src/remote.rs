@@ -223,8 +223,10 @@ pub async fn client_telescope(
         .map_err(|e| anyhow::anyhow!("{key}: {:?}", e.payload().to_bytes()))?;
     let r = TelescopeReplyMsg::decode(&sample.payload().to_bytes())?;
     let refusal = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
+    let side = torus_protocol::can::PierSideCode::from_u8(r.pier_side)
+        .map_or("?", torus_protocol::can::PierSideCode::name);
     let mut out = if refusal == RefusalCode::None {
-        json!({"verdict": "accepted"})
+        json!({"verdict": "accepted", "pier_side": side})
     } else {
         json!({"verdict": "refused", "refusal": refusal.name(), "reason": r.reason})
     };

@@ -603,6 +603,20 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
     assert!(ok, "a sync once tracking: {out} {err}");
     let v = json(&out);
     assert_eq!(v["sync"]["verdict"], "accepted", "{v}");
+    // The model is inspectable over Zenoh: the mount's TelescopeModelTerm frames, as the
+    // bridge's config/pointing.
+    let (ok, out, err) = client(port, &["status"]);
+    assert!(ok, "status: {err}");
+    let pointing = &json(&out)["torus/config/pointing"];
+    assert_eq!(pointing["observations"], 1, "{pointing}");
+    assert!(
+        pointing["terms_arcsec"]["IH"]["value"].is_number(),
+        "{pointing}"
+    );
+    // Where a GOTO would go, asked without moving.
+    let (ok, out, err) = client(port, &["destination", "--ra", &ra, "--dec", "10"]);
+    assert!(ok, "destination: {err} {out}");
+    assert_eq!(json(&out)["pier_side"], "West", "{out}");
     // The Python package's telescope service: a guide pulse while tracking is accepted and
     // the status in the answer already shows it; a refused one says why.
     let ep = format!("tcp/127.0.0.1:{port}");

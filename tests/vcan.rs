@@ -1035,10 +1035,10 @@ async fn record_during_operation_feeds_identification() {
 /// The telescope layer as deployed: `torus node mount` among the axis processes. Parked at
 /// power-up it refuses a GOTO; unparked, a GOTO to Betelgeuse slews on pier side west and
 /// tracks; a target below the horizon is refused. Then the observing workflow among the
-/// processes: plate solves from the plant process (over Zenoh), syncs to the mount node (over
-/// CAN) on three stars, and a GOTO to a fourth lands far closer than the first did. (Stepped
+/// processes: a plate solve from the plant process (over Zenoh), a sync to the mount node
+/// (over CAN), and the next GOTO lands far closer than the first did. (Stepped
 /// SYNC, simulated mount clock from `mount.epoch`; no timing assertions.)
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     use torus_protocol::can::{
         PierSideCode, RefusalCode, TelescopeCommandKind, TelescopeRequest, TelescopeState,
@@ -1157,8 +1157,9 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         "{st:?}"
     );
     // GOTO, solve, sync among the processes: the plate solve comes from the plant process
-    // over Zenoh, the sync goes to the mount node over CAN. Three syncs near Orion fit the
-    // model's offsets; a GOTO to a fourth star lands far closer than the first did.
+    // over Zenoh, the sync goes to the mount node over CAN. One sync on Betelgeuse fits the
+    // model's offsets; a GOTO to Bellatrix, 8° away, then lands far closer than the first
+    // GOTO did. (In memory, tests/mount.rs fits all eight terms from 20 stars.)
     let zc = torus_bridge::zenoh_config("client", &[], &[solves.to_string()], None).expect("zc");
     let session = torus_bridge::open(zc).await.expect("zenoh session");
     let solve = || async {
@@ -1174,10 +1175,8 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     };
     let mut misses = Vec::new();
     for (i, (ra_h, dec_deg)) in [
-        (5.919_529, 7.407_064),  // Betelgeuse (tracked already)
-        (5.418_851, 6.349_703),  // Bellatrix
-        (5.242_298, -8.201_638), // Rigel
-        (6.628_528, 16.399_280), // Alhena: the check
+        (5.919_529, 7.407_064), // Betelgeuse (tracked already)
+        (5.418_851, 6.349_703), // Bellatrix
     ]
     .into_iter()
     .enumerate()
@@ -1198,6 +1197,17 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
                 matches!(
                     m,
                     Message::TelescopeStatus {
+                        state: TelescopeState::Slewing,
+                        ..
+                    }
+                )
+            })
+            .await
+            .expect("slewing");
+            tool.wait_for(Duration::from_secs(900), |m| {
+                matches!(
+                    m,
+                    Message::TelescopeStatus {
                         state: TelescopeState::Tracking,
                         ..
                     }
@@ -1206,8 +1216,8 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
             .await
             .expect("tracking");
         }
-        // Past the position loop's acquisition.
-        tool.wait_syncs(3000, Duration::from_secs(900))
+        // Into the tracking, past the settle.
+        tool.wait_syncs(1000, Duration::from_secs(900))
             .await
             .expect("SYNC");
         let s = solve().await;
@@ -1215,9 +1225,13 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
             (ra_h * 15.0, dec_deg),
             (s.ra_h * 15.0, s.dec_deg),
         );
-        eprintln!("GOTO {ra_h:.4} h {dec_deg:+.3}°: plate solve {miss:.1}″ away");
+        // Past the test harness's capture: the figure belongs in the log.
+        let _ = writeln!(
+            std::io::stderr(),
+            "over vcan: GOTO {ra_h:.4} h {dec_deg:+.3}°, the plate solve is {miss:.1}″ away"
+        );
         misses.push(miss);
-        if i < 3 {
+        if i == 0 {
             tool.send(Message::TelescopeSync {
                 node: mount,
                 ra_h: s.ra_h as f32,
@@ -1232,10 +1246,10 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         }
     }
     assert!(
-        misses[3] < 0.3 * misses[0] && misses[3] < 120.0,
-        "GOTO misses {misses:?}: the model from three syncs did not land the fourth"
+        misses[1] < 0.5 * misses[0] && misses[1] < 90.0,
+        "GOTO misses {misses:?}: the model from the sync did not land the next GOTO"
     );
     let report = stack.stop("mount");
-    assert_eq!(report["accepted"], 8, "{report}");
+    assert_eq!(report["accepted"], 4, "{report}");
     assert_eq!(report["refused"], 2, "{report}");
 }

@@ -10,8 +10,9 @@ use std::time::Duration;
 use torus_nodes::node::Heartbeat;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, AxisState, GuideDirection, NodeRole, NodeState, RefusalCode, SetpointMode,
-    SettingKey, TelescopeAxis, TelescopeCommandKind, TelescopeRequest, TelescopeState, TrackMode,
+    AxisMask, AxisState, GuideDirection, ModelTerm, NodeRole, NodeState, PierSideCode, RefusalCode,
+    SetpointMode, SettingKey, TelescopeAxis, TelescopeCommandKind, TelescopeRequest,
+    TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
@@ -111,6 +112,11 @@ pub struct BridgeCore {
     /// reply (so the answer carries the state the command led to).
     answered: Vec<(u64, TelescopeRequest, RefusalCode, String)>,
     last_telescope: Option<TelescopeStatusMsg>,
+    /// The pier side in the mount's last reply.
+    reply_side: PierSideCode,
+    /// The pointing model as the mount's TelescopeModelTerm frames report it.
+    model: [Option<(f32, f32)>; 9],
+    model_observations: u8,
     /// The mount's settings as its TelescopeSetting frames report them (`None` until each
     /// has been heard once).
     settings: [Option<f64>; 10],
@@ -137,6 +143,9 @@ impl BridgeCore {
             motion: (0, 0),
             answered: Vec::new(),
             last_telescope: None,
+            reply_side: PierSideCode::Unknown,
+            model: [None; 9],
+            model_observations: 0,
             settings: [None; 10],
             telescope_reason: String::new(),
             last_rejection: String::new(),
@@ -174,6 +183,28 @@ impl BridgeCore {
             "axis_state": self.axes.iter().map(|a| a.state).collect::<Vec<_>>(),
             "nodes_alive": self.alive.keys().map(|n| self.cfg.ids.key_name(*n)).collect::<Vec<_>>(),
             "bridge": &self.report,
+        })
+    }
+
+    /// `config/pointing`: the pointing model in force, as the mount node reports it (terms in
+    /// arcsec with their σ, null where not fitted; the fit's RMS before and after).
+    pub fn pointing_document(&self) -> serde_json::Value {
+        let mut terms = serde_json::Map::new();
+        for t in ModelTerm::ALL.iter().filter(|t| **t != ModelTerm::Rms) {
+            if let Some((v, s)) = self.model[*t as usize] {
+                let sigma = (s < 6553.0).then_some(s);
+                terms.insert(
+                    t.name().into(),
+                    serde_json::json!({"value": v, "sigma": sigma}),
+                );
+            }
+        }
+        let rms = self.model[ModelTerm::Rms as usize];
+        serde_json::json!({
+            "observations": self.model_observations,
+            "terms_arcsec": terms,
+            "rms_after_arcsec": rms.map(|r| r.0),
+            "rms_before_arcsec": rms.map(|r| r.1),
         })
     }
 
@@ -260,7 +291,21 @@ impl BridgeCore {
                 node,
                 request,
                 refusal,
-            } if node == ids.mount => self.on_reply(request, refusal, out),
+                pier_side,
+            } if node == ids.mount => {
+                self.reply_side = pier_side;
+                self.on_reply(request, refusal, out);
+            }
+            Message::TelescopeModelTerm {
+                node,
+                term,
+                observations,
+                value_arcsec,
+                sigma_arcsec,
+            } if node == ids.mount => {
+                self.model[term as usize] = Some((value_arcsec, sigma_arcsec));
+                self.model_observations = observations;
+            }
             Message::TelescopeTarget {
                 node,
                 ra_h,
@@ -414,6 +459,7 @@ impl BridgeCore {
             version: VERSION,
             request: request as u8,
             refusal: refusal as u8,
+            pier_side: self.reply_side as u8,
             reason,
             status: self.last_telescope.clone(),
         }
@@ -656,6 +702,11 @@ impl BridgeCore {
                 axis: m.move_axis_code().unwrap_or(TelescopeAxis::Ascension),
                 rate_deg_s: m.rate_deg_s as f32,
             },
+            TelescopeRequest::Destination => Message::TelescopeDestination {
+                node,
+                ra_h: m.ra_h as f32,
+                dec_deg: m.dec_deg as f32,
+            },
             TelescopeRequest::Set => Message::TelescopeSet {
                 node,
                 key: m.setting_key().unwrap_or(SettingKey::Latitude),
@@ -862,6 +913,7 @@ mod tests {
             node: 10,
             request: TelescopeRequest::Goto,
             refusal: RefusalCode::BelowHorizon,
+            pier_side: PierSideCode::Unknown,
         };
         c.on_frame(ms(100), refused, &mut out);
         assert_eq!(c.report.rejected, 1);

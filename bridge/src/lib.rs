@@ -160,6 +160,8 @@ impl Bridge {
             .map_err(z)?;
         let status_key =
             zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/status")).map_err(z)?;
+        let pointing_key =
+            zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/pointing")).map_err(z)?;
 
         let mut tokens: BTreeMap<u8, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
         let mut beat = tokio::time::interval(cfg.heartbeat_period);
@@ -212,6 +214,9 @@ impl Bridge {
                         if asked.intersects(&k) {
                             reply_json(&query, k, doc).await;
                         }
+                    }
+                    if asked.intersects(&pointing_key) {
+                        reply_json(&query, pointing_key.clone(), &core.pointing_document()).await;
                     }
                     if asked.intersects(&status_key) {
                         reply_json(&query, status_key.clone(), &core.status_document()).await;

@@ -1027,6 +1027,45 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
     );
     // Rate offsets on top of sidereal: +20″/s in Dec, −30″/s in RA, for 60 s.
     scope.command(TelescopeCommandKind::Unpark).await;
+    // Where a GOTO would go, asked first: nothing moves.
+    for ((ra_h, dec_deg), want) in [
+        (BETELGEUSE, (RefusalCode::None, PierSideCode::West)),
+        (
+            (17.0, -20.0),
+            (RefusalCode::BelowHorizon, PierSideCode::Unknown),
+        ),
+    ] {
+        scope
+            .tool
+            .send(Message::TelescopeDestination {
+                node,
+                ra_h: ra_h as f32,
+                dec_deg: dec_deg as f32,
+            })
+            .await;
+        let reply = scope
+            .tool
+            .wait_for(LONG, |m| {
+                matches!(
+                    m,
+                    Message::TelescopeReply {
+                        request: TelescopeRequest::Destination,
+                        ..
+                    }
+                )
+            })
+            .await
+            .expect("reply");
+        let Message::TelescopeReply {
+            refusal, pier_side, ..
+        } = reply
+        else {
+            unreachable!()
+        };
+        assert_eq!((refusal, pier_side), want, "{ra_h} h {dec_deg}°");
+    }
+    let st = scope.status().await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Stopped));
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
         .until(20_000, |m| {

@@ -13,7 +13,7 @@
 //! | `{prefix}/mount/telescope/settings` | bridge → clients | [`TelescopeSettingsMsg`] |
 //! | `{prefix}/mount/telescope/request` | queryable: [`TelescopeCommandMsg`] in, [`TelescopeReplyMsg`] out | the telescope service |
 //! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
-//! | `{prefix}/config/{config\|models\|gains\|status}` | queryable | JSON |
+//! | `{prefix}/config/{config\|models\|gains\|status\|pointing}` | queryable | JSON |
 //! | `{prefix}/sim/solve` | queryable, simulation only | [`PlateSolveMsg`] |
 //!
 //! Encoding: [postcard](https://postcard.jamesmunns.com/wire-format) 1.x; every payload is a
@@ -27,7 +27,7 @@
 //! The first field is always `version: u8` = [`VERSION`]; a payload with another version, a
 //! wrong length or an out-of-range field is refused as a whole. The Zenoh encoding is
 //! `application/octet-stream` with schema `torus/1/<TypeName>` (e.g. `torus/1/AxisStateMsg`).
-//! `clients/python/torus_client.py` decodes them without a postcard library.
+//! `clients/python/torus_client/wire.py` decodes them without a postcard library.
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -293,7 +293,8 @@ pub struct TelescopeCommandMsg {
     pub version: u8,
     /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop (every motion), 3 park,
     /// 4 unpark, 5 sync, 6 clear the pointing model, 7 guide, 8 move an axis, 9 goto alt/az,
-    /// 10 set the park position here, 11 home, 12 change a setting.
+    /// 10 set the park position here, 11 home, 12 change a setting, 13 which pier side a GOTO
+    /// to `ra_h`, `dec_deg` would use (nothing moves; the reply's `pier_side`).
     pub request: u8,
     /// GOTO and sync: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
     pub ra_h: f64,
@@ -426,7 +427,7 @@ impl Payload for TelescopeCommandMsg {
     fn check(&self) -> Result<(), String> {
         let r = self
             .request()
-            .ok_or(format!("request {} is not 0..=12", self.request))?;
+            .ok_or(format!("request {} is not 0..=13", self.request))?;
         for (n, v) in [
             ("ra_h", self.ra_h),
             ("dec_deg", self.dec_deg),
@@ -440,7 +441,7 @@ impl Payload for TelescopeCommandMsg {
             finite(n, v)?;
         }
         match r {
-            TelescopeRequest::Goto | TelescopeRequest::Sync => {
+            TelescopeRequest::Goto | TelescopeRequest::Sync | TelescopeRequest::Destination => {
                 if !(0.0..24.0).contains(&self.ra_h) {
                     return Err(format!("ra_h {} is outside 0 ≤ ra < 24 h", self.ra_h));
                 }
@@ -562,6 +563,8 @@ pub struct TelescopeReplyMsg {
     pub request: u8,
     /// [`RefusalCode`] value (0 = accepted).
     pub refusal: u8,
+    /// [`PierSideCode`] the request leads to: a GOTO's, or a destination query's answer.
+    pub pier_side: u8,
     /// Empty when accepted.
     pub reason: String,
     /// The status after the verdict; `None` (one byte, 0) before the mount was ever heard.
@@ -573,6 +576,7 @@ impl Payload for TelescopeReplyMsg {
     fn check(&self) -> Result<(), String> {
         TelescopeRequest::from_u8(self.request).ok_or(format!("request {}", self.request))?;
         RefusalCode::from_u8(self.refusal).ok_or(format!("refusal {}", self.refusal))?;
+        PierSideCode::from_u8(self.pier_side).ok_or(format!("pier_side {}", self.pier_side))?;
         if let Some(s) = &self.status {
             s.check()?;
         }
@@ -710,7 +714,7 @@ mod tests {
             TelescopeCommandMsg::goto(f64::NAN, 0.0),
             TelescopeCommandMsg::track(TrackMode::Custom, 150.0, 0.0),
             TelescopeCommandMsg {
-                request: 13,
+                request: 14,
                 ..TelescopeCommandMsg::new(TelescopeRequest::Stop)
             },
             TelescopeCommandMsg {

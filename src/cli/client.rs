@@ -117,6 +117,14 @@ pub(crate) enum ClientCommand {
         #[arg(long)]
         az: f64,
     },
+    /// Which side of the pier a GOTO to this ICRS place now would put the tube on (nothing
+    /// moves): "pier_side" in the answer, or why it cannot go there.
+    Destination {
+        #[arg(long)]
+        ra: f64,
+        #[arg(long, allow_negative_numbers = true)]
+        dec: f64,
+    },
     /// Make the current pose the park position.
     SetPark,
     /// Change a mount setting: latitude, longitude (deg, east +), elevation (m), utc-offset
@@ -221,6 +229,15 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Settings => rt.block_on(remote::client_settings(&o))?,
+        ClientCommand::Destination { ra, dec } => {
+            use torus_protocol::can::TelescopeRequest;
+            let m = torus_protocol::remote::TelescopeCommandMsg {
+                ra_h: ra,
+                dec_deg: dec,
+                ..torus_protocol::remote::TelescopeCommandMsg::new(TelescopeRequest::Destination)
+            };
+            rt.block_on(remote::client_telescope(&o, m))?
+        }
         ClientCommand::GotoAltaz { alt, az } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::goto_altaz(alt, az);
             rt.block_on(remote::client_telescope(&o, m))?

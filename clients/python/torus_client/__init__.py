@@ -90,6 +90,11 @@ class Mount:
         """The tube points at this ICRS place now (a plate solve): a pointing observation."""
         return self.request("sync", ra_h=ra_h, dec_deg=dec_deg)
 
+    def destination_side_of_pier(self, ra_h: float, dec_deg: float) -> str:
+        """The pier side ("East", "West") a GOTO to this place now would use; nothing moves.
+        Raises Refused when it cannot go there at all (below the horizon, …)."""
+        return self.request("destination", ra_h=ra_h, dec_deg=dec_deg).pier_side
+
     def track(self, mode: str = "sidereal", ra_rate: float = 15.041067, dec_rate: float = 0.0):
         """off, sidereal, lunar, solar, king, or custom (ra_rate, dec_rate ″/s)."""
         return self.request(

@@ -20,6 +20,7 @@ REFUSALS = [
 REQUESTS = {
     "goto": 0, "track": 1, "stop": 2, "park": 3, "unpark": 4, "sync": 5, "clear_model": 6,
     "guide": 7, "move": 8, "goto_altaz": 9, "set_park": 10, "home": 11, "set": 12,
+    "destination": 13,
 }
 GUIDE_DIRECTIONS = {"north": 0, "south": 1, "east": 2, "west": 3}
 AXES = {"ascension": 0, "declination": 1}
@@ -174,6 +175,7 @@ class Reply:
 
     request: int
     refusal: str
+    pier_side: str  # the side a GOTO (or a destination query) leads to
     reason: str
     status: Optional[TelescopeStatus]
 
@@ -185,14 +187,14 @@ class Reply:
 def decode_reply(data: bytes) -> Reply:
     r = Reader(data)
     r.version("TelescopeReplyMsg")
-    request, refusal = r.u8(), r.u8()
+    request, refusal, side = r.u8(), r.u8(), r.u8()
     reason = r.string()
     tag = r.u8()
     if tag not in (0, 1):
         raise ValueError(f"option tag {tag}")
     status = read_status(r) if tag == 1 else None
     r.done()
-    return Reply(request, _name(REFUSALS, refusal), reason, status)
+    return Reply(request, _name(REFUSALS, refusal), _name(PIER_SIDES, side), reason, status)
 
 
 @dataclass

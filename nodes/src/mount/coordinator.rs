@@ -117,6 +117,8 @@ pub enum TelescopeCommand {
         key: SettingKey,
         value: f64,
     },
+    /// Which pier side a GOTO to this place now would use (nothing moves).
+    Destination(Star),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -213,6 +215,8 @@ pub struct MountCoordinator {
     utc_offset_s: f64,
     settings_changed: bool,
     side: Option<PierSide>,
+    /// A destination query's answer, for the reply.
+    answer_side: Option<PierSide>,
     pub refusal: RefusalCode,
     pub reason: String,
     /// Observed (HA, Dec) of the target at whole seconds, for interpolation.
@@ -287,6 +291,7 @@ impl MountCoordinator {
             offsets: [0.0; 2],
             utc_offset_s,
             settings_changed: false,
+            answer_side: None,
             side: None,
             refusal: RefusalCode::None,
             reason: String::new(),
@@ -800,6 +805,7 @@ impl MountCoordinator {
     pub fn command(&mut self, t: f64, cmd: TelescopeCommand) -> Result<(), String> {
         self.refusal = RefusalCode::None;
         self.reason.clear();
+        self.answer_side = None;
         match cmd {
             TelescopeCommand::Sync(star) => self.sync(t, star)?,
             TelescopeCommand::ClearModel => {
@@ -877,6 +883,10 @@ impl MountCoordinator {
             }
             TelescopeCommand::SetPark => self.set_park()?,
             TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
+            TelescopeCommand::Destination(star) => {
+                let side = self.destination(t, &star)?;
+                self.answer_side = Some(side);
+            }
             TelescopeCommand::Guide { direction, ms } => self.guide(t, direction, ms)?,
             TelescopeCommand::Move { axis, rate_deg_s } => self.move_axis(axis, rate_deg_s)?,
             TelescopeCommand::GotoAltAz { alt_deg, az_deg } => {
@@ -1258,6 +1268,38 @@ impl MountCoordinator {
         self.cache = [None; 2];
         self.settings_changed = true;
         Ok(())
+    }
+
+    /// The pier side the last command leads to: a destination query's answer, else the side
+    /// the mount is (or is slewing) on.
+    pub fn answer_side(&self) -> Option<PierSide> {
+        self.answer_side.or(self.side)
+    }
+
+    /// The pier side a GOTO to `star` starting at `t` would use, or why it cannot go there.
+    fn destination(&mut self, t: f64, star: &Star) -> Result<PierSide, String> {
+        if let Err(e) = star.validate() {
+            self.refuse(RefusalCode::InvalidTarget, e.to_string())?;
+        }
+        let Some(utc) = self.utc_at(t) else {
+            self.refuse(RefusalCode::NotReady, "no time reference yet".into())?;
+            return Err(String::new());
+        };
+        let (ha, dec) = match astro::observed_hadec(&self.setup.site, utc, star) {
+            Ok(v) => v,
+            Err(e) => {
+                self.refuse(RefusalCode::InvalidTarget, e.to_string())?;
+                return Err(String::new());
+            }
+        };
+        match self.setup.area.pose_for(ha, dec, None) {
+            Ok((_, side)) => Ok(side),
+            Err(e) => {
+                let code = Self::code_of(e.code);
+                self.refuse(code, e.reason)?;
+                Err(String::new())
+            }
+        }
     }
 
     /// Every slew starts here: the settle count starts afresh with it.

@@ -14,10 +14,21 @@ pub use coordinator::{
 };
 
 use torus_control::astro::{Star, Utc};
+use torus_control::mount::PierSide;
+use torus_control::pointing::Term;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    NodeRole, NodeState, SettingKey, TelescopeCommandKind, TelescopeRequest,
+    ModelTerm, NodeRole, NodeState, PierSideCode, SettingKey, TelescopeCommandKind,
+    TelescopeRequest,
 };
+
+fn side_code(side: Option<PierSide>) -> PierSideCode {
+    match side {
+        Some(PierSide::East) => PierSideCode::East,
+        Some(PierSide::West) => PierSideCode::West,
+        None => PierSideCode::Unknown,
+    }
+}
 use torus_protocol::nodes::NodeIds;
 
 use crate::bus::{BusError, CanBus};
@@ -213,13 +224,55 @@ impl MountCore {
             node: self.id,
             request,
             refusal: self.c.refusal,
+            pier_side: side_code(self.c.answer_side()),
         });
+        if matches!(
+            request,
+            TelescopeRequest::Sync | TelescopeRequest::ClearModel
+        ) {
+            for term in ModelTerm::ALL {
+                out.send(self.model_frame(*term));
+            }
+        }
         // Every listener learns a change at once (rate offsets are not persisted, so a Set is
         // answered with all the values either way).
         if matches!(request, TelescopeRequest::Set | TelescopeRequest::SetPark) {
             for key in SettingKey::ALL {
                 out.send(self.setting_frame(*key));
             }
+        }
+    }
+
+    /// One term of the pointing model in force.
+    fn model_frame(&self, term: ModelTerm) -> Message {
+        let m = self.c.pointing();
+        let observations = m.observations.len().min(255) as u8;
+        let (value, sigma) = match (term, &m.fit) {
+            (ModelTerm::Rms, Some(f)) => (f.rms_after_arcsec, f.rms_before_arcsec),
+            (ModelTerm::Rms, None) => (0.0, 0.0),
+            (t, fit) => {
+                let Some(t) = Term::parse(t.name()) else {
+                    return Message::TelescopeModelTerm {
+                        node: self.id,
+                        term,
+                        observations,
+                        value_arcsec: 0.0,
+                        sigma_arcsec: f32::NAN,
+                    };
+                };
+                let sigma = fit
+                    .as_ref()
+                    .and_then(|f| f.terms.iter().find(|x| x.term == t))
+                    .map_or(f64::NAN, |x| x.sigma);
+                (m.terms.get(t), sigma)
+            }
+        };
+        Message::TelescopeModelTerm {
+            node: self.id,
+            term,
+            observations,
+            value_arcsec: value as f32,
+            sigma_arcsec: sigma as f32,
         }
     }
 
@@ -355,6 +408,16 @@ impl NodeCore for MountCore {
                 self.command(cmd, TelescopeRequest::GotoAltAz, out);
                 true
             }
+            Message::TelescopeDestination {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == id => {
+                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
+                let cmd = TelescopeCommand::Destination(star);
+                self.command(cmd, TelescopeRequest::Destination, out);
+                true
+            }
             Message::TelescopeSet { node, key, value } if node == id => {
                 let cmd = TelescopeCommand::Set {
                     key,
@@ -373,10 +436,13 @@ impl NodeCore for MountCore {
             // Motion first: a listener that builds its view on the status frame has it fresh.
             out.send(self.c.motion(id, self.t));
             out.send(self.c.status(id));
-            // One setting in turn with each status: all of them within a second.
-            let keys = SettingKey::ALL;
-            self.next_setting = (self.next_setting + 1) % keys.len();
-            out.send(self.setting_frame(keys[self.next_setting]));
+            // One setting or model term in turn with each status: all within two seconds.
+            let (keys, terms) = (SettingKey::ALL, ModelTerm::ALL);
+            self.next_setting = (self.next_setting + 1) % (keys.len() + terms.len());
+            out.send(match keys.get(self.next_setting) {
+                Some(k) => self.setting_frame(*k),
+                None => self.model_frame(terms[self.next_setting - keys.len()]),
+            });
         }
     }
 

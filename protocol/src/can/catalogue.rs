@@ -361,12 +361,14 @@ catalogue! {
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
-    /// From mount node `node`: the verdict on each telescope command, in the order received.
+    /// From mount node `node`: the verdict on each telescope command, in the order received,
+    /// and the pier side it leads to (a GOTO's or a `TelescopeDestination`'s; protocol 4).
     TelescopeReply = 0x10, broadcast: false, Mount, Itself,
-        "Verdict on each telescope command, in the order received" {
+        "Verdict on each telescope command, in the order received, and the pier side it leads to" {
         node: u8 => NodeId, "node", "";
         request: TelescopeRequest => Enum<TelescopeRequest>, "request", "";
         refusal: RefusalCode => Enum<RefusalCode>, "refusal", "";
+        pier_side: PierSideCode => Enum<PierSideCode>, "pier_side", "";
     }
     /// To mount node `node`: the telescope points at this ICRS place now (a plate solve, or a
     /// centred star): a pointing observation for the model (protocol 3).
@@ -433,5 +435,26 @@ catalogue! {
         reserved2 => Reserved, "reserved2", "";
         reserved3 => Reserved, "reserved3", "";
         value: f32 => Real<Bounded>, "value", "";
+    }
+    /// To mount node `node`: on which side of the pier would a GOTO to this ICRS place now
+    /// put the tube? Answered by a `TelescopeReply` with the side (or why it cannot go);
+    /// nothing moves (ASCOM's DestinationSideOfPier; protocol 4).
+    TelescopeDestination = 0x18, broadcast: false, Mount, Bridge,
+        "Which pier side a GOTO to this ICRS place (RA h, Dec deg) would use; nothing moves" {
+        node: u8 => NodeId, "node", "";
+        ra_h: f32 => Real<RaHours>, "ra", "h";
+        dec_deg: f32 => Real<DecDeg>, "dec", "deg";
+    }
+    /// From mount node `node`: one term of the pointing model in force (arcsec) with its
+    /// uncertainty (0.1″; 6553.5 = not fitted), and the observations it rests on; term `Rms`
+    /// carries the fit's sky RMS after (value) and before (sigma). Sent after every sync or
+    /// clear, and in turn with the status (protocol 4).
+    TelescopeModelTerm = 0x19, broadcast: false, Mount, Itself,
+        "A pointing-model term (arcsec) with its uncertainty, and the observation count" {
+        node: u8 => NodeId, "node", "";
+        term: ModelTerm => Enum<ModelTerm>, "term", "";
+        observations: u8 => Plain<u8>, "observations", "";
+        value_arcsec: f32 => Real<Bounded>, "value", "arcsec";
+        sigma_arcsec: f32 => Tenths, "sigma", "0.1 arcsec";
     }
 }

@@ -262,6 +262,7 @@ wire_enum!(
         SetPark = 10,
         Home = 11,
         Set = 12,
+        Destination = 13,
     }
 );
 wire_enum!(
@@ -335,6 +336,10 @@ wire_enum!(
         ParkRa = 8,
         ParkDec = 9,
     }
+);
+wire_enum!(
+    /// The pointing model's terms on the bus (TPOINT names), and the fit's RMS.
+    ModelTerm { IH = 0, ID = 1, CH = 2, NP = 3, MA = 4, ME = 5, TF = 6, DAF = 7, Rms = 8 }
 );
 wire_enum!(
     /// Pulse-guide directions as ASCOM numbers them: north = +Dec, east = +RA.

@@ -134,6 +134,7 @@ pub(crate) fn samples() -> Vec<Message> {
             node: 10,
             request: TelescopeRequest::Goto,
             refusal: RefusalCode::Collision,
+            pier_side: PierSideCode::West,
         },
         Message::TelescopeSync {
             node: 10,
@@ -171,6 +172,18 @@ pub(crate) fn samples() -> Vec<Message> {
             node: 10,
             key: SettingKey::Longitude,
             value: -74.0661,
+        },
+        Message::TelescopeDestination {
+            node: 10,
+            ra_h: 5.9195,
+            dec_deg: 7.4071,
+        },
+        Message::TelescopeModelTerm {
+            node: 10,
+            term: ModelTerm::MA,
+            observations: 20,
+            value_arcsec: 122.3,
+            sigma_arcsec: 2.0,
         },
     ]
 }
@@ -223,7 +236,7 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// carries the version, 4.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
-    let golden: [(u16, &str); 24] = [
+    let golden: [(u16, &str); 26] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
@@ -240,7 +253,7 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x14D, "01"),
         (0x14E, "030101017D000F00"),
         (0x14F, "000000000000B442"),
-        (0x150, "0002"),
+        (0x150, "000201"),
         // Protocol 3: TelescopeSync.
         (0x151, "8B6CBD40F706ED40"),
         // Protocol 4: guide, move, motion, alt/az.
@@ -250,6 +263,8 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x155, "0000364200E0B343"),
         (0x156, "03000000000020C0"),
         (0x157, "01000000D82194C2"),
+        (0x158, "8B6CBD40F706ED40"),
+        (0x159, "04149A99F4421400"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -515,8 +530,30 @@ fn layout_table_describes_the_encoded_bytes() {
                 vec![(key as u8).into(), 0.0, 0.0, 0.0, value.into()]
             }
             Message::TelescopeReply {
-                request, refusal, ..
-            } => vec![(request as u8).into(), (refusal as u8).into()],
+                request,
+                refusal,
+                pier_side,
+                ..
+            } => vec![
+                (request as u8).into(),
+                (refusal as u8).into(),
+                (pier_side as u8).into(),
+            ],
+            Message::TelescopeDestination { ra_h, dec_deg, .. } => {
+                vec![ra_h.into(), dec_deg.into()]
+            }
+            Message::TelescopeModelTerm {
+                term,
+                observations,
+                value_arcsec,
+                sigma_arcsec,
+                ..
+            } => vec![
+                (term as u8).into(),
+                observations.into(),
+                value_arcsec.into(),
+                (f64::from(sigma_arcsec) * 10.0).round(),
+            ],
             Message::TelescopeStatus {
                 state,
                 pier_side,
