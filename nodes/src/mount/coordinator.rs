@@ -140,6 +140,13 @@ struct Pulse {
     end: f64,
 }
 
+impl Pulse {
+    /// How far the pulse has moved the target by `t`, ″.
+    fn moved_by(&self, t: f64) -> f64 {
+        self.rate * (t.min(self.end) - self.start).max(0.0)
+    }
+}
+
 /// Manual motion of one axis: the rate asked for, the rate reached (ramped at the slew
 /// acceleration), and the angle moved so far, on top of the target or the hold position.
 /// Once at rest, the axis stays on the velocity loop until it has settled on the new place,
@@ -403,10 +410,7 @@ impl MountCoordinator {
             return self.refuse(RefusalCode::InvalidTarget, e.to_string());
         }
         if self.activity == Activity::Parked {
-            return self.refuse(
-                RefusalCode::Parked,
-                "the telescope is parked: unpark first".into(),
-            );
+            return self.refuse_parked();
         }
         if let Err(e) = self.ready() {
             return self.refuse(RefusalCode::NotReady, e);
@@ -544,15 +548,10 @@ impl MountCoordinator {
         let mut g = self.guided;
         for (k, p) in self.pulses.iter().enumerate() {
             if let Some(p) = p {
-                g[k] += p.rate * (t.min(p.end) - p.start).max(0.0);
+                g[k] += p.moved_by(t);
             }
         }
         g
-    }
-
-    /// True while a guide pulse is in progress on the axis (0 RA, 1 Dec).
-    pub fn is_guiding(&self, axis: usize) -> bool {
-        self.pulses.get(axis).is_some_and(Option::is_some)
     }
 
     /// Bits 0–3: a pulse north, south, east, west in progress.
@@ -584,9 +583,13 @@ impl MountCoordinator {
         )
     }
 
-    /// The park position in force, axis angles.
-    pub fn park_pose(&self) -> AxisAngles {
-        self.park
+    /// A new anchor taken at `t` already includes the guiding so far: pulses in progress go
+    /// on from there.
+    fn guiding_is_in_the_target(&mut self, t: f64) {
+        self.guided = [0.0; 2];
+        for p in self.pulses.iter_mut().flatten() {
+            p.start = t.min(p.end);
+        }
     }
 
     /// Forget guiding and manual motion (a new target, a stop, a takeover).
@@ -604,7 +607,7 @@ impl MountCoordinator {
             if let Some(p) = self.pulses[k]
                 && t >= p.end
             {
-                self.guided[k] += p.rate * (p.end - p.start);
+                self.guided[k] += p.moved_by(t);
                 self.pulses[k] = None;
             }
             let m = &mut self.moves[k];
@@ -708,11 +711,7 @@ impl MountCoordinator {
         match self.activity {
             Activity::Tracking => {
                 let (ha, dec, side) = self.sky_of(axes).to_hadec();
-                // Guiding so far is in the new target: pulses in progress go on from here.
-                self.guided = [0.0; 2];
-                for p in self.pulses.iter_mut().flatten() {
-                    p.start = t.min(p.end);
-                }
+                self.guiding_is_in_the_target(t);
                 self.target = Some(Target::Here { ha, dec, since: t });
                 self.cache = [None; 2];
                 self.side = Some(side);
@@ -733,6 +732,13 @@ impl MountCoordinator {
         self.reason = reason.clone();
         self.report.refused += 1;
         Err(reason)
+    }
+
+    fn refuse_parked(&mut self) -> Result<(), String> {
+        self.refuse(
+            RefusalCode::Parked,
+            "the telescope is parked: unpark first".into(),
+        )
     }
 
     fn code_of(r: Refusal) -> RefusalCode {
@@ -829,57 +835,14 @@ impl MountCoordinator {
                 if self.activity == Activity::Parked {
                     return Ok(());
                 }
-                if let Err(e) = self.ready() {
-                    return self.refuse(RefusalCode::NotReady, e);
-                }
-                let Some(from) = self.measured_axes() else {
-                    return self.refuse(RefusalCode::NotReady, "no telemetry".into());
-                };
-                let park = self.park;
-                if let Err(e) = self.setup.area.check_path(from, park) {
-                    return self.refuse(
-                        Self::code_of(e.code),
-                        format!("the path to park is blocked: {}", e.reason),
-                    );
-                }
-                let slew = Slew::new(
-                    from,
-                    park,
-                    self.setup.slew_velocity_deg_s,
-                    self.setup.slew_acceleration_deg_s2,
-                );
-                self.clear_motion();
-                self.start_slew(slew, t, After::Park, false);
+                self.slew_to_pose(t, self.park, "to park", After::Park)?;
             }
             TelescopeCommand::Home => {
                 if self.activity == Activity::Parked {
-                    return self.refuse(
-                        RefusalCode::Parked,
-                        "the telescope is parked: unpark first".into(),
-                    );
+                    return self.refuse_parked();
                 }
-                if let Err(e) = self.ready() {
-                    return self.refuse(RefusalCode::NotReady, e);
-                }
-                let Some(from) = self.measured_axes() else {
-                    return self.refuse(RefusalCode::NotReady, "no telemetry".into());
-                };
-                let home = self.park_axes();
-                if let Err(e) = self.setup.area.check_path(from, home) {
-                    return self.refuse(
-                        Self::code_of(e.code),
-                        format!("the path home is blocked: {}", e.reason),
-                    );
-                }
-                let slew = Slew::new(
-                    from,
-                    home,
-                    self.setup.slew_velocity_deg_s,
-                    self.setup.slew_acceleration_deg_s2,
-                );
-                self.clear_motion();
+                self.slew_to_pose(t, self.park_axes(), "home", After::Stop)?;
                 self.target = None;
-                self.start_slew(slew, t, After::Stop, false);
             }
             TelescopeCommand::SetPark => self.set_park()?,
             TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
@@ -1006,10 +969,7 @@ impl MountCoordinator {
         }
         match self.activity {
             Activity::Parked => {
-                return self.refuse(
-                    RefusalCode::Parked,
-                    "the telescope is parked: unpark first".into(),
-                );
+                return self.refuse_parked();
             }
             Activity::Slewing { .. } => {
                 return self.refuse(
@@ -1033,7 +993,7 @@ impl MountCoordinator {
         };
         // A new pulse on an axis replaces the one in progress, which counts up to now.
         if let Some(p) = self.pulses[k] {
-            self.guided[k] += p.rate * (t.min(p.end) - p.start).max(0.0);
+            self.guided[k] += p.moved_by(t);
         }
         self.pulses[k] = Some(Pulse {
             rate: sign * self.setup.guide_rate_arcsec_s[k],
@@ -1063,10 +1023,7 @@ impl MountCoordinator {
         }
         match self.activity {
             Activity::Parked => {
-                return self.refuse(
-                    RefusalCode::Parked,
-                    "the telescope is parked: unpark first".into(),
-                );
+                return self.refuse_parked();
             }
             Activity::Slewing { .. } => {
                 return self.refuse(
@@ -1109,10 +1066,7 @@ impl MountCoordinator {
             );
         }
         if self.activity == Activity::Parked {
-            return self.refuse(
-                RefusalCode::Parked,
-                "the telescope is parked: unpark first".into(),
-            );
+            return self.refuse_parked();
         }
         if let Err(e) = self.ready() {
             return self.refuse(RefusalCode::NotReady, e);
@@ -1151,11 +1105,7 @@ impl MountCoordinator {
                 dec: hd.1,
                 since: t,
             });
-            // The guiding so far is in the new anchor.
-            self.guided = [0.0; 2];
-            for p in self.pulses.iter_mut().flatten() {
-                p.start = t.min(p.end);
-            }
+            self.guiding_is_in_the_target(t);
         }
         self.cache = [None; 2];
     }
@@ -1300,6 +1250,38 @@ impl MountCoordinator {
                 Err(String::new())
             }
         }
+    }
+
+    /// Park and home: a slew to a fixed pose (`path` names it in the refusal), when the axes
+    /// are ready and the way there is clear.
+    fn slew_to_pose(
+        &mut self,
+        t: f64,
+        pose: AxisAngles,
+        path: &str,
+        then: After,
+    ) -> Result<(), String> {
+        if let Err(e) = self.ready() {
+            return self.refuse(RefusalCode::NotReady, e);
+        }
+        let Some(from) = self.measured_axes() else {
+            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+        };
+        if let Err(e) = self.setup.area.check_path(from, pose) {
+            return self.refuse(
+                Self::code_of(e.code),
+                format!("the path {path} is blocked: {}", e.reason),
+            );
+        }
+        let slew = Slew::new(
+            from,
+            pose,
+            self.setup.slew_velocity_deg_s,
+            self.setup.slew_acceleration_deg_s2,
+        );
+        self.clear_motion();
+        self.start_slew(slew, t, then, false);
+        Ok(())
     }
 
     /// Every slew starts here: the settle count starts afresh with it.
