@@ -49,6 +49,11 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
                 "declination": limits_json(cfg, Axis::Declination),
             },
             "bridge": &cfg.bridge,
+            // What gateways tell their clients (ASCOM's AxisRates, INDI's slew rates).
+            "telescope": {
+                "slew_velocity_deg_s": cfg.mount.slew_velocity_deg_s,
+                "move_rate_min_deg_s": torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
+            },
             "protocol": {"can": torus_protocol::can::VERSION, "remote": torus_protocol::remote::VERSION},
         }),
     );
@@ -71,6 +76,7 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
         telescope: Some(torus_bridge::TelescopeView {
             frame: cfg.frame()?,
             area: cfg.mount.working_area(),
+            site: cfg.site,
         }),
     })
 }
@@ -255,6 +261,11 @@ pub fn telescope_json(t: &torus_protocol::remote::TelescopeStatusMsg) -> serde_j
             "east": t.guiding & 4 != 0, "west": t.guiding & 8 != 0,
         },
         "moving": {"ascension": t.moving & 1 != 0, "declination": t.moving & 2 != 0},
+        "tracking": t.tracking(),
+        "at_home": t.at_home(),
+        "position": t.position().map(|(ra, dec)| json!({"ra_h": ra, "dec_deg": dec})),
+        "utc_unix_s": t.utc_unix_s,
+        "lst_h": t.lst_h,
     })
 }
 

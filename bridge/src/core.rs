@@ -106,8 +106,14 @@ pub struct BridgeCore {
     target: Option<(f32, f32)>,
     /// The mount's state from its last status (`None`: no mount heard).
     mount_state: Option<TelescopeState>,
-    /// The mount's last TelescopeMotion: guiding bits, moving bits.
-    motion: (u8, u8),
+    /// The mount's last TelescopeMotion: guiding bits, moving bits, flags.
+    motion: (u8, u8, u8),
+    /// Where the tube points (ICRS RA h, Dec deg; alt, az deg) from the frames the mount
+    /// sends before each status, used by that status only.
+    position: Option<(f64, f64)>,
+    horizontal: Option<(f64, f64)>,
+    /// The mount's UTC, Unix seconds, as last reported.
+    clock: Option<f64>,
     /// Queries the mount has answered, waiting for the status it sends right after its
     /// reply (so the answer carries the state the command led to).
     answered: Vec<(u64, TelescopeRequest, RefusalCode, String)>,
@@ -140,7 +146,10 @@ impl BridgeCore {
             pending: VecDeque::new(),
             target: None,
             mount_state: None,
-            motion: (0, 0),
+            motion: (0, 0, 0),
+            position: None,
+            horizontal: None,
+            clock: None,
             answered: Vec::new(),
             last_telescope: None,
             reply_side: PierSideCode::Unknown,
@@ -277,6 +286,20 @@ impl BridgeCore {
         }
     }
 
+    /// The local apparent sidereal time (h) at `utc` (Unix seconds) at the site as the mount
+    /// reports it.
+    fn sidereal_time(&self, utc: f64) -> Option<f64> {
+        let t = self.cfg.telescope.as_ref()?;
+        let mut site = t.site;
+        let [lat, lon, elev, ..] = self.settings;
+        site.latitude_deg = lat.unwrap_or(site.latitude_deg);
+        site.longitude_deg = lon.unwrap_or(site.longitude_deg);
+        site.height_m = elev.unwrap_or(site.height_m);
+        let utc = torus_control::astro::Utc::from_unix(utc).ok()?;
+        let (_, _, last) = torus_control::astro::sidereal_time(&site, utc).ok()?;
+        Some(last.rem_euclid(24.0))
+    }
+
     /// A frame from the bus.
     pub fn on_frame(&mut self, now: Duration, m: Message, out: &mut Vec<Out>) {
         let ids = self.cfg.ids;
@@ -315,8 +338,26 @@ impl BridgeCore {
                 node,
                 guiding,
                 moving,
+                flags,
                 ..
-            } if node == ids.mount => self.motion = (guiding, moving),
+            } if node == ids.mount => self.motion = (guiding, moving, flags),
+            Message::TelescopePosition {
+                node,
+                ra_h,
+                dec_deg,
+            } if node == ids.mount => self.position = Some((ra_h.into(), dec_deg.into())),
+            Message::TelescopeHorizontal {
+                node,
+                alt_deg,
+                az_deg,
+            } if node == ids.mount => self.horizontal = Some((alt_deg.into(), az_deg.into())),
+            Message::TelescopeClock {
+                node,
+                utc_s,
+                utc_us,
+            } if node == ids.mount => {
+                self.clock = Some(f64::from(utc_s) + f64::from(utc_us) * 1e-6);
+            }
             Message::TelescopeSetting { node, key, value } if node == ids.mount => {
                 let (k, v) = (key as usize, f64::from(value));
                 let changed = self.settings[k] != Some(v);
@@ -342,6 +383,15 @@ impl BridgeCore {
                     (ra, dec) = (a.ra_deg, a.dec_deg);
                     (alt, az) = t.area.altaz(a);
                 }
+                if let Some(h) = self.horizontal.take() {
+                    (alt, az) = h;
+                }
+                let position = self.position.take();
+                let utc = self.clock.unwrap_or(0.0);
+                let lst = self
+                    .clock
+                    .and_then(|u| self.sidereal_time(u))
+                    .unwrap_or(0.0);
                 if refusal == RefusalCode::TargetLost && self.telescope_reason.is_empty() {
                     self.telescope_reason = refusal_text(refusal).to_string();
                 }
@@ -369,6 +419,12 @@ impl BridgeCore {
                     az_deg: az,
                     guiding: self.motion.0,
                     moving: self.motion.1,
+                    flags: self.motion.2,
+                    has_position: u8::from(position.is_some()),
+                    ra_h: position.map_or(0.0, |p| p.0),
+                    dec_deg: position.map_or(0.0, |p| p.1),
+                    utc_unix_s: utc,
+                    lst_h: lst,
                 };
                 self.last_telescope = Some(msg.clone());
                 out.push(Out::TelescopeStatus(msg));
@@ -815,6 +871,87 @@ mod tests {
             s.last_rejection
                 .starts_with("torus/axis/ascension/setpoint:"),
             "{s:?}"
+        );
+    }
+
+    /// Where the tube points and the mount's clock reach the status built on the frame
+    /// that follows them; a status without a position frame before it has none.
+    #[test]
+    fn the_status_carries_the_mounts_position_clock_flags_and_sidereal_time() {
+        use torus_control::{astro, mount::MountFrame, paper};
+        let mut c = core();
+        c.cfg.telescope = Some(crate::TelescopeView {
+            frame: MountFrame {
+                park: paper::PARK_DEG,
+            },
+            area: paper::working_area(),
+            site: paper::site(),
+        });
+        let node = NodeIds::default().mount;
+        let status = Message::TelescopeStatus {
+            node,
+            state: TelescopeState::Tracking,
+            pier_side: torus_protocol::can::PierSideCode::West,
+            track: TrackMode::Sidereal,
+            refusal: RefusalCode::None,
+            time_to_target_s: 0.0,
+            following_error_arcsec: 0.0,
+        };
+        let utc = astro::Utc::parse_rfc3339("2026-12-12T03:00:00.25Z").expect("utc");
+        let mut out = vec![];
+        for m in [
+            Message::TelescopeMotion {
+                node,
+                guiding: 0,
+                moving: 0,
+                guide_left_ra_ms: 0,
+                guide_left_dec_ms: 0,
+                flags: 1,
+            },
+            Message::TelescopeClock {
+                node,
+                utc_s: utc.unix_seconds().floor() as u32,
+                utc_us: 250_000,
+            },
+            Message::TelescopePosition {
+                node,
+                ra_h: 5.9195,
+                dec_deg: 7.4071,
+            },
+            Message::TelescopeHorizontal {
+                node,
+                alt_deg: 40.5,
+                az_deg: 80.25,
+            },
+            status,
+            status,
+        ] {
+            c.on_frame(ms(0), m, &mut out);
+        }
+        let st: Vec<_> = out
+            .iter()
+            .filter_map(|o| match o {
+                Out::TelescopeStatus(s) => Some(s.clone()),
+                _ => None,
+            })
+            .collect();
+        let [first, second] = &st[..] else {
+            panic!("{out:?}")
+        };
+        assert!(first.tracking() && !first.at_home());
+        let (ra, dec) = first.position().expect("position");
+        assert!((ra - 5.9195).abs() < 1e-6 && (dec - 7.4071).abs() < 1e-5);
+        assert_eq!((first.alt_deg, first.az_deg), (40.5, 80.25));
+        assert!((first.utc_unix_s - utc.unix_seconds()).abs() < 1e-6);
+        let (_, _, lst) = astro::sidereal_time(&paper::site(), utc).expect("lst");
+        assert!(
+            (first.lst_h - lst.rem_euclid(24.0)).abs() < 1e-9,
+            "{first:?}"
+        );
+        assert_eq!(second.position(), None);
+        assert_eq!(
+            TelescopeStatusMsg::decode(&first.encode()),
+            Ok(first.clone())
         );
     }
 

@@ -22,7 +22,9 @@ use torus_protocol::remote::{
 use zenoh::bytes::Encoding;
 
 mod core;
+pub mod link;
 pub use core::{BridgeCore, Out, REPLY_TIMEOUT};
+pub use link::{LinkError, LinkOptions, MountLink, MountView};
 
 pub use zenoh;
 
@@ -68,6 +70,9 @@ pub struct BridgeConfig {
 pub struct TelescopeView {
     pub frame: torus_control::mount::MountFrame,
     pub area: torus_control::mount::WorkingArea,
+    /// The site as configured (its UT1−UTC and weather); latitude, longitude and elevation
+    /// follow the mount's settings as it reports them. For the sidereal time in the status.
+    pub site: torus_control::astro::Site,
 }
 
 #[derive(Debug, Clone, Default, serde::Serialize)]

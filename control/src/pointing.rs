@@ -452,6 +452,13 @@ impl PointingModel {
     /// Add an observation and refit; on a refused fit nothing changes.
     pub fn add(&mut self, obs: Observation, lat_deg: f64) -> Result<&Fit, PointingError> {
         let mut all = self.observations.clone();
+        // A new solve where the axes were already observed replaces the old one (the latest
+        // says where the tube points there; two contradicting each other at one pose would be
+        // averaged). A client syncing back after a test offset (ConformU) gets its place back.
+        all.retain(|o| {
+            (o.mount.ra_deg - obs.mount.ra_deg).abs() > SUPERSEDE_DEG
+                || (o.mount.dec_deg - obs.mount.dec_deg).abs() > SUPERSEDE_DEG
+        });
         all.push(obs);
         if all.len() > MAX_OBSERVATIONS {
             all.remove(0);
@@ -463,10 +470,27 @@ impl PointingModel {
     }
 }
 
+/// Axis angles within this of an earlier observation's (both axes) replace it, deg.
+pub const SUPERSEDE_DEG: f64 = 0.5;
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::mount::PierSide;
+
+    /// A sync at the pose of an earlier one replaces it: a 60′ test offset and the sync back
+    /// leave the model where it was, not halfway.
+    #[test]
+    fn a_sync_at_the_same_pose_replaces_the_earlier_one() {
+        let mount = AxisAngles::from_hadec(-15.0, 10.0, PierSide::West);
+        let mut m = PointingModel::default();
+        let off = AxisAngles::from_hadec(-15.0, 11.0, PierSide::West);
+        m.add(Observation { mount, sky: off }, LAT).expect("fit");
+        m.add(Observation { mount, sky: mount }, LAT).expect("fit");
+        assert_eq!(m.observations.len(), 1);
+        let back = m.terms.to_ideal(mount, LAT);
+        assert!((back.dec_deg - mount.dec_deg).abs() < 1e-9, "{back:?}");
+    }
 
     const LAT: f64 = 4.6015;
 

@@ -140,6 +140,30 @@ impl Telescope {
             .expect("status")
     }
 
+    /// The next TelescopePosition frame's ICRS place.
+    async fn reported_position(&mut self) -> (f32, f32) {
+        match self
+            .tool
+            .wait_for(LONG, |m| matches!(m, Message::TelescopePosition { .. }))
+            .await
+        {
+            Some(Message::TelescopePosition { ra_h, dec_deg, .. }) => (ra_h, dec_deg),
+            other => panic!("no position frame: {other:?}"),
+        }
+    }
+
+    /// The flags of the next TelescopeMotion frame (bit 0 tracking, bit 1 at home).
+    async fn motion_flags(&mut self) -> u8 {
+        match self
+            .tool
+            .wait_for(LONG, |m| matches!(m, Message::TelescopeMotion { .. }))
+            .await
+        {
+            Some(Message::TelescopeMotion { flags, .. }) => flags,
+            other => panic!("no motion frame: {other:?}"),
+        }
+    }
+
     /// SYNCs until a status matches (None after `max` cycles).
     async fn until(&mut self, max: u32, pred: impl Fn(&Message) -> bool) -> Option<u32> {
         self.tool
@@ -247,6 +271,13 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
         "slew {slewed} s, planned {time_to_target_s} s"
     );
     let tracking_from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    let just_arrived = scope.reported_position().await;
+    let off = separation_arcsec(
+        (f64::from(just_arrived.0) * 15.0, f64::from(just_arrived.1)),
+        (BETELGEUSE.0 * 15.0, BETELGEUSE.1),
+    );
+    eprintln!("reported position {off:.2}″ from the target as tracking starts");
+    assert!(off < 16.0, "{just_arrived:?}: {off}″");
     // Ten minutes of tracking.
     scope.tool.wait_syncs(60_000, LONG).await.expect("SYNC");
     let Message::TelescopeStatus {
@@ -258,6 +289,40 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
         unreachable!()
     };
     assert_eq!(state, TelescopeState::Tracking);
+    // What every client reports: the place the mount says it points at (through its model,
+    // none here) is the target, within ConformU's 10″; the mount's clock is the epoch plus
+    // the simulated time; the tracking flag is set.
+    let (mut place, mut clock, mut flags) = (None, None, None);
+    scope
+        .tool
+        .wait_for(LONG, |m| {
+            match *m {
+                Message::TelescopePosition { ra_h, dec_deg, .. } => place = Some((ra_h, dec_deg)),
+                Message::TelescopeClock { utc_s, utc_us, .. } => {
+                    clock = Some(f64::from(utc_s) + f64::from(utc_us) * 1e-6)
+                }
+                Message::TelescopeMotion { flags: f, .. } => flags = Some(f),
+                _ => {}
+            }
+            place.is_some() && clock.is_some() && flags.is_some()
+        })
+        .await
+        .expect("position, clock and motion frames");
+    let (ra, dec) = place.expect("place");
+    let off = separation_arcsec(
+        (f64::from(ra) * 15.0, f64::from(dec)),
+        (BETELGEUSE.0 * 15.0, BETELGEUSE.1),
+    );
+    eprintln!("reported position {off:.2}″ from the target after 10 min of tracking");
+    assert!(off < 10.0, "reported {ra} h {dec}°: {off}″ from the target");
+    let elapsed = f64::from(lock(&scope.sys.plant).cycle(0).expect("cycle")) * 0.01;
+    let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch").unix_seconds();
+    let clock = clock.expect("clock");
+    assert!(
+        (clock - epoch - elapsed).abs() < 0.5,
+        "{clock} vs {epoch} + {elapsed}"
+    );
+    assert_eq!(flags, Some(1), "tracking, not at home");
     // Steady tracking: from 2 minutes on.
     let settle = 12_000;
     let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
@@ -665,6 +730,13 @@ async fn syncs_on_twenty_stars_fit_a_model_that_lands_the_next_twenty_gotos() {
     );
 }
 
+/// The axes as the plant has them (true angles, not the quantised encoders).
+fn true_axes(scope: &Telescope) -> AxisAngles {
+    let p = lock(&scope.sys.plant);
+    let last = |i| p.history(i).last().map_or(0.0, |s| s.position_deg);
+    scope.setup.frame.axes([last(0), last(1)])
+}
+
 /// Mean offset of the true pointing (plant angles, not the quantised encoder) from `star`
 /// over cycles `from..to`: (hour angle, declination), arcsec.
 fn mean_offset(scope: &Telescope, star: Star, from: u32, to: u32) -> (f64, f64) {
@@ -835,11 +907,6 @@ async fn manual_moves_alt_az_slews_and_home() {
         axis,
         rate_deg_s,
     };
-    let true_axes = |scope: &Telescope| {
-        let p = lock(&scope.sys.plant);
-        let last = |i| p.history(i).last().map_or(0.0, |s| s.position_deg);
-        scope.setup.frame.axes([last(0), last(1)])
-    };
     scope.command(TelescopeCommandKind::Unpark).await;
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
@@ -941,6 +1008,23 @@ async fn manual_moves_alt_az_slews_and_home() {
         })
         .await
         .expect("stopped after the alt/az slew");
+    // Where the mount says it points once stopped, as a client shows it (ConformU reads it
+    // as soon as Slewing is false): the encoders' reading at rest, so within the settle band
+    // of each axis (0.003°, under one 12.76″ count): 15″ on the sky at most.
+    let reported = scope
+        .tool
+        .wait_for(LONG, |m| matches!(m, Message::TelescopeHorizontal { .. }))
+        .await;
+    let Some(Message::TelescopeHorizontal {
+        alt_deg, az_deg, ..
+    }) = reported
+    else {
+        panic!("no horizontal frame: {reported:?}");
+    };
+    let off = separation_arcsec((az_deg.into(), alt_deg.into()), (120.0, 45.0));
+    eprintln!("reported alt/az {alt_deg:.4}°, {az_deg:.4}° ({off:.1}″ from the request)");
+    assert!(off < 16.0, "reported {alt_deg}, {az_deg}");
+    assert_eq!(scope.motion_flags().await, 0, "stopped: not tracking");
     scope.tool.wait_syncs(2000, LONG).await.expect("SYNC");
     let (alt, az) = scope.setup.area.altaz(true_axes(&scope));
     eprintln!("alt/az slew to 45°, 120°: at {alt:.3}°, {az:.3}°");
@@ -969,6 +1053,7 @@ async fn manual_moves_alt_az_slews_and_home() {
         (home.ra_deg - park[0]).abs() < 0.01 && (home.dec_deg - park[1]).abs() < 0.01,
         "{home:?}"
     );
+    assert_eq!(scope.motion_flags().await, 2, "at home");
     scope.shutdown().await;
 }
 
@@ -1132,4 +1217,67 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
         ),
         (2.5, 10.0, 2650.0)
     );
+}
+
+/// A sync moves nothing (ASCOM's rule, and ConformU's 60′ test): tracking goes on from the
+/// synced place, the mount reports that place at once and keeps reporting it, and the axes
+/// only track. A second sync back restores the first place.
+#[tokio::test(start_paused = true)]
+async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
+    let mut scope = Telescope::start(mount()).await;
+    let node = NodeIds::default().mount;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until(20_000, |m| {
+            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
+        })
+        .await
+        .expect("tracking after the slew");
+    scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
+    let before = true_axes(&scope);
+    // 60′ north of where it points.
+    let synced = (BETELGEUSE.0, BETELGEUSE.1 + 1.0);
+    scope
+        .tool
+        .send(Message::TelescopeSync {
+            node,
+            ra_h: synced.0 as f32,
+            dec_deg: synced.1 as f32,
+        })
+        .await;
+    let reply = scope
+        .tool
+        .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
+        .await;
+    assert!(
+        matches!(
+            reply,
+            Some(Message::TelescopeReply {
+                refusal: RefusalCode::None,
+                ..
+            })
+        ),
+        "{reply:?}"
+    );
+    let sky = |p: (f32, f32)| (f64::from(p.0) * 15.0, f64::from(p.1));
+    let now = scope.reported_position().await;
+    let off = separation_arcsec(sky(now), (synced.0 * 15.0, synced.1));
+    eprintln!("reported {off:.1}″ from the synced place right after the sync");
+    assert!(off < 16.0, "{now:?}");
+    // Half a minute on: still there, and the axes moved only by tracking (7.5′ of RA).
+    scope.tool.wait_syncs(3000, LONG).await.expect("SYNC");
+    let later = scope.reported_position().await;
+    let off = separation_arcsec(sky(later), (synced.0 * 15.0, synced.1));
+    let after = true_axes(&scope);
+    eprintln!(
+        "30 s later: {off:.1}″ from it; Dec axis moved {:.1}″",
+        (after.dec_deg - before.dec_deg).abs() * 3600.0
+    );
+    assert!(off < 16.0, "{later:?}");
+    assert!(
+        (after.dec_deg - before.dec_deg).abs() * 3600.0 < 30.0,
+        "{before:?} → {after:?}"
+    );
+    scope.shutdown().await;
 }

@@ -37,7 +37,7 @@ use crate::can::{
     SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 
 /// Default key prefix.
 pub const PREFIX: &str = "torus";
@@ -520,15 +520,51 @@ pub struct TelescopeStatusMsg {
     pub target_dec_deg: f64,
     pub time_to_target_s: f32,
     pub following_error_arcsec: f32,
-    /// Mechanical axis angles and where the tube points (from the axes' telemetry).
+    /// Mechanical axis angles (from the axes' telemetry).
     pub axis_ra_deg: f64,
     pub axis_dec_deg: f64,
+    /// Where the tube points: the mount's observed altitude and azimuth (through its pointing
+    /// model; from the mechanical axes until the mount reports them).
     pub alt_deg: f64,
     pub az_deg: f64,
     /// Guide pulses in progress: bits 0–3 = north, south, east, west (version 2).
     pub guiding: u8,
     /// Manual motion in progress: bit 0 = ascension, bit 1 = declination.
     pub moving: u8,
+    /// Bit 0 = tracking (following the sky, or slewing to a target it will track), bit 1 =
+    /// at home (version 3).
+    pub flags: u8,
+    /// 1 once the mount has said where the tube points; then its ICRS place (RA h, Dec deg),
+    /// through the pointing model: what a client reports as the telescope's position.
+    pub has_position: u8,
+    pub ra_h: f64,
+    pub dec_deg: f64,
+    /// The mount's UTC (Unix seconds; 0 until heard) and the local apparent sidereal time
+    /// there, h.
+    pub utc_unix_s: f64,
+    pub lst_h: f64,
+}
+
+impl TelescopeStatusMsg {
+    pub const FLAG_TRACKING: u8 = 1;
+    pub const FLAG_AT_HOME: u8 = 2;
+
+    pub fn tracking(&self) -> bool {
+        self.flags & Self::FLAG_TRACKING != 0
+    }
+
+    pub fn at_home(&self) -> bool {
+        self.flags & Self::FLAG_AT_HOME != 0
+    }
+
+    /// The ICRS place the tube points at, once the mount has said.
+    pub fn position(&self) -> Option<(f64, f64)> {
+        (self.has_position == 1).then_some((self.ra_h, self.dec_deg))
+    }
+
+    pub fn telescope_state(&self) -> Option<TelescopeState> {
+        TelescopeState::from_u8(self.state)
+    }
 }
 
 impl Payload for TelescopeStatusMsg {
@@ -546,8 +582,15 @@ impl Payload for TelescopeStatusMsg {
             ("axis_dec_deg", self.axis_dec_deg),
             ("alt_deg", self.alt_deg),
             ("az_deg", self.az_deg),
+            ("ra_h", self.ra_h),
+            ("dec_deg", self.dec_deg),
+            ("utc_unix_s", self.utc_unix_s),
+            ("lst_h", self.lst_h),
         ] {
             finite(n, v)?;
+        }
+        if self.has_position > 1 {
+            return Err(format!("has_position {}", self.has_position));
         }
         Ok(())
     }

@@ -7,7 +7,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Optional
 
-VERSION = 2
+VERSION = 3
 
 # Enumerations as the CAN catalogue numbers them (protocol/src/can/mod.rs).
 TELESCOPE_STATES = ["Parked", "Stopped", "Slewing", "Tracking", "Parking", "Flipping", "Manual", "Moving"]
@@ -122,6 +122,11 @@ class TelescopeStatus:
     az_deg: float
     guiding: dict = field(default_factory=dict)  # north/south/east/west → bool
     moving: dict = field(default_factory=dict)  # ascension/declination → bool
+    tracking: bool = False  # following the sky, or slewing to a target it will track
+    at_home: bool = False
+    position: Optional[tuple] = None  # where the tube points: (ICRS RA h, Dec deg) or None
+    utc_unix_s: float = 0.0  # the mount's clock
+    lst_h: float = 0.0  # local apparent sidereal time
 
     @property
     def slewing(self) -> bool:
@@ -143,6 +148,8 @@ def read_status(r: Reader) -> TelescopeStatus:
     ttt, ferr = r.f32(), r.f32()
     axis_ra, axis_dec, alt, az = r.f64(), r.f64(), r.f64(), r.f64()
     guiding, moving = r.u8(), r.u8()
+    flags, has_position = r.u8(), r.u8()
+    pos_ra, pos_dec, utc, lst = r.f64(), r.f64(), r.f64(), r.f64()
     return TelescopeStatus(
         time_s=time_s,
         state=_name(TELESCOPE_STATES, state),
@@ -159,6 +166,11 @@ def read_status(r: Reader) -> TelescopeStatus:
         az_deg=az,
         guiding={d: bool(guiding & (1 << i)) for d, i in GUIDE_DIRECTIONS.items()},
         moving={a: bool(moving & (1 << i)) for a, i in AXES.items()},
+        tracking=bool(flags & 1),
+        at_home=bool(flags & 2),
+        position=(pos_ra, pos_dec) if has_position == 1 else None,
+        utc_unix_s=utc,
+        lst_h=lst,
     )
 
 

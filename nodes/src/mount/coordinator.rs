@@ -26,6 +26,18 @@ use torus_protocol::can::{
 
 use crate::node::BusCounters;
 
+/// Where the tube points, as the mount reckons it ([`MountCoordinator::pointing_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pointing {
+    /// ICRS right ascension (h, 0 ≤ ra < 24) and declination (deg).
+    pub ra_h: f64,
+    pub dec_deg: f64,
+    /// Observed altitude (refraction included) and azimuth (north through east), deg.
+    pub alt_deg: f64,
+    pub az_deg: f64,
+    pub utc: Utc,
+}
+
 /// Where UTC comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MountClock {
@@ -55,6 +67,9 @@ pub struct MountSetup {
     pub utc_offset_s: f64,
 }
 
+/// The slowest manual motion, deg/s: half sidereal (the slowest hand-paddle rate; the
+/// fastest is the slew velocity).
+pub const MOVE_RATE_MIN_DEG_S: f64 = astro::rates::SIDEREAL / 2.0 / 3600.0;
 /// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
 pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * astro::rates::SIDEREAL;
 /// The longest guide pulse accepted, ms.
@@ -70,6 +85,8 @@ const SLEW_KP: f64 = 2.0;
 /// waiting after `SETTLE_MAX_S`.
 const SETTLE_TOL_DEG: f64 = 0.003;
 const SETTLE_MAX_S: f64 = 8.0;
+/// Time constant of the encoder residual that what the mount reports is smoothed by, s.
+const RESIDUAL_TAU_S: f64 = 1.0;
 /// A sync farther than this from where the mount points is a wrong plate solve (or a wrong
 /// time or site), not a pointing error.
 const MAX_SYNC_DEG: f64 = 5.0;
@@ -236,6 +253,13 @@ pub struct MountCoordinator {
     time_to_target_s: f64,
     last_hold_sent: f64,
     settled_cycles: u32,
+    /// Tracking was switched on where the mount cannot track: the next GOTO tracks.
+    track_armed: bool,
+    /// The position reference of the last cycle (loop positions), the encoders' smoothed
+    /// residual against it, and when it was taken ([`Self::estimate`]).
+    axis_reference: Option<[f64; 2]>,
+    residual: [f64; 2],
+    estimate_t: f64,
     park_hold: bool,
     /// Set when the pointing model changed (the shell persists it).
     pointing_changed: bool,
@@ -310,6 +334,10 @@ impl MountCoordinator {
             time_to_target_s: 0.0,
             last_hold_sent: f64::NEG_INFINITY,
             settled_cycles: 0,
+            track_armed: false,
+            axis_reference: None,
+            residual: [0.0; 2],
+            estimate_t: 0.0,
             park_hold: false,
             pointing_changed: false,
             pulses: [None; 2],
@@ -462,6 +490,14 @@ impl MountCoordinator {
                 );
                 self.pointing_changed = true;
                 self.cache = [None; 2];
+                // A sync moves nothing (ASCOM, INDI and LX200 all mean that): the tube points
+                // at the synced place now, so tracking goes on from it rather than re-aiming at
+                // the old target through the new model. A client re-slews to centre a target.
+                let moving = self.moves.iter().any(|m| m.active() || m.offset != 0.0);
+                if self.activity == Activity::Tracking && !moving {
+                    self.target = Some(Target::Place { star, since: t });
+                    self.guiding_is_in_the_target(t);
+                }
                 Ok(())
             }
             Err(e) => self.refuse(RefusalCode::BadSync, e.to_string()),
@@ -577,10 +613,7 @@ impl MountCoordinator {
     /// The rates manual motion accepts, deg/s (|rate|; 0 stops): the guide rate to the slew
     /// velocity.
     pub fn move_rates(&self) -> (f64, f64) {
-        (
-            astro::rates::SIDEREAL / 2.0 / 3600.0,
-            self.setup.slew_velocity_deg_s,
-        )
+        (MOVE_RATE_MIN_DEG_S, self.setup.slew_velocity_deg_s)
     }
 
     /// A new anchor taken at `t` already includes the guiding so far: pulses in progress go
@@ -909,19 +942,26 @@ impl MountCoordinator {
                         else {
                             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
                         };
-                        let previous = self.target;
-                        self.clear_motion();
-                        self.target = Some(Target::Here { ha, dec, since: t });
                         if let Err(e) = self
                             .setup
                             .area
                             .check_target(AxisAngles::from_hadec(ha, dec, side))
                         {
-                            self.target = previous;
-                            return self.refuse(Self::code_of(e.code), e.reason);
+                            // Where it points cannot be tracked (the park pose, below the
+                            // horizon limit): nothing moves, and the next GOTO tracks on
+                            // arrival. Clients that switch tracking on before slewing (NINA,
+                            // Ekos) see tracking on.
+                            tracing::info!(
+                                reason = e.reason,
+                                "tracking armed: the mount points where it cannot track; the next GOTO tracks"
+                            );
+                            self.track_armed = true;
+                        } else {
+                            self.clear_motion();
+                            self.target = Some(Target::Here { ha, dec, since: t });
+                            self.side = Some(side);
+                            self.activity = Activity::Tracking;
                         }
-                        self.side = Some(side);
-                        self.activity = Activity::Tracking;
                     }
                     _ => {}
                 }
@@ -1287,6 +1327,7 @@ impl MountCoordinator {
     /// Every slew starts here: the settle count starts afresh with it.
     fn start_slew(&mut self, slew: Slew, t: f64, then: After, flip: bool) {
         self.settled_cycles = 0;
+        self.track_armed = false;
         self.activity = Activity::Slewing {
             slew,
             start: t,
@@ -1305,6 +1346,7 @@ impl MountCoordinator {
 
     /// Abort whatever moves and hold the axes where they are.
     pub fn stop_here(&mut self) {
+        self.track_armed = false;
         let hold = match (self.measured[0], self.measured[1]) {
             (Some(a), Some(b)) => [a, b],
             _ => [0.0, 0.0],
@@ -1329,7 +1371,51 @@ impl MountCoordinator {
     }
 
     /// One cycle at time `t`: the setpoints to send, if any.
+    /// One cycle at time `t`: the setpoints to send, if any; and the estimate of where the
+    /// axes are for what the mount reports (see [`Self::pointing_at`]).
     pub fn step(&mut self, t: f64) -> Option<AxisSetpoints> {
+        let sp = self.plan_cycle(t);
+        self.estimate(t, sp);
+        sp
+    }
+
+    /// Where the axes are, for reporting: the position reference plus the smoothed residual
+    /// of the encoders against it. The raw reading is quantised (12.76″ counts) and dithers
+    /// by a count or two as the loop tracks; the residual's mean is what the tube does, so
+    /// a real following error still shows (within a second) while the quantisation noise
+    /// averages out. Without a position reference (slews, manual moves), the raw reading.
+    fn estimate(&mut self, t: f64, sp: Option<AxisSetpoints>) {
+        let reference = match (self.activity, sp) {
+            (
+                Activity::Tracking,
+                Some([(SetpointMode::Position, a), (SetpointMode::Position, b)]),
+            ) => Some([a, b]),
+            (Activity::Stopped { hold }, _)
+                if !self.moves.iter().any(|m| m.active() || m.offset != 0.0) =>
+            {
+                Some(hold)
+            }
+            _ => None,
+        };
+        let dt = (t - self.estimate_t).clamp(0.0, 1.0);
+        self.estimate_t = t;
+        match (reference, self.measured) {
+            (Some(r), [Some(a), Some(b)]) => {
+                let k = if self.axis_reference.is_some() {
+                    1.0 - (-dt / RESIDUAL_TAU_S).exp()
+                } else {
+                    1.0
+                };
+                for (i, m) in [a, b].into_iter().enumerate() {
+                    self.residual[i] += k * ((m - r[i]) - self.residual[i]);
+                }
+                self.axis_reference = Some(r);
+            }
+            _ => self.axis_reference = None,
+        }
+    }
+
+    fn plan_cycle(&mut self, t: f64) -> Option<AxisSetpoints> {
         self.advance(t);
         // A faulted axis refuses setpoints; stop planning motion it cannot follow.
         let moving = matches!(self.activity, Activity::Slewing { .. } | Activity::Tracking)
@@ -1422,25 +1508,25 @@ impl MountCoordinator {
                             self.park_hold = true;
                             self.side = None;
                             self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.step(t);
+                            return self.plan_cycle(t);
                         }
                         After::Stop => {
                             let (end, _) = slew.at(slew.duration());
                             let hold = self.setup.frame.loop_positions(end);
                             self.activity = Activity::Stopped { hold };
                             self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.step(t);
+                            return self.plan_cycle(t);
                         }
                         After::Track if self.track == TrackMode::Off => {
                             let (end, _) = slew.at(slew.duration());
                             let hold = self.setup.frame.loop_positions(end);
                             self.activity = Activity::Stopped { hold };
                             self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.step(t);
+                            return self.plan_cycle(t);
                         }
                         After::Track => {
                             self.activity = Activity::Tracking;
-                            return self.step(t);
+                            return self.plan_cycle(t);
                         }
                     }
                 }
@@ -1477,7 +1563,7 @@ impl MountCoordinator {
                             self.side = Some(s);
                             self.report.flips += 1;
                             self.start_slew(slew, t, After::Track, true);
-                            return self.step(t);
+                            return self.plan_cycle(t);
                         }
                         Err((_, reason)) => {
                             self.target_lost(format!("meridian flip impossible: {reason}"));
@@ -1559,7 +1645,92 @@ impl MountCoordinator {
             moving: self.moving_bits(),
             guide_left_ra_ms: left[0],
             guide_left_dec_ms: left[1],
+            flags: u8::from(self.is_tracking()) | (u8::from(self.at_home()) << 1),
         }
+    }
+
+    /// Following the sky: tracking (a manual move or guide pulse on top included), flipping,
+    /// or slewing to a target it will track on arrival. What ASCOM's `Tracking` and INDI's
+    /// TELESCOPE_TRACK_STATE report.
+    pub fn is_tracking(&self) -> bool {
+        match self.activity {
+            Activity::Tracking => true,
+            Activity::Stopped { .. } => self.track_armed && self.track != TrackMode::Off,
+            Activity::Slewing { flip: true, .. } => true,
+            Activity::Slewing {
+                then: After::Track, ..
+            } => self.track != TrackMode::Off,
+            _ => false,
+        }
+    }
+
+    /// Stopped at the home pose (after `Home`, or unparked at it and not moved since).
+    pub fn at_home(&self) -> bool {
+        let Activity::Stopped { hold } = self.activity else {
+            return false;
+        };
+        let home = self.setup.frame.loop_positions(self.park_axes());
+        hold.iter().zip(home).all(|(h, p)| (h - p).abs() < 1e-3)
+    }
+
+    /// Where the tube points at `t`, as the mount reckons it: the measured axes through the
+    /// pointing model, as an ICRS place and as observed altitude/azimuth. `None` before the
+    /// mount has telemetry of both axes and a time reference.
+    pub fn pointing_at(&self, t: f64) -> Option<Pointing> {
+        let raw = self.measured_axes()?;
+        let mount = match self.axis_reference {
+            Some(r) => self
+                .setup
+                .frame
+                .axes([r[0] + self.residual[0], r[1] + self.residual[1]]),
+            None => raw,
+        };
+        let utc = self.utc_at(t)?;
+        let (ha, dec, _) = self.sky_of(mount).to_hadec();
+        let (ra_h, dec_deg) = astro::icrs_of_observed(&self.setup.site, utc, ha, dec).ok()?;
+        let (alt_deg, az_deg) = astro::hadec_to_altaz(ha, dec, self.setup.site.latitude_deg);
+        Some(Pointing {
+            ra_h: ra_h.rem_euclid(24.0),
+            dec_deg: dec_deg.clamp(-90.0, 90.0),
+            alt_deg,
+            az_deg: az_deg.rem_euclid(360.0),
+            utc,
+        })
+    }
+
+    /// The frames that say where the tube points and the mount's time, sent before every
+    /// status (none for what the mount does not know yet).
+    pub fn pointing_frames(&self, node: u8, t: f64) -> Vec<Message> {
+        let mut out = Vec::with_capacity(3);
+        if let Some(utc) = self.utc_at(t) {
+            let unix = utc.unix_seconds();
+            if (0.0..f64::from(u32::MAX)).contains(&unix) {
+                let s = unix.floor();
+                out.push(Message::TelescopeClock {
+                    node,
+                    utc_s: s as u32,
+                    utc_us: (((unix - s) * 1e6) as u32).min(999_999),
+                });
+            }
+        }
+        if let Some(p) = self.pointing_at(t) {
+            // f32 rounding must not carry a place onto the open end of its range.
+            let wrap = |v: f64, top: f32| {
+                let v = v as f32;
+                if v >= top { 0.0 } else { v }
+            };
+            out.push(Message::TelescopePosition {
+                node,
+                ra_h: wrap(p.ra_h, 24.0),
+                dec_deg: p.dec_deg as f32,
+            });
+            out.push(Message::TelescopeHorizontal {
+                node,
+                alt_deg: p.alt_deg as f32,
+                az_deg: wrap(p.az_deg, 360.0),
+            });
+        }
+        out
     }
 
     /// The target's ICRS place now (for the target frame), if it is a catalogue place.

@@ -9,8 +9,8 @@
 mod coordinator;
 
 pub use coordinator::{
-    AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MountClock, MountCoordinator, MountReport,
-    MountSetup, TelescopeCommand,
+    AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MOVE_RATE_MIN_DEG_S, MountClock,
+    MountCoordinator, MountReport, MountSetup, Pointing, TelescopeCommand,
 };
 
 use torus_control::astro::{Star, Utc};
@@ -433,8 +433,12 @@ impl NodeCore for MountCore {
             _ => false,
         };
         if answer {
-            // Motion first: a listener that builds its view on the status frame has it fresh.
+            // Motion, place and time first: a listener that builds its view on the status
+            // frame has them fresh.
             out.send(self.c.motion(id, self.t));
+            for m in self.c.pointing_frames(id, self.t) {
+                out.send(m);
+            }
             out.send(self.c.status(id));
             // One setting or model term in turn with each status: all within two seconds.
             let (keys, terms) = (SettingKey::ALL, ModelTerm::ALL);

@@ -398,14 +398,17 @@ catalogue! {
     }
     /// From mount node `node`, with every status: guiding and manual motion. `guiding` bits
     /// 0–3 = a pulse north, south, east, west in progress; `moving` bit 0 = ascension, bit 1 =
-    /// declination; the time left of each axis' pulse, ms (protocol 4).
+    /// declination; the time left of each axis' pulse, ms (protocol 4). `flags` (protocol 5):
+    /// bit 0 = tracking (following the sky, or slewing to a target it will track), bit 1 = at
+    /// home (stopped at the home pose).
     TelescopeMotion = 0x14, broadcast: false, Mount, Itself,
-        "Guide pulses (bits N S E W) and manual moves (bits RA Dec) in progress, pulse time left" {
+        "Guide pulses (bits N S E W) and manual moves (bits RA Dec) in progress, pulse time left, flags (tracking, at home)" {
         node: u8 => NodeId, "node", "";
         guiding: u8 => Plain<u8>, "guiding", "";
         moving: u8 => Plain<u8>, "moving", "";
         guide_left_ra_ms: u16 => Plain<u16>, "guide_left_ra", "ms";
         guide_left_dec_ms: u16 => Plain<u16>, "guide_left_dec", "ms";
+        flags: u8 => Plain<u8>, "flags", "";
     }
     /// To mount node `node`: slew to this altitude and azimuth (north = 0°, east = 90°) and
     /// stay there, not tracking (protocol 4).
@@ -456,5 +459,33 @@ catalogue! {
         observations: u8 => Plain<u8>, "observations", "";
         value_arcsec: f32 => Real<Bounded>, "value", "arcsec";
         sigma_arcsec: f32 => Tenths, "sigma", "0.1 arcsec";
+    }
+    /// From mount node `node`, before every status: the ICRS place the tube points at as the
+    /// mount reckons it (the measured axes through the pointing model, then from observed to
+    /// ICRS at the mount's time and site). What a client reports as the telescope's position;
+    /// not sent before the mount has telemetry and time (protocol 5).
+    TelescopePosition = 0x1A, broadcast: false, Mount, Itself,
+        "Where the tube points: ICRS RA (h), Dec (deg), through the pointing model" {
+        node: u8 => NodeId, "node", "";
+        ra_h: f32 => Real<RaHours>, "ra", "h";
+        dec_deg: f32 => Real<DecDeg>, "dec", "deg";
+    }
+    /// From mount node `node`, before every status: where the tube points in the observer's
+    /// sky (observed altitude, refraction included, and azimuth north through east), through
+    /// the pointing model (protocol 5).
+    TelescopeHorizontal = 0x1B, broadcast: false, Mount, Itself,
+        "Where the tube points: observed altitude and azimuth (deg, azimuth from north through east)" {
+        node: u8 => NodeId, "node", "";
+        alt_deg: f32 => Real<SignedAltDeg>, "alt", "deg";
+        az_deg: f32 => Real<AzDeg>, "az", "deg";
+    }
+    /// From mount node `node`, before every status: the mount's clock (UTC, its clock offset
+    /// included) as Unix seconds and microseconds, so every client shows the time the mount
+    /// points by, simulated or not (protocol 5).
+    TelescopeClock = 0x1C, broadcast: false, Mount, Itself,
+        "The mount's UTC: Unix seconds and microseconds" {
+        node: u8 => NodeId, "node", "";
+        utc_s: u32 => Plain<u32>, "utc_s", "s";
+        utc_us: u32 => Micros, "utc_us", "us";
     }
 }

@@ -328,6 +328,34 @@ impl RealRange for RaRate {
     const TEXT: &'static str = "|x| ≤ 100 arcsec/s";
 }
 
+/// An altitude that may be below the horizon (a parked tube, a test pose).
+pub(super) struct SignedAltDeg;
+impl RealRange for SignedAltDeg {
+    const LO: f32 = -90.0;
+    const HI: f32 = 90.0;
+    const TEXT: &'static str = "-90..=90 deg";
+}
+
+/// The microseconds of a second: 0..1000000.
+pub(super) struct Micros;
+impl Codec for Micros {
+    type Value = u32;
+    const KIND: Option<FieldKind> = Some(FieldKind::U32);
+    fn put(v: u32, w: &mut Writer, at: At) -> Result<(), EncodeError> {
+        if v >= 1_000_000 {
+            return Err(at.out_of_range(v, "0..1000000 us"));
+        }
+        w.u32(v);
+        Ok(())
+    }
+    fn get(r: &mut Reader, at: At) -> Result<u32, DecodeError> {
+        match r.u32() {
+            v if v < 1_000_000 => Ok(v),
+            v => Err(at.out_of_range(v, "0..1000000 us")),
+        }
+    }
+}
+
 /// An `f32` that must be finite and within its range.
 pub(super) struct Real<R>(std::marker::PhantomData<R>);
 impl<R: RealRange> Real<R> {

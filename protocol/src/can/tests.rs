@@ -157,6 +157,7 @@ pub(crate) fn samples() -> Vec<Message> {
             moving: 0b10,
             guide_left_ra_ms: 120,
             guide_left_dec_ms: 65535,
+            flags: 0b01,
         },
         Message::TelescopeGotoAltAz {
             node: 10,
@@ -184,6 +185,21 @@ pub(crate) fn samples() -> Vec<Message> {
             observations: 20,
             value_arcsec: 122.3,
             sigma_arcsec: 2.0,
+        },
+        Message::TelescopePosition {
+            node: 10,
+            ra_h: 23.999,
+            dec_deg: -89.5,
+        },
+        Message::TelescopeHorizontal {
+            node: 10,
+            alt_deg: -4.6,
+            az_deg: 359.9,
+        },
+        Message::TelescopeClock {
+            node: 10,
+            utc_s: 1_797_523_200,
+            utc_us: 999_999,
         },
     ]
 }
@@ -233,14 +249,14 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// The frames of [`samples`] byte for byte, as protocol version 2 laid them out before the
 /// catalogue was a single declaration: the wire format must not move. (Version 3 only added
 /// `TelescopeState::Manual`; protocol 4 adds guide, move, motion and alt/az; the heartbeat
-/// carries the version, 4.)
+/// carries the version; protocol 5 adds the motion flags, position, horizontal and clock.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
-    let golden: [(u16, &str); 26] = [
+    let golden: [(u16, &str); 29] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000704"),
+        (0x043, "0202010000000705"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
@@ -259,12 +275,16 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         // Protocol 4: guide, move, motion, alt/az.
         (0x152, "03DC05"),
         (0x153, "0100000080BE"),
-        (0x154, "05027800FFFF"),
+        (0x154, "05027800FFFF01"),
         (0x155, "0000364200E0B343"),
         (0x156, "03000000000020C0"),
         (0x157, "01000000D82194C2"),
         (0x158, "8B6CBD40F706ED40"),
         (0x159, "04149A99F4421400"),
+        // Protocol 5: motion flags (above), position, horizontal, clock.
+        (0x15A, "F4FDBF410000B3C2"),
+        (0x15B, "333393C033F3B343"),
+        (0x15C, "0007246B3F420F00"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -515,13 +535,24 @@ fn layout_table_describes_the_encoded_bytes() {
                 moving,
                 guide_left_ra_ms,
                 guide_left_dec_ms,
+                flags,
                 ..
             } => vec![
                 guiding.into(),
                 moving.into(),
                 guide_left_ra_ms.into(),
                 guide_left_dec_ms.into(),
+                flags.into(),
             ],
+            Message::TelescopePosition { ra_h, dec_deg, .. } => {
+                vec![ra_h.into(), dec_deg.into()]
+            }
+            Message::TelescopeHorizontal {
+                alt_deg, az_deg, ..
+            } => {
+                vec![alt_deg.into(), az_deg.into()]
+            }
+            Message::TelescopeClock { utc_s, utc_us, .. } => vec![utc_s.into(), utc_us.into()],
             Message::TelescopeGotoAltAz {
                 alt_deg, az_deg, ..
             } => vec![alt_deg.into(), az_deg.into()],

@@ -1,0 +1,299 @@
+//! A client's link to the mount through the bridge: the telescope's status and settings as the
+//! bridge publishes them, the telescope service (a command in, the mount's verdict out) and the
+//! configuration documents. Every gateway (Alpaca, INDI, LX200, the dashboard) stands on this
+//! and holds no mount logic of its own.
+
+use std::time::{Duration, Instant};
+
+use tokio::sync::watch;
+use torus_protocol::remote::{
+    Payload, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg,
+    VERSION,
+};
+use zenoh::bytes::Encoding;
+
+/// How long the telescope service may take to answer (the mount answers within a cycle; the
+/// rest is the network).
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(5);
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("--connect tcp/HOST:PORT is required (the bridge, or the observatory router)")]
+    NoEndpoint,
+    #[error("--user and --password go together")]
+    HalfCredentials,
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error(
+        "no answer on {0} within {1:?}: is the bridge running, and may this user ask it (operator)?"
+    )]
+    NoAnswer(String, Duration),
+    #[error("{key}: {reason}")]
+    Refused { key: String, reason: String },
+    #[error("{0}: {1}")]
+    Decode(String, torus_protocol::remote::RemoteError),
+    #[error("{0}: not JSON: {1}")]
+    NotJson(String, serde_json::Error),
+}
+
+fn z(e: impl std::fmt::Display) -> LinkError {
+    LinkError::Zenoh(e.to_string())
+}
+
+/// Where the mount is and who we are to it.
+#[derive(Debug, Clone, Default)]
+pub struct LinkOptions {
+    pub connect: Vec<String>,
+    pub prefix: String,
+    pub user: Option<String>,
+    pub password: Option<String>,
+}
+
+/// The telescope as last heard.
+#[derive(Debug, Clone, Default)]
+pub struct MountView {
+    pub status: Option<TelescopeStatusMsg>,
+    /// When `status` arrived (published, or in a service reply).
+    pub heard: Option<Instant>,
+    pub settings: Option<TelescopeSettingsMsg>,
+    /// The last status came with a service reply: a published status from before it (same
+    /// cycle or earlier, overtaken on the way) must not replace it.
+    after_reply: bool,
+}
+
+impl MountView {
+    /// Whether the mount was heard within `within`.
+    pub fn is_fresh(&self, within: Duration) -> bool {
+        self.heard.is_some_and(|t| t.elapsed() <= within)
+    }
+
+    /// A status newer than the one held: later in the mount's time, or from a stack that
+    /// restarted (its clock far behind).
+    fn take_status(&mut self, s: TelescopeStatusMsg, from_reply: bool) {
+        if let Some(old) = &self.status {
+            let restarted = s.time_s < old.time_s - 5.0;
+            let newer = if self.after_reply && !from_reply {
+                s.time_s > old.time_s
+            } else {
+                s.time_s >= old.time_s
+            };
+            if !(newer || restarted) {
+                return;
+            }
+        }
+        self.status = Some(s);
+        self.heard = Some(Instant::now());
+        self.after_reply = from_reply;
+    }
+}
+
+/// A Zenoh client session to the bridge (or through the observatory router).
+pub struct MountLink {
+    session: zenoh::Session,
+    prefix: String,
+    view: watch::Sender<MountView>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl MountLink {
+    /// Open the session and subscribe to the telescope's status and settings. Returns at once;
+    /// the view fills as the bridge publishes (10 Hz status, settings every second).
+    pub async fn connect(o: &LinkOptions) -> Result<Self, LinkError> {
+        if o.connect.is_empty() {
+            return Err(LinkError::NoEndpoint);
+        }
+        let mut zc = crate::zenoh_config("client", &[], &o.connect, None).map_err(z)?;
+        match (&o.user, &o.password) {
+            (Some(u), Some(p)) => {
+                for (k, v) in [
+                    ("transport/auth/usrpwd/user", u),
+                    ("transport/auth/usrpwd/password", p),
+                ] {
+                    zc.insert_json5(k, &serde_json::to_string(v).map_err(z)?)
+                        .map_err(z)?;
+                }
+            }
+            (None, None) => {}
+            _ => return Err(LinkError::HalfCredentials),
+        }
+        // A gateway outlives the bridge's restarts: keep reconnecting in the background.
+        for (k, v) in [
+            ("connect/timeout_ms", "0"),
+            ("connect/exit_on_failure", "false"),
+        ] {
+            zc.insert_json5(k, v).map_err(z)?;
+        }
+        let session = crate::open(zc).await.map_err(z)?;
+        let prefix = o.prefix.trim_end_matches('/').to_string();
+        let (view, _) = watch::channel(MountView::default());
+        let tx = view.clone();
+        let status = session
+            .declare_subscriber(format!("{prefix}/mount/telescope/status"))
+            .callback(move |sample| {
+                match TelescopeStatusMsg::decode(&sample.payload().to_bytes()) {
+                    Ok(s) => {
+                        tx.send_modify(|v| v.take_status(s, false));
+                    }
+                    Err(e) => tracing::warn!("telescope status: {e}"),
+                }
+            })
+            .await
+            .map_err(z)?;
+        let tx = view.clone();
+        let settings = session
+            .declare_subscriber(format!("{prefix}/mount/telescope/settings"))
+            .callback(move |sample| {
+                match TelescopeSettingsMsg::decode(&sample.payload().to_bytes()) {
+                    Ok(s) => {
+                        tx.send_modify(|v| v.settings = Some(s));
+                    }
+                    Err(e) => tracing::warn!("telescope settings: {e}"),
+                }
+            })
+            .await
+            .map_err(z)?;
+        Ok(Self {
+            session,
+            prefix,
+            view,
+            _subscribers: vec![status, settings],
+        })
+    }
+
+    /// The telescope as last heard.
+    pub fn view(&self) -> MountView {
+        self.view.borrow().clone()
+    }
+
+    /// Changes of the view, for a gateway that pushes updates (INDI, the dashboard).
+    pub fn subscribe(&self) -> watch::Receiver<MountView> {
+        self.view.subscribe()
+    }
+
+    /// Wait until the mount has been heard (status and settings), or `within` passes.
+    pub async fn wait_heard(&self, within: Duration) -> bool {
+        let mut rx = self.view.subscribe();
+        tokio::time::timeout(
+            within,
+            rx.wait_for(|v| v.status.is_some() && v.settings.is_some()),
+        )
+        .await
+        .is_ok_and(|r| r.is_ok())
+    }
+
+    /// The telescope service: send `cmd`, return the mount's verdict and the status it led
+    /// to (which the view takes at once, so a slew shows as slewing from the reply on).
+    pub async fn request(&self, cmd: &TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
+        let key = format!("{}/mount/telescope/request", self.prefix);
+        let encoding = Encoding::APPLICATION_OCTET_STREAM
+            .with_schema(format!("torus/{VERSION}/TelescopeCommandMsg"));
+        let replies = self
+            .session
+            .get(&key)
+            .payload(cmd.encode())
+            .encoding(encoding)
+            .timeout(REQUEST_TIMEOUT)
+            .await
+            .map_err(z)?;
+        let reply = replies
+            .recv_async()
+            .await
+            .map_err(|_| LinkError::NoAnswer(key.clone(), REQUEST_TIMEOUT))?;
+        let sample = reply.result().map_err(|e| LinkError::Refused {
+            key: key.clone(),
+            reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+        })?;
+        let r = TelescopeReplyMsg::decode(&sample.payload().to_bytes())
+            .map_err(|e| LinkError::Decode(key, e))?;
+        if let Some(s) = &r.status {
+            let s = s.clone();
+            self.view.send_modify(|v| v.take_status(s, true));
+        }
+        Ok(r)
+    }
+
+    /// Apply a setting the mount accepted to the view at once, so reading it back right after
+    /// writing it shows the new value (the mount's own report follows within a second).
+    pub fn note_setting(&self, key: torus_protocol::can::SettingKey, value: f64) {
+        self.view.send_modify(|v| {
+            if let Some(s) = &mut v.settings {
+                let mut values = s.values();
+                values[key as usize] = value;
+                *s = TelescopeSettingsMsg::from_values(values);
+            }
+        });
+    }
+
+    /// One of the bridge's JSON documents (`config/<name>`: config, models, gains, status,
+    /// pointing).
+    pub async fn document(&self, name: &str) -> Result<serde_json::Value, LinkError> {
+        let key = format!("{}/config/{name}", self.prefix);
+        let timeout = Duration::from_secs(3);
+        let replies = self.session.get(&key).timeout(timeout).await.map_err(z)?;
+        let reply = replies
+            .recv_async()
+            .await
+            .map_err(|_| LinkError::NoAnswer(key.clone(), timeout))?;
+        let sample = reply.result().map_err(|e| LinkError::Refused {
+            key: key.clone(),
+            reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+        })?;
+        serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| LinkError::NotJson(key, e))
+    }
+
+    pub async fn close(self) -> Result<(), LinkError> {
+        self.session.close().await.map_err(z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use torus_protocol::can::TelescopeState;
+
+    fn status(time_s: f64, state: TelescopeState) -> TelescopeStatusMsg {
+        TelescopeStatusMsg {
+            version: VERSION,
+            time_s,
+            state: state as u8,
+            pier_side: 2,
+            track: 1,
+            refusal: 0,
+            reason: String::new(),
+            has_target: 0,
+            target_ra_h: 0.0,
+            target_dec_deg: 0.0,
+            time_to_target_s: 0.0,
+            following_error_arcsec: 0.0,
+            axis_ra_deg: 0.0,
+            axis_dec_deg: 0.0,
+            alt_deg: 0.0,
+            az_deg: 0.0,
+            guiding: 0,
+            moving: 0,
+            flags: 0,
+            has_position: 0,
+            ra_h: 0.0,
+            dec_deg: 0.0,
+            utc_unix_s: 0.0,
+            lst_h: 0.0,
+        }
+    }
+
+    /// The reply's status (Slewing) is not undone by a published status of the same cycle that
+    /// was sent before the command was carried out; later ones, and a restarted stack's, win.
+    #[test]
+    fn a_service_reply_is_not_overtaken_by_an_older_publication() {
+        let mut v = MountView::default();
+        v.take_status(status(10.0, TelescopeState::Stopped), false);
+        v.take_status(status(10.1, TelescopeState::Slewing), true);
+        v.take_status(status(10.1, TelescopeState::Stopped), false);
+        v.take_status(status(10.0, TelescopeState::Stopped), false);
+        assert_eq!(v.status.as_ref().map(|s| s.state), Some(2));
+        v.take_status(status(10.2, TelescopeState::Slewing), false);
+        v.take_status(status(10.2, TelescopeState::Tracking), false);
+        assert_eq!(v.status.as_ref().map(|s| s.state), Some(3));
+        v.take_status(status(0.1, TelescopeState::Parked), false);
+        assert_eq!(v.status.as_ref().map(|s| s.state), Some(0));
+    }
+}
