@@ -63,6 +63,8 @@ enum Command {
     Client(cli::client::ClientArgs),
     /// A Zenoh router for the observatory server (the zenoh library in router mode).
     Router(cli::router::RouterArgs),
+    /// ASCOM Alpaca telescope server (NINA, SharpCap, alpyca…), a Zenoh client of the bridge.
+    Alpaca(cli::alpaca::AlpacaArgs),
     /// The paper's direct and inverse kinematics (section VI) of the mount.
     Kinematics(cli::kinematics::KinematicsArgs),
     /// Compute and draw the effective working area: axis ranges, horizon, tube against pier.
@@ -129,6 +131,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Can(a) => cli::can::run(&cfg()?, a),
         Command::Client(a) => cli::client::client(&cfg()?, a),
         Command::Router(a) => cli::router::run(a),
+        Command::Alpaca(a) => cli::alpaca::run(&cfg()?, a),
         Command::Kinematics(a) => cli::kinematics::run(&cfg()?, a),
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),

@@ -8,8 +8,9 @@ use std::process::Command;
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 /// Where repository paths in the text start (anything else, such as `/etc/torus/`, is a path
 /// on the deployed machine, not in the repository).
-const TOP: [&str; 12] = [
+const TOP: [&str; 13] = [
     "control/",
+    "gateway/",
     "protocol/",
     "nodes/",
     "bridge/",

@@ -37,6 +37,11 @@ pub(crate) struct BenchArgs {
     /// CPU use at 100 Hz for two axes (loopback TCP, ports 47950–47951).
     #[arg(long)]
     bridge: bool,
+    /// Only the Alpaca server: request latency of a state property (answered from the last
+    /// status) and of a command (a telescope-service round trip to the mount node), over one
+    /// keep-alive connection to a `torus sim` child (loopback ports 47960–47961).
+    #[arg(long)]
+    alpaca: bool,
 }
 
 /// A loop controller whose every update is timed (for `torus bench`).
@@ -80,6 +85,15 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
         let fifty = rt.block_on(torus::remote::bench_bridge(cfg, 50, 10.0, 47_951))?;
         let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});
         println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    if a.alpaca {
+        let out = bench_alpaca(2000, 300)?;
+        if a.json {
+            print_json(&out)?;
+        } else {
+            println!("{}", serde_json::to_string_pretty(&out)?);
+        }
         return Ok(());
     }
     let n = a.iterations.max(1);
@@ -434,4 +448,130 @@ async fn bench_on<B: CanBus + 'static>(
             "500kbit": {"nominal": load(5e5, bits_nominal), "worst": load(5e5, bits_worst)},
         },
     }))
+}
+
+/// Percentiles of request latencies, ms.
+fn latency_figures(mut ms: Vec<f64>) -> serde_json::Value {
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((ms.len() as f64 * q) as usize).min(ms.len() - 1)];
+    json!({"requests": ms.len(), "p50_ms": at(0.5), "p99_ms": at(0.99), "max_ms": at(1.0)})
+}
+
+/// One request on a keep-alive connection; the response's body.
+fn alpaca_request(
+    s: &mut std::io::BufReader<std::net::TcpStream>,
+    method: &str,
+    path: &str,
+    body: &str,
+) -> anyhow::Result<String> {
+    use std::io::{BufRead, Read, Write};
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/x-www-form-urlencoded\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    s.get_mut().write_all(head.as_bytes())?;
+    let mut len = 0usize;
+    loop {
+        let mut line = String::new();
+        if s.read_line(&mut line)? == 0 {
+            bail!("the server closed the connection");
+        }
+        let l = line.trim_end();
+        if l.is_empty() {
+            break;
+        }
+        if let Some((k, v)) = l.split_once(':')
+            && k.eq_ignore_ascii_case("content-length")
+        {
+            len = v.trim().parse()?;
+        }
+    }
+    let mut out = vec![0u8; len];
+    s.read_exact(&mut out)?;
+    Ok(String::from_utf8(out)?)
+}
+
+/// `torus bench --alpaca`: a `torus sim` child with its Alpaca server; `gets` state reads and
+/// `puts` commands (Unpark: a round trip to the mount node and back) on one connection.
+fn bench_alpaca(gets: usize, puts: usize) -> anyhow::Result<serde_json::Value> {
+    use std::io::BufRead;
+    let exe = std::env::current_exe().context("this executable")?;
+    let mut child = std::process::Command::new(exe)
+        .args([
+            "sim",
+            "--duration",
+            "600",
+            "--setpoint",
+            "ascension:stop:0",
+            "--setpoint",
+            "declination:stop:0",
+            "--zenoh-listen",
+            "tcp/127.0.0.1:47960",
+            "--alpaca-listen",
+            "127.0.0.1:47961",
+            "--alpaca-discovery",
+            "off",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .context("starting torus sim")?;
+    let result = (|| {
+        let stderr = child.stderr.take().context("stderr")?;
+        let mut lines = std::io::BufReader::new(stderr).lines();
+        loop {
+            match lines.next() {
+                Some(Ok(l)) if l.contains("Alpaca server listening") => break,
+                Some(Ok(_)) => {}
+                _ => bail!("torus sim ended before its Alpaca server listened"),
+            }
+        }
+        std::thread::spawn(move || for _ in lines {});
+        let tcp = std::net::TcpStream::connect("127.0.0.1:47961")?;
+        tcp.set_nodelay(true)?;
+        let mut s = std::io::BufReader::new(tcp);
+        let base = "/api/v1/telescope/0";
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !alpaca_request(
+            &mut s,
+            "PUT",
+            &format!("{base}/connected"),
+            "Connected=True&ClientID=1",
+        )?
+        .contains("\"ErrorNumber\":0")
+        {
+            if Instant::now() > deadline {
+                bail!("the Alpaca server never heard the mount");
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        let mut time =
+            |n: usize, method: &str, path: &str, body: &str| -> anyhow::Result<Vec<f64>> {
+                let mut ms = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let t = Instant::now();
+                    let r = alpaca_request(&mut s, method, path, body)?;
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                    if !r.contains("\"ErrorNumber\":0") {
+                        bail!("{path}: {r}");
+                    }
+                }
+                Ok(ms)
+            };
+        let get = time(
+            gets,
+            "GET",
+            &format!("{base}/rightascension?ClientID=1"),
+            "",
+        )?;
+        let put = time(puts, "PUT", &format!("{base}/unpark"), "ClientID=1")?;
+        Ok(json!({
+            "alpaca_get_rightascension": latency_figures(get),
+            "alpaca_put_unpark_round_trip": latency_figures(put),
+            "note": "loopback, one keep-alive connection; the PUT goes gateway → Zenoh → bridge → bus → mount node and back",
+        }))
+    })();
+    let _ = child.kill();
+    let _ = child.wait();
+    result
 }

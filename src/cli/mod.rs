@@ -6,6 +6,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use torus_control::design::Discretisation;
 
+pub(crate) mod alpaca;
 pub(crate) mod bench;
 pub(crate) mod can;
 pub(crate) mod client;

@@ -46,6 +46,16 @@ pub(crate) struct SimCliArgs {
     /// Zenoh endpoint for the bridge to listen on instead of bridge.listen (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     zenoh_listen: Vec<String>,
+    /// Where the ASCOM Alpaca server (a Zenoh client of the bridge, as `torus alpaca`)
+    /// listens.
+    #[arg(long, default_value = "127.0.0.1:11111", value_name = "ADDR:PORT")]
+    alpaca_listen: std::net::SocketAddr,
+    /// Alpaca discovery's UDP address ("off" for none).
+    #[arg(long, default_value = "0.0.0.0:32227", value_name = "ADDR:PORT|off")]
+    alpaca_discovery: String,
+    /// Do not start the Alpaca server.
+    #[arg(long)]
+    no_alpaca: bool,
 }
 
 /// `torus sim`.
@@ -57,6 +67,51 @@ pub(crate) fn run(cfg: &TorusConfig, mut a: SimCliArgs) -> anyhow::Result<()> {
             .collect();
     }
     runtime()?.block_on(run_sim(cfg, &a))
+}
+
+/// The Alpaca gateway on loopback, a Zenoh client of the bridge like any other (over the
+/// bridge's first endpoint). A port in use is a warning: the stack runs without it.
+fn start_alpaca(
+    cfg: &TorusConfig,
+    bridge_endpoints: &[String],
+    a: &SimCliArgs,
+    mut stopped: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    let Some(ep) = bridge_endpoints.first() else {
+        // The bridge is a client of a router: the gateway needs an operator's credentials
+        // there, which `torus alpaca --connect ROUTER --user …` takes.
+        eprintln!(
+            "note: the Alpaca server is not started: the bridge listens on no endpoint of its own (run `torus alpaca --connect <router> --user operator`)"
+        );
+        return Ok(());
+    };
+    let mut server = super::alpaca::AlpacaServerArgs::loopback(a.alpaca_listen);
+    match a.alpaca_discovery.as_str() {
+        "off" => server.no_discovery = true,
+        at => {
+            server.discovery = at
+                .parse()
+                .with_context(|| format!("--alpaca-discovery {at:?}: ADDR:PORT or off"))?
+        }
+    }
+    let link = torus_bridge::LinkOptions {
+        connect: vec![ep.replace("0.0.0.0", "127.0.0.1")],
+        prefix: cfg.bridge.prefix.clone(),
+        user: None,
+        password: None,
+    };
+    let cfg = cfg.clone();
+    tokio::spawn(async move {
+        let stop = async move {
+            let _ = stopped.wait_for(|s| *s).await;
+        };
+        if let Err(e) = super::alpaca::serve(&cfg, &link, &server, stop).await {
+            eprintln!(
+                "warning: the Alpaca server did not start: {e:#} (--no-alpaca to run without it)"
+            );
+        }
+    });
+    Ok(())
 }
 
 /// One setpoint given on the command line: `AXIS:MODE:VALUE`, e.g. `ascension:velocity:10`.
@@ -213,6 +268,9 @@ async fn drive_sim<B: CanBus + 'static>(
                 tracing::warn!("simulated plate solves: {e}");
             }
         });
+        if !a.no_alpaca {
+            start_alpaca(&cfg, eps, a, bridge_stopped.clone())?;
+        }
         Some(tokio::spawn(async move {
             torus::remote::run_bridge(&cfg, bus, session, async move {
                 let _ = rx.wait_for(|s| *s).await;

@@ -1,0 +1,1069 @@
+//! ASCOM ITelescopeV4 on the telescope service: every member answers, from the mount's
+//! status as last heard (state properties, no network round trip) or with one telescope
+//! command (actions). The mount decides; this maps ASCOM's names, units and rules onto it.
+//!
+//! * Coordinates are **J2000** (`EquatorialSystem` = 2, equJ2000): the mount's own frame is
+//!   ICRS (within 0.02″ of J2000's FK5), so what a client sends is what the mount slews to and
+//!   what it reports is where the mount says it points (its axes through the pointing model).
+//! * ASCOM's rules are enforced here, before the mount is asked: parked → `Parked` (0x408);
+//!   RA/Dec slews and syncs need tracking on, alt/az slews need it off (`InvalidOperation`);
+//!   rate offsets only at the sidereal rate; values out of range → `InvalidValue`.
+//! * Connection is per client (`ClientID`): NINA and PHD2 connect and disconnect on their own.
+
+use std::collections::BTreeSet;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+use torus_protocol::can::{
+    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeState, TrackMode,
+};
+use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeStatusMsg};
+
+use super::request::{BadRequest, Method, Params, Request};
+use crate::service::{FRESH, TelescopeService};
+
+/// ASCOM error numbers.
+pub mod error {
+    pub const NOT_IMPLEMENTED: u32 = 0x400;
+    pub const INVALID_VALUE: u32 = 0x401;
+    pub const VALUE_NOT_SET: u32 = 0x402;
+    pub const NOT_CONNECTED: u32 = 0x407;
+    pub const PARKED: u32 = 0x408;
+    pub const INVALID_OPERATION: u32 = 0x40B;
+    pub const ACTION_NOT_IMPLEMENTED: u32 = 0x40C;
+    /// Driver-specific: the mount did not answer, or is not heard.
+    pub const DRIVER: u32 = 0x500;
+}
+
+/// Seconds of time in a sidereal second: ASCOM's RightAscensionRate is in seconds of RA per
+/// sidereal second, the mount's offset in ″ per SI second.
+const SI_PER_SIDEREAL_S: f64 = 0.997_269_566_3;
+/// How long a synchronous slew may take before the call gives up (the slew goes on).
+const SLEW_WAIT: Duration = Duration::from_secs(600);
+
+/// The members of ITelescopeV4 this server answers, each with whether it needs a connection.
+/// The `Can*` flags, names and versions answer before connecting, as clients expect.
+const MEMBERS: &[(&str, bool)] = &[
+    ("abortslew", true),
+    ("action", true),
+    ("alignmentmode", false),
+    ("altitude", true),
+    ("aperturearea", true),
+    ("aperturediameter", true),
+    ("athome", true),
+    ("atpark", true),
+    ("axisrates", false),
+    ("azimuth", true),
+    ("canfindhome", false),
+    ("canmoveaxis", false),
+    ("canpark", false),
+    ("canpulseguide", false),
+    ("cansetdeclinationrate", false),
+    ("cansetguiderates", false),
+    ("cansetpark", false),
+    ("cansetpierside", false),
+    ("cansetrightascensionrate", false),
+    ("cansettracking", false),
+    ("canslew", false),
+    ("canslewaltaz", false),
+    ("canslewaltazasync", false),
+    ("canslewasync", false),
+    ("cansync", false),
+    ("cansyncaltaz", false),
+    ("canunpark", false),
+    ("commandblind", true),
+    ("commandbool", true),
+    ("commandstring", true),
+    ("connect", false),
+    ("connected", false),
+    ("connecting", false),
+    ("declination", true),
+    ("declinationrate", true),
+    ("description", false),
+    ("destinationsideofpier", true),
+    ("devicestate", true),
+    ("disconnect", false),
+    ("doesrefraction", true),
+    ("driverinfo", false),
+    ("driverversion", false),
+    ("equatorialsystem", false),
+    ("findhome", true),
+    ("focallength", true),
+    ("guideratedeclination", true),
+    ("guideraterightascension", true),
+    ("interfaceversion", false),
+    ("ispulseguiding", true),
+    ("moveaxis", true),
+    ("name", false),
+    ("park", true),
+    ("pulseguide", true),
+    ("rightascension", true),
+    ("rightascensionrate", true),
+    ("setpark", true),
+    ("sideofpier", true),
+    ("siderealtime", true),
+    ("siteelevation", true),
+    ("sitelatitude", true),
+    ("sitelongitude", true),
+    ("slewing", true),
+    ("slewsettletime", true),
+    ("slewtoaltaz", true),
+    ("slewtoaltazasync", true),
+    ("slewtocoordinates", true),
+    ("slewtocoordinatesasync", true),
+    ("slewtotarget", true),
+    ("slewtotargetasync", true),
+    ("supportedactions", false),
+    ("synctoaltaz", true),
+    ("synctocoordinates", true),
+    ("synctotarget", true),
+    ("targetdeclination", true),
+    ("targetrightascension", true),
+    ("tracking", true),
+    ("trackingrate", true),
+    ("trackingrates", false),
+    ("unpark", true),
+    ("utcdate", true),
+];
+
+/// What is fixed about this device.
+#[derive(Debug, Clone)]
+pub struct DeviceInfo {
+    /// Refuse every command (reads and connecting still work).
+    pub read_only: bool,
+    /// MoveAxis rates, deg/s: slowest and fastest either way.
+    pub move_rates: (f64, f64),
+}
+
+/// One member's outcome: a value (or nothing, for methods), or an ASCOM error.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Answer {
+    Value(Value),
+    Done,
+    Error(u32, String),
+}
+
+fn err(n: u32, m: impl Into<String>) -> Answer {
+    Answer::Error(n, m.into())
+}
+
+/// Gateway-side state: the ASCOM properties a client sets that the mount does not keep.
+#[derive(Debug, Default)]
+struct Shared {
+    connected: BTreeSet<u32>,
+    target_ra_h: Option<f64>,
+    target_dec_deg: Option<f64>,
+    /// The DriveRate chosen while tracking was off (the mount's mode reads Off then).
+    drive_rate: Option<TrackMode>,
+    settle_s: f64,
+    /// When the mount was last seen slewing (for SlewSettleTime).
+    last_slewing: Option<Instant>,
+}
+
+/// ITelescopeV4 over a [`TelescopeService`].
+pub struct AlpacaTelescope<S> {
+    service: S,
+    info: DeviceInfo,
+    shared: Mutex<Shared>,
+}
+
+/// A member asked with the wrong method or wrong parameters is an HTTP 400.
+pub enum Outcome {
+    Answer(Answer),
+    Bad(BadRequest),
+}
+
+impl From<Answer> for Outcome {
+    fn from(a: Answer) -> Self {
+        Outcome::Answer(a)
+    }
+}
+
+impl From<BadRequest> for Outcome {
+    fn from(b: BadRequest) -> Self {
+        Outcome::Bad(b)
+    }
+}
+
+fn wrong_method(member: &str, method: Method) -> BadRequest {
+    BadRequest {
+        status: 400,
+        reason: format!(
+            "{member} is not {} (properties are read with GET and written with PUT; methods are PUT)",
+            match method {
+                Method::Get => "readable",
+                Method::Put => "writable",
+            }
+        ),
+    }
+}
+
+fn drive_rate_code(m: TrackMode) -> Option<u8> {
+    match m {
+        TrackMode::Sidereal => Some(0),
+        TrackMode::Lunar => Some(1),
+        TrackMode::Solar => Some(2),
+        TrackMode::King => Some(3),
+        TrackMode::Off | TrackMode::Custom => None,
+    }
+}
+
+fn drive_rate_of(code: i64) -> Option<TrackMode> {
+    match code {
+        0 => Some(TrackMode::Sidereal),
+        1 => Some(TrackMode::Lunar),
+        2 => Some(TrackMode::Solar),
+        3 => Some(TrackMode::King),
+        _ => None,
+    }
+}
+
+/// ASCOM's number for a refusal of the mount.
+fn refusal_error(code: RefusalCode) -> u32 {
+    match code {
+        RefusalCode::Parked => error::PARKED,
+        RefusalCode::BelowHorizon
+        | RefusalCode::Collision
+        | RefusalCode::AxisRange
+        | RefusalCode::InvalidTarget
+        | RefusalCode::BadRequest => error::INVALID_VALUE,
+        RefusalCode::NotTracking | RefusalCode::Busy | RefusalCode::BadSync => {
+            error::INVALID_OPERATION
+        }
+        RefusalCode::NotReady | RefusalCode::TargetLost | RefusalCode::None => error::DRIVER,
+    }
+}
+
+fn is_slewing(s: &TelescopeStatusMsg) -> bool {
+    matches!(
+        s.telescope_state(),
+        Some(
+            TelescopeState::Slewing
+                | TelescopeState::Parking
+                | TelescopeState::Flipping
+                | TelescopeState::Moving
+        )
+    ) || s.moving != 0
+}
+
+/// `2026-12-17T18:30:05.1234567Z` from Unix seconds (ASCOM's UTCDate form).
+pub fn iso8601(unix: f64) -> String {
+    let secs = unix.floor();
+    let frac = ((unix - secs) * 1e7).round().min(9_999_999.0) as u64;
+    let secs = secs as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil from days (Howard Hinnant's algorithm), proleptic Gregorian.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{frac:07}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+impl<S: TelescopeService> AlpacaTelescope<S> {
+    pub fn new(service: S, info: DeviceInfo) -> Self {
+        Self {
+            service,
+            info,
+            shared: Mutex::new(Shared::default()),
+        }
+    }
+
+    pub fn service(&self) -> &S {
+        &self.service
+    }
+
+    fn shared(&self) -> std::sync::MutexGuard<'_, Shared> {
+        // A panic elsewhere while holding it leaves plain data: keep serving.
+        self.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The status, if fresh enough to report as the telescope's.
+    fn status(&self) -> Result<TelescopeStatusMsg, Answer> {
+        let v = self.service.view();
+        match v.status {
+            Some(s) if v.is_fresh(FRESH) => {
+                if is_slewing(&s) {
+                    self.shared().last_slewing = Some(Instant::now());
+                }
+                Ok(s)
+            }
+            Some(_) => Err(err(
+                error::DRIVER,
+                "the mount has not been heard for more than 3 s (bridge or network down?)",
+            )),
+            None => Err(err(
+                error::DRIVER,
+                "the mount has not been heard yet through the bridge",
+            )),
+        }
+    }
+
+    fn settings(&self) -> Result<torus_protocol::remote::TelescopeSettingsMsg, Answer> {
+        self.service.view().settings.ok_or_else(|| {
+            err(
+                error::DRIVER,
+                "the mount's settings have not been heard yet (they come every second)",
+            )
+        })
+    }
+
+    /// One telescope command; the mount's refusal becomes the ASCOM error it means.
+    async fn ask(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, Answer> {
+        if self.info.read_only {
+            return Err(err(
+                error::INVALID_OPERATION,
+                "this Alpaca server is read-only (started with --read-only): it refuses every command",
+            ));
+        }
+        let r = self
+            .service
+            .request(cmd)
+            .await
+            .map_err(|e| err(error::DRIVER, e.to_string()))?;
+        let code = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
+        if code != RefusalCode::None {
+            let reason = if r.reason.is_empty() {
+                torus_protocol::remote::refusal_text(code).to_string()
+            } else {
+                r.reason.clone()
+            };
+            return Err(err(refusal_error(code), reason));
+        }
+        Ok(r)
+    }
+
+    async fn act(&self, cmd: TelescopeCommandMsg) -> Answer {
+        match self.ask(cmd).await {
+            Ok(_) => Answer::Done,
+            Err(a) => a,
+        }
+    }
+
+    fn not_parked(&self, s: &TelescopeStatusMsg, what: &str) -> Result<(), Answer> {
+        if s.telescope_state() == Some(TelescopeState::Parked) {
+            return Err(err(
+                error::PARKED,
+                format!("{what} while parked: unpark first"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The DriveRate in force: the mount's mode while it tracks, else the one chosen here.
+    fn drive_rate(&self, s: &TelescopeStatusMsg) -> TrackMode {
+        TrackMode::from_u8(s.track)
+            .filter(|m| drive_rate_code(*m).is_some())
+            .or(self.shared().drive_rate)
+            .unwrap_or(TrackMode::Sidereal)
+    }
+
+    fn slewing(&self, s: &TelescopeStatusMsg) -> bool {
+        if is_slewing(s) {
+            return true;
+        }
+        let sh = self.shared();
+        sh.settle_s > 0.0
+            && sh
+                .last_slewing
+                .is_some_and(|t| t.elapsed().as_secs_f64() < sh.settle_s)
+    }
+
+    /// Wait until the mount stops slewing (synchronous slews, deprecated but answered).
+    async fn wait_slew(&self) -> Answer {
+        let mut rx = self.service.changes();
+        let done = tokio::time::timeout(
+            SLEW_WAIT,
+            rx.wait_for(|v| v.status.as_ref().is_some_and(|s| !is_slewing(s))),
+        )
+        .await;
+        match done {
+            Ok(Ok(_)) => Answer::Done,
+            _ => err(
+                error::DRIVER,
+                "the slew did not end within 10 minutes (it goes on; AbortSlew stops it)",
+            ),
+        }
+    }
+
+    fn ra_dec(p: &Params) -> Result<Result<(f64, f64), Answer>, BadRequest> {
+        let (ra, dec) = (p.f64("RightAscension")?, p.f64("Declination")?);
+        if !(0.0..24.0).contains(&ra) {
+            return Ok(Err(err(
+                error::INVALID_VALUE,
+                format!("RightAscension {ra} is outside 0 ≤ RA < 24 h"),
+            )));
+        }
+        if !(-90.0..=90.0).contains(&dec) {
+            return Ok(Err(err(
+                error::INVALID_VALUE,
+                format!("Declination {dec} is outside −90..=90°"),
+            )));
+        }
+        Ok(Ok((ra, dec)))
+    }
+
+    fn axis(p: &Params) -> Result<Result<Option<TelescopeAxis>, Answer>, BadRequest> {
+        Ok(match p.i64("Axis")? {
+            0 => Ok(Some(TelescopeAxis::Ascension)),
+            1 => Ok(Some(TelescopeAxis::Declination)),
+            2 => Ok(None),
+            n => Err(err(
+                error::INVALID_VALUE,
+                format!("Axis {n}: 0 primary (RA), 1 secondary (Dec), 2 tertiary"),
+            )),
+        })
+    }
+
+    /// Answer one request to the device.
+    pub async fn handle(&self, member: &str, req: &Request) -> Outcome {
+        let Some(&(_, needs_connection)) = MEMBERS.iter().find(|(m, _)| *m == member) else {
+            return Outcome::Bad(BadRequest {
+                status: 400,
+                reason: format!("{member}: not a member of ITelescopeV4"),
+            });
+        };
+        if needs_connection && !self.shared().connected.contains(&req.client_id) {
+            return err(
+                error::NOT_CONNECTED,
+                format!(
+                    "not connected: set Connected (or call Connect) first, with this ClientID ({})",
+                    req.client_id
+                ),
+            )
+            .into();
+        }
+        match self.member(member, req).await {
+            Ok(a) => a.into(),
+            Err(b) => b.into(),
+        }
+    }
+
+    async fn member(&self, member: &str, req: &Request) -> Result<Answer, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let v = |x: Value| Ok(Answer::Value(x));
+        macro_rules! status {
+            () => {
+                match self.status() {
+                    Ok(s) => s,
+                    Err(a) => return Ok(a),
+                }
+            };
+        }
+        macro_rules! settings {
+            () => {
+                match self.settings() {
+                    Ok(s) => s,
+                    Err(a) => return Ok(a),
+                }
+            };
+        }
+        macro_rules! check {
+            ($e:expr) => {
+                match $e {
+                    Ok(x) => x,
+                    Err(a) => return Ok(a),
+                }
+            };
+        }
+        let method = req.method;
+        let answer = match (member, method) {
+            // Identity and capabilities.
+            ("name", Get) => v(json!("Torus Mount"))?,
+            ("description", Get) => v(json!(
+                "Torus Classic Cassegrain on a German equatorial mount, Observatorio Astronómico, Universidad Sergio Arboleda"
+            ))?,
+            ("driverinfo", Get) => v(json!(
+                "torus alpaca: ASCOM Alpaca gateway of the Torus mount control stack, over the bridge's telescope service"
+            ))?,
+            ("driverversion", Get) => v(json!(env!("CARGO_PKG_VERSION")))?,
+            ("interfaceversion", Get) => v(json!(4))?,
+            ("supportedactions", Get) => v(json!([]))?,
+            ("alignmentmode", Get) => v(json!(2))?, // algGermanPolar
+            ("equatorialsystem", Get) => v(json!(2))?, // equJ2000
+            (
+                "canfindhome"
+                | "canpark"
+                | "canpulseguide"
+                | "cansetdeclinationrate"
+                | "cansetguiderates"
+                | "cansetpark"
+                | "cansetrightascensionrate"
+                | "cansettracking"
+                | "canslew"
+                | "canslewaltaz"
+                | "canslewaltazasync"
+                | "canslewasync"
+                | "cansync"
+                | "canunpark",
+                Get,
+            ) => v(json!(true))?,
+            // No forced flip (the mount flips by itself at the meridian limit) and no alt/az
+            // sync (the pointing model learns from RA/Dec plate solves).
+            ("cansetpierside" | "cansyncaltaz", Get) => v(json!(false))?,
+            ("canmoveaxis", Get) => {
+                let a = check!(Self::axis(p)?);
+                v(json!(a.is_some()))?
+            }
+            ("axisrates", Get) => {
+                let a = check!(Self::axis(p)?);
+                let (lo, hi) = self.info.move_rates;
+                match a {
+                    Some(_) => v(json!([{"Minimum": lo, "Maximum": hi}]))?,
+                    None => v(json!([]))?,
+                }
+            }
+            ("trackingrates", Get) => v(json!([0, 1, 2, 3]))?,
+            ("aperturearea" | "aperturediameter" | "focallength", Get) => err(
+                error::NOT_IMPLEMENTED,
+                format!("{member}: the optics are not configured in this stack"),
+            ),
+            ("doesrefraction", Get) => v(json!(true))?,
+            ("doesrefraction", Put) => err(
+                error::NOT_IMPLEMENTED,
+                "refraction is always applied (SOFA, with the site's pressure and temperature)",
+            ),
+            ("action", Put) => err(
+                error::ACTION_NOT_IMPLEMENTED,
+                format!(
+                    "action {:?}: this server supports no actions",
+                    p.get("Action").unwrap_or("")
+                ),
+            ),
+            ("commandblind" | "commandbool" | "commandstring", Put) => err(
+                error::NOT_IMPLEMENTED,
+                "raw commands are not supported: the mount speaks the telescope service",
+            ),
+
+            // Connection, per client.
+            ("connected", Get) => v(json!(self.shared().connected.contains(&req.client_id)))?,
+            ("connecting", Get) => v(json!(false))?,
+            ("connected", Put) => {
+                if p.bool("Connected")? {
+                    self.connect(req.client_id)
+                } else {
+                    self.shared().connected.remove(&req.client_id);
+                    Answer::Done
+                }
+            }
+            ("connect", Put) => self.connect(req.client_id),
+            ("disconnect", Put) => {
+                self.shared().connected.remove(&req.client_id);
+                Answer::Done
+            }
+
+            // Where it points, and time.
+            ("rightascension" | "declination", Get) => {
+                let s = status!();
+                match s.position() {
+                    Some((ra, dec)) => v(json!(if member == "rightascension" { ra } else { dec }))?,
+                    None => err(
+                        error::DRIVER,
+                        "the mount has not said where it points yet (no telemetry or time)",
+                    ),
+                }
+            }
+            ("altitude", Get) => v(json!(status!().alt_deg))?,
+            ("azimuth", Get) => v(json!(status!().az_deg))?,
+            ("siderealtime", Get) => v(json!(status!().lst_h))?,
+            ("utcdate", Get) => {
+                let s = status!();
+                let age = self
+                    .service
+                    .view()
+                    .heard
+                    .map_or(0.0, |t| t.elapsed().as_secs_f64());
+                v(json!(iso8601(s.utc_unix_s + age)))?
+            }
+            ("utcdate", Put) => {
+                let text = p.text("UTCDate")?;
+                let Ok(want) = torus_control::astro::Utc::parse_rfc3339(text) else {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("UTCDate {text:?} is not an ISO 8601 date and time"),
+                    ));
+                };
+                let s = status!();
+                let st = settings!();
+                let age = self
+                    .service
+                    .view()
+                    .heard
+                    .map_or(0.0, |t| t.elapsed().as_secs_f64());
+                let offset = st.utc_offset_s + (want.unix_seconds() - (s.utc_unix_s + age));
+                self.set(SettingKey::UtcOffset, offset).await
+            }
+            ("sitelatitude", Get) => v(json!(settings!().latitude_deg))?,
+            ("sitelongitude", Get) => v(json!(settings!().longitude_deg))?,
+            ("siteelevation", Get) => v(json!(settings!().elevation_m))?,
+            ("sitelatitude" | "sitelongitude" | "siteelevation", Put) => {
+                let (name, key, lo, hi) = match member {
+                    "sitelatitude" => ("SiteLatitude", SettingKey::Latitude, -90.0, 90.0),
+                    "sitelongitude" => ("SiteLongitude", SettingKey::Longitude, -180.0, 180.0),
+                    _ => ("SiteElevation", SettingKey::Elevation, -300.0, 10_000.0),
+                };
+                let x = p.f64(name)?;
+                if !(lo..=hi).contains(&x) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("{name} {x} is outside {lo}..={hi}"),
+                    ));
+                }
+                self.set(key, x).await
+            }
+
+            // State.
+            ("slewing", Get) => {
+                let s = status!();
+                v(json!(self.slewing(&s)))?
+            }
+            ("atpark", Get) => v(json!(
+                status!().telescope_state() == Some(TelescopeState::Parked)
+            ))?,
+            ("athome", Get) => v(json!(status!().at_home()))?,
+            ("ispulseguiding", Get) => v(json!(status!().guiding != 0))?,
+            ("tracking", Get) => v(json!(status!().tracking()))?,
+            ("sideofpier", Get) => v(json!(match PierSideCode::from_u8(status!().pier_side) {
+                Some(PierSideCode::East) => 0,
+                Some(PierSideCode::West) => 1,
+                _ => -1,
+            }))?,
+            ("sideofpier", Put) => err(
+                error::NOT_IMPLEMENTED,
+                "the pier side cannot be forced: the mount chooses it for each GOTO and flips by itself past the meridian limit (slew to the target again after the meridian)",
+            ),
+            ("devicestate", Get) => {
+                let s = status!();
+                let mut items = vec![
+                    json!({"Name": "Altitude", "Value": s.alt_deg}),
+                    json!({"Name": "AtHome", "Value": s.at_home()}),
+                    json!({"Name": "AtPark", "Value": s.telescope_state() == Some(TelescopeState::Parked)}),
+                    json!({"Name": "Azimuth", "Value": s.az_deg}),
+                    json!({"Name": "IsPulseGuiding", "Value": s.guiding != 0}),
+                    json!({"Name": "SideOfPier", "Value": match PierSideCode::from_u8(s.pier_side) {
+                        Some(PierSideCode::East) => 0, Some(PierSideCode::West) => 1, _ => -1 }}),
+                    json!({"Name": "SiderealTime", "Value": s.lst_h}),
+                    json!({"Name": "Slewing", "Value": self.slewing(&s)}),
+                    json!({"Name": "Tracking", "Value": s.tracking()}),
+                    json!({"Name": "UTCDate", "Value": iso8601(s.utc_unix_s)}),
+                    json!({"Name": "TimeStamp", "Value": iso8601(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()))}),
+                ];
+                if let Some((ra, dec)) = s.position() {
+                    items.push(json!({"Name": "RightAscension", "Value": ra}));
+                    items.push(json!({"Name": "Declination", "Value": dec}));
+                }
+                v(json!(items))?
+            }
+
+            // Tracking.
+            ("tracking", Put) => {
+                let on = p.bool("Tracking")?;
+                let s = status!();
+                if on {
+                    check!(self.not_parked(&s, "Tracking on"));
+                    let mode = self.drive_rate(&s);
+                    self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                } else {
+                    if let Some(m) =
+                        TrackMode::from_u8(s.track).filter(|m| drive_rate_code(*m).is_some())
+                    {
+                        self.shared().drive_rate = Some(m);
+                    }
+                    if s.telescope_state() == Some(TelescopeState::Parked) {
+                        return Ok(Answer::Done);
+                    }
+                    self.act(TelescopeCommandMsg::track(TrackMode::Off, 0.0, 0.0))
+                        .await
+                }
+            }
+            ("trackingrate", Get) => {
+                let s = status!();
+                v(json!(drive_rate_code(self.drive_rate(&s)).unwrap_or(0)))?
+            }
+            ("trackingrate", Put) => {
+                let code = p.i64("TrackingRate")?;
+                let Some(mode) = drive_rate_of(code) else {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("TrackingRate {code}: 0 sidereal, 1 lunar, 2 solar, 3 King"),
+                    ));
+                };
+                let s = status!();
+                self.shared().drive_rate = Some(mode);
+                if s.tracking() {
+                    self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                } else {
+                    Answer::Done
+                }
+            }
+            ("rightascensionrate", Get) => v(json!(
+                settings!().ra_rate_offset_arcsec_s * SI_PER_SIDEREAL_S / 15.0
+            ))?,
+            ("declinationrate", Get) => v(json!(settings!().dec_rate_offset_arcsec_s))?,
+            ("rightascensionrate" | "declinationrate", Put) => {
+                let (name, key, per_si) = if member == "rightascensionrate" {
+                    (
+                        "RightAscensionRate",
+                        SettingKey::RaRateOffset,
+                        15.0 / SI_PER_SIDEREAL_S,
+                    )
+                } else {
+                    ("DeclinationRate", SettingKey::DecRateOffset, 1.0)
+                };
+                let x = p.f64(name)?;
+                let s = status!();
+                if self.drive_rate(&s) != TrackMode::Sidereal {
+                    return Ok(err(
+                        error::INVALID_OPERATION,
+                        format!(
+                            "{name} is an offset to the sidereal rate: set TrackingRate to sidereal (0) first"
+                        ),
+                    ));
+                }
+                self.set(key, x * per_si).await
+            }
+            ("guideraterightascension", Get) => {
+                v(json!(settings!().guide_rate_ra_arcsec_s / 3600.0))?
+            }
+            ("guideratedeclination", Get) => {
+                v(json!(settings!().guide_rate_dec_arcsec_s / 3600.0))?
+            }
+            ("guideraterightascension" | "guideratedeclination", Put) => {
+                let (name, key) = if member == "guideraterightascension" {
+                    ("GuideRateRightAscension", SettingKey::GuideRateRa)
+                } else {
+                    ("GuideRateDeclination", SettingKey::GuideRateDec)
+                };
+                let x = p.f64(name)?;
+                if !(x > 0.0 && x <= 4.0 * 15.041_067 / 3600.0) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("{name} {x} deg/s: above 0, at most 4× sidereal (0.0167)"),
+                    ));
+                }
+                self.set(key, x * 3600.0).await
+            }
+
+            // Targets.
+            ("targetrightascension", Get) => match self.shared().target_ra_h {
+                Some(x) => v(json!(x))?,
+                None => err(
+                    error::VALUE_NOT_SET,
+                    "TargetRightAscension has not been set",
+                ),
+            },
+            ("targetdeclination", Get) => match self.shared().target_dec_deg {
+                Some(x) => v(json!(x))?,
+                None => err(error::VALUE_NOT_SET, "TargetDeclination has not been set"),
+            },
+            ("targetrightascension", Put) => {
+                let x = p.f64("TargetRightAscension")?;
+                if !(0.0..24.0).contains(&x) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("TargetRightAscension {x} is outside 0 ≤ RA < 24 h"),
+                    ));
+                }
+                self.shared().target_ra_h = Some(x);
+                Answer::Done
+            }
+            ("targetdeclination", Put) => {
+                let x = p.f64("TargetDeclination")?;
+                if !(-90.0..=90.0).contains(&x) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("TargetDeclination {x} is outside −90..=90°"),
+                    ));
+                }
+                self.shared().target_dec_deg = Some(x);
+                Answer::Done
+            }
+
+            // Slews and syncs.
+            ("slewtocoordinatesasync" | "slewtocoordinates", Put) => {
+                let (ra, dec) = check!(Self::ra_dec(p)?);
+                let a = self.slew_radec(ra, dec).await;
+                if a == Answer::Done && member == "slewtocoordinates" {
+                    self.wait_slew().await
+                } else {
+                    a
+                }
+            }
+            ("slewtotargetasync" | "slewtotarget", Put) => {
+                let (ra, dec) = check!(self.target());
+                let a = self.slew_radec(ra, dec).await;
+                if a == Answer::Done && member == "slewtotarget" {
+                    self.wait_slew().await
+                } else {
+                    a
+                }
+            }
+            ("slewtoaltazasync" | "slewtoaltaz", Put) => {
+                let (az, alt) = (p.f64("Azimuth")?, p.f64("Altitude")?);
+                if !(0.0..360.0).contains(&az) || !(0.0..=90.0).contains(&alt) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!(
+                            "Azimuth {az}, Altitude {alt}: 0 ≤ az < 360°, 0..=90° (above the horizon)"
+                        ),
+                    ));
+                }
+                let s = status!();
+                check!(self.not_parked(&s, "slewing"));
+                if s.tracking() {
+                    return Ok(err(
+                        error::INVALID_OPERATION,
+                        "an alt/az slew needs Tracking off (the mount stops there)",
+                    ));
+                }
+                let a = self.act(TelescopeCommandMsg::goto_altaz(alt, az)).await;
+                if a == Answer::Done && member == "slewtoaltaz" {
+                    self.wait_slew().await
+                } else {
+                    a
+                }
+            }
+            ("synctocoordinates", Put) => {
+                let (ra, dec) = check!(Self::ra_dec(p)?);
+                self.sync(ra, dec).await
+            }
+            ("synctotarget", Put) => {
+                let (ra, dec) = check!(self.target());
+                self.sync(ra, dec).await
+            }
+            ("synctoaltaz", Put) => err(
+                error::NOT_IMPLEMENTED,
+                "CanSyncAltAz is false: sync on RA/Dec (a plate solve)",
+            ),
+            ("destinationsideofpier", Get) => {
+                let (ra, dec) = check!(Self::ra_dec(p)?);
+                match self
+                    .ask(TelescopeCommandMsg {
+                        ra_h: ra,
+                        dec_deg: dec,
+                        ..TelescopeCommandMsg::new(
+                            torus_protocol::can::TelescopeRequest::Destination,
+                        )
+                    })
+                    .await
+                {
+                    Ok(r) => v(json!(match PierSideCode::from_u8(r.pier_side) {
+                        Some(PierSideCode::East) => 0,
+                        Some(PierSideCode::West) => 1,
+                        _ => -1,
+                    }))?,
+                    Err(a) => a,
+                }
+            }
+            ("abortslew", Put) => {
+                let s = status!();
+                check!(self.not_parked(&s, "AbortSlew"));
+                if !is_slewing(&s) {
+                    Answer::Done
+                } else {
+                    let resume =
+                        s.tracking() && s.telescope_state() != Some(TelescopeState::Moving);
+                    match self
+                        .act(TelescopeCommandMsg::new(
+                            torus_protocol::can::TelescopeRequest::Stop,
+                        ))
+                        .await
+                    {
+                        Answer::Done if resume => {
+                            // A GOTO aborted leaves tracking on where it stopped, as ASCOM has it.
+                            let mode = self.drive_rate(&s);
+                            self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                        }
+                        a => a,
+                    }
+                }
+            }
+
+            // Park and home.
+            ("park", Put) => {
+                let s = status!();
+                if s.telescope_state() == Some(TelescopeState::Parked) {
+                    Answer::Done
+                } else {
+                    self.act(TelescopeCommandMsg::new(
+                        torus_protocol::can::TelescopeRequest::Park,
+                    ))
+                    .await
+                }
+            }
+            ("unpark", Put) => {
+                self.act(TelescopeCommandMsg::new(
+                    torus_protocol::can::TelescopeRequest::Unpark,
+                ))
+                .await
+            }
+            ("setpark", Put) => {
+                self.act(TelescopeCommandMsg::new(
+                    torus_protocol::can::TelescopeRequest::SetPark,
+                ))
+                .await
+            }
+            ("findhome", Put) => {
+                let s = status!();
+                check!(self.not_parked(&s, "FindHome"));
+                self.act(TelescopeCommandMsg::new(
+                    torus_protocol::can::TelescopeRequest::Home,
+                ))
+                .await
+            }
+            ("slewsettletime", Get) => v(json!(self.shared().settle_s.round() as i64))?,
+            ("slewsettletime", Put) => {
+                let x = p.i64("SlewSettleTime")?;
+                if !(0..=600).contains(&x) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("SlewSettleTime {x} s: 0..=600"),
+                    ));
+                }
+                self.shared().settle_s = x as f64;
+                Answer::Done
+            }
+
+            // Guiding and manual motion.
+            ("pulseguide", Put) => {
+                let (d, ms) = (p.i64("Direction")?, p.i64("Duration")?);
+                let direction = match d {
+                    0 => GuideDirection::North,
+                    1 => GuideDirection::South,
+                    2 => GuideDirection::East,
+                    3 => GuideDirection::West,
+                    _ => {
+                        return Ok(err(
+                            error::INVALID_VALUE,
+                            format!("Direction {d}: 0 north, 1 south, 2 east, 3 west"),
+                        ));
+                    }
+                };
+                if !(0..=60_000).contains(&ms) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!("Duration {ms} ms: 0..=60000"),
+                    ));
+                }
+                let s = status!();
+                check!(self.not_parked(&s, "PulseGuide"));
+                if ms == 0 {
+                    Answer::Done
+                } else {
+                    self.act(TelescopeCommandMsg::guide(direction, ms as u32))
+                        .await
+                }
+            }
+            ("moveaxis", Put) => {
+                let axis = check!(Self::axis(p)?);
+                let rate = p.f64("Rate")?;
+                let Some(axis) = axis else {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        "Axis 2: this mount has no tertiary axis",
+                    ));
+                };
+                let (lo, hi) = self.info.move_rates;
+                if rate != 0.0 && !(lo..=hi).contains(&rate.abs()) {
+                    return Ok(err(
+                        error::INVALID_VALUE,
+                        format!(
+                            "Rate {rate} deg/s: 0 stops, else {lo:.5}..={hi} either way (AxisRates)"
+                        ),
+                    ));
+                }
+                let s = status!();
+                check!(self.not_parked(&s, "MoveAxis"));
+                self.act(TelescopeCommandMsg::move_axis(axis, rate)).await
+            }
+            // A member of the interface asked with the other method.
+            _ => return Err(wrong_method(member, method)),
+        };
+        Ok(answer)
+    }
+
+    fn connect(&self, client: u32) -> Answer {
+        let v = self.service.view();
+        if !v.is_fresh(FRESH) || v.settings.is_none() {
+            return err(
+                error::NOT_CONNECTED,
+                "the mount is not heard through the bridge (is `torus sim` or the mount running, and --connect right?)",
+            );
+        }
+        self.shared().connected.insert(client);
+        Answer::Done
+    }
+
+    fn target(&self) -> Result<(f64, f64), Answer> {
+        let sh = self.shared();
+        match (sh.target_ra_h, sh.target_dec_deg) {
+            (Some(ra), Some(dec)) => Ok((ra, dec)),
+            _ => Err(err(
+                error::INVALID_OPERATION,
+                "no target: set TargetRightAscension and TargetDeclination first",
+            )),
+        }
+    }
+
+    async fn set(&self, key: SettingKey, value: f64) -> Answer {
+        let a = self.act(TelescopeCommandMsg::set(key, value)).await;
+        if a == Answer::Done {
+            self.service.note_setting(key, value);
+        }
+        a
+    }
+
+    /// What an RA/Dec slew or sync asks first (ITelescopeV4): unparked, and tracking.
+    fn on_the_sky(&self, what: &str) -> Result<(), Answer> {
+        let s = self.status()?;
+        self.not_parked(&s, what)?;
+        if !s.tracking() {
+            return Err(err(
+                error::INVALID_OPERATION,
+                format!("{what} on RA/Dec needs Tracking on (set Tracking true first)"),
+            ));
+        }
+        Ok(())
+    }
+
+    async fn slew_radec(&self, ra: f64, dec: f64) -> Answer {
+        if let Err(a) = self.on_the_sky("slewing") {
+            return a;
+        }
+        {
+            let mut sh = self.shared();
+            sh.target_ra_h = Some(ra);
+            sh.target_dec_deg = Some(dec);
+        }
+        let a = self.act(TelescopeCommandMsg::goto(ra, dec)).await;
+        if a == Answer::Done {
+            self.shared().last_slewing = Some(Instant::now());
+        }
+        a
+    }
+
+    async fn sync(&self, ra: f64, dec: f64) -> Answer {
+        if let Err(a) = self.on_the_sky("syncing") {
+            return a;
+        }
+        let a = self.act(TelescopeCommandMsg::sync(ra, dec)).await;
+        if a == Answer::Done {
+            let mut sh = self.shared();
+            sh.target_ra_h = Some(ra);
+            sh.target_dec_deg = Some(dec);
+        }
+        a
+    }
+}

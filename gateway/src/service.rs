@@ -1,0 +1,42 @@
+//! What a gateway needs of the mount: the telescope as last heard and the telescope service.
+//! [`MountLink`] (Zenoh, through the bridge) is the real one; unit tests use an in-memory one.
+
+use std::future::Future;
+use std::time::Duration;
+
+use tokio::sync::watch;
+use torus_bridge::{LinkError, MountLink, MountView};
+use torus_protocol::can::SettingKey;
+use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg};
+
+pub trait TelescopeService: Send + Sync + 'static {
+    /// The telescope as last heard.
+    fn view(&self) -> MountView;
+    /// Changes of the view (to wait for a slew to end).
+    fn changes(&self) -> watch::Receiver<MountView>;
+    /// A command to the mount; its verdict and the status it led to.
+    fn request(
+        &self,
+        cmd: TelescopeCommandMsg,
+    ) -> impl Future<Output = Result<TelescopeReplyMsg, LinkError>> + Send;
+    /// A setting the mount accepted, into the view at once.
+    fn note_setting(&self, key: SettingKey, value: f64);
+}
+
+impl TelescopeService for MountLink {
+    fn view(&self) -> MountView {
+        MountLink::view(self)
+    }
+    fn changes(&self) -> watch::Receiver<MountView> {
+        self.subscribe()
+    }
+    async fn request(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
+        MountLink::request(self, &cmd).await
+    }
+    fn note_setting(&self, key: SettingKey, value: f64) {
+        MountLink::note_setting(self, key, value)
+    }
+}
+
+/// How recent the mount's status must be for a gateway to report it as the telescope's.
+pub const FRESH: Duration = Duration::from_secs(3);
