@@ -141,14 +141,16 @@ pub struct PointingTerms {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PointingError {
-    #[error("pointing term {0} = {1}″ is not finite or above 3600″ (1°): not a pointing error")]
+    #[error("pointing term {0} = {1}″ is not finite or above 7200″ (2°): not a pointing error")]
     OutOfRange(&'static str, f64),
     #[error("{0}")]
     Fit(String),
 }
 
-/// Largest term accepted, arcsec: beyond a degree it is a wrong park position, not a model.
-pub const MAX_TERM_ARCSEC: f64 = 3600.0;
+/// Largest term accepted, arcsec: beyond two degrees it is a wrong park position or time, not
+/// a model. (One degree was too tight: ConformU's 60′ test sync, on top of the mount's own
+/// arcminutes, needs a little more.)
+pub const MAX_TERM_ARCSEC: f64 = 7200.0;
 
 const ARCSEC: f64 = 1.0 / 3600.0;
 
@@ -653,7 +655,7 @@ mod tests {
         };
         assert!(t.validate().is_err());
         let t = PointingTerms {
-            ih: 7200.0,
+            ih: 7200.5,
             ..Default::default()
         };
         assert!(matches!(
