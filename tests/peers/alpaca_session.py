@@ -24,10 +24,14 @@ from alpaca.telescope import GuideDirections, Telescope, TelescopeAxes
 ADDRESS = sys.argv[1]
 T = Telescope(ADDRESS, 0)
 figures = {}
-# How far the reported position may be from a slew's or sync's place: the real-time `torus sim`
-# on a loaded 2-core machine tracks with a mean RA lag of 10–15″ (the paused-clock stack in
-# nodes/tests/mount.rs meets ConformU's 10″: 4.4″ as tracking starts, 5.4″ after a 60′ sync).
-TOLERANCE = 30.0
+# How far the reported position may be from a slew's or sync's place here. The real-time
+# `torus sim` on a loaded 2-core machine tracks with a mean RA lag of 10–35″ that grows with the
+# load, so this only catches gross errors; ConformU's 10″ is checked deterministically by the
+# paused-clock stack in nodes/tests/mount.rs (4.4″ as tracking starts, 5.4″ after a 60′ sync).
+TOLERANCE = 60.0
+# A sync moves nothing: 2 s later the position is still near the synced place, not on its way
+# back to the old target 60′ away.
+NOT_MOVED = 300.0
 
 
 def check(cond, what):
@@ -124,7 +128,7 @@ check(moved < TOLERANCE, f"after a 60′ sync the position is {moved:.1f}″ fro
 time.sleep(2.0)
 still = sep_arcsec(T.RightAscension, T.Declination, ra, dec + 1.0)
 figures["sync_60arcmin_2s_later_arcsec"] = round(still, 2)
-check(still < TOLERANCE, f"2 s after the sync the position drifted to {still:.1f}″ (a sync moves nothing)")
+check(still < NOT_MOVED, f"2 s after the sync the position drifted to {still:.1f}″ (a sync moves nothing)")
 T.SyncToCoordinates(ra, dec)
 back = sep_arcsec(T.RightAscension, T.Declination, ra, dec)
 figures["sync_back_reported_arcsec"] = round(back, 2)
