@@ -92,6 +92,9 @@ impl Refusal {
 }
 
 /// The bridge's state. Time is the shell's monotonic time since start.
+/// How long the mount's last position frames stand for where it points.
+const POINTING_FRESH: Duration = Duration::from_secs(1);
+
 pub struct BridgeCore {
     cfg: BridgeConfig,
     prefix: String,
@@ -110,8 +113,8 @@ pub struct BridgeCore {
     motion: (u8, u8, u8),
     /// Where the tube points (ICRS RA h, Dec deg; alt, az deg) from the frames the mount
     /// sends before each status, used by that status only.
-    position: Option<(f64, f64)>,
-    horizontal: Option<(f64, f64)>,
+    position: Option<((f64, f64), Duration)>,
+    horizontal: Option<((f64, f64), Duration)>,
     /// The mount's UTC, Unix seconds, as last reported.
     clock: Option<f64>,
     /// Queries the mount has answered, waiting for the status it sends right after its
@@ -345,12 +348,16 @@ impl BridgeCore {
                 node,
                 ra_h,
                 dec_deg,
-            } if node == ids.mount => self.position = Some((ra_h.into(), dec_deg.into())),
+            } if node == ids.mount => {
+                self.position = Some(((ra_h.into(), dec_deg.into()), now));
+            }
             Message::TelescopeHorizontal {
                 node,
                 alt_deg,
                 az_deg,
-            } if node == ids.mount => self.horizontal = Some((alt_deg.into(), az_deg.into())),
+            } if node == ids.mount => {
+                self.horizontal = Some(((alt_deg.into(), az_deg.into()), now));
+            }
             Message::TelescopeClock {
                 node,
                 utc_s,
@@ -383,10 +390,17 @@ impl BridgeCore {
                     (ra, dec) = (a.ra_deg, a.dec_deg);
                     (alt, az) = t.area.altaz(a);
                 }
-                if let Some(h) = self.horizontal.take() {
+                // The mount sends where it points at most ten times a second (fewer statuses
+                // carry it when a simulation runs faster than real time): the last one holds
+                // for a second, then the mount is taken not to know.
+                let fresh = |v: Option<((f64, f64), Duration)>| {
+                    v.filter(|(_, at)| now.saturating_sub(*at) <= POINTING_FRESH)
+                        .map(|(p, _)| p)
+                };
+                if let Some(h) = fresh(self.horizontal) {
                     (alt, az) = h;
                 }
-                let position = self.position.take();
+                let position = fresh(self.position);
                 let utc = self.clock.unwrap_or(0.0);
                 let lst = self
                     .clock
@@ -874,8 +888,8 @@ mod tests {
         );
     }
 
-    /// Where the tube points and the mount's clock reach the status built on the frame
-    /// that follows them; a status without a position frame before it has none.
+    /// Where the tube points and the mount's clock reach the status; a position frame older
+    /// than a second no longer counts.
     #[test]
     fn the_status_carries_the_mounts_position_clock_flags_and_sidereal_time() {
         use torus_control::{astro, mount::MountFrame, paper};
@@ -924,10 +938,11 @@ mod tests {
                 az_deg: 80.25,
             },
             status,
-            status,
         ] {
             c.on_frame(ms(0), m, &mut out);
         }
+        // The position holds for a second, then the mount is taken not to know.
+        c.on_frame(ms(1500), status, &mut out);
         let st: Vec<_> = out
             .iter()
             .filter_map(|o| match o {

@@ -37,6 +37,9 @@ use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats
 
 /// Cycles between status frames (10 Hz) and between target frames (1 Hz).
 const STATUS_EVERY: u64 = 10;
+/// Least node time between two rounds of pointing frames (a little under the 10 Hz status
+/// period, so real time sends them with every periodic status).
+const POINTING_EVERY: std::time::Duration = std::time::Duration::from_millis(90);
 const TARGET_EVERY: u64 = 100;
 
 pub struct MountNode {
@@ -129,6 +132,9 @@ pub struct MountCore {
     persist_settings: Option<tokio::sync::watch::Sender<String>>,
     /// The setting sent with the next status (each in turn).
     next_setting: usize,
+    /// When the pointing frames last went out (node time): at most ten a second, so a
+    /// simulation stepped faster than real time does not spend the node on SOFA.
+    last_pointing: Option<std::time::Duration>,
 }
 
 impl MountCore {
@@ -147,6 +153,7 @@ impl MountCore {
             persist: None,
             persist_settings: None,
             next_setting: 0,
+            last_pointing: None,
         }
     }
 
@@ -436,8 +443,14 @@ impl NodeCore for MountCore {
             // Motion, place and time first: a listener that builds its view on the status
             // frame has them fresh.
             out.send(self.c.motion(id, self.t));
-            for m in self.c.pointing_frames(id, self.t) {
-                out.send(m);
+            let due = self
+                .last_pointing
+                .is_none_or(|t| now.since_start.saturating_sub(t) >= POINTING_EVERY);
+            if due {
+                self.last_pointing = Some(now.since_start);
+                for m in self.c.pointing_frames(id, self.t) {
+                    out.send(m);
+                }
             }
             out.send(self.c.status(id));
             // One setting or model term in turn with each status: all within two seconds.
