@@ -235,6 +235,15 @@ fn refusal_error(code: RefusalCode) -> u32 {
     }
 }
 
+/// ASCOM's PierSide for the mount's code: pierEast 0, pierWest 1, pierUnknown −1.
+fn ascom_pier_side(code: u8) -> i32 {
+    match PierSideCode::from_u8(code) {
+        Some(PierSideCode::East) => 0,
+        Some(PierSideCode::West) => 1,
+        _ => -1,
+    }
+}
+
 fn is_slewing(s: &TelescopeStatusMsg) -> bool {
     matches!(
         s.telescope_state(),
@@ -635,11 +644,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("athome", Get) => v(json!(status!().at_home()))?,
             ("ispulseguiding", Get) => v(json!(status!().guiding != 0))?,
             ("tracking", Get) => v(json!(status!().tracking()))?,
-            ("sideofpier", Get) => v(json!(match PierSideCode::from_u8(status!().pier_side) {
-                Some(PierSideCode::East) => 0,
-                Some(PierSideCode::West) => 1,
-                _ => -1,
-            }))?,
+            ("sideofpier", Get) => v(json!(ascom_pier_side(status!().pier_side)))?,
             ("sideofpier", Put) => err(
                 error::NOT_IMPLEMENTED,
                 "the pier side cannot be forced: the mount chooses it for each GOTO and flips by itself past the meridian limit (slew to the target again after the meridian)",
@@ -652,8 +657,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     json!({"Name": "AtPark", "Value": s.telescope_state() == Some(TelescopeState::Parked)}),
                     json!({"Name": "Azimuth", "Value": s.az_deg}),
                     json!({"Name": "IsPulseGuiding", "Value": s.guiding != 0}),
-                    json!({"Name": "SideOfPier", "Value": match PierSideCode::from_u8(s.pier_side) {
-                        Some(PierSideCode::East) => 0, Some(PierSideCode::West) => 1, _ => -1 }}),
+                    json!({"Name": "SideOfPier", "Value": ascom_pier_side(s.pier_side)}),
                     json!({"Name": "SiderealTime", "Value": s.lst_h}),
                     json!({"Name": "Slewing", "Value": self.slewing(&s)}),
                     json!({"Name": "Tracking", "Value": s.tracking()}),
@@ -859,11 +863,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     })
                     .await
                 {
-                    Ok(r) => v(json!(match PierSideCode::from_u8(r.pier_side) {
-                        Some(PierSideCode::East) => 0,
-                        Some(PierSideCode::West) => 1,
-                        _ => -1,
-                    }))?,
+                    Ok(r) => v(json!(ascom_pier_side(r.pier_side)))?,
                     Err(a) => a,
                 }
             }
