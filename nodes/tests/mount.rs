@@ -1261,7 +1261,20 @@ async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
         "{reply:?}"
     );
     let sky = |p: (f32, f32)| (f64::from(p.0) * 15.0, f64::from(p.1));
-    let now = scope.reported_position().await;
+    // The answer itself carries the new place, before its status (a client reads the
+    // position as soon as the sync returns), however recently a periodic status carried one.
+    let mut answered = None;
+    scope
+        .tool
+        .wait_for(LONG, |m| {
+            if let Message::TelescopePosition { ra_h, dec_deg, .. } = m {
+                answered = Some((*ra_h, *dec_deg));
+            }
+            matches!(m, Message::TelescopeStatus { .. })
+        })
+        .await
+        .expect("the status answering the sync");
+    let now = answered.expect("a position frame with the answer to the sync");
     let off = separation_arcsec(sky(now), (synced.0 * 15.0, synced.1));
     eprintln!("reported {off:.1}″ from the synced place right after the sync");
     assert!(off < 16.0, "{now:?}");

@@ -177,6 +177,7 @@ pub(crate) async fn serve(
             ),
         },
     ));
+    let discovery = server.bind_discovery().await;
     let local = listener.local_addr().unwrap_or(a.listen);
     eprintln!(
         "Alpaca server listening on {scheme}://{local}/api/v1/telescope/0/ ({}; discovery {})",
@@ -185,11 +186,11 @@ pub(crate) async fn serve(
         } else {
             "read-write"
         },
-        if a.no_discovery {
+        if discovery.is_none() {
             "off".to_string()
         } else {
             format!("UDP {}", a.discovery)
         }
     );
-    Ok(server.serve(listener, stop).await?)
+    Ok(server.serve(listener, discovery, stop).await?)
 }

@@ -430,28 +430,36 @@ impl<S: TelescopeService> AlpacaServer<S> {
         r
     }
 
-    /// Serve HTTP(S) on `listener` (and discovery, if configured) until `stop`.
+    /// Bind the discovery socket, if discovery is configured. Bound before the server says it
+    /// listens, so a probe sent as soon as it does is answered. A port in use is a warning:
+    /// the HTTP server is what matters.
+    pub async fn bind_discovery(&self) -> Option<UdpSocket> {
+        let at = self.cfg.discovery?;
+        match UdpSocket::bind(at).await {
+            Ok(sock) => Some(sock),
+            Err(e) => {
+                tracing::warn!(
+                    "Alpaca discovery not started: UDP {at}: {e} (another Alpaca server has it?)"
+                );
+                None
+            }
+        }
+    }
+
+    /// Serve HTTP(S) on `listener` (and discovery on `discovery`, from
+    /// [`AlpacaServer::bind_discovery`]) until `stop`.
     pub async fn serve(
         self: Arc<Self>,
         listener: TcpListener,
+        discovery: Option<UdpSocket>,
         stop: impl std::future::Future<Output = ()>,
     ) -> Result<AlpacaReport, AlpacaError> {
         let tls = self.cfg.tls.as_ref().map(tls_acceptor).transpose()?;
         let http_addr = listener
             .local_addr()
             .map_err(|e| AlpacaError::Listen(SocketAddr::from(([0, 0, 0, 0], 0)), e))?;
-        let discovery = match self.cfg.discovery {
-            Some(at) => match UdpSocket::bind(at).await {
-                Ok(sock) => Some(tokio::spawn(Arc::clone(&self).discovery(sock, http_addr))),
-                Err(e) => {
-                    tracing::warn!(
-                        "Alpaca discovery not started: UDP {at}: {e} (another Alpaca server has it?)"
-                    );
-                    None
-                }
-            },
-            None => None,
-        };
+        let discovery =
+            discovery.map(|sock| tokio::spawn(Arc::clone(&self).discovery(sock, http_addr)));
         tokio::pin!(stop);
         let mut connections = tokio::task::JoinSet::new();
         loop {

@@ -40,6 +40,9 @@ const STATUS_EVERY: u64 = 10;
 /// Least node time between two rounds of pointing frames (a little under the 10 Hz status
 /// period, so real time sends them with every periodic status).
 const POINTING_EVERY: std::time::Duration = std::time::Duration::from_millis(90);
+/// Most mount time (SYNC cycles) between two rounds: a simulation stepped faster than real
+/// time, where node time hardly moves, still hears where the tube points once a second.
+const POINTING_AT_LEAST_EVERY_S: f64 = 1.0;
 const TARGET_EVERY: u64 = 100;
 
 pub struct MountNode {
@@ -132,9 +135,10 @@ pub struct MountCore {
     persist_settings: Option<tokio::sync::watch::Sender<String>>,
     /// The setting sent with the next status (each in turn).
     next_setting: usize,
-    /// When the pointing frames last went out (node time): at most ten a second, so a
-    /// simulation stepped faster than real time does not spend the node on SOFA.
-    last_pointing: Option<std::time::Duration>,
+    /// When the pointing frames last went out (node time, mount time): at most ten a second
+    /// of node time, so a simulation stepped faster than real time does not spend the node on
+    /// SOFA, and at least once a second of mount time.
+    last_pointing: Option<(std::time::Duration, f64)>,
 }
 
 impl MountCore {
@@ -302,6 +306,7 @@ impl NodeCore for MountCore {
 
     fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
         let id = self.id;
+        let periodic = matches!(msg, Message::Sync { .. });
         let answer = match msg {
             Message::Sync { cycle } => self.on_sync(now, cycle, out),
             Message::AxisTelemetry {
@@ -443,11 +448,15 @@ impl NodeCore for MountCore {
             // Motion, place and time first: a listener that builds its view on the status
             // frame has them fresh.
             out.send(self.c.motion(id, self.t));
-            let due = self
-                .last_pointing
-                .is_none_or(|t| now.since_start.saturating_sub(t) >= POINTING_EVERY);
+            // The answer to a command always carries the place (a client reads the position
+            // right after a sync); periodic statuses carry it at most every POINTING_EVERY.
+            let due = !periodic
+                || self.last_pointing.is_none_or(|(node, mount)| {
+                    now.since_start.saturating_sub(node) >= POINTING_EVERY
+                        || self.t - mount >= POINTING_AT_LEAST_EVERY_S
+                });
             if due {
-                self.last_pointing = Some(now.since_start);
+                self.last_pointing = Some((now.since_start, self.t));
                 for m in self.c.pointing_frames(id, self.t) {
                     out.send(m);
                 }
