@@ -65,6 +65,9 @@ enum Command {
     Router(cli::router::RouterArgs),
     /// ASCOM Alpaca telescope server (NINA, SharpCap, alpyca…), a Zenoh client of the bridge.
     Alpaca(cli::alpaca::AlpacaArgs),
+    /// LX200 server (SkySafari, Stellarium, Cartes du Ciel, INDI's LX200 drivers) and
+    /// Stellarium's telescope protocol, a Zenoh client of the bridge.
+    Lx200(cli::lx200::Lx200Args),
     /// The paper's direct and inverse kinematics (section VI) of the mount.
     Kinematics(cli::kinematics::KinematicsArgs),
     /// Compute and draw the effective working area: axis ranges, horizon, tube against pier.
@@ -132,6 +135,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Client(a) => cli::client::client(&cfg()?, a),
         Command::Router(a) => cli::router::run(a),
         Command::Alpaca(a) => cli::alpaca::run(&cfg()?, a),
+        Command::Lx200(a) => cli::lx200::run(&cfg()?, a),
         Command::Kinematics(a) => cli::kinematics::run(&cfg()?, a),
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),

@@ -11,7 +11,7 @@ use std::net::{TcpStream, UdpSocket};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{KillOnDrop, spawn_until, tolerant_config};
+use common::{KillOnDrop, spawn_logged, spawn_until, tolerant_config};
 use serde_json::Value;
 
 /// `torus sim` with its bridge on `zenoh` and the Alpaca server on `http`, discovery on UDP
@@ -40,36 +40,6 @@ fn sim(dir: &std::path::Path, zenoh: u16, http: u16, discovery: u16) -> KillOnDr
         // The mount's reasons, for a failure to show (the bus carries only refusal codes).
         .env("RUST_LOG", "warn,torus_nodes::mount=info");
     spawn_logged(cmd, "Alpaca server listening", &dir.join("sim.log"))
-}
-
-/// As `spawn_until`, keeping what the process prints in `log`.
-fn spawn_logged(mut cmd: Command, marker: &str, log: &std::path::Path) -> KillOnDrop {
-    use std::io::BufRead;
-    let mut child = cmd
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn torus");
-    let stderr = child.stderr.take().expect("stderr");
-    let mut file = std::fs::File::create(log).expect("log");
-    let mut lines = std::io::BufReader::new(stderr).lines();
-    loop {
-        match lines.next() {
-            Some(Ok(l)) => {
-                let _ = writeln!(file, "{l}");
-                if l.contains(marker) {
-                    break;
-                }
-            }
-            other => panic!("process ended before printing {marker:?}: {other:?}"),
-        }
-    }
-    std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            let _ = writeln!(file, "{l}");
-        }
-    });
-    KillOnDrop(child)
 }
 
 /// The mount's log lines about refusals and syncs, for a failure message.

@@ -353,6 +353,25 @@ pub fn apparent_place_tt(tt: (f64, f64), star: &Star) -> (f64, f64) {
     (hours(ri - eo), di.to_degrees())
 }
 
+/// The geocentric apparent place ("JNow": true equator and equinox of date, what INDI's
+/// EOD coordinates and LX200 clients mean) of an ICRS place at `utc`, h and deg.
+pub fn jnow_of_icrs(utc: Utc, ra_h: f64, dec_deg: f64) -> Result<(f64, f64), AstroError> {
+    let (tt, _) = utc.tt_ut1(0.0)?;
+    Ok(apparent_place_tt(tt, &Star::at(ra_h, dec_deg)))
+}
+
+/// The ICRS place of a geocentric apparent ("JNow") place at `utc`: the inverse of
+/// [`jnow_of_icrs`] (to well under a milliarcsecond).
+pub fn icrs_of_jnow(utc: Utc, ra_h: f64, dec_deg: f64) -> Result<(f64, f64), AstroError> {
+    let (tt, _) = utc.tt_ut1(0.0)?;
+    // Apparent RA is from the true equinox; CIRS RA from the CIO: add the equation of the
+    // origins.
+    let eo = sofars::pnp::eo06a(tt.0, tt.1);
+    let ri = (ra_h * 15.0).to_radians() + eo;
+    let (rc, dc, _) = sofars::astro::atic13(ri, dec_deg.to_radians(), tt.0, tt.1);
+    Ok((hours(rc), dc.to_degrees()))
+}
+
 /// Greenwich mean and apparent sidereal time (h) and the local apparent sidereal time.
 pub fn sidereal_time(site: &Site, utc: Utc) -> Result<(f64, f64, f64), AstroError> {
     let (tt, ut1) = utc.tt_ut1(site.dut1_s)?;
@@ -489,6 +508,35 @@ mod tests {
 
     fn dms(d: f64, m: f64, s: f64) -> f64 {
         d.signum() * (d.abs() + m / 60.0 + s / 3600.0)
+    }
+
+    /// JNow and back returns the ICRS place; at the vernal equinox's place the difference is
+    /// general precession, 3.075 s of RA a year (Meeus ch. 21), give or take nutation and
+    /// aberration (under 40″).
+    #[test]
+    fn jnow_is_precessed_and_inverts() {
+        let utc = Utc::parse_rfc3339("2026-12-17T00:00:00Z").expect("utc");
+        for (ra, dec) in [
+            (0.0, 0.0),
+            (5.9195, 7.407),
+            (18.6156, 38.78),
+            (2.5302, 89.264),
+        ] {
+            let (a, d) = jnow_of_icrs(utc, ra, dec).expect("jnow");
+            let (ra2, dec2) = icrs_of_jnow(utc, a, d).expect("icrs");
+            let back = ((ra2 - ra + 12.0).rem_euclid(24.0) - 12.0) * 15.0 * dec.to_radians().cos();
+            assert!(
+                back.abs() * 3.6e6 < 1.0 && (dec2 - dec).abs() * 3.6e6 < 1.0,
+                "{ra} {dec}"
+            );
+        }
+        let (a, _) = jnow_of_icrs(utc, 0.0, 0.0).expect("jnow");
+        let years = 26.96;
+        let seconds_of_ra = a * 3600.0;
+        assert!(
+            (seconds_of_ra - 3.075 * years).abs() < 40.0 / 15.0,
+            "{seconds_of_ra}"
+        );
     }
 
     /// Meeus, Astronomical Algorithms (2nd ed.), examples 12.a and 12.b: sidereal time at

@@ -4,8 +4,20 @@
 //!
 //! * [`alpaca`]: ASCOM Alpaca (ITelescopeV4, management API, discovery), for NINA, SharpCap,
 //!   Voyager and `alpyca` scripts.
+//! * [`lx200`]: Meade's LX200 command set over TCP, for SkySafari, Stellarium, Cartes du Ciel
+//!   and INDI's LX200 drivers.
+//! * [`stellarium`]: Stellarium's own binary telescope protocol.
+//!
+//! [`mount_client`] is what they share: a fresh status, commands with the mount's refusals,
+//! settings, the mount's clock and the client's epoch.
 
 pub mod alpaca;
+pub mod lx200;
+pub mod mount_client;
 pub mod service;
+pub mod stellarium;
+pub mod tcp;
+#[cfg(test)]
+pub(crate) mod testing;
 
 pub use service::TelescopeService;

@@ -38,5 +38,24 @@ impl TelescopeService for MountLink {
     }
 }
 
+/// Several servers of one gateway share one link.
+impl<T: TelescopeService> TelescopeService for std::sync::Arc<T> {
+    fn view(&self) -> MountView {
+        T::view(self)
+    }
+    fn changes(&self) -> watch::Receiver<MountView> {
+        T::changes(self)
+    }
+    fn request(
+        &self,
+        cmd: TelescopeCommandMsg,
+    ) -> impl Future<Output = Result<TelescopeReplyMsg, LinkError>> + Send {
+        T::request(self, cmd)
+    }
+    fn note_setting(&self, key: SettingKey, value: f64) {
+        T::note_setting(self, key, value)
+    }
+}
+
 /// How recent the mount's status must be for a gateway to report it as the telescope's.
 pub const FRESH: Duration = Duration::from_secs(3);

@@ -27,20 +27,10 @@ use super::network_runtime;
     curl http://127.0.0.1:11111/api/v1/telescope/0/rightascension"
 )]
 pub(crate) struct AlpacaArgs {
-    /// Zenoh endpoint of the bridge or router (repeatable, or comma-separated).
-    #[arg(long, value_name = "ENDPOINT", value_delimiter = ',', required = true)]
-    connect: Vec<String>,
+    #[command(flatten)]
+    link: super::gateway::BridgeLinkArgs,
     #[command(flatten)]
     server: AlpacaServerArgs,
-    /// Key prefix [default: bridge.prefix].
-    #[arg(long)]
-    prefix: Option<String>,
-    /// User name for the router's authentication (the operator role commands the mount).
-    #[arg(long)]
-    user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
-    #[arg(long, env = "TORUS_PASSWORD", hide_env_values = true)]
-    password: Option<String>,
 }
 
 /// The server's own settings, shared with `torus sim`.
@@ -89,15 +79,7 @@ impl AlpacaServerArgs {
 /// `torus alpaca`.
 pub(crate) fn run(cfg: &TorusConfig, a: AlpacaArgs) -> anyhow::Result<()> {
     network_runtime()?.block_on(async {
-        let link = LinkOptions {
-            connect: a.connect.clone(),
-            prefix: a
-                .prefix
-                .clone()
-                .unwrap_or_else(|| cfg.bridge.prefix.clone()),
-            user: a.user.clone(),
-            password: a.password.clone(),
-        };
+        let link = a.link.options(cfg);
         let report = serve(
             cfg,
             &link,
@@ -108,6 +90,29 @@ pub(crate) fn run(cfg: &TorusConfig, a: AlpacaArgs) -> anyhow::Result<()> {
         tracing::info!(?report, "Alpaca server stopped");
         Ok(())
     })
+}
+
+/// The manual-motion rates the mount accepts (deg/s, least and most), from the bridge's
+/// configuration document; this host's configuration if the bridge is not up yet.
+pub(crate) async fn move_rates(cfg: &TorusConfig, mount: &MountLink) -> (f64, f64) {
+    let mut rates = (
+        torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
+        cfg.mount.slew_velocity_deg_s,
+    );
+    if let Ok(doc) = tokio::time::timeout(Duration::from_secs(3), mount.document("config"))
+        .await
+        .map_err(|_| ())
+        .and_then(|r| r.map_err(|_| ()))
+    {
+        let t = &doc["telescope"];
+        if let (Some(lo), Some(hi)) = (
+            t["move_rate_min_deg_s"].as_f64(),
+            t["slew_velocity_deg_s"].as_f64(),
+        ) {
+            rates = (lo, hi);
+        }
+    }
+    rates
 }
 
 /// Connect to the bridge, bind, say where, and serve until `stop`.
@@ -129,24 +134,7 @@ pub(crate) async fn serve(
     let mount = MountLink::connect(link)
         .await
         .with_context(|| format!("connecting to the bridge at {:?}", link.connect))?;
-    // AxisRates as the mount has them; this host's configuration if the bridge is not up yet.
-    let mut move_rates = (
-        torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
-        cfg.mount.slew_velocity_deg_s,
-    );
-    if let Ok(doc) = tokio::time::timeout(Duration::from_secs(3), mount.document("config"))
-        .await
-        .map_err(|_| ())
-        .and_then(|r| r.map_err(|_| ()))
-    {
-        let t = &doc["telescope"];
-        if let (Some(lo), Some(hi)) = (
-            t["move_rate_min_deg_s"].as_f64(),
-            t["slew_velocity_deg_s"].as_f64(),
-        ) {
-            move_rates = (lo, hi);
-        }
-    }
+    let move_rates = move_rates(cfg, &mount).await;
     let exposed = !a.listen.ip().is_loopback();
     let scheme = if tls.is_some() { "https" } else { "http" };
     if exposed && (tls.is_none() || users.is_none()) && !a.read_only {

@@ -56,6 +56,15 @@ pub(crate) struct SimCliArgs {
     /// Do not start the Alpaca server.
     #[arg(long)]
     no_alpaca: bool,
+    /// Where the LX200 server (as `torus lx200`) listens.
+    #[arg(long, default_value = "127.0.0.1:9999", value_name = "ADDR:PORT")]
+    lx200_listen: std::net::SocketAddr,
+    /// Where Stellarium's telescope protocol is served ("off" for none).
+    #[arg(long, default_value = "127.0.0.1:10001", value_name = "ADDR:PORT|off")]
+    stellarium_listen: String,
+    /// Do not start the LX200 and Stellarium servers.
+    #[arg(long)]
+    no_lx200: bool,
 }
 
 /// `torus sim`.
@@ -69,22 +78,13 @@ pub(crate) fn run(cfg: &TorusConfig, mut a: SimCliArgs) -> anyhow::Result<()> {
     runtime()?.block_on(run_sim(cfg, &a))
 }
 
-/// The Alpaca gateway on loopback, a Zenoh client of the bridge like any other (over the
-/// bridge's first endpoint). A port in use is a warning: the stack runs without it.
+/// The Alpaca gateway on loopback, a Zenoh client of the bridge like any other.
 fn start_alpaca(
     cfg: &TorusConfig,
     bridge_endpoints: &[String],
     a: &SimCliArgs,
-    mut stopped: tokio::sync::watch::Receiver<bool>,
+    stopped: tokio::sync::watch::Receiver<bool>,
 ) -> anyhow::Result<()> {
-    let Some(ep) = bridge_endpoints.first() else {
-        // The bridge is a client of a router: the gateway needs an operator's credentials
-        // there, which `torus alpaca --connect ROUTER --user …` takes.
-        eprintln!(
-            "note: the Alpaca server is not started: the bridge listens on no endpoint of its own (run `torus alpaca --connect <router> --user operator`)"
-        );
-        return Ok(());
-    };
     let mut server = super::alpaca::AlpacaServerArgs::loopback(a.alpaca_listen);
     match a.alpaca_discovery.as_str() {
         "off" => server.no_discovery = true,
@@ -94,23 +94,48 @@ fn start_alpaca(
                 .with_context(|| format!("--alpaca-discovery {at:?}: ADDR:PORT or off"))?
         }
     }
-    let link = torus_bridge::LinkOptions {
-        connect: vec![ep.replace("0.0.0.0", "127.0.0.1")],
-        prefix: cfg.bridge.prefix.clone(),
-        user: None,
-        password: None,
+    let serve = move |cfg: TorusConfig, link, stop| async move {
+        super::alpaca::serve(&cfg, &link, &server, stop)
+            .await
+            .map(|_| ())
     };
-    let cfg = cfg.clone();
-    tokio::spawn(async move {
-        let stop = async move {
-            let _ = stopped.wait_for(|s| *s).await;
-        };
-        if let Err(e) = super::alpaca::serve(&cfg, &link, &server, stop).await {
-            eprintln!(
-                "warning: the Alpaca server did not start: {e:#} (--no-alpaca to run without it)"
-            );
-        }
-    });
+    super::gateway::spawn_beside_bridge(
+        cfg,
+        bridge_endpoints,
+        "Alpaca",
+        "--no-alpaca",
+        stopped,
+        serve,
+    );
+    Ok(())
+}
+
+/// The LX200 and Stellarium servers on loopback, like the Alpaca one.
+fn start_lx200(
+    cfg: &TorusConfig,
+    bridge_endpoints: &[String],
+    a: &SimCliArgs,
+    stopped: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    let stellarium = match a.stellarium_listen.as_str() {
+        "off" => None,
+        at => Some(
+            at.parse()
+                .with_context(|| format!("--stellarium-listen {at:?}: ADDR:PORT or off"))?,
+        ),
+    };
+    let server = super::lx200::Lx200ServerArgs::loopback(a.lx200_listen, stellarium);
+    let serve = move |cfg: TorusConfig, link, stop| async move {
+        super::lx200::serve(&cfg, &link, &server, stop).await
+    };
+    super::gateway::spawn_beside_bridge(
+        cfg,
+        bridge_endpoints,
+        "LX200",
+        "--no-lx200",
+        stopped,
+        serve,
+    );
     Ok(())
 }
 
@@ -270,6 +295,9 @@ async fn drive_sim<B: CanBus + 'static>(
         });
         if !a.no_alpaca {
             start_alpaca(&cfg, eps, a, bridge_stopped.clone())?;
+        }
+        if !a.no_lx200 {
+            start_lx200(&cfg, eps, a, bridge_stopped.clone())?;
         }
         Some(tokio::spawn(async move {
             torus::remote::run_bridge(&cfg, bus, session, async move {

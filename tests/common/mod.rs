@@ -1,7 +1,7 @@
 //! Scaffolding shared by the tests that run `torus` processes on a network.
 #![allow(dead_code)] // each test binary uses its own part of this
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, Command, Stdio};
 
 /// A child process killed (and reaped) when dropped, so a failing test leaves nothing behind.
@@ -74,4 +74,33 @@ pub fn json(args: &[&str]) -> serde_json::Value {
     let (ok, out, err) = torus(args);
     assert!(ok, "torus {args:?} failed: {err}");
     serde_json::from_str(&out).unwrap_or_else(|e| panic!("torus {args:?}: bad JSON ({e}): {out}"))
+}
+
+/// As `spawn_until`, keeping what the process prints in `log`.
+pub fn spawn_logged(mut cmd: Command, marker: &str, log: &std::path::Path) -> KillOnDrop {
+    let mut child = cmd
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn torus");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut file = std::fs::File::create(log).expect("log");
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    loop {
+        match lines.next() {
+            Some(Ok(l)) => {
+                let _ = writeln!(file, "{l}");
+                if l.contains(marker) {
+                    break;
+                }
+            }
+            other => panic!("process ended before printing {marker:?}: {other:?}"),
+        }
+    }
+    std::thread::spawn(move || {
+        for l in lines.map_while(Result::ok) {
+            let _ = writeln!(file, "{l}");
+        }
+    });
+    KillOnDrop(child)
 }

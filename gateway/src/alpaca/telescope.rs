@@ -21,6 +21,7 @@ use torus_protocol::can::{
 use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeStatusMsg};
 
 use super::request::{BadRequest, Method, Params, Request};
+use crate::mount_client::is_slewing;
 use crate::service::{FRESH, TelescopeService};
 
 /// ASCOM error numbers.
@@ -242,18 +243,6 @@ fn ascom_pier_side(code: u8) -> i32 {
         Some(PierSideCode::West) => 1,
         _ => -1,
     }
-}
-
-fn is_slewing(s: &TelescopeStatusMsg) -> bool {
-    matches!(
-        s.telescope_state(),
-        Some(
-            TelescopeState::Slewing
-                | TelescopeState::Parking
-                | TelescopeState::Flipping
-                | TelescopeState::Moving
-        )
-    ) || s.moving != 0
 }
 
 /// `2026-12-17T18:30:05.1234567Z` from Unix seconds (ASCOM's UTCDate form).

@@ -1,0 +1,115 @@
+//! An in-memory telescope service for the gateways' unit tests: it holds a view and records
+//! the commands it is sent.
+
+use std::sync::Mutex;
+use std::time::Instant;
+
+use tokio::sync::watch;
+use torus_bridge::{LinkError, MountView};
+use torus_protocol::can::{RefusalCode, SettingKey, TelescopeRequest, TelescopeState, TrackMode};
+use torus_protocol::remote::{
+    TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
+};
+
+use crate::service::TelescopeService;
+
+pub(crate) struct FakeMount {
+    pub(crate) view: watch::Sender<MountView>,
+    pub(crate) sent: Mutex<Vec<TelescopeCommandMsg>>,
+    pub(crate) refuse: Mutex<Option<(RefusalCode, String)>>,
+}
+
+pub(crate) fn status(state: TelescopeState, flags: u8) -> TelescopeStatusMsg {
+    TelescopeStatusMsg {
+        version: VERSION,
+        time_s: 1.0,
+        state: state as u8,
+        pier_side: 1,
+        track: TrackMode::Sidereal as u8,
+        refusal: 0,
+        reason: String::new(),
+        has_target: 0,
+        target_ra_h: 0.0,
+        target_dec_deg: 0.0,
+        time_to_target_s: 0.0,
+        following_error_arcsec: 0.0,
+        axis_ra_deg: 0.0,
+        axis_dec_deg: 0.0,
+        alt_deg: 45.0,
+        az_deg: 90.0,
+        guiding: 0,
+        moving: 0,
+        flags,
+        has_position: 1,
+        ra_h: 5.5,
+        dec_deg: -5.0,
+        utc_unix_s: 1_797_523_200.5,
+        lst_h: 7.25,
+    }
+}
+
+impl FakeMount {
+    pub(crate) fn new(s: TelescopeStatusMsg) -> Self {
+        let mut v = MountView::default();
+        v.status = Some(s);
+        v.heard = Some(Instant::now());
+        v.settings = Some(TelescopeSettingsMsg::from_values([
+            4.6015, -74.0661, 2600.0, 0.0, 7.52, 7.52, 0.0, 0.0, 0.0, -90.0,
+        ]));
+        Self {
+            view: watch::channel(v).0,
+            sent: Mutex::new(vec![]),
+            refuse: Mutex::new(None),
+        }
+    }
+    pub(crate) fn set_state(&self, state: TelescopeState, flags: u8) {
+        self.view.send_modify(|v| {
+            v.status = Some(status(state, flags));
+            v.heard = Some(Instant::now());
+        });
+    }
+}
+
+impl TelescopeService for FakeMount {
+    fn view(&self) -> MountView {
+        self.view.borrow().clone()
+    }
+    fn changes(&self) -> watch::Receiver<MountView> {
+        self.view.subscribe()
+    }
+    async fn request(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
+        self.sent.lock().expect("lock").push(cmd.clone());
+        let (refusal, reason) = self
+            .refuse
+            .lock()
+            .expect("lock")
+            .clone()
+            .unwrap_or((RefusalCode::None, String::new()));
+        Ok(TelescopeReplyMsg {
+            version: VERSION,
+            request: cmd.request,
+            refusal: refusal as u8,
+            pier_side: 0,
+            reason,
+            status: None,
+        })
+    }
+    fn note_setting(&self, key: SettingKey, value: f64) {
+        self.view.send_modify(|v| {
+            if let Some(s) = &mut v.settings {
+                let mut x = s.values();
+                x[key as usize] = value;
+                *s = TelescopeSettingsMsg::from_values(x);
+            }
+        });
+    }
+}
+
+pub(crate) fn requests(m: &FakeMount) -> Vec<Option<TelescopeRequest>> {
+    m.sent
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|c| c.request())
+        .collect()
+}
