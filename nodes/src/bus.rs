@@ -118,10 +118,38 @@ impl SocketCanBus {
                 format!("opening CAN interface {iface}: {e}"),
             ))
         })?;
+        enlarge_receive_buffer(&socket, iface);
         Ok(Self {
             socket,
             iface: iface.into(),
         })
+    }
+}
+
+/// What a CAN socket may queue unread, bytes (the kernel counts about 1 KiB per frame).
+const RECEIVE_BUFFER: libc::c_int = 4 << 20;
+
+/// Give the socket room for a burst while its node is busy: a full receive queue drops frames
+/// silently (a reply among them). The default (about 200 frames) overflowed in a slow VM with
+/// SYNC stepped as fast as the nodes answer. As root the system's cap is lifted
+/// (SO_RCVBUFFORCE); otherwise the kernel grants up to net.core.rmem_max.
+fn enlarge_receive_buffer(socket: &impl std::os::fd::AsRawFd, iface: &str) {
+    let fd = socket.as_raw_fd();
+    let size = RECEIVE_BUFFER;
+    let set = |opt: libc::c_int| {
+        // SAFETY: a valid socket descriptor, and a c_int option value of the right length.
+        unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                opt,
+                (&size as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            ) == 0
+        }
+    };
+    if !set(libc::SO_RCVBUFFORCE) && !set(libc::SO_RCVBUF) {
+        tracing::debug!(%iface, "CAN receive buffer left at the system default");
     }
 }
 
