@@ -12,6 +12,7 @@
 //! settings, the mount's clock and the client's epoch.
 
 pub mod alpaca;
+pub mod indi;
 pub mod lx200;
 pub mod mount_client;
 pub mod service;
