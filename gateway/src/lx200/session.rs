@@ -5,8 +5,8 @@ use std::sync::Mutex;
 
 use torus_control::astro::Utc;
 use torus_protocol::can::{
-    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeCommandKind,
-    TelescopeRequest, TelescopeState, TrackMode,
+    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeRequest,
+    TelescopeState, TrackMode,
 };
 use torus_protocol::remote::TelescopeCommandMsg;
 
@@ -345,12 +345,12 @@ impl Lx200Session {
             Command::SetMaxRate => reply("1"),
             Command::Park => {
                 let _ = self
-                    .command(mount, TelescopeCommandKind::Park)
+                    .command(mount, TelescopeRequest::Park)
                     .await
                     .map_err(|r| tracing::info!("LX200 park: {r}"));
                 None
             }
-            Command::Unpark => ok01(self.command(mount, TelescopeCommandKind::Unpark).await),
+            Command::Unpark => ok01(self.command(mount, TelescopeRequest::Unpark).await),
             Command::TrackSidereal | Command::TrackLunar | Command::TrackSolar => {
                 let mode = match cmd {
                     Command::TrackLunar => TrackMode::Lunar,
@@ -398,19 +398,12 @@ impl Lx200Session {
         mount.ask(make(ra, dec)).await.map(|_| ())
     }
 
+    /// A command that carries no values (park, unpark).
     async fn command<S: TelescopeService>(
         &self,
         mount: &MountClient<S>,
-        kind: TelescopeCommandKind,
+        request: TelescopeRequest,
     ) -> Result<(), Refusal> {
-        let request = match kind {
-            TelescopeCommandKind::Park => TelescopeRequest::Park,
-            TelescopeCommandKind::Unpark => TelescopeRequest::Unpark,
-            TelescopeCommandKind::Stop => TelescopeRequest::Stop,
-            TelescopeCommandKind::ClearModel => TelescopeRequest::ClearModel,
-            TelescopeCommandKind::SetPark => TelescopeRequest::SetPark,
-            TelescopeCommandKind::Home => TelescopeRequest::Home,
-        };
         mount
             .ask(TelescopeCommandMsg::new(request))
             .await
