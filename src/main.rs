@@ -68,6 +68,8 @@ enum Command {
     /// LX200 server (SkySafari, Stellarium, Cartes du Ciel, INDI's LX200 drivers) and
     /// Stellarium's telescope protocol, a Zenoh client of the bridge.
     Lx200(cli::lx200::Lx200Args),
+    /// INDI server (KStars/Ekos, PHD2): device "Torus Mount", a Zenoh client of the bridge.
+    Indi(cli::indi::IndiArgs),
     /// The paper's direct and inverse kinematics (section VI) of the mount.
     Kinematics(cli::kinematics::KinematicsArgs),
     /// Compute and draw the effective working area: axis ranges, horizon, tube against pier.
@@ -136,6 +138,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Router(a) => cli::router::run(a),
         Command::Alpaca(a) => cli::alpaca::run(&cfg()?, a),
         Command::Lx200(a) => cli::lx200::run(&cfg()?, a),
+        Command::Indi(a) => cli::indi::run(&cfg()?, a),
         Command::Kinematics(a) => cli::kinematics::run(&cfg()?, a),
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),

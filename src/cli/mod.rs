@@ -15,6 +15,7 @@ pub(crate) mod experiment;
 pub(crate) mod gateway;
 pub(crate) mod hw;
 pub(crate) mod identify;
+pub(crate) mod indi;
 pub(crate) mod kinematics;
 pub(crate) mod lx200;
 pub(crate) mod model;

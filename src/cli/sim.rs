@@ -65,6 +65,12 @@ pub(crate) struct SimCliArgs {
     /// Do not start the LX200 and Stellarium servers.
     #[arg(long)]
     no_lx200: bool,
+    /// Where the INDI server (as `torus indi`) listens.
+    #[arg(long, default_value = "127.0.0.1:7624", value_name = "ADDR:PORT")]
+    indi_listen: std::net::SocketAddr,
+    /// Do not start the INDI server.
+    #[arg(long)]
+    no_indi: bool,
 }
 
 /// `torus sim`.
@@ -137,6 +143,20 @@ fn start_lx200(
         serve,
     );
     Ok(())
+}
+
+/// The INDI server on loopback, like the Alpaca one.
+fn start_indi(
+    cfg: &TorusConfig,
+    bridge_endpoints: &[String],
+    a: &SimCliArgs,
+    stopped: tokio::sync::watch::Receiver<bool>,
+) {
+    let server = super::indi::IndiServerArgs::loopback(a.indi_listen);
+    let serve = move |cfg: TorusConfig, link, stop| async move {
+        super::indi::serve(&cfg, &link, &server, stop).await
+    };
+    super::gateway::spawn_beside_bridge(cfg, bridge_endpoints, "INDI", "--no-indi", stopped, serve);
 }
 
 /// One setpoint given on the command line: `AXIS:MODE:VALUE`, e.g. `ascension:velocity:10`.
@@ -298,6 +318,9 @@ async fn drive_sim<B: CanBus + 'static>(
         }
         if !a.no_lx200 {
             start_lx200(&cfg, eps, a, bridge_stopped.clone())?;
+        }
+        if !a.no_indi {
+            start_indi(&cfg, eps, a, bridge_stopped.clone());
         }
         Some(tokio::spawn(async move {
             torus::remote::run_bridge(&cfg, bus, session, async move {

@@ -1,0 +1,954 @@
+//! The one INDI device, "Torus Mount": the standard telescope properties, named as INDI's own
+//! telescope drivers name them, refreshed from the mount's status, and what a client's
+//! `new*Vector` asks of the telescope service. No mount logic: each property maps onto a
+//! command or a status field.
+
+use torus_protocol::can::{
+    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeRequest,
+    TelescopeState, TrackMode,
+};
+use torus_protocol::remote::TelescopeCommandMsg;
+
+use super::property::{Kind, Perm, Rule, State, Vector};
+use super::xml::Element;
+use crate::mount_client::{Epoch, MountClient, Refusal, is_slewing};
+use crate::service::TelescopeService;
+
+pub const DEVICE: &str = "Torus Mount";
+/// DRIVER_INTERFACE: TELESCOPE (1) | GUIDER (4), how KStars classifies the device.
+pub const DRIVER_INTERFACE: u32 = 1 | 4;
+const SIDEREAL: f64 = 15.041_067;
+
+const MAIN: &str = "Main Control";
+const MOTION: &str = "Motion Control";
+const SITE: &str = "Site Management";
+const OPTIONS: &str = "Options";
+const GUIDE: &str = "Guide";
+const TORUS: &str = "Torus";
+
+#[derive(Debug, Clone, Copy)]
+pub struct IndiOptions {
+    pub move_min_deg_s: f64,
+    pub move_max_deg_s: f64,
+}
+
+/// What a client's message led to: messages for every client.
+pub type Broadcast = Vec<String>;
+
+pub struct TorusDevice {
+    props: Vec<Vector>,
+    opts: IndiOptions,
+    /// A refusal or alert shown on a property until its state changes on its own.
+    alerts: Vec<&'static str>,
+}
+
+fn v(
+    name: &'static str,
+    label: &'static str,
+    group: &'static str,
+    kind: Kind,
+    perm: Perm,
+) -> Vector {
+    Vector::new(name, label, group, kind, perm)
+}
+
+impl TorusDevice {
+    pub fn new(opts: IndiOptions) -> Self {
+        use Kind::*;
+        use Perm::*;
+        let hms = "%010.6m";
+        let props = vec![
+            v("CONNECTION", "Connection", MAIN, Switch, Rw)
+                .switch("CONNECT", "Connect", false)
+                .switch("DISCONNECT", "Disconnect", true),
+            v("DRIVER_INFO", "Driver Info", OPTIONS, Text, Ro)
+                .text("DRIVER_NAME", "Name", DEVICE)
+                .text("DRIVER_EXEC", "Exec", "torus indi")
+                .text("DRIVER_VERSION", "Version", env!("CARGO_PKG_VERSION"))
+                .text(
+                    "DRIVER_INTERFACE",
+                    "Interface",
+                    &DRIVER_INTERFACE.to_string(),
+                ),
+            v("EQUATORIAL_EOD_COORD", "Eq. Coordinates", MAIN, Number, Rw)
+                .number("RA", "RA (hh:mm:ss)", hms, (0.0, 24.0, 0.0), 0.0)
+                .number("DEC", "DEC (dd:mm:ss)", hms, (-90.0, 90.0, 0.0), 0.0),
+            v("TARGET_EOD_COORD", "Slew Target", MOTION, Number, Ro)
+                .number("RA", "RA (hh:mm:ss)", hms, (0.0, 24.0, 0.0), 0.0)
+                .number("DEC", "DEC (dd:mm:ss)", hms, (-90.0, 90.0, 0.0), 0.0),
+            v(
+                "HORIZONTAL_COORD",
+                "Horizontal Coordinates",
+                MAIN,
+                Number,
+                Ro,
+            )
+            .number("AZ", "AZ D:M:S", hms, (0.0, 360.0, 0.0), 0.0)
+            .number("ALT", "Alt D:M:S", hms, (-90.0, 90.0, 0.0), 0.0),
+            v("ON_COORD_SET", "On Set", MAIN, Switch, Rw)
+                .switch("TRACK", "Track", true)
+                .switch("SLEW", "Slew", false)
+                .switch("SYNC", "Sync", false),
+            v("TELESCOPE_ABORT_MOTION", "Abort Motion", MAIN, Switch, Rw)
+                .rule(Rule::AtMostOne)
+                .switch("ABORT", "Abort", false),
+            v("TELESCOPE_PARK", "Parking", MAIN, Switch, Rw)
+                .switch("PARK", "Park(ed)", false)
+                .switch("UNPARK", "UnPark(ed)", false),
+            v("TELESCOPE_PARK_POSITION", "Park Position", SITE, Number, Ro)
+                .number(
+                    "PARK_HA",
+                    "HA axis (deg)",
+                    "%.4f",
+                    (-180.0, 360.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "PARK_DEC",
+                    "Dec axis (deg)",
+                    "%.4f",
+                    (-180.0, 360.0, 0.0),
+                    0.0,
+                ),
+            v("TELESCOPE_PARK_OPTION", "Park Options", SITE, Switch, Rw)
+                .rule(Rule::AtMostOne)
+                .switch("PARK_CURRENT", "Current", false)
+                .switch("PARK_DEFAULT", "Default", false)
+                .switch("PARK_WRITE_DATA", "Write Data", false)
+                .switch("PARK_PURGE_DATA", "Purge Data", false),
+            v("TELESCOPE_TRACK_STATE", "Tracking", MAIN, Switch, Rw)
+                .switch("TRACK_ON", "On", false)
+                .switch("TRACK_OFF", "Off", true),
+            v("TELESCOPE_TRACK_MODE", "Track Mode", MAIN, Switch, Rw)
+                .switch("TRACK_SIDEREAL", "Sidereal", true)
+                .switch("TRACK_SOLAR", "Solar", false)
+                .switch("TRACK_LUNAR", "Lunar", false)
+                .switch("TRACK_CUSTOM", "Custom", false),
+            v("TELESCOPE_TRACK_RATE", "Track Rates", MAIN, Number, Rw)
+                .number(
+                    "TRACK_RATE_RA",
+                    "RA (arcsecs/s)",
+                    "%.6f",
+                    (-100.0, 115.0, 0.0),
+                    SIDEREAL,
+                )
+                .number(
+                    "TRACK_RATE_DE",
+                    "DE (arcsecs/s)",
+                    "%.6f",
+                    (-300.0, 300.0, 0.0),
+                    0.0,
+                ),
+            v("TELESCOPE_PIER_SIDE", "Pier Side", MAIN, Switch, Ro)
+                .switch("PIER_WEST", "West (pointing east)", false)
+                .switch("PIER_EAST", "East (pointing west)", false),
+            v("TELESCOPE_SLEW_RATE", "Slew Rate", MOTION, Switch, Rw)
+                .switch("SLEW_GUIDE", "Guide", false)
+                .switch("SLEW_CENTERING", "Centering", true)
+                .switch("SLEW_FIND", "Find", false)
+                .switch("SLEW_MAX", "Max", false),
+            v("TELESCOPE_MOTION_NS", "Motion N/S", MOTION, Switch, Rw)
+                .rule(Rule::AtMostOne)
+                .switch("MOTION_NORTH", "North", false)
+                .switch("MOTION_SOUTH", "South", false),
+            v("TELESCOPE_MOTION_WE", "Motion W/E", MOTION, Switch, Rw)
+                .rule(Rule::AtMostOne)
+                .switch("MOTION_WEST", "West", false)
+                .switch("MOTION_EAST", "East", false),
+            v("TELESCOPE_TIMED_GUIDE_NS", "Guide N/S", GUIDE, Number, Rw)
+                .number(
+                    "TIMED_GUIDE_N",
+                    "North (ms)",
+                    "%.0f",
+                    (0.0, 60_000.0, 1.0),
+                    0.0,
+                )
+                .number(
+                    "TIMED_GUIDE_S",
+                    "South (ms)",
+                    "%.0f",
+                    (0.0, 60_000.0, 1.0),
+                    0.0,
+                ),
+            v("TELESCOPE_TIMED_GUIDE_WE", "Guide E/W", GUIDE, Number, Rw)
+                .number(
+                    "TIMED_GUIDE_W",
+                    "West (ms)",
+                    "%.0f",
+                    (0.0, 60_000.0, 1.0),
+                    0.0,
+                )
+                .number(
+                    "TIMED_GUIDE_E",
+                    "East (ms)",
+                    "%.0f",
+                    (0.0, 60_000.0, 1.0),
+                    0.0,
+                ),
+            v("GUIDE_RATE", "Guiding Rate", MOTION, Number, Rw)
+                .number("GUIDE_RATE_WE", "W/E Rate", "%.2f", (0.0, 4.0, 0.1), 0.5)
+                .number("GUIDE_RATE_NS", "N/S Rate", "%.2f", (0.0, 4.0, 0.1), 0.5),
+            v("GEOGRAPHIC_COORD", "Scope Location", SITE, Number, Rw)
+                .number("LAT", "Lat (dd:mm:ss)", hms, (-90.0, 90.0, 0.0), 0.0)
+                .number("LONG", "Lon (dd:mm:ss)", hms, (0.0, 360.0, 0.0), 0.0)
+                .number("ELEV", "Elevation (m)", "%g", (-300.0, 10_000.0, 0.0), 0.0),
+            v("TIME_UTC", "UTC", SITE, Text, Rw)
+                .text("UTC", "UTC Time", "")
+                .text("OFFSET", "UTC Offset", "0.00"),
+            v("TIME_LST", "Local sidereal time", SITE, Number, Ro).number(
+                "LST",
+                "LST (hh:mm:ss)",
+                hms,
+                (0.0, 24.0, 0.0),
+                0.0,
+            ),
+            v("TELESCOPE_INFO", "Scope Properties", OPTIONS, Number, Rw)
+                .number(
+                    "TELESCOPE_APERTURE",
+                    "Aperture (mm)",
+                    "%g",
+                    (0.0, 5000.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "TELESCOPE_FOCAL_LENGTH",
+                    "Focal Length (mm)",
+                    "%g",
+                    (0.0, 10_000.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "GUIDER_APERTURE",
+                    "Guider Aperture (mm)",
+                    "%g",
+                    (0.0, 5000.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "GUIDER_FOCAL_LENGTH",
+                    "Guider Focal Length (mm)",
+                    "%g",
+                    (0.0, 10_000.0, 0.0),
+                    0.0,
+                ),
+            v("TORUS_STATE", "Mount state", TORUS, Text, Ro)
+                .text("STATE", "State", "")
+                .text("REASON", "Last refusal", ""),
+            v("TORUS_AXES", "Axes", TORUS, Number, Ro)
+                .number(
+                    "AXIS_HA",
+                    "HA axis (deg)",
+                    "%.4f",
+                    (-360.0, 360.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "AXIS_DEC",
+                    "Dec axis (deg)",
+                    "%.4f",
+                    (-360.0, 360.0, 0.0),
+                    0.0,
+                )
+                .number(
+                    "FOLLOWING_ERROR",
+                    "Following error (arcsec)",
+                    "%.1f",
+                    (0.0, 1e6, 0.0),
+                    0.0,
+                ),
+            v("TORUS_LINK", "Mount heard", TORUS, Light, Ro).light(
+                "HEARD",
+                "Through the bridge",
+                State::Idle,
+            ),
+        ];
+        Self {
+            props,
+            opts,
+            alerts: Vec::new(),
+        }
+    }
+
+    fn prop(&self, name: &str) -> Option<&Vector> {
+        self.props.iter().find(|p| p.name == name)
+    }
+
+    fn prop_mut(&mut self, name: &str) -> Option<&mut Vector> {
+        self.props.iter_mut().find(|p| p.name == name)
+    }
+
+    /// `getProperties`: every property (or the one named), for one client.
+    pub fn defs(&self, device: Option<&str>, name: Option<&str>, ts: &str) -> Vec<String> {
+        if device.is_some_and(|d| d != DEVICE) {
+            return Vec::new();
+        }
+        self.props
+            .iter()
+            .filter(|p| name.is_none_or(|n| n == p.name))
+            .map(|p| p.def(DEVICE, ts))
+            .collect()
+    }
+
+    /// Bring the properties up to the mount's last status; a `set*Vector` for each that
+    /// changed.
+    pub fn refresh<S: TelescopeService>(&mut self, mount: &MountClient<S>, ts: &str) -> Broadcast {
+        let before = self.props.clone();
+        self.update(mount);
+        self.props
+            .iter()
+            .zip(&before)
+            .filter(|(now, was)| now != was)
+            .map(|(now, _)| now.set(DEVICE, ts, None))
+            .collect()
+    }
+
+    fn update<S: TelescopeService>(&mut self, mount: &MountClient<S>) {
+        let heard = mount.status();
+        let light = if heard.is_ok() {
+            State::Ok
+        } else {
+            State::Alert
+        };
+        if let Some(p) = self.prop_mut("TORUS_LINK") {
+            p.state = light;
+            p.members[0].value = super::property::Value::Light(light);
+        }
+        let Ok(s) = heard else { return };
+        let alerted = |me: &Self, name: &str| me.alerts.contains(&name);
+        let slewing = is_slewing(&s);
+        if let Ok(Some((ra, dec))) = mount.position(Epoch::JNow) {
+            let alert = alerted(self, "EQUATORIAL_EOD_COORD");
+            if let Some(p) = self.prop_mut("EQUATORIAL_EOD_COORD") {
+                p.set_number("RA", ra);
+                p.set_number("DEC", dec);
+                p.state = if slewing {
+                    State::Busy
+                } else if alert {
+                    State::Alert
+                } else {
+                    State::Ok
+                };
+            }
+        }
+        if s.has_target != 0
+            && let Ok((ra, dec)) = mount.from_icrs(Epoch::JNow, s.target_ra_h, s.target_dec_deg)
+            && let Some(p) = self.prop_mut("TARGET_EOD_COORD")
+        {
+            p.set_number("RA", ra);
+            p.set_number("DEC", dec);
+            p.state = State::Ok;
+        }
+        if let Some(p) = self.prop_mut("HORIZONTAL_COORD") {
+            p.set_number("AZ", s.az_deg.rem_euclid(360.0));
+            p.set_number("ALT", s.alt_deg);
+            p.state = State::Ok;
+        }
+        let state = s.telescope_state();
+        if let Some(p) = self.prop_mut("TELESCOPE_PARK") {
+            match state {
+                Some(TelescopeState::Parked) => {
+                    p.choose("PARK");
+                    p.state = State::Ok;
+                }
+                Some(TelescopeState::Parking) => {
+                    p.choose("PARK");
+                    p.state = State::Busy;
+                }
+                _ => {
+                    p.choose("UNPARK");
+                    p.state = State::Ok;
+                }
+            }
+        }
+        let tracking = s.tracking();
+        if let Some(p) = self.prop_mut("TELESCOPE_TRACK_STATE") {
+            p.choose(if tracking { "TRACK_ON" } else { "TRACK_OFF" });
+            p.state = if tracking { State::Busy } else { State::Idle };
+        }
+        if tracking && let Some(p) = self.prop_mut("TELESCOPE_TRACK_MODE") {
+            p.choose(match TrackMode::from_u8(s.track) {
+                Some(TrackMode::Solar) => "TRACK_SOLAR",
+                Some(TrackMode::Lunar) => "TRACK_LUNAR",
+                Some(TrackMode::Custom) => "TRACK_CUSTOM",
+                _ => "TRACK_SIDEREAL",
+            });
+            p.state = State::Ok;
+        }
+        if let Some(p) = self.prop_mut("TELESCOPE_PIER_SIDE") {
+            match PierSideCode::from_u8(s.pier_side) {
+                Some(PierSideCode::West) => p.choose("PIER_WEST"),
+                Some(PierSideCode::East) => p.choose("PIER_EAST"),
+                _ => p.choose(""),
+            }
+            p.state = State::Ok;
+        }
+        for (name, bits) in [
+            ("TELESCOPE_TIMED_GUIDE_NS", 0b0011u8),
+            ("TELESCOPE_TIMED_GUIDE_WE", 0b1100),
+        ] {
+            let busy = s.guiding & bits != 0;
+            if let Some(p) = self.prop_mut(name) {
+                if busy {
+                    p.state = State::Busy;
+                } else if p.state == State::Busy {
+                    p.state = State::Ok;
+                    for m in p.members.iter().map(|m| m.name).collect::<Vec<_>>() {
+                        p.set_number(m, 0.0);
+                    }
+                }
+            }
+        }
+        for (name, bit) in [
+            ("TELESCOPE_MOTION_NS", 0b10u8),
+            ("TELESCOPE_MOTION_WE", 0b01),
+        ] {
+            if s.moving & bit == 0
+                && let Some(p) = self.prop_mut(name)
+                && p.chosen().is_some()
+            {
+                p.choose("");
+                p.state = State::Idle;
+            }
+        }
+        if let Some(p) = self.prop_mut("TORUS_STATE") {
+            let words = state.map_or("unknown".to_string(), |st| format!("{st:?}"));
+            p.set_text("STATE", &words);
+            p.set_text("REASON", &s.reason);
+            p.state = if s.refusal == 0 {
+                State::Ok
+            } else {
+                State::Alert
+            };
+        }
+        if let Some(p) = self.prop_mut("TIME_LST") {
+            p.set_number("LST", s.lst_h);
+            p.state = State::Ok;
+        }
+        if let Some(p) = self.prop_mut("TORUS_AXES") {
+            p.set_number("AXIS_HA", s.axis_ra_deg);
+            p.set_number("AXIS_DEC", s.axis_dec_deg);
+            p.set_number("FOLLOWING_ERROR", f64::from(s.following_error_arcsec));
+            p.state = State::Ok;
+        }
+        if let Ok(unix) = mount.utc_now()
+            && let Some(p) = self.prop_mut("TIME_UTC")
+        {
+            let iso = crate::alpaca::iso8601(unix.floor());
+            p.set_text("UTC", &iso[..19]);
+            p.state = State::Ok;
+        }
+        if let Ok(st) = mount.settings() {
+            let zone = (st.longitude_deg / 15.0).round();
+            if let Some(p) = self.prop_mut("TIME_UTC") {
+                p.set_text("OFFSET", &format!("{zone:.2}"));
+            }
+            if let Some(p) = self.prop_mut("GEOGRAPHIC_COORD") {
+                p.set_number("LAT", st.latitude_deg);
+                p.set_number("LONG", st.longitude_deg.rem_euclid(360.0));
+                p.set_number("ELEV", st.elevation_m);
+                p.state = State::Ok;
+            }
+            if let Some(p) = self.prop_mut("GUIDE_RATE") {
+                p.set_number("GUIDE_RATE_WE", st.guide_rate_ra_arcsec_s / SIDEREAL);
+                p.set_number("GUIDE_RATE_NS", st.guide_rate_dec_arcsec_s / SIDEREAL);
+                p.state = State::Ok;
+            }
+            if let Some(p) = self.prop_mut("TELESCOPE_TRACK_RATE") {
+                p.set_number("TRACK_RATE_RA", SIDEREAL + st.ra_rate_offset_arcsec_s);
+                p.set_number("TRACK_RATE_DE", st.dec_rate_offset_arcsec_s);
+                p.state = State::Ok;
+            }
+            if let Some(p) = self.prop_mut("TELESCOPE_PARK_POSITION") {
+                p.set_number("PARK_HA", st.park_ra_deg);
+                p.set_number("PARK_DEC", st.park_dec_deg);
+                p.state = State::Ok;
+            }
+        }
+    }
+
+    /// A client's `new*Vector`: what it asks goes to the mount; the property's new state (Busy,
+    /// Ok, or Alert with the reason) goes to every client.
+    pub async fn apply<S: TelescopeService>(
+        &mut self,
+        el: &Element,
+        mount: &MountClient<S>,
+        ts: &str,
+    ) -> Broadcast {
+        let (Some(device), Some(name)) = (el.attr("device"), el.attr("name")) else {
+            return vec![super::property::message(
+                DEVICE,
+                ts,
+                &format!("{}: no device or name attribute", el.name),
+            )];
+        };
+        if device != DEVICE {
+            return Vec::new();
+        }
+        let Some(p) = self.prop(name) else {
+            return vec![super::property::message(
+                DEVICE,
+                ts,
+                &format!("no property {name} on {DEVICE}"),
+            )];
+        };
+        let pname = p.name;
+        let kind_ok = matches!(
+            (el.name.as_str(), p.kind),
+            ("newNumberVector", Kind::Number)
+                | ("newSwitchVector", Kind::Switch)
+                | ("newTextVector", Kind::Text)
+        );
+        if !kind_ok {
+            return self.alert(pname, ts, format!("{} is not how {pname} is set", el.name));
+        }
+        if p.perm == Perm::Ro {
+            return self.alert(pname, ts, format!("{pname} is read-only"));
+        }
+        // Every member named must exist; values must parse.
+        let mut values: Vec<(String, String)> = Vec::new();
+        for c in &el.children {
+            let Some(m) = c.attr("name") else {
+                return self.alert(pname, ts, format!("{pname}: a member without a name"));
+            };
+            if p.member(m).is_none() {
+                return self.alert(pname, ts, format!("{pname} has no member {m}"));
+            }
+            values.push((m.to_string(), c.text.clone()));
+        }
+        let number = |m: &str| -> Result<Option<f64>, String> {
+            match values.iter().find(|(n, _)| n == m) {
+                None => Ok(None),
+                Some((_, t)) => parse_number(t)
+                    .filter(|x| x.is_finite())
+                    .map(Some)
+                    .ok_or_else(|| format!("{pname}.{m}: {t:?} is not a number")),
+            }
+        };
+        let on = |m: &str| values.iter().any(|(n, t)| n == m && t.trim() == "On");
+        let outcome: Result<Option<String>, String> = match pname {
+            "CONNECTION" => {
+                if on("CONNECT") {
+                    // A client that connects as the gateway starts waits for the mount's first
+                    // status rather than being refused.
+                    mount.heard_within(std::time::Duration::from_secs(10)).await;
+                    match mount.status() {
+                        Ok(_) => {
+                            self.choose(pname, "CONNECT");
+                            Ok(None)
+                        }
+                        Err(e) => Err(e.to_string()),
+                    }
+                } else {
+                    self.choose(pname, "DISCONNECT");
+                    Ok(None)
+                }
+            }
+            "ON_COORD_SET" | "TELESCOPE_SLEW_RATE" => {
+                match values.iter().find(|(_, t)| t.trim() == "On") {
+                    Some((m, _)) => {
+                        let m = m.clone();
+                        self.choose(pname, &m);
+                        Ok(None)
+                    }
+                    None => Err(format!("{pname}: one switch must be On")),
+                }
+            }
+            "TELESCOPE_TRACK_MODE" => match values.iter().find(|(_, t)| t.trim() == "On") {
+                Some((m, _)) => {
+                    let m = m.clone();
+                    self.choose(pname, &m);
+                    let tracking = mount.status().is_ok_and(|s| s.tracking());
+                    if tracking {
+                        self.track(mount, true).await.map(|()| None)
+                    } else {
+                        Ok(None)
+                    }
+                }
+                None => Err(format!("{pname}: one switch must be On")),
+            },
+            "TELESCOPE_ABORT_MOTION" => {
+                let r = ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Stop)).await;
+                if r.is_ok() {
+                    self.alerts.push("EQUATORIAL_EOD_COORD");
+                }
+                r.map(|()| Some("aborted".into()))
+            }
+            "TELESCOPE_PARK" => {
+                if on("PARK") {
+                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Park))
+                        .await
+                        .map(|()| Some("parking".into()))
+                } else if on("UNPARK") {
+                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Unpark))
+                        .await
+                        .map(|()| Some("unparked".into()))
+                } else {
+                    Err("TELESCOPE_PARK: PARK or UNPARK must be On".into())
+                }
+            }
+            "TELESCOPE_PARK_OPTION" => {
+                if on("PARK_CURRENT") {
+                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::SetPark))
+                        .await
+                        .map(|()| Some("the current pose is the park position".into()))
+                } else if on("PARK_WRITE_DATA") {
+                    Ok(Some("the mount keeps its park position itself".into()))
+                } else {
+                    Err("PARK_DEFAULT and PARK_PURGE_DATA are not supported: the default park is the configuration's".into())
+                }
+            }
+            "TELESCOPE_TRACK_STATE" => {
+                if on("TRACK_ON") {
+                    self.track(mount, true).await.map(|()| None)
+                } else {
+                    self.track(mount, false).await.map(|()| None)
+                }
+            }
+            "TELESCOPE_MOTION_NS" | "TELESCOPE_MOTION_WE" => {
+                let (axis, plus, minus) = if pname == "TELESCOPE_MOTION_NS" {
+                    (TelescopeAxis::Declination, "MOTION_NORTH", "MOTION_SOUTH")
+                } else {
+                    (TelescopeAxis::Ascension, "MOTION_EAST", "MOTION_WEST")
+                };
+                let rate = self.move_rate(mount);
+                let (r, chosen) = if on(plus) {
+                    (rate, plus)
+                } else if on(minus) {
+                    (-rate, minus)
+                } else {
+                    (0.0, "")
+                };
+                let res = ask(mount, TelescopeCommandMsg::move_axis(axis, r)).await;
+                if res.is_ok() {
+                    self.choose(pname, chosen);
+                }
+                res.map(|()| None)
+            }
+            "EQUATORIAL_EOD_COORD" => match (number("RA"), number("DEC")) {
+                (Ok(Some(ra)), Ok(Some(dec))) => {
+                    self.alerts.retain(|a| *a != "EQUATORIAL_EOD_COORD");
+                    self.coord_set(mount, ra, dec).await
+                }
+                (Err(e), _) | (_, Err(e)) => Err(e),
+                _ => Err("EQUATORIAL_EOD_COORD needs RA and DEC".into()),
+            },
+            "TELESCOPE_TIMED_GUIDE_NS" | "TELESCOPE_TIMED_GUIDE_WE" => {
+                let pairs = if pname == "TELESCOPE_TIMED_GUIDE_NS" {
+                    [
+                        ("TIMED_GUIDE_N", GuideDirection::North),
+                        ("TIMED_GUIDE_S", GuideDirection::South),
+                    ]
+                } else {
+                    [
+                        ("TIMED_GUIDE_W", GuideDirection::West),
+                        ("TIMED_GUIDE_E", GuideDirection::East),
+                    ]
+                };
+                let mut pulse = None;
+                let mut err = None;
+                for (m, dir) in pairs {
+                    match number(m) {
+                        Ok(Some(ms)) if ms > 0.0 => pulse = Some((m, dir, ms)),
+                        Ok(_) => {}
+                        Err(e) => err = Some(e),
+                    }
+                }
+                match (err, pulse) {
+                    (Some(e), _) => Err(e),
+                    (None, None) => Err(format!("{pname}: no pulse longer than 0 ms")),
+                    (None, Some((_, _, ms))) if ms > 60_000.0 => {
+                        Err(format!("{pname}: {ms} ms is longer than 60 s"))
+                    }
+                    (None, Some((m, dir, ms))) => {
+                        let r =
+                            ask(mount, TelescopeCommandMsg::guide(dir, ms.round() as u32)).await;
+                        if r.is_ok()
+                            && let Some(p) = self.prop_mut(pname)
+                        {
+                            p.set_number(m, ms);
+                            p.state = State::Busy;
+                            return vec![p.set(DEVICE, ts, None)];
+                        }
+                        r.map(|()| None)
+                    }
+                }
+            }
+            "GUIDE_RATE" => {
+                let mut r = Ok(None);
+                for (m, key) in [
+                    ("GUIDE_RATE_WE", SettingKey::GuideRateRa),
+                    ("GUIDE_RATE_NS", SettingKey::GuideRateDec),
+                ] {
+                    match number(m) {
+                        Ok(Some(x)) if x > 0.0 && x <= 4.0 => {
+                            if let Err(e) = set(mount, key, x * SIDEREAL).await {
+                                r = Err(e);
+                            }
+                        }
+                        Ok(Some(x)) => r = Err(format!("{m} {x}: 0 < rate ≤ 4 × sidereal")),
+                        Ok(None) => {}
+                        Err(e) => r = Err(e),
+                    }
+                }
+                r
+            }
+            "TELESCOPE_TRACK_RATE" => {
+                let mut r = Ok(None);
+                if let Err(e) = number("TRACK_RATE_RA").and_then(|x| {
+                    x.map_or(Ok(()), |x| {
+                        if (x - SIDEREAL).abs() <= 100.0 {
+                            Ok(())
+                        } else {
+                            Err(format!("TRACK_RATE_RA {x}: within 100″/s of sidereal"))
+                        }
+                    })
+                }) {
+                    r = Err(e);
+                } else if let Ok(Some(x)) = number("TRACK_RATE_RA")
+                    && let Err(e) = set(mount, SettingKey::RaRateOffset, x - SIDEREAL).await
+                {
+                    r = Err(e);
+                }
+                match number("TRACK_RATE_DE") {
+                    Ok(Some(x)) if x.abs() <= 300.0 => {
+                        if let Err(e) = set(mount, SettingKey::DecRateOffset, x).await {
+                            r = Err(e);
+                        }
+                    }
+                    Ok(Some(x)) => r = Err(format!("TRACK_RATE_DE {x}: |rate| ≤ 300″/s")),
+                    Ok(None) => {}
+                    Err(e) => r = Err(e),
+                }
+                r
+            }
+            "GEOGRAPHIC_COORD" => {
+                let mut r = Ok(None);
+                for (m, key, lo, hi) in [
+                    ("LAT", SettingKey::Latitude, -90.0, 90.0),
+                    ("LONG", SettingKey::Longitude, -180.0, 360.0),
+                    ("ELEV", SettingKey::Elevation, -300.0, 9000.0),
+                ] {
+                    match number(m) {
+                        Ok(Some(x)) if (lo..=hi).contains(&x) => {
+                            let x = if m == "LONG" && x > 180.0 {
+                                x - 360.0
+                            } else {
+                                x
+                            };
+                            if let Err(e) = set(mount, key, x).await {
+                                r = Err(e);
+                            }
+                        }
+                        Ok(Some(x)) => {
+                            r = Err(format!("GEOGRAPHIC_COORD.{m} {x} is outside {lo}..{hi}"))
+                        }
+                        Ok(None) => {}
+                        Err(e) => r = Err(e),
+                    }
+                }
+                r
+            }
+            "TIME_UTC" => match values.iter().find(|(n, _)| n == "UTC") {
+                Some((_, t)) => {
+                    let text = if t.ends_with('Z') {
+                        t.clone()
+                    } else {
+                        format!("{t}Z")
+                    };
+                    match torus_control::astro::Utc::parse_rfc3339(&text) {
+                        Ok(u) => mount
+                            .set_utc(u.unix_seconds())
+                            .await
+                            .map(|()| None)
+                            .map_err(|e| e.to_string()),
+                        Err(_) => Err(format!("TIME_UTC.UTC {t:?} is not an ISO 8601 time")),
+                    }
+                }
+                None => Err("TIME_UTC needs UTC".into()),
+            },
+            "TELESCOPE_INFO" => {
+                let mut r = Ok(None);
+                let mut got = Vec::new();
+                for m in [
+                    "TELESCOPE_APERTURE",
+                    "TELESCOPE_FOCAL_LENGTH",
+                    "GUIDER_APERTURE",
+                    "GUIDER_FOCAL_LENGTH",
+                ] {
+                    match number(m) {
+                        Ok(Some(x)) if x >= 0.0 => got.push((m, x)),
+                        Ok(Some(x)) => r = Err(format!("{m} {x} < 0")),
+                        Ok(None) => {}
+                        Err(e) => r = Err(e),
+                    }
+                }
+                if r.is_ok()
+                    && let Some(p) = self.prop_mut(pname)
+                {
+                    for (m, x) in got {
+                        p.set_number(m, x);
+                    }
+                }
+                r
+            }
+            _ => Err(format!("{pname} cannot be set")),
+        };
+        match outcome {
+            Ok(msg) => {
+                self.alerts.retain(|a| *a != pname);
+                let mut out = Vec::new();
+                if let Some(p) = self.prop_mut(pname) {
+                    if p.state == State::Alert || p.state == State::Idle {
+                        p.state = State::Ok;
+                    }
+                    out.push(p.set(DEVICE, ts, msg.as_deref()));
+                }
+                out.extend(self.refresh(mount, ts));
+                out
+            }
+            Err(reason) => self.alert(pname, ts, reason),
+        }
+    }
+
+    fn alert(&mut self, name: &'static str, ts: &str, reason: String) -> Broadcast {
+        tracing::info!("INDI {name}: {reason}");
+        if !self.alerts.contains(&name) {
+            self.alerts.push(name);
+        }
+        match self.prop_mut(name) {
+            Some(p) => {
+                p.state = State::Alert;
+                vec![p.set(DEVICE, ts, Some(&reason))]
+            }
+            None => vec![super::property::message(DEVICE, ts, &reason)],
+        }
+    }
+
+    fn choose(&mut self, name: &str, member: &str) {
+        if let Some(p) = self.prop_mut(name) {
+            p.choose(member);
+        }
+    }
+
+    fn chosen(&self, name: &str) -> Option<&'static str> {
+        self.prop(name).and_then(Vector::chosen)
+    }
+
+    /// The mode TELESCOPE_TRACK_MODE names, and the custom rates with it.
+    async fn track<S: TelescopeService>(
+        &self,
+        mount: &MountClient<S>,
+        on: bool,
+    ) -> Result<(), String> {
+        let s = mount.status().map_err(|e| e.to_string())?;
+        if s.telescope_state() == Some(TelescopeState::Parked) {
+            return Err("parked: unpark first".into());
+        }
+        let mode = if !on {
+            TrackMode::Off
+        } else {
+            match self.chosen("TELESCOPE_TRACK_MODE") {
+                Some("TRACK_SOLAR") => TrackMode::Solar,
+                Some("TRACK_LUNAR") => TrackMode::Lunar,
+                Some("TRACK_CUSTOM") => TrackMode::Custom,
+                _ => TrackMode::Sidereal,
+            }
+        };
+        let rates = self.prop("TELESCOPE_TRACK_RATE");
+        let ra = rates
+            .and_then(|p| p.number_of("TRACK_RATE_RA"))
+            .unwrap_or(SIDEREAL);
+        let de = rates
+            .and_then(|p| p.number_of("TRACK_RATE_DE"))
+            .unwrap_or(0.0);
+        ask(mount, TelescopeCommandMsg::track(mode, ra, de)).await
+    }
+
+    /// EQUATORIAL_EOD_COORD set: ON_COORD_SET says slew (TRACK and SLEW both track on
+    /// arrival: the mount tracks what it went to) or sync.
+    async fn coord_set<S: TelescopeService>(
+        &mut self,
+        mount: &MountClient<S>,
+        ra: f64,
+        dec: f64,
+    ) -> Result<Option<String>, String> {
+        if !(0.0..24.0).contains(&ra) || !(-90.0..=90.0).contains(&dec) {
+            return Err(format!(
+                "RA {ra} h / DEC {dec}° is outside 0..24 h, −90..90°"
+            ));
+        }
+        let (ira, idec) = mount
+            .to_icrs(Epoch::JNow, ra, dec)
+            .map_err(|e| e.to_string())?;
+        if self.chosen("ON_COORD_SET") == Some("SYNC") {
+            ask(mount, TelescopeCommandMsg::sync(ira, idec)).await?;
+            return Ok(Some("synced".into()));
+        }
+        ask(mount, TelescopeCommandMsg::goto(ira, idec)).await?;
+        if let Some(p) = self.prop_mut("EQUATORIAL_EOD_COORD") {
+            p.state = State::Busy;
+        }
+        if let Some(p) = self.prop_mut("TARGET_EOD_COORD") {
+            p.set_number("RA", ra);
+            p.set_number("DEC", dec);
+        }
+        Ok(Some("slewing".into()))
+    }
+
+    fn move_rate<S: TelescopeService>(&self, mount: &MountClient<S>) -> f64 {
+        let guide = mount
+            .settings()
+            .map(|s| s.guide_rate_ra_arcsec_s)
+            .unwrap_or(SIDEREAL / 2.0)
+            / 3600.0;
+        let max = self.opts.move_max_deg_s;
+        let r = match self.chosen("TELESCOPE_SLEW_RATE") {
+            Some("SLEW_GUIDE") => guide,
+            Some("SLEW_FIND") => max / 4.0,
+            Some("SLEW_MAX") => max,
+            _ => 16.0 * SIDEREAL / 3600.0,
+        };
+        r.clamp(self.opts.move_min_deg_s, max.max(self.opts.move_min_deg_s))
+    }
+}
+
+/// INDI numbers are decimal or sexagesimal (`5:55:10.3`, `-16 42 58`).
+pub fn parse_number(t: &str) -> Option<f64> {
+    let t = t.trim();
+    if let Ok(x) = t.parse::<f64>() {
+        return Some(x);
+    }
+    let neg = t.starts_with('-');
+    let parts: Vec<f64> = t
+        .trim_start_matches(['-', '+'])
+        .split([':', ' ', ';'])
+        .filter(|p| !p.is_empty())
+        .map(|p| p.parse::<f64>().ok())
+        .collect::<Option<_>>()?;
+    if parts.is_empty() || parts.len() > 3 || parts.iter().skip(1).any(|p| *p < 0.0 || *p >= 60.0) {
+        return None;
+    }
+    let v = parts[0] + parts.get(1).unwrap_or(&0.0) / 60.0 + parts.get(2).unwrap_or(&0.0) / 3600.0;
+    Some(if neg { -v } else { v })
+}
+
+async fn ask<S: TelescopeService>(
+    mount: &MountClient<S>,
+    cmd: TelescopeCommandMsg,
+) -> Result<(), String> {
+    mount.ask(cmd).await.map(|_| ()).map_err(|e| match e {
+        Refusal::Mount {
+            code: RefusalCode::Parked,
+            ..
+        } => "parked: unpark first".into(),
+        e => e.to_string(),
+    })
+}
+
+async fn set<S: TelescopeService>(
+    mount: &MountClient<S>,
+    key: SettingKey,
+    value: f64,
+) -> Result<(), String> {
+    mount.set(key, value).await.map_err(|e| e.to_string())
+}
