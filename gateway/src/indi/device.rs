@@ -314,6 +314,12 @@ impl TorusDevice {
             p.members[0].value = super::property::Value::Light(light);
         }
         let Ok(s) = heard else { return };
+        if let Some(p) = self.prop_mut("CONNECTION")
+            && p.state == State::Busy
+            && p.chosen() == Some("CONNECT")
+        {
+            p.state = State::Ok;
+        }
         let alerted = |me: &Self, name: &str| me.alerts.contains(&name);
         let slewing = is_slewing(&s);
         if let Ok(Some((ra, dec))) = mount.position(Epoch::JNow) {
@@ -528,16 +534,21 @@ impl TorusDevice {
         let outcome: Result<Option<String>, String> = match pname {
             "CONNECTION" => {
                 if on("CONNECT") {
-                    // A client that connects as the gateway starts waits for the mount's first
-                    // status rather than being refused.
-                    mount.heard_within(std::time::Duration::from_secs(10)).await;
-                    match mount.status() {
-                        Ok(_) => {
-                            self.choose(pname, "CONNECT");
-                            Ok(None)
-                        }
-                        Err(e) => Err(e.to_string()),
+                    // Connected once the mount is heard: Busy until then (a client that
+                    // connects as the gateway starts waits rather than being refused).
+                    self.choose(pname, "CONNECT");
+                    mount.heard_within(std::time::Duration::from_secs(3)).await;
+                    if mount.status().is_err()
+                        && let Some(p) = self.prop_mut(pname)
+                    {
+                        p.state = State::Busy;
+                        return vec![p.set(
+                            DEVICE,
+                            ts,
+                            Some("waiting for the mount to be heard through the bridge"),
+                        )];
                     }
+                    Ok(None)
                 } else {
                     self.choose(pname, "DISCONNECT");
                     Ok(None)
