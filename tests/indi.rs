@@ -197,7 +197,13 @@ fn indi_tools_drive_a_session_and_every_client_sees_every_update() {
     assert!((long - 285.934).abs() < 0.01, "{long}");
 
     t.set(&format!("{DEV}.CONNECTION.CONNECT=On"));
-    assert!(t.wait(&format!("\"{DEV}.CONNECTION._STATE\"==1"), 30));
+    assert!(
+        t.wait(&format!("\"{DEV}.CONNECTION._STATE\"==1"), 30),
+        "not connected: {}\n{}\n{}",
+        t.get(&format!("{DEV}.CONNECTION.*")),
+        t.get(&format!("{DEV}.TORUS_LINK.*")),
+        std::fs::read_to_string(dir.path().join("sim.log")).unwrap_or_default()
+    );
 
     // Two raw clients at once, both listening from here on.
     let (a, b) = (Listener::connect(port), Listener::connect(port));
