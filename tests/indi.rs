@@ -240,8 +240,14 @@ fn indi_tools_drive_a_session_and_every_client_sees_every_update() {
             "name=\"EQUATORIAL_EOD_COORD\" state=\"Busy\"",
             Duration::from_secs(20)
         ),
-        "no Busy: {}",
-        t.get(&format!("{DEV}.TORUS_STATE.*"))
+        "no Busy: {}\n{}\n{}",
+        t.get(&format!("{DEV}.TORUS_STATE.*")),
+        a.text()
+            .lines()
+            .filter(|l| l.contains("message="))
+            .collect::<Vec<_>>()
+            .join("\n"),
+        std::fs::read_to_string(dir.path().join("sim.log")).unwrap_or_default()
     );
     assert!(
         t.wait(&format!("\"{DEV}.EQUATORIAL_EOD_COORD._STATE\"==1"), 240),

@@ -129,6 +129,8 @@ impl<S: TelescopeService> IndiServer<S> {
         let mut chunk = [0u8; 4096];
         // INDI sends a client updates once it has asked for the properties.
         let mut listening = false;
+        // False once a write failed or timed out: its requests are still read and carried out.
+        let mut writable = true;
         loop {
             tokio::select! {
                 read = rd.read(&mut chunk) => {
@@ -151,9 +153,11 @@ impl<S: TelescopeService> IndiServer<S> {
                     for el in elements.drain(..) {
                         let out = self.on_element(&el, &mut listening).await;
                         for m in out {
-                            if let Err(e) = tcp::write(&mut wr, m.as_bytes()).await {
-                                tracing::info!(%peer, "INDI client dropped: {e}");
-                                return;
+                            if writable && let Err(e) = tcp::write(&mut wr, m.as_bytes()).await {
+                                // Keep reading: a client that sent a request and closed
+                                // (indi_setprop does) still has it carried out.
+                                tracing::info!(%peer, "INDI client stopped reading: {e}");
+                                writable = false;
                             }
                         }
                     }
@@ -167,9 +171,9 @@ impl<S: TelescopeService> IndiServer<S> {
                         }
                         Err(broadcast::error::RecvError::Closed) => break,
                     };
-                    if listening && let Err(e) = tcp::write(&mut wr, m.as_bytes()).await {
-                        tracing::info!(%peer, "INDI client dropped: {e}");
-                        return;
+                    if listening && writable && let Err(e) = tcp::write(&mut wr, m.as_bytes()).await {
+                        tracing::info!(%peer, "INDI client stopped reading: {e}");
+                        writable = false;
                     }
                 }
             }
