@@ -183,6 +183,8 @@ fn indi_tools_drive_a_session_and_every_client_sees_every_update() {
         "TELESCOPE_INFO",
         "HORIZONTAL_COORD",
         "TORUS_STATE",
+        "TORUS_AXIS_STATE",
+        "TORUS_POINTING",
     ] {
         assert!(all.contains(&format!("{DEV}.{p}.")), "{p} missing:\n{all}");
     }
@@ -219,8 +221,36 @@ fn indi_tools_drive_a_session_and_every_client_sees_every_update() {
         a.text()
     );
 
-    t.set(&format!("{DEV}.TELESCOPE_PARK.UNPARK=On"));
+    // Behind INDI's own indiserver, as a remote device (how Ekos hosts chain servers): the
+    // properties come through it, and so does a request (the unpark).
+    let chained_port = 47_915;
+    let _indiserver = {
+        let mut cmd = Command::new("indiserver");
+        cmd.args([
+            "-p",
+            &chained_port.to_string(),
+            &format!("{DEV}@127.0.0.1:{port}"),
+        ]);
+        spawn_logged(cmd, "startup", &dir.path().join("indiserver.log"))
+    };
+    let chained = Tools {
+        port: chained_port.to_string(),
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !chained
+        .get(&format!("{DEV}.*.*"))
+        .contains("TORUS_POINTING")
+    {
+        assert!(
+            Instant::now() < deadline,
+            "nothing through indiserver: {}",
+            std::fs::read_to_string(dir.path().join("indiserver.log")).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    chained.set(&format!("{DEV}.TELESCOPE_PARK.UNPARK=On"));
     assert!(t.wait(&format!("\"{DEV}.TELESCOPE_PARK.UNPARK\"==1"), 30));
+    assert!(chained.wait(&format!("\"{DEV}.TELESCOPE_PARK.UNPARK\"==1"), 30));
     t.set(&format!("{DEV}.TELESCOPE_TRACK_STATE.TRACK_ON=On"));
     assert!(t.wait(&format!("\"{DEV}.TELESCOPE_TRACK_STATE.TRACK_ON\"==1"), 30));
 
@@ -300,6 +330,21 @@ fn indi_tools_drive_a_session_and_every_client_sees_every_update() {
     eprintln!("INDI sync 30′: reported {synced:.1}″ from the synced place");
     assert!(synced < GROSS_ARCSEC, "{synced}");
     assert_eq!(t.state("TELESCOPE_TRACK_STATE"), "Busy", "still tracking");
+    // The sync is the model's first observation: an offset of about 30′ in declination.
+    assert!(
+        t.wait(&format!("\"{DEV}.TORUS_POINTING.OBSERVATIONS\">=1"), 30),
+        "{}",
+        t.get(&format!("{DEV}.TORUS_POINTING.*"))
+    );
+    let id = t.number(&format!("{DEV}.TORUS_POINTING.ID"));
+    eprintln!("INDI pointing model after the sync: ID {id:.1}″");
+    assert!((id.abs() - 1800.0).abs() < GROSS_ARCSEC, "ID {id}");
+    assert_eq!(t.state("TORUS_AXIS_STATE"), "Ok");
+    assert_eq!(
+        t.value(&format!("{DEV}.TORUS_AXIS_STATE.RA_STATE"))
+            .as_deref(),
+        Some("Running")
+    );
 
     // Timed guide pulses: Busy while guiding, then Ok.
     t.set(&format!(

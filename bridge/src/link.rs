@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::watch;
 use torus_protocol::remote::{
-    Payload, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg,
-    VERSION,
+    AxisStateMsg, Payload, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg,
+    TelescopeStatusMsg, VERSION,
 };
 use zenoh::bytes::Encoding;
 
@@ -56,6 +56,8 @@ pub struct MountView {
     /// When `status` arrived (published, or in a service reply).
     pub heard: Option<Instant>,
     pub settings: Option<TelescopeSettingsMsg>,
+    /// Each axis as its controller last reported it (ascension, declination): state, faults.
+    pub axes: [Option<AxisStateMsg>; 2],
     /// The last status came with a service reply: a published status from before it (same
     /// cycle or earlier, overtaken on the way) must not replace it.
     after_reply: bool,
@@ -152,11 +154,30 @@ impl MountLink {
             })
             .await
             .map_err(z)?;
+        let tx = view.clone();
+        let axes = session
+            .declare_subscriber(format!("{prefix}/axis/*/state"))
+            .callback(
+                move |sample| match AxisStateMsg::decode(&sample.payload().to_bytes()) {
+                    // Up to 100 Hz: held without waking the view's watchers, which the 10 Hz
+                    // telescope status wakes.
+                    Ok(a) => {
+                        let i = usize::from(a.axis.min(1));
+                        tx.send_if_modified(|v| {
+                            v.axes[i] = Some(a);
+                            false
+                        });
+                    }
+                    Err(e) => tracing::warn!("axis state: {e}"),
+                },
+            )
+            .await
+            .map_err(z)?;
         Ok(Self {
             session,
             prefix,
             view,
-            _subscribers: vec![status, settings],
+            _subscribers: vec![status, settings, axes],
         })
     }
 

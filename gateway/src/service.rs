@@ -21,6 +21,11 @@ pub trait TelescopeService: Send + Sync + 'static {
     ) -> impl Future<Output = Result<TelescopeReplyMsg, LinkError>> + Send;
     /// A setting the mount accepted, into the view at once.
     fn note_setting(&self, key: SettingKey, value: f64);
+    /// One of the bridge's JSON documents (`config/<name>`: `pointing`, `status`, ...).
+    fn document(
+        &self,
+        name: &str,
+    ) -> impl Future<Output = Result<serde_json::Value, LinkError>> + Send;
 }
 
 impl TelescopeService for MountLink {
@@ -35,6 +40,9 @@ impl TelescopeService for MountLink {
     }
     fn note_setting(&self, key: SettingKey, value: f64) {
         MountLink::note_setting(self, key, value)
+    }
+    async fn document(&self, name: &str) -> Result<serde_json::Value, LinkError> {
+        MountLink::document(self, name).await
     }
 }
 
@@ -54,6 +62,12 @@ impl<T: TelescopeService> TelescopeService for std::sync::Arc<T> {
     }
     fn note_setting(&self, key: SettingKey, value: f64) {
         T::note_setting(self, key, value)
+    }
+    fn document(
+        &self,
+        name: &str,
+    ) -> impl Future<Output = Result<serde_json::Value, LinkError>> + Send {
+        T::document(self, name)
     }
 }
 

@@ -2,7 +2,7 @@
 //! the commands it is sent.
 
 use std::sync::Mutex;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tokio::sync::watch;
 use torus_bridge::{LinkError, MountView};
@@ -17,6 +17,8 @@ pub(crate) struct FakeMount {
     pub(crate) view: watch::Sender<MountView>,
     pub(crate) sent: Mutex<Vec<TelescopeCommandMsg>>,
     pub(crate) refuse: Mutex<Option<(RefusalCode, String)>>,
+    /// The bridge's `config/*` documents by name.
+    pub(crate) documents: Mutex<std::collections::HashMap<String, serde_json::Value>>,
 }
 
 pub(crate) fn status(state: TelescopeState, flags: u8) -> TelescopeStatusMsg {
@@ -60,6 +62,7 @@ impl FakeMount {
             view: watch::channel(v).0,
             sent: Mutex::new(vec![]),
             refuse: Mutex::new(None),
+            documents: Mutex::default(),
         }
     }
     pub(crate) fn set_state(&self, state: TelescopeState, flags: u8) {
@@ -93,6 +96,10 @@ impl TelescopeService for FakeMount {
             reason,
             status: None,
         })
+    }
+    async fn document(&self, name: &str) -> Result<serde_json::Value, LinkError> {
+        let doc = self.documents.lock().expect("lock").get(name).cloned();
+        doc.ok_or_else(|| LinkError::NoAnswer(format!("config/{name}"), Duration::ZERO))
     }
     fn note_setting(&self, key: SettingKey, value: f64) {
         self.view.send_modify(|v| {

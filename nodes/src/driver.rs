@@ -187,7 +187,8 @@ impl DriverCore {
         }
         // Nothing to wait for in these states: report the cycle now.
         if matches!(self.state, DriveState::Disabled | DriveState::Fault) {
-            let faults = self.fault.map_or(0, |f| f as u8);
+            // Bits, as the controller and the heartbeat carry them (every code fits in 8).
+            let faults = self.fault.map_or(0, |f| f.bit() as u8);
             out.send(self.status(cycle as u16, faults, 0));
         }
     }
@@ -481,6 +482,15 @@ mod tests {
         );
         assert_eq!(b.core.state, DriveState::Fault);
         assert_eq!(b.enables.last(), Some(&false), "enable dropped");
+        // Its status carries the fault as a bit, like the controller's.
+        let status = b.msg(0.0, Message::Sync { cycle: 5 });
+        assert!(
+            status.iter().any(|m| matches!(
+                m,
+                Message::DriveStatus { faults, .. } if u32::from(*faults) == FaultCode::CommandTimeout.bit()
+            )),
+            "{status:?}"
+        );
         // Latched: enable does nothing until a clear, which leaves it Disabled.
         b.enable();
         assert_eq!(b.core.state, DriveState::Fault);

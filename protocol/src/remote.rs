@@ -33,8 +33,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::can::{
-    AxisState, GuideDirection, MountCommandKind, PierSideCode, RefusalCode, SetpointMode,
-    SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
+    AxisState, FaultCode, GuideDirection, MountCommandKind, PierSideCode, RefusalCode,
+    SetpointMode, SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
 pub const VERSION: u8 = 3;
@@ -176,6 +176,29 @@ impl Payload for AxisStateMsg {
             finite(n, f64::from(v))?;
         }
         Ok(())
+    }
+}
+
+impl AxisStateMsg {
+    /// The fault bits in words, controller's then drive's: "" when none, else e.g.
+    /// `controller EncoderTimeout; drive CommandTimeout`.
+    pub fn fault_words(&self) -> String {
+        let mut parts = Vec::new();
+        for (who, bits) in [
+            ("controller", u32::from(self.faults & 0xff)),
+            ("drive", u32::from(self.faults >> 8)),
+        ] {
+            if bits == 0 {
+                continue;
+            }
+            let (codes, unknown) = FaultCode::of_bits(bits);
+            let mut words: Vec<String> = codes.iter().map(|c| c.name().to_string()).collect();
+            if unknown != 0 {
+                words.push(format!("bits {unknown:#04x}"));
+            }
+            parts.push(format!("{who} {}", words.join(", ")));
+        }
+        parts.join("; ")
     }
 }
 
@@ -715,6 +738,30 @@ pub fn refusal_text(code: RefusalCode) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fault_bits_read_as_words() {
+        let mut a = AxisStateMsg {
+            version: VERSION,
+            axis: 0,
+            time_s: 0.0,
+            mode: 0,
+            state: 2,
+            setpoint: 0.0,
+            position_deg: 0.0,
+            velocity_deg_s: 0.0,
+            command_hz: 0.0,
+            faults: 0,
+        };
+        assert_eq!(a.fault_words(), "");
+        a.faults = (FaultCode::EStop.bit() | FaultCode::SyncLost.bit()) as u16;
+        assert_eq!(a.fault_words(), "controller EStop, SyncLost");
+        a.faults = (FaultCode::CommandTimeout.bit() as u16) << 8 | 0x80;
+        assert_eq!(
+            a.fault_words(),
+            "controller bits 0x80; drive CommandTimeout"
+        );
+    }
 
     #[test]
     fn setpoint_layout_is_documented_bytes() {

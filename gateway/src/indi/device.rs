@@ -4,8 +4,8 @@
 //! command or a status field.
 
 use torus_protocol::can::{
-    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeRequest,
-    TelescopeState, TrackMode,
+    AxisState, GuideDirection, ModelTerm, PierSideCode, RefusalCode, SettingKey, TelescopeAxis,
+    TelescopeRequest, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::TelescopeCommandMsg;
 
@@ -50,6 +50,36 @@ fn v(
     perm: Perm,
 ) -> Vector {
     Vector::new(name, label, group, kind, perm)
+}
+
+/// TORUS_POINTING: the model's size, its fit, and each TPOINT term in arcsec.
+fn pointing_vector() -> Vector {
+    let mut p = v(
+        "TORUS_POINTING",
+        "Pointing model",
+        TORUS,
+        Kind::Number,
+        Perm::Ro,
+    )
+    .number("OBSERVATIONS", "Observations", "%.0f", (0.0, 1e6, 0.0), 0.0)
+    .number(
+        "RMS_BEFORE",
+        "RMS before fit (arcsec)",
+        "%.1f",
+        (0.0, 1e7, 0.0),
+        0.0,
+    )
+    .number(
+        "RMS_AFTER",
+        "RMS after fit (arcsec)",
+        "%.1f",
+        (0.0, 1e7, 0.0),
+        0.0,
+    );
+    for t in ModelTerm::ALL.iter().filter(|t| **t != ModelTerm::Rms) {
+        p = p.number(t.name(), t.name(), "%.1f", (-1e7, 1e7, 0.0), 0.0);
+    }
+    p
 }
 
 impl TorusDevice {
@@ -256,6 +286,12 @@ impl TorusDevice {
                     (0.0, 1e6, 0.0),
                     0.0,
                 ),
+            v("TORUS_AXIS_STATE", "Axis states", TORUS, Text, Ro)
+                .text("RA_STATE", "RA axis", "")
+                .text("RA_FAULTS", "RA faults", "")
+                .text("DEC_STATE", "Dec axis", "")
+                .text("DEC_FAULTS", "Dec faults", ""),
+            pointing_vector(),
             v("TORUS_LINK", "Mount heard", TORUS, Light, Ro).light(
                 "HEARD",
                 "Through the bridge",
@@ -436,6 +472,22 @@ impl TorusDevice {
             p.set_number("FOLLOWING_ERROR", f64::from(s.following_error_arcsec));
             p.state = State::Ok;
         }
+        let axes = mount.service().view().axes;
+        if let Some(p) = self.prop_mut("TORUS_AXIS_STATE") {
+            let mut trouble = false;
+            for (a, state, faults) in [(0, "RA_STATE", "RA_FAULTS"), (1, "DEC_STATE", "DEC_FAULTS")]
+            {
+                let Some(msg) = &axes[a] else { continue };
+                let st = AxisState::from_u8(msg.state);
+                trouble |=
+                    msg.faults != 0 || matches!(st, Some(AxisState::Fault | AxisState::EStopped));
+                p.set_text(state, st.map_or("unknown", AxisState::name));
+                p.set_text(faults, &msg.fault_words());
+            }
+            if axes.iter().any(Option::is_some) {
+                p.state = if trouble { State::Alert } else { State::Ok };
+            }
+        }
         if let Ok(unix) = mount.utc_now()
             && let Some(p) = self.prop_mut("TIME_UTC")
         {
@@ -469,6 +521,41 @@ impl TorusDevice {
                 p.set_number("PARK_DEC", st.park_dec_deg);
                 p.state = State::Ok;
             }
+        }
+    }
+
+    /// The pointing model in force, from the bridge's `config/pointing` document; a
+    /// `set*Vector` if it changed. A document that does not read as one changes nothing.
+    pub fn take_pointing(&mut self, doc: &serde_json::Value, ts: &str) -> Broadcast {
+        let Some(p) = self.prop_mut("TORUS_POINTING") else {
+            return Vec::new();
+        };
+        let before = p.clone();
+        let number = |v: &serde_json::Value| v.as_f64().filter(|x| x.is_finite());
+        let Some(observations) = number(&doc["observations"]) else {
+            tracing::warn!("config/pointing without observations: {doc}");
+            return Vec::new();
+        };
+        p.set_number("OBSERVATIONS", observations);
+        p.set_number(
+            "RMS_BEFORE",
+            number(&doc["rms_before_arcsec"]).unwrap_or(0.0),
+        );
+        p.set_number("RMS_AFTER", number(&doc["rms_after_arcsec"]).unwrap_or(0.0));
+        for t in ModelTerm::ALL.iter().filter(|t| **t != ModelTerm::Rms) {
+            // A term not fitted reads 0: it contributes nothing.
+            let v = number(&doc["terms_arcsec"][t.name()]["value"]).unwrap_or(0.0);
+            p.set_number(t.name(), v);
+        }
+        p.state = if observations > 0.0 {
+            State::Ok
+        } else {
+            State::Idle
+        };
+        if *p == before {
+            Vec::new()
+        } else {
+            vec![p.set(DEVICE, ts, None)]
         }
     }
 
@@ -962,4 +1049,126 @@ async fn set<S: TelescopeService>(
     value: f64,
 ) -> Result<(), String> {
     mount.set(key, value).await.map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{FakeMount, status};
+    use torus_protocol::can::FaultCode;
+    use torus_protocol::remote::{AxisStateMsg, VERSION};
+
+    fn device() -> TorusDevice {
+        TorusDevice::new(IndiOptions {
+            move_min_deg_s: 0.01,
+            move_max_deg_s: 4.0,
+        })
+    }
+
+    fn axis(axis: u8, state: AxisState, faults: u16) -> AxisStateMsg {
+        AxisStateMsg {
+            version: VERSION,
+            axis,
+            time_s: 1.0,
+            mode: 1,
+            state: state as u8,
+            setpoint: 0.0,
+            position_deg: 0.0,
+            velocity_deg_s: 0.0,
+            command_hz: 0.0,
+            faults,
+        }
+    }
+
+    #[test]
+    fn the_torus_group_is_defined_with_the_standard_properties() {
+        let defs = device().defs(None, None, "2026-12-18T00:00:00").join("");
+        for name in [
+            "EQUATORIAL_EOD_COORD",
+            "TELESCOPE_TIMED_GUIDE_NS",
+            "TORUS_AXIS_STATE",
+            "TORUS_POINTING",
+            "TORUS_LINK",
+        ] {
+            assert!(defs.contains(&format!("name=\"{name}\"")), "{name}");
+        }
+        assert!(defs.contains("name=\"DAF\""), "every TPOINT term");
+        assert!(device().defs(Some("Other"), None, "t").is_empty());
+    }
+
+    #[test]
+    fn axis_states_and_faults_in_words_alert_when_an_axis_faulted() {
+        let mount = MountClient::new(FakeMount::new(status(TelescopeState::Tracking, 0)), false);
+        let mut d = device();
+        mount.service().view.send_modify(|v| {
+            v.axes = [
+                Some(axis(0, AxisState::Running, 0)),
+                Some(axis(1, AxisState::Running, 0)),
+            ]
+        });
+        d.refresh(&mount, "t");
+        let p = d.prop("TORUS_AXIS_STATE").expect("defined");
+        assert_eq!(p.state, State::Ok);
+        let faults = FaultCode::EncoderTimeout.bit() as u16
+            | ((FaultCode::CommandTimeout.bit() as u16) << 8);
+        mount
+            .service()
+            .view
+            .send_modify(|v| v.axes[1] = Some(axis(1, AxisState::Fault, faults)));
+        let sent = d.refresh(&mount, "t").join("");
+        assert!(sent.contains("TORUS_AXIS_STATE"), "{sent}");
+        assert!(sent.contains("state=\"Alert\""), "{sent}");
+        assert!(
+            sent.contains("controller EncoderTimeout; drive CommandTimeout"),
+            "{sent}"
+        );
+        let dec = d
+            .prop("TORUS_AXIS_STATE")
+            .and_then(|p| p.member("DEC_STATE"))
+            .map(|m| m.value.clone());
+        assert_eq!(
+            dec,
+            Some(super::super::property::Value::Text("Fault".into()))
+        );
+    }
+
+    #[test]
+    fn the_pointing_model_is_shown_and_bad_documents_change_nothing() {
+        let mut d = device();
+        let doc = serde_json::json!({
+            "observations": 12,
+            "terms_arcsec": {"IH": {"value": -42.5, "sigma": 1.5}, "NP": {"value": 7.0, "sigma": null}},
+            "rms_after_arcsec": 3.2,
+            "rms_before_arcsec": 150.0,
+        });
+        let sent = d.take_pointing(&doc, "t").join("");
+        assert!(
+            sent.contains("TORUS_POINTING") && sent.contains("-42.5"),
+            "{sent}"
+        );
+        let p = d.prop("TORUS_POINTING").expect("defined");
+        assert_eq!(p.state, State::Ok);
+        assert_eq!(p.number_of("IH"), Some(-42.5));
+        assert_eq!(p.number_of("NP"), Some(7.0));
+        assert_eq!(p.number_of("CH"), Some(0.0), "not fitted");
+        assert_eq!(p.number_of("RMS_AFTER"), Some(3.2));
+        assert!(
+            d.take_pointing(&doc, "t").is_empty(),
+            "unchanged: nothing sent"
+        );
+        for bad in [
+            serde_json::json!(null),
+            serde_json::json!({"observations": "many"}),
+            serde_json::json!([1, 2]),
+        ] {
+            assert!(d.take_pointing(&bad, "t").is_empty(), "{bad}");
+        }
+        assert_eq!(
+            d.prop("TORUS_POINTING").and_then(|p| p.number_of("IH")),
+            Some(-42.5)
+        );
+        let none = serde_json::json!({"observations": 0, "terms_arcsec": {}, "rms_after_arcsec": null, "rms_before_arcsec": null});
+        d.take_pointing(&none, "t");
+        assert_eq!(d.prop("TORUS_POINTING").map(|p| p.state), Some(State::Idle));
+    }
 }

@@ -31,6 +31,9 @@ pub const DEFAULT_PORT: u16 = 7624;
 /// 10 Hz; INDI clients poll nothing, they are told).
 const REFRESH_EVERY: Duration = Duration::from_millis(250);
 
+/// How often the pointing model is asked of the bridge.
+const POINTING_EVERY: Duration = Duration::from_secs(5);
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct IndiReport {
     pub clients: u64,
@@ -111,8 +114,21 @@ impl<S: TelescopeService> IndiServer<S> {
         let mut changes = self.mount.service().changes();
         let mut tick = tokio::time::interval(REFRESH_EVERY);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut pointing_due = tokio::time::Instant::now();
         loop {
             tick.tick().await;
+            // The model changes with syncs and fits, seldom: asked for every few seconds,
+            // outside the device's lock (the bridge may take its time answering).
+            if tokio::time::Instant::now() >= pointing_due {
+                pointing_due = tokio::time::Instant::now() + POINTING_EVERY;
+                match self.mount.service().document("pointing").await {
+                    Ok(doc) => {
+                        let msgs = self.device.lock().await.take_pointing(&doc, &timestamp());
+                        self.publish(msgs);
+                    }
+                    Err(e) => tracing::debug!("INDI pointing model: {e}"),
+                }
+            }
             // Wait for news, but refresh at least once a second (the light goes Alert when the
             // mount falls silent).
             let _ = tokio::time::timeout(Duration::from_secs(1), changes.changed()).await;

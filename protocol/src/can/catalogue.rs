@@ -286,7 +286,7 @@ catalogue! {
     }
     /// From driver `node`, once per cycle after applying: what reached the drive.
     DriveStatus = 0x07, broadcast: false, Drivers, Itself,
-        "Drive state and the command that reached the drive in cycle seq" {
+        "Drive state, fault bits and the command that reached the drive in cycle seq" {
         node: u8 => NodeId, "node", "";
         state: DriveState => Enum<DriveState>, "state", "";
         faults: u8 => Plain<u8>, "faults", "";

@@ -373,6 +373,18 @@ impl FaultCode {
     pub fn bit(self) -> u32 {
         1 << (self as u8 - 1)
     }
+
+    /// The codes whose bits are set in `bits` (bit n = code n + 1), and the bits no code
+    /// names (a newer node's, reported rather than hidden).
+    pub fn of_bits(bits: u32) -> (Vec<FaultCode>, u32) {
+        let known: Vec<FaultCode> = Self::ALL
+            .iter()
+            .copied()
+            .filter(|c| bits & c.bit() != 0)
+            .collect();
+        let named = known.iter().fold(0, |acc, c| acc | c.bit());
+        (known, bits & !named)
+    }
 }
 
 /// Which axes a mount command addresses (bit 0 ascension, bit 1 declination).
