@@ -5,6 +5,7 @@ pub mod clock;
 pub mod config;
 pub mod data;
 pub mod hw;
+pub mod live;
 pub mod plot;
 pub mod remote;
 pub mod report;

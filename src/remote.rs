@@ -9,6 +9,7 @@ use serde_json::json;
 use torus_bridge::zenoh;
 use torus_bridge::{Bridge, BridgeConfig};
 use torus_control::axis::{Axis, LoopKind};
+use torus_control::rate::WindowedRate;
 use torus_nodes::bus::CanBus;
 use torus_protocol::can::{AxisState, SetpointMode};
 use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
@@ -427,6 +428,9 @@ pub async fn client_solve(
     }
 }
 
+/// One count of the mount's encoders (Gurley 9x20); it only sizes the rate's window.
+const WATCH_COUNT_DEG: f64 = 360.0 / 101_600.0;
+
 /// `torus client watch`: live axis state in the terminal (or JSON lines).
 pub async fn client_watch(
     o: &ClientOptions,
@@ -446,6 +450,9 @@ pub async fn client_watch(
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut latest: [Option<AxisStateMsg>; 2] = [None, None];
+    // The per-period velocity reads 0 most periods while tracking: people see a windowed rate.
+    let mut rates = [(); 2].map(|_| WindowedRate::new(WATCH_COUNT_DEG, 10.0));
+    let mut live = crate::live::LiveLine::stderr();
     let mut alive = std::collections::BTreeSet::new();
     let mut seen = 0u64;
     let stop = torus_nodes::runtime::shutdown_signal();
@@ -465,26 +472,22 @@ pub async fn client_watch(
                 let Ok(m) = m else { break };
                 let Ok(msg) = AxisStateMsg::decode(&m.payload().to_bytes()) else { continue };
                 seen += 1;
+                let i = usize::from(msg.axis.min(1));
+                rates[i].push(msg.time_s, f64::from(msg.position_deg));
                 if json_lines {
                     println!("{}", json!({
                         "axis": if msg.axis == 0 { "ascension" } else { "declination" },
                         "time_s": msg.time_s, "mode": msg.mode, "state": msg.state,
                         "setpoint": msg.setpoint, "position_deg": msg.position_deg,
-                        "velocity_deg_s": msg.velocity_deg_s, "command_hz": msg.command_hz,
-                        "faults": msg.faults,
+                        "velocity_deg_s": msg.velocity_deg_s, "rate_deg_s": rates[i].rate(),
+                        "command_hz": msg.command_hz, "faults": msg.faults,
+                        "fault_words": msg.fault_words(),
                     }));
                 } else {
-                    let i = usize::from(msg.axis.min(1));
                     latest[i] = Some(msg);
-                    let line: Vec<String> = latest.iter().zip(["RA", "Dec"]).map(|(a, n)| match a {
-                        Some(a) => format!(
-                            "{n} {:>8} {:>10.4}° {:>8.4}°/s {:>8.0} Hz",
-                            AxisState::from_u8(a.state).map_or("?", |s| s.name()),
-                            a.position_deg, a.velocity_deg_s, a.command_hz
-                        ),
-                        None => format!("{n} —"),
-                    }).collect();
-                    eprint!("\r{}  nodes {}   ", line.join(" │ "), alive.len());
+                    if live.due() {
+                        live.show(&watch_line(&latest, &rates, alive.len()));
+                    }
                 }
                 if count.is_some_and(|c| seen >= c) {
                     break;
@@ -493,9 +496,42 @@ pub async fn client_watch(
         }
     }
     if !json_lines {
-        eprintln!();
+        live.finish(&watch_line(&latest, &rates, alive.len()));
     }
     Ok(())
+}
+
+/// `torus client watch`'s line: per axis its state, position, windowed rate, drive command
+/// and faults in words.
+fn watch_line(
+    latest: &[Option<AxisStateMsg>; 2],
+    rates: &[WindowedRate; 2],
+    nodes: usize,
+) -> String {
+    let axes: Vec<String> = latest
+        .iter()
+        .zip(rates)
+        .zip(["RA", "Dec"])
+        .map(|((a, r), n)| match a {
+            Some(a) => {
+                let rate = r.rate().map_or("—".to_string(), |v| format!("{:.5}", v));
+                let faults = a.fault_words();
+                format!(
+                    "{n} {:>8} {:>10.4}° {rate:>9}°/s {:>8.0} Hz{}",
+                    AxisState::from_u8(a.state).map_or("?", |s| s.name()),
+                    a.position_deg,
+                    a.command_hz,
+                    if faults.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" [{faults}]")
+                    }
+                )
+            }
+            None => format!("{n} —"),
+        })
+        .collect();
+    format!("{}  nodes {nodes}", axes.join(" │ "))
 }
 
 /// Parse `--connect` lists given as repeated flags or comma lists.

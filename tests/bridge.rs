@@ -117,6 +117,33 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
     for axis in ["ascension", "declination"] {
         assert!(states.iter().any(|s| s["axis"] == axis), "no {axis} state");
     }
+    // Without --json and with stderr not a terminal: plain lines, no carriage returns.
+    let plain = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(["client", "watch", "--count", "150"])
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .output()
+        .expect("torus client watch");
+    let lines = String::from_utf8_lossy(&plain.stderr).into_owned();
+    assert!(plain.status.success(), "{lines}");
+    assert!(!lines.contains('\r'), "{lines:?}");
+    assert!(
+        lines
+            .lines()
+            .any(|l| l.starts_with("RA") && l.contains("°/s")),
+        "{lines}"
+    );
+    // The windowed rate of an axis running at 2 °/s (the setpoint), with no faults.
+    let (ok, out, err) = client(port, &["watch", "--count", "40"]);
+    assert!(ok, "watch failed: {err}");
+    let states: Vec<Value> = out.lines().map(json).collect();
+    let last = states
+        .iter()
+        .rev()
+        .find(|s| s["axis"] == "ascension" && s["rate_deg_s"].is_f64())
+        .expect("a rate");
+    let rate = last["rate_deg_s"].as_f64().unwrap_or(f64::NAN);
+    assert!((rate - 2.0).abs() < 0.1, "{last}");
+    assert_eq!(last["fault_words"], "");
 
     let (ok, out, err) = client(
         port,

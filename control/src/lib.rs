@@ -27,6 +27,7 @@ pub mod place;
 pub mod plant;
 pub mod pointing;
 pub mod poly;
+pub mod rate;
 pub mod scenario;
 pub mod state_feedback;
 

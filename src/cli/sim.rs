@@ -1,6 +1,5 @@
 //! `torus sim`: the whole stack on the simulated telescope.
 
-use std::io::IsTerminal;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
@@ -8,6 +7,7 @@ use clap::Args;
 use torus::config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
+use torus_control::rate::WindowedRate;
 use torus_nodes::bus::{CanBus, SocketCanBus};
 use torus_nodes::plan::Attach;
 use torus_nodes::plant::lock;
@@ -204,7 +204,8 @@ struct AxisView {
     state: Option<AxisState>,
     setpoint: f32,
     position: f32,
-    velocity: f32,
+    /// Over a window (the per-period velocity reads 0 most periods while tracking).
+    rate: Option<f64>,
     command: i32,
     drive: Option<DriveState>,
 }
@@ -403,10 +404,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         starts.push((*sp, sent));
     }
     let cycles = (a.duration / ts).round() as u32;
-    let live = !a.json && std::io::stderr().is_terminal();
+    let mut live = (!a.json).then(torus::live::LiveLine::stderr);
     let mut view = [AxisView::default(); 2];
+    let count_deg = 360.0 / cfg.encoder.counts_per_rev;
+    let mut rates = [(); 2].map(|_| WindowedRate::new(count_deg, 10.0));
     let mut seen = 0u32;
-    let mut last_draw = tokio::time::Instant::now();
     let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
     let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
     let interrupted = tokio::select! {
@@ -415,9 +417,10 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                 let Ok(Some(m)) = tool.port.recv().await else { continue };
                 match m {
                     Message::Sync { .. } => seen += 1,
-                    Message::AxisTelemetry { node, position_deg, velocity_deg_s } => if let Some(i) = ctrl_of(node) {
+                    Message::AxisTelemetry { node, position_deg, .. } => if let Some(i) = ctrl_of(node) {
                         view[i].position = position_deg;
-                        view[i].velocity = velocity_deg_s;
+                        rates[i].push(f64::from(seen) * ts, f64::from(position_deg));
+                        view[i].rate = rates[i].rate();
                     },
                     Message::AxisStatus { node, mode, state, setpoint, .. } => if let Some(i) = ctrl_of(node) {
                         view[i].mode = Some(mode);
@@ -430,16 +433,15 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                     },
                     _ => {}
                 }
-                if live && last_draw.elapsed() > Duration::from_millis(200) {
-                    last_draw = tokio::time::Instant::now();
-                    eprint!("\r{}", status_line(f64::from(seen) * ts, &view));
+                if let Some(l) = &mut live && l.due() {
+                    l.show(&status_line(f64::from(seen) * ts, &view));
                 }
             }
         } => false,
         _ = shutdown_signal() => true,
     };
-    if live {
-        eprintln!("\r{}", status_line(f64::from(seen) * ts, &view));
+    if let Some(l) = &mut live {
+        l.finish(&status_line(f64::from(seen) * ts, &view));
     }
     // The run's figures cover the cycles counted above, not the ones SYNC keeps stepping
     // while the axes are disabled and the nodes shut down.
@@ -516,10 +518,10 @@ fn status_line(t: f64, v: &[AxisView; 2]) -> String {
         let state = a.state.map_or("-", |s| s.name());
         let drive = a.drive.map_or("-", |d| d.name());
         format!(
-            "{name} {mode:>8} sp {:>8.3} pos {:>9.3}° vel {:>7.3}°/s cmd {:>7.1} kHz {state}/{drive}",
+            "{name} {mode:>8} sp {:>8.3} pos {:>9.3}° rate {:>8}°/s cmd {:>7.1} kHz {state}/{drive}",
             a.setpoint,
             a.position,
-            a.velocity,
+            a.rate.map_or("—".to_string(), |r| format!("{r:.4}")),
             f64::from(a.command) / 1000.0
         )
     };
