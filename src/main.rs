@@ -70,6 +70,9 @@ enum Command {
     Lx200(cli::lx200::Lx200Args),
     /// INDI server (KStars/Ekos, PHD2): device "Torus Mount", a Zenoh client of the bridge.
     Indi(cli::indi::IndiArgs),
+    /// Live web dashboard (plots, sky chart, nodes, faults, refusals), a Zenoh client of the
+    /// bridge.
+    Web(cli::web::WebArgs),
     /// The paper's direct and inverse kinematics (section VI) of the mount.
     Kinematics(cli::kinematics::KinematicsArgs),
     /// Compute and draw the effective working area: axis ranges, horizon, tube against pier.
@@ -139,6 +142,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Alpaca(a) => cli::alpaca::run(&cfg()?, a),
         Command::Lx200(a) => cli::lx200::run(&cfg()?, a),
         Command::Indi(a) => cli::indi::run(&cfg()?, a),
+        Command::Web(a) => cli::web::run(&cfg()?, a),
         Command::Kinematics(a) => cli::kinematics::run(&cfg()?, a),
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),

@@ -54,6 +54,7 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
             "telescope": {
                 "slew_velocity_deg_s": cfg.mount.slew_velocity_deg_s,
                 "move_rate_min_deg_s": torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
+                "horizon_deg": cfg.mount.horizon_deg,
             },
             "protocol": {"can": torus_protocol::can::VERSION, "remote": torus_protocol::remote::VERSION},
         }),

@@ -11,18 +11,15 @@ use std::net::{TcpStream, UdpSocket};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{KillOnDrop, spawn_logged, spawn_until, tolerant_config};
+use common::{KillOnDrop, sim_command, spawn_logged, spawn_until};
 use serde_json::Value;
 
 /// `torus sim` with its bridge on `zenoh` and the Alpaca server on `http`, discovery on UDP
 /// `discovery` (loopback), parked at power-up.
 fn sim(dir: &std::path::Path, zenoh: u16, http: u16, discovery: u16) -> KillOnDrop {
-    let cfg = dir.join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let mut cmd = sim_command(
+        dir,
+        &[
             "--duration",
             "900",
             "--setpoint",
@@ -35,8 +32,9 @@ fn sim(dir: &std::path::Path, zenoh: u16, http: u16, discovery: u16) -> KillOnDr
             &format!("127.0.0.1:{http}"),
             "--alpaca-discovery",
             &format!("127.0.0.1:{discovery}"),
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        ],
+    );
+    cmd
         // The mount's reasons, for a failure to show (the bus carries only refusal codes).
         .env("RUST_LOG", "warn,torus_nodes::mount=info");
     spawn_logged(cmd, "Alpaca server listening", &dir.join("sim.log"))

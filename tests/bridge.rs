@@ -6,7 +6,7 @@ mod common;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{KillOnDrop, spawn_until, tolerant_config};
+use common::{KillOnDrop, sim_command, spawn_until, tolerant_config};
 
 use serde_json::Value;
 use torus_bridge::zenoh;
@@ -15,12 +15,9 @@ use torus_protocol::remote::{MountStatusMsg, Payload, TelescopeStatusMsg};
 
 /// The stack in real time with its bridge on `port`, once the bridge says it listens.
 fn sim(port: u16, dir: &std::path::Path) -> KillOnDrop {
-    let cfg = dir.join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let cmd = sim_command(
+        dir,
+        &[
             "--duration",
             "120",
             "--zenoh-listen",
@@ -29,8 +26,8 @@ fn sim(port: u16, dir: &std::path::Path) -> KillOnDrop {
             "ascension:velocity:2",
             "--setpoint",
             "declination:velocity:-1",
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"));
+        ],
+    );
     spawn_until(cmd, "Zenoh bridge listening")
 }
 
@@ -496,12 +493,9 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
     use torus_control::astro::{Site, Utc, sidereal_time};
     let port = 47_871;
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = dir.path().join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let cmd = sim_command(
+        dir.path(),
+        &[
             "--duration",
             "300",
             "--zenoh-listen",
@@ -510,8 +504,8 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
             "ascension:stop:0",
             "--setpoint",
             "declination:stop:0",
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"));
+        ],
+    );
     let _sim = spawn_until(cmd, "Zenoh bridge listening");
     // Let the bridge hear both axes.
     let (ok, _, err) = client(port, &["watch", "--count", "20"]);

@@ -12,19 +12,16 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::{KillOnDrop, spawn_logged, tolerant_config};
+use common::{KillOnDrop, sim_command, spawn_logged};
 
 const DEV: &str = "Torus Mount";
 /// Gross errors only: the real-time simulation lags with the machine's load.
 const GROSS_ARCSEC: f64 = 150.0;
 
 fn sim(dir: &std::path::Path, zenoh: u16, indi: u16) -> KillOnDrop {
-    let cfg = dir.join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let mut cmd = sim_command(
+        dir,
+        &[
             "--duration",
             "900",
             "--setpoint",
@@ -37,12 +34,12 @@ fn sim(dir: &std::path::Path, zenoh: u16, indi: u16) -> KillOnDrop {
             &format!("tcp/127.0.0.1:{zenoh}"),
             "--indi-listen",
             &format!("127.0.0.1:{indi}"),
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env(
-            "RUST_LOG",
-            "warn,torus_nodes::mount=info,torus_gateway=info",
-        );
+        ],
+    );
+    cmd.env(
+        "RUST_LOG",
+        "warn,torus_nodes::mount=info,torus_gateway=info",
+    );
     spawn_logged(cmd, "INDI server listening", &dir.join("sim.log"))
 }
 

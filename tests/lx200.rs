@@ -12,7 +12,7 @@ use std::net::TcpStream;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{KillOnDrop, spawn_logged, tolerant_config};
+use common::{KillOnDrop, sim_command, spawn_logged};
 
 /// A real-time position this far off is a gross error (a wrong epoch is 80″ of RA, a wrong
 /// sign degrees); the real-time sim's own lag is 10–60″ under load.
@@ -21,12 +21,9 @@ const GROSS_ARCSEC: f64 = 150.0;
 /// `torus sim` with its bridge on `zenoh`, LX200 on `lx200` and Stellarium's protocol on
 /// `stellarium` (all loopback), no Alpaca, parked at power-up.
 fn sim(dir: &std::path::Path, zenoh: u16, lx200: u16, stellarium: u16) -> KillOnDrop {
-    let cfg = dir.join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let mut cmd = sim_command(
+        dir,
+        &[
             "--duration",
             "900",
             "--setpoint",
@@ -40,12 +37,12 @@ fn sim(dir: &std::path::Path, zenoh: u16, lx200: u16, stellarium: u16) -> KillOn
             &format!("127.0.0.1:{lx200}"),
             "--stellarium-listen",
             &format!("127.0.0.1:{stellarium}"),
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env(
-            "RUST_LOG",
-            "warn,torus_nodes::mount=info,torus_gateway=info",
-        );
+        ],
+    );
+    cmd.env(
+        "RUST_LOG",
+        "warn,torus_nodes::mount=info,torus_gateway=info",
+    );
     spawn_logged(cmd, "LX200 server listening", &dir.join("sim.log"))
 }
 

@@ -190,10 +190,21 @@ impl BridgeCore {
     }
 
     /// The answer to a `config/status` query.
-    pub fn status_document(&self) -> serde_json::Value {
+    pub fn status_document(&self, now: Duration) -> serde_json::Value {
+        let heard: Vec<serde_json::Value> = self
+            .alive
+            .iter()
+            .map(|(n, seen)| {
+                serde_json::json!({
+                    "name": self.cfg.ids.key_name(*n),
+                    "heard_ms_ago": now.saturating_sub(*seen).as_millis() as u64,
+                })
+            })
+            .collect();
         serde_json::json!({
             "axis_state": self.axes.iter().map(|a| a.state).collect::<Vec<_>>(),
             "nodes_alive": self.alive.keys().map(|n| self.cfg.ids.key_name(*n)).collect::<Vec<_>>(),
+            "nodes_heard": heard,
             "bridge": &self.report,
         })
     }

@@ -224,7 +224,7 @@ impl Bridge {
                         reply_json(&query, pointing_key.clone(), &core.pointing_document()).await;
                     }
                     if asked.intersects(&status_key) {
-                        reply_json(&query, status_key.clone(), &core.status_document()).await;
+                        reply_json(&query, status_key.clone(), &core.status_document(start.elapsed())).await;
                     }
                 }
             }

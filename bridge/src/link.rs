@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use tokio::sync::watch;
+use tokio::sync::{broadcast, watch};
 use torus_protocol::remote::{
     AxisStateMsg, Payload, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg,
     TelescopeStatusMsg, VERSION,
@@ -94,8 +94,13 @@ pub struct MountLink {
     session: zenoh::Session,
     prefix: String,
     view: watch::Sender<MountView>,
+    axis_states: broadcast::Sender<AxisStateMsg>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
+
+/// Axis states a slow reader of [`MountLink::axis_states`] may fall behind by (2 s of both
+/// axes at 100 Hz) before it misses some.
+pub const AXIS_STATES_HELD: usize = 400;
 
 impl MountLink {
     /// Open the session and subscribe to the telescope's status and settings. Returns at once;
@@ -155,14 +160,18 @@ impl MountLink {
             .await
             .map_err(z)?;
         let tx = view.clone();
+        let (axis_tx, _) = broadcast::channel(AXIS_STATES_HELD);
+        let every = axis_tx.clone();
         let axes = session
             .declare_subscriber(format!("{prefix}/axis/*/state"))
             .callback(
                 move |sample| match AxisStateMsg::decode(&sample.payload().to_bytes()) {
                     // Up to 100 Hz: held without waking the view's watchers, which the 10 Hz
-                    // telescope status wakes.
+                    // telescope status wakes; every one to those who plot them.
                     Ok(a) => {
                         let i = usize::from(a.axis.min(1));
+                        // No receiver is fine.
+                        let _ = every.send(a.clone());
                         tx.send_if_modified(|v| {
                             v.axes[i] = Some(a);
                             false
@@ -177,6 +186,7 @@ impl MountLink {
             session,
             prefix,
             view,
+            axis_states: axis_tx,
             _subscribers: vec![status, settings, axes],
         })
     }
@@ -189,6 +199,11 @@ impl MountLink {
     /// Changes of the view, for a gateway that pushes updates (INDI, the dashboard).
     pub fn subscribe(&self) -> watch::Receiver<MountView> {
         self.view.subscribe()
+    }
+
+    /// Every axis state as it arrives (the view keeps only the last), for plots.
+    pub fn axis_states(&self) -> broadcast::Receiver<AxisStateMsg> {
+        self.axis_states.subscribe()
     }
 
     /// Wait until the mount has been heard (status and settings), or `within` passes.

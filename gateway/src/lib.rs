@@ -7,11 +7,14 @@
 //! * [`lx200`]: Meade's LX200 command set over TCP, for SkySafari, Stellarium, Cartes du Ciel
 //!   and INDI's LX200 drivers.
 //! * [`stellarium`]: Stellarium's own binary telescope protocol.
+//! * [`indi`]: INDI's XML protocol, for KStars/Ekos and PHD2.
+//! * [`web`]: the live dashboard for browsers (shows; does not command yet).
 //!
 //! [`mount_client`] is what they share: a fresh status, commands with the mount's refusals,
 //! settings, the mount's clock and the client's epoch.
 
 pub mod alpaca;
+mod http;
 pub mod indi;
 pub mod lx200;
 pub mod mount_client;
@@ -20,5 +23,6 @@ pub mod stellarium;
 pub mod tcp;
 #[cfg(test)]
 pub(crate) mod testing;
+pub mod web;
 
 pub use service::TelescopeService;

@@ -4,16 +4,18 @@
 use std::future::Future;
 use std::time::Duration;
 
-use tokio::sync::watch;
+use tokio::sync::{broadcast, watch};
 use torus_bridge::{LinkError, MountLink, MountView};
 use torus_protocol::can::SettingKey;
-use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg};
+use torus_protocol::remote::{AxisStateMsg, TelescopeCommandMsg, TelescopeReplyMsg};
 
 pub trait TelescopeService: Send + Sync + 'static {
     /// The telescope as last heard.
     fn view(&self) -> MountView;
     /// Changes of the view (to wait for a slew to end).
     fn changes(&self) -> watch::Receiver<MountView>;
+    /// Every axis state as it arrives, for plots.
+    fn axis_states(&self) -> broadcast::Receiver<AxisStateMsg>;
     /// A command to the mount; its verdict and the status it led to.
     fn request(
         &self,
@@ -35,6 +37,9 @@ impl TelescopeService for MountLink {
     fn changes(&self) -> watch::Receiver<MountView> {
         self.subscribe()
     }
+    fn axis_states(&self) -> broadcast::Receiver<AxisStateMsg> {
+        MountLink::axis_states(self)
+    }
     async fn request(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
         MountLink::request(self, &cmd).await
     }
@@ -53,6 +58,9 @@ impl<T: TelescopeService> TelescopeService for std::sync::Arc<T> {
     }
     fn changes(&self) -> watch::Receiver<MountView> {
         T::changes(self)
+    }
+    fn axis_states(&self) -> broadcast::Receiver<AxisStateMsg> {
+        T::axis_states(self)
     }
     fn request(
         &self,

@@ -19,6 +19,7 @@ pub(crate) struct FakeMount {
     pub(crate) refuse: Mutex<Option<(RefusalCode, String)>>,
     /// The bridge's `config/*` documents by name.
     pub(crate) documents: Mutex<std::collections::HashMap<String, serde_json::Value>>,
+    pub(crate) axis_states: tokio::sync::broadcast::Sender<torus_protocol::remote::AxisStateMsg>,
 }
 
 pub(crate) fn status(state: TelescopeState, flags: u8) -> TelescopeStatusMsg {
@@ -63,6 +64,7 @@ impl FakeMount {
             sent: Mutex::new(vec![]),
             refuse: Mutex::new(None),
             documents: Mutex::default(),
+            axis_states: tokio::sync::broadcast::channel(64).0,
         }
     }
     pub(crate) fn set_state(&self, state: TelescopeState, flags: u8) {
@@ -79,6 +81,11 @@ impl TelescopeService for FakeMount {
     }
     fn changes(&self) -> watch::Receiver<MountView> {
         self.view.subscribe()
+    }
+    fn axis_states(
+        &self,
+    ) -> tokio::sync::broadcast::Receiver<torus_protocol::remote::AxisStateMsg> {
+        self.axis_states.subscribe()
     }
     async fn request(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
         self.sent.lock().expect("lock").push(cmd.clone());

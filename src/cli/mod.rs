@@ -29,6 +29,7 @@ pub(crate) mod router;
 pub(crate) mod sim;
 pub(crate) mod simulate;
 pub(crate) mod step;
+pub(crate) mod web;
 pub(crate) mod workspace;
 
 /// One worker thread: the nodes' tasks interleave as on a single core, and Zenoh (the bridge)

@@ -71,6 +71,12 @@ pub(crate) struct SimCliArgs {
     /// Do not start the INDI server.
     #[arg(long)]
     no_indi: bool,
+    /// Where the web dashboard (as `torus web`) is served.
+    #[arg(long, default_value = "127.0.0.1:8080", value_name = "ADDR:PORT")]
+    web_listen: std::net::SocketAddr,
+    /// Do not start the web dashboard.
+    #[arg(long)]
+    no_web: bool,
 }
 
 /// `torus sim`.
@@ -157,6 +163,27 @@ fn start_indi(
         super::indi::serve(&cfg, &link, &server, stop).await
     };
     super::gateway::spawn_beside_bridge(cfg, bridge_endpoints, "INDI", "--no-indi", stopped, serve);
+}
+
+/// The web dashboard on loopback, like the Alpaca server.
+fn start_web(
+    cfg: &TorusConfig,
+    bridge_endpoints: &[String],
+    a: &SimCliArgs,
+    stopped: tokio::sync::watch::Receiver<bool>,
+) {
+    let server = super::web::WebServerArgs::loopback(a.web_listen);
+    let serve = move |_cfg: TorusConfig, link, stop| async move {
+        super::web::serve(&link, &server, stop).await
+    };
+    super::gateway::spawn_beside_bridge(
+        cfg,
+        bridge_endpoints,
+        "web dashboard",
+        "--no-web",
+        stopped,
+        serve,
+    );
 }
 
 /// One setpoint given on the command line: `AXIS:MODE:VALUE`, e.g. `ascension:velocity:10`.
@@ -322,6 +349,9 @@ async fn drive_sim<B: CanBus + 'static>(
         }
         if !a.no_indi {
             start_indi(&cfg, eps, a, bridge_stopped.clone());
+        }
+        if !a.no_web {
+            start_web(&cfg, eps, a, bridge_stopped.clone());
         }
         Some(tokio::spawn(async move {
             torus::remote::run_bridge(&cfg, bus, session, async move {

@@ -55,6 +55,18 @@ pub fn tolerant_config() -> String {
     cfg
 }
 
+/// `torus --config DIR/torus.toml sim ARGS` from the package root, on the
+/// [`tolerant_config`] (written into `dir`), not yet started.
+pub fn sim_command(dir: &std::path::Path, args: &[&str]) -> Command {
+    let cfg = dir.join("torus.toml");
+    std::fs::write(&cfg, tolerant_config()).expect("write config");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args(["--config", cfg.to_str().expect("utf8"), "sim"])
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    cmd
+}
+
 /// Run `torus ARGS` from the package root: (success, stdout, stderr).
 pub fn torus(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_torus"))

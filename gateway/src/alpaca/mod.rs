@@ -9,7 +9,6 @@
 pub mod request;
 pub mod telescope;
 
-use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -18,7 +17,6 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use http_body_util::{BodyExt, Full, Limited};
 use hyper::body::{Bytes, Incoming};
 use hyper::{Response, StatusCode, header};
-use hyper_util::rt::TokioIo;
 use serde_json::{Value, json};
 use tokio::net::{TcpListener, UdpSocket};
 
@@ -212,7 +210,7 @@ pub async fn bind(addr: SocketAddr) -> Result<TcpListener, AlpacaError> {
     })
 }
 
-fn tls_acceptor(files: &TlsFiles) -> Result<tokio_rustls::TlsAcceptor, AlpacaError> {
+pub(crate) fn tls_acceptor(files: &TlsFiles) -> Result<tokio_rustls::TlsAcceptor, AlpacaError> {
     use tokio_rustls::rustls;
     use tokio_rustls::rustls::pki_types::pem::PemObject;
     use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
@@ -460,49 +458,12 @@ impl<S: TelescopeService> AlpacaServer<S> {
             .map_err(|e| AlpacaError::Listen(SocketAddr::from(([0, 0, 0, 0], 0)), e))?;
         let discovery =
             discovery.map(|sock| tokio::spawn(Arc::clone(&self).discovery(sock, http_addr)));
-        tokio::pin!(stop);
-        let mut connections = tokio::task::JoinSet::new();
-        loop {
-            let accepted = tokio::select! {
-                _ = &mut stop => break,
-                // Reap finished connections as they end.
-                Some(_) = connections.join_next(), if !connections.is_empty() => continue,
-                a = listener.accept() => a,
-            };
-            let (stream, peer) = match accepted {
-                Ok(x) => x,
-                Err(e) => {
-                    // Out of file descriptors and the like: keep serving the others.
-                    tracing::warn!("accept: {e}");
-                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-                    continue;
-                }
-            };
-            let _ = stream.set_nodelay(true);
-            let server = Arc::clone(&self);
-            let tls = tls.clone();
-            connections.spawn(async move {
-                let service = hyper::service::service_fn(move |req| {
-                    let server = Arc::clone(&server);
-                    async move { Ok::<_, Infallible>(server.respond(req).await) }
-                });
-                let http = hyper::server::conn::http1::Builder::new();
-                let result = match tls {
-                    Some(acceptor) => match acceptor.accept(stream).await {
-                        Ok(s) => http.serve_connection(TokioIo::new(s), service).await,
-                        Err(e) => {
-                            tracing::debug!(%peer, "TLS handshake: {e}");
-                            return;
-                        }
-                    },
-                    None => http.serve_connection(TokioIo::new(stream), service).await,
-                };
-                if let Err(e) = result {
-                    tracing::debug!(%peer, "connection: {e}");
-                }
-            });
-        }
-        connections.abort_all();
+        let server = Arc::clone(&self);
+        crate::http::serve(listener, tls, stop, move |req| {
+            let server = Arc::clone(&server);
+            async move { server.respond(req).await }
+        })
+        .await;
         if let Some(d) = discovery {
             d.abort();
         }

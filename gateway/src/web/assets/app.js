@@ -1,0 +1,141 @@
+// The Torus dashboard: frames from /api/events (server-sent events, 10 per second), each with
+// the axis samples since the last one; plots keep the last WINDOW_S seconds.
+"use strict";
+
+const WINDOW_S = 60;
+const AXES = ["ra", "dec"];
+const PLOTS = [
+  { title: "Position and setpoint (°)", series: [["position", "#5ab0f0", "position_deg"], ["setpoint", "#f0b429", "setpoint_deg"]] },
+  { title: "Rate (°/s)", series: [["rate", "#4cc38a", "rate_deg_s"]] },
+  { title: "Drive command (kHz)", series: [["command", "#c38af0", "command_khz"]] },
+  { title: "Following error (″)", series: [["error", "#f2555a", "error_arcsec"]] },
+];
+
+const $ = (id) => document.getElementById(id);
+const fixed = (v, d) => (v === null || v === undefined || !Number.isFinite(v)) ? "—" : v.toFixed(d);
+
+// What the tests (and a curious operator in the console) can read.
+window.dashboard = { frames: 0, samples: [0, 0], last: null };
+
+const traces = AXES.map(() => ({ t: [], position_deg: [], setpoint_deg: [], rate_deg_s: [], command_khz: [], error_arcsec: [] }));
+const plots = AXES.map((name) => {
+  const host = $(`${name}-plots`);
+  return PLOTS.map((p) => {
+    const div = document.createElement("div");
+    host.appendChild(div);
+    const opts = {
+      title: p.title,
+      width: Math.max(240, Math.floor(host.clientWidth / 2) - 8),
+      height: 150,
+      scales: { x: { time: false } },
+      legend: { live: false },
+      cursor: { show: false },
+      series: [{ label: "t (s)" }, ...p.series.map(([label, stroke]) => ({ label, stroke, width: 1.5, spanGaps: false }))],
+      axes: [{ stroke: "#8a96a0", grid: { stroke: "#2a323a" } }, { stroke: "#8a96a0", grid: { stroke: "#2a323a" }, size: 60 }],
+    };
+    return { plot: new uPlot(opts, [[], ...p.series.map(() => [])], div), keys: p.series.map((s) => s[2]) };
+  });
+});
+
+function append(i, s) {
+  const tr = traces[i];
+  for (const k of Object.keys(tr)) tr[k].push(...s[k]);
+  const t = tr.t;
+  if (t.length === 0) return;
+  // A restarted stack's clock goes back: start the window again.
+  const tEnd = t[t.length - 1];
+  let cut = 0;
+  while (cut < t.length && (t[cut] < tEnd - WINDOW_S || t[cut] > tEnd)) cut++;
+  if (cut > 0) for (const k of Object.keys(tr)) tr[k].splice(0, cut);
+}
+
+function redraw(i) {
+  const tr = traces[i];
+  for (const p of plots[i]) p.plot.setData([tr.t, ...p.keys.map((k) => tr[k])]);
+}
+
+// Alt/az to the chart: zenith at the centre, north up, east left (the sky seen from below).
+function skyPoint(alt, az) {
+  const r = 100 * (90 - alt) / 90;
+  const a = az * Math.PI / 180;
+  return [120 - r * Math.sin(a), 120 - r * Math.cos(a)];
+}
+
+function place(id, altaz) {
+  const g = $(id);
+  if (!altaz || altaz[0] < -5) { g.setAttribute("visibility", "hidden"); return; }
+  const [x, y] = skyPoint(altaz[0], altaz[1]);
+  g.setAttribute("transform", `translate(${x.toFixed(1)} ${y.toFixed(1)})`);
+  g.setAttribute("visibility", "visible");
+}
+
+const hms = (h) => { if (h === null || h === undefined) return "—"; const s = Math.round(h * 36000) / 10; return `${String(Math.floor(s / 3600)).padStart(2, "0")}h${String(Math.floor(s / 60) % 60).padStart(2, "0")}m${(s % 60).toFixed(1).padStart(4, "0")}s`; };
+const dms = (d) => { if (d === null || d === undefined) return "—"; const sg = d < 0 ? "−" : "+"; const s = Math.round(Math.abs(d) * 3600); return `${sg}${Math.floor(s / 3600)}°${String(Math.floor(s / 60) % 60).padStart(2, "0")}′${String(s % 60).padStart(2, "0")}″`; };
+
+function show(f) {
+  const d = window.dashboard;
+  d.frames += 1;
+  d.last = f;
+  const link = $("link");
+  link.textContent = f.heard ? "mount heard" : "mount silent";
+  link.className = "badge " + (f.heard ? "ok" : "bad");
+  (f.axes || []).forEach((a, i) => {
+    const n = AXES[i];
+    $(`${n}-state`).textContent = a.state;
+    $(`${n}-faults`).textContent = a.faults ? `faults: ${a.faults}` : "";
+    $(`${n}-pos`).textContent = fixed(a.position_deg, 4);
+    $(`${n}-rate`).textContent = fixed(a.rate_deg_s, 5);
+    $(`${n}-cmd`).textContent = fixed(a.command_khz, 2);
+    $(`${n}-mode`).textContent = a.mode;
+    d.samples[i] += a.samples.t.length;
+    append(i, a.samples);
+    redraw(i);
+  });
+  const t = f.telescope;
+  if (t) {
+    $("state").textContent = t.state + (t.slewing ? " (slewing)" : "");
+    $("pier").textContent = t.pier_side;
+    $("tracking").textContent = t.tracking ? t.track_mode : "off";
+    $("utc").textContent = new Date(t.utc_unix_s * 1000).toISOString().slice(0, 19).replace("T", " ");
+    $("lst").textContent = hms(t.lst_h);
+    $("radec").textContent = t.ra_h === null ? "—" : `${hms(t.ra_h)} ${dms(t.dec_deg)}`;
+    $("altaz").textContent = `${fixed(t.alt_deg, 2)}° / ${fixed(t.az_deg, 2)}°`;
+    $("target").textContent = t.target ? `${hms(t.target[0])} ${dms(t.target[1])}` : "—";
+    $("ttt").textContent = t.time_to_target_s === null ? "—" : `${t.time_to_target_s.toFixed(1)} s`;
+    $("ferr").textContent = `${fixed(t.following_error_arcsec, 1)}″`;
+    place("tube-mark", [t.alt_deg, t.az_deg]);
+    place("target-mark", t.target_alt_az);
+  }
+  if (f.horizon_deg !== null && f.horizon_deg !== undefined) {
+    $("limit").setAttribute("r", (100 * (90 - f.horizon_deg) / 90).toFixed(1));
+  }
+  const nodes = $("nodes");
+  nodes.replaceChildren(...(f.nodes || []).map((n) => {
+    const tr = document.createElement("tr");
+    const name = document.createElement("th");
+    name.textContent = n.name;
+    const age = document.createElement("td");
+    age.textContent = `${n.heard_ms_ago} ms ago`;
+    if (n.heard_ms_ago > 500) age.className = "stale";
+    tr.append(name, age);
+    return tr;
+  }));
+  const b = f.bus;
+  $("bus").textContent = b ? `${b.received_per_s.toFixed(0)} frames/s in, ${b.sent_per_s.toFixed(0)} out, ${b.malformed} malformed, ${b.lost} lost` : "—";
+  const list = $("refusals");
+  if (f.refusals && f.refusals.length) {
+    list.replaceChildren(...f.refusals.map((r) => {
+      const li = document.createElement("li");
+      li.textContent = `${new Date(r.utc_unix_s * 1000).toISOString().slice(11, 19)} ${r.reason}`;
+      return li;
+    }));
+  }
+}
+
+const events = new EventSource("/api/events");
+events.onmessage = (e) => {
+  let f;
+  try { f = JSON.parse(e.data); } catch (err) { console.warn("bad frame", err); return; }
+  if (f.axes) show(f);
+};
+events.onerror = () => { const l = $("link"); l.textContent = "dashboard disconnected: retrying"; l.className = "badge bad"; };

@@ -1,0 +1,256 @@
+//! The web dashboard in a real browser: `torus sim` with its dashboard, Debian's headless
+//! Chromium driven through chromedriver (WebDriver over loopback HTTP): the page loads, its
+//! live values change, the plots draw, the nodes and the sky chart fill; a screenshot is kept
+//! as the test's artifact (`target/tmp/web-dashboard.png`).
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use base64::Engine;
+use common::{KillOnDrop, sim_command, spawn_logged};
+use serde_json::{Value, json};
+
+/// A WebDriver session on chromedriver, spoken over plain HTTP (one request a connection;
+/// chromedriver answers with a Content-Length and closes).
+struct Browser {
+    port: u16,
+    session: String,
+}
+
+fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> Value {
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("chromedriver");
+    s.set_read_timeout(Some(Duration::from_secs(60)))
+        .expect("timeout");
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .expect("request");
+    // chromedriver says it closes but keeps the connection open: read by Content-Length.
+    let mut out = Vec::new();
+    let mut buf = [0u8; 65536];
+    let (head_len, body_len) = loop {
+        let n = s.read(&mut buf).expect("response");
+        assert!(
+            n > 0,
+            "{method} {path}: closed: {:?}",
+            String::from_utf8_lossy(&out)
+        );
+        out.extend_from_slice(&buf[..n]);
+        let text = String::from_utf8_lossy(&out);
+        if let Some(end) = text.find("\r\n\r\n") {
+            let len = text[..end]
+                .lines()
+                .find_map(|l| {
+                    let (k, v) = l.split_once(':')?;
+                    k.eq_ignore_ascii_case("content-length")
+                        .then(|| v.trim().parse::<usize>().ok())?
+                })
+                .unwrap_or_else(|| panic!("{method} {path}: no Content-Length: {text:.300}"));
+            break (end + 4, len);
+        }
+    };
+    while out.len() < head_len + body_len {
+        let n = s.read(&mut buf).expect("response body");
+        assert!(n > 0, "{method} {path}: body cut short");
+        out.extend_from_slice(&buf[..n]);
+    }
+    let body = &out[head_len..head_len + body_len];
+    serde_json::from_slice(body).unwrap_or_else(|e| {
+        panic!(
+            "{method} {path}: {e}: {:.500}",
+            String::from_utf8_lossy(body)
+        )
+    })
+}
+
+impl Browser {
+    fn open(port: u16, profile: &std::path::Path) -> Self {
+        // Loopback only: no background networking, no component updates, no pings.
+        let args = [
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--no-pings",
+            "--no-first-run",
+            "--disable-sync",
+            "--disable-quic",
+            "--window-size=1400,1100",
+            &format!("--user-data-dir={}", profile.display()),
+        ];
+        let caps = json!({"capabilities": {"alwaysMatch": {
+            "browserName": "chrome",
+            "goog:chromeOptions": {"binary": "/usr/bin/chromium", "args": args},
+        }}});
+        let r = http(port, "POST", "/session", Some(&caps));
+        let session = r["value"]["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no session: {r}"))
+            .to_string();
+        Self { port, session }
+    }
+
+    fn go(&self, url: &str) {
+        let r = http(
+            self.port,
+            "POST",
+            &format!("/session/{}/url", self.session),
+            Some(&json!({ "url": url })),
+        );
+        assert!(r["value"].is_null(), "{r}");
+    }
+
+    /// Run `script` in the page; its return value.
+    fn eval(&self, script: &str) -> Value {
+        let r = http(
+            self.port,
+            "POST",
+            &format!("/session/{}/execute/sync", self.session),
+            Some(&json!({"script": script, "args": []})),
+        );
+        r["value"].clone()
+    }
+
+    /// Poll `script` until `done` holds of its value, within `secs`.
+    fn until(&self, script: &str, secs: u64, done: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        loop {
+            let v = self.eval(script);
+            if done(&v) {
+                return v;
+            }
+            assert!(Instant::now() < deadline, "{script}: still {v}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn screenshot(&self) -> Vec<u8> {
+        let r = http(
+            self.port,
+            "GET",
+            &format!("/session/{}/screenshot", self.session),
+            None,
+        );
+        base64::engine::general_purpose::STANDARD
+            .decode(r["value"].as_str().expect("base64"))
+            .expect("PNG")
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        http(
+            self.port,
+            "DELETE",
+            &format!("/session/{}", self.session),
+            None,
+        );
+    }
+}
+
+fn chromedriver(port: u16, dir: &std::path::Path) -> KillOnDrop {
+    let log = std::fs::File::create(dir.join("chromedriver.log")).expect("log");
+    let child = Command::new("chromedriver")
+        .args([&format!("--port={port}"), "--allowed-ips=127.0.0.1"])
+        .stdout(log.try_clone().expect("log"))
+        .stderr(log)
+        .spawn()
+        .map(KillOnDrop)
+        .expect("chromedriver (apt install chromium chromium-driver)");
+    // Ready once /status says so.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if TcpStream::connect(("127.0.0.1", port)).is_ok()
+            && http(port, "GET", "/status", None)["value"]["ready"] == true
+        {
+            return child;
+        }
+        assert!(Instant::now() < deadline, "chromedriver never ready");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (zenoh, web, driver) = (47_921, 47_922, 47_923);
+    let cmd = sim_command(
+        dir.path(),
+        &[
+            "--duration",
+            "600",
+            "--setpoint",
+            "ascension:velocity:1",
+            "--setpoint",
+            "declination:velocity:-0.5",
+            "--no-alpaca",
+            "--no-lx200",
+            "--no-indi",
+            "--zenoh-listen",
+            &format!("tcp/127.0.0.1:{zenoh}"),
+            "--web-listen",
+            &format!("127.0.0.1:{web}"),
+        ],
+    );
+    let _sim = spawn_logged(cmd, "Web dashboard listening", &dir.path().join("sim.log"));
+    let _driver = chromedriver(driver, dir.path());
+    let browser = Browser::open(driver, &dir.path().join("profile"));
+    browser.go(&format!("http://127.0.0.1:{web}/"));
+
+    // Frames arrive and carry the 100 Hz telemetry.
+    browser.until(
+        "return window.dashboard && window.dashboard.frames",
+        30,
+        |v| v.as_u64() >= Some(10),
+    );
+    let before = browser.eval("return document.getElementById('ra-pos').textContent");
+    let changed = browser.until(
+        "return document.getElementById('ra-pos').textContent",
+        20,
+        |v| *v != before && v.as_str().is_some_and(|s| s.parse::<f64>().is_ok()),
+    );
+    eprintln!("RA position on the page: {before} → {changed}");
+    let samples = browser.eval("return window.dashboard.samples");
+    assert!(samples[0].as_u64() > Some(50), "{samples}");
+    // Eight plots drawn, the mount heard, the nodes listed, the tube on the sky chart.
+    assert_eq!(
+        browser.eval("return document.querySelectorAll('.uplot canvas').length"),
+        json!(8)
+    );
+    browser.until(
+        "return document.getElementById('link').textContent",
+        10,
+        |v| v == "mount heard",
+    );
+    browser.until(
+        "return document.getElementById('nodes').textContent",
+        10,
+        |v| {
+            v.as_str()
+                .is_some_and(|s| s.contains("mount") && s.contains("ms ago"))
+        },
+    );
+    browser.until(
+        "return document.getElementById('tube-mark').getAttribute('visibility') + ' ' + document.getElementById('state').textContent",
+        10,
+        |v| v.as_str().is_some_and(|s| !s.contains('—')),
+    );
+    let rate = browser.eval("return document.getElementById('ra-rate').textContent");
+    let rate: f64 = rate.as_str().and_then(|s| s.parse().ok()).expect("rate");
+    assert!((rate - 1.0).abs() < 0.05, "{rate}");
+
+    let png = browser.screenshot();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let artifact = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("web-dashboard.png");
+    std::fs::write(&artifact, &png).expect("screenshot");
+    eprintln!("screenshot: {} ({} bytes)", artifact.display(), png.len());
+}
