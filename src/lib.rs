@@ -7,6 +7,7 @@ pub mod data;
 pub mod hw;
 pub mod live;
 pub mod plot;
+pub mod recording;
 pub mod remote;
 pub mod report;
 pub mod sysid;

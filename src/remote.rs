@@ -148,7 +148,7 @@ pub struct ClientOptions {
     pub password: Option<String>,
 }
 
-async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
+pub(crate) async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
     if o.connect.is_empty() {
         bail!("--connect tcp/HOST:PORT is required (the bridge, or the observatory router)");
     }

@@ -396,6 +396,26 @@ fn bad_arguments_get_clear_errors() {
             && err.matches("opening CAN interface notacan0").count() == 1,
         "{err}"
     );
+    // record --mcap: from Zenoh only (said so), and not mixed with the CSV recorder's options.
+    let (ok, _, err) = torus(&["record"]);
+    assert!(
+        !ok && err.contains("--axis") && err.contains("--out"),
+        "{err}"
+    );
+    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--can", "can0"]);
+    assert!(!ok && err.contains("--zenoh"), "{err}");
+    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--axis", "ascension"]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+    let (ok, _, err) = torus(&[
+        "record",
+        "--mcap",
+        "/tmp/x.mcap",
+        "--zenoh",
+        "tcp/127.0.0.1:1",
+        "--duration",
+        "0",
+    ]);
+    assert!(!ok && err.contains("positive number of seconds"), "{err}");
 }
 
 /// experiment → identify → design, as a person on the mount would run it (simulated plant).

@@ -3,7 +3,7 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use torus::config::TorusConfig;
 use torus_control::axis::Axis;
@@ -16,17 +16,50 @@ use super::{open_bus, print_json, runtime};
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
     torus record --axis declination --can can0 --out dec.csv                 # until Ctrl-C\n  \
-    torus record --axis ascension --can can0 --trigger setpoint --cycles 300 --out step.csv\n\n\
+    torus record --axis ascension --can can0 --trigger setpoint --cycles 300 --out step.csv\n  \
+    torus record --mcap night.mcap --zenoh tcp/127.0.0.1:7447 --duration 600  # for Foxglove\n\n\
     With --trigger setpoint the recorder says `armed` on stderr once it holds --pretrigger \
     cycles; the next setpoint to the axis (from `torus client setpoint`, the mount node, a script) starts \
     the --cycles count. The file's `# trigger:` line names the row the setpoint went by.")]
 pub(crate) struct RecordCliArgs {
-    #[arg(long, value_enum)]
-    axis: Axis,
+    /// The axis to record as an experiment file (CSV).
+    #[arg(long, value_enum, required_unless_present = "mcap")]
+    axis: Option<Axis>,
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
-    #[arg(long, value_name = "FILE.csv")]
-    out: PathBuf,
+    /// The experiment file (CSV, for `torus identify`).
+    #[arg(long, value_name = "FILE.csv", required_unless_present = "mcap")]
+    out: Option<PathBuf>,
+    /// Record for Foxglove instead: an MCAP file (JSON channels with schemas, zstd chunks)
+    /// of both axes' telemetry, the mount's and the telescope's status, settings and refusals,
+    /// from the bridge over Zenoh (--zenoh).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["axis", "out", "raw", "trigger"])]
+    mcap: Option<PathBuf>,
+    /// With --mcap: the bridge's or the router's Zenoh endpoint (repeatable, or comma-separated).
+    #[arg(
+        long,
+        value_name = "ENDPOINT",
+        value_delimiter = ',',
+        requires = "mcap"
+    )]
+    zenoh: Vec<String>,
+    /// With --mcap: stop after S seconds [default: until Ctrl-C].
+    #[arg(long, value_name = "S", requires = "mcap")]
+    duration: Option<f64>,
+    /// With --zenoh: key prefix [default: bridge.prefix].
+    #[arg(long, requires = "mcap")]
+    prefix: Option<String>,
+    /// With --zenoh: user for the router's authentication (observer rights suffice).
+    #[arg(long, requires = "mcap")]
+    user: Option<String>,
+    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    #[arg(
+        long,
+        env = "TORUS_PASSWORD",
+        hide_env_values = true,
+        requires = "mcap"
+    )]
+    password: Option<String>,
     /// Also write every frame here, candump -L format.
     #[arg(long, value_name = "FILE.log")]
     raw: Option<PathBuf>,
@@ -51,10 +84,16 @@ pub(crate) enum RecordTriggerArg {
 
 /// `torus record`.
 pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
+    if let Some(path) = &a.mcap {
+        return record_mcap(cfg, &a, path);
+    }
+    let (Some(axis), Some(out)) = (a.axis, a.out.clone()) else {
+        bail!("--axis and --out are required (or --mcap FILE)");
+    };
     let args = RecordArgs {
-        axis: a.axis,
+        axis,
         iface: a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone()),
-        out: a.out.clone(),
+        out,
         raw: a.raw.clone(),
         cycles: a.cycles,
         trigger: match a.trigger {
@@ -69,6 +108,47 @@ pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
         return print_json(&out);
     }
     println!("{} samples written to {}", out.samples, out.out);
+    Ok(())
+}
+
+/// `torus record --mcap FILE --zenoh ENDPOINT`.
+fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> anyhow::Result<()> {
+    if a.can.is_some() || a.zenoh.is_empty() {
+        bail!(
+            "--mcap records from Zenoh: give --zenoh tcp/HOST:7447 (the bridge or the router). Recording MCAP straight from a CAN interface is not built yet: `torus record --axis … --can IFACE --raw FILE.log` keeps every frame meanwhile"
+        );
+    }
+    let duration = match a.duration {
+        Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => bail!("--duration {s}: a positive number of seconds"),
+        None => None,
+    };
+    let o = torus::remote::ClientOptions {
+        connect: torus::remote::endpoints(&a.zenoh),
+        prefix: a
+            .prefix
+            .clone()
+            .unwrap_or_else(|| cfg.bridge.prefix.clone()),
+        user: a.user.clone(),
+        password: a.password.clone(),
+    };
+    let report = super::network_runtime()?.block_on(torus::recording::record_zenoh(
+        &o,
+        path,
+        duration,
+        shutdown_signal(),
+    ))?;
+    if a.json {
+        return print_json(&report);
+    }
+    println!(
+        "{} messages ({} topics, {} malformed) in {}, {} bytes",
+        report.messages,
+        report.topics.len(),
+        report.malformed,
+        path.display(),
+        report.bytes
+    );
     Ok(())
 }
 

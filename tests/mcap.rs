@@ -1,0 +1,180 @@
+//! MCAP recordings from Zenoh: `torus record --mcap` of a running `torus sim`, read back by
+//! Python's `mcap` package (the reference reader, PyPI): the channels, their JSON schemas, zstd
+//! chunks, the counts and the values; a refused setpoint in `/refusals`; and a recording
+//! stopped with Ctrl-C (SIGINT) is a finished file, summary and all.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+
+use common::{sim_command, spawn_until, torus};
+use serde_json::Value;
+
+/// Read `file` with Python's mcap: per topic its encodings and count, the chunk compressions,
+/// whether the summary is there, and the last message of each topic.
+fn read_back(file: &std::path::Path) -> Value {
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    s = r.get_summary()
+    out = {"summary": s is not None, "topics": {}, "compression": [], "last": {}}
+    if s is not None:
+        out["compression"] = sorted({c.compression for c in s.chunk_indexes})
+        for c in s.channels.values():
+            out["topics"][c.topic] = {
+                "message_encoding": c.message_encoding,
+                "schema_encoding": s.schemas[c.schema_id].encoding,
+                "schema": json.loads(s.schemas[c.schema_id].data),
+                "count": s.statistics.channel_message_counts.get(c.id, 0),
+            }
+    for schema, channel, message in r.iter_messages():
+        out["last"][channel.topic] = json.loads(message.data)
+    print(json.dumps(out))
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, file.to_str().expect("utf8")])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "python mcap (pip install mcap==1.6.0): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+#[test]
+fn a_zenoh_recording_reads_back_in_the_reference_reader() {
+    let port = 47_931;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let cmd = sim_command(
+        dir.path(),
+        &[
+            "--duration",
+            "300",
+            "--zenoh-listen",
+            &endpoint,
+            "--setpoint",
+            "ascension:velocity:2",
+            "--setpoint",
+            "declination:velocity:-1",
+            "--no-alpaca",
+            "--no-lx200",
+            "--no-indi",
+            "--no-web",
+        ],
+    );
+    let _sim = spawn_until(cmd, "Zenoh bridge listening");
+
+    // Ctrl-C: a recording without --duration, stopped by SIGINT once it has recorded.
+    let interrupted = dir.path().join("interrupted.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(["record", "--mcap", interrupted.to_str().expect("utf8")])
+        .args(["--zenoh", &endpoint])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("torus record");
+    let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
+    // Not a terminal: a plain progress line a second; wait for one with messages in it.
+    loop {
+        let l = lines.next().expect("record's progress").expect("line");
+        if l.starts_with("recording: ") && !l.starts_with("recording: 0 ") {
+            break;
+        }
+    }
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    std::thread::spawn(move || for _ in lines {});
+    assert!(
+        child.wait().expect("record").success(),
+        "Ctrl-C ends it cleanly"
+    );
+    let r = read_back(&interrupted);
+    assert_eq!(r["summary"], true, "finished on Ctrl-C: {r}");
+    assert!(r["topics"]["/axis/ascension/state"]["count"].as_u64() > Some(0));
+
+    // A timed recording, with a refused setpoint in it.
+    let file = dir.path().join("sim.mcap");
+    let recorder = std::thread::spawn({
+        let file = file.clone();
+        let endpoint = endpoint.clone();
+        move || {
+            common::json(&[
+                "record",
+                "--mcap",
+                file.to_str().expect("utf8"),
+                "--zenoh",
+                &endpoint,
+                "--duration",
+                "4",
+                "--json",
+            ])
+        }
+    });
+    let (ok, out, _) = torus(&[
+        "client",
+        "setpoint",
+        "--axis",
+        "ascension",
+        "--mode",
+        "velocity",
+        "--value",
+        "1000",
+        "--connect",
+        &endpoint,
+        "--json",
+    ]);
+    assert!(!ok, "refused: {out}");
+    let report = recorder.join().expect("recorder");
+    eprintln!("recorded: {report}");
+    let r = read_back(&file);
+    assert_eq!(r["summary"], true);
+    assert_eq!(r["compression"], serde_json::json!(["zstd"]));
+    for topic in [
+        "/axis/ascension/state",
+        "/axis/declination/state",
+        "/mount/status",
+        "/telescope/status",
+        "/telescope/settings",
+        "/refusals",
+    ] {
+        let t = &r["topics"][topic];
+        assert_eq!(t["message_encoding"], "json", "{topic}: {r}");
+        assert_eq!(t["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(t["count"], report["topics"][topic], "{topic}");
+    }
+    // 4 s of 100 Hz telemetry per axis, give or take the start.
+    let axis_count = r["topics"]["/axis/ascension/state"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!((250..=450).contains(&axis_count), "{axis_count}");
+    let schema = &r["topics"]["/axis/ascension/state"]["schema"];
+    assert_eq!(schema["properties"]["position_deg"]["type"], "number");
+    let last = &r["last"]["/axis/ascension/state"];
+    assert!(
+        (last["velocity_deg_s"].as_f64().unwrap_or(0.0) - 2.0).abs() < 0.1,
+        "{last}"
+    );
+    let refusal = &r["last"]["/refusals"];
+    assert_eq!(refusal["by"], "bridge");
+    assert!(
+        refusal["reason"]
+            .as_str()
+            .is_some_and(|s| s.contains("1000")),
+        "{refusal}"
+    );
+    eprintln!(
+        "MCAP: {} bytes for 4 s ({:.0} MB/h)",
+        report["bytes"],
+        report["bytes"].as_f64().unwrap_or(0.0) * 900.0 / 1e6
+    );
+}
