@@ -547,9 +547,17 @@ pub fn endpoints(v: &[String]) -> Vec<String> {
 /// `torus bench --bridge`: latency from a CAN frame on the in-memory bus to a Zenoh
 /// subscriber's callback (loopback TCP), with `subscribers` sessions listening, and the
 /// process's CPU use while both axes report at 100 Hz.
+/// Who reads the telemetry in [`bench_bridge`]: Zenoh subscribers, or browsers of the web
+/// dashboard (server-sent events from a `torus web` gateway on `port`, itself a Zenoh client).
+#[derive(Debug, Clone, Copy)]
+pub enum BenchReaders {
+    Zenoh(usize),
+    Web { clients: usize, port: u16 },
+}
+
 pub async fn bench_bridge(
     cfg: &TorusConfig,
-    subscribers: usize,
+    readers: BenchReaders,
     seconds: f64,
     port: u16,
 ) -> anyhow::Result<serde_json::Value> {
@@ -581,8 +589,16 @@ pub async fn bench_bridge(
     let lat: std::sync::Arc<std::sync::Mutex<Vec<f64>>> = Default::default();
     let mut sessions = Vec::new();
     let mut subs = Vec::new();
+    let mut browsers = Vec::new();
     let period = cfg.control.period_s;
-    for _ in 0..subscribers.max(1) {
+    let subscribers = match readers {
+        BenchReaders::Zenoh(n) => n.max(1),
+        BenchReaders::Web { .. } => 0,
+    };
+    if let BenchReaders::Web { clients, port } = readers {
+        browsers = bench_web_readers(&o, clients.max(1), port, period, &sent, &lat).await?;
+    }
+    for _ in 0..subscribers {
         let s = client_session(&o).await?;
         let (sent, lat) = (sent.clone(), lat.clone());
         let sub = s
@@ -644,6 +660,13 @@ pub async fn bench_bridge(
     let _ = stop_tx.send(true);
     let report = bridge.await.context("bridge task")??;
     drop(subs);
+    for b in browsers {
+        b.abort();
+    }
+    let readers_n = match readers {
+        BenchReaders::Zenoh(n) => n.max(1),
+        BenchReaders::Web { clients, .. } => clients.max(1),
+    };
     let mut l = lat.lock().map(|l| l.clone()).unwrap_or_default();
     l.sort_by(f64::total_cmp);
     let at = |p: f64| {
@@ -652,14 +675,89 @@ pub async fn bench_bridge(
             .unwrap_or(f64::NAN)
     };
     Ok(json!({
-        "subscribers": subscribers.max(1),
+        "readers": format!("{readers:?}"),
+        "subscribers": readers_n,
         "messages_per_s": 2.0 / period,
         "deliveries": l.len(),
-        "expected_deliveries": 2 * cycles as usize * subscribers.max(1),
+        "expected_deliveries": 2 * cycles as usize * readers_n,
         "latency_us": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
         "process_cpu_pct": 100.0 * cpu / wall,
         "published": report.published,
     }))
+}
+
+/// The web dashboard over the bridge at `o`, served on loopback `port`, and `clients`
+/// event-stream readers: each sample of each frame is one delivery, its latency from the
+/// instant its cycle's frames went onto the bus.
+async fn bench_web_readers(
+    o: &ClientOptions,
+    clients: usize,
+    port: u16,
+    period: f64,
+    sent: &std::sync::Arc<std::sync::Mutex<std::collections::HashMap<u32, std::time::Instant>>>,
+    lat: &std::sync::Arc<std::sync::Mutex<Vec<f64>>>,
+) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let link = torus_bridge::MountLink::connect(&torus_bridge::LinkOptions {
+        connect: o.connect.clone(),
+        prefix: o.prefix.clone(),
+        user: None,
+        password: None,
+    })
+    .await?;
+    let web = std::sync::Arc::new(torus_gateway::web::WebServer::new(
+        link,
+        torus_gateway::web::WebConfig::default(),
+    ));
+    let listener =
+        torus_gateway::tcp::bind(std::net::SocketAddr::from(([127, 0, 0, 1], port))).await?;
+    let mut tasks = vec![tokio::spawn(async move {
+        let _ = web.serve(listener, std::future::pending()).await;
+    })];
+    for _ in 0..clients {
+        let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", port)).await?;
+        stream
+            .write_all(b"GET /api/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+            .await?;
+        let (sent, lat) = (sent.clone(), lat.clone());
+        tasks.push(tokio::spawn(async move {
+            let mut buf = Vec::new();
+            let mut chunk = [0u8; 65536];
+            while let Ok(n) = stream.read(&mut chunk).await {
+                if n == 0 {
+                    return;
+                }
+                let now = std::time::Instant::now();
+                buf.extend_from_slice(&chunk[..n]);
+                // Events end with a blank line; their data is one JSON frame.
+                while let Some(end) = buf.windows(2).position(|w| w == b"\n\n") {
+                    let event: Vec<u8> = buf.drain(..end + 2).collect();
+                    let Some(start) = event.windows(6).position(|w| w == b"data: ") else {
+                        continue;
+                    };
+                    let Ok(frame) =
+                        serde_json::from_slice::<serde_json::Value>(&event[start + 6..])
+                    else {
+                        continue;
+                    };
+                    let Some(axes) = frame["axes"].as_array() else {
+                        continue;
+                    };
+                    for a in axes {
+                        for t in a["samples"]["t"].as_array().into_iter().flatten() {
+                            let cycle = (t.as_f64().unwrap_or(-1.0) / period).round() as u32;
+                            if let Some(t0) = sent.lock().ok().and_then(|s| s.get(&cycle).copied())
+                                && let Ok(mut l) = lat.lock()
+                            {
+                                l.push(now.duration_since(t0).as_secs_f64() * 1e6);
+                            }
+                        }
+                    }
+                }
+            }
+        }));
+    }
+    Ok(tasks)
 }
 
 /// CPU time (user + system) of this process so far, s (Linux `/proc/self/stat`).

@@ -42,6 +42,11 @@ pub(crate) struct BenchArgs {
     /// keep-alive connection to a `torus sim` child (loopback ports 47960–47961).
     #[arg(long)]
     alpaca: bool,
+    /// Only the web dashboard: CAN frame → browser latency (the sample's arrival in an
+    /// event-stream reader, through bridge, Zenoh and the dashboard gateway) with 1 and 10
+    /// readers (loopback ports 47952–47955). Frames go out at 10/s: the frame period dominates.
+    #[arg(long)]
+    web: bool,
 }
 
 /// A loop controller whose every update is timed (for `torus bench`).
@@ -81,10 +86,48 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
     if a.bridge {
         let rt = network_runtime()?;
-        let one = rt.block_on(torus::remote::bench_bridge(cfg, 1, 10.0, 47_950))?;
-        let fifty = rt.block_on(torus::remote::bench_bridge(cfg, 50, 10.0, 47_951))?;
+        use torus::remote::BenchReaders;
+        let one = rt.block_on(torus::remote::bench_bridge(
+            cfg,
+            BenchReaders::Zenoh(1),
+            10.0,
+            47_950,
+        ))?;
+        let fifty = rt.block_on(torus::remote::bench_bridge(
+            cfg,
+            BenchReaders::Zenoh(50),
+            10.0,
+            47_951,
+        ))?;
         let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});
         println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    if a.web {
+        let rt = network_runtime()?;
+        use torus::remote::BenchReaders;
+        let one = rt.block_on(torus::remote::bench_bridge(
+            cfg,
+            BenchReaders::Web {
+                clients: 1,
+                port: 47_953,
+            },
+            10.0,
+            47_952,
+        ))?;
+        let ten = rt.block_on(torus::remote::bench_bridge(
+            cfg,
+            BenchReaders::Web {
+                clients: 10,
+                port: 47_955,
+            },
+            10.0,
+            47_954,
+        ))?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({"web_1_reader": one, "web_10_readers": ten}))?
+        );
         return Ok(());
     }
     if a.alpaca {
