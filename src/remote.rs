@@ -148,6 +148,44 @@ pub struct ClientOptions {
     pub password: Option<String>,
 }
 
+/// A password from a file only its owner may read (a command line is visible to every local
+/// user): the file's first line, trimmed.
+pub fn password_file(path: &std::path::Path) -> anyhow::Result<String> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(path)
+            .with_context(|| format!("--password-file {}", path.display()))?
+            .permissions()
+            .mode();
+        if mode & 0o077 != 0 {
+            bail!(
+                "--password-file {}: mode {:o}: others can read the password; chmod 600 it",
+                path.display(),
+                mode & 0o777
+            );
+        }
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--password-file {}", path.display()))?;
+    let password = text.lines().next().unwrap_or("").trim().to_string();
+    if password.is_empty() {
+        bail!("--password-file {}: empty", path.display());
+    }
+    Ok(password)
+}
+
+/// The password to use: `--password-file`, else `--password`/`TORUS_PASSWORD`.
+pub fn password(
+    file: Option<&std::path::Path>,
+    given: Option<String>,
+) -> anyhow::Result<Option<String>> {
+    match file {
+        Some(f) => password_file(f).map(Some),
+        None => Ok(given),
+    }
+}
+
 pub(crate) async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
     if o.connect.is_empty() {
         bail!("--connect tcp/HOST:PORT is required (the bridge, or the observatory router)");

@@ -422,6 +422,77 @@ async fn only_authenticated_operators_can_command_through_the_router() {
     assert!(ok, "observer watch: {err}");
     assert_eq!(out.lines().count(), 10);
 
+    // Passwords off the command line: from a file only its owner reads (a readable one is
+    // refused), or the environment; for the Python client too.
+    use std::os::unix::fs::PermissionsExt;
+    let secret = dir.path().join("observer.password");
+    std::fs::write(&secret, "w-secret\n").expect("password file");
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let with_file = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_torus"))
+            .args(["client", "watch", "--count", "3", "--connect", &endpoint])
+            .args([
+                "--user",
+                "observer",
+                "--password-file",
+                secret.to_str().expect("utf8"),
+            ])
+            .args(extra)
+            .env_remove("TORUS_PASSWORD")
+            .output()
+            .expect("torus client")
+    };
+    let out = with_file(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let python = |args: &[&str], password_env: Option<&str>| {
+        let mut c =
+            Command::new(std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into()));
+        c.args([
+            "-m",
+            "torus_client",
+            "watch",
+            "--count",
+            "3",
+            "--connect",
+            &endpoint,
+        ])
+        .args(["--user", "observer"])
+        .args(args)
+        .env(
+            "PYTHONPATH",
+            concat!(env!("CARGO_MANIFEST_DIR"), "/clients/python"),
+        )
+        .env_remove("TORUS_PASSWORD");
+        if let Some(p) = password_env {
+            c.env("TORUS_PASSWORD", p);
+        }
+        c.output().expect("python3")
+    };
+    let out = python(&[], Some("w-secret"));
+    assert!(
+        out.status.success(),
+        "python, TORUS_PASSWORD: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = python(&["--password-file", secret.to_str().expect("utf8")], None);
+    assert!(
+        out.status.success(),
+        "python, --password-file: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let out = with_file(&[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("chmod 600"), "{err}");
+    let out = python(&["--password-file", secret.to_str().expect("utf8")], None);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("chmod 600"), "{err}");
+
     // No credentials: no session at all.
     let (ok, _, err) = as_user(None, &["watch", "--count", "1"]);
     assert!(!ok, "an unauthenticated client connected");

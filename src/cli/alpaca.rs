@@ -79,7 +79,7 @@ impl AlpacaServerArgs {
 /// `torus alpaca`.
 pub(crate) fn run(cfg: &TorusConfig, a: AlpacaArgs) -> anyhow::Result<()> {
     network_runtime()?.block_on(async {
-        let link = a.link.options(cfg);
+        let link = a.link.options(cfg)?;
         let report = serve(
             cfg,
             &link,

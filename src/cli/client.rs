@@ -33,9 +33,13 @@ pub(crate) struct ClientArgs {
     /// User name for the router's user/password authentication.
     #[arg(long, global = true)]
     user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
+    /// lines are visible to every local user).
     #[arg(long, global = true, env = "TORUS_PASSWORD", hide_env_values = true)]
     password: Option<String>,
+    /// A file holding the password (mode 0600: refused if others may read it).
+    #[arg(long, global = true, value_name = "FILE")]
+    password_file: Option<std::path::PathBuf>,
     #[arg(long, global = true)]
     json: bool,
 }
@@ -168,7 +172,7 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
         connect: remote::endpoints(&a.connect),
         prefix: a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
         user: a.user,
-        password: a.password,
+        password: remote::password(a.password_file.as_deref(), a.password)?,
     };
     let rt = network_runtime()?;
     let out = match a.command {

@@ -17,22 +17,29 @@ pub(crate) struct BridgeLinkArgs {
     /// User name for the router's authentication (the operator role commands the mount).
     #[arg(long)]
     user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
+    /// lines are visible to every local user).
     #[arg(long, env = "TORUS_PASSWORD", hide_env_values = true)]
     password: Option<String>,
+    /// A file holding the password (mode 0600: refused if others may read it).
+    #[arg(long, value_name = "FILE")]
+    password_file: Option<std::path::PathBuf>,
 }
 
 impl BridgeLinkArgs {
-    pub(crate) fn options(&self, cfg: &TorusConfig) -> LinkOptions {
-        LinkOptions {
+    pub(crate) fn options(&self, cfg: &TorusConfig) -> anyhow::Result<LinkOptions> {
+        Ok(LinkOptions {
             connect: self.connect.clone(),
             prefix: self
                 .prefix
                 .clone()
                 .unwrap_or_else(|| cfg.bridge.prefix.clone()),
             user: self.user.clone(),
-            password: self.password.clone(),
-        }
+            password: torus::remote::password(
+                self.password_file.as_deref(),
+                self.password.clone(),
+            )?,
+        })
     }
 }
 

@@ -57,7 +57,7 @@ impl IndiServerArgs {
 /// `torus indi`.
 pub(crate) fn run(cfg: &TorusConfig, a: IndiArgs) -> anyhow::Result<()> {
     network_runtime()?.block_on(async {
-        let link = a.link.options(cfg);
+        let link = a.link.options(cfg)?;
         serve(
             cfg,
             &link,

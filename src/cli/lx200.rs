@@ -81,7 +81,7 @@ impl Lx200ServerArgs {
 /// `torus lx200`.
 pub(crate) fn run(cfg: &TorusConfig, a: Lx200Args) -> anyhow::Result<()> {
     network_runtime()?.block_on(async {
-        let link = a.link.options(cfg);
+        let link = a.link.options(cfg)?;
         serve(
             cfg,
             &link,

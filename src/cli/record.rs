@@ -52,7 +52,8 @@ pub(crate) struct RecordCliArgs {
     /// With --zenoh: user for the router's authentication (observer rights suffice).
     #[arg(long, requires = "mcap")]
     user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable: command lines are visible).
+    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
+    /// lines are visible to every local user).
     #[arg(
         long,
         env = "TORUS_PASSWORD",
@@ -60,6 +61,9 @@ pub(crate) struct RecordCliArgs {
         requires = "mcap"
     )]
     password: Option<String>,
+    /// A file holding the password (mode 0600: refused if others may read it).
+    #[arg(long, value_name = "FILE", requires = "mcap")]
+    password_file: Option<PathBuf>,
     /// Also write every frame here, candump -L format.
     #[arg(long, value_name = "FILE.log")]
     raw: Option<PathBuf>,
@@ -130,7 +134,7 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
             .clone()
             .unwrap_or_else(|| cfg.bridge.prefix.clone()),
         user: a.user.clone(),
-        password: a.password.clone(),
+        password: torus::remote::password(a.password_file.as_deref(), a.password.clone())?,
     };
     let report = super::network_runtime()?.block_on(torus::recording::record_zenoh(
         &o,

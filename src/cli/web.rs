@@ -60,7 +60,7 @@ impl WebServerArgs {
 /// `torus web`.
 pub(crate) fn run(cfg: &TorusConfig, a: WebArgs) -> anyhow::Result<()> {
     network_runtime()?.block_on(async {
-        let link = a.link.options(cfg);
+        let link = a.link.options(cfg)?;
         serve(&link, &a.server, torus_nodes::runtime::shutdown_signal()).await
     })
 }

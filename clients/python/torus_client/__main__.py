@@ -10,6 +10,7 @@
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 
@@ -20,6 +21,29 @@ def _print(obj):
     if dataclasses.is_dataclass(obj):
         obj = dataclasses.asdict(obj)
     print(json.dumps(obj), flush=True)
+
+
+def _password(a):
+    """The password from --password-file, TORUS_PASSWORD or (warned against) --password."""
+    if a.password_file:
+        st = os.stat(a.password_file)
+        if st.st_mode & 0o077:
+            raise ValueError(
+                f"{a.password_file}: mode {st.st_mode & 0o777:o}: others can read the password; chmod 600 it"
+            )
+        with open(a.password_file, encoding="utf-8") as f:
+            text = f.read().strip()
+        if not text:
+            raise ValueError(f"{a.password_file}: empty")
+        return text
+    if a.password is not None:
+        print(
+            "torus_client: warning: --password is visible to every local user (ps); "
+            "use TORUS_PASSWORD or --password-file",
+            file=sys.stderr,
+        )
+        return a.password
+    return os.environ.get("TORUS_PASSWORD")
 
 
 def main(argv=None) -> int:
@@ -34,7 +58,10 @@ def main(argv=None) -> int:
     ap.add_argument("--connect", action="append", required=True)
     ap.add_argument("--prefix", default="torus")
     ap.add_argument("--user")
-    ap.add_argument("--password")
+    # A password on the command line is visible to every local user (ps): the environment
+    # (TORUS_PASSWORD) or a file only its owner may read are the ways to give one.
+    ap.add_argument("--password-file", help="file holding the password (mode 0600)")
+    ap.add_argument("--password", help=argparse.SUPPRESS)
     ap.add_argument("--count", type=int, default=10)
     ap.add_argument("--axis", choices=["ascension", "declination"])
     ap.add_argument("--mode", choices=list(wire.MODES))
@@ -47,6 +74,11 @@ def main(argv=None) -> int:
     ap.add_argument("--track", default="sidereal")
     ap.add_argument("--name", choices=wire.SETTINGS)
     a = ap.parse_args(argv)
+    try:
+        a.password = _password(a)
+    except ValueError as e:
+        print(f"torus_client: {e}", file=sys.stderr)
+        return 2
     p = a.prefix
     if a.command in ("watch", "setpoint", "status"):
         return _axes(a, p)
