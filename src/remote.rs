@@ -9,7 +9,7 @@ use serde_json::json;
 use torus_bridge::zenoh;
 use torus_bridge::{Bridge, BridgeConfig};
 use torus_control::axis::{Axis, LoopKind};
-use torus_control::rate::WindowedRate;
+use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_nodes::bus::CanBus;
 use torus_protocol::can::{AxisState, SetpointMode};
 use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
@@ -467,9 +467,6 @@ pub async fn client_solve(
     }
 }
 
-/// One count of the mount's encoders (Gurley 9x20); it only sizes the rate's window.
-const WATCH_COUNT_DEG: f64 = 360.0 / 101_600.0;
-
 /// `torus client watch`: live axis state in the terminal (or JSON lines).
 pub async fn client_watch(
     o: &ClientOptions,
@@ -490,7 +487,7 @@ pub async fn client_watch(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut latest: [Option<AxisStateMsg>; 2] = [None, None];
     // The per-period velocity reads 0 most periods while tracking: people see a windowed rate.
-    let mut rates = [(); 2].map(|_| WindowedRate::new(WATCH_COUNT_DEG, 10.0));
+    let mut rates = [(); 2].map(|_| WindowedRate::new(MOUNT_COUNT_DEG, DISPLAY_WINDOW_S));
     let mut live = crate::live::LiveLine::stderr();
     let mut alive = std::collections::BTreeSet::new();
     let mut seen = 0u64;

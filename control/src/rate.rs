@@ -12,6 +12,12 @@ use std::collections::VecDeque;
 /// for a slope (at 4 °/s, 0.25 s hold 280 counts).
 pub const MIN_WINDOW_S: f64 = 0.25;
 
+/// The longest window a rate shown to people is taken over: 12 counts at sidereal rate.
+pub const DISPLAY_WINDOW_S: f64 = 10.0;
+/// One count of the mount's encoders (Gurley 9x20, 101 600 counts/rev), for clients that size
+/// a window without the configuration (it only sizes the window).
+pub const MOUNT_COUNT_DEG: f64 = 360.0 / 101_600.0;
+
 #[derive(Debug, Clone)]
 pub struct WindowedRate {
     samples: VecDeque<(f64, f64)>,

@@ -7,7 +7,7 @@ use clap::Args;
 use torus::config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
-use torus_control::rate::WindowedRate;
+use torus_control::rate::{DISPLAY_WINDOW_S, WindowedRate};
 use torus_nodes::bus::{CanBus, SocketCanBus};
 use torus_nodes::plan::Attach;
 use torus_nodes::plant::lock;
@@ -437,7 +437,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let mut live = (!a.json).then(torus::live::LiveLine::stderr);
     let mut view = [AxisView::default(); 2];
     let count_deg = 360.0 / cfg.encoder.counts_per_rev;
-    let mut rates = [(); 2].map(|_| WindowedRate::new(count_deg, 10.0));
+    let mut rates = [(); 2].map(|_| WindowedRate::new(count_deg, DISPLAY_WINDOW_S));
     let mut seen = 0u32;
     let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
     let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);

@@ -772,79 +772,70 @@ impl TorusDevice {
                 }
             }
             "GUIDE_RATE" => {
-                let mut r = Ok(None);
-                for (m, key) in [
-                    ("GUIDE_RATE_WE", SettingKey::GuideRateRa),
-                    ("GUIDE_RATE_NS", SettingKey::GuideRateDec),
-                ] {
-                    match number(m) {
-                        Ok(Some(x)) if x > 0.0 && x <= 4.0 => {
-                            if let Err(e) = set(mount, key, x * SIDEREAL).await {
-                                r = Err(e);
-                            }
-                        }
-                        Ok(Some(x)) => r = Err(format!("{m} {x}: 0 < rate ≤ 4 × sidereal")),
-                        Ok(None) => {}
-                        Err(e) => r = Err(e),
-                    }
-                }
-                r
+                let guide = |m: &str, x: f64| format!("{m} {x}: 0 < rate ≤ 4 × sidereal");
+                let members = [
+                    SettingMember {
+                        member: "GUIDE_RATE_WE",
+                        key: SettingKey::GuideRateRa,
+                        valid: |x| x > 0.0 && x <= 4.0,
+                        invalid: guide,
+                        to_setting: |x| x * SIDEREAL,
+                    },
+                    SettingMember {
+                        member: "GUIDE_RATE_NS",
+                        key: SettingKey::GuideRateDec,
+                        valid: |x| x > 0.0 && x <= 4.0,
+                        invalid: guide,
+                        to_setting: |x| x * SIDEREAL,
+                    },
+                ];
+                set_members(mount, &number, &members).await
             }
             "TELESCOPE_TRACK_RATE" => {
-                let mut r = Ok(None);
-                if let Err(e) = number("TRACK_RATE_RA").and_then(|x| {
-                    x.map_or(Ok(()), |x| {
-                        if (x - SIDEREAL).abs() <= 100.0 {
-                            Ok(())
-                        } else {
-                            Err(format!("TRACK_RATE_RA {x}: within 100″/s of sidereal"))
-                        }
-                    })
-                }) {
-                    r = Err(e);
-                } else if let Ok(Some(x)) = number("TRACK_RATE_RA")
-                    && let Err(e) = set(mount, SettingKey::RaRateOffset, x - SIDEREAL).await
-                {
-                    r = Err(e);
-                }
-                match number("TRACK_RATE_DE") {
-                    Ok(Some(x)) if x.abs() <= 300.0 => {
-                        if let Err(e) = set(mount, SettingKey::DecRateOffset, x).await {
-                            r = Err(e);
-                        }
-                    }
-                    Ok(Some(x)) => r = Err(format!("TRACK_RATE_DE {x}: |rate| ≤ 300″/s")),
-                    Ok(None) => {}
-                    Err(e) => r = Err(e),
-                }
-                r
+                let members = [
+                    SettingMember {
+                        member: "TRACK_RATE_RA",
+                        key: SettingKey::RaRateOffset,
+                        valid: |x| (x - SIDEREAL).abs() <= 100.0,
+                        invalid: |m, x| format!("{m} {x}: within 100″/s of sidereal"),
+                        to_setting: |x| x - SIDEREAL,
+                    },
+                    SettingMember {
+                        member: "TRACK_RATE_DE",
+                        key: SettingKey::DecRateOffset,
+                        valid: |x| x.abs() <= 300.0,
+                        invalid: |m, x| format!("{m} {x}: |rate| ≤ 300″/s"),
+                        to_setting: |x| x,
+                    },
+                ];
+                set_members(mount, &number, &members).await
             }
             "GEOGRAPHIC_COORD" => {
-                let mut r = Ok(None);
-                for (m, key, lo, hi) in [
-                    ("LAT", SettingKey::Latitude, -90.0, 90.0),
-                    ("LONG", SettingKey::Longitude, -180.0, 360.0),
-                    ("ELEV", SettingKey::Elevation, -300.0, 9000.0),
-                ] {
-                    match number(m) {
-                        Ok(Some(x)) if (lo..=hi).contains(&x) => {
-                            let x = if m == "LONG" && x > 180.0 {
-                                x - 360.0
-                            } else {
-                                x
-                            };
-                            if let Err(e) = set(mount, key, x).await {
-                                r = Err(e);
-                            }
-                        }
-                        Ok(Some(x)) => {
-                            r = Err(format!("GEOGRAPHIC_COORD.{m} {x} is outside {lo}..{hi}"))
-                        }
-                        Ok(None) => {}
-                        Err(e) => r = Err(e),
-                    }
-                }
-                r
+                let members = [
+                    SettingMember {
+                        member: "LAT",
+                        key: SettingKey::Latitude,
+                        valid: |x| (-90.0..=90.0).contains(&x),
+                        invalid: |m, x| format!("GEOGRAPHIC_COORD.{m} {x} is outside -90..90"),
+                        to_setting: |x| x,
+                    },
+                    SettingMember {
+                        member: "LONG",
+                        key: SettingKey::Longitude,
+                        valid: |x| (-180.0..=360.0).contains(&x),
+                        invalid: |m, x| format!("GEOGRAPHIC_COORD.{m} {x} is outside -180..360"),
+                        // INDI's 0..360 east to the mount's ±180.
+                        to_setting: |x| if x > 180.0 { x - 360.0 } else { x },
+                    },
+                    SettingMember {
+                        member: "ELEV",
+                        key: SettingKey::Elevation,
+                        valid: |x| (-300.0..=9000.0).contains(&x),
+                        invalid: |m, x| format!("GEOGRAPHIC_COORD.{m} {x} is outside -300..9000"),
+                        to_setting: |x| x,
+                    },
+                ];
+                set_members(mount, &number, &members).await
             }
             "TIME_UTC" => match values.iter().find(|(n, _)| n == "UTC") {
                 Some((_, t)) => {
@@ -1043,6 +1034,39 @@ async fn ask<S: TelescopeService>(
     })
 }
 
+/// A number member that writes a mount setting: which values it takes, the refusal of the
+/// others, and how its value becomes the setting's.
+struct SettingMember {
+    member: &'static str,
+    key: SettingKey,
+    valid: fn(f64) -> bool,
+    invalid: fn(&str, f64) -> String,
+    to_setting: fn(f64) -> f64,
+}
+
+/// Write every member the client sent; each valid one is set, and the last failure (a value
+/// out of range, not a number, or the mount's refusal) is the property's outcome.
+async fn set_members<S: TelescopeService>(
+    mount: &MountClient<S>,
+    number: &(impl Fn(&str) -> Result<Option<f64>, String> + Sync),
+    members: &[SettingMember],
+) -> Result<Option<String>, String> {
+    let mut r = Ok(None);
+    for m in members {
+        match number(m.member) {
+            Ok(Some(x)) if (m.valid)(x) => {
+                if let Err(e) = set(mount, m.key, (m.to_setting)(x)).await {
+                    r = Err(e);
+                }
+            }
+            Ok(Some(x)) => r = Err((m.invalid)(m.member, x)),
+            Ok(None) => {}
+            Err(e) => r = Err(e),
+        }
+    }
+    r
+}
+
 async fn set<S: TelescopeService>(
     mount: &MountClient<S>,
     key: SettingKey,
@@ -1130,6 +1154,57 @@ mod tests {
             dec,
             Some(super::super::property::Value::Text("Fault".into()))
         );
+    }
+
+    fn element(xml: &str) -> Element {
+        let mut out = Vec::new();
+        super::super::xml::XmlStream::default()
+            .push(xml.as_bytes(), &mut out)
+            .expect("XML");
+        out.pop().expect("an element")
+    }
+
+    #[tokio::test]
+    async fn number_members_set_settings_each_checked_the_last_failure_reported() {
+        let mount = MountClient::new(FakeMount::new(status(TelescopeState::Tracking, 0)), false);
+        let mut d = device();
+        let el = element(
+            "<newNumberVector device='Torus Mount' name='GEOGRAPHIC_COORD'>\
+             <oneNumber name='LAT'>95</oneNumber><oneNumber name='LONG'>285.934</oneNumber>\
+             <oneNumber name='ELEV'>2600</oneNumber></newNumberVector>",
+        );
+        let sent = d.apply(&el, &mount, "t").await.join("");
+        assert!(
+            sent.contains("GEOGRAPHIC_COORD.LAT 95 is outside -90..90"),
+            "{sent}"
+        );
+        let set: Vec<(Option<SettingKey>, f64)> = mount
+            .service()
+            .sent
+            .lock()
+            .expect("lock")
+            .iter()
+            .map(|c| (c.setting_key(), c.value))
+            .collect();
+        // LAT refused; LONG from INDI's 0..360 east to ±180; ELEV as given.
+        assert_eq!(set.len(), 2, "{set:?}");
+        assert_eq!(set[0].0, Some(SettingKey::Longitude));
+        assert!((set[0].1 + 74.066).abs() < 1e-9, "{set:?}");
+        assert_eq!(set[1], (Some(SettingKey::Elevation), 2600.0));
+        let el = element(
+            "<newNumberVector device='Torus Mount' name='TELESCOPE_TRACK_RATE'>\
+             <oneNumber name='TRACK_RATE_RA'>15.541067</oneNumber>\
+             <oneNumber name='TRACK_RATE_DE'>400</oneNumber></newNumberVector>",
+        );
+        let sent = d.apply(&el, &mount, "t").await.join("");
+        assert!(
+            sent.contains("TRACK_RATE_DE 400: |rate| ≤ 300″/s"),
+            "{sent}"
+        );
+        let last = mount.service().sent.lock().expect("lock").last().cloned();
+        let last = last.expect("the RA offset set");
+        assert_eq!(last.setting_key(), Some(SettingKey::RaRateOffset));
+        assert!((last.value - 0.5).abs() < 1e-9);
     }
 
     #[test]

@@ -9,14 +9,12 @@
 use std::collections::VecDeque;
 
 use serde::Serialize;
-use torus_control::rate::WindowedRate;
+use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_protocol::can::{AxisState, PierSideCode, SetpointMode, TelescopeState, TrackMode};
 use torus_protocol::remote::{AxisStateMsg, TelescopeStatusMsg};
 
 use crate::mount_client::is_slewing;
 
-/// One encoder count of the mount (Gurley 9x20): it sizes the rate's window only.
-const COUNT_DEG: f64 = 360.0 / 101_600.0;
 /// Refusals kept for the page.
 const REFUSALS_KEPT: usize = 20;
 /// Samples one frame may carry per axis (1 s at 100 Hz beyond a 10 Hz frame's ten): a browser
@@ -112,7 +110,7 @@ impl Default for AxisTrace {
     fn default() -> Self {
         Self {
             latest: None,
-            rate: WindowedRate::new(COUNT_DEG, 10.0),
+            rate: WindowedRate::new(MOUNT_COUNT_DEG, DISPLAY_WINDOW_S),
             pending: Samples::default(),
         }
     }

@@ -125,6 +125,15 @@ fn full(status: StatusCode, kind: &'static str, body: impl Into<Bytes>) -> Respo
     r
 }
 
+/// One server-sent event carrying a JSON frame.
+fn sse_event(json: &[u8]) -> Bytes {
+    let mut event = Vec::with_capacity(json.len() + 8);
+    event.extend_from_slice(b"data: ");
+    event.extend_from_slice(json);
+    event.extend_from_slice(b"\n\n");
+    Bytes::from(event)
+}
+
 /// Server-sent events from a queue the frame loop fills; ends when the browser goes.
 struct EventStream(mpsc::Receiver<Bytes>);
 
@@ -176,8 +185,9 @@ impl<S: TelescopeService> WebServer<S> {
         let mut axes = service.axis_states();
         let mut dash = Dashboard::new();
         let (docs_tx, mut docs) = mpsc::channel(4);
-        // The bridge's documents, asked beside the frames so a slow answer delays no frame.
-        let asker = {
+        // The bridge's documents, asked beside the frames so a slow answer delays no frame;
+        // the asker ends once this loop (its receiver) is gone.
+        {
             let me = Arc::clone(&self);
             tokio::spawn(async move {
                 let mut tick = tokio::time::interval(STATUS_EVERY);
@@ -238,16 +248,10 @@ impl<S: TelescopeService> WebServer<S> {
                     continue;
                 }
             };
-            let mut event = Vec::with_capacity(json.len() + 8);
-            event.extend_from_slice(b"data: ");
-            event.extend_from_slice(&json);
-            event.extend_from_slice(b"\n\n");
+            let event = sse_event(&json);
             self.latest.send_replace(Bytes::from(json));
             // No browser yet is fine.
-            let _ = self.frames.send(Bytes::from(event));
-            if self.frames.receiver_count() == 0 && asker.is_finished() {
-                break;
-            }
+            let _ = self.frames.send(event);
         }
     }
 
@@ -269,11 +273,8 @@ impl<S: TelescopeService> WebServer<S> {
         tokio::spawn(async move {
             let _open = OpenStream(&me.counters.streams_open);
             // Start with the latest frame, so the page fills at once.
-            let first = me.latest.borrow().clone();
-            let mut first_event = b"data: ".to_vec();
-            first_event.extend_from_slice(&first);
-            first_event.extend_from_slice(b"\n\n");
-            if tx.send(Bytes::from(first_event)).await.is_err() {
+            let first = sse_event(&me.latest.borrow().clone());
+            if tx.send(first).await.is_err() {
                 return;
             }
             loop {
