@@ -6,7 +6,7 @@ mod common;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{KillOnDrop, sim_command, spawn_until, tolerant_config};
+use common::{KillOnDrop, campus_router, sim_command, sim_through_router, spawn_until};
 
 use serde_json::Value;
 use torus_bridge::zenoh;
@@ -345,72 +345,21 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
 async fn only_authenticated_operators_can_command_through_the_router() {
     let port = 47_861;
     let dir = tempfile::tempdir().expect("tempdir");
-    let users = dir.path().join("users");
-    std::fs::write(
-        &users,
-        "bridge:b-secret\noperator:o-secret\nobserver:w-secret\n",
-    )
-    .expect("users");
-    let shipped = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/config/zenoh/router.json5"
-    ))
-    .expect("router config");
-    let router_cfg = shipped
-        .replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"))
-        .replace("tcp/0.0.0.0:7447", &format!("tcp/127.0.0.1:{port}"));
-    assert_ne!(router_cfg, shipped);
-    let router_file = dir.path().join("router.json5");
-    std::fs::write(&router_file, router_cfg).expect("write");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args([
-        "router",
-        "--zenoh-config",
-        router_file.to_str().expect("utf8"),
-    ])
-    .args(["--listen", &format!("tcp/127.0.0.1:{port}")]);
-    let router = spawn_until(cmd, "router listening");
+    let router = campus_router(dir.path(), port);
 
     // The mount: the stack with its bridge as a client of the router, logged in as `bridge`.
-    let bridge_auth = dir.path().join("bridge.json5");
-    std::fs::write(
-        &bridge_auth,
-        r#"{ transport: { auth: { usrpwd: { user: "bridge", password: "b-secret" } } } }"#,
-    )
-    .expect("write");
-    let shipped = tolerant_config();
-    let cfg = shipped
-        .replace(
-            "mode = \"peer\"                 # \"peer\"",
-            "mode = \"client\"               # \"peer\"",
-        )
-        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace(
-            "connect = []",
-            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
-        )
-        .replace(
-            "# zenoh_config = \"config/zenoh/bridge.json5\"",
-            &format!("zenoh_config = {:?}", bridge_auth.to_str().expect("utf8")),
-        );
-    assert_eq!(
-        cfg.matches("127.0.0.1").count(),
-        shipped.matches("127.0.0.1").count(),
-        "config edits"
-    );
-    let cfg_file = dir.path().join("torus.toml");
-    std::fs::write(&cfg_file, &cfg).expect("write");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["--config", cfg_file.to_str().expect("utf8")])
-        .args([
-            "sim",
+    let cmd = sim_through_router(
+        dir.path(),
+        port,
+        &[
             "--duration",
             "120",
             "--setpoint",
             "ascension:velocity:2",
             "--setpoint",
             "declination:velocity:1",
-        ]);
+        ],
+    );
     let mount = spawn_until(cmd, "Zenoh bridge");
 
     let as_user = |user: Option<(&str, &str)>, args: &[&str]| client_as(port, user, args);

@@ -1,7 +1,10 @@
 //! The web dashboard in a real browser: `torus sim` with its dashboard, Debian's headless
 //! Chromium driven through chromedriver (WebDriver over loopback HTTP): the page loads, its
 //! live values change, the plots draw, the nodes and the sky chart fill; a screenshot is kept
-//! as the test's artifact (`target/tmp/web-dashboard.png`).
+//! as the test's artifact (`target/tmp/web-dashboard.png`). Then the campus deployment: a
+//! router with the shipped ACL, the dashboard reading through it as an observer, an operator
+//! who logs in on the page and slews the mount with its GOTO, and an observer whose page has no
+//! controls and whose forged command is refused.
 
 mod common;
 
@@ -11,7 +14,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use base64::Engine;
-use common::{KillOnDrop, sim_command, spawn_logged};
+use common::{KillOnDrop, campus_router, sim_command, sim_through_router, spawn_logged};
 use serde_json::{Value, json};
 
 /// A WebDriver session on chromedriver, spoken over plain HTTP (one request a connection;
@@ -253,4 +256,167 @@ fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
     let artifact = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("web-dashboard.png");
     std::fs::write(&artifact, &png).expect("screenshot");
     eprintln!("screenshot: {} ({} bytes)", artifact.display(), png.len());
+}
+
+/// JavaScript that fills the login form and sends it.
+fn log_in(user: &str, password: &str) -> String {
+    format!(
+        "document.getElementById('login-user').value = '{user}'; \
+         document.getElementById('login-password').value = '{password}'; \
+         document.getElementById('login').requestSubmit(); return true"
+    )
+}
+
+const CONTROLS: &str =
+    "return document.querySelectorAll('#controls button, #controls input').length";
+const LAST_VERDICT: &str =
+    "const v = window.dashboard.verdicts; return v.length ? v[v.length - 1] : null";
+
+#[test]
+fn an_operator_slews_the_mount_from_the_page_and_an_observer_cannot() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (router_port, web, driver) = (47_924, 47_925, 47_926);
+    let _router = campus_router(dir.path(), router_port);
+    let cmd = sim_through_router(
+        dir.path(),
+        router_port,
+        &[
+            "--duration",
+            "600",
+            "--setpoint",
+            "ascension:stop:0",
+            "--setpoint",
+            "declination:stop:0",
+            "--no-alpaca",
+            "--no-lx200",
+            "--no-indi",
+            "--no-web",
+        ],
+    );
+    let _mount = spawn_logged(cmd, "Zenoh bridge", &dir.path().join("sim.log"));
+    // The dashboard reads as an observer; logins are the router's users with its rights.
+    let password = dir.path().join("observer.password");
+    std::fs::write(&password, "w-secret\n").expect("password");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&password, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+    }
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args(["web", "--connect", &format!("tcp/127.0.0.1:{router_port}")])
+        .args(["--user", "observer", "--password-file"])
+        .arg(&password)
+        .arg("--router-config")
+        .arg(dir.path().join("router.json5"))
+        .args(["--listen", &format!("127.0.0.1:{web}")])
+        .env_remove("TORUS_PASSWORD");
+    let _web = spawn_logged(cmd, "logins: operators", &dir.path().join("web.log"));
+    let _driver = chromedriver(driver, dir.path());
+    let browser = Browser::open(driver, &dir.path().join("profile"));
+    browser.go(&format!("http://127.0.0.1:{web}/"));
+    browser.until(
+        "return document.getElementById('link').textContent",
+        30,
+        |v| v == "mount heard",
+    );
+    // Nobody logged in: a login form, no controls.
+    browser.until("return document.getElementById('login').hidden", 10, |v| {
+        v == false
+    });
+    assert_eq!(browser.eval(CONTROLS), json!(0));
+
+    // The operator logs in and gets the controls.
+    browser.eval(&log_in("operator", "o-secret"));
+    browser.until("return window.dashboard.role", 10, |v| v == "operator");
+    assert!(browser.eval(CONTROLS).as_u64() >= Some(6));
+    browser.eval("document.querySelector('#controls [data-command=unpark]').click(); return true");
+    let v = browser.until(LAST_VERDICT, 15, |v| !v.is_null());
+    assert_eq!(v["verdict"], "accepted", "unpark: {v}");
+    browser.until("return window.dashboard.last.telescope.state", 10, |v| {
+        v != "Parked"
+    });
+    // GOTO an hour east of the meridian at +10°: well up from Bogotá at any time.
+    let lst = browser.eval("return window.dashboard.last.telescope.lst_h");
+    let ra = (lst.as_f64().expect("LST") + 1.0).rem_euclid(24.0);
+    let ra_before = browser.eval("return window.dashboard.last.axes[0].position_deg");
+    browser.eval(&format!(
+        "document.getElementById('goto-ra').value = '{ra:.4}'; \
+         document.getElementById('goto-dec').value = '+10 00 00'; \
+         document.getElementById('goto-form').requestSubmit(); return true"
+    ));
+    let v = browser.until(LAST_VERDICT, 15, |v| v["what"] == "goto");
+    assert_eq!(v["verdict"], "accepted", "goto: {v}");
+    // The mount slews there and tracks it.
+    let arrived = browser.until(
+        "const f = window.dashboard.last, t = f.telescope; return [t.state, t.ra_h, t.dec_deg, f.axes[0].position_deg]",
+        120,
+        |v| {
+            v[0] == "Tracking"
+                && v[2].as_f64().is_some_and(|d| (d - 10.0).abs() < 0.01)
+                && v[1].as_f64().is_some_and(|r| ((r - ra + 12.0).rem_euclid(24.0) - 12.0).abs() < 0.001)
+        },
+    );
+    eprintln!(
+        "GOTO from the page: RA axis {ra_before} → {}; at {arrived}",
+        arrived[3]
+    );
+    assert_ne!(arrived[3], ra_before, "the RA axis moved");
+    let png = browser.screenshot();
+    let artifact = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("web-operator.png");
+    std::fs::write(&artifact, &png).expect("screenshot");
+    eprintln!("screenshot: {}", artifact.display());
+
+    // The emergency stop e-stops both axes; clearing the faults frees them.
+    browser.eval("document.querySelector('#controls .estop').click(); return true");
+    let v = browser.until(LAST_VERDICT, 15, |v| v["what"] == "estop");
+    assert_eq!(v["verdict"], "sent", "estop: {v}");
+    browser.until(
+        "return window.dashboard.last.axes.map((a) => a.state).join(' ')",
+        15,
+        |v| v == "EStopped EStopped",
+    );
+    browser.eval("document.querySelector('#controls [data-command=clear]').click(); return true");
+    let after = browser.until(
+        "return window.dashboard.last.axes.map((a) => a.state).join(' ')",
+        15,
+        |v| v.as_str().is_some_and(|s| !s.contains("EStopped")),
+    );
+    eprintln!("after the e-stop and clear: axes {after}");
+
+    // An observer: no controls, and a command forged with the session's own token is refused.
+    browser.eval("document.getElementById('logout').click(); return true");
+    browser.until("return window.dashboard.role", 10, |v| v.is_null());
+    browser.eval(&log_in("observer", "w-secret"));
+    browser.until("return window.dashboard.role", 10, |v| v == "observer");
+    assert_eq!(browser.eval(CONTROLS), json!(0));
+    assert_eq!(
+        browser.eval("return document.getElementById('who-role').textContent"),
+        json!("observer: no commands")
+    );
+    let forged = browser.eval(
+        "const me = new XMLHttpRequest(); me.open('GET', '/api/me', false); me.send(); \
+         const csrf = JSON.parse(me.responseText).csrf; \
+         const x = new XMLHttpRequest(); x.open('POST', '/api/command', false); \
+         x.setRequestHeader('content-type', 'application/json'); \
+         x.setRequestHeader('x-torus-csrf', csrf); \
+         x.send('{\"command\":\"park\"}'); return [x.status, x.responseText]",
+    );
+    assert_eq!(forged[0], json!(403), "{forged}");
+    assert!(
+        forged[1].as_str().is_some_and(|s| s.contains("observer")),
+        "{forged}"
+    );
+    // Nothing reached the mount: it does not park. Two more frames to be sure.
+    let state = browser.eval("return window.dashboard.last.telescope.state");
+    let frames = browser
+        .eval("return window.dashboard.frames")
+        .as_u64()
+        .expect("frames");
+    browser.until("return window.dashboard.frames", 10, |v| {
+        v.as_u64() > Some(frames + 2)
+    });
+    let now = browser.eval("return window.dashboard.last.telescope.state");
+    assert_eq!(now, state);
+    assert!(now != "Parking" && now != "Parked", "{now}");
+    let log = std::fs::read_to_string(dir.path().join("web.log")).expect("log");
+    assert!(log.contains("observer's command refused"), "{log}");
 }

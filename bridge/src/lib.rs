@@ -21,10 +21,12 @@ use torus_protocol::remote::{
 };
 use zenoh::bytes::Encoding;
 
+pub mod access;
 mod core;
 pub mod link;
+pub use access::{AccessError, RouterAccess};
 pub use core::{BridgeCore, Out, REPLY_TIMEOUT};
-pub use link::{LinkError, LinkOptions, MountLink, MountView};
+pub use link::{CommandLink, LinkError, LinkOptions, MountLink, MountView};
 
 pub use zenoh;
 

@@ -109,20 +109,7 @@ impl MountLink {
         if o.connect.is_empty() {
             return Err(LinkError::NoEndpoint);
         }
-        let mut zc = crate::zenoh_config("client", &[], &o.connect, None).map_err(z)?;
-        match (&o.user, &o.password) {
-            (Some(u), Some(p)) => {
-                for (k, v) in [
-                    ("transport/auth/usrpwd/user", u),
-                    ("transport/auth/usrpwd/password", p),
-                ] {
-                    zc.insert_json5(k, &serde_json::to_string(v).map_err(z)?)
-                        .map_err(z)?;
-                }
-            }
-            (None, None) => {}
-            _ => return Err(LinkError::HalfCredentials),
-        }
+        let mut zc = client_config(o)?;
         // A gateway outlives the bridge's restarts: keep reconnecting in the background.
         for (k, v) in [
             ("connect/timeout_ms", "0"),
@@ -220,27 +207,7 @@ impl MountLink {
     /// The telescope service: send `cmd`, return the mount's verdict and the status it led
     /// to (which the view takes at once, so a slew shows as slewing from the reply on).
     pub async fn request(&self, cmd: &TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
-        let key = format!("{}/mount/telescope/request", self.prefix);
-        let encoding = Encoding::APPLICATION_OCTET_STREAM
-            .with_schema(format!("torus/{VERSION}/TelescopeCommandMsg"));
-        let replies = self
-            .session
-            .get(&key)
-            .payload(cmd.encode())
-            .encoding(encoding)
-            .timeout(REQUEST_TIMEOUT)
-            .await
-            .map_err(z)?;
-        let reply = replies
-            .recv_async()
-            .await
-            .map_err(|_| LinkError::NoAnswer(key.clone(), REQUEST_TIMEOUT))?;
-        let sample = reply.result().map_err(|e| LinkError::Refused {
-            key: key.clone(),
-            reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
-        })?;
-        let r = TelescopeReplyMsg::decode(&sample.payload().to_bytes())
-            .map_err(|e| LinkError::Decode(key, e))?;
+        let r = ask_telescope(&self.session, &self.prefix, cmd).await?;
         if let Some(s) = &r.status {
             let s = s.clone();
             self.view.send_modify(|v| v.take_status(s, true));
@@ -275,6 +242,102 @@ impl MountLink {
             reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
         })?;
         serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| LinkError::NotJson(key, e))
+    }
+
+    pub async fn close(self) -> Result<(), LinkError> {
+        self.session.close().await.map_err(z)
+    }
+}
+
+/// A client session's configuration: the endpoints, and the user if there is one.
+fn client_config(o: &LinkOptions) -> Result<zenoh::Config, LinkError> {
+    let mut zc = crate::zenoh_config("client", &[], &o.connect, None).map_err(z)?;
+    match (&o.user, &o.password) {
+        (Some(u), Some(p)) => {
+            for (k, v) in [
+                ("transport/auth/usrpwd/user", u),
+                ("transport/auth/usrpwd/password", p),
+            ] {
+                zc.insert_json5(k, &serde_json::to_string(v).map_err(z)?)
+                    .map_err(z)?;
+            }
+        }
+        (None, None) => {}
+        _ => return Err(LinkError::HalfCredentials),
+    }
+    Ok(zc)
+}
+
+/// The telescope service on `session`: send `cmd`, return the mount's verdict.
+async fn ask_telescope(
+    session: &zenoh::Session,
+    prefix: &str,
+    cmd: &TelescopeCommandMsg,
+) -> Result<TelescopeReplyMsg, LinkError> {
+    let key = format!("{prefix}/mount/telescope/request");
+    let encoding = Encoding::APPLICATION_OCTET_STREAM
+        .with_schema(format!("torus/{VERSION}/TelescopeCommandMsg"));
+    let replies = session
+        .get(&key)
+        .payload(cmd.encode())
+        .encoding(encoding)
+        .timeout(REQUEST_TIMEOUT)
+        .await
+        .map_err(z)?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| LinkError::NoAnswer(key.clone(), REQUEST_TIMEOUT))?;
+    let sample = reply.result().map_err(|e| LinkError::Refused {
+        key: key.clone(),
+        reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+    })?;
+    TelescopeReplyMsg::decode(&sample.payload().to_bytes()).map_err(|e| LinkError::Decode(key, e))
+}
+
+/// One person's commands, in their own session with their own credentials, so the router's
+/// access control judges each command by who sent it (a gateway's shared session reads as an
+/// observer). Nothing is subscribed: the shared [`MountLink`] shows the result.
+pub struct CommandLink {
+    session: zenoh::Session,
+    prefix: String,
+}
+
+impl CommandLink {
+    /// Open the session; fails if the router refuses the credentials or cannot be reached.
+    pub async fn connect(o: &LinkOptions) -> Result<Self, LinkError> {
+        if o.connect.is_empty() {
+            return Err(LinkError::NoEndpoint);
+        }
+        let session = crate::open(client_config(o)?).await.map_err(z)?;
+        Ok(Self {
+            session,
+            prefix: o.prefix.trim_end_matches('/').to_string(),
+        })
+    }
+
+    /// The telescope service: the mount's verdict on `cmd`.
+    pub async fn request(&self, cmd: &TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {
+        ask_telescope(&self.session, &self.prefix, cmd).await
+    }
+
+    /// A mount command (e-stop, clear faults, ...) to the axes in `axes` (bit 0 ascension,
+    /// bit 1 declination). Published: the router drops it silently for a user without the
+    /// right, and the mount's status shows its effect.
+    pub async fn mount_command(
+        &self,
+        command: torus_protocol::remote::RemoteCommand,
+        axes: u8,
+    ) -> Result<(), LinkError> {
+        let key = format!("{}/mount/command", self.prefix);
+        self.session
+            .put(&key, crate::command_payload(command, axes))
+            .encoding(
+                Encoding::APPLICATION_OCTET_STREAM
+                    .with_schema(format!("torus/{VERSION}/MountCommandMsg")),
+            )
+            .await
+            .map_err(z)
     }
 
     pub async fn close(self) -> Result<(), LinkError> {

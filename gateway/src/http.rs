@@ -11,6 +11,10 @@ use hyper_util::rt::TokioIo;
 use tokio::net::TcpListener;
 use tokio_rustls::TlsAcceptor;
 
+/// The client's address, in every request's extensions.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Peer(pub std::net::SocketAddr);
+
 /// Serve `respond` on `listener` until `stop`; connections still open then are closed.
 pub(crate) async fn serve<F, Fut, B>(
     listener: TcpListener,
@@ -46,7 +50,8 @@ pub(crate) async fn serve<F, Fut, B>(
         let respond = respond.clone();
         let tls = tls.clone();
         connections.spawn(async move {
-            let service = hyper::service::service_fn(move |req| {
+            let service = hyper::service::service_fn(move |mut req: Request<Incoming>| {
+                req.extensions_mut().insert(Peer(peer));
                 let answer = respond(req);
                 async move { Ok::<_, Infallible>(answer.await) }
             });

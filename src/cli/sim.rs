@@ -174,7 +174,7 @@ fn start_web(
 ) {
     let server = super::web::WebServerArgs::loopback(a.web_listen);
     let serve = move |_cfg: TorusConfig, link, stop| async move {
-        super::web::serve(&link, &server, stop).await
+        super::web::serve(&link, &server, None, stop).await
     };
     super::gateway::spawn_beside_bridge(
         cfg,

@@ -116,3 +116,78 @@ pub fn spawn_logged(mut cmd: Command, marker: &str, log: &std::path::Path) -> Ki
     });
     KillOnDrop(child)
 }
+
+/// The campus deployment on loopback: `torus router` on `port` with the shipped
+/// configuration (`config/zenoh/router.json5`: user/password authentication and its ACL) and a
+/// dictionary of `bridge`, `operator` (o-secret) and `observer` (w-secret); the router's
+/// configuration file is `dir/router.json5`.
+pub fn campus_router(dir: &std::path::Path, port: u16) -> KillOnDrop {
+    let users = dir.join("users");
+    std::fs::write(
+        &users,
+        "bridge:b-secret\noperator:o-secret\nobserver:w-secret\n",
+    )
+    .expect("users");
+    // As a dictionary must be: the dashboard refuses one others may read.
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+    }
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/zenoh/router.json5"
+    ))
+    .expect("router config");
+    let router_cfg = shipped
+        .replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"))
+        .replace("tcp/0.0.0.0:7447", &format!("tcp/127.0.0.1:{port}"));
+    assert_ne!(router_cfg, shipped);
+    let router_file = dir.join("router.json5");
+    std::fs::write(&router_file, router_cfg).expect("write");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args([
+        "router",
+        "--zenoh-config",
+        router_file.to_str().expect("utf8"),
+    ])
+    .args(["--listen", &format!("tcp/127.0.0.1:{port}")]);
+    spawn_until(cmd, "router listening")
+}
+
+/// `torus sim ARGS` whose bridge is a client of the [`campus_router`] on `port`, logged in as
+/// `bridge`, with no endpoint of its own; not yet started.
+pub fn sim_through_router(dir: &std::path::Path, port: u16, args: &[&str]) -> Command {
+    let bridge_auth = dir.join("bridge.json5");
+    std::fs::write(
+        &bridge_auth,
+        r#"{ transport: { auth: { usrpwd: { user: "bridge", password: "b-secret" } } } }"#,
+    )
+    .expect("write");
+    let shipped = tolerant_config();
+    let cfg = shipped
+        .replace(
+            "mode = \"peer\"                 # \"peer\"",
+            "mode = \"client\"               # \"peer\"",
+        )
+        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
+        .replace(
+            "connect = []",
+            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+        .replace(
+            "# zenoh_config = \"config/zenoh/bridge.json5\"",
+            &format!("zenoh_config = {:?}", bridge_auth.to_str().expect("utf8")),
+        );
+    assert_eq!(
+        cfg.matches("127.0.0.1").count(),
+        shipped.matches("127.0.0.1").count(),
+        "config edits"
+    );
+    let cfg_file = dir.join("torus.toml");
+    std::fs::write(&cfg_file, &cfg).expect("write");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args(["--config", cfg_file.to_str().expect("utf8"), "sim"])
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    cmd
+}

@@ -120,17 +120,27 @@ impl Users {
         let Some(colon) = raw.iter().position(|b| *b == b':') else {
             return false;
         };
-        let (user, pass) = (&raw[..colon], &raw[colon + 1..]);
+        self.check(&raw[..colon], &raw[colon + 1..])
+    }
+
+    /// Whether `user` is one of the users and `password` theirs.
+    pub fn check(&self, user: &[u8], password: &[u8]) -> bool {
         // Every entry compared in full: the time taken says nothing of which part matched.
         let mut ok = false;
         for (u, p) in &self.0 {
-            ok |= same(u.as_bytes(), user) & same(p.as_bytes(), pass);
+            ok |= same(u.as_bytes(), user) & same(p.as_bytes(), password);
         }
         ok
     }
+
+    /// The users' names.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.0.iter().map(|(u, _)| u.as_str())
+    }
 }
 
-fn same(a: &[u8], b: &[u8]) -> bool {
+/// Equal bytes, compared in time that depends on the lengths only.
+pub(crate) fn same(a: &[u8], b: &[u8]) -> bool {
     let mut d = a.len() ^ b.len();
     for (i, x) in a.iter().enumerate() {
         d |= usize::from(x ^ b.get(i).copied().unwrap_or(0));

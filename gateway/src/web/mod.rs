@@ -9,9 +9,14 @@
 //!   the frames as server-sent events: `GET /api/events` (10 frames/s, every browser the same
 //!   serialised frame), `GET /api/frame` (the latest, for scripts).
 //!
-//! It shows; it does not command (no route changes anything): whoever reaches it sees the
-//! telescope, so it listens on loopback unless told otherwise.
+//! Whoever reaches it sees the telescope, so it listens on loopback unless told otherwise.
+//! Commands need a login ([`auth`]: the router's own users and rights): `POST /api/login`
+//! (over HTTPS, or from this machine), `GET /api/me`, `POST /api/command` ([`commands`]),
+//! `POST /api/logout`. An operator's command goes out through their own link to the router; an
+//! observer's is refused here, and would be at the router.
 
+pub mod auth;
+pub mod commands;
 pub mod dashboard;
 
 use std::convert::Infallible;
@@ -21,15 +26,17 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-use http_body_util::{BodyExt, Full, combinators::BoxBody};
-use hyper::body::{Bytes, Frame};
-use hyper::{Method, Response, StatusCode, header};
+use http_body_util::{BodyExt, Full, Limited, combinators::BoxBody};
+use hyper::body::{Bytes, Frame, Incoming};
+use hyper::{Method, Request, Response, StatusCode, header};
 use tokio::net::TcpListener;
 use tokio::sync::{broadcast, mpsc, watch};
 
 use crate::alpaca::{AlpacaError, TlsFiles};
 use crate::mount_client::MountClient;
 use crate::service::{FRESH, TelescopeService};
+use auth::{Accounts, Role, Session, Sessions};
+use commands::{Commander, NoCommands, PageCommand};
 use dashboard::Dashboard;
 
 /// The dashboard's port by default.
@@ -43,6 +50,10 @@ const STATUS_EVERY: Duration = Duration::from_secs(1);
 const FRAMES_QUEUED: usize = 8;
 /// Browsers at once.
 const MAX_STREAMS: u64 = 64;
+/// The largest login or command body.
+const MAX_BODY: usize = 4096;
+/// A failed login waits this long before its answer: guessing passwords is slow.
+const LOGIN_FAILURE_DELAY: Duration = Duration::from_millis(400);
 
 #[derive(Debug, Clone, Default)]
 pub struct WebConfig {
@@ -56,6 +67,12 @@ pub struct WebReport {
     pub streams_refused: u64,
     /// Frames a slow browser missed.
     pub frames_dropped: u64,
+    pub logins: u64,
+    pub logins_refused: u64,
+    /// Commands sent to the mount (whatever its verdict), and refused here (no session, an
+    /// observer's, a bad token or body).
+    pub commands: u64,
+    pub commands_refused: u64,
 }
 
 #[derive(Default)]
@@ -65,14 +82,22 @@ struct Counters {
     streams_open: AtomicU64,
     streams_refused: AtomicU64,
     frames_dropped: AtomicU64,
+    logins: AtomicU64,
+    logins_refused: AtomicU64,
+    commands: AtomicU64,
+    commands_refused: AtomicU64,
 }
 
-pub struct WebServer<S> {
+pub struct WebServer<S, C: Commander = NoCommands> {
     mount: MountClient<S>,
     cfg: WebConfig,
     frames: broadcast::Sender<Bytes>,
     latest: watch::Sender<Bytes>,
     counters: Counters,
+    /// Who may log in; none: nobody (the dashboard only shows).
+    accounts: Option<Accounts>,
+    commander: C,
+    sessions: Sessions<C::Link>,
 }
 
 /// The page's files, in the binary.
@@ -125,6 +150,31 @@ fn full(status: StatusCode, kind: &'static str, body: impl Into<Bytes>) -> Respo
     r
 }
 
+/// An API answer: JSON, never cached.
+fn json(status: StatusCode, value: &serde_json::Value) -> Response<Body> {
+    let mut r = full(status, "application/json", value.to_string());
+    r.headers_mut().insert(
+        header::CACHE_CONTROL,
+        header::HeaderValue::from_static("no-store"),
+    );
+    r
+}
+
+fn refusal(status: StatusCode, reason: impl std::fmt::Display) -> Response<Body> {
+    json(status, &serde_json::json!({ "error": reason.to_string() }))
+}
+
+fn header_str(req: &Request<Incoming>, name: impl header::AsHeaderName) -> Option<&str> {
+    req.headers().get(name).and_then(|v| v.to_str().ok())
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Login {
+    user: String,
+    password: String,
+}
+
 /// One server-sent event carrying a JSON frame.
 fn sse_event(json: &[u8]) -> Bytes {
     let mut event = Vec::with_capacity(json.len() + 8);
@@ -158,24 +208,45 @@ impl Drop for OpenStream<'_> {
 }
 
 impl<S: TelescopeService> WebServer<S> {
+    /// A dashboard that shows and takes no logins.
     pub fn new(service: S, cfg: WebConfig) -> Self {
+        Self::with_commands(service, cfg, None, NoCommands)
+    }
+}
+
+impl<S: TelescopeService, C: Commander> WebServer<S, C> {
+    /// A dashboard `accounts` log in to; operators' commands go through `commander`.
+    pub fn with_commands(
+        service: S,
+        cfg: WebConfig,
+        accounts: Option<Accounts>,
+        commander: C,
+    ) -> Self {
         Self {
-            // Read-only: nothing here commands.
+            // The shared link only reads: commands go through each operator's own.
             mount: MountClient::new(service, true),
             cfg,
             frames: broadcast::channel(FRAMES_QUEUED).0,
             latest: watch::channel(Bytes::from_static(b"{}")).0,
             counters: Counters::default(),
+            accounts,
+            commander,
+            sessions: Sessions::default(),
         }
     }
 
     pub fn report(&self) -> WebReport {
         let c = &self.counters;
+        let n = |a: &AtomicU64| a.load(Ordering::Relaxed);
         WebReport {
-            requests: c.requests.load(Ordering::Relaxed),
-            streams: c.streams.load(Ordering::Relaxed),
-            streams_refused: c.streams_refused.load(Ordering::Relaxed),
-            frames_dropped: c.frames_dropped.load(Ordering::Relaxed),
+            requests: n(&c.requests),
+            streams: n(&c.streams),
+            streams_refused: n(&c.streams_refused),
+            frames_dropped: n(&c.frames_dropped),
+            logins: n(&c.logins),
+            logins_refused: n(&c.logins_refused),
+            commands: n(&c.commands),
+            commands_refused: n(&c.commands_refused),
         }
     }
 
@@ -309,19 +380,44 @@ impl<S: TelescopeService> WebServer<S> {
         r
     }
 
-    /// One request: the page's files, the frames; nothing else.
-    fn respond(self: &Arc<Self>, method: &Method, path: &str) -> Response<Body> {
+    /// One request: the page's files, the frames, logins and commands; nothing else.
+    async fn respond(self: Arc<Self>, req: Request<Incoming>) -> Response<Body> {
         self.counters.requests.fetch_add(1, Ordering::Relaxed);
-        if method != Method::GET && method != Method::HEAD {
+        let path = req.uri().path().to_string();
+        let method = req.method().clone();
+        let posted = matches!(path.as_str(), "/api/login" | "/api/logout" | "/api/command");
+        if posted && method == Method::POST {
+            if let Err(why) = self.same_origin(&req) {
+                self.counters
+                    .commands_refused
+                    .fetch_add(1, Ordering::Relaxed);
+                return refusal(StatusCode::FORBIDDEN, why);
+            }
+            return match path.as_str() {
+                "/api/login" => self.login(req).await,
+                "/api/logout" => self.logout(&req),
+                _ => self.command(req).await,
+            };
+        }
+        if method != Method::GET && method != Method::HEAD || posted {
+            let allow = if posted { "POST" } else { "GET, HEAD" };
             let mut r = full(
                 StatusCode::METHOD_NOT_ALLOWED,
                 "text/plain; charset=utf-8",
-                format!("{method} {path}: the dashboard only shows (GET)"),
+                format!("{method} {path}: use {allow}"),
             );
             r.headers_mut()
-                .insert(header::ALLOW, header::HeaderValue::from_static("GET, HEAD"));
+                .insert(header::ALLOW, header::HeaderValue::from_static(allow));
             return r;
         }
+        if path == "/api/me" {
+            return self.me(&req);
+        }
+        self.show(&path)
+    }
+
+    /// What a GET shows.
+    fn show(self: &Arc<Self>, path: &str) -> Response<Body> {
         match path {
             "/api/events" => self.events(),
             "/api/frame" => full(
@@ -340,6 +436,179 @@ impl<S: TelescopeService> WebServer<S> {
         }
     }
 
+    /// The live session a request's cookie names, and its token.
+    fn session(&self, req: &Request<Incoming>) -> Option<(String, Session<C::Link>)> {
+        let token = auth::cookie_token(header_str(req, header::COOKIE))?;
+        self.sessions.get(token).map(|s| (token.to_string(), s))
+    }
+
+    /// A browser says where a POST comes from: it must be this dashboard's own page.
+    fn same_origin(&self, req: &Request<Incoming>) -> Result<(), String> {
+        let Some(origin) = header_str(req, header::ORIGIN) else {
+            // Not a browser's cross-site request (those carry an Origin): scripts and curl.
+            return Ok(());
+        };
+        let scheme = if self.cfg.tls.is_some() {
+            "https"
+        } else {
+            "http"
+        };
+        let host = header_str(req, header::HOST).unwrap_or("");
+        if origin == format!("{scheme}://{host}") {
+            Ok(())
+        } else {
+            Err(format!("a request from {origin} is not this dashboard's"))
+        }
+    }
+
+    fn private(&self, req: &Request<Incoming>) -> bool {
+        let peer = req.extensions().get::<crate::http::Peer>().map(|p| p.0);
+        password_may_travel(self.cfg.tls.is_some(), peer)
+    }
+
+    fn me(&self, req: &Request<Incoming>) -> Response<Body> {
+        let logins = self.accounts.is_some();
+        let body = match self.session(req) {
+            Some((_, s)) => serde_json::json!({
+                "user": s.user, "role": s.role, "csrf": s.csrf, "logins": logins,
+            }),
+            None => serde_json::json!({ "user": null, "role": null, "logins": logins }),
+        };
+        json(StatusCode::OK, &body)
+    }
+
+    async fn login(self: &Arc<Self>, req: Request<Incoming>) -> Response<Body> {
+        let c = &self.counters;
+        let Some(accounts) = &self.accounts else {
+            c.logins_refused.fetch_add(1, Ordering::Relaxed);
+            return refusal(
+                StatusCode::FORBIDDEN,
+                "this dashboard takes no logins (torus web --router-config FILE sets them up)",
+            );
+        };
+        if !self.private(&req) {
+            c.logins_refused.fetch_add(1, Ordering::Relaxed);
+            return refusal(
+                StatusCode::FORBIDDEN,
+                "logins only over HTTPS (or from this machine): the password would travel in the clear",
+            );
+        }
+        let body = match read_body(req).await {
+            Ok(b) => b,
+            Err(r) => return r,
+        };
+        let login: Login = match serde_json::from_slice(&body) {
+            Ok(l) => l,
+            Err(e) => {
+                c.logins_refused.fetch_add(1, Ordering::Relaxed);
+                return refusal(
+                    StatusCode::BAD_REQUEST,
+                    format!("a login is {{\"user\": …, \"password\": …}}: {e}"),
+                );
+            }
+        };
+        let Some(role) = accounts.check(&login.user, &login.password) else {
+            c.logins_refused.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(user = %login.user, "dashboard: login refused");
+            tokio::time::sleep(LOGIN_FAILURE_DELAY).await;
+            return refusal(StatusCode::UNAUTHORIZED, "unknown user or wrong password");
+        };
+        let link = match role {
+            Role::Operator => match self.commander.open(&login.user, &login.password).await {
+                Ok(l) => Some(l),
+                Err(e) => {
+                    c.logins_refused.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(user = %login.user, "dashboard: {e}");
+                    return refusal(StatusCode::BAD_GATEWAY, e);
+                }
+            },
+            Role::Observer => None,
+        };
+        let (token, session) = match self.sessions.open(&login.user, role, link) {
+            Ok(x) => x,
+            Err(e) => return refusal(StatusCode::INTERNAL_SERVER_ERROR, e),
+        };
+        c.logins.fetch_add(1, Ordering::Relaxed);
+        tracing::info!(user = %session.user, ?role, "dashboard: logged in");
+        let mut r = json(
+            StatusCode::OK,
+            &serde_json::json!({
+                "user": session.user, "role": session.role, "csrf": session.csrf, "logins": true,
+            }),
+        );
+        if let Ok(v) =
+            header::HeaderValue::from_str(&auth::set_cookie(&token, self.cfg.tls.is_some()))
+        {
+            r.headers_mut().insert(header::SET_COOKIE, v);
+        }
+        r
+    }
+
+    fn logout(&self, req: &Request<Incoming>) -> Response<Body> {
+        if let Some((token, s)) = self.session(req) {
+            self.sessions.close(&token);
+            tracing::info!(user = %s.user, "dashboard: logged out");
+        }
+        let mut r = json(StatusCode::OK, &serde_json::json!({ "user": null }));
+        if let Ok(v) = header::HeaderValue::from_str(&auth::clear_cookie(self.cfg.tls.is_some())) {
+            r.headers_mut().insert(header::SET_COOKIE, v);
+        }
+        r
+    }
+
+    async fn command(self: &Arc<Self>, req: Request<Incoming>) -> Response<Body> {
+        let refused = |status, why: &str| {
+            self.counters
+                .commands_refused
+                .fetch_add(1, Ordering::Relaxed);
+            refusal(status, why)
+        };
+        let Some((_, session)) = self.session(&req) else {
+            return refused(
+                StatusCode::UNAUTHORIZED,
+                "log in first: commands need an operator",
+            );
+        };
+        let csrf_ok =
+            header_str(&req, auth::CSRF_HEADER).is_some_and(|t| auth::same_token(t, &session.csrf));
+        if !csrf_ok {
+            tracing::warn!(user = %session.user, "dashboard: a command without its session's token");
+            return refused(
+                StatusCode::FORBIDDEN,
+                "missing or wrong x-torus-csrf: send commands from the dashboard's page",
+            );
+        }
+        let (Role::Operator, Some(link)) = (session.role, &session.link) else {
+            tracing::warn!(user = %session.user, "dashboard: an observer's command refused");
+            return refused(
+                StatusCode::FORBIDDEN,
+                &format!("{} is an observer: observers do not command", session.user),
+            );
+        };
+        let body = match read_body(req).await {
+            Ok(b) => b,
+            Err(r) => {
+                self.counters
+                    .commands_refused
+                    .fetch_add(1, Ordering::Relaxed);
+                return r;
+            }
+        };
+        let cmd = match PageCommand::parse(&body) {
+            Ok(c) => c,
+            Err(e) => return refused(StatusCode::BAD_REQUEST, &e),
+        };
+        self.counters.commands.fetch_add(1, Ordering::Relaxed);
+        let verdict = self.commander.send(link, cmd.outgoing()).await;
+        tracing::info!(user = %session.user, ?cmd, verdict = verdict.verdict, reason = %verdict.reason, "dashboard: command");
+        let status = if verdict.verdict == "failed" {
+            StatusCode::BAD_GATEWAY
+        } else {
+            StatusCode::OK
+        };
+        json(status, &serde_json::json!(verdict))
+    }
+
     /// Serve HTTP(S) on `listener` until `stop`.
     pub async fn serve(
         self: Arc<Self>,
@@ -354,13 +623,28 @@ impl<S: TelescopeService> WebServer<S> {
             .transpose()?;
         let framer = tokio::spawn(Arc::clone(&self).frames());
         let server = Arc::clone(&self);
-        crate::http::serve(listener, tls, stop, move |req: hyper::Request<_>| {
-            let answer = server.respond(req.method(), req.uri().path());
-            async move { answer }
+        crate::http::serve(listener, tls, stop, move |req: Request<Incoming>| {
+            Arc::clone(&server).respond(req)
         })
         .await;
         framer.abort();
         Ok(self.report())
+    }
+}
+
+/// Whether a password may travel on a connection: over HTTPS, or from this machine.
+fn password_may_travel(tls: bool, peer: Option<std::net::SocketAddr>) -> bool {
+    tls || peer.is_some_and(|p| p.ip().is_loopback())
+}
+
+/// A login's or a command's body, at most [`MAX_BODY`] bytes.
+async fn read_body(req: Request<Incoming>) -> Result<Bytes, Response<Body>> {
+    match Limited::new(req.into_body(), MAX_BODY).collect().await {
+        Ok(b) => Ok(b.to_bytes()),
+        Err(e) => Err(refusal(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            format!("a body of at most {MAX_BODY} bytes: {e}"),
+        )),
     }
 }
 

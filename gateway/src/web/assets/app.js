@@ -15,7 +15,7 @@ const $ = (id) => document.getElementById(id);
 const fixed = (v, d) => (v === null || v === undefined || !Number.isFinite(v)) ? "—" : v.toFixed(d);
 
 // What the tests (and a curious operator in the console) can read.
-window.dashboard = { frames: 0, samples: [0, 0], last: null };
+window.dashboard = { frames: 0, samples: [0, 0], last: null, role: null, verdicts: [] };
 
 const traces = AXES.map(() => ({ t: [], position_deg: [], setpoint_deg: [], rate_deg_s: [], command_khz: [], error_arcsec: [] }));
 const plots = AXES.map((name) => {
@@ -139,3 +139,100 @@ events.onmessage = (e) => {
   if (f.axes) show(f);
 };
 events.onerror = () => { const l = $("link"); l.textContent = "dashboard disconnected: retrying"; l.className = "badge bad"; };
+
+// Logins and commands. The server decides who may do what; the page only shows an operator's
+// controls, and sends each command with the session's token in a header.
+let session = null;
+
+async function post(path, body) {
+  const headers = { "content-type": "application/json" };
+  if (session) headers["x-torus-csrf"] = session.csrf;
+  const r = await fetch(path, { method: "POST", headers, body: JSON.stringify(body || {}), credentials: "same-origin" });
+  let answer = {};
+  try { answer = await r.json(); } catch (err) { answer = { error: `HTTP ${r.status}` }; }
+  return [r.status, answer];
+}
+
+function setSession(s, logins) {
+  session = s && s.user ? s : null;
+  window.dashboard.role = session ? session.role : null;
+  $("login").hidden = !!session || !logins;
+  $("who").hidden = !session;
+  if (session) {
+    $("who-name").textContent = session.user;
+    $("who-role").textContent = session.role === "operator" ? "operator" : "observer: no commands";
+  }
+  const slot = $("controls-slot");
+  slot.replaceChildren();
+  if (session && session.role === "operator") {
+    slot.appendChild($("controls-template").content.cloneNode(true));
+    wireControls();
+  }
+}
+
+// "5h35m17.2s", "5:35:17.2", "5 35 17.2" or "5.588"; the sign of the first field applies.
+function sexagesimal(text) {
+  const t = text.trim();
+  const negative = /^[-−]/.test(t);
+  const parts = t.replace(/^[-−+]/, "").split(/[^0-9.]+/).filter((p) => p !== "");
+  if (parts.length === 0 || parts.length > 3 || parts.some((p) => !/^[0-9]*\.?[0-9]+$|^[0-9]+\.$/.test(p))) return NaN;
+  const v = parts.reduce((acc, p, i) => acc + Number(p) / Math.pow(60, i), 0);
+  return negative ? -v : v;
+}
+
+function showVerdict(what, status, v) {
+  const p = $("verdict");
+  if (!p) return;
+  const verdict = v.verdict || "refused";
+  const reason = v.reason || v.error || "";
+  p.textContent = `${what}: ${verdict}${reason ? " — " + reason : ""}`;
+  p.className = "note " + verdict;
+  window.dashboard.verdicts.push({ what, status, verdict, reason });
+  if (status === 401) refreshSession();
+}
+
+async function command(body) {
+  const [status, v] = await post("/api/command", body);
+  showVerdict(body.command, status, v);
+}
+
+function wireControls() {
+  for (const b of document.querySelectorAll("#controls [data-command]")) {
+    b.addEventListener("click", () => command({ command: b.dataset.command }));
+  }
+  $("track-set").addEventListener("click", () => command({ command: "track", mode: $("track-mode").value }));
+  $("goto-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    const ra = sexagesimal($("goto-ra").value), dec = sexagesimal($("goto-dec").value);
+    if (!(ra >= 0 && ra < 24)) { showVerdict("goto", 0, { verdict: "refused", reason: "RA: hours, 0 to 24" }); return; }
+    if (!(dec >= -90 && dec <= 90)) { showVerdict("goto", 0, { verdict: "refused", reason: "Dec: degrees, -90 to 90" }); return; }
+    command({ command: "goto", ra_h: ra, dec_deg: dec });
+  });
+}
+
+async function refreshSession() {
+  try {
+    const r = await fetch("/api/me", { credentials: "same-origin" });
+    const me = await r.json();
+    setSession(me, me.logins);
+  } catch (err) {
+    console.warn("session", err);
+  }
+}
+
+$("login").addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const [status, answer] = await post("/api/login", { user: $("login-user").value, password: $("login-password").value });
+  $("login-password").value = "";
+  if (status === 200) {
+    $("login-error").textContent = "";
+    setSession(answer, true);
+  } else {
+    $("login-error").textContent = answer.error || `HTTP ${status}`;
+  }
+});
+$("logout").addEventListener("click", async () => {
+  await post("/api/logout");
+  setSession(null, true);
+});
+refreshSession();
