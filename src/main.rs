@@ -93,6 +93,8 @@ enum Command {
     /// Record an axis of a running stack (command, position, velocity) for `torus identify`,
     /// and optionally every raw frame (candump -L format).
     Record(cli::record::RecordCliArgs),
+    /// A recording's axes (MCAP, from `torus record --mcap`) as SVG figures.
+    Plot(cli::plot::PlotArgs),
     /// Commissioning a box: probe its devices, or a guarded manual move.
     Hw(cli::hw::HwArgs),
 }
@@ -152,5 +154,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Experiment(a) => cli::experiment::experiment(&cfg()?, a),
         Command::Hw(a) => cli::hw::run(&cfg()?, a),
         Command::Record(a) => cli::record::run(&cfg()?, a),
+        Command::Plot(a) => cli::plot::run(&a),
     }
 }

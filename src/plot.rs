@@ -99,6 +99,14 @@ fn render_panel(s: &mut String, p: &Panel, top: f64, x_label: &str) {
         .chain(p.limits.iter().map(|l| l.0));
     let (mut ymin, mut ymax) = ys.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
     if xmin >= xmax || ymin > ymax {
+        // Nothing to draw (a following error in velocity mode): say so where it would be.
+        let _ = writeln!(
+            s,
+            r##"<rect x="{LEFT}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#444"/><text x="{:.1}" y="{:.1}" text-anchor="middle" fill="#888">{}: no data</text>"##,
+            LEFT + pw / 2.0,
+            top + ph / 2.0,
+            esc(p.y_label)
+        );
         return;
     }
     if ymin == ymax {

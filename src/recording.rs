@@ -32,6 +32,12 @@ pub enum RecordingError {
     Write(#[from] mcap::McapError),
     #[error("{topic}: {value} is not a JSON object")]
     NotAnObject { topic: String, value: String },
+    #[error("reading the recording: {0}")]
+    Read(mcap::McapError),
+    #[error(
+        "the recording holds no axis telemetry (/axis/ascension/state, /axis/declination/state)"
+    )]
+    NoAxes,
 }
 
 /// What a recording holds, for the command's report.
@@ -402,6 +408,61 @@ fn unix_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// One axis's telemetry as recorded, in the order it was recorded.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AxisTrace {
+    pub states: Vec<AxisStateMsg>,
+}
+
+/// Both axes' telemetry read back from a recording.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RecordedAxes {
+    /// Ascension, declination.
+    pub axes: [AxisTrace; 2],
+    /// Messages on other channels (statuses, settings, refusals).
+    pub other: u64,
+    /// Axis messages that did not read as an axis state of their channel's axis (skipped).
+    pub bad: u64,
+}
+
+/// The axis telemetry of an MCAP recording (`torus record --mcap`). A file cut short (a crash,
+/// a full disk) reads up to its last whole chunk; each message is checked as the gateways
+/// check a payload, and one that fails is counted and skipped.
+pub fn read_axes(bytes: &[u8]) -> Result<RecordedAxes, RecordingError> {
+    let mut out = RecordedAxes::default();
+    let stream =
+        mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(RecordingError::Read)?;
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            // A cut-off tail: keep what came before it.
+            Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc)
+                if out.axes.iter().any(|a| !a.states.is_empty()) =>
+            {
+                tracing::warn!("the recording ends mid-record: read up to there");
+                break;
+            }
+            Err(e) => return Err(RecordingError::Read(e)),
+        };
+        let Some(i) = AXES
+            .iter()
+            .position(|a| m.channel.topic == format!("/axis/{a}/state"))
+        else {
+            out.other += 1;
+            continue;
+        };
+        match serde_json::from_slice::<AxisStateMsg>(&m.data) {
+            Ok(a) if a.check().is_ok() && usize::from(a.axis) == i => out.axes[i].states.push(a),
+            _ => out.bad += 1,
+        }
+    }
+    if out.axes.iter().all(|a| a.states.is_empty()) {
+        return Err(RecordingError::NoAxes);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -578,5 +639,69 @@ mod tests {
         let msgs = messages(&bytes);
         assert!(msgs.len() > 200, "{} of {k} messages readable", msgs.len());
         assert!(msgs.iter().all(|(_, v)| v["position_deg"].is_f64()));
+        // And `torus plot` reads it as far as it goes.
+        let axes = read_axes(&bytes).expect("a cut-off recording reads");
+        let n = axes.axes[0].states.len() + axes.axes[1].states.len();
+        assert_eq!(n, msgs.len());
+    }
+
+    #[test]
+    fn axis_telemetry_reads_back_checked_and_in_order() {
+        let mut r = McapRecorder::new(Cursor::new(Vec::new())).expect("new");
+        let state = |axis: u8, t: f64| -> Value {
+            let m = AxisStateMsg::decode(&self::axis(axis, t, t as f32)).expect("decode");
+            serde_json::to_value(&m).expect("json")
+        };
+        for k in 0..50u32 {
+            let t = f64::from(k) * 0.01;
+            r.record("/axis/ascension/state", "torus.AxisState", &state(0, t), 1)
+                .expect("record");
+            r.record(
+                "/axis/declination/state",
+                "torus.AxisState",
+                &state(1, t),
+                1,
+            )
+            .expect("record");
+        }
+        // An ascension state on declination's channel, a state out of range, another channel.
+        r.record(
+            "/axis/declination/state",
+            "torus.AxisState",
+            &state(0, 1.0),
+            1,
+        )
+        .expect("record");
+        let mut bad = state(0, 1.0);
+        bad["state"] = json!(9);
+        r.record("/axis/ascension/state", "torus.AxisState", &bad, 1)
+            .expect("record");
+        r.record("/mount/status", "torus.MountStatus", &json!({"a": 1}), 1)
+            .expect("record");
+        let (cursor, _) = r.finish().expect("finish");
+        let axes = read_axes(&cursor.into_inner()).expect("read");
+        assert_eq!(axes.axes[0].states.len(), 50);
+        assert_eq!(axes.axes[1].states.len(), 50);
+        assert!(
+            axes.axes[1]
+                .states
+                .windows(2)
+                .all(|w| w[0].time_s < w[1].time_s)
+        );
+        assert_eq!((axes.bad, axes.other), (2, 1));
+
+        // Not a recording, or one without axes: an error that says so.
+        let e = read_axes(b"not an mcap file")
+            .expect_err("garbage")
+            .to_string();
+        assert!(e.contains("reading the recording"), "{e}");
+        let mut r = McapRecorder::new(Cursor::new(Vec::new())).expect("new");
+        r.record("/mount/status", "torus.MountStatus", &json!({"a": 1}), 1)
+            .expect("record");
+        let (cursor, _) = r.finish().expect("finish");
+        let e = read_axes(&cursor.into_inner())
+            .expect_err("no axes")
+            .to_string();
+        assert!(e.contains("no axis telemetry"), "{e}");
     }
 }

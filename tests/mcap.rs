@@ -172,6 +172,31 @@ fn a_zenoh_recording_reads_back_in_the_reference_reader() {
             .is_some_and(|s| s.contains("1000")),
         "{refusal}"
     );
+    // `torus plot` draws both axes from it.
+    let figures = common::json(&[
+        "plot",
+        file.to_str().expect("utf8"),
+        "--out",
+        dir.path().join("figures").to_str().expect("utf8"),
+        "--json",
+    ]);
+    assert_eq!(figures.as_array().map(Vec::len), Some(2), "{figures}");
+    for f in figures.as_array().into_iter().flatten() {
+        assert_eq!(
+            f["samples"],
+            r["topics"][format!("/axis/{}/state", f["axis"].as_str().unwrap_or(""))]["count"],
+            "{f}"
+        );
+        let svg = std::fs::read_to_string(f["path"].as_str().expect("path")).expect("svg");
+        assert!(
+            svg.starts_with("<svg") && svg.contains("following error"),
+            "{svg:.200}"
+        );
+        assert!(
+            svg.matches("<path d=\"M").count() >= 3,
+            "position, rate and command drawn"
+        );
+    }
     eprintln!(
         "MCAP: {} bytes for 4 s ({:.0} MB/h)",
         report["bytes"],

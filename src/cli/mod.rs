@@ -21,6 +21,7 @@ pub(crate) mod lx200;
 pub(crate) mod model;
 pub(crate) mod node;
 pub(crate) mod paper;
+pub(crate) mod plot;
 pub(crate) mod pointing;
 pub(crate) mod pointing_model;
 pub(crate) mod poles;
