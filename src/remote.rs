@@ -16,6 +16,9 @@ use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteComman
 
 use crate::config::TorusConfig;
 
+/// Cell size of the unreachable sky in the configuration document, deg.
+const UNREACHABLE_STEP_DEG: f64 = 5.0;
+
 /// The bridge's settings from the config file.
 pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
     let t = &cfg.bus.timing;
@@ -55,6 +58,11 @@ pub fn bridge_config(cfg: &TorusConfig) -> anyhow::Result<BridgeConfig> {
                 "slew_velocity_deg_s": cfg.mount.slew_velocity_deg_s,
                 "move_rate_min_deg_s": torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
                 "horizon_deg": cfg.mount.horizon_deg,
+                // The dashboard shades these on its sky chart.
+                "unreachable_sky": {
+                    "step_deg": UNREACHABLE_STEP_DEG,
+                    "cells": crate::telescope::unreachable_sky(&cfg.mount.working_area(), UNREACHABLE_STEP_DEG),
+                },
             },
             "protocol": {"can": torus_protocol::can::VERSION, "remote": torus_protocol::remote::VERSION},
         }),

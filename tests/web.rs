@@ -204,6 +204,13 @@ fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
             &format!("127.0.0.1:{web}"),
         ],
     );
+    // A cable wrap the mount must keep out of: sky it cannot reach, for the chart to shade.
+    let cfg = dir.path().join("torus.toml");
+    let mut text = std::fs::read_to_string(&cfg).expect("config");
+    text.push_str(
+        "\n[[mount.zones]]\nname = \"cable wrap\"\nra_deg = [60.0, 100.0]\ndec_deg = [-180.0, 180.0]\n",
+    );
+    std::fs::write(&cfg, text).expect("config");
     let _sim = spawn_logged(cmd, "Web dashboard listening", &dir.path().join("sim.log"));
     let _driver = chromedriver(driver, dir.path());
     let browser = Browser::open(driver, &dir.path().join("profile"));
@@ -247,6 +254,13 @@ fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
         10,
         |v| v.as_str().is_some_and(|s| !s.contains('—')),
     );
+    // The sky the mount cannot reach, shaded on the chart.
+    let shaded = browser.until(
+        "return document.querySelectorAll('#working-area polygon').length",
+        10,
+        |v| v.as_u64() > Some(0),
+    );
+    eprintln!("unreachable sky: {shaded} cells shaded");
     let rate = browser.eval("return document.getElementById('ra-rate').textContent");
     let rate: f64 = rate.as_str().and_then(|s| s.parse().ok()).expect("rate");
     assert!((rate - 1.0).abs() < 0.05, "{rate}");

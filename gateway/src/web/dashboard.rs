@@ -226,7 +226,28 @@ impl Dashboard {
             self.horizon_deg = Some(h);
         }
     }
+}
 
+/// The sky the mount cannot reach, from the bridge's configuration document, checked: cells
+/// `[alt, az]` in range and their size. `None` if the document has none or a bad one.
+pub fn working_area(doc: &serde_json::Value) -> Option<serde_json::Value> {
+    let w = &doc["telescope"]["unreachable_sky"];
+    let step = w["step_deg"]
+        .as_f64()
+        .filter(|s| s.is_finite() && (0.5..=30.0).contains(s))?;
+    let cells = w["cells"].as_array()?;
+    let mut out = Vec::with_capacity(cells.len());
+    for c in cells {
+        let (alt, az) = (c.get(0)?.as_f64()?, c.get(1)?.as_f64()?);
+        if !((-90.0..=90.0).contains(&alt) && (0.0..=360.0).contains(&az)) {
+            return None;
+        }
+        out.push([alt, az]);
+    }
+    Some(serde_json::json!({ "step_deg": step, "cells": out }))
+}
+
+impl Dashboard {
     /// The frame for this display period; the samples it carries are not sent again.
     pub fn frame(&mut self, heard: bool) -> Frame {
         let axes = [0, 1].map(|i| {
@@ -308,6 +329,22 @@ fn telescope_frame(s: &TelescopeStatusMsg, latitude_deg: Option<f64>) -> Telesco
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_working_area_is_read_checked_from_the_config_document() {
+        let doc = serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[12.5, 2.5], [17.5, 357.5]]}}});
+        let w = working_area(&doc).expect("read");
+        assert_eq!(w["cells"].as_array().map(Vec::len), Some(2));
+        for bad in [
+            serde_json::json!({"telescope": {}}),
+            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 0.0, "cells": []}}}),
+            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[95.0, 2.5]]}}}),
+            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [["a", 2.5]]}}}),
+            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[12.5]]}}}),
+        ] {
+            assert_eq!(working_area(&bad), None, "{bad}");
+        }
+    }
     use crate::testing::status;
     use torus_protocol::can::FaultCode;
     use torus_protocol::remote::VERSION;

@@ -93,6 +93,8 @@ pub struct WebServer<S, C: Commander = NoCommands> {
     cfg: WebConfig,
     frames: broadcast::Sender<Bytes>,
     latest: watch::Sender<Bytes>,
+    /// The sky the mount cannot reach (`GET /api/working-area`), once the bridge said.
+    working_area: watch::Sender<Bytes>,
     counters: Counters,
     /// Who may log in; none: nobody (the dashboard only shows).
     accounts: Option<Accounts>,
@@ -228,6 +230,7 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
             cfg,
             frames: broadcast::channel(FRAMES_QUEUED).0,
             latest: watch::channel(Bytes::from_static(b"{}")).0,
+            working_area: watch::channel(Bytes::from_static(b"{\"cells\":[]}")).0,
             counters: Counters::default(),
             accounts,
             commander,
@@ -307,7 +310,12 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
             while let Ok((name, doc)) = docs.try_recv() {
                 let utc = view.status.as_ref().map_or(0.0, |s| s.utc_unix_s);
                 match name {
-                    "config" => dash.on_config_document(&doc),
+                    "config" => {
+                        dash.on_config_document(&doc);
+                        if let Some(w) = dashboard::working_area(&doc) {
+                            self.working_area.send_replace(Bytes::from(w.to_string()));
+                        }
+                    }
                     _ => dash.on_status_document(&doc, utc),
                 }
             }
@@ -424,6 +432,11 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
                 StatusCode::OK,
                 "application/json",
                 self.latest.borrow().clone(),
+            ),
+            "/api/working-area" => full(
+                StatusCode::OK,
+                "application/json",
+                self.working_area.borrow().clone(),
             ),
             _ => match ASSETS.iter().find(|a| a.path == path) {
                 Some(a) => full(StatusCode::OK, a.kind, Bytes::from_static(a.body)),

@@ -132,11 +132,33 @@ function show(f) {
   }
 }
 
+// The sky the mount cannot reach, shaded once the bridge has said (asked again until then).
+let workingAreaShown = false, workingAreaAsked = false;
+async function showWorkingArea() {
+  if (workingAreaShown || workingAreaAsked) return;
+  workingAreaAsked = true;
+  let w;
+  try { w = await (await fetch("/api/working-area")).json(); } catch (err) { w = {}; }
+  workingAreaAsked = false;
+  if (!w.cells || !w.cells.length) return;
+  const h = w.step_deg / 2;
+  const g = $("working-area");
+  g.replaceChildren(...w.cells.map(([alt, az]) => {
+    const p = document.createElementNS("http://www.w3.org/2000/svg", "polygon");
+    const corners = [[alt - h, az - h], [alt - h, az + h], [alt + h, az + h], [alt + h, az - h]];
+    p.setAttribute("points", corners.map(([a, z]) => skyPoint(Math.min(a, 90), z).map((v) => v.toFixed(1)).join(",")).join(" "));
+    return p;
+  }));
+  workingAreaShown = true;
+  window.dashboard.unreachableCells = w.cells.length;
+}
+
 const events = new EventSource("/api/events");
 events.onmessage = (e) => {
   let f;
   try { f = JSON.parse(e.data); } catch (err) { console.warn("bad frame", err); return; }
   if (f.axes) show(f);
+  if (f.horizon_deg !== null && f.horizon_deg !== undefined) showWorkingArea();
 };
 events.onerror = () => { const l = $("link"); l.textContent = "dashboard disconnected: retrying"; l.className = "badge bad"; };
 
