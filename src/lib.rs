@@ -4,6 +4,7 @@
 pub mod clock;
 pub mod config;
 pub mod data;
+pub mod fuzz;
 pub mod hw;
 pub mod live;
 pub mod plot;

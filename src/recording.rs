@@ -34,6 +34,8 @@ pub enum RecordingError {
     NotAnObject { topic: String, value: String },
     #[error("reading the recording: {0}")]
     Read(mcap::McapError),
+    #[error("reading the recording: {0}")]
+    Damaged(String),
     #[error(
         "the recording holds no axis telemetry (/axis/ascension/state, /axis/declination/state)"
     )]
@@ -423,44 +425,152 @@ pub struct RecordedAxes {
     pub other: u64,
     /// Axis messages that did not read as an axis state of their channel's axis (skipped).
     pub bad: u64,
+    /// The file ends mid-record (cut short): what came before was read.
+    pub truncated: bool,
 }
 
+/// The longest record a recording may hold, bytes (a message, a chunk, compressed or not).
+/// Ours close a chunk at [`CHUNK_BYTES`]; this bounds what a damaged or hostile file can make
+/// the reader allocate.
+pub const MAX_RECORD_BYTES: usize = 16 * 1024 * 1024;
+
 /// The axis telemetry of an MCAP recording (`torus record --mcap`). A file cut short (a crash,
-/// a full disk) reads up to its last whole chunk; each message is checked as the gateways
-/// check a payload, and one that fails is counted and skipped.
+/// a full disk) reads up to its last whole record (`truncated`); each message is checked as
+/// the gateways check a payload, and one that fails is counted and skipped.
+///
+/// The framing is walked here rather than by mcap's readers, which take the lengths a file
+/// states on trust (a damaged file made them allocate a terabyte, or loop for ever): every
+/// length is checked against the bytes there are, and a chunk decompresses to at most
+/// [`MAX_RECORD_BYTES`].
 pub fn read_axes(bytes: &[u8]) -> Result<RecordedAxes, RecordingError> {
+    let bad = |why: &str| RecordingError::Damaged(why.to_string());
+    let body = bytes
+        .strip_prefix(mcap::MAGIC)
+        .ok_or_else(|| bad("no MCAP magic at the start"))?;
     let mut out = RecordedAxes::default();
-    let stream =
-        mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(RecordingError::Read)?;
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            // A cut-off tail: keep what came before it.
-            Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc)
-                if out.axes.iter().any(|a| !a.states.is_empty()) =>
-            {
-                tracing::warn!("the recording ends mid-record: read up to there");
-                break;
-            }
-            Err(e) => return Err(RecordingError::Read(e)),
-        };
-        let Some(i) = AXES
-            .iter()
-            .position(|a| m.channel.topic == format!("/axis/{a}/state"))
-        else {
-            out.other += 1;
-            continue;
-        };
-        match serde_json::from_slice::<AxisStateMsg>(&m.data) {
-            Ok(a) if a.check().is_ok() && usize::from(a.axis) == i => out.axes[i].states.push(a),
-            _ => out.bad += 1,
-        }
-    }
+    let mut channels: BTreeMap<u16, Option<usize>> = BTreeMap::new();
+    let whole = walk_records(body, &mut |opcode, data| {
+        on_record(opcode, data, &mut channels, &mut out, 0)
+    })?;
+    out.truncated = !whole;
     if out.axes.iter().all(|a| a.states.is_empty()) {
         return Err(RecordingError::NoAxes);
     }
     Ok(out)
+}
+
+/// What is done with each record: its opcode and body.
+type OnRecord<'a> = dyn FnMut(u8, &[u8]) -> Result<(), RecordingError> + 'a;
+
+/// Call `each` with every whole `[opcode u8][length u64][body]` record in `bytes`; whether the
+/// last one was whole (the file was not cut short).
+fn walk_records(mut bytes: &[u8], each: &mut OnRecord<'_>) -> Result<bool, RecordingError> {
+    while !bytes.is_empty() {
+        if bytes == mcap::MAGIC || bytes.len() < 9 {
+            return Ok(bytes == mcap::MAGIC);
+        }
+        let opcode = bytes[0];
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&bytes[1..9]);
+        let len = u64::from_le_bytes(len);
+        let Some(data) = usize::try_from(len).ok().and_then(|l| bytes.get(9..9 + l)) else {
+            return Ok(false);
+        };
+        each(opcode, data)?;
+        bytes = &bytes[9 + data.len()..];
+    }
+    Ok(true)
+}
+
+fn on_record(
+    opcode: u8,
+    data: &[u8],
+    channels: &mut BTreeMap<u16, Option<usize>>,
+    out: &mut RecordedAxes,
+    depth: u8,
+) -> Result<(), RecordingError> {
+    use mcap::records::{Record, op};
+    match opcode {
+        op::CHUNK if depth == 0 => {
+            let records = chunk_records(data)?;
+            walk_records(&records, &mut |o, d| on_record(o, d, channels, out, 1))?;
+        }
+        op::CHANNEL | op::MESSAGE => {
+            match mcap::parse_record(opcode, data).map_err(RecordingError::Read)? {
+                Record::Channel(c) => {
+                    let axis = AXES
+                        .iter()
+                        .position(|a| c.topic == format!("/axis/{a}/state"));
+                    channels.insert(c.id, axis);
+                }
+                Record::Message { header, data } => match channels.get(&header.channel_id) {
+                    Some(Some(i)) => match serde_json::from_slice::<AxisStateMsg>(&data) {
+                        Ok(a) if a.check().is_ok() && usize::from(a.axis) == *i => {
+                            out.axes[*i].states.push(a)
+                        }
+                        _ => out.bad += 1,
+                    },
+                    Some(None) => out.other += 1,
+                    // A message before its channel: not a valid recording's.
+                    None => out.bad += 1,
+                },
+                _ => {}
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A chunk's records, decompressed (zstd or none) to at most [`MAX_RECORD_BYTES`].
+fn chunk_records(data: &[u8]) -> Result<Vec<u8>, RecordingError> {
+    let bad = |why: String| RecordingError::Damaged(format!("a chunk: {why}"));
+    let u64_at = |at: usize| -> Result<u64, RecordingError> {
+        let b = data
+            .get(at..at + 8)
+            .ok_or_else(|| bad("cut short".into()))?;
+        let mut x = [0u8; 8];
+        x.copy_from_slice(b);
+        Ok(u64::from_le_bytes(x))
+    };
+    // start, end (u64 each), uncompressed size (u64), crc (u32), compression (u32 + text),
+    // records' length (u64), records.
+    let uncompressed = u64_at(16)?;
+    let name_len = data
+        .get(28..32)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+        .ok_or_else(|| bad("cut short".into()))?;
+    let compression = data
+        .get(32..32usize.saturating_add(name_len))
+        .ok_or_else(|| bad("cut short".into()))?;
+    let at = 32 + name_len;
+    let records_len = u64_at(at)?;
+    let records = usize::try_from(records_len)
+        .ok()
+        .and_then(|l| data.get(at + 8..at + 8 + l))
+        .ok_or_else(|| {
+            bad(format!(
+                "{records_len} bytes of records stated, fewer there"
+            ))
+        })?;
+    let uncompressed = usize::try_from(uncompressed)
+        .ok()
+        .filter(|u| *u <= MAX_RECORD_BYTES)
+        .ok_or_else(|| {
+            bad(format!(
+                "{uncompressed} bytes uncompressed: more than {MAX_RECORD_BYTES}"
+            ))
+        })?;
+    match compression {
+        b"" => Ok(records.to_vec()),
+        b"zstd" => {
+            zstd::bulk::decompress(records, uncompressed).map_err(|e| bad(format!("zstd: {e}")))
+        }
+        other => Err(bad(format!(
+            "compression {:?} (only zstd and none are read)",
+            String::from_utf8_lossy(other)
+        ))),
+    }
 }
 
 #[cfg(test)]

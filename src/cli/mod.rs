@@ -12,6 +12,7 @@ pub(crate) mod can;
 pub(crate) mod client;
 pub(crate) mod design;
 pub(crate) mod experiment;
+pub(crate) mod fuzz;
 pub(crate) mod gateway;
 pub(crate) mod hw;
 pub(crate) mod identify;

@@ -117,6 +117,9 @@ fn figure(name: &str, trace: &AxisTrace, t0: f64) -> String {
 pub(crate) fn run(a: &PlotArgs) -> anyhow::Result<()> {
     let bytes = std::fs::read(&a.file).with_context(|| format!("reading {}", a.file.display()))?;
     let rec = read_axes(&bytes).with_context(|| a.file.display().to_string())?;
+    if rec.truncated {
+        eprintln!("warning: the recording ends mid-record (cut short?): plotted up to there");
+    }
     if rec.bad > 0 {
         eprintln!(
             "warning: {} axis messages did not read as axis states and are left out",
