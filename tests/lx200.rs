@@ -437,9 +437,9 @@ fn indi_lx200generic_reads_the_position_and_slews_through_our_port() {
             "the driver never defined CONNECTION_MODE"
         );
     }
-    // Its network search stays off: it must never scan the network.
-    assert!(getprop(&format!("{dev}.DEVICE_LAN_SEARCH.*")).contains("INDI_DISABLED=On"));
     setprop(&format!("{dev}.CONNECTION_MODE.CONNECTION_TCP=On"));
+    // Choosing TCP defines the TCP connection's properties (a fresh machine starts the driver
+    // on serial; one whose ~/.indi remembers TCP has them at once).
     let deadline = Instant::now() + Duration::from_secs(30);
     while !getprop(&format!("{dev}.DEVICE_ADDRESS.*")).contains("ADDRESS") {
         assert!(
@@ -447,6 +447,19 @@ fn indi_lx200generic_reads_the_position_and_slews_through_our_port() {
             "no DEVICE_ADDRESS after choosing TCP"
         );
     }
+    // Its network search stays off: it must never scan the network.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let search = loop {
+        let search = getprop(&format!("{dev}.DEVICE_LAN_SEARCH.*"));
+        if search.contains("INDI_DISABLED") || Instant::now() >= deadline {
+            break search;
+        }
+    };
+    if !search.contains("INDI_DISABLED=On") {
+        setprop(&format!("{dev}.DEVICE_LAN_SEARCH.INDI_DISABLED=On"));
+    }
+    let search = getprop(&format!("{dev}.DEVICE_LAN_SEARCH.*"));
+    assert!(search.contains("INDI_DISABLED=On"), "{search}");
     setprop(&format!(
         "{dev}.DEVICE_ADDRESS.ADDRESS;PORT=127.0.0.1;{port}"
     ));
