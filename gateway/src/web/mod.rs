@@ -549,11 +549,7 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
                 "user": session.user, "role": session.role, "csrf": session.csrf, "logins": true,
             }),
         );
-        if let Ok(v) =
-            header::HeaderValue::from_str(&auth::set_cookie(&token, self.cfg.tls.is_some()))
-        {
-            r.headers_mut().insert(header::SET_COOKIE, v);
-        }
+        with_cookie(&mut r, &auth::set_cookie(&token, self.cfg.tls.is_some()));
         r
     }
 
@@ -563,9 +559,7 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
             tracing::info!(user = %s.user, "dashboard: logged out");
         }
         let mut r = json(StatusCode::OK, &serde_json::json!({ "user": null }));
-        if let Ok(v) = header::HeaderValue::from_str(&auth::clear_cookie(self.cfg.tls.is_some())) {
-            r.headers_mut().insert(header::SET_COOKIE, v);
-        }
+        with_cookie(&mut r, &auth::clear_cookie(self.cfg.tls.is_some()));
         r
     }
 
@@ -658,6 +652,14 @@ async fn read_body(req: Request<Incoming>) -> Result<Bytes, Response<Body>> {
             StatusCode::PAYLOAD_TOO_LARGE,
             format!("a body of at most {MAX_BODY} bytes: {e}"),
         )),
+    }
+}
+
+/// `Set-Cookie: value` on `r` (our cookies are hex tokens and fixed attributes: always a valid
+/// header value).
+fn with_cookie(r: &mut Response<Body>, value: &str) {
+    if let Ok(v) = header::HeaderValue::from_str(value) {
+        r.headers_mut().insert(header::SET_COOKIE, v);
     }
 }
 
