@@ -204,8 +204,11 @@ fn mcap_seed() -> Vec<u8> {
         Err(_) => return Vec::new(),
     };
     let v = serde_json::to_value(axis_state()).unwrap_or_default();
+    let frame = serde_json::json!({"id": 0x80, "node": 4, "node_name": "x", "data": [1, 2, 3],
+        "message": "Sync", "error": ""});
     for k in 0..3u64 {
         let _ = r.record("/axis/declination/state", "torus.AxisState", &v, k);
+        let _ = r.record("/can/frames", "torus.CanFrame", &frame, k);
     }
     r.finish().map(|(c, _)| c.into_inner()).unwrap_or_default()
 }
@@ -243,8 +246,10 @@ pub fn targets() -> Vec<Target> {
         Target {
             name: "mcap",
             seeds: vec![mcap_seed()],
+            // What `torus plot` and `torus replay` read.
             run: |b| {
                 let _ = crate::recording::read_axes(b);
+                let _ = crate::recording::load_replay(b);
             },
         },
         Target {

@@ -95,6 +95,8 @@ enum Command {
     Record(cli::record::RecordCliArgs),
     /// A recording's axes (MCAP, from `torus record --mcap`) as SVG figures.
     Plot(cli::plot::PlotArgs),
+    /// Play a recording back onto a quiet CAN bus, or into Zenoh under a replay prefix.
+    Replay(cli::replay::ReplayArgs),
     /// Fuzz every decoder that takes outside input (frames, payloads, files, protocols).
     Fuzz(cli::fuzz::FuzzArgs),
     /// Commissioning a box: probe its devices, or a guarded manual move.
@@ -157,6 +159,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Hw(a) => cli::hw::run(&cfg()?, a),
         Command::Record(a) => cli::record::run(&cfg()?, a),
         Command::Plot(a) => cli::plot::run(&a),
+        Command::Replay(a) => cli::replay::run(&cfg()?, a),
         Command::Fuzz(a) => match cli::fuzz::run_fuzz(&a) {
             Ok(true) => Ok(()),
             Ok(false) => Err(anyhow::anyhow!("a decoder panicked")),

@@ -501,6 +501,48 @@ async fn only_authenticated_operators_can_command_through_the_router() {
         3.0,
         "operator's setpoint was not applied"
     );
+
+    // Recordings through the router: an observer records, an operator replays it under
+    // torus/replay (the shipped ACL's publish-replays rule), and an observer watches it there.
+    let file = dir.path().join("campus.mcap");
+    let recorded = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args([
+            "record",
+            "--mcap",
+            file.to_str().expect("utf8"),
+            "--duration",
+            "3",
+        ])
+        .args(["--zenoh", &endpoint, "--user", "observer"])
+        .env("TORUS_PASSWORD", "w-secret")
+        .output()
+        .expect("torus record");
+    assert!(
+        recorded.status.success(),
+        "{}",
+        String::from_utf8_lossy(&recorded.stderr)
+    );
+    let watcher = std::thread::spawn(move || {
+        client_as(
+            port,
+            observer,
+            &["watch", "--prefix", "torus/replay", "--count", "20"],
+        )
+    });
+    let replayed = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(["replay", file.to_str().expect("utf8"), "--zenoh", &endpoint])
+        .args(["--user", "operator"])
+        .env("TORUS_PASSWORD", "o-secret")
+        .output()
+        .expect("torus replay");
+    assert!(
+        replayed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replayed.stderr)
+    );
+    let (ok, out, err) = watcher.join().expect("watcher");
+    assert!(ok, "{err}");
+    assert_eq!(out.lines().count(), 20, "{out}");
     drop(mount);
     drop(router);
 }

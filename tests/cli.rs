@@ -396,14 +396,36 @@ fn bad_arguments_get_clear_errors() {
             && err.matches("opening CAN interface notacan0").count() == 1,
         "{err}"
     );
-    // record --mcap: from Zenoh only (said so), and not mixed with the CSV recorder's options.
+    // record --mcap: from CAN or from Zenoh, not both, and not mixed with the CSV recorder's
+    // options; a missing interface said so before any file is made.
     let (ok, _, err) = torus(&["record"]);
     assert!(
         !ok && err.contains("--axis") && err.contains("--out"),
         "{err}"
     );
-    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--can", "can0"]);
-    assert!(!ok && err.contains("--zenoh"), "{err}");
+    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--can", "notacan0"]);
+    assert!(!ok && err.contains("is `notacan0` up?"), "{err}");
+    assert!(!std::path::Path::new("/tmp/x.mcap").exists());
+    let (ok, _, err) = torus(&[
+        "record",
+        "--mcap",
+        "/tmp/x.mcap",
+        "--can",
+        "notacan0",
+        "--zenoh",
+        "tcp/127.0.0.1:1",
+    ]);
+    assert!(!ok && err.contains("not both"), "{err}");
+    // replay: a file that is not a recording, a recording without frames onto a bus, a speed.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not a recording").expect("write");
+    let (ok, _, err) = torus(&["replay", junk.to_str().expect("utf8"), "--can", "notacan0"]);
+    assert!(!ok && err.contains("no MCAP magic"), "{err}");
+    let (ok, _, err) = torus(&["replay", "/nonexistent.mcap", "--can", "notacan0"]);
+    assert!(!ok && err.contains("reading /nonexistent.mcap"), "{err}");
+    let (ok, _, err) = torus(&["replay", junk.to_str().expect("utf8")]);
+    assert!(!ok && err.contains("--can"), "{err}");
     let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--axis", "ascension"]);
     assert!(!ok && err.contains("cannot be used with"), "{err}");
     let (ok, _, err) = torus(&[

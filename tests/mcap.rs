@@ -9,42 +9,6 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
 use common::{sim_command, spawn_until, torus};
-use serde_json::Value;
-
-/// Read `file` with Python's mcap: per topic its encodings and count, the chunk compressions,
-/// whether the summary is there, and the last message of each topic.
-fn read_back(file: &std::path::Path) -> Value {
-    let script = r#"
-import json, sys
-from mcap.reader import make_reader
-with open(sys.argv[1], "rb") as f:
-    r = make_reader(f)
-    s = r.get_summary()
-    out = {"summary": s is not None, "topics": {}, "compression": [], "last": {}}
-    if s is not None:
-        out["compression"] = sorted({c.compression for c in s.chunk_indexes})
-        for c in s.channels.values():
-            out["topics"][c.topic] = {
-                "message_encoding": c.message_encoding,
-                "schema_encoding": s.schemas[c.schema_id].encoding,
-                "schema": json.loads(s.schemas[c.schema_id].data),
-                "count": s.statistics.channel_message_counts.get(c.id, 0),
-            }
-    for schema, channel, message in r.iter_messages():
-        out["last"][channel.topic] = json.loads(message.data)
-    print(json.dumps(out))
-"#;
-    let out = Command::new("python3")
-        .args(["-c", script, file.to_str().expect("utf8")])
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "python mcap (pip install mcap==1.6.0): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON")
-}
 
 #[test]
 fn a_zenoh_recording_reads_back_in_the_reference_reader() {
@@ -98,7 +62,7 @@ fn a_zenoh_recording_reads_back_in_the_reference_reader() {
         child.wait().expect("record").success(),
         "Ctrl-C ends it cleanly"
     );
-    let r = read_back(&interrupted);
+    let r = common::mcap_read_back(&interrupted);
     assert_eq!(r["summary"], true, "finished on Ctrl-C: {r}");
     assert!(r["topics"]["/axis/ascension/state"]["count"].as_u64() > Some(0));
 
@@ -136,7 +100,7 @@ fn a_zenoh_recording_reads_back_in_the_reference_reader() {
     assert!(!ok, "refused: {out}");
     let report = recorder.join().expect("recorder");
     eprintln!("recorded: {report}");
-    let r = read_back(&file);
+    let r = common::mcap_read_back(&file);
     assert_eq!(r["summary"], true);
     assert_eq!(r["compression"], serde_json::json!(["zstd"]));
     for topic in [
@@ -202,4 +166,58 @@ fn a_zenoh_recording_reads_back_in_the_reference_reader() {
         report["bytes"],
         report["bytes"].as_f64().unwrap_or(0.0) * 900.0 / 1e6
     );
+
+    // Replayed into Zenoh under the replay prefix: a subscriber there gets the recorded
+    // states, and the bridge's own keys carry none of them.
+    let watcher = std::thread::spawn({
+        let endpoint = endpoint.clone();
+        move || {
+            torus(&[
+                "client",
+                "watch",
+                "--prefix",
+                "torus/replay",
+                "--count",
+                "60",
+                "--json",
+                "--connect",
+                &endpoint,
+            ])
+        }
+    });
+    let (ok, played, err) = torus(&[
+        "replay",
+        file.to_str().expect("utf8"),
+        "--zenoh",
+        &endpoint,
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let played: serde_json::Value = serde_json::from_str(&played).expect("report");
+    assert!(played["sent"].as_u64() > Some(600), "{played}");
+    let (ok, watched, err) = watcher.join().expect("watcher");
+    assert!(ok, "{err}");
+    let states: Vec<serde_json::Value> = watched
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    assert_eq!(states.len(), 60, "{watched}");
+    let recorded = r["last"]["/axis/ascension/state"]["time_s"]
+        .as_f64()
+        .unwrap_or(0.0);
+    assert!(
+        states
+            .iter()
+            .all(|s| s["time_s"].as_f64().is_some_and(|t| t <= recorded + 1e-9)),
+        "every state is a recorded one (none later than the recording's last)"
+    );
+    let (ok, _, err) = torus(&[
+        "replay",
+        file.to_str().expect("utf8"),
+        "--zenoh",
+        &endpoint,
+        "--prefix",
+        "torus",
+    ]);
+    assert!(!ok && err.contains("the bridge's own"), "{err}");
 }

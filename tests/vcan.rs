@@ -260,6 +260,65 @@ async fn syncs_after_last(
     syncs
 }
 
+/// `torus can dump --json` of `count` frames, started and listening.
+struct ListeningDump {
+    child: Child,
+    stderr: std::io::BufReader<std::process::ChildStderr>,
+    count: usize,
+}
+
+impl ListeningDump {
+    fn start(iface: &str, count: usize) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_torus"))
+            .args([
+                "can",
+                "dump",
+                "--can",
+                iface,
+                "--count",
+                &count.to_string(),
+                "--json",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("dump");
+        let mut stderr = std::io::BufReader::new(child.stderr.take().expect("dump stderr"));
+        let mut line = String::new();
+        while !line.contains("listening on") {
+            line.clear();
+            let n = std::io::BufRead::read_line(&mut stderr, &mut line).expect("dump stderr");
+            assert!(n > 0, "torus can dump ended before listening");
+        }
+        Self {
+            child,
+            stderr,
+            count,
+        }
+    }
+
+    /// Wait for its frames: all of them decoded, the stack's SYNC, encoder and drive among them.
+    fn heard_the_stack(self) {
+        let out = self.child.wait_with_output().expect("dump");
+        drop(self.stderr);
+        let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
+        assert_eq!(lines.len(), self.count);
+        let decoded = |what: &str| {
+            lines
+                .iter()
+                .filter(|l| l["message"].as_str().is_some_and(|m| m.starts_with(what)))
+                .count()
+        };
+        assert!(
+            decoded("Sync") > 0 && decoded("EncoderSample") > 0 && decoded("DriveCommand") > 0,
+            "{lines:?}"
+        );
+    }
+}
+
 fn tool(iface: &str) -> Tool<SocketCanBus> {
     Tool {
         port: Port::new(
@@ -770,22 +829,10 @@ async fn sync_can_be_a_role_of_the_ascension_controller() {
 async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     let Some(iface) = iface() else { return };
     let torus = env!("CARGO_BIN_EXE_torus");
-    let mut dump = Command::new(torus)
-        .args(["can", "dump", "--can", &iface, "--count", "300", "--json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("dump");
     // Start the runs only once the dump listens: under TCG a process can take longer to start
     // than the stepped run on CAN lasts, and a dump that opened its socket after it would wait
     // for its 300 frames for ever (the in-memory run puts nothing on the bus).
-    let mut dump_err = std::io::BufReader::new(dump.stderr.take().expect("dump stderr"));
-    let mut line = String::new();
-    while !line.contains("listening on") {
-        line.clear();
-        let n = std::io::BufRead::read_line(&mut dump_err, &mut line).expect("dump stderr");
-        assert!(n > 0, "torus can dump ended before listening");
-    }
+    let dump = ListeningDump::start(&iface, 300);
     // The VM is not real-time and its stalls exceed the shipped 200 ms SYNC-loss backstop,
     // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
     // out (tests/bridge.rs covers it). This test is about CAN against memory.
@@ -831,23 +878,152 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
             );
         }
     }
-    let out = dump.wait_with_output().expect("dump");
-    drop(dump_err);
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
-    assert_eq!(lines.len(), 300);
-    let decoded = |what: &str| {
-        lines
-            .iter()
-            .filter(|l| l["message"].as_str().is_some_and(|m| m.starts_with(what)))
-            .count()
-    };
+    dump.heard_the_stack();
+}
+
+/// `torus record --mcap --can` of `torus sim --can`: every frame with the kernel's arrival
+/// time and the telemetry decoded, read back by Python's `mcap`; stopped by Ctrl-C, it is a
+/// finished file. `torus replay --can` puts the frames back on the quiet bus (`torus can dump`
+/// decodes them), and refuses a bus where a node speaks.
+#[tokio::test]
+async fn a_can_recording_reads_back_and_replays_onto_a_quiet_bus() {
+    use std::io::BufRead as _;
+    let Some(iface) = iface() else { return };
+    let torus = env!("CARGO_BIN_EXE_torus");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("torus.toml");
+    std::fs::write(&config, common::tolerant_config()).expect("write config");
+    let file = dir.path().join("bus.mcap");
+    let mut recorder = Command::new(torus)
+        .arg("--config")
+        .arg(&config)
+        .args([
+            "record",
+            "--mcap",
+            file.to_str().expect("utf8"),
+            "--can",
+            &iface,
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("torus record");
+    let mut lines = std::io::BufReader::new(recorder.stderr.take().expect("stderr")).lines();
+    loop {
+        let l = lines.next().expect("recorder's first line").expect("line");
+        if l.starts_with("recording ") && l.contains(&iface) {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in lines {});
+    let sim = Command::new(torus)
+        .arg("--config")
+        .arg(&config)
+        .args([
+            "sim",
+            "--fast",
+            "--no-bridge",
+            "--duration",
+            "2",
+            "--json",
+            "--can",
+            &iface,
+        ])
+        .output()
+        .expect("sim");
     assert!(
-        decoded("Sync") > 0 && decoded("EncoderSample") > 0 && decoded("DriveCommand") > 0,
-        "{lines:?}"
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
     );
+    let killed = Command::new("kill")
+        .args(["-INT", &recorder.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    let out = recorder.wait_with_output().expect("record");
+    assert!(out.status.success(), "Ctrl-C ends the recording cleanly");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("report");
+    let frames = report["frames"].as_u64().expect("frames");
+    assert!(frames > 1000, "{report}");
+    assert_eq!(report["lost"], 0, "{report}");
+
+    let r = common::mcap_read_back(&file);
+    assert_eq!(r["summary"], true, "finished on Ctrl-C: {r}");
+    assert_eq!(r["compression"], serde_json::json!(["zstd"]));
+    let raw = &r["topics"]["/can/frames"];
+    assert_eq!(raw["count"].as_u64(), Some(frames), "{r}");
+    assert_eq!(raw["schema_encoding"], "jsonschema");
+    assert_eq!(raw["schema"]["properties"]["id"]["type"], "integer");
+    for topic in [
+        "/axis/ascension/state",
+        "/axis/declination/state",
+        "/mount/status",
+    ] {
+        let t = &r["topics"][topic];
+        assert!(t["count"].as_u64() > Some(0), "{topic}: {r}");
+        assert_eq!(t["count"], report["topics"][topic], "{topic}");
+    }
+    // 2 s of stepped SYNC at 10 ms: some 200 reports an axis.
+    let n = r["topics"]["/axis/ascension/state"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!((150..=260).contains(&n), "{n} ascension states");
+    let last = &r["last"]["/can/frames"];
+    assert!(
+        last["message"].as_str().is_some_and(|m| !m.is_empty()),
+        "{last}"
+    );
+
+    // Replayed onto the quiet bus: a dump hears the stack's traffic again.
+    let dump = ListeningDump::start(&iface, 300);
+    let replay = |extra: &[&str]| {
+        Command::new(torus)
+            .arg("--config")
+            .arg(&config)
+            .args([
+                "replay",
+                file.to_str().expect("utf8"),
+                "--can",
+                &iface,
+                "--json",
+            ])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("replay")
+    };
+    let played = replay(&["--quiet", "0.5", "--speed", "4"])
+        .wait_with_output()
+        .expect("replay");
+    assert!(
+        played.status.success(),
+        "{}",
+        String::from_utf8_lossy(&played.stderr)
+    );
+    let played: serde_json::Value = serde_json::from_slice(&played.stdout).expect("report");
+    assert_eq!(played["sent"].as_u64(), Some(frames), "{played}");
+    dump.heard_the_stack();
+
+    // A node on the bus (a heartbeat every 50 ms): the replay refuses to start.
+    let mut node = tool(&iface);
+    let mut child = replay(&["--quiet", "1"]);
+    let deadline = tokio::time::Instant::now() + HANG_GUARD;
+    while child.try_wait().expect("replay").is_none() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the replay never ended"
+        );
+        let beat = RawFrame::new((5 << 5) | 0x03, &[0; 8]).expect("frame");
+        node.send_raw(beat).await.expect("send");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let refused = child.wait_with_output().expect("replay");
+    assert!(!refused.status.success());
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert!(text.contains("a live node is on"), "{text}");
 }
 
 /// `torus experiment --can`: a tool among running node processes. Refused while that axis'

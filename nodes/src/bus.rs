@@ -3,6 +3,7 @@
 //! and the single-process simulation. A node never knows which one carries it.
 
 use std::future::Future;
+use std::time::SystemTime;
 
 use thiserror::Error;
 use tokio::sync::broadcast;
@@ -41,6 +42,17 @@ impl BusError {
 pub trait CanBus: Send {
     fn send(&mut self, frame: RawFrame) -> impl Future<Output = Result<(), BusError>> + Send;
     fn recv(&mut self) -> impl Future<Output = Result<RawFrame, BusError>> + Send;
+    /// The next frame and when it arrived (Unix time), for recorders: the kernel's receive
+    /// time where the bus keeps one (SocketCAN with [`SocketCanBus::enable_timestamps`]),
+    /// the bus's clock otherwise. Nodes do not need it: they act on SYNC, not on arrival times.
+    fn recv_stamped(
+        &mut self,
+    ) -> impl Future<Output = Result<(RawFrame, SystemTime), BusError>> + Send {
+        async move {
+            let f = self.recv().await?;
+            Ok((f, SystemTime::now()))
+        }
+    }
     /// Human-readable name (interface or hub).
     fn name(&self) -> String;
 }
@@ -51,6 +63,21 @@ pub trait CanBus: Send {
 pub struct MemoryHub {
     tx: broadcast::Sender<(u64, RawFrame)>,
     next_id: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    epoch: Epoch,
+}
+
+/// The hub's clock for arrival times: tokio's (paused in tests, so a recording of a simulated
+/// minute has a minute of timestamps), started at the Unix time the hub was made.
+#[derive(Clone, Copy)]
+struct Epoch {
+    at: tokio::time::Instant,
+    unix: SystemTime,
+}
+
+impl Epoch {
+    fn now(&self) -> SystemTime {
+        self.unix + self.at.elapsed()
+    }
 }
 
 impl MemoryHub {
@@ -60,6 +87,10 @@ impl MemoryHub {
         Self {
             tx,
             next_id: Default::default(),
+            epoch: Epoch {
+                at: tokio::time::Instant::now(),
+                unix: SystemTime::now(),
+            },
         }
     }
 
@@ -71,6 +102,7 @@ impl MemoryHub {
             tx: self.tx.clone(),
             rx: self.tx.subscribe(),
             me,
+            epoch: self.epoch,
         }
     }
 }
@@ -79,6 +111,7 @@ pub struct MemoryBus {
     tx: broadcast::Sender<(u64, RawFrame)>,
     rx: broadcast::Receiver<(u64, RawFrame)>,
     me: u64,
+    epoch: Epoch,
 }
 
 impl CanBus for MemoryBus {
@@ -99,6 +132,11 @@ impl CanBus for MemoryBus {
         }
     }
 
+    async fn recv_stamped(&mut self) -> Result<(RawFrame, SystemTime), BusError> {
+        let f = self.recv().await?;
+        Ok((f, self.epoch.now()))
+    }
+
     fn name(&self) -> String {
         "memory".into()
     }
@@ -108,6 +146,8 @@ impl CanBus for MemoryBus {
 pub struct SocketCanBus {
     socket: socketcan::tokio::CanSocket,
     iface: String,
+    /// The kernel stamps each frame's arrival (SO_TIMESTAMPNS).
+    stamped: bool,
 }
 
 impl SocketCanBus {
@@ -122,7 +162,40 @@ impl SocketCanBus {
         Ok(Self {
             socket,
             iface: iface.into(),
+            stamped: false,
         })
+    }
+
+    /// Have the kernel stamp every frame's arrival (SO_TIMESTAMPNS), for
+    /// [`CanBus::recv_stamped`]: the time the frame reached the socket layer, not the time a
+    /// busy reader got round to it.
+    pub fn enable_timestamps(&mut self) -> Result<(), BusError> {
+        use socketcan::SocketOptions;
+        self.socket.set_recv_timestamp(true).map_err(|e| {
+            BusError::Io(std::io::Error::new(
+                e.kind(),
+                format!("{}: SO_TIMESTAMPNS: {e}", self.iface),
+            ))
+        })?;
+        self.stamped = true;
+        Ok(())
+    }
+}
+
+/// A received frame as this stack uses it: classic, data, 11-bit id.
+fn classic_frame(f: &socketcan::CanFrame) -> Result<RawFrame, BusError> {
+    use socketcan::{EmbeddedFrame, Frame, Id};
+    if f.is_error_frame() {
+        return Err(BusError::Foreign(format!("error frame {:X}", f.raw_id())));
+    }
+    if f.is_remote_frame() {
+        return Err(BusError::Foreign(format!("remote frame {:X}", f.raw_id())));
+    }
+    match f.id() {
+        Id::Standard(id) => {
+            RawFrame::new(id.as_raw(), f.data()).map_err(|e| BusError::Foreign(e.to_string()))
+        }
+        Id::Extended(id) => Err(BusError::Foreign(format!("extended id {:X}", id.as_raw()))),
     }
 }
 
@@ -165,20 +238,17 @@ impl CanBus for SocketCanBus {
     }
 
     async fn recv(&mut self) -> Result<RawFrame, BusError> {
-        use socketcan::{EmbeddedFrame, Frame, Id};
         let f = self.socket.read_frame().await?;
-        if f.is_error_frame() {
-            return Err(BusError::Foreign(format!("error frame {:X}", f.raw_id())));
+        classic_frame(&f)
+    }
+
+    async fn recv_stamped(&mut self) -> Result<(RawFrame, SystemTime), BusError> {
+        if !self.stamped {
+            let f = self.recv().await?;
+            return Ok((f, SystemTime::now()));
         }
-        if f.is_remote_frame() {
-            return Err(BusError::Foreign(format!("remote frame {:X}", f.raw_id())));
-        }
-        match f.id() {
-            Id::Standard(id) => {
-                RawFrame::new(id.as_raw(), f.data()).map_err(|e| BusError::Foreign(e.to_string()))
-            }
-            Id::Extended(id) => Err(BusError::Foreign(format!("extended id {:X}", id.as_raw()))),
-        }
+        let (f, at) = self.socket.read_frame_with_timestamp().await?;
+        Ok((classic_frame(&f)?, at))
     }
 
     fn name(&self) -> String {

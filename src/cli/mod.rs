@@ -27,6 +27,7 @@ pub(crate) mod pointing;
 pub(crate) mod pointing_model;
 pub(crate) mod poles;
 pub(crate) mod record;
+pub(crate) mod replay;
 pub(crate) mod router;
 pub(crate) mod sim;
 pub(crate) mod simulate;

@@ -17,7 +17,8 @@ use super::{open_bus, print_json, runtime};
 #[command(after_help = "Examples:\n  \
     torus record --axis declination --can can0 --out dec.csv                 # until Ctrl-C\n  \
     torus record --axis ascension --can can0 --trigger setpoint --cycles 300 --out step.csv\n  \
-    torus record --mcap night.mcap --zenoh tcp/127.0.0.1:7447 --duration 600  # for Foxglove\n\n\
+    torus record --mcap night.mcap --zenoh tcp/127.0.0.1:7447 --duration 600  # for Foxglove\n  \
+    torus record --mcap bus.mcap --can can0          # every frame, and the telemetry decoded\n\n\
     With --trigger setpoint the recorder says `armed` on stderr once it holds --pretrigger \
     cycles; the next setpoint to the axis (from `torus client setpoint`, the mount node, a script) starts \
     the --cycles count. The file's `# trigger:` line names the row the setpoint went by.")]
@@ -32,7 +33,8 @@ pub(crate) struct RecordCliArgs {
     out: Option<PathBuf>,
     /// Record for Foxglove instead: an MCAP file (JSON channels with schemas, zstd chunks)
     /// of both axes' telemetry, the mount's and the telescope's status, settings and refusals,
-    /// from the bridge over Zenoh (--zenoh).
+    /// from the bridge over Zenoh (--zenoh), or from a CAN interface (--can, or bus.interface):
+    /// then every frame too, raw, with the kernel's arrival time, on /can/frames.
     #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["axis", "out", "raw", "trigger"])]
     mcap: Option<PathBuf>,
     /// With --mcap: the bridge's or the router's Zenoh endpoint (repeatable, or comma-separated).
@@ -117,16 +119,17 @@ pub(crate) fn run(cfg: &TorusConfig, a: RecordCliArgs) -> anyhow::Result<()> {
 
 /// `torus record --mcap FILE --zenoh ENDPOINT`.
 fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> anyhow::Result<()> {
-    if a.can.is_some() || a.zenoh.is_empty() {
-        bail!(
-            "--mcap records from Zenoh: give --zenoh tcp/HOST:7447 (the bridge or the router). Recording MCAP straight from a CAN interface is not built yet: `torus record --axis … --can IFACE --raw FILE.log` keeps every frame meanwhile"
-        );
-    }
     let duration = match a.duration {
         Some(s) if s.is_finite() && s > 0.0 => Some(std::time::Duration::from_secs_f64(s)),
         Some(s) => bail!("--duration {s}: a positive number of seconds"),
         None => None,
     };
+    if a.zenoh.is_empty() {
+        return record_mcap_can(cfg, a, path, duration);
+    }
+    if a.can.is_some() {
+        bail!("--mcap records from one source: --can IFACE or --zenoh ENDPOINT, not both");
+    }
     let o = torus::remote::ClientOptions {
         connect: torus::remote::endpoints(&a.zenoh),
         prefix: a
@@ -152,6 +155,39 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
         report.malformed,
         path.display(),
         report.bytes
+    );
+    Ok(())
+}
+
+/// `torus record --mcap FILE [--can IFACE]`.
+fn record_mcap_can(
+    cfg: &TorusConfig,
+    a: &RecordCliArgs,
+    path: &std::path::Path,
+    duration: Option<std::time::Duration>,
+) -> anyhow::Result<()> {
+    if a.prefix.is_some() || a.user.is_some() || a.password_file.is_some() {
+        bail!("--prefix, --user and --password-file are for --zenoh; a CAN recording needs none");
+    }
+    let iface = a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone());
+    let bridge = torus::remote::bridge_config(cfg)?;
+    let report = runtime()?.block_on(async {
+        let mut bus = open_bus(&iface)?;
+        bus.enable_timestamps()?;
+        torus::recording::record_can(&mut bus, bridge, path, duration, shutdown_signal()).await
+    })?;
+    if a.json {
+        return print_json(&report);
+    }
+    println!(
+        "{} frames ({} lost, {} foreign), {} messages ({} topics) in {}, {} bytes",
+        report.frames,
+        report.lost,
+        report.foreign,
+        report.recording.messages,
+        report.recording.topics.len(),
+        path.display(),
+        report.recording.bytes
     );
     Ok(())
 }

@@ -17,9 +17,6 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use serde_json::{Value, json};
-use torus_protocol::remote::{
-    AxisStateMsg, MountStatusMsg, Payload, RemoteError, TelescopeSettingsMsg, TelescopeStatusMsg,
-};
 
 /// How often the current chunk is closed (mount time of recording, ns).
 pub const FLUSH_EVERY_NS: u64 = 1_000_000_000;
@@ -178,231 +175,36 @@ impl<W: Write + Seek> McapRecorder<W> {
     }
 }
 
-/// What a Zenoh key carries, and where it goes in the recording.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ZenohTopic {
-    AxisState,
-    MountStatus,
-    TelescopeStatus,
-    TelescopeSettings,
-}
+mod can;
+mod read;
+mod replay;
+mod zenoh;
+pub use can::*;
+pub use read::*;
+pub use replay::*;
+pub use zenoh::*;
 
-impl ZenohTopic {
-    pub const ALL: [ZenohTopic; 4] = [
-        ZenohTopic::AxisState,
-        ZenohTopic::MountStatus,
-        ZenohTopic::TelescopeStatus,
-        ZenohTopic::TelescopeSettings,
-    ];
-
-    /// The key expression under the bridge's prefix.
-    pub fn key(self, prefix: &str) -> String {
-        let k = match self {
-            ZenohTopic::AxisState => "axis/*/state",
-            ZenohTopic::MountStatus => "mount/status",
-            ZenohTopic::TelescopeStatus => "mount/telescope/status",
-            ZenohTopic::TelescopeSettings => "mount/telescope/settings",
-        };
-        format!("{prefix}/{k}")
+/// Resolves once `duration` has passed (tokio's clock), never without one.
+async fn after(duration: Option<std::time::Duration>) {
+    match duration {
+        Some(d) => tokio::time::sleep(d).await,
+        None => std::future::pending().await,
     }
 }
 
-/// The bridge's statuses and telemetry into a recording: each payload decoded (and refused
-/// if it does not), to its topic; refusals, the mount's and the bridge's, to `/refusals` as
-/// they appear.
-pub struct ZenohRecording<W: Write + Seek> {
-    pub recorder: McapRecorder<W>,
-    last_mount_refusal: String,
-    last_bridge_rejection: String,
-}
-
-const AXES: [&str; 2] = ["ascension", "declination"];
-
-impl<W: Write + Seek> ZenohRecording<W> {
-    pub fn new(recorder: McapRecorder<W>) -> Self {
-        Self {
-            recorder,
-            last_mount_refusal: String::new(),
-            last_bridge_rejection: String::new(),
-        }
-    }
-
-    /// One payload from `topic`'s key at `time_ns`.
-    pub fn on_payload(
-        &mut self,
-        topic: ZenohTopic,
-        payload: &[u8],
-        time_ns: u64,
-    ) -> Result<(), RecordingError> {
-        let decoded = self.decode(topic, payload);
-        let (name, schema, value) = match decoded {
-            Ok(x) => x,
-            Err(e) => {
-                tracing::warn!("recording: {e}");
-                self.recorder.malformed();
-                return Ok(());
-            }
-        };
-        self.recorder.record(&name, schema, &value, time_ns)?;
-        let refusal = match topic {
-            ZenohTopic::TelescopeStatus => {
-                let reason = if value["refusal"] != 0 {
-                    value["reason"].as_str().unwrap_or("").to_string()
-                } else {
-                    String::new()
-                };
-                changed(&mut self.last_mount_refusal, reason).map(|r| ("mount", r))
-            }
-            ZenohTopic::MountStatus => {
-                let reason = value["last_rejection"].as_str().unwrap_or("").to_string();
-                changed(&mut self.last_bridge_rejection, reason).map(|r| ("bridge", r))
-            }
-            _ => None,
-        };
-        if let Some((by, reason)) = refusal {
-            let v = json!({"by": by, "reason": reason, "time_s": value["time_s"]});
-            self.recorder
-                .record("/refusals", "torus.Refusal", &v, time_ns)?;
-        }
-        Ok(())
-    }
-
-    fn decode(
-        &self,
-        topic: ZenohTopic,
-        payload: &[u8],
-    ) -> Result<(String, &'static str, Value), RemoteError> {
-        let json = |v: Result<Value, serde_json::Error>, what: &'static str| {
-            v.map_err(|e| RemoteError::Invalid {
-                what,
-                reason: e.to_string(),
-            })
-        };
-        Ok(match topic {
-            ZenohTopic::AxisState => {
-                let m = AxisStateMsg::decode(payload)?;
-                let name = format!("/axis/{}/state", AXES[usize::from(m.axis.min(1))]);
-                let mut v = json(serde_json::to_value(&m), "AxisStateMsg")?;
-                v["fault_words"] = json!(m.fault_words());
-                (name, "torus.AxisState", v)
-            }
-            ZenohTopic::MountStatus => {
-                let m = MountStatusMsg::decode(payload)?;
-                let v = json(serde_json::to_value(&m), "MountStatusMsg")?;
-                ("/mount/status".into(), "torus.MountStatus", v)
-            }
-            ZenohTopic::TelescopeStatus => {
-                let m = TelescopeStatusMsg::decode(payload)?;
-                let v = json(serde_json::to_value(&m), "TelescopeStatusMsg")?;
-                ("/telescope/status".into(), "torus.TelescopeStatus", v)
-            }
-            ZenohTopic::TelescopeSettings => {
-                let m = TelescopeSettingsMsg::decode(payload)?;
-                let v = json(serde_json::to_value(&m), "TelescopeSettingsMsg")?;
-                ("/telescope/settings".into(), "torus.TelescopeSettings", v)
-            }
-        })
-    }
-}
-
-/// `Some(new)` if it differs from what was held (then held), a new non-empty reason.
-fn changed(held: &mut String, new: String) -> Option<String> {
-    if *held == new {
-        return None;
-    }
-    held.clone_from(&new);
-    (!new.is_empty()).then_some(new)
-}
-
-/// `torus record --mcap FILE --zenoh ENDPOINT`: the bridge's telemetry, statuses and
-/// refusals into `path` until `stop` or `duration`; progress on stderr (in place on a
-/// terminal, a line a second otherwise).
-pub async fn record_zenoh(
-    o: &crate::remote::ClientOptions,
-    path: &std::path::Path,
-    duration: Option<std::time::Duration>,
-    stop: impl std::future::Future<Output = ()>,
-) -> anyhow::Result<RecordingReport> {
+/// A finished recording onto the disk (flushed, synced); its size.
+fn sync_file(w: std::io::BufWriter<std::fs::File>, path: &std::path::Path) -> anyhow::Result<u64> {
     use anyhow::Context;
-    let file =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut rec = ZenohRecording::new(McapRecorder::new(std::io::BufWriter::new(file))?);
-    let session = crate::remote::client_session(o).await?;
-    let mut subs = Vec::new();
-    for topic in ZenohTopic::ALL {
-        let key = topic.key(&o.prefix);
-        let sub = session
-            .declare_subscriber(&key)
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-        subs.push((topic, sub));
-    }
-    eprintln!("recording {} into {}", o.prefix, path.display());
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<(ZenohTopic, Vec<u8>)>(4096);
-    let mut forwarders = Vec::new();
-    for (topic, sub) in subs {
-        let tx = tx.clone();
-        forwarders.push(tokio::spawn(async move {
-            while let Ok(sample) = sub.recv_async().await {
-                if tx
-                    .send((topic, sample.payload().to_bytes().into_owned()))
-                    .await
-                    .is_err()
-                {
-                    return;
-                }
-            }
-        }));
-    }
-    drop(tx);
-    let deadline = async {
-        match duration {
-            Some(d) => tokio::time::sleep(d).await,
-            None => std::future::pending().await,
-        }
-    };
-    tokio::pin!(stop);
-    tokio::pin!(deadline);
-    let mut live = crate::live::LiveLine::stderr();
-    let outcome: anyhow::Result<()> = loop {
-        tokio::select! {
-            _ = &mut stop => break Ok(()),
-            _ = &mut deadline => break Ok(()),
-            got = rx.recv() => {
-                let Some((topic, payload)) = got else { break Ok(()) };
-                if let Err(e) = rec.on_payload(topic, &payload, unix_ns()) {
-                    break Err(e.into());
-                }
-                if live.due() {
-                    let r = rec.recorder.report();
-                    live.show(&format!("recording: {} messages, {} malformed", r.messages, r.malformed));
-                }
-            }
-        }
-    };
-    for f in forwarders {
-        f.abort();
-    }
-    let r = rec.recorder.report().clone();
-    live.finish(&format!(
-        "recorded: {} messages, {} malformed",
-        r.messages, r.malformed
-    ));
-    if let Err(e) = outcome {
-        // Finishing may fail too (the disk is full): what was closed stays readable.
-        let _ = rec.recorder.finish();
-        return Err(e.context(format!("{} messages were recorded before it", r.messages)));
-    }
-    let (w, mut report) = rec.recorder.finish()?;
     let file = w
         .into_inner()
         .map_err(|e| anyhow::anyhow!("flushing {}: {}", path.display(), e.error()))?;
     file.sync_all()
         .with_context(|| format!("syncing {}", path.display()))?;
-    report.bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let _ = session.close().await;
-    Ok(report)
+    Ok(file.metadata().map(|m| m.len()).unwrap_or(0))
 }
+
+/// The axes' names in topics, by index.
+const AXES: [&str; 2] = ["ascension", "declination"];
 
 fn unix_ns() -> u64 {
     std::time::SystemTime::now()
@@ -410,174 +212,11 @@ fn unix_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// One axis's telemetry as recorded, in the order it was recorded.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct AxisTrace {
-    pub states: Vec<AxisStateMsg>,
-}
-
-/// Both axes' telemetry read back from a recording.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RecordedAxes {
-    /// Ascension, declination.
-    pub axes: [AxisTrace; 2],
-    /// Messages on other channels (statuses, settings, refusals).
-    pub other: u64,
-    /// Axis messages that did not read as an axis state of their channel's axis (skipped).
-    pub bad: u64,
-    /// The file ends mid-record (cut short): what came before was read.
-    pub truncated: bool,
-}
-
-/// The longest record a recording may hold, bytes (a message, a chunk, compressed or not).
-/// Ours close a chunk at [`CHUNK_BYTES`]; this bounds what a damaged or hostile file can make
-/// the reader allocate.
-pub const MAX_RECORD_BYTES: usize = 16 * 1024 * 1024;
-
-/// The axis telemetry of an MCAP recording (`torus record --mcap`). A file cut short (a crash,
-/// a full disk) reads up to its last whole record (`truncated`); each message is checked as
-/// the gateways check a payload, and one that fails is counted and skipped.
-///
-/// The framing is walked here rather than by mcap's readers, which take the lengths a file
-/// states on trust (a damaged file made them allocate a terabyte, or loop for ever): every
-/// length is checked against the bytes there are, and a chunk decompresses to at most
-/// [`MAX_RECORD_BYTES`].
-pub fn read_axes(bytes: &[u8]) -> Result<RecordedAxes, RecordingError> {
-    let bad = |why: &str| RecordingError::Damaged(why.to_string());
-    let body = bytes
-        .strip_prefix(mcap::MAGIC)
-        .ok_or_else(|| bad("no MCAP magic at the start"))?;
-    let mut out = RecordedAxes::default();
-    let mut channels: BTreeMap<u16, Option<usize>> = BTreeMap::new();
-    let whole = walk_records(body, &mut |opcode, data| {
-        on_record(opcode, data, &mut channels, &mut out, 0)
-    })?;
-    out.truncated = !whole;
-    if out.axes.iter().all(|a| a.states.is_empty()) {
-        return Err(RecordingError::NoAxes);
-    }
-    Ok(out)
-}
-
-/// What is done with each record: its opcode and body.
-type OnRecord<'a> = dyn FnMut(u8, &[u8]) -> Result<(), RecordingError> + 'a;
-
-/// Call `each` with every whole `[opcode u8][length u64][body]` record in `bytes`; whether the
-/// last one was whole (the file was not cut short).
-fn walk_records(mut bytes: &[u8], each: &mut OnRecord<'_>) -> Result<bool, RecordingError> {
-    while !bytes.is_empty() {
-        if bytes == mcap::MAGIC || bytes.len() < 9 {
-            return Ok(bytes == mcap::MAGIC);
-        }
-        let opcode = bytes[0];
-        let mut len = [0u8; 8];
-        len.copy_from_slice(&bytes[1..9]);
-        let len = u64::from_le_bytes(len);
-        let Some(data) = usize::try_from(len).ok().and_then(|l| bytes.get(9..9 + l)) else {
-            return Ok(false);
-        };
-        each(opcode, data)?;
-        bytes = &bytes[9 + data.len()..];
-    }
-    Ok(true)
-}
-
-fn on_record(
-    opcode: u8,
-    data: &[u8],
-    channels: &mut BTreeMap<u16, Option<usize>>,
-    out: &mut RecordedAxes,
-    depth: u8,
-) -> Result<(), RecordingError> {
-    use mcap::records::{Record, op};
-    match opcode {
-        op::CHUNK if depth == 0 => {
-            let records = chunk_records(data)?;
-            walk_records(&records, &mut |o, d| on_record(o, d, channels, out, 1))?;
-        }
-        op::CHANNEL | op::MESSAGE => {
-            match mcap::parse_record(opcode, data).map_err(RecordingError::Read)? {
-                Record::Channel(c) => {
-                    let axis = AXES
-                        .iter()
-                        .position(|a| c.topic == format!("/axis/{a}/state"));
-                    channels.insert(c.id, axis);
-                }
-                Record::Message { header, data } => match channels.get(&header.channel_id) {
-                    Some(Some(i)) => match serde_json::from_slice::<AxisStateMsg>(&data) {
-                        Ok(a) if a.check().is_ok() && usize::from(a.axis) == *i => {
-                            out.axes[*i].states.push(a)
-                        }
-                        _ => out.bad += 1,
-                    },
-                    Some(None) => out.other += 1,
-                    // A message before its channel: not a valid recording's.
-                    None => out.bad += 1,
-                },
-                _ => {}
-            }
-        }
-        _ => {}
-    }
-    Ok(())
-}
-
-/// A chunk's records, decompressed (zstd or none) to at most [`MAX_RECORD_BYTES`].
-fn chunk_records(data: &[u8]) -> Result<Vec<u8>, RecordingError> {
-    let bad = |why: String| RecordingError::Damaged(format!("a chunk: {why}"));
-    let u64_at = |at: usize| -> Result<u64, RecordingError> {
-        let b = data
-            .get(at..at + 8)
-            .ok_or_else(|| bad("cut short".into()))?;
-        let mut x = [0u8; 8];
-        x.copy_from_slice(b);
-        Ok(u64::from_le_bytes(x))
-    };
-    // start, end (u64 each), uncompressed size (u64), crc (u32), compression (u32 + text),
-    // records' length (u64), records.
-    let uncompressed = u64_at(16)?;
-    let name_len = data
-        .get(28..32)
-        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
-        .ok_or_else(|| bad("cut short".into()))?;
-    let compression = data
-        .get(32..32usize.saturating_add(name_len))
-        .ok_or_else(|| bad("cut short".into()))?;
-    let at = 32 + name_len;
-    let records_len = u64_at(at)?;
-    let records = usize::try_from(records_len)
-        .ok()
-        .and_then(|l| data.get(at + 8..at + 8 + l))
-        .ok_or_else(|| {
-            bad(format!(
-                "{records_len} bytes of records stated, fewer there"
-            ))
-        })?;
-    let uncompressed = usize::try_from(uncompressed)
-        .ok()
-        .filter(|u| *u <= MAX_RECORD_BYTES)
-        .ok_or_else(|| {
-            bad(format!(
-                "{uncompressed} bytes uncompressed: more than {MAX_RECORD_BYTES}"
-            ))
-        })?;
-    match compression {
-        b"" => Ok(records.to_vec()),
-        b"zstd" => {
-            zstd::bulk::decompress(records, uncompressed).map_err(|e| bad(format!("zstd: {e}")))
-        }
-        other => Err(bad(format!(
-            "compression {:?} (only zstd and none are read)",
-            String::from_utf8_lossy(other)
-        ))),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::io::Cursor;
-    use torus_protocol::remote::VERSION;
+    use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, VERSION};
 
     fn axis(axis: u8, t: f64, position: f32) -> Vec<u8> {
         AxisStateMsg {

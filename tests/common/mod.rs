@@ -191,3 +191,40 @@ pub fn sim_through_router(dir: &std::path::Path, port: u16, args: &[&str]) -> Co
         .current_dir(env!("CARGO_MANIFEST_DIR"));
     cmd
 }
+
+/// Read `file` with Python's mcap: per topic its encodings and count, the chunk compressions,
+/// whether the summary is there, and the last message of each topic.
+pub fn mcap_read_back(file: &std::path::Path) -> serde_json::Value {
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    s = r.get_summary()
+    out = {"summary": s is not None, "topics": {}, "compression": [], "last": {}}
+    if s is not None:
+        out["compression"] = sorted({c.compression for c in s.chunk_indexes})
+        for c in s.channels.values():
+            out["topics"][c.topic] = {
+                "message_encoding": c.message_encoding,
+                "schema_encoding": s.schemas[c.schema_id].encoding,
+                "schema": json.loads(s.schemas[c.schema_id].data),
+                "count": s.statistics.channel_message_counts.get(c.id, 0),
+            }
+    for schema, channel, message in r.iter_messages():
+        out["last"][channel.topic] = json.loads(message.data)
+    print(json.dumps(out))
+"#;
+    // The VM's tests are handed the interpreter that has the packages.
+    let python = std::env::var("TORUS_PYTHON").unwrap_or_else(|_| "python3".into());
+    let out = Command::new(python)
+        .args(["-c", script, file.to_str().expect("utf8")])
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "python mcap (pip install mcap==1.6.0): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
