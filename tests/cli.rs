@@ -770,3 +770,62 @@ fn pointing_model_fit_show_and_clear() {
     let v = json(&["pointing-model", "show", "--file", m, "--json"]);
     assert!(v["terms"]["ih"] == 0.0, "{v}");
 }
+
+/// `torus sim` with no script powers up as the mount does: parked, waiting for clients, until
+/// Ctrl-C; its status line (one plain line a second into a pipe) shows the mount's state and
+/// who is connected to the servers it started.
+#[test]
+fn sim_waits_parked_for_clients_until_ctrl_c() {
+    use std::io::{BufRead, BufReader};
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args(["sim", "--zenoh-listen", "tcp/127.0.0.1:47941"])
+        .args([
+            "--alpaca-listen",
+            "127.0.0.1:47942",
+            "--alpaca-discovery",
+            "off",
+        ])
+        .args([
+            "--lx200-listen",
+            "127.0.0.1:47943",
+            "--stellarium-listen",
+            "off",
+        ])
+        .args([
+            "--indi-listen",
+            "127.0.0.1:47944",
+            "--web-listen",
+            "127.0.0.1:47945",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("torus sim");
+    let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
+    let mut next_line = |what: &str| loop {
+        let l = lines
+            .next()
+            .unwrap_or_else(|| panic!("sim ended before {what}"))
+            .expect("line");
+        if l.contains(what) {
+            return l;
+        }
+    };
+    next_line("INDI server listening on 127.0.0.1:47944");
+    let l = next_line("mount Parked");
+    assert!(l.contains("Idle/Enabled"), "drives enabled, axes idle: {l}");
+    // An INDI client connects: the line counts it.
+    let client = std::net::TcpStream::connect("127.0.0.1:47944").expect("connect");
+    let l = next_line("indi 1");
+    assert!(l.contains("zenoh "), "the gateways' own sessions: {l}");
+    drop(client);
+    let killed = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    std::thread::spawn(move || for _ in lines {});
+    let out = child.wait_with_output().expect("sim");
+    assert!(out.status.success(), "Ctrl-C ends it cleanly");
+}

@@ -18,6 +18,14 @@ use common::{spawn_until, tolerant_config};
 
 use serde_json::Value;
 
+/// `torus sim`'s scripted steps (it starts parked without them): both axes 10 °/s from rest.
+const STEPS: [&str; 4] = [
+    "--setpoint",
+    "ascension:velocity:10",
+    "--setpoint",
+    "declination:velocity:10",
+];
+
 struct Namespaces(Vec<String>);
 
 impl Drop for Namespaces {
@@ -128,6 +136,7 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
             "--duration",
             duration,
         ])
+        .args(STEPS)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .expect("baseline sim");
@@ -164,6 +173,10 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
             "--json",
             "--duration",
             duration,
+            STEPS[0],
+            STEPS[1],
+            STEPS[2],
+            STEPS[3],
         ],
     )
     .stdout(Stdio::piped())

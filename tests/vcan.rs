@@ -29,6 +29,13 @@ use torus_protocol::nodes::NodeIds;
 use torus_protocol::{Message, RawFrame};
 
 const HANG_GUARD: Duration = Duration::from_secs(120);
+/// `torus sim`'s scripted steps of the paper's tracking test: both axes 10 °/s from rest.
+const TABLE_1_STEPS: [&str; 4] = [
+    "--setpoint",
+    "ascension:velocity:10",
+    "--setpoint",
+    "declination:velocity:10",
+];
 const TS: f64 = 0.01;
 
 fn iface() -> Option<String> {
@@ -844,6 +851,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
             .arg("--config")
             .arg(&config)
             .args(["sim", "--fast", "--no-bridge", "--duration", "2", "--json"])
+            .args(TABLE_1_STEPS)
             .args(extra)
             .output()
             .expect("sim");
@@ -930,6 +938,7 @@ async fn a_can_recording_reads_back_and_replays_onto_a_quiet_bus() {
             "--can",
             &iface,
         ])
+        .args(TABLE_1_STEPS)
         .output()
         .expect("sim");
     assert!(

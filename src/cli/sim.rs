@@ -14,26 +14,36 @@ use torus_nodes::plant::lock;
 use torus_nodes::runtime::shutdown_signal;
 use torus_nodes::system::{RunningSystem, SystemReport, Tool};
 use torus_protocol::Message;
-use torus_protocol::can::{AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode};
+use torus_protocol::can::{
+    AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode, TelescopeState,
+};
 
 use super::{open_bus, print_json, runtime};
 
 #[derive(Args)]
-#[command(after_help = "Examples:\n  \
-    torus sim                                             # both axes 10 °/s, 5 s, real time\n  \
+#[command(
+    after_help = "Without --setpoint the telescope starts as the real mount powers up: \
+    drives enabled, parked, waiting for a client (unpark, GOTO, track through Alpaca, INDI, \
+    LX200, the dashboard or `torus client`). The status line shows the mount's state, both \
+    axes, and the clients connected to the servers listed at the start.\n\n\
+    Examples:\n  \
+    torus sim                                             # parked, waiting for clients, until Ctrl-C\n  \
+    torus sim --setpoint ascension:velocity:10 --setpoint declination:velocity:10 --duration 5\n  \
     torus sim --setpoint ascension:position:90 --duration 120 --fast --json\n  \
-    torus sim --can vcan0                                 # same nodes, each on its own SocketCAN socket")]
+    torus sim --can vcan0                                 # same nodes, each on its own SocketCAN socket"
+)]
 pub(crate) struct SimCliArgs {
-    /// Simulated time in s.
-    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
-    duration: f64,
+    /// Simulated time in s [default: until Ctrl-C].
+    #[arg(long, allow_negative_numbers = true)]
+    duration: Option<f64>,
     /// Faster than real time: SYNC steps as soon as both drives have reported the cycle.
     #[arg(long)]
     fast: bool,
     /// Run the nodes over this SocketCAN interface instead of the in-memory bus.
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
-    /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop) [default: both axes velocity 10].
+    /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop): a scripted step, measured
+    /// against Table 1 at the end [default: none, the telescope parked].
     #[arg(long = "setpoint", value_name = "AXIS:MODE:VALUE")]
     setpoints: Vec<SetpointArg>,
     /// Print metrics per axis (same keys as `torus simulate`) and node reports as JSON.
@@ -80,13 +90,7 @@ pub(crate) struct SimCliArgs {
 }
 
 /// `torus sim`.
-pub(crate) fn run(cfg: &TorusConfig, mut a: SimCliArgs) -> anyhow::Result<()> {
-    if a.setpoints.is_empty() {
-        a.setpoints = ["ascension:velocity:10", "declination:velocity:10"]
-            .iter()
-            .filter_map(|s| s.parse().ok())
-            .collect();
-    }
+pub(crate) fn run(cfg: &TorusConfig, a: SimCliArgs) -> anyhow::Result<()> {
     runtime()?.block_on(run_sim(cfg, &a))
 }
 
@@ -269,11 +273,10 @@ struct AxisFigures {
 
 /// The whole stack in this process, on the in-memory bus or on `--can IFACE`.
 pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
-    if !(a.duration.is_finite() && a.duration > 0.0 && a.duration <= 86_400.0) {
-        bail!(
-            "--duration must be between 0 and 86400 s, got {}",
-            a.duration
-        );
+    if let Some(d) = a.duration
+        && !(d.is_finite() && d > 0.0 && d <= 86_400.0)
+    {
+        bail!("--duration must be between 0 and 86400 s, got {d}");
     }
     let plan = cfg.node_plan(a.fast, None)?;
     let plant = cfg.plant_sim()?.shared();
@@ -433,7 +436,10 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         .await;
         starts.push((*sp, sent));
     }
-    let cycles = (a.duration / ts).round() as u32;
+    let cycles = a.duration.map(|d| (d / ts).round() as u32);
+    let ports = server_ports(cfg, a);
+    let port_numbers: Vec<u16> = ports.iter().map(|(p, _)| *p).collect();
+    let mut mount: Option<TelescopeState> = None;
     let mut live = (!a.json).then(torus::live::LiveLine::stderr);
     let mut view = [AxisView::default(); 2];
     let count_deg = 360.0 / cfg.encoder.counts_per_rev;
@@ -443,7 +449,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
     let interrupted = tokio::select! {
         _ = async {
-            while seen < cycles {
+            while cycles.is_none_or(|c| seen < c) {
                 let Ok(Some(m)) = tool.port.recv().await else { continue };
                 match m {
                     Message::Sync { .. } => seen += 1,
@@ -461,17 +467,26 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                         view[i].drive = Some(state);
                         view[i].command = applied_hz;
                     },
+                    Message::TelescopeStatus { node, state, .. } if node == ids.mount => mount = Some(state),
                     _ => {}
                 }
                 if let Some(l) = &mut live && l.due() {
-                    l.show(&status_line(f64::from(seen) * ts, &view));
+                    let clients = torus::clients::connected(&port_numbers);
+                    l.show(&status_line(f64::from(seen) * ts, mount, &view, clients.as_ref(), &ports));
                 }
             }
         } => false,
         _ = shutdown_signal() => true,
     };
     if let Some(l) = &mut live {
-        l.finish(&status_line(f64::from(seen) * ts, &view));
+        let clients = torus::clients::connected(&port_numbers);
+        l.finish(&status_line(
+            f64::from(seen) * ts,
+            mount,
+            &view,
+            clients.as_ref(),
+            &ports,
+        ));
     }
     // The run's figures cover the cycles counted above, not the ones SYNC keeps stepping
     // while the axes are disabled and the nodes shut down.
@@ -542,7 +557,47 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     Ok(())
 }
 
-fn status_line(t: f64, v: &[AxisView; 2]) -> String {
+/// The servers `torus sim` started, by port, for the clients on the status line.
+fn server_ports(cfg: &TorusConfig, a: &SimCliArgs) -> Vec<(u16, &'static str)> {
+    let mut ports = Vec::new();
+    if a.no_bridge {
+        return ports;
+    }
+    let listen = if a.zenoh_listen.is_empty() {
+        &cfg.bridge.listen
+    } else {
+        &a.zenoh_listen
+    };
+    for ep in listen {
+        if let Some(p) = ep.rsplit(':').next().and_then(|p| p.parse().ok()) {
+            ports.push((p, "zenoh"));
+        }
+    }
+    if !a.no_alpaca {
+        ports.push((a.alpaca_listen.port(), "alpaca"));
+    }
+    if !a.no_lx200 {
+        ports.push((a.lx200_listen.port(), "lx200"));
+        if let Ok(s) = a.stellarium_listen.parse::<std::net::SocketAddr>() {
+            ports.push((s.port(), "stellarium"));
+        }
+    }
+    if !a.no_indi {
+        ports.push((a.indi_listen.port(), "indi"));
+    }
+    if !a.no_web {
+        ports.push((a.web_listen.port(), "web"));
+    }
+    ports
+}
+
+fn status_line(
+    t: f64,
+    mount: Option<TelescopeState>,
+    v: &[AxisView; 2],
+    clients: Option<&std::collections::BTreeMap<u16, usize>>,
+    ports: &[(u16, &str)],
+) -> String {
     let one = |name: &str, a: &AxisView| {
         let mode = a.mode.map_or("-", |m| m.name());
         let state = a.state.map_or("-", |s| s.name());
@@ -555,8 +610,24 @@ fn status_line(t: f64, v: &[AxisView; 2]) -> String {
             f64::from(a.command) / 1000.0
         )
     };
+    // Only the servers someone is connected to (the gateways' own Zenoh sessions count).
+    let who: Vec<String> = match clients {
+        Some(c) => ports
+            .iter()
+            .filter_map(|(p, name)| c.get(p).map(|n| format!("{name} {n}")))
+            .collect(),
+        None => Vec::new(),
+    };
+    let clients = if ports.is_empty() {
+        String::new()
+    } else if who.is_empty() {
+        " │ clients none".to_string()
+    } else {
+        format!(" │ clients {}", who.join(", "))
+    };
     format!(
-        "t {t:>7.2} s │ {} │ {}",
+        "t {t:>7.2} s │ mount {} │ {} │ {}{clients}",
+        mount.map_or("-", |m| m.name()),
         one("RA", &v[0]),
         one("DEC", &v[1])
     )
