@@ -145,6 +145,16 @@ impl NodeIds {
             .find(|(i, ..)| *i == id)
             .map(|(_, dbc, _)| dbc)
     }
+
+    /// Who sent a frame of node `id`, for people: its name, `broadcast` for node 0, `?` for
+    /// an id no node of this set has.
+    pub fn sender_label(&self, id: u8) -> &'static str {
+        self.name_of(id).unwrap_or(if id == crate::can::BROADCAST {
+            "broadcast"
+        } else {
+            "?"
+        })
+    }
 }
 
 #[cfg(test)]

@@ -142,11 +142,7 @@ async fn can_dump(
             Ok(f) => {
                 n += 1;
                 let decoded = Message::decode(&f);
-                let who = names.name_of(f.node()).unwrap_or(if f.node() == 0 {
-                    "broadcast"
-                } else {
-                    "?"
-                });
+                let who = names.sender_label(f.node());
                 if json_out {
                     let v = match &decoded {
                         Ok(m) => {

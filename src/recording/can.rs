@@ -70,10 +70,7 @@ impl<W: Write + Seek> CanRecording<W> {
         let now = Duration::from_nanos(time_ns.saturating_sub(first));
         let decoded = Message::decode(frame);
         let node = frame.node();
-        let who = self
-            .names
-            .name_of(node)
-            .unwrap_or(if node == 0 { "broadcast" } else { "?" });
+        let who = self.names.sender_label(node);
         // Fields of fixed types (empty strings, not nulls): Foxglove's schema and plots want them.
         let v = json!({
             "id": frame.id,
@@ -100,8 +97,7 @@ impl<W: Write + Seek> CanRecording<W> {
 
     /// What the bridge logic put out, into the telemetry channels.
     fn publish(&mut self, time_ns: u64) -> Result<(), RecordingError> {
-        let out = std::mem::take(&mut self.out);
-        for o in &out {
+        for o in self.out.drain(..) {
             let (topic, payload) = match o {
                 Out::AxisState(_, m) => (ZenohTopic::AxisState, m.encode()),
                 Out::MountStatus(m) => (ZenohTopic::MountStatus, m.encode()),
@@ -112,8 +108,6 @@ impl<W: Write + Seek> CanRecording<W> {
             };
             self.telemetry.on_payload(topic, &payload, time_ns)?;
         }
-        self.out = out;
-        self.out.clear();
         Ok(())
     }
 }
@@ -218,6 +212,17 @@ mod tests {
         TorusConfig::parse(BUILTIN, "shipped").expect("shipped config")
     }
 
+    /// `frames` onto `bus` with the shipped node names, never interrupted.
+    async fn replay<B: CanBus>(
+        bus: &mut B,
+        frames: &[(u64, RawFrame)],
+        speed: f64,
+        quiet: Duration,
+    ) -> Result<crate::recording::ReplayReport, crate::recording::ReplayError> {
+        let names = config().bus.nodes;
+        replay_can(bus, &names, frames, speed, quiet, std::future::pending()).await
+    }
+
     /// The stack on the in-memory hub, real-time SYNC on tokio's paused clock, both axes
     /// moving; recorded from the bus for `seconds`.
     async fn record_moving_stack(path: &std::path::Path, seconds: u64) -> CanRecordingReport {
@@ -319,19 +324,13 @@ mod tests {
                 .await
             }
         });
-        let played = replay_can(
-            &mut player,
-            &cfg.bus.nodes,
-            &content.frames,
-            1.0,
-            Duration::from_secs(1),
-            std::future::pending(),
-        )
-        .await
-        .expect("replayed");
+        let played = replay(&mut player, &content.frames, 1.0, Duration::from_secs(1))
+            .await
+            .expect("replayed");
         assert_eq!(played.sent, content.frames.len() as u64);
         assert!(!played.interrupted);
-        // The recorder has read everything that was sent before it is stopped.
+        // The paused clock moves on only once every task is idle: after this, the recorder has
+        // read everything that was sent.
         tokio::time::sleep(Duration::from_millis(10)).await;
         let _ = stop_tx.send(());
         let rerecorded = recorder.await.expect("task").expect("recorded");
@@ -358,16 +357,9 @@ mod tests {
             cfg.plant_sim().expect("plant").shared(),
         );
         let mut player = sys.attach().expect("bus");
-        let e = replay_can(
-            &mut player,
-            &cfg.bus.nodes,
-            &content.frames,
-            1.0,
-            Duration::from_secs(2),
-            std::future::pending(),
-        )
-        .await
-        .expect_err("live nodes");
+        let e = replay(&mut player, &content.frames, 1.0, Duration::from_secs(2))
+            .await
+            .expect_err("live nodes");
         let text = e.to_string();
         assert!(text.contains("a live node is on memory"), "{text}");
         let _ = sys.shutdown().await;
@@ -383,41 +375,20 @@ mod tests {
             node.send(f).await.expect("send");
             node
         });
-        let e = replay_can(
-            &mut player,
-            &cfg.bus.nodes,
-            &content.frames,
-            1.0,
-            Duration::from_secs(1),
-            std::future::pending(),
-        )
-        .await
-        .expect_err("a node appeared");
+        let e = replay(&mut player, &content.frames, 1.0, Duration::from_secs(1))
+            .await
+            .expect_err("a node appeared");
         assert!(e.to_string().contains("from node 5"), "{e}");
         let _ = intruder.await;
 
         // Nothing to put on a bus in a Zenoh recording; a nonsense speed.
-        let e = replay_can(
-            &mut player,
-            &cfg.bus.nodes,
-            &[],
-            1.0,
-            Duration::ZERO,
-            std::future::pending(),
-        )
-        .await
-        .expect_err("no frames");
+        let e = replay(&mut player, &[], 1.0, Duration::ZERO)
+            .await
+            .expect_err("no frames");
         assert!(e.to_string().contains("--zenoh"), "{e}");
-        let e = replay_can(
-            &mut player,
-            &cfg.bus.nodes,
-            &content.frames,
-            0.0,
-            Duration::ZERO,
-            std::future::pending(),
-        )
-        .await
-        .expect_err("speed");
+        let e = replay(&mut player, &content.frames, 0.0, Duration::ZERO)
+            .await
+            .expect_err("speed");
         assert!(e.to_string().contains("--speed"), "{e}");
     }
 }
