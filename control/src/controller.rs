@@ -50,8 +50,18 @@ pub trait LoopController {
     fn update(&mut self, reference: f64, measurement: f64) -> f64;
     /// Return to rest (zero internal state).
     fn reset(&mut self);
-    /// Take over bumplessly from a command `u_applied` that some other source was applying.
+    /// Follow a command `u_applied` that another source applied this period. A node calls it
+    /// every period the loop is not in control, so that the loop's state is the axis's own
+    /// when it takes over (an MPC filter left behind would read the whole move since as one
+    /// innovation, and plan against a load that is not there).
     fn track(&mut self, u_applied: f64, reference: f64, measurement: f64);
+    /// Take control now, bumplessly, from a command `u_applied`, with zero error. Laws that
+    /// rebuild their state from the measurement (PID, state feedback) re-seed it as
+    /// [`LoopController::track`] does; a law whose state `track` kept current (the MPC's
+    /// filter) starts planning from it.
+    fn take_over(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        self.track(u_applied, reference, measurement);
+    }
     fn kind(&self) -> ControllerKind;
     /// Periods of reference preview the law can use (0: it looks only at the present).
     fn preview_horizon(&self) -> usize {
@@ -105,6 +115,13 @@ impl LoopController for Controller {
             Controller::Pid(c) => c.track(u_applied, reference, measurement),
             Controller::StateFeedback(c) => c.track(u_applied, measurement),
             Controller::Mpc(c) => c.track(u_applied, measurement),
+        }
+    }
+
+    fn take_over(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        match self {
+            Controller::Mpc(c) => c.take_over(u_applied, measurement),
+            _ => self.track(u_applied, reference, measurement),
         }
     }
 

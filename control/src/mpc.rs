@@ -33,13 +33,19 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
 };
-use nalgebra::{DMatrix, DVector, Matrix4};
+use nalgebra::{DMatrix, DVector, Matrix4, Vector4};
 use serde::{Deserialize, Serialize};
 
 use crate::axis::{AxisModel, LoopKind};
 use crate::encoder::EncoderAngle;
 use crate::error::{ControlError, finite};
 use crate::identify::OutputSampling;
+
+/// How far past the border of the count it is still on the filter's predicted angle may go
+/// before the border pulls it back, counts. Measuring the border whenever the prediction
+/// touches it reads the filter's own uncertainty as a load, and a slow axis then pulses
+/// (stick-slip); a prediction a count past a border the axis has not crossed has gone wrong.
+const BORDER_SLACK_COUNTS: f64 = 1.0;
 
 /// Tuning of one MPC loop (all weights on normalised quantities: error in the loop's unit,
 /// input as a fraction of the drive limit).
@@ -164,13 +170,26 @@ pub struct Mpc {
     tuning: MpcTuning,
     /// Physical prediction model (normalised input).
     phi: DMatrix<f64>,
-    /// Observer model: `[(θ); ω; ω̇; d̃]` (θ whenever the filter measures the angle).
-    ao: DMatrix<f64>,
+    /// Observer model: `[(θ); ω; ω̇; d̃]` (θ whenever the filter measures the angle); its
+    /// state matrix is `kf_a`.
     bo: DVector<f64>,
-    co: DVector<f64>,
+    /// Steady gain of a period without an edge time (reports and tests).
     lo: DVector<f64>,
-    /// Gain for edge-timed samples.
-    lo_timed: Option<DVector<f64>>,
+    /// The filter's model, noise and covariance (after the last correction), padded to 4×4.
+    kf_a: Matrix4<f64>,
+    kf_q: Matrix4<f64>,
+    kf_p: Matrix4<f64>,
+    /// The steady covariance every run starts from (after a correction), and before one:
+    /// the most the filter is ever unsure of (a slow axis between edges learns nothing new,
+    /// but its load cannot have wandered off without limit either).
+    kf_p0: Matrix4<f64>,
+    kf_prior: Matrix4<f64>,
+    /// One encoder count, deg: learnt from the first timed edge (it lies half a count from
+    /// the count's centre).
+    count_deg: Option<f64>,
+    r_coarse: f64,
+    /// Variance of an edge-timed angle; `None`: edges are not measured.
+    r_timed: Option<f64>,
     /// The encoder angle of this sample, where the node gave it.
     encoder: Option<EncoderAngle>,
     /// Where the measured angle's zero is (keeps the numbers small).
@@ -391,19 +410,19 @@ impl Mpc {
         ao[(id, id)] = 1.0;
         let mut co = DVector::zeros(no);
         co[0] = 1.0;
-        // Steady Kalman gain of the current estimator: process noise on the load only (and a
-        // trace on the states so the Riccati iteration is well posed).
-        let gain = |std: f64| -> Result<DVector<f64>, ControlError> {
-            let r_meas = std * std;
-            let mut qn = DMatrix::identity(no, no) * (1e-9 * r_meas);
-            let drift = tuning.load_drift_hz / u;
-            qn[(id, id)] = drift * drift;
-            let pe = dare(&ao.transpose(), &co, &qn, r_meas)?;
-            let pc = &pe * &co;
-            Ok(&pc / (r_meas + co.dot(&pc)))
-        };
-        let lo = gain(setup.measurement_std)?;
-        let lo_timed = match setup.timed_std {
+        // The Kalman filter: process noise on the load only (and a trace on the states so the
+        // Riccati iteration is well posed); the measurement noise is the sensor's. Its steady
+        // gain is that of every period without an edge time; the filter runs the covariance
+        // itself (see `observe`) so that an edge-timed sample among them gets the gain its
+        // actual uncertainty calls for.
+        let r_coarse = setup.measurement_std * setup.measurement_std;
+        let mut qn = DMatrix::identity(no, no) * (1e-9 * r_coarse);
+        let drift = tuning.load_drift_hz / u;
+        qn[(id, id)] = drift * drift;
+        let prior = dare(&ao.transpose(), &co, &qn, r_coarse)?;
+        let pc = &prior * &co;
+        let lo = &pc / (r_coarse + co.dot(&pc));
+        let r_timed = match setup.timed_std {
             Some(std) if measures_angle && setup.loop_kind == LoopKind::Velocity => {
                 finite("timed_std", std)?;
                 if std <= 0.0 {
@@ -412,10 +431,19 @@ impl Mpc {
                         reason: "must be > 0".into(),
                     });
                 }
-                Some(gain(std)?)
+                Some(std * std)
             }
             _ => None,
         };
+        // Fixed-size copies for the per-period filter (at most four states: nothing on the
+        // heap in the hot path). A three-state filter leaves the fourth row and column zero.
+        let pad = |m: &DMatrix<f64>| {
+            Matrix4::from_fn(|i, j| if i < no && j < no { m[(i, j)] } else { 0.0 })
+        };
+        let kf_a = pad(&ao);
+        let kf_q = pad(&qn);
+        let steady = pad(&(DMatrix::identity(no, no) - &lo * co.transpose())) * pad(&prior);
+        let kf_p0 = (steady + steady.transpose()) * 0.5;
 
         // Condensed prediction with blocked inputs.
         let n = tuning.horizon;
@@ -516,11 +544,16 @@ impl Mpc {
             phi,
 
             x_hat: DVector::zeros(no),
-            ao,
             bo,
-            co,
             lo,
-            lo_timed,
+            kf_a,
+            kf_q,
+            kf_p: kf_p0,
+            kf_p0,
+            kf_prior: pad(&prior),
+            count_deg: None,
+            r_coarse,
+            r_timed,
             encoder: None,
             angle_origin: None,
             xp_at,
@@ -604,6 +637,7 @@ impl Mpc {
         let rebuilds_angle = self.setup.loop_kind == LoopKind::Velocity && self.xp_at == 1;
         let encoder = self.encoder.take().filter(|_| rebuilds_angle);
         let mut edge = None;
+        let mut same_count = false;
         let y = match encoder {
             // The node's encoder angle, relative to an origin kept near it (f64 resolution).
             Some(e) => {
@@ -615,8 +649,12 @@ impl Mpc {
                     rel = 0.0;
                 }
                 // A later sample without the angle goes on from here.
+                same_count = rel == self.angle;
                 self.angle = rel;
-                edge = e.edge.filter(|_| self.lo_timed.is_some());
+                edge = e.edge.filter(|_| self.r_timed.is_some());
+                if let Some(c) = edge {
+                    self.count_deg = Some(2.0 * c.offset_deg.abs());
+                }
                 rel + edge.map_or(0.0, |c| c.offset_deg)
             }
             None if rebuilds_angle => {
@@ -639,20 +677,70 @@ impl Mpc {
             if self.xp_at == 1 {
                 self.x_hat[1] = 0.0;
             }
+            self.kf_p = self.kf_p0;
             self.initialised = true;
             return;
         }
-        let pred = &self.ao * &self.x_hat + &self.bo * self.v_prev;
-        let (innov, lo) = match (&self.lo_timed, edge) {
-            // The edge was crossed `a` before the sample: compare with the predicted angle
-            // then (θ − aω + ½a²ω̇; a is under a period: the edge is since the last sample).
-            (Some(l), Some(c)) => {
-                let a = c.age_s;
-                (y - (pred[0] - a * pred[1] + 0.5 * a * a * pred[2]), l)
+        // Predict with the input applied last period.
+        let n = self.x_hat.len();
+        let mut x = Vector4::zeros();
+        let mut b = Vector4::zeros();
+        for i in 0..n {
+            x[i] = self.x_hat[i];
+            b[i] = self.bo[i];
+        }
+        let pred = self.kf_a * x + b * self.v_prev;
+        let p = self.kf_a * self.kf_p * self.kf_a.transpose() + self.kf_q;
+        // What this sample says. With edge times: the edge (crossed `a` before the sample,
+        // under a period: θ − aω + ½a²ω̇ then), exact; or, on the same count as before, that
+        // the angle is still inside it, which is news only if the prediction left it (then
+        // the axis is near the count's border, ±½ count). Otherwise the count's centre, ±½
+        // count.
+        let centre = (
+            Vector4::x(),
+            y - edge.map_or(0.0, |c| c.offset_deg),
+            self.r_coarse,
+        );
+        let (c, z, r) = match (self.r_timed, edge, self.count_deg) {
+            (Some(r_t), Some(e), _) => {
+                let a = e.age_s;
+                (Vector4::new(1.0, -a, 0.5 * a * a, 0.0), y, r_t)
             }
-            _ => (y - self.co.dot(&pred), &self.lo),
+            (Some(_), None, Some(q)) if same_count => {
+                let (low, high) = (y - 0.5 * q, y + 0.5 * q);
+                let slack = BORDER_SLACK_COUNTS * q;
+                if (low - slack..=high + slack).contains(&pred[0]) {
+                    // Nothing learnt: the prediction stands, its uncertainty bounded.
+                    let grown = (0..n).any(|i| p[(i, i)] > self.kf_prior[(i, i)]);
+                    self.kf_p = if grown { self.kf_prior } else { p };
+                    for i in 0..n {
+                        self.x_hat[i] = pred[i];
+                    }
+                    return;
+                }
+                (Vector4::x(), pred[0].clamp(low, high), self.r_coarse)
+            }
+            _ => centre,
         };
-        self.x_hat = pred + lo * innov;
+        let s = c.dot(&(p * c)) + r;
+        let k = p * c / s;
+        let innov = z - c.dot(&pred);
+        let x = pred + k * innov;
+        // Joseph form: stays symmetric and positive however small r is.
+        let ikc = Matrix4::identity() - k * c.transpose();
+        let next = ikc * p * ikc.transpose() + k * k.transpose() * r;
+        // Back at the steady covariance (every period without an edge, once it has settled):
+        // take it exactly, so that a loop at rest is in the same state whichever period a
+        // setpoint arrives in (rounding would otherwise drift it, and runs would differ).
+        let scale = self.kf_p0.abs().max();
+        self.kf_p = if (next - self.kf_p0).abs().max() <= 1e-9 * scale {
+            self.kf_p0
+        } else {
+            next
+        };
+        for i in 0..n {
+            self.x_hat[i] = x[i];
+        }
     }
 
     /// One period with the reference known over the horizon: `future[i]` is the reference
@@ -714,6 +802,13 @@ impl Mpc {
         if !ok {
             return self.fallback(lim);
         }
+        // Clarabel's time limit reads a clock that keeps its set-up and every earlier solve's
+        // post-processing (clarabel 0.11): after some thousand periods each solve would stop
+        // at its first iteration, "MaxTime". Only this solve is to count.
+        if let Some(timers) = self.solver.timers.as_mut() {
+            timers.reset_timer("setup");
+            timers.reset_timer("post-process");
+        }
         self.solver.solve();
         let sol = &self.solver.solution;
         self.stats.solves += 1;
@@ -764,12 +859,28 @@ impl Mpc {
         self.encoder = None;
         self.v_prev = 0.0;
         self.initialised = false;
+        self.kf_p = self.kf_p0;
+        self.count_deg = None;
         self.plan.clear();
         self.plan_age = 0;
     }
 
-    /// Another source applies `u_applied`: keep the estimator running on it, so the first
-    /// own plan starts from the true state and load.
+    /// Take control from another source. The estimator is current when [`Mpc::track`] ran
+    /// every period before (the input it last saw is the one applied, which the next
+    /// prediction needs): only the old plan goes. A filter that never ran starts at the
+    /// measurement with `u_applied`.
+    pub fn take_over(&mut self, u_applied: f64, measurement: f64) {
+        if self.initialised {
+            self.plan.clear();
+            self.plan_age = 0;
+        } else {
+            self.track(u_applied, measurement);
+        }
+    }
+
+    /// Another source applied `u_applied` this period: run the estimator on it, so the
+    /// first own plan starts from the true state and load. Call it every period the loop is
+    /// not in control; a filter that misses periods falls behind the axis.
     pub fn track(&mut self, u_applied: f64, measurement: f64) {
         if measurement.is_finite() {
             self.observe(measurement);
@@ -912,9 +1023,16 @@ mod tests {
         );
     }
 
-    /// Peak velocity deviation (deg/s) after a −35 kHz load at 10 deg/s, the loop on whole
-    /// counts from an encoder that does or does not time its edges.
-    fn load_peak_on_counts(edge_timing: bool) -> f64 {
+    /// The velocity loop on whole counts from an encoder that does or does not time its
+    /// edges, `periods` of 10 ms at reference `r`, a load `load(k)` Hz in period `k`. `each`
+    /// sees every period's command and the controller, then every 1 ms plant state after it.
+    fn on_counts(
+        r: f64,
+        periods: u32,
+        edge_timing: bool,
+        load: impl Fn(u32) -> f64,
+        mut each: impl FnMut(u32, f64, &Mpc, &mut dyn Iterator<Item = (f64, f64)>),
+    ) {
         use crate::encoder::EncoderTracker;
         use crate::plant::{AxisPlant, EdgeTimer};
         let q = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
@@ -934,25 +1052,152 @@ mod tests {
         let dt = 0.001;
         let mut plant = AxisPlant::new(&s.model, dt, 350_000.0).expect("plant");
         let (mut edges, mut tracker) = (EdgeTimer::new(q), EncoderTracker::new(q, 0.01));
-        let mut peak: f64 = 0.0;
-        for k in 0..300 {
+        for k in 0..periods {
             let tk = f64::from(k) * 0.01;
             let counts = (plant.position() / q).round() as i64;
             let est = tracker.update(counts, 1, edges.age(tk).filter(|_| edge_timing));
             c.set_encoder_angle(est.angle);
-            let u = c.update(10.0, est.velocity_deg_s);
-            let load = if k >= 150 { -35_000.0 } else { 0.0 };
+            let u = c.update(r, est.velocity_deg_s);
+            let d = load(k);
+            let mut after = Vec::with_capacity(10);
             for j in 0..10 {
                 let before = (plant.position(), plant.velocity());
-                plant.step(u, load);
-                let after = (plant.position(), plant.velocity());
-                edges.advance(tk + f64::from(j) * dt, dt, before, after);
-                if k >= 150 {
-                    peak = peak.max((after.1 - 10.0).abs());
+                plant.step(u, d);
+                let now = (plant.position(), plant.velocity());
+                edges.advance(tk + f64::from(j) * dt, dt, before, now);
+                after.push(now);
+            }
+            each(k, u, &c, &mut after.into_iter());
+        }
+    }
+
+    /// Peak velocity deviation (deg/s) after a −35 kHz load at 10 deg/s.
+    fn load_peak_on_counts(edge_timing: bool) -> f64 {
+        let mut peak: f64 = 0.0;
+        let load = |k| if k >= 150 { -35_000.0 } else { 0.0 };
+        on_counts(10.0, 300, edge_timing, load, |k, _, _, states| {
+            if k >= 150 {
+                peak = states.fold(peak, |p, (_, v)| p.max((v - 10.0).abs()));
+            }
+        });
+        peak
+    }
+
+    /// Holding `v` deg/s for 5 s, from the first second on: velocity error RMS (deg/s), peak
+    /// |u| and peak |estimated load| (Hz).
+    fn hold_on_counts(v: f64, edge_timing: bool) -> (f64, f64, f64) {
+        let (mut se, mut n, mut umax, mut dmax) = (0.0, 0.0, 0.0f64, 0.0f64);
+        on_counts(
+            v,
+            500,
+            edge_timing,
+            |_| 0.0,
+            |k, u, c, states| {
+                if k > 100 {
+                    umax = umax.max(u.abs());
+                    dmax = dmax.max(c.load_estimate_hz().abs());
+                    for (_, w) in states {
+                        se += (w - v).powi(2);
+                        n += 1.0;
+                    }
                 }
+            },
+        );
+        ((se / n).sqrt(), umax, dmax)
+    }
+
+    /// A loop at rest is in the same state whichever period its step comes in: the same
+    /// commands follow, to the last bit (the bus tests' runs are compared whole).
+    #[test]
+    fn the_response_does_not_depend_on_how_long_the_loop_was_idle() {
+        let q = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
+        let s = MpcSetup {
+            measurement: OutputSampling::PeriodAverage,
+            measurement_std: q / 12f64.sqrt(),
+            timed_std: Some(0.01 * q),
+            ..setup(LoopKind::Velocity)
+        };
+        let run = |idle: usize| {
+            let mut c = Mpc::new(s, tuning()).expect("design");
+            for _ in 0..idle {
+                c.set_encoder_angle(EncoderAngle {
+                    angle_deg: 0.0,
+                    edge: None,
+                });
+                c.track(0.0, 0.0);
+            }
+            let mut out = Vec::new();
+            for k in 0..50 {
+                c.set_encoder_angle(EncoderAngle {
+                    angle_deg: 0.0,
+                    edge: None,
+                });
+                out.push(c.update(if k > 0 { 10.0 } else { 0.0 }, 0.0));
+            }
+            out
+        };
+        assert_eq!(run(5), run(500));
+    }
+
+    /// A real-time loop solves under its deadline for as long as it runs. (Clarabel 0.11
+    /// kept its set-up and every earlier solve's post-processing on the clock its time limit
+    /// reads: after a few thousand periods every solve ended "MaxTime", and the loop fell
+    /// back to commanding zero in the middle of a GOTO.)
+    #[test]
+    fn a_real_time_loop_keeps_solving_after_many_periods() {
+        let s = MpcSetup {
+            realtime: true,
+            ..setup(LoopKind::Velocity)
+        };
+        let t = MpcTuning {
+            time_limit_s: 0.005,
+            ..tuning()
+        };
+        let mut c = Mpc::new(s, t).expect("design");
+        let mut plant = crate::plant::AxisPlant::new(&s.model, 0.001, 350_000.0).expect("plant");
+        let periods = 30_000;
+        for k in 0..periods {
+            let r = if (k / 500) % 2 == 0 { 1.0 } else { -1.0 };
+            let u = c.update(r, plant.velocity());
+            for _ in 0..10 {
+                plant.step(u, 0.0);
             }
         }
-        peak
+        let st = c.stats();
+        eprintln!(
+            "{} solves, {} fallbacks; the last: {} iterations, {:.6} s on the solver's clock",
+            st.solves, st.fallbacks, st.last_iterations, st.last_solve_s
+        );
+        // A preempted solve on a loaded machine may miss its 5 ms; thousands in a row is the bug.
+        assert!(st.fallbacks < periods / 100, "{st:?}");
+        // A solve of a few iterations takes tens of µs: the clock holds this solve alone.
+        assert!(st.last_solve_s < 0.002, "{st:?}");
+    }
+
+    /// A GOTO's final approach and a meridian hand-over ask the velocity loop for rates far
+    /// below a count per period. With edge times the filter holds them: exactly from a count
+    /// every third period up, and without running away below (where an edge comes every
+    /// few seconds, the axis pulses about the rate). It once ran away there, ±350 kHz: the
+    /// steady gain of exact edges every period applied to an edge after many coarse samples.
+    #[test]
+    fn slow_rates_are_held_on_edge_timed_counts() {
+        for v in [0.004, 0.01, 0.05, -0.05, 0.1, 0.2, 0.36, -0.36, 1.0, 10.0] {
+            let (rms, umax, dmax) = hold_on_counts(v, true);
+            eprintln!("{v} deg/s: rms {rms:.4} deg/s, |u| ≤ {umax:.0} Hz, |load| ≤ {dmax:.0} Hz");
+            if v.abs() >= 0.1 {
+                assert!(rms < 1e-3 * v.abs().max(1.0), "{v}: rms {rms}");
+            } else {
+                assert!(rms < 0.12 && umax < 150_000.0, "{v}: rms {rms}, |u| {umax}");
+            }
+        }
+        // Counts alone: noisier, never unstable.
+        for v in [0.01, 0.1, 1.0] {
+            let (rms, umax, _) = hold_on_counts(v, false);
+            assert!(
+                rms < 0.1 && umax < 100_000.0,
+                "counts only {v}: rms {rms}, |u| {umax}"
+            );
+        }
     }
 
     /// The measurement is the limit: with edge times the load step stays inside Table 1's 5 %;

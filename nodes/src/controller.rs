@@ -6,8 +6,8 @@
 //!   cycle until the fault is cleared. Supervision arms once each peer has been heard.
 //! * E-stop latches `EStopped` until a clear; setpoints are refused meanwhile (and logged).
 //! * Setpoints are validated against the configured limits before they are used.
-//! * Changing mode or starting from idle is bumpless: the new loop takes over from the command
-//!   being applied.
+//! * Changing mode or starting from idle is bumpless: the loop not in control follows the
+//!   axis every cycle under the command being applied, and takes over from it.
 
 use std::time::Duration;
 
@@ -266,7 +266,17 @@ impl AxisController {
         let u = if self.state == AxisState::Running && drive_ready {
             let (mode, sp) = (self.mode, self.setpoint);
             let ym = self.measured(mode);
-            self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym))
+            let u = self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym));
+            // The loop not in control follows the axis under this command, so that it takes
+            // over from the present state (an MPC's filter left behind at the last hand-over
+            // would plan a GOTO's final approach against a load that is not there).
+            let (yv, yp) = (self.velocity_deg_s, self.position_deg);
+            match mode {
+                SetpointMode::Velocity => self.node.position.track(u, yp, yp),
+                SetpointMode::Position => self.node.velocity.track(u, yv, yv),
+                SetpointMode::Stop => {}
+            }
+            u
         } else {
             // Not driving: keep every loop ready for a bumpless start from 0.
             let (yv, yp) = (self.velocity_deg_s, self.position_deg);
@@ -321,7 +331,7 @@ impl AxisController {
             // step, as it would on a running loop.
             let (u, ym) = (self.mean_u, self.measured(mode));
             if let Some(c) = self.loop_for(mode) {
-                c.track(u, ym, ym);
+                c.take_over(u, ym, ym);
             }
         }
         self.mode = mode;

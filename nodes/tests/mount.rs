@@ -8,6 +8,8 @@ use std::time::Duration;
 
 use common::*;
 use torus_control::astro::{self, Star, Utc};
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::Controller;
 use torus_control::mount::{AxisAngles, AxisZone, separation_arcsec};
 use torus_control::plant::MeasurementConfig;
 use torus_control::pointing::{PointingModel, PointingTerms};
@@ -59,12 +61,25 @@ impl Telescope {
         pointing_file: Option<std::path::PathBuf>,
         settings_file: Option<std::path::PathBuf>,
     ) -> Self {
+        Self::start_laws(setup, pointing_file, settings_file, |a| {
+            pid(a, LoopKind::Velocity)
+        })
+        .await
+    }
+
+    /// With the velocity loops running `velocity` (the position loops their PID).
+    async fn start_laws(
+        setup: MountSetup,
+        pointing_file: Option<std::path::PathBuf>,
+        settings_file: Option<std::path::PathBuf>,
+        velocity: impl Fn(Axis) -> Controller,
+    ) -> Self {
         let ids = NodeIds::default();
         let meas = MeasurementConfig {
             quantise: true,
             ..Default::default()
         };
-        let sys = spawn(setup_measured(stepped(), false, meas));
+        let sys = spawn(setup_laws(stepped(), false, meas, velocity));
         let (stop, mut rx) = tokio::sync::watch::channel(false);
         let node = MountNode {
             id: ids.mount,
@@ -164,6 +179,12 @@ impl Telescope {
         }
     }
 
+    /// SYNCs until the mount reports `state` (None after `max` cycles).
+    async fn until_state(&mut self, max: u32, state: TelescopeState) -> Option<u32> {
+        self.until(max, |m| state_of(m).is_some_and(|s| s.0 == state))
+            .await
+    }
+
     /// SYNCs until a status matches (None after `max` cycles).
     async fn until(&mut self, max: u32, pred: impl Fn(&Message) -> bool) -> Option<u32> {
         self.tool
@@ -259,9 +280,7 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
     // East of the meridian: pier side west.
     assert_eq!(pier_side, PierSideCode::West);
     let slew_cycles = scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking after the slew");
     let slewed = f64::from(slew_cycles) * 0.01;
@@ -354,6 +373,84 @@ async fn goto_a_star_then_ten_minutes_of_sidereal_tracking() {
     );
 }
 
+/// Rigel (Hipparcos, ICRS): 18° south and 10 min of RA west of Betelgeuse, same pier side.
+const RIGEL: (f64, f64) = (5.242_298, -8.201_638);
+
+/// A GOTO, 30 s of tracking, a second GOTO: how long the second slew takes (s, from the
+/// command to tracking, and what the mount planned), and how far from the target the mount
+/// reports it points as tracking starts and the true pointing is 20 s later (arcsec). The
+/// second GOTO is the one that matters: its velocity loops take over from the position
+/// loops that were tracking, as in every session after the first target.
+async fn goto_from_tracking(velocity: impl Fn(Axis) -> Controller) -> (f64, f64, f64, f64) {
+    let mut scope = Telescope::start_laws(mount(), None, None, velocity).await;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
+    scope
+        .until_state(20_000, TelescopeState::Tracking)
+        .await
+        .expect("tracking after the first slew");
+    scope.tool.wait_syncs(3_000, LONG).await.expect("SYNC");
+    scope.goto(RIGEL.0, RIGEL.1).await;
+    let st = scope
+        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing))
+        .await;
+    let Message::TelescopeStatus {
+        time_to_target_s, ..
+    } = st
+    else {
+        unreachable!()
+    };
+    let cycles = scope
+        .until_state(20_000, TelescopeState::Tracking)
+        .await
+        .expect("tracking after the second slew");
+    let slewed = f64::from(cycles) * 0.01;
+    let (ra, dec) = scope.reported_position().await;
+    let reported = separation_arcsec(
+        (f64::from(ra) * 15.0, f64::from(dec)),
+        (RIGEL.0 * 15.0, RIGEL.1),
+    );
+    scope.tool.wait_syncs(2_000, LONG).await.expect("SYNC");
+    let now = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    let truth = scope
+        .tracking_errors(Star::at(RIGEL.0, RIGEL.1), now.saturating_sub(100))
+        .into_iter()
+        .fold(0.0, f64::max);
+    let r = scope.shutdown().await;
+    assert_eq!((r.accepted, r.refused, r.targets_lost), (3, 0, 0), "{r:?}");
+    (slewed, f64::from(time_to_target_s), reported, truth)
+}
+
+/// Either velocity law the configuration offers lands a GOTO that starts from tracking: the
+/// slew takes what was planned plus the settling, and the mount points at the target within
+/// 16″ as it starts tracking. (The shipped velocity MPC once did not: its filter, idle while
+/// the position loop tracked, took the whole move since for one innovation, and at the final
+/// approach's rates, far below a count per period, it ran away.)
+#[tokio::test(start_paused = true)]
+async fn a_goto_from_tracking_lands_with_the_velocity_pid_and_the_velocity_mpc() {
+    for (law, velocity) in [
+        ("pid", pid as fn(Axis, LoopKind) -> Controller),
+        ("mpc", |a, _| mpc_velocity(a)),
+    ] {
+        let (slewed, planned, reported, truth) =
+            goto_from_tracking(|a| velocity(a, LoopKind::Velocity)).await;
+        eprintln!(
+            "velocity {law}: second GOTO {slewed:.2} s (planned {planned:.2} s); reported {reported:.1}″ from the target as tracking starts, true pointing within {truth:.1}″ 20 s later"
+        );
+        // The profile, then at most the mount's 8 s of settling through the velocity loop.
+        assert!(
+            slewed >= planned - 0.1 && slewed < planned + 8.5,
+            "{law}: slew {slewed} s, planned {planned} s"
+        );
+        assert!(
+            reported < 16.0,
+            "{law}: reported {reported}″ off as tracking starts"
+        );
+        // The position loop's PI pulls the rest in over its 28 s tail.
+        assert!(truth < 60.0, "{law}: truly {truth}″ off 20 s into tracking");
+    }
+}
+
 #[tokio::test(start_paused = true)]
 async fn unreachable_targets_are_refused_with_the_reason_and_nothing_moves() {
     // A collision zone around where Betelgeuse is at the epoch (pier side west).
@@ -432,16 +529,12 @@ async fn tracking_flips_at_the_meridian_limit_and_parks() {
         "{st:?}"
     );
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking");
     // The flip: about 7 minutes after the epoch, the mount changes sides and tracks on.
     let flip = scope
-        .until(60_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Flipping)
-        })
+        .until_state(60_000, TelescopeState::Flipping)
         .await
         .expect("flip");
     let st = scope.status().await;
@@ -465,9 +558,7 @@ async fn tracking_flips_at_the_meridian_limit_and_parks() {
         .await;
     assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Parking));
     scope
-        .until(30_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Parked)
-        })
+        .until_state(30_000, TelescopeState::Parked)
         .await
         .expect("parked");
     scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
@@ -522,9 +613,7 @@ async fn a_parked_mount_keeps_the_axes_and_a_direct_setpoint_takes_them_over_oth
     scope.command(TelescopeCommandKind::Unpark).await;
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
-        .until(50, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing)
-        })
+        .until_state(50, TelescopeState::Slewing)
         .await
         .expect("slewing");
     scope.tool.send(direct(0.0)).await;
@@ -602,9 +691,7 @@ async fn goto_and_solve(
         .await
         .expect("slewing");
     scope
-        .until(30_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(30_000, TelescopeState::Tracking)
         .await
         .expect("tracking after the GOTO");
     // Past the acquisition transient (the position loop's PI tail, tens of arcseconds for
@@ -783,9 +870,7 @@ async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
     assert_eq!(state_of(&st).map(|s| s.1), Some(RefusalCode::NotTracking));
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking");
     scope.tool.send(guide(GuideDirection::North, 0)).await;
@@ -910,9 +995,7 @@ async fn manual_moves_alt_az_slews_and_home() {
     scope.command(TelescopeCommandKind::Unpark).await;
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking");
     scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
@@ -933,9 +1016,7 @@ async fn manual_moves_alt_az_slews_and_home() {
     let (_, dec_mid, _) = true_axes(&scope).to_hadec();
     scope.tool.send(mv(TelescopeAxis::Declination, 0.0)).await;
     let n = scope
-        .until(3000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(3000, TelescopeState::Tracking)
         .await
         .expect("tracking after the move");
     let (_, dec_end, _) = true_axes(&scope).to_hadec();
@@ -1003,9 +1084,7 @@ async fn manual_moves_alt_az_slews_and_home() {
         .await;
     assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Slewing));
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped)
-        })
+        .until_state(20_000, TelescopeState::Stopped)
         .await
         .expect("stopped after the alt/az slew");
     // Where the mount says it points once stopped, as a client shows it (ConformU reads it
@@ -1035,15 +1114,11 @@ async fn manual_moves_alt_az_slews_and_home() {
     // Home: the power-up pose, stopped (not parked).
     scope.command(TelescopeCommandKind::Home).await;
     scope
-        .until(100, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing)
-        })
+        .until_state(100, TelescopeState::Slewing)
         .await
         .expect("slewing home");
     scope
-        .until(30_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Stopped)
-        })
+        .until_state(30_000, TelescopeState::Stopped)
         .await
         .expect("home");
     scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
@@ -1153,9 +1228,7 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
     assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Stopped));
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking");
     scope.tool.wait_syncs(12_000, LONG).await.expect("SYNC");
@@ -1229,9 +1302,7 @@ async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
     scope.command(TelescopeCommandKind::Unpark).await;
     scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
     scope
-        .until(20_000, |m| {
-            state_of(m).is_some_and(|s| s.0 == TelescopeState::Tracking)
-        })
+        .until_state(20_000, TelescopeState::Tracking)
         .await
         .expect("tracking after the slew");
     scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");

@@ -65,6 +65,9 @@ impl<C: LoopController> LoopController for TimedUpdates<C> {
     fn track(&mut self, u_applied: f64, reference: f64, measurement: f64) {
         self.inner.track(u_applied, reference, measurement)
     }
+    fn take_over(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        self.inner.take_over(u_applied, reference, measurement)
+    }
     fn kind(&self) -> ControllerKind {
         self.inner.kind()
     }

@@ -4,8 +4,10 @@
 use std::time::Duration;
 
 use torus_control::axis::{Axis, AxisModel, LoopKind};
-use torus_control::controller::Controller;
+use torus_control::build::{self, LoopBuild, LoopLaws, PidLaw, SfLaw};
+use torus_control::controller::{Controller, ControllerKind};
 use torus_control::design::{self, Discretisation};
+use torus_control::mpc::MpcTuning;
 use torus_control::paper;
 use torus_control::pid::{AntiWindup, DerivativeOn, PidOptions};
 use torus_control::plant::MeasurementConfig;
@@ -56,6 +58,50 @@ pub fn pid(axis: Axis, lp: LoopKind) -> Controller {
     .0
 }
 
+/// The shipped velocity MPC (config/torus.toml's tuning) as a node runs it: on encoder counts
+/// with edge times (no solve deadline: the paused clock's tests are the same on any machine).
+pub fn mpc_velocity(axis: Axis) -> Controller {
+    let b = LoopBuild {
+        axis,
+        lp: LoopKind::Velocity,
+        kind: ControllerKind::Mpc,
+        period_s: TS,
+        discretisation: Discretisation::PoleMatched,
+        u_limit: paper::U_LIMIT_HZ,
+        measurement: MeasurementConfig {
+            quantise: true,
+            ..Default::default()
+        },
+        realtime: false,
+    };
+    let laws = LoopLaws {
+        model: AxisModel::paper(axis),
+        pid: PidLaw {
+            gains: paper::pid_gains(axis, LoopKind::Velocity),
+            derivative_on: DerivativeOn::Error,
+            anti_windup: AntiWindup::BackCalculation { tt: None },
+            setpoint_weight: 1.0,
+        },
+        sf: SfLaw {
+            k1: Vec::new(),
+            k2: 0.0,
+            observer_speed: 4.0,
+        },
+        mpc: MpcTuning {
+            horizon: 40,
+            moves: 8,
+            output_weight: 1.0,
+            input_weight: 0.01,
+            rate_weight: 0.1,
+            rate_limit_hz_s: None,
+            load_drift_hz: 1500.0,
+            max_iter: 50,
+            time_limit_s: 0.005,
+        },
+    };
+    build::controller(&b, &laws).expect("mpc design").0
+}
+
 pub fn limits() -> AxisLimits {
     AxisLimits {
         max_velocity_deg_s: 20.0,
@@ -77,6 +123,16 @@ pub fn setup(sync_mode: SyncMode, wall_clock: bool) -> Setup {
 
 /// [`setup`] with the simulated encoder's measurement model given.
 pub fn setup_measured(sync_mode: SyncMode, wall_clock: bool, meas: MeasurementConfig) -> Setup {
+    setup_laws(sync_mode, wall_clock, meas, |a| pid(a, LoopKind::Velocity))
+}
+
+/// [`setup_measured`] with the velocity loops' law given (the position loops run the PID).
+pub fn setup_laws(
+    sync_mode: SyncMode,
+    wall_clock: bool,
+    meas: MeasurementConfig,
+    velocity: impl Fn(Axis) -> Controller,
+) -> Setup {
     let ids = NodeIds::default();
     let plant = PlantSim::new(
         [
@@ -93,7 +149,7 @@ pub fn setup_measured(sync_mode: SyncMode, wall_clock: bool, meas: MeasurementCo
     let axis = |a: Axis, ids| AxisPlan {
         ids,
         run_controller: true,
-        velocity: pid(a, LoopKind::Velocity),
+        velocity: velocity(a),
         position: pid(a, LoopKind::Position),
         limits: limits(),
     };
