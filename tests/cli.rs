@@ -80,6 +80,28 @@ fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
     }
 }
 
+/// What ships meets the specification: the shipped configuration's law on each loop (the MPC
+/// on the velocity loops, the PID on the position loops), through the node stack on whole
+/// encoder counts, meets Table 1 in all 8 scenarios.
+#[test]
+fn the_shipped_laws_meet_table_1_on_every_loop_over_the_bus() {
+    let v = json(&["paper", "--controller", "configured", "--bus", "--json"]);
+    let rows = v["scenarios"].as_array().expect("scenarios");
+    assert_eq!(rows.len(), 8);
+    for r in rows {
+        let law = if r["loop"] == "velocity" {
+            "mpc"
+        } else {
+            "pid"
+        };
+        assert_eq!(r["controller"], law, "{r}");
+        for k in ["tss", "overshoot", "ess"] {
+            assert_eq!(r["meets"][k], true, "meets.{k}: {r}");
+        }
+        assert!(r["u_max_hz"].as_f64().expect("u_max") <= 350_000.0, "{r}");
+    }
+}
+
 /// Counts only (`edge_timing = false`, like the sysfs counter backend): the velocity loops'
 /// load steps cannot meet Table 1 for any causal controller. With whole counts every 10 ms a
 /// load is seen two periods late at the earliest, and the smallest peak deviation possible is

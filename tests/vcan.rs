@@ -76,7 +76,8 @@ impl Stack {
         Self::with_law(iface, port, ControllerKind::Pid)
     }
 
-    /// Every loop runs `law` (the shipped config runs PID).
+    /// Every loop runs `law` (the shipped config runs the MPC on the velocity loops and the
+    /// PID on the position loops; these tests are about the bus, so they choose one law).
     fn with_law(iface: &str, port: u16, law: ControllerKind) -> Self {
         let dir = tempfile::tempdir().expect("tempdir");
         let shipped =
@@ -89,6 +90,10 @@ impl Stack {
             )
             .replace(
                 "controller = \"pid\"",
+                &format!("controller = \"{}\"", law.name()),
+            )
+            .replace(
+                "controller = \"mpc\"",
                 &format!("controller = \"{}\"", law.name()),
             );
         assert_ne!(cfg, shipped, "plant_link line not found in config");

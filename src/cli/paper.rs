@@ -25,6 +25,8 @@ pub(crate) enum ControllerChoice {
     /// The paper's two laws only.
     Paper,
     All,
+    /// The law the configuration runs on each loop (`[axis.*.*] controller`).
+    Configured,
 }
 
 #[derive(Args)]
@@ -48,13 +50,26 @@ pub(crate) struct PaperArgs {
 }
 
 pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
-    let kinds: &[ControllerKind] = match a.controller {
-        ControllerChoice::Pid => &[ControllerKind::Pid],
-        ControllerChoice::Sf => &[ControllerKind::StateFeedback],
-        ControllerChoice::Mpc => &[ControllerKind::Mpc],
-        ControllerChoice::Paper => &ControllerKind::PAPER,
-        ControllerChoice::All => &ControllerKind::ALL,
+    // `None`: each loop's configured law.
+    let kinds: &[Option<ControllerKind>] = match a.controller {
+        ControllerChoice::Pid => &[Some(ControllerKind::Pid)],
+        ControllerChoice::Sf => &[Some(ControllerKind::StateFeedback)],
+        ControllerChoice::Mpc => &[Some(ControllerKind::Mpc)],
+        ControllerChoice::Paper => &[
+            Some(ControllerKind::Pid),
+            Some(ControllerKind::StateFeedback),
+        ],
+        ControllerChoice::All => &[
+            Some(ControllerKind::Pid),
+            Some(ControllerKind::StateFeedback),
+            Some(ControllerKind::Mpc),
+        ],
+        ControllerChoice::Configured => &[None],
     };
+    let law = |kind: Option<ControllerKind>, axis: Axis, lp: LoopKind| {
+        kind.unwrap_or_else(|| cfg.axis(axis).loop_config(lp).controller)
+    };
+    let name = |kind: Option<ControllerKind>| kind.map_or("as configured", |k| k.name());
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -65,7 +80,11 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {
                     if progress {
-                        eprint!("\rover the bus: {kind} {lp} {}        ", test.name());
+                        eprint!(
+                            "\rover the bus: {} {lp} {}        ",
+                            name(kind),
+                            test.name()
+                        );
                     }
                     rows.extend(runtime()?.block_on(scenario_over_bus(cfg, lp, kind, test))?);
                 }
@@ -80,6 +99,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         for axis in Axis::ALL {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    let kind = law(kind, axis, lp);
                     let mut b = cfg.loop_build(axis, lp, kind);
                     apply_timing(&mut b, a.timing)?;
                     let run = report::run(cfg, &b, test, Overrides::default())?;
@@ -113,12 +133,19 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
     );
     print!("{}", report::table(&rows));
     for &kind in kinds {
-        let mine: Vec<_> = rows.iter().filter(|r| r.controller == kind).collect();
+        let mine: Vec<_> = rows
+            .iter()
+            .filter(|r| kind.is_none_or(|k| r.controller == k))
+            .collect();
         let met = mine
             .iter()
             .filter(|r| r.meets.is_some_and(|m| m.tss && m.overshoot && m.ess))
             .count();
-        println!("{kind}: meets Table 1 in {met} of {} scenarios", mine.len());
+        println!(
+            "{}: meets Table 1 in {met} of {} scenarios",
+            name(kind),
+            mine.len()
+        );
     }
     println!("\n{}", report::requirements_footer());
     println!(
@@ -138,21 +165,24 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
 async fn scenario_over_bus(
     cfg: &TorusConfig,
     lp: LoopKind,
-    kind: ControllerKind,
+    kind: Option<ControllerKind>,
     test: TestKind,
 ) -> anyhow::Result<Vec<report::ScenarioRow>> {
     if test == TestKind::Sidereal {
         bail!("the sidereal test is not one of the paper's scenarios");
     }
     let mut cfg = cfg.clone();
-    for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
-        match lp {
-            LoopKind::Velocity => axis.velocity.controller = kind,
-            LoopKind::Position => axis.position.controller = kind,
+    if let Some(kind) = kind {
+        for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
+            match lp {
+                LoopKind::Velocity => axis.velocity.controller = kind,
+                LoopKind::Position => axis.position.controller = kind,
+            }
         }
     }
     let ts = cfg.control.period_s;
     let specs = Axis::ALL.map(|axis| {
+        let kind = cfg.axis(axis).loop_config(lp).controller;
         let b = cfg.loop_build(axis, lp, kind);
         let mut spec = cfg.scenario(&b, test);
         spec.substeps = 1;
