@@ -14,8 +14,12 @@
 //!   optimal. The measurement noise is the sensor's (`MpcSetup::measurement_std`): ½-count
 //!   quantisation for the encoder, or the simulation's noise. When the encoder timed an edge
 //!   since the last sample, the filter measures the edge's angle, exact, at its time
-//!   (θ − aω + ½a²ω̇ for an edge `a` before the sample) with a second gain for
-//!   `MpcSetup::timed_std`: this is what lets the velocity loop see a load step in time.
+//!   (θ − aω + ½a²ω̇ for an edge `a` before the sample) to `MpcSetup::timed_std`: this is
+//!   what lets the velocity loop see a load step in time.
+//! * **Slow rates.** The filter runs its covariance every period, so an exact edge after many
+//!   coarse samples gets the gain its real uncertainty calls for; on a count it was on before,
+//!   a sample says only that the angle is still inside it (see `observe`). With one steady
+//!   gain for exact edges the loop ran away below a count per period.
 //! * **Cost** over `N` steps, input normalised by the drive limit `U` (`v = u/U`):
 //!   `Σ q (z − r)² + (x_N − x_ss)ᵀ P (x_N − x_ss) + Σ ρ (v − v_ss)² + Σ σ (v_j − v_{j−1})²`,
 //!   `P` the LQR Riccati solution (the unconstrained tail beyond `N`). Inputs are blocked:
