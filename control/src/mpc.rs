@@ -1027,6 +1027,20 @@ mod tests {
         );
     }
 
+    const GURLEY_COUNT_DEG: f64 = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
+
+    /// The velocity loop as a node runs it: measuring the encoder's angle, whole counts
+    /// (½-count uniform error), edges timed to a hundredth of a count.
+    fn counts_setup() -> MpcSetup {
+        let q = GURLEY_COUNT_DEG;
+        MpcSetup {
+            measurement: OutputSampling::PeriodAverage,
+            measurement_std: q / 12f64.sqrt(),
+            timed_std: Some(0.01 * q),
+            ..setup(LoopKind::Velocity)
+        }
+    }
+
     /// The velocity loop on whole counts from an encoder that does or does not time its
     /// edges, `periods` of 10 ms at reference `r`, a load `load(k)` Hz in period `k`. `each`
     /// sees every period's command and the controller, then every 1 ms plant state after it.
@@ -1039,13 +1053,7 @@ mod tests {
     ) {
         use crate::encoder::EncoderTracker;
         use crate::plant::{AxisPlant, EdgeTimer};
-        let q = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
-        let s = MpcSetup {
-            measurement: OutputSampling::PeriodAverage,
-            measurement_std: q / 12f64.sqrt(),
-            timed_std: Some(0.01 * q),
-            ..setup(LoopKind::Velocity)
-        };
+        let (q, s) = (GURLEY_COUNT_DEG, counts_setup());
         let t = MpcTuning {
             input_weight: 0.01,
             rate_weight: 0.1,
@@ -1114,13 +1122,7 @@ mod tests {
     /// commands follow, to the last bit (the bus tests' runs are compared whole).
     #[test]
     fn the_response_does_not_depend_on_how_long_the_loop_was_idle() {
-        let q = 360.0 / crate::plant::GURLEY_COUNTS_PER_REV;
-        let s = MpcSetup {
-            measurement: OutputSampling::PeriodAverage,
-            measurement_std: q / 12f64.sqrt(),
-            timed_std: Some(0.01 * q),
-            ..setup(LoopKind::Velocity)
-        };
+        let s = counts_setup();
         let run = |idle: usize| {
             let mut c = Mpc::new(s, tuning()).expect("design");
             for _ in 0..idle {

@@ -179,6 +179,15 @@ impl Telescope {
         }
     }
 
+    /// Unpark, GOTO `(ra_h, dec_deg)` and wait until the mount tracks it.
+    async fn unpark_and_track(&mut self, (ra_h, dec_deg): (f64, f64)) {
+        self.command(TelescopeCommandKind::Unpark).await;
+        self.goto(ra_h, dec_deg).await;
+        self.until_state(20_000, TelescopeState::Tracking)
+            .await
+            .expect("tracking after the slew");
+    }
+
     /// SYNCs until the mount reports `state` (None after `max` cycles).
     async fn until_state(&mut self, max: u32, state: TelescopeState) -> Option<u32> {
         self.until(max, |m| state_of(m).is_some_and(|s| s.0 == state))
@@ -383,12 +392,7 @@ const RIGEL: (f64, f64) = (5.242_298, -8.201_638);
 /// loops that were tracking, as in every session after the first target.
 async fn goto_from_tracking(velocity: impl Fn(Axis) -> Controller) -> (f64, f64, f64, f64) {
     let mut scope = Telescope::start_laws(mount(), None, None, velocity).await;
-    scope.command(TelescopeCommandKind::Unpark).await;
-    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
-    scope
-        .until_state(20_000, TelescopeState::Tracking)
-        .await
-        .expect("tracking after the first slew");
+    scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(3_000, LONG).await.expect("SYNC");
     scope.goto(RIGEL.0, RIGEL.1).await;
     let st = scope
@@ -992,12 +996,7 @@ async fn manual_moves_alt_az_slews_and_home() {
         axis,
         rate_deg_s,
     };
-    scope.command(TelescopeCommandKind::Unpark).await;
-    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
-    scope
-        .until_state(20_000, TelescopeState::Tracking)
-        .await
-        .expect("tracking");
+    scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
     // Out of range: refused, nothing moves.
     scope.tool.send(mv(TelescopeAxis::Declination, 50.0)).await;
@@ -1299,12 +1298,7 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
 async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
     let mut scope = Telescope::start(mount()).await;
     let node = NodeIds::default().mount;
-    scope.command(TelescopeCommandKind::Unpark).await;
-    scope.goto(BETELGEUSE.0, BETELGEUSE.1).await;
-    scope
-        .until_state(20_000, TelescopeState::Tracking)
-        .await
-        .expect("tracking after the slew");
+    scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
     let before = true_axes(&scope);
     // 60′ north of where it points.

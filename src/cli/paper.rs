@@ -51,20 +51,13 @@ pub(crate) struct PaperArgs {
 
 pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
     // `None`: each loop's configured law.
-    let kinds: &[Option<ControllerKind>] = match a.controller {
-        ControllerChoice::Pid => &[Some(ControllerKind::Pid)],
-        ControllerChoice::Sf => &[Some(ControllerKind::StateFeedback)],
-        ControllerChoice::Mpc => &[Some(ControllerKind::Mpc)],
-        ControllerChoice::Paper => &[
-            Some(ControllerKind::Pid),
-            Some(ControllerKind::StateFeedback),
-        ],
-        ControllerChoice::All => &[
-            Some(ControllerKind::Pid),
-            Some(ControllerKind::StateFeedback),
-            Some(ControllerKind::Mpc),
-        ],
-        ControllerChoice::Configured => &[None],
+    let kinds: Vec<Option<ControllerKind>> = match a.controller {
+        ControllerChoice::Pid => vec![Some(ControllerKind::Pid)],
+        ControllerChoice::Sf => vec![Some(ControllerKind::StateFeedback)],
+        ControllerChoice::Mpc => vec![Some(ControllerKind::Mpc)],
+        ControllerChoice::Paper => ControllerKind::PAPER.map(Some).to_vec(),
+        ControllerChoice::All => ControllerKind::ALL.map(Some).to_vec(),
+        ControllerChoice::Configured => vec![None],
     };
     let law = |kind: Option<ControllerKind>, axis: Axis, lp: LoopKind| {
         kind.unwrap_or_else(|| cfg.axis(axis).loop_config(lp).controller)
@@ -76,7 +69,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     if a.bus {
         let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
-        for &kind in kinds {
+        for &kind in &kinds {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {
                     if progress {
@@ -132,7 +125,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         }
     );
     print!("{}", report::table(&rows));
-    for &kind in kinds {
+    for &kind in &kinds {
         let mine: Vec<_> = rows
             .iter()
             .filter(|r| kind.is_none_or(|k| r.controller == k))
