@@ -1,6 +1,7 @@
 //! The `torus` command-line tool's library: configuration, reports and figures. The control
 //! mathematics lives in `torus-control`; this crate does the I/O around it.
 
+pub mod certs;
 pub mod clients;
 pub mod clock;
 pub mod config;

@@ -63,6 +63,8 @@ enum Command {
     Client(cli::client::ClientArgs),
     /// A Zenoh router for the observatory server (the zenoh library in router mode).
     Router(cli::router::RouterArgs),
+    /// The campus link's certificate authority and certificates (TLS, mutual TLS).
+    Certs(cli::certs::CertsArgs),
     /// ASCOM Alpaca telescope server (NINA, SharpCap, alpyca…), a Zenoh client of the bridge.
     Alpaca(cli::alpaca::AlpacaArgs),
     /// LX200 server (SkySafari, Stellarium, Cartes du Ciel, INDI's LX200 drivers) and
@@ -145,6 +147,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Can(a) => cli::can::run(&cfg()?, a),
         Command::Client(a) => cli::client::client(&cfg()?, a),
         Command::Router(a) => cli::router::run(a),
+        Command::Certs(a) => cli::certs::run(a),
         Command::Alpaca(a) => cli::alpaca::run(&cfg()?, a),
         Command::Lx200(a) => cli::lx200::run(&cfg()?, a),
         Command::Indi(a) => cli::indi::run(&cfg()?, a),

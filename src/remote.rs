@@ -137,6 +137,18 @@ pub async fn run_bridge<B: CanBus>(
 /// server. `file` carries authentication and access control.
 pub async fn run_router(listen: &[String], file: Option<&std::path::Path>) -> anyhow::Result<()> {
     let zc = torus_bridge::zenoh_config("router", listen, &[], file)?;
+    let listen: Vec<String> = zc
+        .get_json("listen/endpoints")
+        .ok()
+        .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+        .map(|v| endpoint_list(&v))
+        .unwrap_or_default();
+    for e in listen.iter().filter(|e| plain_off_loopback(e)) {
+        tracing::warn!(endpoint = %e, "plain TCP off loopback: telemetry, setpoints and commands travel in the clear");
+        eprintln!(
+            "warning: {e} is plain TCP off loopback: anyone on the path reads and injects traffic (use tls/…, see the README's security section)"
+        );
+    }
     let session = torus_bridge::open(zc)
         .await
         .context("starting the router")?;
@@ -147,33 +159,60 @@ pub async fn run_router(listen: &[String], file: Option<&std::path::Path>) -> an
     Ok(())
 }
 
-/// How a client reaches the mount.
-#[derive(Debug, Clone)]
-pub struct ClientOptions {
-    pub connect: Vec<String>,
-    pub prefix: String,
-    pub user: Option<String>,
-    pub password: Option<String>,
+/// The endpoints of a `listen/endpoints` value: a list, or a map of lists per mode.
+fn endpoint_list(v: &serde_json::Value) -> Vec<String> {
+    match v {
+        serde_json::Value::String(s) => vec![s.clone()],
+        serde_json::Value::Array(a) => a.iter().flat_map(endpoint_list).collect(),
+        serde_json::Value::Object(m) => m.get("router").map(endpoint_list).unwrap_or_default(),
+        _ => vec![],
+    }
 }
 
-/// A password from a file only its owner may read (a command line is visible to every local
-/// user): the file's first line, trimmed.
-pub fn password_file(path: &std::path::Path) -> anyhow::Result<String> {
+/// A TCP endpoint reachable from other machines (anything but 127.0.0.0/8, ::1, localhost).
+pub fn plain_off_loopback(endpoint: &str) -> bool {
+    let Some(addr) = endpoint.strip_prefix("tcp/") else {
+        return false;
+    };
+    let host = addr.split('#').next().unwrap_or(addr);
+    let host = match host.rsplit_once(':') {
+        Some((h, _)) => h.trim_start_matches('[').trim_end_matches(']'),
+        None => host,
+    };
+    match host.parse::<std::net::IpAddr>() {
+        Ok(ip) => !ip.is_loopback(),
+        Err(_) => host != "localhost",
+    }
+}
+
+/// How a client reaches the mount: the bridge's link options (endpoints, prefix, user, TLS).
+pub use torus_bridge::LinkOptions as ClientOptions;
+
+/// Check that a secret file (a password, a private key) exists and only its owner may read it.
+pub fn private_file(path: &std::path::Path, what: &str) -> anyhow::Result<()> {
+    let meta = std::fs::metadata(path).with_context(|| format!("{what} {}", path.display()))?;
+    if !meta.is_file() {
+        bail!("{what} {}: not a file", path.display());
+    }
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(path)
-            .with_context(|| format!("--password-file {}", path.display()))?
-            .permissions()
-            .mode();
+        let mode = meta.permissions().mode();
         if mode & 0o077 != 0 {
             bail!(
-                "--password-file {}: mode {:o}: others can read the password; chmod 600 it",
+                "{what} {}: mode {:o}: others can read it; chmod 600 it",
                 path.display(),
                 mode & 0o777
             );
         }
     }
+    Ok(())
+}
+
+/// A password from a file only its owner may read (a command line is visible to every local
+/// user): the file's first line, trimmed.
+pub fn password_file(path: &std::path::Path) -> anyhow::Result<String> {
+    private_file(path, "--password-file")?;
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--password-file {}", path.display()))?;
     let password = text.lines().next().unwrap_or("").trim().to_string();
@@ -195,23 +234,19 @@ pub fn password(
 }
 
 pub(crate) async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
-    if o.connect.is_empty() {
-        bail!("--connect tcp/HOST:PORT is required (the bridge, or the observatory router)");
-    }
-    let mut zc = torus_bridge::zenoh_config("client", &[], &o.connect, None)?;
-    match (&o.user, &o.password) {
-        (Some(u), Some(p)) => {
-            zc.insert_json5("transport/auth/usrpwd/user", &serde_json::to_string(u)?)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            zc.insert_json5("transport/auth/usrpwd/password", &serde_json::to_string(p)?)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-        }
-        (None, None) => {}
-        _ => bail!("--user and --password go together"),
-    }
-    torus_bridge::open(zc)
-        .await
-        .with_context(|| format!("connecting to {:?}", o.connect))
+    let zc = torus_bridge::client_config(o)?;
+    torus_bridge::open(zc).await.with_context(|| {
+        let tls = o.connect.iter().any(|e| e.starts_with("tls/"));
+        format!(
+            "connecting to {:?}{}",
+            o.connect,
+            if tls {
+                " (over TLS the router takes only certificates its CA signed and that have not expired: --zenoh-ca, --zenoh-cert, --zenoh-key; its log says which check failed)"
+            } else {
+                ""
+            }
+        )
+    })
 }
 
 /// `torus client setpoint`: one setpoint, then the bridge's verdict from `mount/status`.
@@ -623,8 +658,7 @@ pub async fn bench_bridge(
     let o = ClientOptions {
         connect: vec![ep],
         prefix: cfg.bridge.prefix.clone(),
-        user: None,
-        password: None,
+        ..Default::default()
     };
     // Send instants by cycle, shared with the subscribers' callbacks.
     let sent: std::sync::Arc<std::sync::Mutex<std::collections::HashMap<u32, std::time::Instant>>> =
@@ -742,10 +776,9 @@ async fn bench_web_readers(
 ) -> anyhow::Result<Vec<tokio::task::JoinHandle<()>>> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let link = torus_bridge::MountLink::connect(&torus_bridge::LinkOptions {
-        connect: o.connect.clone(),
-        prefix: o.prefix.clone(),
         user: None,
         password: None,
+        ..o.clone()
     })
     .await?;
     let web = std::sync::Arc::new(torus_gateway::web::WebServer::new(

@@ -4,6 +4,8 @@
 //!   mount (stack + bridge) ── 10.77.1.0/24 ── server (router) ── 10.77.2.0/24 ── campus (client)
 //! ```
 //!
+//! The link is the shipped one: the router's TLS door with mutual TLS, certificates from
+//! `torus certs`, the bridge and the campus client each with their own certificate and user.
 //! Telemetry reaches the campus client through the router; cutting the campus link leaves the
 //! control loop's figures exactly as in a run without any network; when the link returns,
 //! telemetry resumes to the same client without restarting anything. Needs root (`ip netns`);
@@ -14,7 +16,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{spawn_until, tolerant_config};
+use common::{bridge_tls_file, campus_pki, campus_router_file, spawn_until, tolerant_config};
 
 use serde_json::Value;
 
@@ -143,21 +145,37 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
     assert!(base.status.success());
     let base: Value = serde_json::from_slice(&base.stdout).expect("baseline json");
 
-    // Server: the router. Mount: the stack in real time, its bridge a client of the router.
-    // Campus clients need the router up (the bridge does not: it retries).
+    // Server: the router, as shipped (TLS on 7448 for both its subnets, plain TCP on its own
+    // loopback only). Mount: the stack in real time, its bridge a client of the router over
+    // TLS. Campus clients need the router up (the bridge does not: it retries).
+    let dir = tempfile::tempdir().expect("tempdir");
+    let tls = campus_pki(dir.path(), &["10.77.1.2", "10.77.2.2"]);
+    let router_file = campus_router_file(dir.path(), &tls, "tls/0.0.0.0:7448", 7447);
     let router = spawn_until(
-        in_ns(&server, &["router", "--listen", "tcp/0.0.0.0:7447"]),
+        in_ns(
+            &server,
+            &[
+                "router",
+                "--zenoh-config",
+                router_file.to_str().expect("utf8"),
+            ],
+        ),
         "router listening",
     );
-    let dir = tempfile::tempdir().expect("tempdir");
+    let bridge_file = bridge_tls_file(dir.path(), &tls);
     // A peer that connects to the router: it comes up without the router and keeps
     // retrying (a Zenoh client would refuse to start without one). Supervision is widened
     // beyond this host's scheduler stalls: the test is about the network.
     let cfg = tolerant_config()
         .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace("connect = []", "connect = [\"tcp/10.77.1.2:7447\"]");
+        .replace("connect = []", "connect = [\"tls/10.77.1.2:7448\"]")
+        .replace(
+            "# zenoh_config = \"config/zenoh/bridge.json5\"",
+            &format!("zenoh_config = {:?}", bridge_file.to_str().expect("utf8")),
+        );
     assert!(
-        cfg.contains("10.77.1.2")
+        cfg.contains("tls/10.77.1.2:7448")
+            && cfg.contains("bridge.json5")
             && cfg.contains("listen = []")
             && cfg.contains("driver_timeout_periods = 50")
             && cfg.contains("sync_loss_ms = 3000")
@@ -196,9 +214,15 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
             "--count",
             "4400",
             "--connect",
-            "tcp/10.77.2.2:7447",
+            "tls/10.77.2.2:7448",
+            "--user",
+            "observer",
         ],
     )
+    .env("TORUS_PASSWORD", "w-secret")
+    .env("TORUS_ZENOH_CA", tls.join("ca.pem"))
+    .env("TORUS_ZENOH_CERT", tls.join("observer.pem"))
+    .env("TORUS_ZENOH_KEY", tls.join("observer.key"))
     .stdout(std::fs::File::create(&watch_log).expect("watch log"))
     .stderr(Stdio::null())
     .spawn()

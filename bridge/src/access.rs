@@ -5,7 +5,9 @@
 //! The decision follows Zenoh's own (`policy_decision_point`): a deny rule that includes the
 //! key wins; otherwise the default permission if it is `allow`; otherwise an allow rule that
 //! includes the key. Subjects are matched by user name only; a subject that names no users
-//! (certificate names, interfaces) grants nobody here.
+//! grants nobody here, nor one that needs a certificate name: the sessions a gateway opens for
+//! the people it logs in show no certificate of theirs (the dashboard reaches the router over
+//! loopback TCP, where the shipped configuration lets the password decide).
 
 use std::path::{Path, PathBuf};
 
@@ -41,8 +43,11 @@ enum Permission {
 #[derive(Debug, Clone, Deserialize)]
 struct Subject {
     id: String,
+    /// Zenoh writes an absent list as null.
     #[serde(default)]
-    usernames: Vec<String>,
+    usernames: Option<Vec<String>>,
+    #[serde(default)]
+    cert_common_names: Option<Vec<String>>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -140,7 +145,9 @@ impl RouterAccess {
         let subjects: Vec<&str> = acl
             .subjects
             .iter()
-            .filter(|s| s.usernames.iter().any(|u| u == user))
+            .filter(|s| {
+                s.cert_common_names.is_none() && s.usernames.iter().flatten().any(|u| u == user)
+            })
             .map(|s| s.id.as_str())
             .collect();
         let rules = acl
@@ -219,6 +226,19 @@ mod tests {
         // Access control off: everyone who may connect may command.
         let off = RouterAccess::from_acl_json(r#"{"enabled": false}"#).expect("acl");
         assert!(off.may_command("guest", "torus"));
+    }
+
+    #[test]
+    fn a_subject_that_needs_a_certificate_grants_no_login() {
+        let json = r#"{
+            "enabled": true,
+            "rules": [{"id": "cmd", "messages": ["query", "put"], "flows": ["ingress"],
+                       "permission": "allow", "key_exprs": ["torus/mount/**"]}],
+            "subjects": [{"id": "campus", "cert_common_names": ["operator"], "usernames": ["alice"]}],
+            "policies": [{"rules": ["cmd"], "subjects": ["campus"]}]
+        }"#;
+        let a = RouterAccess::from_acl_json(json).expect("acl");
+        assert!(!a.may_command("alice", "torus"));
     }
 
     #[test]

@@ -26,7 +26,9 @@ mod core;
 pub mod link;
 pub use access::{AccessError, RouterAccess};
 pub use core::{BridgeCore, Out, REPLY_TIMEOUT};
-pub use link::{CommandLink, LinkError, LinkOptions, MountLink, MountView};
+pub use link::{
+    ClientTls, CommandLink, LinkError, LinkOptions, MountLink, MountView, client_config,
+};
 
 pub use zenoh;
 

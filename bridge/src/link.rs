@@ -3,6 +3,7 @@
 //! configuration documents. Every gateway (Alpaca, INDI, LX200, the dashboard) stands on this
 //! and holds no mount logic of its own.
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use tokio::sync::{broadcast, watch};
@@ -22,6 +23,12 @@ pub enum LinkError {
     NoEndpoint,
     #[error("--user and --password go together")]
     HalfCredentials,
+    #[error("--tls-cert and --tls-key go together (the client's certificate and its key)")]
+    HalfTlsIdentity,
+    #[error(
+        "{0}: TLS files are given but this endpoint is not tls/…: it would travel in the clear"
+    )]
+    TlsOnPlainEndpoint(String),
     #[error("zenoh: {0}")]
     Zenoh(String),
     #[error(
@@ -47,6 +54,17 @@ pub struct LinkOptions {
     pub prefix: String,
     pub user: Option<String>,
     pub password: Option<String>,
+    /// How to check the router over `tls/` endpoints, and the certificate to show it.
+    pub tls: Option<ClientTls>,
+}
+
+/// A client's TLS files (PEM): the CA that signed the router's certificate, and for mutual
+/// TLS this client's certificate and key (its identity in the router's access control).
+#[derive(Debug, Clone, Default)]
+pub struct ClientTls {
+    pub root_ca: PathBuf,
+    pub certificate: Option<PathBuf>,
+    pub private_key: Option<PathBuf>,
 }
 
 /// The telescope as last heard.
@@ -106,9 +124,6 @@ impl MountLink {
     /// Open the session and subscribe to the telescope's status and settings. Returns at once;
     /// the view fills as the bridge publishes (10 Hz status, settings every second).
     pub async fn connect(o: &LinkOptions) -> Result<Self, LinkError> {
-        if o.connect.is_empty() {
-            return Err(LinkError::NoEndpoint);
-        }
         let mut zc = client_config(o)?;
         // A gateway outlives the bridge's restarts: keep reconnecting in the background.
         for (k, v) in [
@@ -249,23 +264,53 @@ impl MountLink {
     }
 }
 
-/// A client session's configuration: the endpoints, and the user if there is one.
-fn client_config(o: &LinkOptions) -> Result<zenoh::Config, LinkError> {
+/// A client session's configuration: the endpoints, the user if there is one, and the TLS
+/// files if the link is TLS.
+pub fn client_config(o: &LinkOptions) -> Result<zenoh::Config, LinkError> {
+    if o.connect.is_empty() {
+        return Err(LinkError::NoEndpoint);
+    }
     let mut zc = crate::zenoh_config("client", &[], &o.connect, None).map_err(z)?;
+    let mut set = |k: &str, v: &str| -> Result<(), LinkError> {
+        zc.insert_json5(k, &serde_json::to_string(v).map_err(z)?)
+            .map_err(z)
+    };
     match (&o.user, &o.password) {
         (Some(u), Some(p)) => {
-            for (k, v) in [
-                ("transport/auth/usrpwd/user", u),
-                ("transport/auth/usrpwd/password", p),
-            ] {
-                zc.insert_json5(k, &serde_json::to_string(v).map_err(z)?)
-                    .map_err(z)?;
-            }
+            set("transport/auth/usrpwd/user", u)?;
+            set("transport/auth/usrpwd/password", p)?;
         }
         (None, None) => {}
         _ => return Err(LinkError::HalfCredentials),
     }
+    if let Some(t) = &o.tls {
+        // A CA given for a plain endpoint is a mistake that would leave the link open.
+        if let Some(plain) = o.connect.iter().find(|e| !e.starts_with("tls/")) {
+            return Err(LinkError::TlsOnPlainEndpoint(plain.clone()));
+        }
+        set(
+            "transport/link/tls/root_ca_certificate",
+            &path_str(&t.root_ca)?,
+        )?;
+        match (&t.certificate, &t.private_key) {
+            (Some(c), Some(k)) => {
+                set("transport/link/tls/connect_certificate", &path_str(c)?)?;
+                set("transport/link/tls/connect_private_key", &path_str(k)?)?;
+                // Zenoh presents a client certificate only when told mTLS is on.
+                zc.insert_json5("transport/link/tls/enable_mtls", "true")
+                    .map_err(z)?;
+            }
+            (None, None) => {}
+            _ => return Err(LinkError::HalfTlsIdentity),
+        }
+    }
     Ok(zc)
+}
+
+fn path_str(p: &std::path::Path) -> Result<String, LinkError> {
+    p.to_str()
+        .map(str::to_string)
+        .ok_or_else(|| z(format!("{}: not UTF-8", p.display())))
 }
 
 /// The telescope service on `session`: send `cmd`, return the mount's verdict.
@@ -306,9 +351,6 @@ pub struct CommandLink {
 impl CommandLink {
     /// Open the session; fails if the router refuses the credentials or cannot be reached.
     pub async fn connect(o: &LinkOptions) -> Result<Self, LinkError> {
-        if o.connect.is_empty() {
-            return Err(LinkError::NoEndpoint);
-        }
         let session = crate::open(client_config(o)?).await.map_err(z)?;
         Ok(Self {
             session,

@@ -30,16 +30,8 @@ pub(crate) struct ClientArgs {
     /// Key prefix [default: bridge.prefix].
     #[arg(long, global = true)]
     prefix: Option<String>,
-    /// User name for the router's user/password authentication.
-    #[arg(long, global = true)]
-    user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
-    /// lines are visible to every local user).
-    #[arg(long, global = true, env = "TORUS_PASSWORD", hide_env_values = true)]
-    password: Option<String>,
-    /// A file holding the password (mode 0600: refused if others may read it).
-    #[arg(long, global = true, value_name = "FILE")]
-    password_file: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    login: super::login::ZenohLogin,
     #[arg(long, global = true)]
     json: bool,
 }
@@ -167,13 +159,11 @@ pub(crate) enum ClientCommand {
 
 /// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
 pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
-    use torus::remote::{self, ClientOptions};
-    let o = ClientOptions {
-        connect: remote::endpoints(&a.connect),
-        prefix: a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
-        user: a.user,
-        password: remote::password(a.password_file.as_deref(), a.password)?,
-    };
+    use torus::remote;
+    let o = a.login.link(
+        remote::endpoints(&a.connect),
+        a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
+    )?;
     let rt = network_runtime()?;
     let out = match a.command {
         ClientCommand::Watch { count } => {

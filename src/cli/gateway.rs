@@ -14,32 +14,19 @@ pub(crate) struct BridgeLinkArgs {
     /// Key prefix [default: bridge.prefix].
     #[arg(long)]
     prefix: Option<String>,
-    /// User name for the router's authentication (the operator role commands the mount).
-    #[arg(long)]
-    user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
-    /// lines are visible to every local user).
-    #[arg(long, env = "TORUS_PASSWORD", hide_env_values = true)]
-    password: Option<String>,
-    /// A file holding the password (mode 0600: refused if others may read it).
-    #[arg(long, value_name = "FILE")]
-    password_file: Option<std::path::PathBuf>,
+    /// Who the gateway is to the router (the operator role commands the mount).
+    #[command(flatten)]
+    login: super::login::ZenohLogin,
 }
 
 impl BridgeLinkArgs {
     pub(crate) fn options(&self, cfg: &TorusConfig) -> anyhow::Result<LinkOptions> {
-        Ok(LinkOptions {
-            connect: self.connect.clone(),
-            prefix: self
-                .prefix
+        self.login.link(
+            self.connect.clone(),
+            self.prefix
                 .clone()
                 .unwrap_or_else(|| cfg.bridge.prefix.clone()),
-            user: self.user.clone(),
-            password: torus::remote::password(
-                self.password_file.as_deref(),
-                self.password.clone(),
-            )?,
-        })
+        )
     }
 }
 
@@ -72,6 +59,7 @@ pub(crate) fn spawn_beside_bridge<F, Fut>(
         prefix: cfg.bridge.prefix.clone(),
         user: None,
         password: None,
+        tls: None,
     };
     let cfg = cfg.clone();
     tokio::spawn(async move {

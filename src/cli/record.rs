@@ -51,21 +51,9 @@ pub(crate) struct RecordCliArgs {
     /// With --zenoh: key prefix [default: bridge.prefix].
     #[arg(long, requires = "mcap")]
     prefix: Option<String>,
-    /// With --zenoh: user for the router's authentication (observer rights suffice).
-    #[arg(long, requires = "mcap")]
-    user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
-    /// lines are visible to every local user).
-    #[arg(
-        long,
-        env = "TORUS_PASSWORD",
-        hide_env_values = true,
-        requires = "mcap"
-    )]
-    password: Option<String>,
-    /// A file holding the password (mode 0600: refused if others may read it).
-    #[arg(long, value_name = "FILE", requires = "mcap")]
-    password_file: Option<PathBuf>,
+    /// With --zenoh: who the recorder is to the router (observer rights suffice).
+    #[command(flatten)]
+    login: super::login::ZenohLogin,
     /// Also write every frame here, candump -L format.
     #[arg(long, value_name = "FILE.log")]
     raw: Option<PathBuf>,
@@ -130,15 +118,12 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
     if a.can.is_some() {
         bail!("--mcap records from one source: --can IFACE or --zenoh ENDPOINT, not both");
     }
-    let o = torus::remote::ClientOptions {
-        connect: torus::remote::endpoints(&a.zenoh),
-        prefix: a
-            .prefix
+    let o = a.login.link(
+        torus::remote::endpoints(&a.zenoh),
+        a.prefix
             .clone()
             .unwrap_or_else(|| cfg.bridge.prefix.clone()),
-        user: a.user.clone(),
-        password: torus::remote::password(a.password_file.as_deref(), a.password.clone())?,
-    };
+    )?;
     let report = super::network_runtime()?.block_on(torus::recording::record_zenoh(
         &o,
         path,
@@ -166,8 +151,10 @@ fn record_mcap_can(
     path: &std::path::Path,
     duration: Option<std::time::Duration>,
 ) -> anyhow::Result<()> {
-    if a.prefix.is_some() || a.user.is_some() || a.password_file.is_some() {
-        bail!("--prefix, --user and --password-file are for --zenoh; a CAN recording needs none");
+    if a.prefix.is_some() || a.login.is_given() {
+        bail!(
+            "--prefix and the login options (--user, --password-file, --zenoh-*) are for --zenoh; a CAN recording needs none"
+        );
     }
     let iface = a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone());
     let bridge = torus::remote::bridge_config(cfg)?;

@@ -45,17 +45,10 @@ pub(crate) struct ReplayArgs {
     /// With --zenoh: the key prefix to publish under [default: bridge.prefix + "/replay"].
     #[arg(long, requires = "zenoh")]
     prefix: Option<String>,
-    /// With --zenoh: user for the router's authentication (the router's ACL decides who may
+    /// With --zenoh: who the player is to the router (the router's ACL decides who may
     /// publish replays: operators in the shipped configuration).
-    #[arg(long, requires = "zenoh")]
-    user: Option<String>,
-    /// Password (prefer the TORUS_PASSWORD environment variable or --password-file: command
-    /// lines are visible to every local user).
-    #[arg(long, env = "TORUS_PASSWORD", hide_env_values = true)]
-    password: Option<String>,
-    /// A file holding the password (mode 0600: refused if others may read it).
-    #[arg(long, value_name = "FILE", requires = "zenoh")]
-    password_file: Option<PathBuf>,
+    #[command(flatten)]
+    login: super::login::ZenohLogin,
     /// With --can: how long the bus must be quiet before the replay starts, s.
     #[arg(long, value_name = "S", default_value_t = 2.0, requires = "can")]
     quiet: f64,
@@ -110,12 +103,9 @@ pub(crate) fn run(cfg: &TorusConfig, a: ReplayArgs) -> anyhow::Result<()> {
                 cfg.bridge.prefix
             );
         }
-        let o = torus::remote::ClientOptions {
-            connect: torus::remote::endpoints(&a.zenoh),
-            prefix: prefix.clone(),
-            user: a.user.clone(),
-            password: torus::remote::password(a.password_file.as_deref(), a.password.clone())?,
-        };
+        let o = a
+            .login
+            .link(torus::remote::endpoints(&a.zenoh), prefix.clone())?;
         eprintln!(
             "replaying {} messages into Zenoh under {prefix}",
             content.telemetry.len()

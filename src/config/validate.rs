@@ -129,8 +129,25 @@ impl TorusConfig {
             ));
         }
         for (k, eps) in [("bridge.listen", &b.listen), ("bridge.connect", &b.connect)] {
-            if let Some(e) = eps.iter().find(|e| !e.starts_with("tcp/")) {
-                return Err(c.fail(k, format!("{e:?}: this build speaks tcp/HOST:PORT only")));
+            if let Some(e) = eps
+                .iter()
+                .find(|e| !e.starts_with("tcp/") && !e.starts_with("tls/"))
+            {
+                return Err(c.fail(
+                    k,
+                    format!("{e:?}: this build speaks tcp/HOST:PORT and tls/HOST:PORT only"),
+                ));
+            }
+            // TLS needs its files, which live in the Zenoh configuration file.
+            if let Some(e) = eps.iter().find(|e| e.starts_with("tls/"))
+                && b.zenoh_config.is_none()
+            {
+                return Err(c.fail(
+                    k,
+                    format!(
+                        "{e:?}: TLS needs bridge.zenoh_config naming the CA and this bridge's certificate (config/zenoh/bridge.example.json5)"
+                    ),
+                ));
             }
         }
         if b.telemetry_every == 0 {

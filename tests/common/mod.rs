@@ -117,30 +117,19 @@ pub fn spawn_logged(mut cmd: Command, marker: &str, log: &std::path::Path) -> Ki
     KillOnDrop(child)
 }
 
-/// The campus deployment on loopback: `torus router` on `port` with the shipped
-/// configuration (`config/zenoh/router.json5`: user/password authentication and its ACL) and a
+/// The campus deployment on loopback: `torus router` on plain TCP `port` (its loopback door
+/// only) with the shipped configuration (`config/zenoh/router.json5`: user/password
+/// authentication and its ACL) and a
 /// dictionary of `bridge`, `operator` (o-secret) and `observer` (w-secret); the router's
 /// configuration file is `dir/router.json5`.
 pub fn campus_router(dir: &std::path::Path, port: u16) -> KillOnDrop {
-    let users = dir.join("users");
-    std::fs::write(
-        &users,
-        "bridge:b-secret\noperator:o-secret\nobserver:w-secret\n",
-    )
-    .expect("users");
-    // As a dictionary must be: the dashboard refuses one others may read.
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o600)).expect("chmod");
-    }
+    let users = dictionary(dir);
     let shipped = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/config/zenoh/router.json5"
     ))
     .expect("router config");
-    let router_cfg = shipped
-        .replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"))
-        .replace("tcp/0.0.0.0:7447", &format!("tcp/127.0.0.1:{port}"));
+    let router_cfg = shipped.replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"));
     assert_ne!(router_cfg, shipped);
     let router_file = dir.join("router.json5");
     std::fs::write(&router_file, router_cfg).expect("write");
@@ -154,6 +143,105 @@ pub fn campus_router(dir: &std::path::Path, port: u16) -> KillOnDrop {
     spawn_until(cmd, "router listening")
 }
 
+/// The campus's certificates in `dir/tls`, made by `torus certs` as a deployment would: the CA,
+/// the router's (for `hosts`), and one each for the bridge, an operator and an observer.
+pub fn campus_pki(dir: &std::path::Path, hosts: &[&str]) -> std::path::PathBuf {
+    let tls = dir.join("tls");
+    let d = tls.to_str().expect("utf8");
+    let mut router = vec!["certs", "issue", "router", "--dir", d];
+    for h in hosts {
+        router.extend(["--host", h]);
+    }
+    for args in [
+        vec!["certs", "ca", "--dir", d],
+        router,
+        vec!["certs", "issue", "bridge", "--dir", d],
+        vec!["certs", "issue", "operator", "--dir", d],
+        vec!["certs", "issue", "observer", "--dir", d],
+    ] {
+        let (ok, _, err) = torus(&args);
+        assert!(ok, "torus {args:?}: {err}");
+    }
+    tls
+}
+
+/// The shipped router configuration (`config/zenoh/router.json5`) as deployed on loopback: its
+/// certificates from `tls` ([`campus_pki`]), the dictionary of [`campus_router`], its TLS door
+/// on `tls_port` and its plain loopback door on `tcp_port`. Listens where the file says.
+pub fn campus_router_tls(
+    dir: &std::path::Path,
+    tls: &std::path::Path,
+    tls_listen: &str,
+    tcp_port: u16,
+) -> KillOnDrop {
+    let router_file = campus_router_file(dir, tls, tls_listen, tcp_port);
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
+    cmd.args([
+        "router",
+        "--zenoh-config",
+        router_file.to_str().expect("utf8"),
+    ]);
+    spawn_until(cmd, "router listening")
+}
+
+/// The file [`campus_router_tls`] runs the router on: `dir/router.json5`.
+pub fn campus_router_file(
+    dir: &std::path::Path,
+    tls: &std::path::Path,
+    tls_listen: &str,
+    tcp_port: u16,
+) -> std::path::PathBuf {
+    let users = dictionary(dir);
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/zenoh/router.json5"
+    ))
+    .expect("router config");
+    let router_cfg = shipped
+        .replace("/etc/torus/zenoh-users", users.to_str().expect("utf8"))
+        .replace("/etc/torus/tls", tls.to_str().expect("utf8"))
+        .replace("tls/0.0.0.0:7448", tls_listen)
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{tcp_port}"));
+    assert!(router_cfg.contains(tls_listen) && !router_cfg.contains("\"/etc/torus"));
+    let router_file = dir.join("router.json5");
+    std::fs::write(&router_file, router_cfg).expect("write");
+    router_file
+}
+
+/// The bridge's Zenoh file for a TLS router: the shipped example
+/// (`config/zenoh/bridge.example.json5`) with the certificates from `tls` and the password of
+/// [`campus_router`]'s dictionary.
+pub fn bridge_tls_file(dir: &std::path::Path, tls: &std::path::Path) -> std::path::PathBuf {
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/zenoh/bridge.example.json5"
+    ))
+    .expect("bridge example");
+    let text = shipped
+        .replace("/etc/torus/tls", tls.to_str().expect("utf8"))
+        .replace("change-me-bridge", "b-secret");
+    assert!(!text.contains("\"/etc/torus") && text.contains("b-secret"));
+    let f = dir.join("bridge.json5");
+    std::fs::write(&f, text).expect("write");
+    f
+}
+
+/// `dir/users`: `bridge` (b-secret), `operator` (o-secret), `observer` (w-secret), mode 0600.
+fn dictionary(dir: &std::path::Path) -> std::path::PathBuf {
+    let users = dir.join("users");
+    std::fs::write(
+        &users,
+        "bridge:b-secret\noperator:o-secret\nobserver:w-secret\n",
+    )
+    .expect("users");
+    // As a dictionary must be: the dashboard refuses one others may read.
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&users, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+    }
+    users
+}
+
 /// `torus sim ARGS` whose bridge is a client of the [`campus_router`] on `port`, logged in as
 /// `bridge`, with no endpoint of its own; not yet started.
 pub fn sim_through_router(dir: &std::path::Path, port: u16, args: &[&str]) -> Command {
@@ -163,6 +251,18 @@ pub fn sim_through_router(dir: &std::path::Path, port: u16, args: &[&str]) -> Co
         r#"{ transport: { auth: { usrpwd: { user: "bridge", password: "b-secret" } } } }"#,
     )
     .expect("write");
+    sim_connecting(dir, &format!("tcp/127.0.0.1:{port}"), &bridge_auth, args)
+}
+
+/// `torus sim ARGS` whose bridge is a Zenoh client of the router at `endpoint` with its
+/// Zenoh settings (credentials, TLS) from `bridge_file`; not yet started.
+pub fn sim_connecting(
+    dir: &std::path::Path,
+    endpoint: &str,
+    bridge_file: &std::path::Path,
+    args: &[&str],
+) -> Command {
+    let bridge_auth = bridge_file;
     let shipped = tolerant_config();
     let cfg = shipped
         .replace(
@@ -170,17 +270,13 @@ pub fn sim_through_router(dir: &std::path::Path, port: u16, args: &[&str]) -> Co
             "mode = \"client\"               # \"peer\"",
         )
         .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace(
-            "connect = []",
-            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
-        )
+        .replace("connect = []", &format!("connect = [{endpoint:?}]"))
         .replace(
             "# zenoh_config = \"config/zenoh/bridge.json5\"",
             &format!("zenoh_config = {:?}", bridge_auth.to_str().expect("utf8")),
         );
-    assert_eq!(
-        cfg.matches("127.0.0.1").count(),
-        shipped.matches("127.0.0.1").count(),
+    assert!(
+        cfg.contains(endpoint) && cfg.contains("listen = []") && cfg.contains("mode = \"client\""),
         "config edits"
     );
     let cfg_file = dir.join("torus.toml");

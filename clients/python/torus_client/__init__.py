@@ -33,17 +33,51 @@ class NoAnswer(Exception):
     """Nothing answered: no bridge under the prefix, or the router's ACL forbids the key."""
 
 
-def open_session(connect, user=None, password=None):
+class Tls:
+    """TLS files for `tls/` endpoints (PEM, from `torus certs`): the CA that signed the router's
+    certificate, and for a router asking for client certificates (mutual TLS) this client's
+    certificate and key. The key must be readable by its owner only."""
+
+    def __init__(self, ca, cert=None, key=None):
+        if (cert is None) != (key is None):
+            raise ValueError("a client certificate and its key go together")
+        if key is not None:
+            _private(key, "the TLS key")
+        self.ca, self.cert, self.key = ca, cert, key
+
+
+def _private(path, what):
+    """Refuse a secret file others may read."""
+    import os
+
+    mode = os.stat(path).st_mode
+    if mode & 0o077:
+        raise ValueError(f"{what} {path}: mode {mode & 0o777:o}: others can read it; chmod 600 it")
+
+
+def open_session(connect, user=None, password=None, tls=None):
     """A Zenoh client session to the router (or the bridge's own listener); no scouting."""
     import zenoh
 
+    connect = list(connect)
+    if tls is not None and any(not e.startswith("tls/") for e in connect):
+        raise ValueError("TLS files are given but an endpoint is not tls/…: it would travel in the clear")
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if (user is None) != (password is None):
+        raise ValueError("a user and a password go together")
     if user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    if tls is not None:
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(tls.ca)))
+        if tls.cert is not None:
+            conf.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(tls.cert)))
+            conf.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(tls.key)))
+            # Zenoh presents a client certificate only with mTLS on.
+            conf.insert_json5("transport/link/tls/enable_mtls", "true")
     return zenoh.open(conf)
 
 
@@ -51,10 +85,10 @@ class Mount:
     """The telescope behind a Torus bridge. Units: RA hours (ICRS), degrees, milliseconds for
     guide pulses, deg/s for manual moves; see `wire.SETTINGS` for the settings' names."""
 
-    def __init__(self, connect, user=None, password=None, prefix="torus", timeout=5.0):
+    def __init__(self, connect, user=None, password=None, prefix="torus", timeout=5.0, tls=None):
         self.prefix = prefix
         self.timeout = timeout
-        self._session = open_session(connect, user, password)
+        self._session = open_session(connect, user, password, tls)
 
     def close(self):
         self._session.close()

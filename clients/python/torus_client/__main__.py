@@ -14,7 +14,7 @@ import os
 import sys
 import time
 
-from . import Mount, NoAnswer, Refused, open_session, wire
+from . import Mount, NoAnswer, Refused, Tls, open_session, wire
 
 
 def _print(obj):
@@ -25,6 +25,8 @@ def _print(obj):
 
 def _password(a):
     """The password from --password-file, TORUS_PASSWORD or (warned against) --password."""
+    if a.password_file is None:
+        a.password_file = os.environ.get("TORUS_PASSWORD_FILE")
     if a.password_file:
         st = os.stat(a.password_file)
         if st.st_mode & 0o077:
@@ -62,6 +64,13 @@ def main(argv=None) -> int:
     # (TORUS_PASSWORD) or a file only its owner may read are the ways to give one.
     ap.add_argument("--password-file", help="file holding the password (mode 0600)")
     ap.add_argument("--password", help=argparse.SUPPRESS)
+    # TLS (tls/ endpoints), as `torus client`: also TORUS_ZENOH_CA, _CERT, _KEY.
+    ap.add_argument("--zenoh-ca", default=os.environ.get("TORUS_ZENOH_CA"),
+                    help="CA certificate that signed the router's (PEM)")
+    ap.add_argument("--zenoh-cert", default=os.environ.get("TORUS_ZENOH_CERT"),
+                    help="this client's certificate, for mutual TLS")
+    ap.add_argument("--zenoh-key", default=os.environ.get("TORUS_ZENOH_KEY"),
+                    help="the key of --zenoh-cert (mode 0600)")
     ap.add_argument("--count", type=int, default=10)
     ap.add_argument("--axis", choices=["ascension", "declination"])
     ap.add_argument("--mode", choices=list(wire.MODES))
@@ -76,13 +85,19 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         a.password = _password(a)
-    except ValueError as e:
+        a.user = a.user or os.environ.get("TORUS_USER")
+        a.tls = None
+        if a.zenoh_ca:
+            a.tls = Tls(a.zenoh_ca, a.zenoh_cert, a.zenoh_key)
+        elif a.zenoh_cert or a.zenoh_key:
+            raise ValueError("--zenoh-cert/--zenoh-key need --zenoh-ca")
+    except (ValueError, OSError) as e:
         print(f"torus_client: {e}", file=sys.stderr)
         return 2
     p = a.prefix
     if a.command in ("watch", "setpoint", "status"):
         return _axes(a, p)
-    with Mount(a.connect, a.user, a.password, prefix=p) as m:
+    with Mount(a.connect, a.user, a.password, prefix=p, tls=a.tls) as m:
         try:
             if a.command == "telescope":
                 _print(m.status())
@@ -128,7 +143,7 @@ def main(argv=None) -> int:
 
 def _axes(a, p) -> int:
     """The axis-level commands: telemetry, one setpoint, the bridge's status."""
-    with open_session(a.connect, a.user, a.password) as s:
+    with open_session(a.connect, a.user, a.password, a.tls) as s:
         if a.command == "watch":
             sub = s.declare_subscriber(f"{p}/axis/*/state")
             for _ in range(a.count):
