@@ -2,7 +2,11 @@
 //! (bit flips, bytes set, inserted, deleted, duplicated, spliced from another seed, boundary
 //! values) and random ones, with a deterministic generator so a run can be repeated. A panic
 //! is caught, counted and its input kept; every other outcome (a value or an error) is a
-//! pass. `torus fuzz` runs it; `scripts/test` runs a short sweep through the unit test.
+//! pass. Where a decoder's messages have structure, a quarter of the inputs are generated from
+//! it instead: well-formed messages with arbitrary field values (NaN, infinities, extremes,
+//! long lists), so the checks behind the parser are reached as often as the parser.
+//! `torus fuzz` runs it; `scripts/test` runs a short sweep through the unit test, which also
+//! bounds what a decoder may allocate for its input.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::time::Instant;
@@ -102,6 +106,152 @@ pub struct Target {
     pub name: &'static str,
     pub seeds: Vec<Vec<u8>>,
     pub run: fn(&[u8]),
+    /// Structure-aware inputs: a well-formed message with arbitrary fields.
+    pub generate: Option<fn(&mut Rng) -> Vec<u8>>,
+}
+
+/// A float anywhere on the line: ordinary, huge, tiny, signed zero, infinite, NaN.
+fn any_f64(rng: &mut Rng) -> f64 {
+    match rng.below(8) {
+        0 => f64::from_bits(rng.next_u64()),
+        1 => [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -0.0,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+        ][rng.below(6)],
+        _ => (rng.next_u64() as i64 as f64) / 1e15,
+    }
+}
+
+fn any_text(rng: &mut Rng) -> String {
+    let n = [0, 1, 16, 200, 1000][rng.below(5)];
+    (0..n)
+        .map(|_| char::from_u32(rng.next_u64() as u32 % 0x11_0000).unwrap_or('?'))
+        .collect()
+}
+
+/// Every remote payload type with arbitrary fields.
+fn generate_remote(rng: &mut Rng) -> Vec<u8> {
+    use torus_protocol::can::{MountCommandKind, SetpointMode, TrackMode};
+    let mode = [
+        SetpointMode::Position,
+        SetpointMode::Velocity,
+        SetpointMode::Stop,
+    ][rng.below(3)];
+    match rng.below(6) {
+        0 => AxisStateMsg {
+            version: if rng.below(8) == 0 {
+                rng.next_u64() as u8
+            } else {
+                VERSION
+            },
+            axis: rng.next_u64() as u8,
+            time_s: any_f64(rng),
+            mode: rng.next_u64() as u8,
+            state: rng.next_u64() as u8,
+            setpoint: any_f64(rng) as f32,
+            position_deg: any_f64(rng) as f32,
+            velocity_deg_s: any_f64(rng) as f32,
+            command_hz: any_f64(rng) as f32,
+            faults: rng.next_u64() as u16,
+        }
+        .encode(),
+        1 => SetpointMsg::new(mode, any_f64(rng)).encode(),
+        2 => MountCommandMsg::new(
+            RemoteCommand::Mount(MountCommandKind::ClearFaults),
+            rng.next_u64() as u8,
+        )
+        .encode(),
+        3 => TelescopeCommandMsg::goto(any_f64(rng), any_f64(rng)).encode(),
+        4 => TelescopeCommandMsg::track(TrackMode::Custom, any_f64(rng), any_f64(rng)).encode(),
+        _ => MountStatusMsg {
+            version: VERSION,
+            time_s: any_f64(rng),
+            axis_state: [rng.next_u64() as u8, rng.next_u64() as u8],
+            nodes_alive: (0..rng.below(300)).map(|_| rng.next_u64() as u8).collect(),
+            accepted: rng.next_u64() as u32,
+            rejected: rng.next_u64() as u32,
+            malformed: rng.next_u64() as u32,
+            last_rejection: any_text(rng),
+        }
+        .encode(),
+    }
+}
+
+/// A frame of every command the catalogue knows, from any node, with its length or another.
+fn generate_can(rng: &mut Rng) -> Vec<u8> {
+    use torus_protocol::Command;
+    let c = Command::ALL[rng.below(Command::ALL.len())];
+    let id = torus_protocol::can::frame_id(rng.next_u64() as u8 & 0x7F, c);
+    let len = if rng.below(4) == 0 {
+        rng.below(9)
+    } else {
+        c.dlc()
+    };
+    let mut v = id.to_le_bytes().to_vec();
+    v.extend((0..len).map(|_| rng.next_u64() as u8));
+    v
+}
+
+/// Plant-link requests and replies with arbitrary fields.
+fn generate_plant(rng: &mut Rng) -> Vec<u8> {
+    use torus_protocol::plant_link::{PlantReply, PlantRequest, encode};
+    let (axis, cycle, id) = (
+        rng.next_u64() as u8,
+        rng.next_u64() as u32,
+        rng.next_u64() as u32,
+    );
+    let r = match rng.below(6) {
+        0 => encode(id, &PlantRequest::ReadEncoder { axis, cycle }),
+        1 => encode(
+            id,
+            &PlantRequest::SetDrive {
+                axis,
+                cycle,
+                hz: any_f64(rng),
+            },
+        ),
+        2 => encode(
+            id,
+            &PlantRequest::SetLoad {
+                axis,
+                hz: any_f64(rng),
+            },
+        ),
+        3 => encode(
+            id,
+            &PlantReply::Encoder {
+                axis,
+                cycle,
+                counts: rng.next_u64() as i64,
+                edge_age_s: (rng.below(2) == 0).then(|| any_f64(rng)),
+            },
+        ),
+        4 => encode(
+            id,
+            &PlantReply::Truth {
+                axis,
+                time_s: any_f64(rng),
+                position_deg: any_f64(rng),
+                velocity_deg_s: any_f64(rng),
+                applied_hz: any_f64(rng),
+            },
+        ),
+        _ => encode(id, &PlantReply::Error(any_text(rng))),
+    };
+    r.unwrap_or_default()
+}
+
+/// What the simulated hardware and the plant process decode from each other's datagrams.
+fn decode_plant(b: &[u8]) {
+    use torus_protocol::plant_link::{PlantReply, PlantRequest, decode};
+    if let Ok((_, r)) = decode::<PlantRequest>(b) {
+        let _ = r.validate();
+    }
+    let _ = decode::<PlantReply>(b);
 }
 
 /// What a run of one target found.
@@ -213,18 +363,73 @@ fn mcap_seed() -> Vec<u8> {
     r.finish().map(|(c, _)| c.into_inner()).unwrap_or_default()
 }
 
+fn plant_seeds() -> Vec<Vec<u8>> {
+    use torus_protocol::plant_link::{PlantReply, PlantRequest, encode};
+    [
+        encode(7, &PlantRequest::ReadEncoder { axis: 0, cycle: 12 }),
+        encode(
+            8,
+            &PlantRequest::SetDrive {
+                axis: 1,
+                cycle: 12,
+                hz: -1500.0,
+            },
+        ),
+        encode(
+            9,
+            &PlantReply::Encoder {
+                axis: 0,
+                cycle: 12,
+                counts: -4242,
+                edge_age_s: Some(0.003),
+            },
+        ),
+        encode(10, &PlantReply::Ack),
+    ]
+    .into_iter()
+    .filter_map(Result::ok)
+    .collect()
+}
+
 /// Every decoder that takes outside input, with its seeds.
 pub fn targets() -> Vec<Target> {
     vec![
         Target {
+            name: "plant-link",
+            seeds: plant_seeds(),
+            run: decode_plant,
+            generate: Some(generate_plant),
+        },
+        Target {
+            name: "http-headers",
+            seeds: vec![
+                format!("torus_session={}; theme=dark", "ab".repeat(32)).into_bytes(),
+                b"Basic b3BlcmF0b3I6czNjcmV0".to_vec(),
+                b"operator:s3cret\n# a comment\nobserver:x\n".to_vec(),
+            ],
+            // The headers and files the gateways read themselves (hyper parses the rest): the
+            // dashboard's session cookie, Alpaca's basic authentication and its users file.
+            run: |b| {
+                let t = text(b);
+                let _ = torus_gateway::web::auth::cookie_token(Some(&t));
+                if let Ok(users) = torus_gateway::alpaca::Users::parse("operator:s3cret") {
+                    let _ = users.admits(Some(&t));
+                }
+                let _ = torus_gateway::alpaca::Users::parse(&t);
+            },
+            generate: None,
+        },
+        Target {
             name: "can",
             seeds: can_seeds(),
             run: decode_can,
+            generate: Some(generate_can),
         },
         Target {
             name: "zenoh",
             seeds: remote_seeds(),
             run: decode_remote,
+            generate: Some(generate_remote),
         },
         Target {
             name: "config",
@@ -232,6 +437,7 @@ pub fn targets() -> Vec<Target> {
             run: |b| {
                 let _ = crate::config::TorusConfig::parse(&text(b), "fuzz");
             },
+            generate: None,
         },
         Target {
             name: "csv",
@@ -242,6 +448,7 @@ pub fn targets() -> Vec<Target> {
             run: |b| {
                 let _ = crate::data::parse(&text(b));
             },
+            generate: None,
         },
         Target {
             name: "mcap",
@@ -251,6 +458,7 @@ pub fn targets() -> Vec<Target> {
                 let _ = crate::recording::read_axes(b);
                 let _ = crate::recording::load_replay(b);
             },
+            generate: None,
         },
         Target {
             name: "dashboard-command",
@@ -262,6 +470,7 @@ pub fn targets() -> Vec<Target> {
             run: |b| {
                 let _ = torus_gateway::web::commands::PageCommand::parse(b);
             },
+            generate: None,
         },
         Target {
             name: "indi-xml",
@@ -274,6 +483,7 @@ pub fn targets() -> Vec<Target> {
                 let mut out = Vec::new();
                 let _ = s.push(b, &mut out);
             },
+            generate: None,
         },
         Target {
             name: "lx200",
@@ -286,6 +496,7 @@ pub fn targets() -> Vec<Target> {
             run: |b| {
                 let _ = torus_gateway::lx200::command::parse(b);
             },
+            generate: None,
         },
         Target {
             name: "stellarium",
@@ -301,6 +512,7 @@ pub fn targets() -> Vec<Target> {
                 let mut out = Vec::new();
                 let _ = torus_gateway::stellarium::decode(&mut buf, &mut out);
             },
+            generate: None,
         },
         Target {
             name: "alpaca",
@@ -320,6 +532,7 @@ pub fn targets() -> Vec<Target> {
                 );
                 let _ = torus_gateway::alpaca::request::parse(m, p, q, body.as_bytes());
             },
+            generate: None,
         },
     ]
 }
@@ -330,7 +543,10 @@ pub fn run(target: &Target, inputs: u64, seed: u64, mut progress: impl FnMut(u64
     let started = Instant::now();
     let (mut panics, mut first_panic) = (0u64, None);
     for k in 0..inputs {
-        let input = mutate(&mut rng, &target.seeds);
+        let input = match target.generate {
+            Some(g) if rng.below(4) == 0 => g(&mut rng),
+            _ => mutate(&mut rng, &target.seeds),
+        };
         if catch_unwind(AssertUnwindSafe(|| (target.run)(&input))).is_err() {
             panics += 1;
             first_panic.get_or_insert_with(|| input.iter().map(|b| format!("{b:02x}")).collect());
@@ -350,9 +566,109 @@ pub fn run(target: &Target, inputs: u64, seed: u64, mut progress: impl FnMut(u64
     }
 }
 
+/// The lib's test binary counts every allocation of its thread while a decoder runs, so the
+/// sweep can bound what an input makes a decoder hold.
+#[cfg(test)]
+mod counting {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        static LIVE: Cell<isize> = const { Cell::new(0) };
+        static PEAK: Cell<isize> = const { Cell::new(0) };
+    }
+
+    fn note(delta: isize) {
+        let _ = LIVE.try_with(|l| {
+            let v = l.get() + delta;
+            l.set(v);
+            let _ = PEAK.try_with(|p| p.set(p.get().max(v)));
+        });
+    }
+
+    pub struct Counting;
+
+    // SAFETY: every call is System's own; the bookkeeping allocates nothing.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            note(l.size() as isize);
+            // SAFETY: as the caller's contract for `alloc`.
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            note(-(l.size() as isize));
+            // SAFETY: `p` came from `System` with `l`.
+            unsafe { System.dealloc(p, l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+            note(new as isize - l.size() as isize);
+            // SAFETY: as the caller's contract for `realloc`.
+            unsafe { System.realloc(p, l, new) }
+        }
+    }
+
+    #[global_allocator]
+    static A: Counting = Counting;
+
+    /// The most this thread held at once while `f` ran, beyond what it held before, bytes.
+    pub fn peak_during(f: impl FnOnce()) -> usize {
+        let base = LIVE.with(Cell::get);
+        PEAK.with(|p| p.set(base));
+        f();
+        (PEAK.with(Cell::get) - base).max(0) as usize
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What a decoder may hold for an input of `len` bytes: its fixed working set and a
+    /// multiple of the input (text decoders build trees of what they read).
+    fn allowance(target: &str, len: usize) -> usize {
+        let (fixed, per_byte) = match target {
+            "config" => (256 << 10, 32),
+            // zstd's window (128 kB) and what a chunk really decompresses to.
+            "mcap" => (512 << 10, 64),
+            "indi-xml" | "alpaca" | "dashboard-command" | "csv" => (64 << 10, 16),
+            _ => (16 << 10, 8),
+        };
+        fixed + per_byte * len
+    }
+
+    #[test]
+    fn no_input_makes_a_decoder_hold_more_than_its_size_allows() {
+        let prev = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        let (mut worst, mut failed) = (Vec::new(), Vec::new());
+        for t in targets() {
+            let mut rng = Rng::new(3);
+            let n = if t.name == "config" { 200 } else { 3_000 };
+            let (mut peak_max, mut at_len, mut over) = (0usize, 0usize, None);
+            for _ in 0..n {
+                let input = match t.generate {
+                    Some(g) if rng.below(4) == 0 => g(&mut rng),
+                    _ => mutate(&mut rng, &t.seeds),
+                };
+                let peak = counting::peak_during(|| {
+                    let _ = catch_unwind(AssertUnwindSafe(|| (t.run)(&input)));
+                });
+                if peak > peak_max {
+                    (peak_max, at_len) = (peak, input.len());
+                }
+                if peak > allowance(t.name, input.len()) && over.is_none() {
+                    over = Some((peak, input.len()));
+                }
+            }
+            worst.push(format!("{}: peak {peak_max} B for {at_len} B", t.name));
+            if let Some((peak, len)) = over {
+                failed.push(format!("{}: held {peak} B for an input of {len} B", t.name));
+            }
+        }
+        std::panic::set_hook(prev);
+        eprintln!("decoders' largest working sets: {}", worst.join("; "));
+        assert!(failed.is_empty(), "{failed:?}");
+    }
 
     #[test]
     fn mutations_are_deterministic_and_bounded() {
@@ -368,7 +684,7 @@ mod tests {
     #[test]
     fn every_seed_is_valid_input_and_no_decoder_panics_on_a_short_sweep() {
         let targets = targets();
-        assert_eq!(targets.len(), 10);
+        assert_eq!(targets.len(), 12);
         for t in &targets {
             assert!(
                 !t.seeds.is_empty() && t.seeds.iter().all(|s| !s.is_empty()),

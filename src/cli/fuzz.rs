@@ -7,10 +7,12 @@ use super::print_json;
 
 #[derive(Args)]
 #[command(
-    after_help = "Targets: can (frames), zenoh (every payload type), config (torus.toml), \
-    csv (experiment files), mcap (recordings read back), dashboard-command, indi-xml, lx200, \
-    stellarium, alpaca (requests). Inputs are valid ones mutated (bit flips, bytes set, \
-    inserted, deleted, duplicated, spliced, boundary values) and random ones, from a seeded \
+    after_help = "Targets: plant-link (simulation datagrams), http-headers (session cookie, \
+    basic authentication, users files), can (frames), zenoh (every payload type), config \
+    (torus.toml), csv (experiment files), mcap (recordings read back), dashboard-command, \
+    indi-xml, lx200, stellarium, alpaca (requests). Inputs are valid ones mutated (bit flips, \
+    bytes set, inserted, deleted, duplicated, spliced, boundary values), well-formed messages \
+    with arbitrary fields (plant-link, can, zenoh) and random ones, from a seeded \
     generator: the same --seed gives the same inputs. A panic is counted and its first input \
     printed (hex); the exit status is 1 if any decoder panicked.\n\n\
     Examples:\n  \

@@ -127,7 +127,7 @@ fn on_record(
     each: &mut dyn FnMut(RecordedMessage<'_>),
     depth: u8,
 ) -> Result<(), RecordingError> {
-    use mcap::records::{Record, op};
+    use mcap::records::op;
     match opcode {
         op::CHUNK if depth == 0 => {
             let records = chunk_records(data)?;
@@ -135,29 +135,62 @@ fn on_record(
                 on_record(o, d, channels, summary, each, 1)
             })?;
         }
-        op::CHANNEL | op::MESSAGE => {
-            match mcap::parse_record(opcode, data).map_err(RecordingError::Read)? {
-                Record::Channel(c) => {
-                    channels.insert(c.id, c.topic);
+        // Parsed here, not by mcap's parser: it sizes what it allocates by the lengths a
+        // record states (a 2 kB file made it reserve 800 MB).
+        op::CHANNEL => {
+            let (id, topic) = channel_record(data)?;
+            channels.insert(id, topic.to_string());
+        }
+        op::MESSAGE => {
+            let (channel, log_time_ns, data) = message_record(data)?;
+            match channels.get(&channel) {
+                Some(topic) => {
+                    summary.messages += 1;
+                    each(RecordedMessage {
+                        topic,
+                        log_time_ns,
+                        data,
+                    });
                 }
-                Record::Message { header, data } => match channels.get(&header.channel_id) {
-                    Some(topic) => {
-                        summary.messages += 1;
-                        each(RecordedMessage {
-                            topic,
-                            log_time_ns: header.log_time,
-                            data: &data,
-                        });
-                    }
-                    // A message before its channel: not a valid recording's.
-                    None => summary.orphans += 1,
-                },
-                _ => {}
+                // A message before its channel: not a valid recording's.
+                None => summary.orphans += 1,
             }
         }
         _ => {}
     }
     Ok(())
+}
+
+/// A Channel record's id and topic: `id u16, schema_id u16, topic (u32 length, UTF-8), …`.
+fn channel_record(data: &[u8]) -> Result<(u16, &str), RecordingError> {
+    let bad = |why: &str| RecordingError::Damaged(format!("a channel record: {why}"));
+    let id = data
+        .get(0..2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .ok_or_else(|| bad("cut short"))?;
+    let len = data
+        .get(4..8)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+        .ok_or_else(|| bad("cut short"))?;
+    let topic = data
+        .get(8..8usize.saturating_add(len))
+        .ok_or_else(|| bad("topic longer than the record"))?;
+    let topic = std::str::from_utf8(topic).map_err(|_| bad("topic is not UTF-8"))?;
+    Ok((id, topic))
+}
+
+/// A Message record's channel, log time and data: `channel_id u16, sequence u32, log_time u64,
+/// publish_time u64, data (the rest)`.
+fn message_record(data: &[u8]) -> Result<(u16, u64, &[u8]), RecordingError> {
+    if data.len() < 22 {
+        return Err(RecordingError::Damaged(
+            "a message record: cut short".into(),
+        ));
+    }
+    let channel = u16::from_le_bytes([data[0], data[1]]);
+    let mut t = [0u8; 8];
+    t.copy_from_slice(&data[6..14]);
+    Ok((channel, u64::from_le_bytes(t), &data[22..]))
 }
 
 /// A chunk's records, decompressed (zstd or none) to at most [`MAX_RECORD_BYTES`].
@@ -202,7 +235,23 @@ fn chunk_records(data: &[u8]) -> Result<Vec<u8>, RecordingError> {
     match compression {
         b"" => Ok(records.to_vec()),
         b"zstd" => {
-            zstd::bulk::decompress(records, uncompressed).map_err(|e| bad(format!("zstd: {e}")))
+            // Streamed, so what is held is what the chunk really decompresses to, not what it
+            // claims; never more than it claims (the cap checked above).
+            use std::io::Read;
+            let decoder =
+                zstd::stream::read::Decoder::new(records).map_err(|e| bad(format!("zstd: {e}")))?;
+            let mut out = Vec::new();
+            decoder
+                .take(uncompressed as u64 + 1)
+                .read_to_end(&mut out)
+                .map_err(|e| bad(format!("zstd: {e}")))?;
+            if out.len() != uncompressed {
+                return Err(bad(format!(
+                    "decompresses to {} bytes, not the {uncompressed} stated",
+                    out.len()
+                )));
+            }
+            Ok(out)
         }
         other => Err(bad(format!(
             "compression {:?} (only zstd and none are read)",

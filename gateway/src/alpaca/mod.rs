@@ -109,7 +109,7 @@ impl Users {
     }
 
     /// Whether an `Authorization` header carries one of the users.
-    fn admits(&self, header: Option<&str>) -> bool {
+    pub fn admits(&self, header: Option<&str>) -> bool {
         use base64::Engine;
         let Some(b64) = header.and_then(|h| h.strip_prefix("Basic ")) else {
             return false;
