@@ -638,13 +638,38 @@ pub async fn bench_bridge(
     readers: BenchReaders,
     seconds: f64,
     port: u16,
+    tls: Option<&std::path::Path>,
 ) -> anyhow::Result<serde_json::Value> {
     use torus_nodes::bus::MemoryHub;
     use torus_protocol::Message;
     use torus_protocol::can::AxisState as Ax;
     let hub = MemoryHub::new(4096);
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let session = bridge_session(cfg, Some(std::slice::from_ref(&ep))).await?;
+    let scheme = if tls.is_some() { "tls" } else { "tcp" };
+    let ep = format!("{scheme}/127.0.0.1:{port}");
+    let session = match tls {
+        None => bridge_session(cfg, Some(std::slice::from_ref(&ep))).await?,
+        // The bridge listening on TLS with mutual TLS, as the router does on the campus.
+        Some(dir) => {
+            let mut zc = torus_bridge::zenoh_config("peer", std::slice::from_ref(&ep), &[], None)?;
+            for (k, f) in [
+                ("root_ca_certificate", "ca.pem"),
+                ("listen_certificate", "bridge.pem"),
+                ("listen_private_key", "bridge.key"),
+            ] {
+                let path = dir.join(f).to_string_lossy().into_owned();
+                zc.insert_json5(
+                    &format!("transport/link/tls/{k}"),
+                    &serde_json::to_string(&path)?,
+                )
+                .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+            }
+            zc.insert_json5("transport/link/tls/enable_mtls", "true")
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            torus_bridge::open(zc)
+                .await
+                .context("the bridge's TLS session")?
+        }
+    };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let bcfg = cfg.clone();
     let bus = hub.attach();
@@ -658,6 +683,11 @@ pub async fn bench_bridge(
     let o = ClientOptions {
         connect: vec![ep],
         prefix: cfg.bridge.prefix.clone(),
+        tls: tls.map(|dir| torus_bridge::ClientTls {
+            root_ca: dir.join("ca.pem"),
+            certificate: Some(dir.join("observer.pem")),
+            private_key: Some(dir.join("observer.key")),
+        }),
         ..Default::default()
     };
     // Send instants by cycle, shared with the subscribers' callbacks.
@@ -675,24 +705,27 @@ pub async fn bench_bridge(
     if let BenchReaders::Web { clients, port } = readers {
         browsers = bench_web_readers(&o, clients.max(1), port, period, &sent, &lat).await?;
     }
+    // Each subscriber notes (axis, cycle, arrival) in a list of its own, uncontended; the
+    // latencies are worked out after the run, so the measurement costs the callbacks little.
+    let mut arrivals = Vec::new();
     for _ in 0..subscribers {
         let s = client_session(&o).await?;
-        let (sent, lat) = (sent.clone(), lat.clone());
+        let seen: std::sync::Arc<std::sync::Mutex<Vec<(u8, u32, std::time::Instant)>>> =
+            std::sync::Arc::new(std::sync::Mutex::new(Vec::with_capacity(4096)));
+        let mine = seen.clone();
         let sub = s
             .declare_subscriber(format!("{}/axis/*/state", o.prefix))
             .callback(move |sample| {
                 let now = std::time::Instant::now();
-                if let Ok(m) = AxisStateMsg::decode(&sample.payload().to_bytes()) {
-                    let cycle = (m.time_s / period).round() as u32;
-                    if let Some(t) = sent.lock().ok().and_then(|s| s.get(&cycle).copied())
-                        && let Ok(mut l) = lat.lock()
-                    {
-                        l.push(now.duration_since(t).as_secs_f64() * 1e6);
-                    }
+                if let Ok(m) = AxisStateMsg::decode(&sample.payload().to_bytes())
+                    && let Ok(mut v) = mine.lock()
+                {
+                    v.push((m.axis, (m.time_s / period).round() as u32, now));
                 }
             })
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        arrivals.push(seen);
         subs.push(sub);
         sessions.push(s);
     }
@@ -705,6 +738,9 @@ pub async fn bench_bridge(
     let mut tick = tokio::time::interval(Duration::from_secs_f64(period));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let ids = cfg.bus.nodes;
+    // When each axis's telemetry frame went onto the bus: the frame its state answers.
+    let mut telemetry_sent: Vec<[Option<std::time::Instant>; 2]> =
+        vec![[None; 2]; cycles as usize + 1];
     for cycle in 1..=cycles {
         tick.tick().await;
         port_tool.send(Message::Sync { cycle }).await;
@@ -722,6 +758,7 @@ pub async fn bench_bridge(
                     setpoint: 1.0,
                 })
                 .await;
+            let at = std::time::Instant::now();
             port_tool
                 .send(Message::AxisTelemetry {
                     node,
@@ -729,6 +766,9 @@ pub async fn bench_bridge(
                     velocity_deg_s: 1.0,
                 })
                 .await;
+            if let Some(slot) = telemetry_sent.get_mut(cycle as usize) {
+                slot[usize::from(i)] = Some(at);
+            }
         }
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -744,6 +784,18 @@ pub async fn bench_bridge(
         BenchReaders::Zenoh(n) => n.max(1),
         BenchReaders::Web { clients, .. } => clients.max(1),
     };
+    for seen in &arrivals {
+        let Ok(seen) = seen.lock() else { continue };
+        if let Ok(mut l) = lat.lock() {
+            l.extend(seen.iter().filter_map(|&(axis, cycle, t)| {
+                let sent = telemetry_sent
+                    .get(cycle as usize)?
+                    .get(usize::from(axis))?
+                    .as_ref()?;
+                Some(t.duration_since(*sent).as_secs_f64() * 1e6)
+            }));
+        }
+    }
     let mut l = lat.lock().map(|l| l.clone()).unwrap_or_default();
     l.sort_by(f64::total_cmp);
     let at = |p: f64| {
@@ -760,6 +812,8 @@ pub async fn bench_bridge(
         "latency_us": {"p50": at(0.5), "p99": at(0.99), "max": at(1.0)},
         "process_cpu_pct": 100.0 * cpu / wall,
         "published": report.published,
+        "publish_dropped": report.publish_dropped,
+        "tls": tls.is_some(),
     }))
 }
 

@@ -83,6 +83,9 @@ pub struct TelescopeView {
 pub struct BridgeReport {
     pub published: u64,
     pub publish_errors: u64,
+    /// Publications dropped because Zenoh had not taken the earlier ones yet: the bus reader
+    /// never waits for the network.
+    pub publish_dropped: u64,
     pub accepted: u32,
     pub rejected: u32,
     pub malformed: u32,
@@ -180,8 +183,18 @@ impl Bridge {
         let start = tokio::time::Instant::now();
         let mut out: Vec<Out> = Vec::new();
 
+        // Zenoh's side runs in a task of its own: a slow network holds up publications (and
+        // then drops them, counted), never the bus reader.
+        let (outbox, publisher) = Outbox::start(Publishers {
+            states: state_pubs,
+            status: status_pub,
+            telescope: telescope_pub,
+            settings: settings_pub,
+        });
+
         loop {
             core.report.bus = port.counters;
+            outbox.count(&mut core.report);
             let now = start.elapsed();
             tokio::select! {
                 _ = &mut stop => break,
@@ -238,13 +251,15 @@ impl Bridge {
                     Out::Send(m) => {
                         port.send(m).await;
                     }
-                    Out::AxisState(i, msg) => publish(&state_pubs[i], msg.encode(), report).await,
-                    Out::MountStatus(msg) => publish(&status_pub, msg.encode(), report).await,
+                    Out::AxisState(i, msg) => {
+                        outbox.post(Topic::AxisState(i), msg.encode(), report)
+                    }
+                    Out::MountStatus(msg) => outbox.post(Topic::MountStatus, msg.encode(), report),
                     Out::TelescopeStatus(msg) => {
-                        publish(&telescope_pub, msg.encode(), report).await
+                        outbox.post(Topic::TelescopeStatus, msg.encode(), report)
                     }
                     Out::TelescopeSettings(msg) => {
-                        publish(&settings_pub, msg.encode(), report).await
+                        outbox.post(Topic::TelescopeSettings, msg.encode(), report)
                     }
                     Out::Answer(id, msg) => {
                         if let Some(query) = waiting.remove(&id) {
@@ -277,8 +292,96 @@ impl Bridge {
                 }
             }
         }
+        let Outbox { tx, counts } = outbox;
+        drop(tx);
+        // Everything posted goes out before the session does.
+        let _ = publisher.await;
         core.report.bus = port.counters;
+        Outbox::count_into(&counts, &mut core.report);
         Ok(core.report)
+    }
+}
+
+/// How many publications may wait for Zenoh: a few cycles' worth of everything the bridge
+/// publishes.
+const OUTBOX: usize = 64;
+
+/// Which publisher a payload goes to.
+#[derive(Debug, Clone, Copy)]
+enum Topic {
+    AxisState(usize),
+    MountStatus,
+    TelescopeStatus,
+    TelescopeSettings,
+}
+
+struct Publishers {
+    states: Vec<zenoh::pubsub::Publisher<'static>>,
+    status: zenoh::pubsub::Publisher<'static>,
+    telescope: zenoh::pubsub::Publisher<'static>,
+    settings: zenoh::pubsub::Publisher<'static>,
+}
+
+#[derive(Default)]
+struct PublishCounts {
+    published: std::sync::atomic::AtomicU64,
+    errors: std::sync::atomic::AtomicU64,
+}
+
+/// The bridge loop's end of the publishing task: posting never waits.
+struct Outbox {
+    tx: tokio::sync::mpsc::Sender<(Topic, Vec<u8>)>,
+    counts: std::sync::Arc<PublishCounts>,
+}
+
+impl Outbox {
+    /// The outbox and the end its publishing task reads.
+    fn new() -> (Self, tokio::sync::mpsc::Receiver<(Topic, Vec<u8>)>) {
+        let (tx, rx) = tokio::sync::mpsc::channel::<(Topic, Vec<u8>)>(OUTBOX);
+        let counts = std::sync::Arc::new(PublishCounts::default());
+        (Self { tx, counts }, rx)
+    }
+
+    fn start(p: Publishers) -> (Self, tokio::task::JoinHandle<()>) {
+        let (outbox, mut rx) = Self::new();
+        let c = outbox.counts.clone();
+        let task = tokio::spawn(async move {
+            while let Some((topic, bytes)) = rx.recv().await {
+                let publisher = match topic {
+                    Topic::AxisState(i) => match p.states.get(i) {
+                        Some(p) => p,
+                        None => continue,
+                    },
+                    Topic::MountStatus => &p.status,
+                    Topic::TelescopeStatus => &p.telescope,
+                    Topic::TelescopeSettings => &p.settings,
+                };
+                publish(publisher, bytes, &c).await;
+            }
+        });
+        (outbox, task)
+    }
+
+    fn post(&self, topic: Topic, bytes: Vec<u8>, report: &mut BridgeReport) {
+        if self.tx.try_send((topic, bytes)).is_err() {
+            report.publish_dropped += 1;
+            if report.publish_dropped.is_power_of_two() {
+                tracing::warn!(
+                    dropped = report.publish_dropped,
+                    "Zenoh is not keeping up: publications dropped"
+                );
+            }
+        }
+    }
+
+    fn count(&self, report: &mut BridgeReport) {
+        Self::count_into(&self.counts, report);
+    }
+
+    fn count_into(counts: &PublishCounts, report: &mut BridgeReport) {
+        use std::sync::atomic::Ordering::Relaxed;
+        report.published = counts.published.load(Relaxed);
+        report.publish_errors = counts.errors.load(Relaxed);
     }
 }
 
@@ -297,12 +400,15 @@ async fn reply_json(
     }
 }
 
-async fn publish(p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>, report: &mut BridgeReport) {
+async fn publish(p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>, counts: &PublishCounts) {
+    use std::sync::atomic::Ordering::Relaxed;
     match p.put(bytes).await {
-        Ok(()) => report.published += 1,
+        Ok(()) => {
+            counts.published.fetch_add(1, Relaxed);
+        }
         Err(e) => {
-            report.publish_errors += 1;
-            if report.publish_errors.is_power_of_two() {
+            let n = counts.errors.fetch_add(1, Relaxed) + 1;
+            if n.is_power_of_two() {
                 tracing::warn!("publish failed: {e}");
             }
         }
@@ -398,5 +504,30 @@ pub async fn serve_plate_solves(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_outbox_drops_and_counts_instead_of_waiting() {
+        let (outbox, mut rx) = Outbox::new();
+        let mut report = BridgeReport::default();
+        // Nobody publishing: the bus reader's posts fill the outbox, then are dropped, each
+        // counted, and not one waits.
+        for _ in 0..OUTBOX + 5 {
+            outbox.post(Topic::AxisState(0), vec![1, 2, 3], &mut report);
+        }
+        assert_eq!(report.publish_dropped, 5);
+        // What was kept goes out in order once Zenoh takes it again.
+        let mut kept = 0;
+        while rx.try_recv().is_ok() {
+            kept += 1;
+        }
+        assert_eq!(kept, OUTBOX);
+        outbox.post(Topic::MountStatus, vec![4], &mut report);
+        assert_eq!(report.publish_dropped, 5);
     }
 }

@@ -34,9 +34,14 @@ pub(crate) struct BenchArgs {
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
     /// Only the Zenoh bridge: CAN frame → subscriber latency with 1 and 50 subscribers, and
-    /// CPU use at 100 Hz for two axes (loopback TCP, ports 47950–47951).
+    /// CPU use at 100 Hz for two axes, over loopback TCP and over TLS with mutual TLS (ports
+    /// 47950–47951, 47956–47957), each --runs times: the median and the spread of the runs
+    /// (a machine's load moves these figures many times over: compare runs on a quiet one).
     #[arg(long)]
     bridge: bool,
+    /// With --bridge: runs of each case (5 s each).
+    #[arg(long, default_value_t = 5, requires = "bridge")]
+    runs: usize,
     /// Only the Alpaca server: request latency of a state property (answered from the last
     /// status) and of a command (a telescope-service round trip to the mount node), over one
     /// keep-alive connection to a `torus sim` child (loopback ports 47960–47961).
@@ -85,24 +90,81 @@ impl<C: LoopController> LoopController for TimedUpdates<C> {
     }
 }
 
+/// Certificates for the TLS runs, in a directory removed afterwards.
+struct BenchPki {
+    dir: std::path::PathBuf,
+}
+
+impl BenchPki {
+    fn make() -> anyhow::Result<Self> {
+        use torus::certs::{Validity, issue, make_ca};
+        let dir = std::env::temp_dir().join(format!("torus-bench-tls-{}", std::process::id()));
+        let day = Validity {
+            start: None,
+            days: 1,
+        };
+        make_ca(&dir, day, true)?;
+        issue(&dir, "bridge", &["127.0.0.1".into()], day, true)?;
+        issue(&dir, "observer", &[], day, true)?;
+        Ok(Self { dir })
+    }
+}
+
+impl Drop for BenchPki {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Several runs of one case: each figure's median and range, and the deliveries summed.
+fn summarise_runs(runs: &[serde_json::Value]) -> serde_json::Value {
+    let figure = |f: &dyn Fn(&serde_json::Value) -> Option<f64>| {
+        let mut v: Vec<f64> = runs.iter().filter_map(f).collect();
+        v.sort_by(f64::total_cmp);
+        let median = v.get(v.len() / 2).copied().unwrap_or(f64::NAN);
+        json!({"median": median, "min": v.first(), "max": v.last()})
+    };
+    let sum = |k: &str| runs.iter().filter_map(|r| r[k].as_u64()).sum::<u64>();
+    json!({
+        "runs": runs.len(),
+        "subscribers": runs.first().map(|r| r["subscribers"].clone()),
+        "latency_p50_us": figure(&|r| r["latency_us"]["p50"].as_f64()),
+        "latency_p99_us": figure(&|r| r["latency_us"]["p99"].as_f64()),
+        "latency_max_us": figure(&|r| r["latency_us"]["max"].as_f64()),
+        "process_cpu_pct": figure(&|r| r["process_cpu_pct"].as_f64()),
+        "deliveries": sum("deliveries"),
+        "expected_deliveries": sum("expected_deliveries"),
+        "publish_dropped": sum("publish_dropped"),
+    })
+}
+
 pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
     if a.bridge {
         let rt = network_runtime()?;
         use torus::remote::BenchReaders;
-        let one = rt.block_on(torus::remote::bench_bridge(
-            cfg,
-            BenchReaders::Zenoh(1),
-            10.0,
-            47_950,
-        ))?;
-        let fifty = rt.block_on(torus::remote::bench_bridge(
-            cfg,
-            BenchReaders::Zenoh(50),
-            10.0,
-            47_951,
-        ))?;
-        let out = json!({"bridge_1_subscriber": one, "bridge_50_subscribers": fifty});
+        let pki = BenchPki::make()?;
+        let mut out = serde_json::Map::new();
+        for (name, subscribers, port, tls) in [
+            ("tcp_1_subscriber", 1, 47_950, None),
+            ("tcp_50_subscribers", 50, 47_951, None),
+            ("tls_1_subscriber", 1, 47_956, Some(pki.dir.as_path())),
+            ("tls_50_subscribers", 50, 47_957, Some(pki.dir.as_path())),
+        ] {
+            let mut runs = Vec::new();
+            for k in 0..a.runs.max(1) {
+                eprint!("\r{name}: run {} of {}", k + 1, a.runs.max(1));
+                runs.push(rt.block_on(torus::remote::bench_bridge(
+                    cfg,
+                    BenchReaders::Zenoh(subscribers),
+                    5.0,
+                    port,
+                    tls,
+                ))?);
+            }
+            eprintln!();
+            out.insert(name.into(), summarise_runs(&runs));
+        }
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
@@ -117,6 +179,7 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             },
             10.0,
             47_952,
+            None,
         ))?;
         let ten = rt.block_on(torus::remote::bench_bridge(
             cfg,
@@ -126,6 +189,7 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             },
             10.0,
             47_954,
+            None,
         ))?;
         println!(
             "{}",
