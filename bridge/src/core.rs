@@ -24,6 +24,9 @@ use crate::{AXES, BridgeConfig, BridgeReport};
 
 /// How long the mount node has to answer a forwarded command.
 pub const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
+/// Refusals publish the mount status at most this often (a verdict still reaches its client
+/// within a few cycles).
+pub const STATUS_HOLDOFF: Duration = Duration::from_millis(50);
 
 /// What the shell does for the core.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,6 +136,10 @@ pub struct BridgeCore {
     last_rejection: String,
     /// What happened; the shell adds what it publishes and the bus counters.
     pub report: BridgeReport,
+    /// A refusal changed the status since it was last published.
+    status_due: bool,
+    /// When the status was last published (for [`STATUS_HOLDOFF`]).
+    last_status: Option<Duration>,
 }
 
 impl BridgeCore {
@@ -162,6 +169,8 @@ impl BridgeCore {
             telescope_reason: String::new(),
             last_rejection: String::new(),
             report: BridgeReport::default(),
+            status_due: false,
+            last_status: None,
         }
     }
 
@@ -232,14 +241,38 @@ impl BridgeCore {
     }
 
     /// Count and log a refusal; `mount/status` then carries it.
-    fn refuse(&mut self, key: &str, r: Refusal, out: &mut Vec<Out>) {
+    fn refuse(&mut self, key: &str, r: Refusal) {
         if r.malformed {
             self.report.malformed += 1;
         }
         self.report.rejected += 1;
         let text = format!("{key}: {}", r.reason);
-        tracing::warn!("refused {text}");
+        // A flood of refusals must not become a flood of log lines: the first few, then at
+        // powers of two (the counters have the rest).
+        let n = self.report.rejected;
+        if n <= 10 || n.is_power_of_two() {
+            tracing::warn!(refused = n, "refused {text}");
+        }
         self.last_rejection = text;
+        // The verdict goes out in the next status ([`Self::flush_status`]), at most every
+        // STATUS_HOLDOFF: a client flooding refusals must not flood every other client.
+        self.status_due = true;
+    }
+
+    /// Publish the mount status if a refusal changed it and the last went out at least
+    /// [`STATUS_HOLDOFF`] ago. The bridge calls this after everything it handles.
+    pub fn flush_status(&mut self, now: Duration, out: &mut Vec<Out>) {
+        let held = self
+            .last_status
+            .is_some_and(|t| now.saturating_sub(t) < STATUS_HOLDOFF);
+        if self.status_due && !held {
+            self.push_status(now, out);
+        }
+    }
+
+    fn push_status(&mut self, now: Duration, out: &mut Vec<Out>) {
+        self.status_due = false;
+        self.last_status = Some(now);
         out.push(Out::MountStatus(self.mount_status()));
     }
 
@@ -290,10 +323,10 @@ impl BridgeCore {
                         self.reply_msg(q.request, RefusalCode::NotReady, reason.clone()),
                     ));
                 }
-                self.refuse(&q.key, Refusal::new(reason), out);
+                self.refuse(&q.key, Refusal::new(reason));
             }
         }
-        out.push(Out::MountStatus(self.mount_status()));
+        self.push_status(now, out);
         // Every second too, for a client that subscribed after the last change.
         if let Some(msg) = self.settings_msg() {
             out.push(Out::TelescopeSettings(msg));
@@ -585,7 +618,7 @@ impl BridgeCore {
                 refusal_text(refusal)
             );
             self.telescope_reason.clone_from(&reason);
-            self.refuse(&key, Refusal::new(reason), out);
+            self.refuse(&key, Refusal::new(reason));
         }
     }
 
@@ -603,7 +636,7 @@ impl BridgeCore {
                 self.report.accepted += 1;
                 tracing::info!(%key, ?mode, value, "setpoint accepted");
             }
-            Err(r) => self.refuse(key, r, out),
+            Err(r) => self.refuse(key, r),
         }
     }
 
@@ -695,7 +728,7 @@ impl BridgeCore {
                 self.report.accepted += 1;
                 tracing::info!(%key, command = m.command, axes = m.axes, "command accepted");
             }
-            Err(e) => self.refuse(key, Refusal::malformed(e.to_string()), out),
+            Err(e) => self.refuse(key, Refusal::malformed(e.to_string())),
         }
     }
 
@@ -743,7 +776,7 @@ impl BridgeCore {
                     );
                     out.push(Out::Answer(id, reply));
                 }
-                return self.refuse(key, Refusal::malformed(e.to_string()), out);
+                return self.refuse(key, Refusal::malformed(e.to_string()));
             }
         };
         let node = self.cfg.ids.mount;
@@ -806,7 +839,7 @@ impl BridgeCore {
                 let reply = self.reply_msg(request, RefusalCode::BadRequest, reason.clone());
                 out.push(Out::Answer(id, reply));
             }
-            return self.refuse(key, Refusal::new(reason), out);
+            return self.refuse(key, Refusal::new(reason));
         }
         out.push(Out::Send(msg));
         self.pending.push_back(Pending {
@@ -889,6 +922,7 @@ mod tests {
         assert!(sent(&out).is_empty());
         let r = &c.report;
         assert_eq!((r.accepted, r.rejected, r.malformed), (1, 4, 1));
+        c.flush_status(ms(300), &mut out);
         let Some(Out::MountStatus(s)) = out.last() else {
             panic!("{out:?}")
         };
@@ -998,6 +1032,7 @@ mod tests {
         let go = SetpointMsg::new(SetpointMode::Velocity, 5.0).encode();
         c.on_setpoint(ms(100), "torus/axis/ascension/setpoint", &go, &mut out);
         assert!(sent(&out).is_empty());
+        c.flush_status(ms(100), &mut out);
         let Some(Out::MountStatus(s)) = out.last() else {
             panic!("{out:?}")
         };
@@ -1039,6 +1074,36 @@ mod tests {
         c.on_heartbeat_tick(ms(700), &mut out);
         assert!(out.contains(&Out::NodeDown(1)));
         assert!(c.mount_status().nodes_alive.is_empty());
+    }
+
+    #[test]
+    fn a_flood_of_refusals_publishes_the_status_at_most_every_holdoff() {
+        let mut c = core();
+        let mut out = Vec::new();
+        let bad = SetpointMsg::new(SetpointMode::Velocity, 1e6).encode();
+        let statuses = |out: &[Out]| {
+            out.iter()
+                .filter(|o| matches!(o, Out::MountStatus(_)))
+                .count()
+        };
+        // 1 000 refusals in 100 ms: two statuses (at 0 and at 50 ms), each with the counts.
+        for k in 0..1000u64 {
+            let now = Duration::from_micros(k * 100);
+            c.on_setpoint(now, "torus/axis/ascension/setpoint", &bad, &mut out);
+            c.flush_status(now, &mut out);
+        }
+        assert_eq!(c.report.rejected, 1000);
+        assert_eq!(statuses(&out), 2, "{out:?}");
+        // The last refusals are not lost: the next flush after the hold-off publishes them.
+        c.flush_status(ms(150), &mut out);
+        assert_eq!(statuses(&out), 3);
+        let Some(Out::MountStatus(s)) = out.last() else {
+            panic!("{out:?}")
+        };
+        assert_eq!(s.rejected, 1000);
+        // Nothing new, nothing published.
+        c.flush_status(ms(400), &mut out);
+        assert_eq!(statuses(&out), 3);
     }
 
     #[test]

@@ -245,6 +245,7 @@ impl Bridge {
                     }
                 }
             }
+            core.flush_status(start.elapsed(), &mut out);
             for o in out.drain(..) {
                 let report = &mut core.report;
                 match o {
