@@ -197,6 +197,8 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
         Some(0),
         "a flooded setpoint applied: {bridge}"
     );
+    // Refusals coalesce into a status every 50 ms: nothing the bridge publishes was dropped.
+    assert_eq!(bridge["publish_dropped"].as_u64(), Some(0), "{bridge}");
     // Bounded memory: the flood queues nothing without end.
     assert!(
         rss_after < rss_before + 64 * 1024,
