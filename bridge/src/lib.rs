@@ -445,6 +445,11 @@ pub fn zenoh_config(
     }
     c.insert_json5("scouting/multicast/enabled", "false")
         .map_err(z)?;
+    // Room for a few milliseconds of telemetry per peer (Zenoh's default is two batches,
+    // dropped after 1 ms of waiting: a scheduler stall of the sending thread lost states to
+    // subscribers that were keeping up). Batches are allocated only when used.
+    c.insert_json5("transport/link/tx/queue/size/data", "16")
+        .map_err(z)?;
     Ok(c)
 }
 
