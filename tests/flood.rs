@@ -13,36 +13,15 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+use common::STEPS;
 use serde_json::Value;
 use torus_bridge::zenoh;
 
 const PORT: u16 = 47_976;
-const STEPS: [&str; 4] = [
-    "--setpoint",
-    "ascension:velocity:10",
-    "--setpoint",
-    "declination:velocity:10",
-];
 /// Seconds of flooding, once the crowd is connected.
 const FLOOD_S: u64 = 10;
 const FLOOD_PER_S: u64 = 10_000;
 const SESSIONS: usize = 200;
-
-fn figures(v: &Value) -> Vec<(String, f64, f64, f64)> {
-    v["axes"]
-        .as_array()
-        .expect("axes")
-        .iter()
-        .map(|a| {
-            (
-                a["axis"].as_str().unwrap_or("").to_string(),
-                a["tss_s"].as_f64().unwrap_or(f64::NAN),
-                a["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
-                a["u_max_hz"].as_f64().unwrap_or(f64::NAN),
-            )
-        })
-        .collect()
-}
 
 fn rss_kib(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
@@ -63,22 +42,7 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
 {
     let dir = tempfile::tempdir().expect("tempdir");
     let duration = "25";
-    // The reference: the same steps with no network at all.
-    let base = Command::new(env!("CARGO_BIN_EXE_torus"))
-        .args([
-            "sim",
-            "--fast",
-            "--no-bridge",
-            "--json",
-            "--duration",
-            duration,
-        ])
-        .args(STEPS)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("baseline sim");
-    assert!(base.status.success());
-    let base: Value = serde_json::from_slice(&base.stdout).expect("baseline json");
+    let base = common::sim_without_network(duration);
 
     let ep = format!("tcp/127.0.0.1:{PORT}");
     let mut args = vec!["--json", "--duration", duration, "--zenoh-listen", &ep];
@@ -204,28 +168,7 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
         rss_after < rss_before + 64 * 1024,
         "the sim grew from {rss_before} to {rss_after} KiB under the flood"
     );
-    // The loop did not notice: no fault, and the figures of a run with no network.
-    for c in run["nodes"]["controllers"].as_array().expect("controllers") {
-        assert!(c["fault"].is_null(), "a controller faulted: {c}");
-    }
-    for d in run["nodes"]["drivers"].as_array().expect("drivers") {
-        assert!(d["fault"].is_null(), "a driver faulted: {d}");
-    }
-    for ((axis, tss, os, umax), (_, tss0, os0, umax0)) in
-        figures(&run).into_iter().zip(figures(&base))
-    {
-        assert!((os - os0).abs() <= 1.5, "{axis}: %OS {os} vs {os0}");
-        assert!(
-            (umax - umax0).abs() <= 5000.0,
-            "{axis}: u_max {umax} vs {umax0}"
-        );
-        if tss.is_finite() && tss0.is_finite() {
-            assert!(
-                (tss - tss0).abs() <= 0.05 + 1e-9,
-                "{axis}: tss {tss} vs {tss0}"
-            );
-        }
-    }
+    common::assert_loop_undisturbed(&run, &base);
     // Telemetry went on through it: no gap in either axis's states.
     let mut times: [Vec<f64>; 2] = Default::default();
     for v in std::fs::read_to_string(&watch_log)

@@ -16,17 +16,11 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bridge_tls_file, campus_pki, campus_router_file, spawn_until, tolerant_config};
+use common::{
+    STEPS, bridge_tls_file, campus_pki, campus_router_file, spawn_until, tolerant_config,
+};
 
 use serde_json::Value;
-
-/// `torus sim`'s scripted steps (it starts parked without them): both axes 10 °/s from rest.
-const STEPS: [&str; 4] = [
-    "--setpoint",
-    "ascension:velocity:10",
-    "--setpoint",
-    "declination:velocity:10",
-];
 
 struct Namespaces(Vec<String>);
 
@@ -61,22 +55,6 @@ fn in_ns(ns: &str, args: &[&str]) -> Command {
         .args(args);
     c.current_dir(env!("CARGO_MANIFEST_DIR"));
     c
-}
-
-fn axes(v: &Value) -> Vec<(String, f64, f64, f64)> {
-    v["axes"]
-        .as_array()
-        .expect("axes")
-        .iter()
-        .map(|a| {
-            (
-                a["axis"].as_str().unwrap_or("").to_string(),
-                a["tss_s"].as_f64().unwrap_or(f64::NAN),
-                a["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
-                a["u_max_hz"].as_f64().unwrap_or(f64::NAN),
-            )
-        })
-        .collect()
 }
 
 #[test]
@@ -126,24 +104,8 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
         ip(&["-n", ns, "link", "set", "lo", "up"]);
     }
 
-    // The reference: the same run with no network at all (stepped SYNC gives the same
-    // trajectory as real time, so it takes a moment).
     let duration = "25";
-    let base = Command::new(env!("CARGO_BIN_EXE_torus"))
-        .args([
-            "sim",
-            "--fast",
-            "--no-bridge",
-            "--json",
-            "--duration",
-            duration,
-        ])
-        .args(STEPS)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("baseline sim");
-    assert!(base.status.success());
-    let base: Value = serde_json::from_slice(&base.stdout).expect("baseline json");
+    let base = common::sim_without_network(duration);
 
     // Server: the router, as shipped (TLS on 7448 for both its subnets, plain TCP on its own
     // loopback only). Mount: the stack in real time, its bridge a client of the router over
@@ -259,31 +221,12 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
         .filter_map(|v| v["time_s"].as_f64())
         .collect();
 
-    // The loop did not notice: no controller or driver faulted, and the step figures are those of a run
-    // with no network at all, within what separates any two runs of `torus sim` (the cycle
-    // the setpoint lands on relative to the encoder's counts: ±1 point of %OS, a few periods).
-    for c in run["nodes"]["controllers"].as_array().expect("controllers") {
-        assert!(c["fault"].is_null(), "a controller faulted: {c}");
-    }
+    common::assert_loop_undisturbed(&run, &base);
     for d in run["nodes"]["drivers"].as_array().expect("drivers") {
-        assert!(d["fault"].is_null(), "a driver faulted: {d}");
         // A scheduler stall makes a few commands late (refused as stale, counted); the
         // network never should make many.
         let late = d["stale_while_enabled"].as_u64().unwrap_or(u64::MAX);
         assert!(late <= 25, "cycles went uncommanded: {d}");
-    }
-    for ((axis, tss, os, umax), (_, tss0, os0, umax0)) in axes(&run).into_iter().zip(axes(&base)) {
-        assert!((os - os0).abs() <= 1.5, "{axis}: %OS {os} vs {os0}");
-        assert!(
-            (umax - umax0).abs() <= 5000.0,
-            "{axis}: u_max {umax} vs {umax0}"
-        );
-        if tss.is_finite() && tss0.is_finite() {
-            assert!(
-                (tss - tss0).abs() <= 0.05 + 1e-9,
-                "{axis}: tss {tss} vs {tss0}"
-            );
-        }
     }
     // Telemetry reached the campus before the cut and again after it, on the same session.
     let first = times.first().copied().unwrap_or(f64::NAN);

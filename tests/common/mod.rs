@@ -324,3 +324,74 @@ with open(sys.argv[1], "rb") as f:
     );
     serde_json::from_slice(&out.stdout).expect("JSON")
 }
+
+/// `torus sim`'s scripted steps (it starts parked without them): both axes 10 °/s from rest.
+pub const STEPS: [&str; 4] = [
+    "--setpoint",
+    "ascension:velocity:10",
+    "--setpoint",
+    "declination:velocity:10",
+];
+
+/// The reference for tests about the network: [`STEPS`] for `duration` s with no network at
+/// all (stepped SYNC gives the same trajectory as real time, so it takes a moment); its JSON.
+pub fn sim_without_network(duration: &str) -> serde_json::Value {
+    let base = Command::new(env!("CARGO_BIN_EXE_torus"))
+        .args([
+            "sim",
+            "--fast",
+            "--no-bridge",
+            "--json",
+            "--duration",
+            duration,
+        ])
+        .args(STEPS)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("baseline sim");
+    assert!(base.status.success());
+    serde_json::from_slice(&base.stdout).expect("baseline json")
+}
+
+/// The loop did not notice the network: no controller or driver faulted, and the step figures
+/// of `run` are those of `base` ([`sim_without_network`]), within what separates any two runs
+/// of `torus sim` (the cycle the setpoint lands on relative to the encoder's counts: ±1 point
+/// of %OS, a few periods).
+pub fn assert_loop_undisturbed(run: &serde_json::Value, base: &serde_json::Value) {
+    for c in run["nodes"]["controllers"].as_array().expect("controllers") {
+        assert!(c["fault"].is_null(), "a controller faulted: {c}");
+    }
+    for d in run["nodes"]["drivers"].as_array().expect("drivers") {
+        assert!(d["fault"].is_null(), "a driver faulted: {d}");
+    }
+    let figures = |v: &serde_json::Value| -> Vec<(String, f64, f64, f64)> {
+        v["axes"]
+            .as_array()
+            .expect("axes")
+            .iter()
+            .map(|a| {
+                (
+                    a["axis"].as_str().unwrap_or("").to_string(),
+                    a["tss_s"].as_f64().unwrap_or(f64::NAN),
+                    a["overshoot_pct"].as_f64().unwrap_or(f64::NAN),
+                    a["u_max_hz"].as_f64().unwrap_or(f64::NAN),
+                )
+            })
+            .collect()
+    };
+    for ((axis, tss, os, umax), (_, tss0, os0, umax0)) in
+        figures(run).into_iter().zip(figures(base))
+    {
+        assert!((os - os0).abs() <= 1.5, "{axis}: %OS {os} vs {os0}");
+        assert!(
+            (umax - umax0).abs() <= 5000.0,
+            "{axis}: u_max {umax} vs {umax0}"
+        );
+        if tss.is_finite() && tss0.is_finite() {
+            assert!(
+                (tss - tss0).abs() <= 0.05 + 1e-9,
+                "{axis}: tss {tss} vs {tss0}"
+            );
+        }
+    }
+}
