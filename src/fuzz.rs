@@ -156,7 +156,7 @@ fn generate_remote(rng: &mut Rng) -> Vec<u8> {
             position_deg: any_f64(rng) as f32,
             velocity_deg_s: any_f64(rng) as f32,
             command_hz: any_f64(rng) as f32,
-            faults: rng.next_u64() as u16,
+            faults: rng.next_u64() as u32,
         }
         .encode(),
         1 => SetpointMsg::new(mode, any_f64(rng)).encode(),

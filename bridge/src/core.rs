@@ -557,7 +557,7 @@ impl BridgeCore {
                 position_deg: a.position,
                 velocity_deg_s: a.velocity,
                 command_hz: a.applied_hz,
-                faults: a.faults | (u16::from(a.drive_faults) << 8),
+                faults: u32::from(a.faults) | (u32::from(a.drive_faults) << 16),
             },
         ));
     }

@@ -4,6 +4,11 @@
 //! * A silent encoder (no sample for `encoder_timeout_periods` SYNCs) or driver (no status for
 //!   `driver_timeout_periods`, or a driver fault) faults the axis: it then commands zero every
 //!   cycle until the fault is cleared. Supervision arms once each peer has been heard.
+//! * Two different samples for one cycle (an impostor answering SYNC with the encoder's id)
+//!   fault the axis `Impostor` before either is used, and a babbling encoder or driver (more
+//!   than `FLOOD_FRAMES_PER_CYCLE` frames of one id in a cycle) faults it `BusFlood`; a
+//!   supervision timeout while some other id floods the bus is reported as `BusFlood` too,
+//!   naming the id that starved it.
 //! * E-stop latches `EStopped` until a clear; setpoints are refused meanwhile (and logged).
 //! * Setpoints are validated against the configured limits before they are used.
 //! * Changing mode or starting from idle is bumpless: the loop not in control follows the
@@ -81,7 +86,11 @@ pub struct ControllerReport {
     pub state: Option<u8>,
     pub fault: Option<u8>,
     pub rejected_setpoints: u64,
+    /// Samples not for the SYNC cycle just seen, and repeats of one already used.
     pub stale_samples: u64,
+    /// Samples for a cycle already sampled, with other values: an impostor's or the real
+    /// encoder's, not knowable which, so neither was used.
+    pub conflicting_samples: u64,
     /// Encoder frame received → drive command sent, measured inside this node (wall clock).
     pub cycle_latency: LatencySummary,
     pub bus: BusCounters,
@@ -111,7 +120,13 @@ pub struct AxisController {
     tracker: EncoderTracker,
     position_deg: f64,
     velocity_deg_s: f64,
-    last_seq: Option<u16>,
+    /// The last sample used: its cycle, counts and edge age (a second one for the same cycle
+    /// must agree).
+    last_sample: Option<(u16, i32, u16)>,
+    /// The last id seen flooding the bus, and the cycle and time it was seen.
+    flood: Option<(u16, Option<u32>, Duration)>,
+    /// A fault report that did not get onto the bus, to send again.
+    unsent_fault: Option<Message>,
     since_sample: Option<u32>,
     since_status: Option<u32>,
     driver_state: DriveState,
@@ -141,7 +156,9 @@ impl AxisController {
             tracker,
             position_deg: 0.0,
             velocity_deg_s: 0.0,
-            last_seq: None,
+            last_sample: None,
+            flood: None,
+            unsent_fault: None,
             since_sample: None,
             since_status: None,
             driver_state: DriveState::Disabled,
@@ -240,20 +257,71 @@ impl AxisController {
             out.send(self.drive(0, cycle as u16));
         }
         if let Some((code, detail)) = new_fault {
+            let (code, detail) = self.starved_by_flood(cycle).unwrap_or((code, detail));
             self.fault_now(code, detail, out);
         }
     }
 
+    /// A supervision timeout at `cycle` while an id floods the bus: the flood is the cause
+    /// (on a real bus a babbler with a lower id wins every arbitration and starves the rest).
+    fn starved_by_flood(&self, cycle: u32) -> Option<(FaultCode, u32)> {
+        let (id, seen, _) = self.flood?;
+        let t = &self.node.timing;
+        let window = t.encoder_timeout_periods.max(t.driver_timeout_periods) + 1;
+        seen.is_some_and(|c| cycle.wrapping_sub(c) <= window)
+            .then_some((FaultCode::BusFlood, u32::from(id)))
+    }
+
+    /// The id seen flooding within `window` before `now`, if one was.
+    fn flood_within(&self, now: Duration, window: Duration) -> Option<u16> {
+        self.flood
+            .filter(|&(_, _, at)| now.saturating_sub(at) <= window)
+            .map(|(id, ..)| id)
+    }
+
+    /// The longest a drive takes to fault after it stops hearing commands: its wall-clock
+    /// backstop, or its period watchdog, with the time its status takes to arrive.
+    fn driver_silence(&self) -> Duration {
+        let t = &self.node.timing;
+        let periods = t.period() * (t.driver_timeout_periods + 2);
+        Duration::from_millis(t.sync_loss_ms + t.heartbeat_period_ms).max(periods)
+    }
+
+    fn flood_seen(&mut self, now: NodeTime, id: u16, out: &mut Effects) {
+        self.flood = Some((id, self.last_cycle, now.since_start));
+        let node = (id >> 5) as u8;
+        let peer = node == self.node.encoder || node == self.node.driver;
+        if peer && !self.faulted() {
+            // Our encoder or driver babbling: what it says cannot be relied on.
+            self.fault_now(FaultCode::BusFlood, u32::from(id), out);
+        }
+    }
+
     fn on_sample(&mut self, counts: i32, seq: u16, edge_age_us: u16, out: &mut Effects) {
-        let steps = match self.last_seq {
-            Some(prev) if seq == prev => {
-                self.r.stale_samples += 1;
+        // A sample answers the SYNC just seen (it cannot overtake it on the bus): one for
+        // another cycle sat in a queue, or is not our encoder's. Counted, never used.
+        if self.last_cycle.is_some_and(|c| c as u16 != seq) {
+            self.r.stale_samples += 1;
+            return;
+        }
+        let steps = match self.last_sample {
+            Some((prev, c, e)) if seq == prev => {
+                if (c, e) == (counts, edge_age_us) {
+                    self.r.stale_samples += 1;
+                } else {
+                    // Two encoders answered this SYNC. Which is the impostor cannot be told
+                    // from the frames (CAN carries no sender), so neither value is used.
+                    self.r.conflicting_samples += 1;
+                    if !self.faulted() {
+                        self.fault_now(FaultCode::Impostor, u32::from(self.node.encoder), out);
+                    }
+                }
                 return;
             }
-            Some(prev) => u32::from(seq.wrapping_sub(prev)).max(1),
+            Some((prev, ..)) => u32::from(seq.wrapping_sub(prev)).max(1),
             None => 1,
         };
-        self.last_seq = Some(seq);
+        self.last_sample = Some((seq, counts, edge_age_us));
         self.since_sample = Some(0);
         let total = self.counts.unwrap(counts);
         let est = self
@@ -349,6 +417,10 @@ impl AxisController {
                 self.state = AxisState::Idle;
                 self.mode = SetpointMode::Stop;
                 self.fault = None;
+                // A flood before the clear explains no later timeout, and a report still
+                // waiting for the bus is of a fault that is gone.
+                self.flood = None;
+                self.unsent_fault = None;
                 // Re-arm supervision from scratch.
                 self.since_sample = self.since_sample.map(|_| 0);
                 self.since_status = self.since_status.map(|_| 0);
@@ -395,7 +467,13 @@ impl NodeCore for AxisController {
                 self.since_status = Some(0);
                 self.driver_state = state;
                 if state == DriveState::Fault && self.state == AxisState::Running {
-                    self.fault_now(FaultCode::DriverLost, u32::from(faults), out);
+                    // A drive whose watchdog tripped in a flood was starved of commands.
+                    let (code, detail) = self
+                        .flood_within(now.since_start, self.driver_silence())
+                        .map_or((FaultCode::DriverLost, u32::from(faults)), |id| {
+                            (FaultCode::BusFlood, u32::from(id))
+                        });
+                    self.fault_now(code, detail, out);
                 }
             }
             Message::Heartbeat { node, .. } if node == encoder => {
@@ -422,7 +500,21 @@ impl NodeCore for AxisController {
         }
     }
 
+    fn on_send_failed(&mut self, msg: &Message) {
+        if matches!(msg, Message::Fault { .. }) {
+            self.unsent_fault = Some(*msg);
+        }
+    }
+
+    fn on_bus_flood(&mut self, now: NodeTime, id: u16, out: &mut Effects) {
+        self.flood_seen(now, id, out);
+    }
+
     fn on_heartbeat(&mut self, now: NodeTime, out: &mut Effects) {
+        // A fault report the bus refused (a saturated bus) goes again until it gets out.
+        if let Some(m) = self.unsent_fault.take() {
+            out.send(m);
+        }
         let t = &self.node.timing;
         if t.wall_clock && t.heartbeat_timeout_ms > 0 && !self.faulted() {
             let timeout = Duration::from_millis(t.heartbeat_timeout_ms);
@@ -437,7 +529,11 @@ impl NodeCore for AxisController {
             });
             if let Some((code, quiet)) = silent {
                 let ms = quiet.as_millis().min(u32::MAX.into()) as u32;
-                self.fault_now(code, ms, out);
+                // A flood within the silence (even one that drowned SYNC) is its cause.
+                match self.flood_within(now.since_start, quiet) {
+                    Some(id) => self.fault_now(FaultCode::BusFlood, u32::from(id), out),
+                    None => self.fault_now(code, ms, out),
+                }
             }
         }
         match self.fault {
@@ -630,6 +726,97 @@ mod tests {
         };
         on(&mut c, 0.0, clear);
         assert_eq!((c.state, c.fault), (AxisState::Idle, None));
+    }
+
+    fn clear() -> Message {
+        Message::MountCommand {
+            command: MountCommandKind::ClearFaults,
+            axes: AxisMask::ASCENSION,
+        }
+    }
+
+    fn sample(counts: i32, seq: u16) -> Message {
+        Message::EncoderSample {
+            node: 1,
+            counts,
+            seq,
+            edge_age_us: torus_protocol::can::EDGE_AGE_UNKNOWN,
+        }
+    }
+
+    fn faults(sent: &[Message]) -> Vec<(FaultCode, u32)> {
+        sent.iter()
+            .filter_map(|m| match m {
+                Message::Fault { code, detail, .. } => Some((*code, *detail)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_second_different_sample_for_a_cycle_faults_impostor_and_is_not_used() {
+        let mut c = core();
+        cycle(&mut c, 1, 0);
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+        let driving = cycle(&mut c, 2, 10);
+        assert!(drive_hz(&driving).is_some_and(|hz| hz != 0));
+        // The same sample again (a retransmission) is only counted.
+        assert!(on(&mut c, 0.0, sample(10, 2)).is_empty());
+        assert_eq!(c.r.stale_samples, 1);
+        // Another encoder answering the same SYNC with its own counts.
+        let sent = on(&mut c, 0.0, sample(5_000, 2));
+        assert_eq!(faults(&sent), [(FaultCode::Impostor, 1)]);
+        assert_eq!(
+            drive_hz(&sent),
+            Some(0),
+            "the cycle already commanded is zeroed"
+        );
+        assert_eq!((c.state, c.r.conflicting_samples), (AxisState::Fault, 1));
+        // Further conflicts are counted, not re-reported; the drive is held at zero.
+        let next = cycle(&mut c, 3, 11);
+        assert_eq!(drive_hz(&next), Some(0));
+        assert!(faults(&on(&mut c, 0.0, sample(-7, 3))).is_empty());
+        assert_eq!(c.r.conflicting_samples, 2);
+        // Once the impostor is gone, clear and a setpoint drive the axis again.
+        on(&mut c, 0.0, clear());
+        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+        assert!(drive_hz(&cycle(&mut c, 4, 12)).is_some_and(|hz| hz != 0));
+        assert_eq!(c.fault, None);
+    }
+
+    #[test]
+    fn a_babbling_peer_faults_at_once_and_a_flood_elsewhere_names_a_timeout() {
+        let mut c = core();
+        cycle(&mut c, 1, 0);
+        // Some other id floods: nothing to do while this axis' traffic gets through.
+        let mut out = Effects::default();
+        c.on_bus_flood(NodeTime::at(0.01), 0x7F0, &mut out);
+        assert!(out.messages().is_empty());
+        assert_eq!(c.fault, None);
+        // ... until it starves the encoder: the timeout is reported as the flood.
+        let mut sent = vec![];
+        for k in 2..=5 {
+            sent.extend(on(&mut c, 0.0, Message::Sync { cycle: k }));
+        }
+        assert_eq!(faults(&sent), [(FaultCode::BusFlood, 0x7F0)]);
+        // After a clear, an old flood explains nothing.
+        on(&mut c, 0.0, clear());
+        let mut sent = vec![];
+        for k in 6..=9 {
+            sent.extend(on(&mut c, 0.0, Message::Sync { cycle: k }));
+        }
+        assert_eq!(faults(&sent), [(FaultCode::EncoderTimeout, 3)]);
+        // The encoder itself babbling (its node id in the frame id) faults at once.
+        let mut c = core();
+        cycle(&mut c, 1, 0);
+        let mut out = Effects::default();
+        let encoder_sample =
+            torus_protocol::can::frame_id(1, torus_protocol::can::Command::EncoderSample);
+        c.on_bus_flood(NodeTime::at(0.01), encoder_sample, &mut out);
+        assert_eq!(
+            faults(&out.messages()),
+            [(FaultCode::BusFlood, u32::from(encoder_sample))]
+        );
     }
 
     #[test]

@@ -10,6 +10,12 @@
 //! drive cannot keep a motor alive. Commands for another cycle — for example frames that sat
 //! in a transmit queue while the bus was down and arrive in a burst when it comes back — are
 //! counted as stale and never applied.
+//!
+//! One command per cycle: a second for the same cycle is applied only if it is zero (stopping
+//! is always allowed: a faulting controller zeroes the cycle it has already commanded). A
+//! second, different, non-zero one means two senders command this drive — an impostor with
+//! the controller's frames, or two controllers configured for one axis — and faults the drive
+//! `Impostor`.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -42,6 +48,8 @@ pub struct DriverReport {
     /// stale commands just after an enable are expected (SYNC ran ahead while disabled).
     pub stale_while_enabled: u64,
     pub ignored_commands: u64,
+    /// Repeats of the command already applied for a cycle.
+    pub duplicate_commands: u64,
     pub clamped_commands: u64,
     pub stale_syncs: u64,
     pub last_applied_hz: i32,
@@ -87,6 +95,13 @@ pub struct DriverCore {
     cycle: Option<u32>,
     /// SYNCs seen since the last valid command (while Ready/Enabled).
     missed: u32,
+    /// The command taken for a cycle (seq, Hz after the clamp): a second must agree.
+    commanded: Option<(u16, i32)>,
+    /// The last id seen flooding the bus, and the cycle it was seen in: named when the
+    /// watchdog trips soon after.
+    flood: Option<(u16, Option<u32>)>,
+    /// A fault report that did not get onto the bus, to send again.
+    unsent_fault: Option<Message>,
     last_command: Duration,
     /// Hardware requests asked for and not yet answered, oldest first.
     asked: VecDeque<Purpose>,
@@ -111,6 +126,9 @@ impl DriverCore {
             applied_hz: 0,
             cycle: None,
             missed: 0,
+            commanded: None,
+            flood: None,
+            unsent_fault: None,
             last_command: Duration::ZERO,
             asked: VecDeque::new(),
             r: DriverReport::default(),
@@ -138,19 +156,35 @@ impl DriverCore {
         if !new {
             return;
         }
-        tracing::warn!(
-            node = self.id,
-            ?code,
-            detail,
-            "drive faulted: output zero, enable low, latched"
-        );
+        let window = self.watchdog_periods + 1;
+        let recent = self.flood.filter(|&(_, seen)| match (seen, self.cycle) {
+            (Some(seen), Some(now)) => now.wrapping_sub(seen) <= window,
+            _ => true,
+        });
+        match recent {
+            // The drive's status bits have no room for `BusFlood`: a watchdog trip is what it
+            // knows, and the log says what starved it (the controllers report the flood).
+            Some((id, _)) if code == FaultCode::CommandTimeout => tracing::warn!(
+                node = self.id,
+                ?code,
+                detail,
+                "drive faulted while id {id:#05X} floods the bus: output zero, enable low, latched"
+            ),
+            _ => tracing::warn!(
+                node = self.id,
+                ?code,
+                detail,
+                "drive faulted: output zero, enable low, latched"
+            ),
+        }
         out.send(Message::Fault {
             node: self.id,
             code,
             detail,
         });
         if let Some(c) = self.cycle {
-            out.send(self.status(c as u16, code as u8, 0));
+            // Bits, as on every other status (every code a drive latches fits in 8).
+            out.send(self.status(c as u16, code.bit() as u8, 0));
         }
     }
 
@@ -197,6 +231,18 @@ impl DriverCore {
         match (self.state, self.cycle) {
             (DriveState::Ready | DriveState::Enabled, Some(c)) if seq == c as u16 => {
                 let clamped = hz.clamp(-self.limit, self.limit);
+                match self.commanded {
+                    Some((s, taken)) if s == seq && taken == clamped => {
+                        self.r.duplicate_commands += 1;
+                        return;
+                    }
+                    Some((s, _)) if s == seq && clamped != 0 => {
+                        self.fault_now(FaultCode::Impostor, u32::from(self.id), out);
+                        return;
+                    }
+                    _ => {}
+                }
+                self.commanded = Some((seq, clamped));
                 if clamped != hz {
                     self.r.clamped_commands += 1;
                 }
@@ -227,6 +273,7 @@ impl DriverCore {
             MountCommandKind::ClearFaults if self.state == DriveState::Fault => {
                 self.state = DriveState::Disabled;
                 self.fault = None;
+                self.unsent_fault = None;
             }
             _ => {}
         }
@@ -302,6 +349,16 @@ impl NodeCore for DriverCore {
         }
     }
 
+    fn on_send_failed(&mut self, msg: &Message) {
+        if matches!(msg, Message::Fault { .. }) {
+            self.unsent_fault = Some(*msg);
+        }
+    }
+
+    fn on_bus_flood(&mut self, _now: NodeTime, id: u16, _out: &mut Effects) {
+        self.flood = Some((id, self.cycle));
+    }
+
     fn deadline(&self) -> Option<Duration> {
         let timeout = self.wall_timeout?;
         self.live().then(|| self.last_command + timeout)
@@ -319,6 +376,10 @@ impl NodeCore for DriverCore {
     }
 
     fn on_heartbeat(&mut self, _now: NodeTime, out: &mut Effects) {
+        // A fault report the bus refused (a saturated bus) goes again until it gets out.
+        if let Some(m) = self.unsent_fault.take() {
+            out.send(m);
+        }
         let state = match self.state {
             DriveState::Disabled => NodeState::PreOperational,
             DriveState::Ready | DriveState::Enabled => NodeState::Operational,
@@ -459,6 +520,62 @@ mod tests {
             "another cycle's command is stale"
         );
         assert_eq!((b.core.r.stale_commands, b.core.r.clamped_commands), (1, 1));
+    }
+
+    #[test]
+    fn a_second_different_command_for_a_cycle_faults_impostor_but_zero_is_taken() {
+        let mut b = Bench::new(false);
+        b.enable();
+        b.msg(0.01, Message::Sync { cycle: 1 });
+        b.command(0.01, 1000, 1);
+        assert!(
+            b.command(0.01, 1000, 1).is_empty(),
+            "a repeat is not applied again"
+        );
+        assert_eq!(b.core.r.duplicate_commands, 1);
+        // A faulting controller zeroes the cycle it commanded: stopping is always allowed.
+        b.command(0.01, 0, 1);
+        assert_eq!(
+            (b.writes.last(), b.core.state),
+            (Some(&0.0), DriveState::Enabled)
+        );
+        // Two senders disagreeing on a non-zero command: nothing acts on either.
+        b.msg(0.02, Message::Sync { cycle: 2 });
+        b.command(0.02, 2000, 2);
+        let sent = b.command(0.02, -90_000, 2);
+        assert!(
+            sent.iter().any(|m| matches!(
+                m,
+                Message::Fault {
+                    code: FaultCode::Impostor,
+                    detail: 2,
+                    ..
+                }
+            )),
+            "{sent:?}"
+        );
+        assert!(sent.iter().any(|m| matches!(
+            m,
+            Message::DriveStatus { state: DriveState::Fault, faults, .. }
+                if *faults == FaultCode::Impostor.bit() as u8
+        )));
+        assert_eq!(
+            (b.writes.last(), b.enables.last()),
+            (Some(&0.0), Some(&false))
+        );
+        assert_eq!(b.core.state, DriveState::Fault);
+    }
+
+    #[test]
+    fn every_code_a_drive_latches_fits_its_status_bits() {
+        for code in [
+            FaultCode::CommandTimeout,
+            FaultCode::EStop,
+            FaultCode::Hardware,
+            FaultCode::Impostor,
+        ] {
+            assert!(code.bit() <= u32::from(u8::MAX), "{code:?}");
+        }
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! What every node shares: decoding with counting, sending, heartbeats, timing configuration.
 
 use serde::Deserialize;
-use torus_protocol::can::{FaultCode, NodeRole, NodeState};
+use torus_protocol::can::{FLOOD_FRAMES_PER_CYCLE, FaultCode, NodeRole, NodeState};
 use torus_protocol::{Message, RawFrame};
 
 use crate::bus::{BusError, CanBus};
@@ -102,6 +102,67 @@ pub struct BusCounters {
     pub send_errors: u64,
     /// Receive errors (e.g. the interface went down); the node backs off and carries on.
     pub recv_errors: u64,
+    /// Times an id was seen flooding the bus (once per id per cycle it floods).
+    pub floods: u64,
+}
+
+/// Tells a babbling node: counts the frames of each id within a window — one SYNC cycle, or
+/// [`FloodWatch::MAX_WINDOW`] when SYNC is itself drowned — and names an id the first time
+/// in a window it passes [`FLOOD_FRAMES_PER_CYCLE`]. Any frame counts, valid or not: a node
+/// stuck transmitting garbage floods the bus as surely as one repeating a good frame.
+pub struct FloodWatch {
+    counts: Vec<u16>,
+    /// Ids counted this window, to reset only those.
+    touched: Vec<u16>,
+    window_start: Option<tokio::time::Instant>,
+}
+
+impl Default for FloodWatch {
+    fn default() -> Self {
+        Self {
+            counts: vec![0; 1 << 11],
+            touched: Vec::new(),
+            window_start: None,
+        }
+    }
+}
+
+impl FloodWatch {
+    /// The longest window: a cycle longer than this (SYNC lost, or a babbler outranking it)
+    /// is cut, so that the heartbeats of a quiet bus never add up to a flood.
+    pub const MAX_WINDOW: std::time::Duration = std::time::Duration::from_millis(100);
+
+    /// Count a frame of `id` received at `now`; `sync` when it was a valid SYNC, which starts
+    /// a new window after it. Returns the id if it has just started flooding this window.
+    pub fn frame(&mut self, id: u16, sync: bool, now: tokio::time::Instant) -> Option<u16> {
+        let start = *self.window_start.get_or_insert(now);
+        if now.saturating_duration_since(start) > Self::MAX_WINDOW {
+            self.new_window(now);
+        }
+        let flooding = match self.counts.get_mut(usize::from(id)) {
+            Some(n) => {
+                if *n == 0 {
+                    self.touched.push(id);
+                }
+                *n = n.saturating_add(1);
+                u32::from(*n) == FLOOD_FRAMES_PER_CYCLE + 1
+            }
+            None => false,
+        };
+        if sync {
+            self.new_window(now);
+        }
+        flooding.then_some(id)
+    }
+
+    fn new_window(&mut self, now: tokio::time::Instant) {
+        for id in self.touched.drain(..) {
+            if let Some(n) = self.counts.get_mut(usize::from(id)) {
+                *n = 0;
+            }
+        }
+        self.window_start = Some(now);
+    }
 }
 
 /// A node's connection: the bus plus its counters.
@@ -110,6 +171,9 @@ pub struct Port<B> {
     pub counters: BusCounters,
     pub node: u8,
     consecutive_errors: u32,
+    flood: FloodWatch,
+    /// An id that started flooding, not yet taken by [`Port::take_flood`].
+    flooding: Option<u16>,
 }
 
 impl<B: CanBus> Port<B> {
@@ -119,7 +183,14 @@ impl<B: CanBus> Port<B> {
             counters: BusCounters::default(),
             node,
             consecutive_errors: 0,
+            flood: FloodWatch::default(),
+            flooding: None,
         }
+    }
+
+    /// The id that started flooding the bus since the last call, if one did.
+    pub fn take_flood(&mut self) -> Option<u16> {
+        self.flooding.take()
     }
 
     /// Next message of our protocol; `Ok(None)` when a frame was dropped (and counted).
@@ -131,7 +202,20 @@ impl<B: CanBus> Port<B> {
         match got {
             Ok(frame) => {
                 self.counters.received += 1;
-                Ok(self.decode(&frame))
+                let m = self.decode(&frame);
+                let sync = matches!(m, Some(Message::Sync { .. }));
+                if let Some(id) = self
+                    .flood
+                    .frame(frame.id, sync, tokio::time::Instant::now())
+                {
+                    self.counters.floods += 1;
+                    tracing::warn!(
+                        node = self.node,
+                        "id {id:#05X} is flooding the bus (over {FLOOD_FRAMES_PER_CYCLE} frames in a cycle)"
+                    );
+                    self.flooding = Some(id);
+                }
+                Ok(m)
             }
             Err(BusError::Io(e)) => {
                 // The interface may be down for a while (cable, bus-off, `ip link set down`):
@@ -321,6 +405,39 @@ mod tests {
             (100, Some(51), Some(100), Some(100))
         );
         assert_eq!(LatencyHistogram::default().summary().p50_us, None);
+    }
+
+    #[test]
+    fn flood_watch_names_an_id_once_per_window_and_resets_on_sync() {
+        let t0 = tokio::time::Instant::now();
+        let mut w = FloodWatch::default();
+        let limit = FLOOD_FRAMES_PER_CYCLE;
+        // A node's normal traffic, many ids a few times a cycle, never floods.
+        for cycle in 0..100 {
+            for id in 0x20..0x60u16 {
+                for _ in 0..3 {
+                    assert_eq!(w.frame(id, false, t0), None);
+                }
+            }
+            assert_eq!(w.frame(0x001, true, t0), None, "cycle {cycle}");
+        }
+        let named: Vec<_> = (0..3 * limit)
+            .filter_map(|_| w.frame(0x07F, false, t0))
+            .collect();
+        assert_eq!(named, [0x07F], "named once, at frame {}", limit + 1);
+        w.frame(0x001, true, t0);
+        let again = (0..=limit)
+            .filter_map(|_| w.frame(0x07F, false, t0))
+            .count();
+        assert_eq!(again, 1, "and again in the next cycle it floods");
+        // Without SYNC the window is cut at MAX_WINDOW: ten heartbeats a second never add up.
+        let mut quiet = FloodWatch::default();
+        for k in 0..1000u32 {
+            let at = t0 + std::time::Duration::from_millis(u64::from(k) * 100);
+            assert_eq!(quiet.frame(0x023, false, at), None);
+        }
+        // Out-of-range ids (a bus handing more than 11 bits) are not counted, not a panic.
+        assert_eq!(w.frame(u16::MAX, false, t0), None);
     }
 
     #[test]

@@ -141,6 +141,10 @@ pub trait NodeCore {
         _out: &mut Effects,
     ) {
     }
+    /// CAN id `id` started flooding the bus (see [`crate::node::FloodWatch`]): a babbling
+    /// node. Its frames have been counted and, where malformed, dropped; what the flood means
+    /// for this node (its peer babbling, or its supervision starved) is the core's call.
+    fn on_bus_flood(&mut self, _now: NodeTime, _id: u16, _out: &mut Effects) {}
     /// A message the core asked to send did not go out (the bus is down); the shell has
     /// counted and logged it.
     fn on_send_failed(&mut self, _msg: &Message) {}
@@ -298,6 +302,11 @@ where
                 return Ok(core.report(&shell.stats()));
             }
             m = shell.port.recv() => {
+                if let Some(id) = shell.port.take_flood() {
+                    let now = shell.now();
+                    core.on_bus_flood(now, id, &mut out);
+                    shell.carry_out(&mut core, &mut out, None).await;
+                }
                 let m = match m {
                     Ok(Some(m)) => m,
                     Ok(None) => continue,

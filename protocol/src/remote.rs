@@ -37,7 +37,7 @@ use crate::can::{
     SetpointMode, SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
-pub const VERSION: u8 = 3;
+pub const VERSION: u8 = 4;
 
 /// Default key prefix.
 pub const PREFIX: &str = "torus";
@@ -154,8 +154,9 @@ pub struct AxisStateMsg {
     pub velocity_deg_s: f32,
     /// What reached the drive, Hz (signed).
     pub command_hz: f32,
-    /// Controller fault bits (bit n = fault code n + 1) | driver fault bits << 8.
-    pub faults: u16,
+    /// Controller fault bits (bit n = fault code n + 1) | driver fault bits << 16 (version 4;
+    /// before, << 8, which left no room for the controller's `BusFlood`).
+    pub faults: u32,
 }
 
 impl Payload for AxisStateMsg {
@@ -185,8 +186,8 @@ impl AxisStateMsg {
     pub fn fault_words(&self) -> String {
         let mut parts = Vec::new();
         for (who, bits) in [
-            ("controller", u32::from(self.faults & 0xff)),
-            ("drive", u32::from(self.faults >> 8)),
+            ("controller", self.faults & 0xffff),
+            ("drive", self.faults >> 16),
         ] {
             if bits == 0 {
                 continue;
@@ -754,12 +755,14 @@ mod tests {
             faults: 0,
         };
         assert_eq!(a.fault_words(), "");
-        a.faults = (FaultCode::EStop.bit() | FaultCode::SyncLost.bit()) as u16;
+        a.faults = FaultCode::EStop.bit() | FaultCode::SyncLost.bit();
         assert_eq!(a.fault_words(), "controller EStop, SyncLost");
-        a.faults = (FaultCode::CommandTimeout.bit() as u16) << 8 | 0x80;
+        a.faults = FaultCode::BusFlood.bit() | FaultCode::Impostor.bit();
+        assert_eq!(a.fault_words(), "controller Impostor, BusFlood");
+        a.faults = FaultCode::CommandTimeout.bit() << 16 | 0x8000;
         assert_eq!(
             a.fault_words(),
-            "controller bits 0x80; drive CommandTimeout"
+            "controller bits 0x8000; drive CommandTimeout"
         );
     }
 

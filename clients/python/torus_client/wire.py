@@ -7,7 +7,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Optional
 
-VERSION = 3
+VERSION = 4
 
 # Enumerations as the CAN catalogue numbers them (protocol/src/can/mod.rs).
 TELESCOPE_STATES = ["Parked", "Stopped", "Slewing", "Tracking", "Parking", "Flipping", "Manual", "Moving"]

@@ -1089,7 +1089,7 @@ mod tests {
         })
     }
 
-    fn axis(axis: u8, state: AxisState, faults: u16) -> AxisStateMsg {
+    fn axis(axis: u8, state: AxisState, faults: u32) -> AxisStateMsg {
         AxisStateMsg {
             version: VERSION,
             axis,
@@ -1133,8 +1133,7 @@ mod tests {
         d.refresh(&mount, "t");
         let p = d.prop("TORUS_AXIS_STATE").expect("defined");
         assert_eq!(p.state, State::Ok);
-        let faults = FaultCode::EncoderTimeout.bit() as u16
-            | ((FaultCode::CommandTimeout.bit() as u16) << 8);
+        let faults = FaultCode::EncoderTimeout.bit() | (FaultCode::CommandTimeout.bit() << 16);
         mount
             .service()
             .view

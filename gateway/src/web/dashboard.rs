@@ -432,7 +432,7 @@ mod tests {
         let mut d = Dashboard::new();
         let mut m = axis(1, 0.0, SetpointMode::Stop, 0.0, 0.0);
         m.state = AxisState::Fault as u8;
-        m.faults = FaultCode::EncoderTimeout.bit() as u16;
+        m.faults = FaultCode::EncoderTimeout.bit();
         d.on_axis(&m);
         let mut s = status(TelescopeState::Parked, 0);
         s.refusal = 3;

@@ -22,9 +22,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 5;
+pub const VERSION: u8 = 6;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (5)";
+const VERSION_EXPECTED: &str = "this protocol version (6)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -72,6 +72,12 @@ impl CountUnwrapper {
 pub const BROADCAST: u8 = 0;
 /// Highest node id that fits the 6-bit field.
 pub const MAX_NODE: u8 = 63;
+/// Frames of one id within one SYNC cycle above which that id is flooding the bus. The busiest
+/// id sends 3 a cycle (a controller's command, status and telemetry go under three ids; a
+/// mount's burst of status frames is under distinct ids), and a 10 ms cycle at 1 Mbit/s carries
+/// at most 74 frames of 8 bytes: 32 is a third of the bus for one id, far above any node and
+/// far below a babbling one.
+pub const FLOOD_FRAMES_PER_CYCLE: u32 = 32;
 /// Drive command limit of the SSt-1500-R input (Hz).
 pub const DRIVE_LIMIT_HZ: i32 = 350_000;
 /// [`DRIVE_LIMIT_HZ`] as error texts say it (a test keeps the two equal).
@@ -366,6 +372,15 @@ wire_enum!(
         EncoderJump = 6,
         /// SYNC stopped arriving.
         SyncLost = 7,
+        /// Two frames with one node's id disagree about one cycle (two encoder samples, two
+        /// drive commands): an impostor answering for that node, or two nodes configured with
+        /// one id. Nothing acts on either; `detail` is the node id (protocol 6).
+        Impostor = 8,
+        /// One CAN id is flooding the bus (more than [`FLOOD_FRAMES_PER_CYCLE`] frames in a
+        /// cycle): a babbling node. Raised when the flood is of a peer the node listens to, or
+        /// when the node's supervision trips while a flood starves the bus; `detail` is the
+        /// flooding id (protocol 6).
+        BusFlood = 9,
     }
 );
 

@@ -249,14 +249,15 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// The frames of [`samples`] byte for byte, as protocol version 2 laid them out before the
 /// catalogue was a single declaration: the wire format must not move. (Version 3 only added
 /// `TelescopeState::Manual`; protocol 4 adds guide, move, motion and alt/az; the heartbeat
-/// carries the version; protocol 5 adds the motion flags, position, horizontal and clock.)
+/// carries the version; protocol 5 adds the motion flags, position, horizontal and clock;
+/// protocol 6 the fault codes `Impostor` and `BusFlood`.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
     let golden: [(u16, &str); 29] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000705"),
+        (0x043, "0202010000000706"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
