@@ -18,8 +18,14 @@ use serde_json::Value;
 use torus_bridge::zenoh;
 
 const PORT: u16 = 47_976;
-/// Seconds of flooding, once the crowd is connected.
-const FLOOD_S: u64 = 10;
+/// Seconds of flooding once the crowd is connected: 60, or `TORUS_FLOOD_S` for a quick loop.
+fn flood_s() -> u64 {
+    std::env::var("TORUS_FLOOD_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .filter(|&s| s > 0)
+        .unwrap_or(60)
+}
 const FLOOD_PER_S: u64 = 10_000;
 const SESSIONS: usize = 200;
 
@@ -41,7 +47,10 @@ async fn session(ep: &str) -> zenoh::Session {
 async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_and_telemetry_alone()
 {
     let dir = tempfile::tempdir().expect("tempdir");
-    let duration = "25";
+    let flood_s = flood_s();
+    // The sim outlasts the crowd's connecting and the flood.
+    let duration = (flood_s + 15).to_string();
+    let duration = duration.as_str();
     let base = common::sim_without_network(duration);
 
     let ep = format!("tcp/127.0.0.1:{PORT}");
@@ -111,7 +120,7 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
         torus_bridge::setpoint_payload(torus_protocol::can::SetpointMode::Velocity, 1e6);
     let mut sent = 0u64;
     let mut garbage = 0x9E37_79B9_u64;
-    for _ in 0..FLOOD_S * 1000 {
+    for _ in 0..flood_s * 1000 {
         tick.tick().await;
         for k in 0..FLOOD_PER_S / 1000 {
             let key = keys[(sent % keys.len() as u64) as usize];
@@ -143,10 +152,10 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
     let _ = watch.wait();
 
     eprintln!(
-        "flood: {sent} messages in {FLOOD_S} s; bridge: {bridge}; sim RSS {rss_before} → {rss_after} KiB"
+        "flood: {sent} messages in {flood_s} s; bridge: {bridge}; sim RSS {rss_before} → {rss_after} KiB"
     );
     assert!(
-        sent >= FLOOD_S * FLOOD_PER_S * 9 / 10,
+        sent >= flood_s * FLOOD_PER_S * 9 / 10,
         "the flood was {sent}"
     );
     // Counted, not acted on: refused setpoints and malformed payloads.
@@ -197,7 +206,7 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
         .min()
         .unwrap_or(0);
     assert!(
-        least >= FLOOD_S * 10 * 8 / 10,
+        least >= flood_s * 10 * 8 / 10,
         "a session heard only {least} statuses"
     );
     drop(crowd);

@@ -733,6 +733,131 @@ async fn malformed_and_unknown_frames_are_dropped_and_counted() {
     }
 }
 
+/// A socket on the bus that answers every SYNC with `reply(cycle)`, `per_cycle` times, until
+/// told to stop: an impostor (once a cycle) or a babbler (more than the flood threshold).
+fn answer_every_sync(
+    iface: &str,
+    per_cycle: usize,
+    reply: impl Fn(u32) -> RawFrame + Send + 'static,
+) -> (
+    tokio::sync::watch::Sender<bool>,
+    tokio::task::JoinHandle<u64>,
+) {
+    let (stop, mut stopped) = tokio::sync::watch::channel(false);
+    let mut bus = SocketCanBus::open(iface).expect("open vcan");
+    let task = tokio::spawn(async move {
+        let mut sent = 0;
+        loop {
+            let f = tokio::select! {
+                f = bus.recv() => f,
+                _ = stopped.changed() => return sent,
+            };
+            if let Ok(f) = f
+                && let Ok(Message::Sync { cycle }) = Message::decode(&f)
+            {
+                for _ in 0..per_cycle {
+                    if bus.send(reply(cycle)).await.is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+        }
+    });
+    (stop, task)
+}
+
+/// The declination controller's next fault is `code` with `detail`, and it then commands zero.
+async fn declination_faults(tool: &mut Tool<SocketCanBus>, code: FaultCode, detail: u32) {
+    let fault = tool
+        .wait_for(
+            HANG_GUARD,
+            |m| matches!(m, Message::Fault { node, .. } if *node == controller_of(1)),
+        )
+        .await;
+    assert!(
+        matches!(fault, Some(Message::Fault { code: c, detail: d, .. }) if (c, d) == (code, detail)),
+        "{fault:?}, expected {code:?} {detail}"
+    );
+    let zero = tool
+        .wait_for(
+            HANG_GUARD,
+            |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(1)),
+        )
+        .await;
+    assert!(
+        matches!(zero, Some(Message::DriveCommand { hz: 0, .. })),
+        "{zero:?}"
+    );
+}
+
+/// Once the abuser is gone and the bus quiet, clear + enable runs the declination again, and
+/// the ascension never faulted.
+async fn declination_recovers(stack: &mut Stack, tool: &mut Tool<SocketCanBus>) {
+    tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC");
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::ClearFaults,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(2, HANG_GUARD).await.expect("SYNC");
+    enable_and_command(tool, SetpointMode::Velocity, [5.0, 5.0]).await;
+    let moving = tool
+        .wait_for(HANG_GUARD, |m| matches!(m, Message::DriveStatus { node, state: DriveState::Enabled, applied_hz, .. } if *node == driver_of(1) && *applied_hz != 0))
+        .await;
+    assert!(
+        moving.is_some(),
+        "the declination moves again after clear + enable"
+    );
+    let asc = stack.stop("ascension-controller");
+    assert!(asc["fault"].is_null(), "the ascension never faulted: {asc}");
+}
+
+/// A second encoder process answering the declination's SYNC with its own counts: the
+/// controller uses neither sample, faults `Impostor` naming the encoder, and commands zero.
+#[tokio::test]
+async fn an_impostor_encoder_faults_its_axis_until_cleared() {
+    let Some((mut stack, mut tool)) = moving_stack(47_826).await else {
+        return;
+    };
+    let encoder = NodeIds::default().declination.encoder;
+    let (stop, impostor) = answer_every_sync(&stack.iface, 1, move |cycle| {
+        Message::EncoderSample {
+            node: encoder,
+            counts: 123_456,
+            seq: cycle as u16,
+            edge_age_us: torus_protocol::can::EDGE_AGE_UNKNOWN,
+        }
+        .encode()
+        .expect("frame")
+    });
+    declination_faults(&mut tool, FaultCode::Impostor, u32::from(encoder)).await;
+    let _ = stop.send(true);
+    assert!(impostor.await.expect("impostor") > 0);
+    declination_recovers(&mut stack, &mut tool).await;
+}
+
+/// A device babbling the declination encoder's id (valid-looking samples, 200 a cycle, so
+/// that a burst cannot spread under the threshold over the stepped SYNC's cycles): the
+/// controller faults `BusFlood` naming the id, never drives on them, and clear + enable
+/// recovers once it is quiet.
+#[tokio::test]
+async fn a_babbling_encoder_id_faults_its_axis_with_the_id_named() {
+    let Some((mut stack, mut tool)) = moving_stack(47_827).await else {
+        return;
+    };
+    let encoder = NodeIds::default().declination.encoder;
+    let id = torus_protocol::can::frame_id(encoder, torus_protocol::can::Command::EncoderSample);
+    let (stop, babbler) = answer_every_sync(&stack.iface, 200, move |_| {
+        RawFrame::new(id, &[0xFF; 8]).expect("frame")
+    });
+    declination_faults(&mut tool, FaultCode::BusFlood, u32::from(id)).await;
+    let _ = stop.send(true);
+    assert!(babbler.await.expect("babbler") > 200);
+    declination_recovers(&mut stack, &mut tool).await;
+    let dec = stack.stop("declination-controller");
+    assert!(dec["bus"]["floods"].as_u64().unwrap_or(0) > 0, "{dec}");
+}
+
 /// Frames that sat in a queue while the link was down and arrive in a burst when it comes
 /// back are for past cycles: never applied.
 #[tokio::test]

@@ -209,10 +209,14 @@ impl<B: CanBus> Port<B> {
                     .frame(frame.id, sync, tokio::time::Instant::now())
                 {
                     self.counters.floods += 1;
-                    tracing::warn!(
-                        node = self.node,
-                        "id {id:#05X} is flooding the bus (over {FLOOD_FRAMES_PER_CYCLE} frames in a cycle)"
-                    );
+                    // A long flood is named at 1, 2, 4, … cycles: a log that floods helps no one.
+                    if self.counters.floods.is_power_of_two() {
+                        tracing::warn!(
+                            node = self.node,
+                            cycles = self.counters.floods,
+                            "id {id:#05X} is flooding the bus (over {FLOOD_FRAMES_PER_CYCLE} frames in a cycle)"
+                        );
+                    }
                     self.flooding = Some(id);
                 }
                 Ok(m)
