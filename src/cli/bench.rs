@@ -52,6 +52,17 @@ pub(crate) struct BenchArgs {
     /// readers (loopback ports 47952–47955). Frames go out at 10/s: the frame period dominates.
     #[arg(long)]
     web: bool,
+    /// The subscribers' process of `--bridge` (started by it): this many subscribers.
+    #[arg(long, hide = true)]
+    subscribe: Option<usize>,
+    #[arg(long, hide = true)]
+    subscribe_connect: Vec<String>,
+    #[arg(long, hide = true)]
+    subscribe_prefix: Option<String>,
+    #[arg(long, hide = true)]
+    subscribe_period: Option<f64>,
+    #[arg(long, hide = true)]
+    subscribe_tls: Option<std::path::PathBuf>,
 }
 
 /// A loop controller whose every update is timed (for `torus bench`).
@@ -132,6 +143,7 @@ fn summarise_runs(runs: &[serde_json::Value]) -> serde_json::Value {
         "latency_p99_us": figure(&|r| r["latency_us"]["p99"].as_f64()),
         "latency_max_us": figure(&|r| r["latency_us"]["max"].as_f64()),
         "process_cpu_pct": figure(&|r| r["process_cpu_pct"].as_f64()),
+        "subscribers_cpu_pct": figure(&|r| r["subscribers_cpu_pct"].as_f64()),
         "deliveries": sum("deliveries"),
         "expected_deliveries": sum("expected_deliveries"),
         "publish_dropped": sum("publish_dropped"),
@@ -140,6 +152,23 @@ fn summarise_runs(runs: &[serde_json::Value]) -> serde_json::Value {
 
 pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
+    if let Some(n) = a.subscribe {
+        let o = torus::remote::ClientOptions {
+            connect: a.subscribe_connect.clone(),
+            prefix: a
+                .subscribe_prefix
+                .clone()
+                .unwrap_or_else(|| cfg.bridge.prefix.clone()),
+            tls: a.subscribe_tls.as_ref().map(|dir| torus_bridge::ClientTls {
+                root_ca: dir.join("ca.pem"),
+                certificate: Some(dir.join("observer.pem")),
+                private_key: Some(dir.join("observer.key")),
+            }),
+            ..Default::default()
+        };
+        let period = a.subscribe_period.unwrap_or(cfg.control.period_s);
+        return network_runtime()?.block_on(torus::remote::bench_subscribers(&o, n, period));
+    }
     if a.bridge {
         let rt = network_runtime()?;
         use torus::remote::BenchReaders;
