@@ -5,10 +5,11 @@
 //!   `driver_timeout_periods`, or a driver fault) faults the axis: it then commands zero every
 //!   cycle until the fault is cleared. Supervision arms once each peer has been heard.
 //! * Two different samples for one cycle (an impostor answering SYNC with the encoder's id)
-//!   fault the axis `Impostor` before either is used, and a babbling encoder or driver (more
-//!   than `FLOOD_FRAMES_PER_CYCLE` frames of one id in a cycle) faults it `BusFlood`; a
-//!   supervision timeout while some other id floods the bus is reported as `BusFlood` too,
-//!   naming the id that starved it.
+//!   fault the axis `Impostor` and zero the cycle already commanded on the first (which was
+//!   the impostor's cannot be told); nothing is used from then on. A babbling encoder or
+//!   driver (more than `FLOOD_FRAMES_PER_CYCLE` frames of one id in a cycle) faults it
+//!   `BusFlood`; a supervision timeout while some other id floods the bus is reported as
+//!   `BusFlood` too, naming the id that starved it.
 //! * E-stop latches `EStopped` until a clear; setpoints are refused meanwhile (and logged).
 //! * Setpoints are validated against the configured limits before they are used.
 //! * Changing mode or starting from idle is bumpless: the loop not in control follows the
