@@ -216,16 +216,9 @@ impl Arbiter {
             }
             tokio::select! {
                 _ = a.wake.notified() => {}
-                _ = sleep_until(next) => {}
+                _ = crate::runtime::sleep_until(next) => {}
             }
         }
-    }
-}
-
-async fn sleep_until(at: Option<tokio::time::Instant>) {
-    match at {
-        Some(t) => tokio::time::sleep_until(t).await,
-        None => std::future::pending().await,
     }
 }
 

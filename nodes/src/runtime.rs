@@ -332,7 +332,8 @@ where
     }
 }
 
-async fn sleep_until(at: Option<tokio::time::Instant>) {
+/// Sleep until `at`, or for ever when there is nothing to wait for.
+pub(crate) async fn sleep_until(at: Option<tokio::time::Instant>) {
     match at {
         Some(t) => tokio::time::sleep_until(t).await,
         None => std::future::pending().await,
