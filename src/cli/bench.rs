@@ -153,19 +153,15 @@ fn summarise_runs(runs: &[serde_json::Value]) -> serde_json::Value {
 pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     use std::hint::black_box;
     if let Some(n) = a.subscribe {
-        let o = torus::remote::ClientOptions {
-            connect: a.subscribe_connect.clone(),
-            prefix: a
-                .subscribe_prefix
-                .clone()
-                .unwrap_or_else(|| cfg.bridge.prefix.clone()),
-            tls: a.subscribe_tls.as_ref().map(|dir| torus_bridge::ClientTls {
-                root_ca: dir.join("ca.pem"),
-                certificate: Some(dir.join("observer.pem")),
-                private_key: Some(dir.join("observer.key")),
-            }),
-            ..Default::default()
-        };
+        let prefix = a
+            .subscribe_prefix
+            .clone()
+            .unwrap_or_else(|| cfg.bridge.prefix.clone());
+        let o = torus::remote::bench_client(
+            a.subscribe_connect.clone(),
+            prefix,
+            a.subscribe_tls.as_deref(),
+        );
         let period = a.subscribe_period.unwrap_or(cfg.control.period_s);
         return network_runtime()?.block_on(torus::remote::bench_subscribers(&o, n, period));
     }

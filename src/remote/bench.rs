@@ -71,16 +71,7 @@ pub async fn bench_bridge(
         })
         .await
     });
-    let o = ClientOptions {
-        connect: vec![ep],
-        prefix: cfg.bridge.prefix.clone(),
-        tls: tls.map(|dir| torus_bridge::ClientTls {
-            root_ca: dir.join("ca.pem"),
-            certificate: Some(dir.join("observer.pem")),
-            private_key: Some(dir.join("observer.key")),
-        }),
-        ..Default::default()
-    };
+    let o = bench_client(vec![ep], cfg.bridge.prefix.clone(), tls);
     // Send instants by cycle, shared with the subscribers' callbacks.
     let sent: std::sync::Arc<std::sync::Mutex<std::collections::HashMap<u32, std::time::Instant>>> =
         Default::default();
@@ -279,6 +270,26 @@ fn process_cpu_s() -> f64 {
             .unwrap_or(f64::NAN)
     };
     (ticks(11) + ticks(12)) / 100.0
+}
+
+/// How the bench's readers connect: to `connect` under `prefix`, over mutual TLS as the
+/// observer when `tls` names the bench's certificates (its directory of `ca.pem`,
+/// `observer.pem`, `observer.key`). The subscribers' process connects with the same.
+pub fn bench_client(
+    connect: Vec<String>,
+    prefix: String,
+    tls: Option<&std::path::Path>,
+) -> ClientOptions {
+    ClientOptions {
+        connect,
+        prefix,
+        tls: tls.map(|dir| torus_bridge::ClientTls {
+            root_ca: dir.join("ca.pem"),
+            certificate: Some(dir.join("observer.pem")),
+            private_key: Some(dir.join("observer.key")),
+        }),
+        ..Default::default()
+    }
 }
 
 /// The subscribers of [`bench_bridge`], in a `torus bench` child of their own.

@@ -623,4 +623,4 @@ pub fn endpoints(v: &[String]) -> Vec<String> {
 }
 
 mod bench;
-pub use bench::{BenchReaders, bench_bridge, bench_subscribers};
+pub use bench::{BenchReaders, bench_bridge, bench_client, bench_subscribers};
