@@ -23,7 +23,7 @@ use torus_control::scenario::{self, ScenarioSpec};
 use torus_nodes::bus::{CanBus, SocketCanBus};
 use torus_nodes::node::Port;
 use torus_nodes::plant::{TruthSample, run_figures};
-use torus_nodes::system::Tool;
+use torus_nodes::system::{Tool, answer_every_sync};
 use torus_protocol::can::{AxisMask, DriveState, FaultCode, MountCommandKind, SetpointMode};
 use torus_protocol::nodes::NodeIds;
 use torus_protocol::{Message, RawFrame};
@@ -331,12 +331,13 @@ impl ListeningDump {
     }
 }
 
+fn bus(iface: &str) -> SocketCanBus {
+    SocketCanBus::open(iface).expect("open vcan")
+}
+
 fn tool(iface: &str) -> Tool<SocketCanBus> {
     Tool {
-        port: Port::new(
-            SocketCanBus::open(iface).expect("open vcan"),
-            NodeIds::default().tool,
-        ),
+        port: Port::new(bus(iface), NodeIds::default().tool),
     }
 }
 
@@ -356,6 +357,20 @@ fn driver_of(axis: usize) -> u8 {
     } else {
         ids.declination.driver
     }
+}
+
+/// The next drive command to `axis`'s driver is zero (a faulted axis holds its drive).
+async fn next_command_is_zero(tool: &mut Tool<SocketCanBus>, axis: usize) {
+    let cmd = tool
+        .wait_for(
+            HANG_GUARD,
+            |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(axis)),
+        )
+        .await;
+    assert!(
+        matches!(cmd, Some(Message::DriveCommand { hz: 0, .. })),
+        "{cmd:?}"
+    );
 }
 
 async fn enable_and_command(tool: &mut Tool<SocketCanBus>, mode: SetpointMode, values: [f32; 2]) {
@@ -635,16 +650,7 @@ async fn a_silent_encoder_faults_the_axis() {
         syncs <= 5,
         "fault {syncs} SYNCs after the last sample: 3 missed periods, detected on the next"
     );
-    let cmd = tool
-        .wait_for(
-            HANG_GUARD,
-            |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(1)),
-        )
-        .await;
-    assert!(
-        matches!(cmd, Some(Message::DriveCommand { hz: 0, .. })),
-        "{cmd:?}"
-    );
+    next_command_is_zero(&mut tool, 1).await;
 }
 
 /// E-stop stops both axes and keeps them stopped until cleared and re-enabled.
@@ -733,39 +739,6 @@ async fn malformed_and_unknown_frames_are_dropped_and_counted() {
     }
 }
 
-/// A socket on the bus that answers every SYNC with `reply(cycle)`, `per_cycle` times, until
-/// told to stop: an impostor (once a cycle) or a babbler (more than the flood threshold).
-fn answer_every_sync(
-    iface: &str,
-    per_cycle: usize,
-    reply: impl Fn(u32) -> RawFrame + Send + 'static,
-) -> (
-    tokio::sync::watch::Sender<bool>,
-    tokio::task::JoinHandle<u64>,
-) {
-    let (stop, mut stopped) = tokio::sync::watch::channel(false);
-    let mut bus = SocketCanBus::open(iface).expect("open vcan");
-    let task = tokio::spawn(async move {
-        let mut sent = 0;
-        loop {
-            let f = tokio::select! {
-                f = bus.recv() => f,
-                _ = stopped.changed() => return sent,
-            };
-            if let Ok(f) = f
-                && let Ok(Message::Sync { cycle }) = Message::decode(&f)
-            {
-                for _ in 0..per_cycle {
-                    if bus.send(reply(cycle)).await.is_ok() {
-                        sent += 1;
-                    }
-                }
-            }
-        }
-    });
-    (stop, task)
-}
-
 /// The declination controller's next fault is `code` with `detail`, and it then commands zero.
 async fn declination_faults(tool: &mut Tool<SocketCanBus>, code: FaultCode, detail: u32) {
     let fault = tool
@@ -778,16 +751,7 @@ async fn declination_faults(tool: &mut Tool<SocketCanBus>, code: FaultCode, deta
         matches!(fault, Some(Message::Fault { code: c, detail: d, .. }) if (c, d) == (code, detail)),
         "{fault:?}, expected {code:?} {detail}"
     );
-    let zero = tool
-        .wait_for(
-            HANG_GUARD,
-            |m| matches!(m, Message::DriveCommand { node, .. } if *node == driver_of(1)),
-        )
-        .await;
-    assert!(
-        matches!(zero, Some(Message::DriveCommand { hz: 0, .. })),
-        "{zero:?}"
-    );
+    next_command_is_zero(tool, 1).await;
 }
 
 /// Once the abuser is gone and the bus quiet, clear + enable runs the declination again, and
@@ -820,7 +784,7 @@ async fn an_impostor_encoder_faults_its_axis_until_cleared() {
         return;
     };
     let encoder = NodeIds::default().declination.encoder;
-    let (stop, impostor) = answer_every_sync(&stack.iface, 1, move |cycle| {
+    let (stop, impostor) = answer_every_sync(bus(&stack.iface), 1, move |cycle| {
         Message::EncoderSample {
             node: encoder,
             counts: 123_456,
@@ -847,7 +811,7 @@ async fn a_babbling_encoder_id_faults_its_axis_with_the_id_named() {
     };
     let encoder = NodeIds::default().declination.encoder;
     let id = torus_protocol::can::frame_id(encoder, torus_protocol::can::Command::EncoderSample);
-    let (stop, babbler) = answer_every_sync(&stack.iface, 200, move |_| {
+    let (stop, babbler) = answer_every_sync(bus(&stack.iface), 200, move |_| {
         RawFrame::new(id, &[0xFF; 8]).expect("frame")
     });
     declination_faults(&mut tool, FaultCode::BusFlood, u32::from(id)).await;

@@ -290,3 +290,34 @@ impl<B: CanBus> Tool<B> {
         (syncs <= max_syncs).then_some(syncs)
     }
 }
+
+/// Fault injection: `bus` answers every SYNC with `per_cycle` frames of `reply(cycle)` until
+/// the returned sender says `true` — an impostor at one a cycle (a second encoder answering
+/// with the encoder's id), a babbler above the flood threshold. The task resolves to the
+/// frames it got onto the bus.
+pub fn answer_every_sync<B: CanBus + 'static>(
+    mut bus: B,
+    per_cycle: usize,
+    reply: impl Fn(u32) -> RawFrame + Send + 'static,
+) -> (watch::Sender<bool>, JoinHandle<u64>) {
+    let (stop, mut stopped) = watch::channel(false);
+    let task = tokio::spawn(async move {
+        let mut sent = 0;
+        loop {
+            let f = tokio::select! {
+                f = bus.recv() => f,
+                _ = stopped.changed() => return sent,
+            };
+            if let Ok(f) = f
+                && let Ok(Message::Sync { cycle }) = Message::decode(&f)
+            {
+                for _ in 0..per_cycle {
+                    if bus.send(reply(cycle)).await.is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+        }
+    });
+    (stop, task)
+}

@@ -14,7 +14,7 @@ use torus_nodes::bus::{BusError, BusTiming, CanBus, MemoryBus, MemoryHub};
 use torus_nodes::plan::Attach;
 use torus_nodes::plant::lock;
 use torus_nodes::sync::SyncMode;
-use torus_nodes::system::{RunningSystem, Tool};
+use torus_nodes::system::{RunningSystem, Tool, answer_every_sync};
 use torus_protocol::can::{
     AxisMask, AxisState, EDGE_AGE_UNKNOWN, FaultCode, MountCommandKind, SetpointMode,
 };
@@ -247,30 +247,6 @@ async fn declination_stops_within_a_period(sys: &RunningSystem) -> Duration {
     to_zero
 }
 
-/// Reply to every SYNC with `reply(cycle)` until `stop`: an impostor on the bus.
-fn impostor(
-    mut bus: MemoryBus,
-    mut stop: watch::Receiver<bool>,
-    reply: impl Fn(u32) -> Message + Send + 'static,
-) -> tokio::task::JoinHandle<u32> {
-    tokio::spawn(async move {
-        let mut answered = 0;
-        loop {
-            let f = tokio::select! {
-                f = bus.recv() => f,
-                _ = stop.changed() => return answered,
-            };
-            let Ok(f) = f else { continue };
-            if let Ok(Message::Sync { cycle }) = Message::decode(&f) {
-                let frame = reply(cycle).encode().expect("valid reply");
-                if bus.send(frame).await.is_ok() {
-                    answered += 1;
-                }
-            }
-        }
-    })
-}
-
 /// A second encoder answering the declination's SYNC with its own counts: the controller
 /// sees two samples for one cycle, uses neither, stops the axis in that cycle with
 /// `Impostor`, and runs again after clear + enable once the impostor is gone.
@@ -279,12 +255,14 @@ async fn an_impostor_encoder_is_caught_in_the_cycle_it_answers() {
     let (sys, mut tool, hub) = running_on_a_timed_bus(BusTiming::CLASSIC_1M).await;
     let ids = NodeIds::default();
     let encoder = ids.declination.encoder;
-    let (stop, stopped) = watch::channel(false);
-    let fake = impostor(hub.attach(), stopped, move |cycle| Message::EncoderSample {
-        node: encoder,
-        counts: 123_456,
-        seq: cycle as u16,
-        edge_age_us: EDGE_AGE_UNKNOWN,
+    let (stop, fake) = answer_every_sync(hub.attach(), 1, move |cycle| {
+        let sample = Message::EncoderSample {
+            node: encoder,
+            counts: 123_456,
+            seq: cycle as u16,
+            edge_age_us: EDGE_AGE_UNKNOWN,
+        };
+        sample.encode().expect("valid sample")
     });
     let to_zero = declination_stops_within_a_period(&sys).await;
     println!(
@@ -317,11 +295,13 @@ async fn an_impostor_controller_makes_the_drive_drop_its_enable() {
     let (sys, mut tool, hub) = running_on_a_timed_bus(BusTiming::CLASSIC_1M).await;
     let ids = NodeIds::default();
     let driver = ids.declination.driver;
-    let (stop, stopped) = watch::channel(false);
-    let fake = impostor(hub.attach(), stopped, move |cycle| Message::DriveCommand {
-        node: driver,
-        hz: 120_000,
-        seq: cycle as u16,
+    let (stop, fake) = answer_every_sync(hub.attach(), 1, move |cycle| {
+        let command = Message::DriveCommand {
+            node: driver,
+            hz: 120_000,
+            seq: cycle as u16,
+        };
+        command.encode().expect("valid command")
     });
     let to_zero = declination_stops_within_a_period(&sys).await;
     println!(
