@@ -29,8 +29,12 @@
 //! * **Preview:** when the future reference is known it enters the cost step by step.
 //!
 //! If the solver fails (status other than solved, non-finite solution, iteration or time
-//! limit), the controller applies the next input of the last feasible plan, shifted by the
-//! steps since it was computed, and zero once that plan is used up; every such cycle is
+//! limit: on a slow box the QP may not finish within its budget), the controller applies, for
+//! that cycle, the law the terminal cost stands for: the unconstrained LQR optimum for the
+//! estimated state, clamped to `±U` — a few multiply-adds, so the drive gets its command in
+//! time whatever the machine. With nothing trustworthy to act on (a non-finite measurement or
+//! reference) it applies the next input of the last feasible plan instead, shifted by the
+//! steps since it was computed, and zero once that plan is used up. Every such cycle is
 //! counted in [`MpcStats::fallbacks`]. The output is always finite and within `±U`.
 
 use clarabel::algebra::CscMatrix;
@@ -162,6 +166,8 @@ pub struct MpcStats {
     pub solves: u64,
     /// Cycles where the solver's answer was not used (see the module documentation).
     pub fallbacks: u64,
+    /// Of those, solves the time limit stopped (the QP did not finish within its budget).
+    pub time_limited: u64,
     /// Solver time of the last solve, s (Clarabel's own measurement).
     pub last_solve_s: f64,
     pub last_iterations: u32,
@@ -212,6 +218,11 @@ pub struct Mpc {
     block_len: DVector<f64>,
     block_start: Vec<usize>,
     dc_gain_norm: f64,
+    /// The LQR gain of the terminal cost (`v = v_ss − K·(x − x_ss)`): the bounded-time law a
+    /// failed solve falls back to.
+    lqr_gain: DVector<f64>,
+    /// The steady input of the last period's target.
+    v_ss: f64,
     solver: DefaultSolver<f64>,
     rate_step: Option<f64>,
     // State.
@@ -486,6 +497,8 @@ impl Mpc {
         let qx = &cz * cz.transpose() * tuning.output_weight
             + DMatrix::<f64>::identity(np, np) * (1e-9 * tuning.output_weight);
         let pt = dare(&phi, &gamma, &qx, tuning.input_weight)?;
+        let pg = &pt * &gamma;
+        let lqr_gain = phi.transpose() * &pg / (tuning.input_weight + gamma.dot(&pg));
         let mut diff = DMatrix::zeros(nb, nb);
         for b in 0..nb {
             diff[(b, b)] = 1.0;
@@ -546,6 +559,8 @@ impl Mpc {
             setup,
             tuning,
             phi,
+            lqr_gain,
+            v_ss: 0.0,
 
             x_hat: DVector::zeros(no),
             bo,
@@ -752,8 +767,8 @@ impl Mpc {
     pub fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
         let lim = self.setup.u_limit;
         if !measurement.is_finite() || future.is_empty() || !future.iter().all(|r| r.is_finite()) {
-            // Nothing trustworthy to act on: follow the old plan (or stop), like a solver failure.
-            return self.fallback(lim);
+            // Nothing trustworthy to act on: follow the old plan (or stop).
+            return self.follow_plan(lim);
         }
         self.observe(measurement);
         let n = self.tuning.horizon;
@@ -762,7 +777,8 @@ impl Mpc {
             self.refs[i] = future.get(i).copied().unwrap_or(last);
         }
         let np = self.np();
-        let xp = self.x_hat.rows(self.xp_at, np).into_owned();
+        // The prediction states, as a view: nothing allocated on the hot path.
+        let xp = self.x_hat.rows(self.xp_at, np);
         let d = self.x_hat[self.x_hat.len() - 1];
         // Steady target at the end of the horizon.
         let r_n = self.refs[n];
@@ -802,6 +818,7 @@ impl Mpc {
         }
         // Reused buffer: Clarabel takes a sized vector, and the hot path allocates nothing.
         self.q.copy_from_slice(self.f.as_slice());
+        self.v_ss = v_ss;
         let ok = self.solver.update_q(&self.q).is_ok() && self.solver.update_b(&self.b).is_ok();
         if !ok {
             return self.fallback(lim);
@@ -823,6 +840,9 @@ impl Mpc {
             SolverStatus::Solved | SolverStatus::AlmostSolved
         ) && sol.x.iter().all(|v| v.is_finite() && v.abs() <= 1.0 + 1e-6);
         self.stats.last_status_ok = solved;
+        if sol.status == SolverStatus::MaxTime {
+            self.stats.time_limited += 1;
+        }
         if !solved {
             return self.fallback(lim);
         }
@@ -837,8 +857,28 @@ impl Mpc {
         v * lim
     }
 
-    /// The documented safe action when no new plan exists.
+    /// The solve failed (or did not finish in time): the terminal cost's LQR law on the
+    /// estimated state, for this cycle — bounded time, closed loop, within ±U.
     fn fallback(&mut self, lim: f64) -> f64 {
+        self.stats.fallbacks += 1;
+        let mut dv = 0.0;
+        for i in 0..self.np() {
+            dv += self.lqr_gain[i] * (self.x_hat[self.xp_at + i] - self.target[i]);
+        }
+        let v = self.v_ss - dv;
+        let v = if v.is_finite() {
+            v.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        // The old plan no longer describes what is applied.
+        self.plan.clear();
+        self.v_prev = v;
+        v * lim
+    }
+
+    /// Nothing to act on: the next input of the last plan, zero once it is used up.
+    fn follow_plan(&mut self, lim: f64) -> f64 {
         self.stats.fallbacks += 1;
         self.plan_age += 1;
         let v = self.plan.get(self.plan_age).copied().unwrap_or(0.0);
@@ -978,18 +1018,35 @@ mod tests {
     }
 
     #[test]
-    fn a_failed_solve_falls_back_to_the_previous_plan_then_zero() {
+    fn a_failed_solve_falls_back_to_the_lqr_law_and_a_bad_measurement_to_the_plan() {
         let mut t = tuning();
         let mut good = Mpc::new(setup(LoopKind::Velocity), t).expect("design");
         let u0 = good.update(10.0, 0.0);
         assert!(u0 > 0.0);
         assert_eq!(good.stats().fallbacks, 0);
-        // One iteration cannot converge: every solve fails.
+        // One iteration cannot converge: every solve fails, and the LQR law drives instead,
+        // towards the reference and within the limit, cycle after cycle.
         t.max_iter = 1;
         let mut bad = Mpc::new(setup(LoopKind::Velocity), t).expect("design");
-        let u = bad.update(10.0, 0.0);
-        assert_eq!(u, 0.0, "no plan yet: zero");
-        assert_eq!(bad.stats().fallbacks, 1);
+        let s = setup(LoopKind::Velocity);
+        let mut plant = crate::plant::AxisPlant::new(&s.model, 0.001, 350_000.0).expect("plant");
+        let mut y = 0.0;
+        for k in 0..200 {
+            let u = bad.update(10.0, y);
+            assert!(u.is_finite() && u.abs() <= 350_000.0);
+            if k == 0 {
+                assert!(u > 0.0, "the first cycle already drives: {u}");
+            }
+            for _ in 0..10 {
+                plant.step(u, 0.0);
+            }
+            y = plant.velocity();
+        }
+        assert!(
+            (y - 10.0).abs() < 0.5,
+            "the fallback law alone reaches 10 deg/s: {y}"
+        );
+        assert_eq!(bad.stats().fallbacks, 200);
         assert!(!bad.stats().last_status_ok);
         // A bad measurement after a good plan: the plan's next input, then the one after.
         let _ = good.update(10.0, 0.5);
