@@ -13,6 +13,7 @@
 //! | `{prefix}/mount/telescope/settings` | bridge → clients | [`TelescopeSettingsMsg`] |
 //! | `{prefix}/mount/telescope/request` | queryable: [`TelescopeCommandMsg`] in, [`TelescopeReplyMsg`] out | the telescope service |
 //! | `{prefix}/node/{name}` | liveliness token per node heard on the bus | — |
+//! | `{prefix}/node/{name}/timing` | bridge → clients, ≤ 1 Hz per node | [`NodeTimingMsg`] |
 //! | `{prefix}/config/{config\|models\|gains\|status\|pointing}` | queryable | JSON |
 //! | `{prefix}/sim/solve` | queryable, simulation only | [`PlateSolveMsg`] |
 //!
@@ -37,7 +38,7 @@ use crate::can::{
     SetpointMode, SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
 };
 
-pub const VERSION: u8 = 4;
+pub const VERSION: u8 = 5;
 
 /// Default key prefix.
 pub const PREFIX: &str = "torus";
@@ -307,6 +308,48 @@ impl Payload for MountStatusMsg {
     const NAME: &'static str = "MountStatusMsg";
     fn check(&self) -> Result<(), String> {
         finite("time_s", self.time_s)
+    }
+}
+
+/// One of a node's timing histograms as its `NodeTiming` frames report it, µs (65535: that
+/// or more); `measured` false for what the node does not measure (an encoder has no cycle).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TimingFiguresMsg {
+    pub measured: bool,
+    pub p50_us: u16,
+    pub p99_us: u16,
+    pub p999_us: u16,
+    pub p9999_us: u16,
+    pub max_us: u16,
+    /// Samples over the node's cycle budget since it started (saturating).
+    pub over_budget: u16,
+}
+
+/// A node's timing since it started, on `{prefix}/node/{name}/timing`, at most once a second
+/// per node (protocol 5): how late it woke for SYNC, how long its handlers ran, and SYNC →
+/// its part of the cycle done (the controller's drive command sent, the driver's applied).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeTimingMsg {
+    pub version: u8,
+    /// The node's CAN id, and its name as in the key (e.g. `ascension/controller`).
+    pub node: u8,
+    pub name: String,
+    pub wake: TimingFiguresMsg,
+    pub run: TimingFiguresMsg,
+    pub cycle: TimingFiguresMsg,
+}
+
+impl Payload for NodeTimingMsg {
+    const NAME: &'static str = "NodeTimingMsg";
+    fn check(&self) -> Result<(), String> {
+        if !(1..=63).contains(&self.node) {
+            return Err(format!("node {} is not a node id (1..=63)", self.node));
+        }
+        let plain = |c: char| c.is_ascii_alphanumeric() || matches!(c, '/' | '_' | '-');
+        if self.name.is_empty() || self.name.len() > 64 || !self.name.chars().all(plain) {
+            return Err(format!("name {:?} is not a node's key name", self.name));
+        }
+        Ok(())
     }
 }
 

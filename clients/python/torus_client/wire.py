@@ -7,7 +7,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Optional
 
-VERSION = 4
+VERSION = 5
 
 # Enumerations as the CAN catalogue numbers them (protocol/src/can/mod.rs).
 TELESCOPE_STATES = ["Parked", "Stopped", "Slewing", "Tracking", "Parking", "Flipping", "Manual", "Moving"]
@@ -307,6 +307,21 @@ def decode_mount_status(data: bytes) -> dict:
     m["rejected"] = r.varint()
     m["malformed"] = r.varint()
     m["last_rejection"] = r.string()
+    r.done()
+    return m
+
+
+def decode_node_timing(data: bytes) -> dict:
+    """`{prefix}/node/{name}/timing` (NodeTimingMsg): µs, 65535 meaning that or more."""
+    r = Reader(data)
+    r.version("NodeTimingMsg")
+    m = {"node": r.u8()}
+    for metric in ("wake", "run", "cycle"):
+        measured = r.u8()
+        if measured > 1:
+            raise ValueError(f"{metric}.measured is {measured}, not a bool")
+        figures = {k: r.varint() for k in ("p50_us", "p99_us", "p999_us", "p9999_us", "max_us", "over_budget")}
+        m[metric] = figures if measured else None
     r.done()
     return m
 

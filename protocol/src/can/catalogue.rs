@@ -488,4 +488,27 @@ catalogue! {
         utc_s: u32 => Plain<u32>, "utc_s", "s";
         utc_us: u32 => Micros, "utc_us", "us";
     }
+    /// From node `node`, one frame per heartbeat in turn: the quantiles of one of its timing
+    /// histograms since it started, µs (65535 = 65.535 ms or more; protocol 7).
+    NodeTiming = 0x1D, broadcast: false, Every, Itself,
+        "Timing of the node's control path since start: p50, p99, p99.9 of one histogram (us)" {
+        node: u8 => NodeId, "node", "";
+        metric: TimingMetric => Enum<TimingMetric>, "metric", "";
+        p50_us: u16 => Plain<u16>, "p50", "us";
+        p99_us: u16 => Plain<u16>, "p99", "us";
+        p999_us: u16 => Plain<u16>, "p99_9", "us";
+        reserved => Reserved, "reserved", "";
+    }
+    /// From node `node`, in turn with `NodeTiming`: the tail of the same histogram, µs
+    /// (65535 = 65.535 ms or more), and how many samples were over the node's cycle budget
+    /// (saturating; protocol 7).
+    NodeTimingTail = 0x1E, broadcast: false, Every, Itself,
+        "Timing tail since start: p99.99 and max (us) of one histogram, samples over budget" {
+        node: u8 => NodeId, "node", "";
+        metric: TimingMetric => Enum<TimingMetric>, "metric", "";
+        p9999_us: u16 => Plain<u16>, "p99_99", "us";
+        max_us: u16 => Plain<u16>, "max", "us";
+        over_budget: u16 => Plain<u16>, "over_budget", "";
+        reserved => Reserved, "reserved", "";
+    }
 }

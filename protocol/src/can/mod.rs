@@ -22,9 +22,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 6;
+pub const VERSION: u8 = 7;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (6)";
+const VERSION_EXPECTED: &str = "this protocol version (7)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -354,6 +354,19 @@ wire_enum!(
 wire_enum!(
     /// The mount's axes for manual motion (ASCOM's primary and secondary axis).
     TelescopeAxis { Ascension = 0, Declination = 1 }
+);
+wire_enum!(
+    /// Which of a node's timings a `NodeTiming` frame carries (protocol 7).
+    TimingMetric {
+        /// SYNC received → the node's handler running (the SYNC producer: its timer's due
+        /// time → SYNC sent).
+        Wake = 0,
+        /// A handler's run time.
+        Run = 1,
+        /// SYNC received → the node's part of the cycle done (controller: drive command
+        /// sent; driver: command applied).
+        Cycle = 2,
+    }
 );
 wire_enum!(
     /// Why a node faulted (also the bit number + 1 of the heartbeat error bits).

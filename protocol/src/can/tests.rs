@@ -201,6 +201,20 @@ pub(crate) fn samples() -> Vec<Message> {
             utc_s: 1_797_523_200,
             utc_us: 999_999,
         },
+        Message::NodeTiming {
+            node: 3,
+            metric: TimingMetric::Cycle,
+            p50_us: 12,
+            p99_us: 48,
+            p999_us: 310,
+        },
+        Message::NodeTimingTail {
+            node: 3,
+            metric: TimingMetric::Cycle,
+            p9999_us: 980,
+            max_us: u16::MAX,
+            over_budget: 2,
+        },
     ]
 }
 
@@ -250,14 +264,14 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// catalogue was a single declaration: the wire format must not move. (Version 3 only added
 /// `TelescopeState::Manual`; protocol 4 adds guide, move, motion and alt/az; the heartbeat
 /// carries the version; protocol 5 adds the motion flags, position, horizontal and clock;
-/// protocol 6 the fault codes `Impostor` and `BusFlood`.)
+/// protocol 6 the fault codes `Impostor` and `BusFlood`; protocol 7 the node timing frames.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
-    let golden: [(u16, &str); 29] = [
+    let golden: [(u16, &str); 31] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000706"),
+        (0x043, "0202010000000707"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
@@ -286,6 +300,9 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x15A, "F4FDBF410000B3C2"),
         (0x15B, "333393C033F3B343"),
         (0x15C, "0007246B3F420F00"),
+        // Protocol 7: node timing.
+        (0x07D, "020C003000360100"),
+        (0x07E, "02D403FFFF020000"),
     ];
     let got: Vec<(u16, String)> = samples()
         .iter()
@@ -554,6 +571,32 @@ fn layout_table_describes_the_encoded_bytes() {
                 vec![alt_deg.into(), az_deg.into()]
             }
             Message::TelescopeClock { utc_s, utc_us, .. } => vec![utc_s.into(), utc_us.into()],
+            Message::NodeTiming {
+                metric,
+                p50_us,
+                p99_us,
+                p999_us,
+                ..
+            } => vec![
+                (metric as u8).into(),
+                p50_us.into(),
+                p99_us.into(),
+                p999_us.into(),
+                0.0,
+            ],
+            Message::NodeTimingTail {
+                metric,
+                p9999_us,
+                max_us,
+                over_budget,
+                ..
+            } => vec![
+                (metric as u8).into(),
+                p9999_us.into(),
+                max_us.into(),
+                over_budget.into(),
+                0.0,
+            ],
             Message::TelescopeGotoAltAz {
                 alt_deg, az_deg, ..
             } => vec![alt_deg.into(), az_deg.into()],
