@@ -64,19 +64,39 @@ pub trait CanBus: Send {
             Ok((f, SystemTime::now()))
         }
     }
+    /// The next frame and when it arrived on this host, for the nodes' wake-up latency: the
+    /// kernel's receive time on SocketCAN, the moment it was put on the hub in memory.
+    fn recv_arrival(
+        &mut self,
+    ) -> impl Future<Output = Result<(RawFrame, std::time::Instant), BusError>> + Send {
+        async move {
+            let f = self.recv().await?;
+            Ok((f, std::time::Instant::now()))
+        }
+    }
     /// Human-readable name (interface or hub).
     fn name(&self) -> String;
+}
+
+/// The monotonic instant of a system-clock time in the recent past (a kernel timestamp).
+fn instant_of(at: SystemTime) -> std::time::Instant {
+    let now = std::time::Instant::now();
+    let ago = SystemTime::now().duration_since(at).unwrap_or_default();
+    now.checked_sub(ago).unwrap_or(now)
 }
 
 /// In-memory broadcast hub: every attached handle sees every frame sent by the others, in
 /// order, like sockets on one CAN interface (a handle does not receive its own frames).
 #[derive(Clone)]
 pub struct MemoryHub {
-    tx: broadcast::Sender<(u64, RawFrame)>,
+    tx: broadcast::Sender<Carried>,
     next_id: std::sync::Arc<std::sync::atomic::AtomicU64>,
     epoch: Epoch,
     arbiter: Option<Arc<Arbiter>>,
 }
+
+/// A frame on the in-memory hub: who put it there, the frame, and when it arrived.
+type Carried = (u64, RawFrame, std::time::Instant);
 
 /// A real bus's timing for the in-memory hub.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -176,7 +196,7 @@ impl Arbiter {
     /// Puts frames on the wire until every hub and handle is gone. Frames are delivered
     /// when their transmission ends (under tokio's paused clock, at the next millisecond:
     /// its timer's resolution; the bus's throughput is kept exactly all the same).
-    async fn run(a: Arc<Arbiter>, tx: broadcast::Sender<(u64, RawFrame)>) {
+    async fn run(a: Arc<Arbiter>, tx: broadcast::Sender<Carried>) {
         let mut free_at = tokio::time::Instant::now();
         let mut wire: VecDeque<(tokio::time::Instant, u64, RawFrame)> = VecDeque::new();
         loop {
@@ -207,7 +227,7 @@ impl Arbiter {
                 }
                 wire.pop_front();
                 // No receivers is not an error on a CAN bus either.
-                let _ = tx.send((from, frame));
+                let _ = tx.send((from, frame, std::time::Instant::now()));
             }
             let next = wire.front().map(|w| w.0).or(queued.then_some(free_at));
             // Only this task holds the bus: every hub and handle is gone.
@@ -216,7 +236,7 @@ impl Arbiter {
             }
             tokio::select! {
                 _ = a.wake.notified() => {}
-                _ = crate::runtime::sleep_until(next) => {}
+                _ = crate::timer::sleep_until(next) => {}
             }
         }
     }
@@ -280,8 +300,8 @@ impl MemoryHub {
 }
 
 pub struct MemoryBus {
-    tx: broadcast::Sender<(u64, RawFrame)>,
-    rx: broadcast::Receiver<(u64, RawFrame)>,
+    tx: broadcast::Sender<Carried>,
+    rx: broadcast::Receiver<Carried>,
     me: u64,
     epoch: Epoch,
     arbiter: Option<Arc<Arbiter>>,
@@ -302,14 +322,18 @@ impl CanBus for MemoryBus {
             return a.enqueue(self.me, frame);
         }
         // No receivers is not an error on a CAN bus either: the frame is simply not heard.
-        let _ = self.tx.send((self.me, frame));
+        let _ = self.tx.send((self.me, frame, std::time::Instant::now()));
         Ok(())
     }
 
     async fn recv(&mut self) -> Result<RawFrame, BusError> {
+        Ok(self.recv_arrival().await?.0)
+    }
+
+    async fn recv_arrival(&mut self) -> Result<(RawFrame, std::time::Instant), BusError> {
         loop {
             match self.rx.recv().await {
-                Ok((from, f)) if from != self.me => return Ok(f),
+                Ok((from, f, at)) if from != self.me => return Ok((f, at)),
                 Ok(_) => continue,
                 Err(broadcast::error::RecvError::Lagged(n)) => return Err(BusError::Lagged(n)),
                 Err(broadcast::error::RecvError::Closed) => return Err(BusError::Closed),
@@ -344,11 +368,17 @@ impl SocketCanBus {
             ))
         })?;
         enlarge_receive_buffer(&socket, iface);
-        Ok(Self {
+        let mut bus = Self {
             socket,
             iface: iface.into(),
             stamped: false,
-        })
+        };
+        // Kernel arrival times make the nodes' wake-up latency the time from the frame's
+        // arrival, not from when the reader was scheduled; without them it reads zero.
+        if let Err(e) = bus.enable_timestamps() {
+            tracing::debug!(%iface, "no kernel receive timestamps: {e}");
+        }
+        Ok(bus)
     }
 
     /// Have the kernel stamp every frame's arrival (SO_TIMESTAMPNS), for
@@ -425,6 +455,15 @@ impl CanBus for SocketCanBus {
     async fn recv(&mut self) -> Result<RawFrame, BusError> {
         let f = self.socket.read_frame().await?;
         classic_frame(&f)
+    }
+
+    async fn recv_arrival(&mut self) -> Result<(RawFrame, std::time::Instant), BusError> {
+        if !self.stamped {
+            let f = self.recv().await?;
+            return Ok((f, std::time::Instant::now()));
+        }
+        let (f, at) = self.socket.read_frame_with_timestamp().await?;
+        Ok((classic_frame(&f)?, instant_of(at)))
     }
 
     async fn recv_stamped(&mut self) -> Result<(RawFrame, SystemTime), BusError> {

@@ -28,8 +28,9 @@ use torus_protocol::can::{
 };
 
 use crate::bus::{BusError, CanBus};
-use crate::node::{BusCounters, LatencySummary, Timing, cycle_after};
+use crate::node::{BusCounters, Timing, cycle_after};
 use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
+use crate::timing::TimingReport;
 
 /// What setpoints an axis accepts (`[limits.<axis>]`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -92,9 +93,13 @@ pub struct ControllerReport {
     /// Samples for a cycle already sampled, with other values: an impostor's or the real
     /// encoder's, not knowable which, so neither was used.
     pub conflicting_samples: u64,
-    /// Encoder frame received → drive command sent, measured inside this node (wall clock).
-    pub cycle_latency: LatencySummary,
     pub bus: BusCounters,
+    /// Cycles in which a law could not compute its command in time (the MPC's QP failed or
+    /// ran out of its budget) and applied its bounded-time fallback; the drive still got a
+    /// command in that cycle.
+    pub law_fallbacks: u64,
+    /// Wake-up, handler run and SYNC → drive command sent (`cycle`), measured in this node.
+    pub timing: TimingReport,
 }
 
 impl AxisControllerNode {
@@ -103,8 +108,8 @@ impl AxisControllerNode {
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<ControllerReport, BusError> {
-        let period = self.timing.heartbeat_period();
-        runtime::run(AxisController::new(self), bus, NoHardware, period, stop).await
+        let timing = self.timing;
+        runtime::run(AxisController::new(self), bus, NoHardware, &timing, stop).await
     }
 }
 
@@ -141,6 +146,8 @@ pub struct AxisController {
     telemetry_countdown: u32,
     /// The mount's last status said parked.
     mount_parked: bool,
+    /// Since when it waits to hear its peers (its first heartbeat, or the last clear).
+    waiting_since: Option<Duration>,
     r: ControllerReport,
 }
 
@@ -169,6 +176,7 @@ impl AxisController {
             last_cycle: None,
             telemetry_countdown: 0,
             mount_parked: false,
+            waiting_since: None,
             r: ControllerReport::default(),
         }
     }
@@ -355,7 +363,7 @@ impl AxisController {
         };
         self.mean_u += 0.02 * (u - self.mean_u);
         out.send(self.drive(drive_hz(u), seq));
-        out.mark_latency();
+        out.cycle_done();
         self.r.cycles += 1;
         if self.telemetry_countdown == 0 {
             self.telemetry_countdown = self.node.timing.telemetry_every;
@@ -375,6 +383,39 @@ impl AxisController {
             });
         }
         self.telemetry_countdown -= 1;
+    }
+
+    /// SYNC, the encoder and the driver have each been heard since the start (or the clear).
+    fn heard_everyone(&self) -> bool {
+        self.last_cycle.is_some() && self.since_sample.is_some() && self.since_status.is_some()
+    }
+
+    /// Start-up in any order: until every peer has been heard the axis waits (pre-operational),
+    /// for at most `startup_limit_ms`; then it faults naming the one that never answered.
+    fn check_startup(&mut self, now: Duration, out: &mut Effects) {
+        let since = *self.waiting_since.get_or_insert(now);
+        let limit = Duration::from_millis(self.node.timing.startup_limit_ms);
+        if self.heard_everyone() || now.saturating_sub(since) < limit {
+            return;
+        }
+        let (code, peer, what) = if self.last_cycle.is_none() {
+            (FaultCode::SyncLost, None, "SYNC")
+        } else if self.since_sample.is_none() {
+            (
+                FaultCode::EncoderTimeout,
+                Some(self.node.encoder),
+                "encoder",
+            )
+        } else {
+            (FaultCode::DriverLost, Some(self.node.driver), "driver")
+        };
+        let peer = peer.map_or(String::new(), |p| format!(" (node {p})"));
+        tracing::error!(
+            node = self.node.id,
+            "the {what}{peer} never answered within {} s of the start: the axis faults",
+            limit.as_secs()
+        );
+        self.fault_now(code, NEVER_HEARD, out);
     }
 
     fn on_setpoint(&mut self, mode: SetpointMode, value: f64) {
@@ -422,14 +463,18 @@ impl AxisController {
                 // waiting for the bus is of a fault that is gone.
                 self.flood = None;
                 self.unsent_fault = None;
-                // Re-arm supervision from scratch.
+                // Re-arm supervision from scratch; a peer never heard gets a new start-up.
                 self.since_sample = self.since_sample.map(|_| 0);
                 self.since_status = self.since_status.map(|_| 0);
+                self.waiting_since = None;
             }
             _ => {}
         }
     }
 }
+
+/// A start-up fault's detail: the peer was never heard (a timeout's detail is the silence).
+pub const NEVER_HEARD: u32 = u32::MAX;
 
 /// The drive command for a loop output: rounded, clamped to the drive, zero if not finite.
 fn drive_hz(u: f64) -> i32 {
@@ -537,8 +582,13 @@ impl NodeCore for AxisController {
                 }
             }
         }
+        if self.node.timing.wall_clock && !self.faulted() {
+            self.check_startup(now.since_start, out);
+        }
         match self.fault {
             Some(f) => out.heartbeat(NodeState::Fault, f.bit()),
+            // CANopen's pre-operational: alive, waiting to hear its peers.
+            None if !self.heard_everyone() => out.heartbeat(NodeState::PreOperational, 0),
             None => out.heartbeat(NodeState::Operational, 0),
         }
     }
@@ -547,8 +597,9 @@ impl NodeCore for AxisController {
         ControllerReport {
             state: Some(self.state as u8),
             fault: self.fault.map(|f| f as u8),
-            cycle_latency: stats.latency,
             bus: stats.bus,
+            law_fallbacks: self.node.velocity.fallbacks() + self.node.position.fallbacks(),
+            timing: stats.timing,
             ..self.r
         }
     }
@@ -557,6 +608,7 @@ impl NodeCore for AxisController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::runtime::Effect;
     use torus_control::pid::{AntiWindup, DerivativeOn, Pid, PidGains, PidOptions};
     use torus_protocol::can::AxisMask;
 
@@ -650,6 +702,70 @@ mod tests {
             sent.iter()
                 .any(|m| matches!(m, Message::AxisTelemetry { node: 3, .. })),
             "telemetry every cycle with telemetry_every = 1"
+        );
+    }
+
+    fn beat(c: &mut AxisController, t: f64) -> Vec<Effect> {
+        let mut out = Effects::default();
+        c.on_heartbeat(NodeTime::at(t), &mut out);
+        out.take()
+    }
+
+    fn heartbeat_state(effects: &[Effect]) -> Option<NodeState> {
+        effects.iter().find_map(|e| match e {
+            Effect::Heartbeat { state, .. } => Some(*state),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn waits_pre_operational_for_its_peers_then_names_the_one_that_never_answered() {
+        let mut c = core();
+        let limit = c.node.timing.startup_limit_ms as f64 / 1e3;
+        assert_eq!(
+            heartbeat_state(&beat(&mut c, 0.0)),
+            Some(NodeState::PreOperational)
+        );
+        // SYNC and the encoder come up, in that order, seconds apart; the driver never does.
+        on(&mut c, 5.0, Message::Sync { cycle: 1 });
+        let sample = Message::EncoderSample {
+            node: 1,
+            counts: 0,
+            seq: 1,
+            edge_age_us: torus_protocol::can::EDGE_AGE_UNKNOWN,
+        };
+        on(&mut c, 9.0, sample);
+        let waiting = beat(&mut c, limit - 0.1);
+        assert_eq!(heartbeat_state(&waiting), Some(NodeState::PreOperational));
+        assert!(!c.faulted(), "waiting is not a fault");
+        let mut out = Effects::default();
+        c.on_heartbeat(NodeTime::at(limit + 0.1), &mut out);
+        let sent = out.messages();
+        assert!(
+            sent.iter().any(|m| matches!(
+                m,
+                Message::Fault {
+                    code: FaultCode::DriverLost,
+                    detail: NEVER_HEARD,
+                    ..
+                }
+            )),
+            "{sent:?}"
+        );
+        // Cleared, it waits again (a new start-up), and once everyone is heard it operates.
+        on(
+            &mut c,
+            61.0,
+            Message::MountCommand {
+                command: MountCommandKind::ClearFaults,
+                axes: AxisMask::BOTH,
+            },
+        );
+        assert!(!c.faulted());
+        cycle(&mut c, 2, 0);
+        assert_eq!(
+            heartbeat_state(&beat(&mut c, 62.0)),
+            Some(NodeState::Operational)
         );
     }
 

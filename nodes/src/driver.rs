@@ -27,6 +27,7 @@ use crate::bus::{BusError, CanBus};
 use crate::hardware::{DriveHardware, HwError};
 use crate::node::{BusCounters, Timing, cycle_after};
 use crate::runtime::{self, DriveBackend, Effects, HwDone, HwRequest, NodeCore, NodeTime};
+use crate::timing::TimingReport;
 
 pub struct DriverNode<H> {
     pub id: u8,
@@ -54,6 +55,7 @@ pub struct DriverReport {
     pub stale_syncs: u64,
     pub last_applied_hz: i32,
     pub bus: BusCounters,
+    pub timing: TimingReport,
 }
 
 impl<H: DriveHardware> DriverNode<H> {
@@ -63,8 +65,7 @@ impl<H: DriveHardware> DriverNode<H> {
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<DriverReport, BusError> {
         let core = DriverCore::new(self.id, self.axis, &self.timing, self.limit_hz);
-        let period = self.timing.heartbeat_period();
-        runtime::run(core, bus, DriveBackend(self.hw), period, stop).await
+        runtime::run(core, bus, DriveBackend(self.hw), &self.timing, stop).await
     }
 }
 
@@ -329,6 +330,7 @@ impl NodeCore for DriverCore {
                 self.missed = 0;
                 self.last_command = now.since_start;
                 self.r.applied_commands += 1;
+                out.cycle_done();
                 out.send(self.status(seq, 0, hz));
             }
             (Purpose::Enable, Ok(_)) => {
@@ -399,6 +401,7 @@ impl NodeCore for DriverCore {
             fault: self.fault.map(|f| f as u8),
             last_applied_hz: self.applied_hz,
             bus: stats.bus,
+            timing: stats.timing,
             ..self.r
         }
     }

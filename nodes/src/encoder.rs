@@ -7,6 +7,7 @@ use crate::bus::{BusError, CanBus};
 use crate::hardware::{EncoderHardware, EncoderReading, HwError};
 use crate::node::{BusCounters, Timing, cycle_after};
 use crate::runtime::{self, Effects, EncoderBackend, HwDone, HwRequest, NodeCore, NodeTime};
+use crate::timing::TimingReport;
 
 pub struct EncoderNode<H> {
     pub id: u8,
@@ -22,6 +23,7 @@ pub struct EncoderReport {
     pub stale_syncs: u64,
     pub fault: Option<u8>,
     pub bus: BusCounters,
+    pub timing: TimingReport,
 }
 
 impl<H: EncoderHardware> EncoderNode<H> {
@@ -32,8 +34,7 @@ impl<H: EncoderHardware> EncoderNode<H> {
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<EncoderReport, BusError> {
         let core = EncoderCore::new(self.id, self.max_step_counts);
-        let period = self.timing.heartbeat_period();
-        runtime::run(core, bus, EncoderBackend(self.hw), period, stop).await
+        runtime::run(core, bus, EncoderBackend(self.hw), &self.timing, stop).await
     }
 }
 
@@ -150,6 +151,7 @@ impl NodeCore for EncoderCore {
             stale_syncs: self.stale_syncs,
             fault: self.fault.map(|c| c as u8),
             bus: stats.bus,
+            timing: stats.timing,
         }
     }
 }

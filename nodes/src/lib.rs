@@ -8,6 +8,7 @@
 //! node per process.
 
 pub mod bus;
+pub mod clock;
 pub mod controller;
 pub mod driver;
 pub mod encoder;
@@ -18,8 +19,12 @@ pub mod mount;
 pub mod node;
 pub mod plan;
 pub mod plant;
+pub mod realtime;
 pub mod recorder;
+pub mod relay;
 pub mod runtime;
 pub mod sky;
 pub mod sync;
 pub mod system;
+pub mod timer;
+pub mod timing;

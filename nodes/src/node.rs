@@ -5,6 +5,8 @@ use torus_protocol::can::{FLOOD_FRAMES_PER_CYCLE, FaultCode, NodeRole, NodeState
 use torus_protocol::{Message, RawFrame};
 
 use crate::bus::{BusError, CanBus};
+use crate::clock::NodeClock;
+use crate::timer::Timers;
 
 /// Timing and supervision parameters (`[bus]` in `config/torus.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -28,9 +30,29 @@ pub struct Timing {
     pub sync_loss_ms: u64,
     /// Controller: publish telemetry every N cycles.
     pub telemetry_every: u32,
+    /// Real time: how long (ms) a controller waits, pre-operational, to hear SYNC, its encoder
+    /// and its driver after it starts (or is cleared) before it faults naming the one that
+    /// never answered. Nodes may start in any order and at any speed within it.
+    pub startup_limit_ms: u64,
     /// Also supervise in wall-clock time (real-time mode). Off when SYNC is stepped.
     #[serde(skip)]
     pub wall_clock: bool,
+    /// The clock that wall-clock supervision reads: monotonic on the mount, the simulated
+    /// world's in `torus sim` (a stall of the process pauses it).
+    #[serde(skip)]
+    pub clock: NodeClock,
+    /// The timers deadlines (SYNC's tick above all) sleep on: the kernel's high-resolution
+    /// ones in real time, tokio's (which follow a paused clock) in tests.
+    #[serde(skip)]
+    pub timers: Timers,
+    /// The cycle budget (`[realtime] cycle_budget_us`): a wake-up, a handler or a cycle's
+    /// path longer than this is counted and logged.
+    #[serde(skip, default = "default_budget")]
+    pub cycle_budget: std::time::Duration,
+}
+
+fn default_budget() -> std::time::Duration {
+    std::time::Duration::from_millis(1)
 }
 
 impl Timing {
@@ -52,6 +74,12 @@ impl Timing {
             return Err(format!(
                 "sync_loss_ms must be 1..=10000, got {}",
                 self.sync_loss_ms
+            ));
+        }
+        if self.startup_limit_ms < 1_000 || self.startup_limit_ms > 3_600_000 {
+            return Err(format!(
+                "startup_limit_ms must be 1000..=3600000, got {}",
+                self.startup_limit_ms
             ));
         }
         if self.heartbeat_period_ms == 0 || self.heartbeat_period_ms > 10_000 {
@@ -83,7 +111,11 @@ impl Timing {
             heartbeat_timeout_ms: 500,
             sync_loss_ms: 200,
             telemetry_every: 1,
+            startup_limit_ms: 60_000,
             wall_clock,
+            clock: NodeClock::Monotonic,
+            timers: Timers::Tokio,
+            cycle_budget: default_budget(),
         }
     }
 }
@@ -174,6 +206,8 @@ pub struct Port<B> {
     flood: FloodWatch,
     /// An id that started flooding, not yet taken by [`Port::take_flood`].
     flooding: Option<u16>,
+    /// When a flood was last seen.
+    flooded_at: Option<tokio::time::Instant>,
 }
 
 impl<B: CanBus> Port<B> {
@@ -185,7 +219,14 @@ impl<B: CanBus> Port<B> {
             consecutive_errors: 0,
             flood: FloodWatch::default(),
             flooding: None,
+            flooded_at: None,
         }
+    }
+
+    /// Whether an id flooded the bus within `window` (the bus is saturated: housekeeping
+    /// traffic waits).
+    pub fn flooded_within(&self, window: std::time::Duration) -> bool {
+        self.flooded_at.is_some_and(|t| t.elapsed() <= window)
     }
 
     /// The id that started flooding the bus since the last call, if one did.
@@ -195,12 +236,17 @@ impl<B: CanBus> Port<B> {
 
     /// Next message of our protocol; `Ok(None)` when a frame was dropped (and counted).
     pub async fn recv(&mut self) -> Result<Option<Message>, BusError> {
-        let got = self.bus.recv().await;
+        Ok(self.recv_timed().await?.map(|(m, _)| m))
+    }
+
+    /// As [`Port::recv`], with the instant the frame arrived on this host.
+    pub async fn recv_timed(&mut self) -> Result<Option<(Message, std::time::Instant)>, BusError> {
+        let got = self.bus.recv_arrival().await;
         if !matches!(got, Err(BusError::Io(_))) {
             self.consecutive_errors = 0;
         }
         match got {
-            Ok(frame) => {
+            Ok((frame, arrived)) => {
                 self.counters.received += 1;
                 let m = self.decode(&frame);
                 let sync = matches!(m, Some(Message::Sync { .. }));
@@ -218,8 +264,9 @@ impl<B: CanBus> Port<B> {
                         );
                     }
                     self.flooding = Some(id);
+                    self.flooded_at = Some(tokio::time::Instant::now());
                 }
-                Ok(m)
+                Ok(m.map(|m| (m, arrived)))
             }
             Err(BusError::Io(e)) => {
                 // The interface may be down for a while (cable, bus-off, `ip link set down`):
@@ -331,85 +378,9 @@ pub fn cycle_after(a: u32, b: u32) -> bool {
     a != b && a.wrapping_sub(b) < u32::MAX / 2
 }
 
-/// Latency histogram with 1 µs buckets up to 20 ms (bounded memory, fit for a node that runs
-/// for months); longer samples land in the last bucket.
-#[derive(Debug, Clone)]
-pub struct LatencyHistogram {
-    buckets: Vec<u32>,
-    count: u64,
-    max_us: u32,
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        Self {
-            buckets: vec![0; 20_000],
-            count: 0,
-            max_us: 0,
-        }
-    }
-}
-
-impl LatencyHistogram {
-    pub fn record(&mut self, d: std::time::Duration) {
-        let us = d.as_micros().min(u128::from(u32::MAX)) as u32;
-        let i = (us as usize).min(self.buckets.len() - 1);
-        self.buckets[i] = self.buckets[i].saturating_add(1);
-        self.count += 1;
-        self.max_us = self.max_us.max(us);
-    }
-
-    /// Upper edge (µs) of the bucket holding quantile `q`.
-    pub fn quantile_us(&self, q: f64) -> Option<u32> {
-        if self.count == 0 {
-            return None;
-        }
-        let target = ((self.count as f64) * q).ceil().max(1.0) as u64;
-        let mut seen = 0u64;
-        for (i, n) in self.buckets.iter().enumerate() {
-            seen += u64::from(*n);
-            if seen >= target {
-                return Some(i as u32 + 1);
-            }
-        }
-        Some(self.max_us)
-    }
-
-    pub fn summary(&self) -> LatencySummary {
-        LatencySummary {
-            n: self.count,
-            p50_us: self.quantile_us(0.5),
-            p99_us: self.quantile_us(0.99),
-            max_us: (self.count > 0).then_some(self.max_us),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct LatencySummary {
-    pub n: u64,
-    pub p50_us: Option<u32>,
-    pub p99_us: Option<u32>,
-    pub max_us: Option<u32>,
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn histogram_quantiles() {
-        let mut h = LatencyHistogram::default();
-        for us in 1..=100u64 {
-            h.record(std::time::Duration::from_micros(us));
-        }
-        let s = h.summary();
-        assert_eq!(
-            (s.n, s.p50_us, s.p99_us, s.max_us),
-            (100, Some(51), Some(100), Some(100))
-        );
-        assert_eq!(LatencyHistogram::default().summary().p50_us, None);
-    }
 
     #[test]
     fn flood_watch_names_an_id_once_per_window_and_resets_on_sync() {

@@ -93,6 +93,7 @@ pub enum BusNode {
 /// What a node counted, when it stopped (serialised as the node's own report).
 #[derive(Debug, serde::Serialize)]
 #[serde(untagged)]
+#[allow(clippy::large_enum_variant)] // one report per process, at its exit
 pub enum NodeReport {
     Encoder(EncoderReport),
     Driver(DriverReport),

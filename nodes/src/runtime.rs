@@ -16,9 +16,14 @@ use std::time::{Duration, SystemTime};
 use torus_protocol::Message;
 use torus_protocol::can::{NodeRole, NodeState};
 
+use torus_protocol::can::TimingMetric;
+
 use crate::bus::{BusError, CanBus};
+use crate::clock::NodeClock;
 use crate::hardware::{DriveHardware, EncoderHardware, EncoderReading, HwError};
-use crate::node::{BusCounters, Heartbeat, LatencyHistogram, LatencySummary, Port};
+use crate::node::{BusCounters, Heartbeat, Port, Timing};
+use crate::timer::Deadline;
+use crate::timing::{NodeTiming, TimingReport};
 
 /// The time a core sees: monotonic since the node started (under tokio's paused clock in
 /// tests, so deterministic), and the system clock for nodes that need UTC (the mount).
@@ -68,9 +73,11 @@ pub enum Effect {
         errors: u32,
     },
     Hardware(HwRequest),
-    /// Record the time from the frame that started this reaction to here (the node's
-    /// frame-in → frame-out latency, e.g. encoder sample → drive command).
-    MarkLatency,
+    /// This node's part of the cycle is done: record the time since the cycle's SYNC arrived
+    /// (the controller's drive command sent, the driver's command applied).
+    CycleDone,
+    /// The node woke this late for its cycle (the SYNC producer: its timer's due time → now).
+    Woke(Duration),
 }
 
 /// The effects of one reaction, in order.
@@ -87,8 +94,11 @@ impl Effects {
     pub fn hardware(&mut self, r: HwRequest) {
         self.0.push(Effect::Hardware(r));
     }
-    pub fn mark_latency(&mut self) {
-        self.0.push(Effect::MarkLatency);
+    pub fn cycle_done(&mut self) {
+        self.0.push(Effect::CycleDone);
+    }
+    pub fn woke(&mut self, late: Duration) {
+        self.0.push(Effect::Woke(late));
     }
     /// What was asked (for tests of a core).
     pub fn take(&mut self) -> Vec<Effect> {
@@ -110,7 +120,7 @@ impl Effects {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RuntimeStats {
     pub bus: BusCounters,
-    pub latency: LatencySummary,
+    pub timing: TimingReport,
 }
 
 /// A node's state and reactions. Every method is synchronous and does no I/O.
@@ -207,26 +217,67 @@ struct Shell<B, H> {
     port: Port<B>,
     hw: H,
     heartbeat: Heartbeat,
-    latency: LatencyHistogram,
+    clock: NodeClock,
     start: tokio::time::Instant,
+    timing: NodeTiming,
+    /// When the current cycle's SYNC arrived.
+    sync_arrived: Option<std::time::Instant>,
+    /// Which timing frame goes out with the next heartbeat tick.
+    timing_turn: usize,
+    deadline: Deadline,
     queue: VecDeque<Effect>,
+}
+
+/// The timing frames, one per heartbeat tick in turn: each metric's quantiles, then its tail.
+const TIMING_FRAMES: [(TimingMetric, bool); 6] = [
+    (TimingMetric::Wake, false),
+    (TimingMetric::Run, false),
+    (TimingMetric::Cycle, false),
+    (TimingMetric::Wake, true),
+    (TimingMetric::Run, true),
+    (TimingMetric::Cycle, true),
+];
+
+/// How long after a flood was last seen timing frames stay off the bus.
+const TIMING_QUIET: Duration = Duration::from_secs(1);
+
+/// Whole microseconds for a timing frame (65 535: that or more).
+fn wire_us(d: Option<Duration>) -> u16 {
+    d.map_or(0, |d| d.as_micros().min(u128::from(u16::MAX)) as u16)
 }
 
 impl<B: CanBus, H: Backend> Shell<B, H> {
     fn now(&self) -> NodeTime {
         NodeTime {
-            since_start: self.start.elapsed(),
+            since_start: self.clock.now().saturating_duration_since(self.start),
             wall: SystemTime::now(),
         }
     }
 
+    /// The monotonic instant at which the node's time reads `since_start`.
+    fn instant_at(&self, since_start: Duration) -> tokio::time::Instant {
+        self.clock.real_instant(self.start + since_start)
+    }
+
+    /// Record a sample of `metric`; one over the budget is counted and logged (at the 1st,
+    /// 2nd, 4th, … time: a log that floods helps no one).
+    fn record(&mut self, node: u8, metric: TimingMetric, d: Duration) {
+        let budget = self.timing.budget;
+        let h = self.timing.metric_mut(metric);
+        if h.record(d) && h.over_budget().is_power_of_two() {
+            tracing::warn!(
+                node,
+                metric = metric.name(),
+                us = d.as_micros() as u64,
+                budget_us = budget.as_micros() as u64,
+                times = h.over_budget(),
+                "over the cycle budget"
+            );
+        }
+    }
+
     /// Carry out `out`, and what the hardware outcomes lead to after it, in order.
-    async fn carry_out<C: NodeCore>(
-        &mut self,
-        core: &mut C,
-        out: &mut Effects,
-        received: Option<std::time::Instant>,
-    ) {
+    async fn carry_out<C: NodeCore>(&mut self, core: &mut C, out: &mut Effects) {
         self.queue.extend(out.0.drain(..));
         while let Some(effect) = self.queue.pop_front() {
             match effect {
@@ -239,11 +290,12 @@ impl<B: CanBus, H: Backend> Shell<B, H> {
                     let m = self.heartbeat.message(core.id(), state, errors);
                     self.port.send(m).await;
                 }
-                Effect::MarkLatency => {
-                    if let Some(t) = received {
-                        self.latency.record(t.elapsed());
+                Effect::CycleDone => {
+                    if let Some(t) = self.sync_arrived {
+                        self.record(core.id(), TimingMetric::Cycle, t.elapsed());
                     }
                 }
+                Effect::Woke(late) => self.record(core.id(), TimingMetric::Wake, late),
                 Effect::Hardware(request) => {
                     let result = self.hw.perform(request).await;
                     let now = self.now();
@@ -254,21 +306,67 @@ impl<B: CanBus, H: Backend> Shell<B, H> {
         }
     }
 
+    /// React to one event: `react` runs the core, then its effects are carried out; the
+    /// whole is the handler's run time.
+    async fn handle<C: NodeCore>(
+        &mut self,
+        core: &mut C,
+        out: &mut Effects,
+        react: impl FnOnce(&mut C, NodeTime, &mut Effects),
+    ) {
+        let began = std::time::Instant::now();
+        let now = self.now();
+        react(core, now, out);
+        self.carry_out(core, out).await;
+        self.record(core.id(), TimingMetric::Run, began.elapsed());
+    }
+
+    /// The next timing frame of the rotation that has something to say.
+    fn timing_frame(&mut self, node: u8) -> Option<Message> {
+        for _ in 0..TIMING_FRAMES.len() {
+            let (metric, tail) = TIMING_FRAMES[self.timing_turn];
+            self.timing_turn = (self.timing_turn + 1) % TIMING_FRAMES.len();
+            let h = self.timing.metric(metric);
+            if h.count() == 0 {
+                continue;
+            }
+            return Some(if tail {
+                Message::NodeTimingTail {
+                    node,
+                    metric,
+                    p9999_us: wire_us(h.quantile(0.9999)),
+                    max_us: wire_us(h.max()),
+                    over_budget: h.over_budget().min(u64::from(u16::MAX)) as u16,
+                }
+            } else {
+                Message::NodeTiming {
+                    node,
+                    metric,
+                    p50_us: wire_us(h.quantile(0.5)),
+                    p99_us: wire_us(h.quantile(0.99)),
+                    p999_us: wire_us(h.quantile(0.999)),
+                }
+            });
+        }
+        None
+    }
+
     fn stats(&self) -> RuntimeStats {
         RuntimeStats {
             bus: self.port.counters,
-            latency: self.latency.summary(),
+            timing: self.timing.report(),
         }
     }
 }
 
 /// Run `core` on `bus` with hardware `hw` until `stop` resolves, the core is finished, or the
-/// bus closes; then return the core's report.
+/// bus closes; then return the core's report. `timing` gives the heartbeat period, the clock
+/// supervision reads and the cycle budget.
 pub async fn run<C, B, H>(
     mut core: C,
     bus: B,
     hw: H,
-    heartbeat_period: Duration,
+    timing: &Timing,
     stop: impl Future<Output = ()> + Send,
 ) -> Result<C::Report, BusError>
 where
@@ -277,66 +375,65 @@ where
     H: Backend,
 {
     tokio::pin!(stop);
+    let id = core.id();
     let mut shell = Shell {
-        port: Port::new(bus, core.id()),
+        port: Port::new(bus, id),
         hw,
         heartbeat: Heartbeat::new(C::ROLE),
-        latency: LatencyHistogram::default(),
-        start: tokio::time::Instant::now(),
+        clock: timing.clock,
+        start: timing.clock.now(),
+        timing: NodeTiming::new(timing.cycle_budget),
+        sync_arrived: None,
+        timing_turn: 0,
+        deadline: Deadline::new(timing.timers),
         queue: VecDeque::new(),
     };
-    let mut beat = tokio::time::interval(heartbeat_period);
+    let mut beat = tokio::time::interval(timing.heartbeat_period());
     beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut out = Effects::default();
     core.on_start(&mut out);
-    shell.carry_out(&mut core, &mut out, None).await;
+    shell.carry_out(&mut core, &mut out).await;
     loop {
         if core.finished() {
             return Ok(core.report(&shell.stats()));
         }
-        let deadline = core.deadline().map(|d| shell.start + d);
+        let deadline = core.deadline().map(|d| shell.instant_at(d));
         tokio::select! {
             _ = &mut stop => {
                 core.on_stop(&mut out);
-                shell.carry_out(&mut core, &mut out, None).await;
+                shell.carry_out(&mut core, &mut out).await;
                 return Ok(core.report(&shell.stats()));
             }
-            m = shell.port.recv() => {
-                if let Some(id) = shell.port.take_flood() {
-                    let now = shell.now();
-                    core.on_bus_flood(now, id, &mut out);
-                    shell.carry_out(&mut core, &mut out, None).await;
+            m = shell.port.recv_timed() => {
+                if let Some(flood) = shell.port.take_flood() {
+                    shell.handle(&mut core, &mut out, |c, now, out| c.on_bus_flood(now, flood, out)).await;
                 }
-                let m = match m {
+                let (m, arrived) = match m {
                     Ok(Some(m)) => m,
                     Ok(None) => continue,
                     Err(e) if e.is_fatal() => return Err(e),
                     Err(_) => continue,
                 };
-                let received = std::time::Instant::now();
-                let now = shell.now();
-                core.on_message(now, m, &mut out);
-                shell.carry_out(&mut core, &mut out, Some(received)).await;
+                if matches!(m, Message::Sync { .. }) {
+                    shell.sync_arrived = Some(arrived);
+                    shell.record(id, TimingMetric::Wake, arrived.elapsed());
+                }
+                shell.handle(&mut core, &mut out, |c, now, out| c.on_message(now, m, out)).await;
             }
-            _ = sleep_until(deadline) => {
-                let now = shell.now();
-                core.on_deadline(now, &mut out);
-                shell.carry_out(&mut core, &mut out, None).await;
+            _ = shell.deadline.until(deadline) => {
+                shell.handle(&mut core, &mut out, |c, now, out| c.on_deadline(now, out)).await;
             }
             _ = beat.tick() => {
-                let now = shell.now();
-                core.on_heartbeat(now, &mut out);
-                shell.carry_out(&mut core, &mut out, None).await;
+                shell.handle(&mut core, &mut out, |c, now, out| c.on_heartbeat(now, out)).await;
+                // Timing is the least urgent traffic there is: none while the bus is flooded,
+                // where it would only fill the transmit queue a SYNC or a status needs.
+                if !shell.port.flooded_within(TIMING_QUIET)
+                    && let Some(m) = shell.timing_frame(id)
+                {
+                    shell.port.send(m).await;
+                }
             }
         }
-    }
-}
-
-/// Sleep until `at`, or for ever when there is nothing to wait for.
-pub(crate) async fn sleep_until(at: Option<tokio::time::Instant>) {
-    match at {
-        Some(t) => tokio::time::sleep_until(t).await,
-        None => std::future::pending().await,
     }
 }
 

@@ -15,6 +15,7 @@ use torus_protocol::can::{NodeRole, NodeState};
 use crate::bus::{BusError, CanBus};
 use crate::node::{BusCounters, Timing};
 use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats};
+use crate::timing::TimingReport;
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum SyncMode {
@@ -28,11 +29,16 @@ pub enum SyncMode {
     /// Encoders are waited for too (their sample for the cycle), while they are heard: with the
     /// drives disabled nothing else would pace SYNC, and encoders left behind would look silent
     /// to their controllers.
+    ///
+    /// `pace`: never faster than one SYNC per `pace`, on its grid (a late cycle sends the
+    /// next SYNC at once, then the grid again, skipping the ticks it missed): the simulator in
+    /// real time, where a slow host slows the simulated world rather than faulting it.
     Stepped {
         drivers: Vec<u8>,
         encoders: Vec<u8>,
         liveness: Duration,
         max_wait: Duration,
+        pace: Option<Duration>,
     },
 }
 
@@ -44,13 +50,60 @@ const STEP_LIVENESS: Duration = Duration::from_secs(10);
 const STEP_MAX_WAIT: Duration = Duration::from_secs(60);
 
 impl SyncMode {
-    /// Stepped SYNC over both axes' drives and encoders.
+    /// Stepped SYNC over both axes' drives and encoders, as fast as they answer.
     pub fn stepped(ids: &torus_protocol::nodes::NodeIds) -> Self {
         SyncMode::Stepped {
             drivers: vec![ids.ascension.driver, ids.declination.driver],
             encoders: vec![ids.ascension.encoder, ids.declination.encoder],
             liveness: STEP_LIVENESS,
             max_wait: STEP_MAX_WAIT,
+            pace: None,
+        }
+    }
+
+    /// Stepped SYNC at the pace of real time: one SYNC every `period`, each once both axes'
+    /// drives and encoders have answered the last (`torus sim`).
+    pub fn paced(ids: &torus_protocol::nodes::NodeIds, period: Duration) -> Self {
+        match Self::stepped(ids) {
+            SyncMode::Stepped {
+                drivers,
+                encoders,
+                liveness,
+                max_wait,
+                ..
+            } => SyncMode::Stepped {
+                drivers,
+                encoders,
+                liveness,
+                max_wait,
+                pace: Some(period),
+            },
+            real_time => real_time,
+        }
+    }
+
+    /// Paced, for node processes that keep wall-clock supervision (`torus node sync --paced`):
+    /// a node that has not answered within `max_wait` is stepped past, so that SYNC never
+    /// stops long enough for the drives' SYNC-loss backstop (`max_wait` below it).
+    pub fn paced_within(
+        ids: &torus_protocol::nodes::NodeIds,
+        period: Duration,
+        max_wait: Duration,
+    ) -> Self {
+        match Self::paced(ids, period) {
+            SyncMode::Stepped {
+                drivers,
+                encoders,
+                pace,
+                ..
+            } => SyncMode::Stepped {
+                drivers,
+                encoders,
+                liveness: max_wait,
+                max_wait,
+                pace,
+            },
+            real_time => real_time,
         }
     }
 }
@@ -72,6 +125,7 @@ pub struct SyncReport {
     /// Real time: the latest a SYNC went out after its scheduled instant (µs).
     pub max_late_us: u64,
     pub bus: BusCounters,
+    pub timing: TimingReport,
 }
 
 impl SyncNode {
@@ -80,8 +134,8 @@ impl SyncNode {
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<SyncReport, BusError> {
-        let period = self.timing.heartbeat_period();
-        runtime::run(SyncProducer::new(self), bus, NoHardware, period, stop).await
+        let timing = self.timing;
+        runtime::run(SyncProducer::new(self), bus, NoHardware, &timing, stop).await
     }
 }
 
@@ -96,6 +150,8 @@ struct Step {
     /// Next liveness check (and SYNC resend, if it did not go out).
     check: Duration,
     sync_sent: bool,
+    /// Paced: the cycle is complete and the next SYNC waits for its tick.
+    held: bool,
     /// When each node was last heard (answering SYNC), and each driver last commanded.
     heard: HashMap<u8, Duration>,
     commanded: HashMap<u8, Duration>,
@@ -132,25 +188,44 @@ impl SyncProducer {
         self.max_cycles.is_some_and(|m| self.cycle >= m)
     }
 
-    /// Stepped: close the cycle (a heartbeat every 10) and open the next one.
+    /// Stepped: close the cycle (a heartbeat every 10) and open the next one, now or, paced,
+    /// at its tick.
     fn next_step(&mut self, now: Duration, out: &mut Effects) {
-        let SyncMode::Stepped {
-            drivers,
-            encoders,
-            liveness,
-            max_wait,
-        } = &self.mode
-        else {
+        let SyncMode::Stepped { pace, .. } = self.mode else {
             return;
         };
         self.step.pending.clear();
         self.step.sampling.clear();
-        if self.cycle > 0 && self.cycle.is_multiple_of(10) {
+        if self.cycle > 0 && self.cycle.is_multiple_of(10) && !self.step.held {
             out.heartbeat(NodeState::Operational, 0);
         }
         if self.done() {
             return;
         }
+        if pace.is_some() && now < self.next_tick {
+            self.step.held = true;
+            return;
+        }
+        self.step.held = false;
+        if let Some(pace) = pace {
+            // On the grid; a late cycle is sent late, and the ticks it missed are skipped.
+            out.woke(now.saturating_sub(self.next_tick));
+            self.next_tick = next_on_grid(self.next_tick, pace, now);
+        }
+        self.open_cycle(now, out);
+    }
+
+    fn open_cycle(&mut self, now: Duration, out: &mut Effects) {
+        let SyncMode::Stepped {
+            drivers,
+            encoders,
+            liveness,
+            max_wait,
+            ..
+        } = &self.mode
+        else {
+            return;
+        };
         self.cycle = self.cycle.wrapping_add(1);
         out.send(Message::Sync { cycle: self.cycle });
         let s = &mut self.step;
@@ -164,6 +239,17 @@ impl SyncProducer {
     fn waiting(&self) -> bool {
         !self.step.pending.is_empty() || !self.step.sampling.is_empty()
     }
+}
+
+/// The tick after `tick` on a grid of `period`, skipping those already past at `now` (a late
+/// cycle must not be followed by a burst of catch-up cycles).
+fn next_on_grid(tick: Duration, period: Duration, now: Duration) -> Duration {
+    let mut next = tick + period;
+    if next <= now {
+        let behind = (now - next).as_nanos() / period.as_nanos().max(1);
+        next += period * (behind as u32 + 1);
+    }
+    next
 }
 
 impl NodeCore for SyncProducer {
@@ -223,6 +309,7 @@ impl NodeCore for SyncProducer {
             }
             _ if self.done() => None,
             SyncMode::RealTime => Some(self.next_tick),
+            SyncMode::Stepped { .. } if self.step.held => Some(self.next_tick),
             // Nothing to wait for (no drivers or encoders listed): the next cycle at once.
             SyncMode::Stepped { .. } => Some(Duration::ZERO),
         }
@@ -237,13 +324,10 @@ impl NodeCore for SyncProducer {
             // granularity).
             let late = now.saturating_sub(self.next_tick);
             self.r.max_late_us = self.r.max_late_us.max(late.as_micros() as u64);
+            out.woke(late);
             self.cycle = self.cycle.wrapping_add(1);
             out.send(Message::Sync { cycle: self.cycle });
-            self.next_tick += self.period;
-            if self.next_tick <= now {
-                let behind = (now - self.next_tick).as_nanos() / self.period.as_nanos().max(1);
-                self.next_tick += self.period * (behind as u32 + 1);
-            }
+            self.next_tick = next_on_grid(self.next_tick, self.period, now);
             return;
         };
         if !self.waiting() {
@@ -289,6 +373,7 @@ impl NodeCore for SyncProducer {
         SyncReport {
             cycles: self.cycle,
             bus: stats.bus,
+            timing: stats.timing,
             ..self.r
         }
     }
@@ -315,7 +400,73 @@ mod tests {
             encoders: vec![1],
             liveness: Duration::from_secs(4),
             max_wait: Duration::from_secs(60),
+            pace: None,
         }
+    }
+
+    fn status(seq: u16) -> Message {
+        Message::DriveStatus {
+            node: 2,
+            state: DriveState::Enabled,
+            faults: 0,
+            seq,
+            applied_hz: 0,
+        }
+    }
+
+    fn sample(seq: u16) -> Message {
+        Message::EncoderSample {
+            node: 1,
+            counts: 0,
+            seq,
+            edge_age_us: 0,
+        }
+    }
+
+    #[test]
+    fn paced_waits_for_the_cycle_and_for_its_tick_and_never_bursts() {
+        let SyncMode::Stepped {
+            drivers,
+            encoders,
+            liveness,
+            max_wait,
+            ..
+        } = stepped()
+        else {
+            unreachable!()
+        };
+        let mode = SyncMode::Stepped {
+            drivers,
+            encoders,
+            liveness,
+            max_wait,
+            pace: Some(Duration::from_millis(10)),
+        };
+        let mut p = producer(mode, None);
+        let mut out = Effects::default();
+        p.on_start(&mut out);
+        assert_eq!(syncs(&mut out), [1]);
+        // Answered in 2 ms: held until its tick at 10 ms.
+        p.on_message(NodeTime::at(0.002), status(1), &mut out);
+        p.on_message(NodeTime::at(0.002), sample(1), &mut out);
+        assert!(syncs(&mut out).is_empty());
+        assert_eq!(p.deadline(), Some(Duration::from_millis(10)));
+        p.on_deadline(NodeTime::at(0.010), &mut out);
+        assert_eq!(syncs(&mut out), [2]);
+        // A slow cycle, answered at 47 ms: SYNC 3 goes at once, the ticks at 20, 30 and 40 ms
+        // are skipped, the next is at 50 ms.
+        p.on_message(NodeTime::at(0.047), status(2), &mut out);
+        p.on_message(NodeTime::at(0.047), sample(2), &mut out);
+        let sent = out.take();
+        assert!(sent.contains(&Effect::Send(Message::Sync { cycle: 3 })));
+        assert!(
+            sent.contains(&Effect::Woke(Duration::from_millis(27))),
+            "27 ms late for its 20 ms tick: {sent:?}"
+        );
+        p.on_message(NodeTime::at(0.048), status(3), &mut out);
+        p.on_message(NodeTime::at(0.048), sample(3), &mut out);
+        assert!(syncs(&mut out).is_empty(), "no catch-up burst");
+        assert_eq!(p.deadline(), Some(Duration::from_millis(50)));
     }
 
     fn syncs(out: &mut Effects) -> Vec<u32> {
@@ -352,19 +503,6 @@ mod tests {
         p.on_start(&mut out);
         assert_eq!(syncs(&mut out), [1]);
         let t = NodeTime::at(0.001);
-        let status = |seq| Message::DriveStatus {
-            node: 2,
-            state: DriveState::Enabled,
-            faults: 0,
-            seq,
-            applied_hz: 0,
-        };
-        let sample = |seq| Message::EncoderSample {
-            node: 1,
-            counts: 0,
-            seq,
-            edge_age_us: 0,
-        };
         p.on_message(t, status(1), &mut out);
         assert!(syncs(&mut out).is_empty(), "the encoder has not sampled");
         p.on_message(t, sample(0), &mut out);

@@ -19,6 +19,7 @@ use crate::hardware::{SimDrive, SimEncoder};
 use crate::node::Port;
 use crate::plan::{Attach, NodePlan, StopSignal};
 use crate::plant::SharedPlant;
+use crate::relay::{RelayBus, relay};
 use crate::sync::SyncReport;
 
 /// Handles of one axis' node tasks; each can be aborted alone to simulate a dead process.
@@ -30,6 +31,8 @@ pub struct AxisTasks {
 
 pub struct RunningSystem<B = MemoryBus> {
     attach: Attach<B>,
+    /// Where the node tasks run.
+    runtime: tokio::runtime::Handle,
     pub plant: SharedPlant,
     pub axes: Vec<AxisTasks>,
     pub sync: JoinHandle<Result<SyncReport, BusError>>,
@@ -48,9 +51,14 @@ impl RunningSystem<MemoryBus> {
     /// Spawn every node of `plan` on a fresh in-memory hub, on the simulated `plant`. Must run
     /// inside a tokio runtime.
     pub fn spawn(plan: NodePlan, plant: SharedPlant) -> Self {
+        Self::spawn_in(&tokio::runtime::Handle::current(), plan, plant)
+    }
+
+    /// As [`RunningSystem::spawn`], the node tasks on `runtime`.
+    pub fn spawn_in(runtime: &tokio::runtime::Handle, plan: NodePlan, plant: SharedPlant) -> Self {
         let hub = MemoryHub::new(HUB_CAPACITY);
         let attach: Attach<MemoryBus> = std::sync::Arc::new(move || Ok(hub.attach()));
-        match Self::spawn_on(plan, plant, attach) {
+        match Self::spawn_with(runtime, plan, plant, attach) {
             Ok(s) => s,
             Err(_) => unreachable!("attaching to a memory hub cannot fail"),
         }
@@ -68,6 +76,17 @@ impl<B: CanBus + 'static> RunningSystem<B> {
         plant: SharedPlant,
         attach: Attach<B>,
     ) -> Result<Self, BusError> {
+        Self::spawn_with(&tokio::runtime::Handle::current(), plan, plant, attach)
+    }
+
+    /// As [`RunningSystem::spawn_on`], the node tasks on `runtime` (a
+    /// [`crate::realtime::ControlThread`]'s, so that the control path has its thread to itself).
+    pub fn spawn_with(
+        runtime: &tokio::runtime::Handle,
+        plan: NodePlan,
+        plant: SharedPlant,
+        attach: Attach<B>,
+    ) -> Result<Self, BusError> {
         let (stop, signal) = StopSignal::pair();
         let mut axes = Vec::new();
         for (i, axis) in Axis::ALL.into_iter().enumerate() {
@@ -81,18 +100,19 @@ impl<B: CanBus + 'static> RunningSystem<B> {
             let driver = plan.driver(axis, SimDrive::new(plant.clone(), i));
             let controller = plan.controller(axis);
             axes.push(AxisTasks {
-                encoder: tokio::spawn(encoder.run(attach()?, signal.clone().wait())),
-                driver: tokio::spawn(driver.run(attach()?, signal.clone().wait())),
+                encoder: runtime.spawn(encoder.run(attach()?, signal.clone().wait())),
+                driver: runtime.spawn(driver.run(attach()?, signal.clone().wait())),
                 controller: if plan.axes[i].run_controller {
-                    tokio::spawn(controller.run(attach()?, signal.clone().wait()))
+                    runtime.spawn(controller.run(attach()?, signal.clone().wait()))
                 } else {
-                    tokio::spawn(async { Ok(ControllerReport::default()) })
+                    runtime.spawn(async { Ok(ControllerReport::default()) })
                 },
             });
         }
-        let sync = tokio::spawn(plan.sync_node().run(attach()?, signal.wait()));
+        let sync = runtime.spawn(plan.sync_node().run(attach()?, signal.wait()));
         Ok(Self {
             attach,
+            runtime: runtime.clone(),
             plant,
             axes,
             sync,
@@ -110,6 +130,19 @@ impl<B: CanBus + 'static> RunningSystem<B> {
     pub fn tool(&self, id: u8) -> Result<Tool<B>, BusError> {
         Ok(Tool {
             port: Port::new((self.attach)()?, id),
+        })
+    }
+
+    /// A connection for a thread of normal priority (the bridge, the status line): relayed
+    /// through the nodes' runtime, so that it shares no lock with their thread.
+    pub fn attach_outside(&self) -> Result<RelayBus, BusError> {
+        relay(&self.runtime, (self.attach)()?).map_err(BusError::Io)
+    }
+
+    /// As [`RunningSystem::tool`], relayed as [`RunningSystem::attach_outside`].
+    pub fn tool_outside(&self, id: u8) -> Result<Tool<RelayBus>, BusError> {
+        Ok(Tool {
+            port: Port::new(self.attach_outside()?, id),
         })
     }
 

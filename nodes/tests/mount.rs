@@ -88,6 +88,7 @@ impl Telescope {
             setup: setup.clone(),
             pointing_file,
             settings_file,
+            enable_at_power_up: true,
         };
         let bus = sys.attach().expect("attach");
         let mount = tokio::spawn(node.run(bus, async move {

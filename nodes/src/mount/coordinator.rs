@@ -222,6 +222,7 @@ pub struct MountReport {
     pub takeovers: u64,
     pub state: Option<u8>,
     pub bus: BusCounters,
+    pub timing: crate::timing::TimingReport,
 }
 
 pub struct MountCoordinator {

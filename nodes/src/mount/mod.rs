@@ -7,6 +7,9 @@
 //! pointing-model file.
 
 mod coordinator;
+mod power_up;
+
+pub use power_up::PowerUp;
 
 pub use coordinator::{
     AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MOVE_RATE_MIN_DEG_S, MountClock,
@@ -54,6 +57,8 @@ pub struct MountNode {
     pub pointing_file: Option<std::path::PathBuf>,
     /// Where the settings (site, clock offset, guide rates, park) are written on every change.
     pub settings_file: Option<std::path::PathBuf>,
+    /// Enable each axis's drive once its nodes are up (`mount.enable_at_power_up`).
+    pub enable_at_power_up: bool,
 }
 
 impl MountNode {
@@ -62,7 +67,7 @@ impl MountNode {
         bus: B,
         stop: impl std::future::Future<Output = ()> + Send,
     ) -> Result<MountReport, BusError> {
-        let period = self.timing.heartbeat_period();
+        let timing = self.timing;
         let (pointing_file, settings_file) =
             (self.pointing_file.clone(), self.settings_file.clone());
         let mut core = MountCore::new(self);
@@ -77,7 +82,7 @@ impl MountNode {
             core.persist_settings = Some(tx);
             spawn_writer(path, rx, "mount settings")
         });
-        let r = runtime::run(core, bus, NoHardware, period, stop).await;
+        let r = runtime::run(core, bus, NoHardware, &timing, stop).await;
         // The core (and its senders) are gone: each writer saves the last text and ends.
         for w in [pointing, settings].into_iter().flatten() {
             let _ = w.await;
@@ -139,6 +144,7 @@ pub struct MountCore {
     /// of node time, so a simulation stepped faster than real time does not spend the node on
     /// SOFA, and at least once a second of mount time.
     last_pointing: Option<(std::time::Duration, f64)>,
+    power_up: PowerUp,
 }
 
 impl MountCore {
@@ -146,6 +152,7 @@ impl MountCore {
         Self {
             id: n.id,
             ids: n.ids,
+            power_up: PowerUp::new(n.ids, n.enable_at_power_up),
             clock: n.setup.clock,
             period: n.setup.period_s,
             c: MountCoordinator::new(n.setup),
@@ -306,6 +313,12 @@ impl NodeCore for MountCore {
 
     fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
         let id = self.id;
+        if let Some(axes) = self.power_up.heard(&msg) {
+            out.send(Message::MountCommand {
+                command: torus_protocol::can::MountCommandKind::Enable,
+                axes,
+            });
+        }
         let periodic = matches!(msg, Message::Sync { .. });
         let answer = match msg {
             Message::Sync { cycle } => self.on_sync(now, cycle, out),
@@ -479,6 +492,7 @@ impl NodeCore for MountCore {
     fn report(&self, stats: &RuntimeStats) -> MountReport {
         MountReport {
             bus: stats.bus,
+            timing: stats.timing,
             state: Some(self.c.state() as u8),
             ..self.c.report
         }

@@ -32,7 +32,11 @@ pub fn timing(wall_clock: bool) -> Timing {
         heartbeat_timeout_ms: 350,
         sync_loss_ms: 200,
         telemetry_every: 1,
+        startup_limit_ms: 60_000,
         wall_clock,
+        clock: torus_nodes::clock::NodeClock::Monotonic,
+        timers: torus_nodes::timer::Timers::Tokio,
+        cycle_budget: std::time::Duration::from_millis(1),
     }
 }
 
@@ -185,6 +189,7 @@ pub fn stepped() -> SyncMode {
         encoders: vec![ids.ascension.encoder, ids.declination.encoder],
         liveness: Duration::from_secs(1),
         max_wait: Duration::from_secs(60),
+        pace: None,
     }
 }
 
