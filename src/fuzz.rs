@@ -12,9 +12,9 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::time::Instant;
 
 use torus_protocol::remote::{
-    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, PlateSolveMsg, RemoteCommand,
-    SetpointMsg, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg,
-    VERSION,
+    AxisStateMsg, MountCommandMsg, MountStatusMsg, NodeTimingMsg, Payload, PlateSolveMsg,
+    RemoteCommand, SetpointMsg, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg,
+    TelescopeStatusMsg, TimingFiguresMsg, VERSION,
 };
 
 /// xorshift64*: fast, deterministic, good enough to pick mutations.
@@ -301,6 +301,23 @@ fn remote_seeds() -> Vec<Vec<u8>> {
             last_rejection: "velocity 1000 deg/s exceeds ±20".into(),
         }
         .encode(),
+        NodeTimingMsg {
+            version: VERSION,
+            node: 3,
+            name: "ascension-controller".into(),
+            wake: TimingFiguresMsg {
+                measured: true,
+                p50_us: 20,
+                p99_us: 90,
+                p999_us: 300,
+                p9999_us: 400,
+                max_us: 2_900,
+                over_budget: 1,
+            },
+            run: TimingFiguresMsg::default(),
+            cycle: TimingFiguresMsg::default(),
+        }
+        .encode(),
     ]
 }
 
@@ -315,6 +332,7 @@ fn decode_remote(b: &[u8]) {
     let _ = TelescopeStatusMsg::decode(b);
     let _ = TelescopeSettingsMsg::decode(b);
     let _ = PlateSolveMsg::decode(b);
+    let _ = NodeTimingMsg::decode(b);
 }
 
 /// The first two bytes are the id (11 bits), the rest the payload (a frame is at most 8).

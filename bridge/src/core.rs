@@ -15,11 +15,12 @@ use torus_protocol::can::{
     TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{
-    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
-    TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
-    refusal_text,
+    AxisStateMsg, MountCommandMsg, MountStatusMsg, NodeTimingMsg, Payload, RemoteCommand,
+    SetpointMsg, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg,
+    VERSION, refusal_text,
 };
 
+use crate::timing::NodeTimings;
 use crate::{AXES, BridgeConfig, BridgeReport};
 
 /// How long the mount node has to answer a forwarded command.
@@ -47,6 +48,8 @@ pub enum Out {
     NodeUp(u8),
     /// A node went silent: undeclare its token.
     NodeDown(u8),
+    /// Publish on `node/<name>/timing`.
+    NodeTiming(NodeTimingMsg),
 }
 
 /// A telescope command forwarded to the mount node, waiting for its `TelescopeReply`.
@@ -140,6 +143,8 @@ pub struct BridgeCore {
     status_due: bool,
     /// When the status was last published (for [`STATUS_HOLDOFF`]).
     last_status: Option<Duration>,
+    /// Each node's timing, from its timing frames.
+    timings: NodeTimings,
 }
 
 impl BridgeCore {
@@ -171,6 +176,7 @@ impl BridgeCore {
             report: BridgeReport::default(),
             status_due: false,
             last_status: None,
+            timings: NodeTimings::default(),
         }
     }
 
@@ -207,6 +213,7 @@ impl BridgeCore {
                 serde_json::json!({
                     "name": self.cfg.ids.key_name(*n),
                     "heard_ms_ago": now.saturating_sub(*seen).as_millis() as u64,
+                    "timing": self.timings.document(*n),
                 })
             })
             .collect();
@@ -306,6 +313,9 @@ impl BridgeCore {
 
     /// Once a second: commands the mount never answered are refused, and the summary goes out.
     pub fn on_status_tick(&mut self, now: Duration, out: &mut Vec<Out>) {
+        let ids = self.cfg.ids;
+        let due = self.timings.due(now, |n| ids.key_name(n));
+        out.extend(due.into_iter().map(Out::NodeTiming));
         while self
             .pending
             .front()
@@ -350,6 +360,7 @@ impl BridgeCore {
     /// A frame from the bus.
     pub fn on_frame(&mut self, now: Duration, m: Message, out: &mut Vec<Out>) {
         let ids = self.cfg.ids;
+        self.timings.on_frame(&m);
         match m {
             Message::Heartbeat { node, .. } if node != self.cfg.id => self.heard(node, now, out),
             Message::Sync { cycle } => {

@@ -16,14 +16,15 @@ use torus_nodes::node::{BusCounters, Port};
 use torus_protocol::can::{MountCommandKind, SetpointMode};
 use torus_protocol::nodes::NodeIds;
 use torus_protocol::remote::{
-    AxisStateMsg, MountCommandMsg, MountStatusMsg, Payload, RemoteCommand, SetpointMsg,
-    TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
+    AxisStateMsg, MountCommandMsg, MountStatusMsg, NodeTimingMsg, Payload, RemoteCommand,
+    SetpointMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
 };
 use zenoh::bytes::Encoding;
 
 pub mod access;
 mod core;
 pub mod link;
+mod timing;
 pub use access::{AccessError, RouterAccess};
 pub use core::{BridgeCore, Out, REPLY_TIMEOUT};
 pub use link::{
@@ -112,9 +113,6 @@ impl Bridge {
         let cfg = core.config().clone();
         let mut port = Port::new(bus, cfg.id);
 
-        let enc = |name: &str| {
-            Encoding::APPLICATION_OCTET_STREAM.with_schema(format!("torus/{VERSION}/{name}"))
-        };
         let mut state_pubs = Vec::new();
         for axis in AXES {
             state_pubs.push(
@@ -190,6 +188,10 @@ impl Bridge {
             status: status_pub,
             telescope: telescope_pub,
             settings: settings_pub,
+            timing: BTreeMap::new(),
+            session: session.clone(),
+            prefix: p.to_string(),
+            ids: cfg.ids,
         });
 
         loop {
@@ -290,6 +292,9 @@ impl Bridge {
                     Out::NodeDown(node) => {
                         tokens.remove(&node);
                     }
+                    Out::NodeTiming(msg) => {
+                        outbox.post(Topic::NodeTiming(msg.node), msg.encode(), report)
+                    }
                 }
             }
         }
@@ -303,6 +308,11 @@ impl Bridge {
     }
 }
 
+/// The Zenoh encoding of payload type `name` (its schema carries the protocol version).
+fn enc(name: &str) -> Encoding {
+    Encoding::APPLICATION_OCTET_STREAM.with_schema(format!("torus/{VERSION}/{name}"))
+}
+
 /// How many publications may wait for Zenoh: a few cycles' worth of everything the bridge
 /// publishes.
 const OUTBOX: usize = 64;
@@ -314,6 +324,8 @@ enum Topic {
     MountStatus,
     TelescopeStatus,
     TelescopeSettings,
+    /// A node's timing, by node id.
+    NodeTiming(u8),
 }
 
 struct Publishers {
@@ -321,6 +333,35 @@ struct Publishers {
     status: zenoh::pubsub::Publisher<'static>,
     telescope: zenoh::pubsub::Publisher<'static>,
     settings: zenoh::pubsub::Publisher<'static>,
+    /// `node/<name>/timing`, declared for each node as it is first heard.
+    timing: BTreeMap<u8, zenoh::pubsub::Publisher<'static>>,
+    session: zenoh::Session,
+    prefix: String,
+    ids: torus_protocol::nodes::NodeIds,
+}
+
+impl Publishers {
+    async fn timing(&mut self, node: u8) -> Option<&zenoh::pubsub::Publisher<'static>> {
+        if !self.timing.contains_key(&node) {
+            let key = format!("{}/node/{}/timing", self.prefix, self.ids.key_name(node));
+            match self
+                .session
+                .declare_publisher(key)
+                .encoding(enc(NodeTimingMsg::NAME))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .await
+            {
+                Ok(p) => {
+                    self.timing.insert(node, p);
+                }
+                Err(e) => {
+                    tracing::warn!(node, "timing publisher: {e}");
+                    return None;
+                }
+            }
+        }
+        self.timing.get(&node)
+    }
 }
 
 #[derive(Default)]
@@ -343,7 +384,7 @@ impl Outbox {
         (Self { tx, counts }, rx)
     }
 
-    fn start(p: Publishers) -> (Self, tokio::task::JoinHandle<()>) {
+    fn start(mut p: Publishers) -> (Self, tokio::task::JoinHandle<()>) {
         let (outbox, mut rx) = Self::new();
         let c = outbox.counts.clone();
         let task = tokio::spawn(async move {
@@ -356,6 +397,10 @@ impl Outbox {
                     Topic::MountStatus => &p.status,
                     Topic::TelescopeStatus => &p.telescope,
                     Topic::TelescopeSettings => &p.settings,
+                    Topic::NodeTiming(node) => match p.timing(node).await {
+                        Some(p) => p,
+                        None => continue,
+                    },
                 };
                 publish(publisher, bytes, &c).await;
             }

@@ -103,6 +103,7 @@ impl<W: Write + Seek> CanRecording<W> {
                 Out::MountStatus(m) => (ZenohTopic::MountStatus, m.encode()),
                 Out::TelescopeStatus(m) => (ZenohTopic::TelescopeStatus, m.encode()),
                 Out::TelescopeSettings(m) => (ZenohTopic::TelescopeSettings, m.encode()),
+                Out::NodeTiming(m) => (ZenohTopic::NodeTiming, m.encode()),
                 // Heartbeats, commands, answers, tokens: the recorder only listens.
                 _ => continue,
             };

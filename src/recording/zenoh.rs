@@ -4,7 +4,8 @@ use std::io::{Seek, Write};
 
 use serde_json::{Value, json};
 use torus_protocol::remote::{
-    AxisStateMsg, MountStatusMsg, Payload, RemoteError, TelescopeSettingsMsg, TelescopeStatusMsg,
+    AxisStateMsg, MountStatusMsg, NodeTimingMsg, Payload, RemoteError, TelescopeSettingsMsg,
+    TelescopeStatusMsg,
 };
 
 use super::{AXES, McapRecorder, RecordingError, RecordingReport, unix_ns};
@@ -16,14 +17,16 @@ pub enum ZenohTopic {
     MountStatus,
     TelescopeStatus,
     TelescopeSettings,
+    NodeTiming,
 }
 
 impl ZenohTopic {
-    pub const ALL: [ZenohTopic; 4] = [
+    pub const ALL: [ZenohTopic; 5] = [
         ZenohTopic::AxisState,
         ZenohTopic::MountStatus,
         ZenohTopic::TelescopeStatus,
         ZenohTopic::TelescopeSettings,
+        ZenohTopic::NodeTiming,
     ];
 
     /// The key expression under the bridge's prefix.
@@ -33,6 +36,7 @@ impl ZenohTopic {
             ZenohTopic::MountStatus => "mount/status",
             ZenohTopic::TelescopeStatus => "mount/telescope/status",
             ZenohTopic::TelescopeSettings => "mount/telescope/settings",
+            ZenohTopic::NodeTiming => "node/*/timing",
         };
         format!("{prefix}/{k}")
     }
@@ -129,6 +133,11 @@ impl<W: Write + Seek> ZenohRecording<W> {
                 let m = TelescopeSettingsMsg::decode(payload)?;
                 let v = json(serde_json::to_value(&m), "TelescopeSettingsMsg")?;
                 ("/telescope/settings".into(), "torus.TelescopeSettings", v)
+            }
+            ZenohTopic::NodeTiming => {
+                let m = NodeTimingMsg::decode(payload)?;
+                let v = json(serde_json::to_value(&m), "NodeTimingMsg")?;
+                (format!("/node/{}/timing", m.name), "torus.NodeTiming", v)
             }
         })
     }

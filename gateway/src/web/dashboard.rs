@@ -70,6 +70,35 @@ pub struct TelescopeFrame {
 pub struct NodeFrame {
     pub name: String,
     pub heard_ms_ago: u64,
+    /// The node's timing, as its timing frames report it (µs; `None` before they are heard).
+    pub timing: Option<NodeTimingFrame>,
+}
+
+/// What the nodes panel shows of a node's timing (µs, since the node started).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct NodeTimingFrame {
+    pub wake_p99_us: Option<u64>,
+    /// SYNC → the node's part of the cycle (controllers and drivers).
+    pub cycle_p99_us: Option<u64>,
+    /// The longest wake-up, handler or cycle.
+    pub max_us: u64,
+    pub over_budget: u64,
+}
+
+impl NodeTimingFrame {
+    fn from_document(t: &serde_json::Value) -> Option<Self> {
+        let metrics = ["wake", "run", "cycle"].map(|m| &t[m]);
+        if metrics.iter().all(|m| m.is_null()) {
+            return None;
+        }
+        let each = |k: &'static str| metrics.iter().filter_map(move |m| m[k].as_u64());
+        Some(Self {
+            wake_p99_us: t["wake"]["p99_us"].as_u64(),
+            cycle_p99_us: t["cycle"]["p99_us"].as_u64(),
+            max_us: each("max_us").max().unwrap_or(0),
+            over_budget: each("over_budget").sum(),
+        })
+    }
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -191,6 +220,7 @@ impl Dashboard {
                     Some(NodeFrame {
                         name: n["name"].as_str()?.to_string(),
                         heard_ms_ago: n["heard_ms_ago"].as_u64()?,
+                        timing: NodeTimingFrame::from_document(&n["timing"]),
                     })
                 })
                 .collect();
@@ -447,7 +477,15 @@ mod tests {
         d.on_status(&s);
         let doc = |rx: u64, tx: u64| {
             serde_json::json!({
-                "nodes_heard": [{"name": "mount", "heard_ms_ago": 40}, {"bad": 1}],
+                "nodes_heard": [
+                    {"name": "mount", "heard_ms_ago": 40},
+                    {"name": "ascension/controller", "heard_ms_ago": 10, "timing": {
+                        "wake": {"p99_us": 48, "max_us": 400, "over_budget": 0},
+                        "run": {"p99_us": 8, "max_us": 60, "over_budget": 0},
+                        "cycle": {"p99_us": 184, "max_us": 2954, "over_budget": 2},
+                    }},
+                    {"bad": 1},
+                ],
                 "bridge": {"bus": {"received": rx, "sent": tx, "malformed": 2, "lost": 0}},
             })
         };
@@ -466,10 +504,23 @@ mod tests {
         assert_eq!(f.refusals[0].reason, "parked: unpark first");
         assert_eq!(
             f.nodes,
-            vec![NodeFrame {
-                name: "mount".into(),
-                heard_ms_ago: 40
-            }]
+            vec![
+                NodeFrame {
+                    name: "mount".into(),
+                    heard_ms_ago: 40,
+                    timing: None,
+                },
+                NodeFrame {
+                    name: "ascension/controller".into(),
+                    heard_ms_ago: 10,
+                    timing: Some(NodeTimingFrame {
+                        wake_p99_us: Some(48),
+                        cycle_p99_us: Some(184),
+                        max_us: 2954,
+                        over_budget: 2,
+                    }),
+                },
+            ]
         );
         let bus = f.bus.expect("bus");
         assert_eq!(

@@ -117,7 +117,19 @@ function show(f) {
     const age = document.createElement("td");
     age.textContent = `${n.heard_ms_ago} ms ago`;
     if (n.heard_ms_ago > 500) age.className = "stale";
-    tr.append(name, age);
+    // The node's timing: how late it wakes for SYNC, SYNC → its part of the cycle, the worst.
+    const timing = document.createElement("td");
+    const t = n.timing;
+    if (t) {
+      const us = (v) => (v === null || v === undefined ? "—" : v >= 1000 ? `${(v / 1000).toFixed(1)} ms` : `${v} µs`);
+      const parts = [`wake p99 ${us(t.wake_p99_us)}`];
+      if (t.cycle_p99_us !== null) parts.push(`cycle p99 ${us(t.cycle_p99_us)}`);
+      parts.push(`max ${us(t.max_us)}`);
+      if (t.over_budget) parts.push(`${t.over_budget} over budget`);
+      timing.textContent = parts.join(" · ");
+      if (t.over_budget) timing.className = "stale";
+    }
+    tr.append(name, age, timing);
     return tr;
   }));
   const b = f.bus;
