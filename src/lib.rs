@@ -9,6 +9,7 @@ pub mod data;
 pub mod fuzz;
 pub mod hw;
 pub mod live;
+pub mod logging;
 pub mod plot;
 pub mod recording;
 pub mod remote;

@@ -103,21 +103,28 @@ enum Command {
     Fuzz(cli::fuzz::FuzzArgs),
     /// Commissioning a box: probe its devices, or a guarded manual move.
     Hw(cli::hw::HwArgs),
+    /// Real-time timing: `torus rt check` runs the node loop here and judges it against
+    /// `[realtime]` (quiet, or beside a CPU hog on every core).
+    Rt(cli::rt::RtArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_tracing(cli.verbose);
-    match run(cli) {
+    let log = init_tracing(cli.verbose);
+    let code = match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
-    }
+    };
+    drop(log);
+    code
 }
 
-fn init_tracing(verbose: u8) {
+/// Logs go to stderr through a thread of their own (a node's thread never waits on them);
+/// the guard writes what is queued at exit.
+fn init_tracing(verbose: u8) -> torus::logging::LogGuard {
     let level = match verbose {
         0 => "warn",
         1 => "info",
@@ -125,12 +132,14 @@ fn init_tracing(verbose: u8) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let (writer, guard) = torus::logging::LogWriter::stderr();
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         // Colour only for a person at a terminal: `torus sim 2> log` stays plain text.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    guard
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -160,6 +169,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Design(a) => cli::design::design(&cfg()?, &a),
         Command::Experiment(a) => cli::experiment::experiment(&cfg()?, a),
         Command::Hw(a) => cli::hw::run(&cfg()?, a),
+        Command::Rt(a) => cli::rt::run(&cfg()?, a),
         Command::Record(a) => cli::record::run(&cfg()?, a),
         Command::Plot(a) => cli::plot::run(&a),
         Command::Replay(a) => cli::replay::run(&cfg()?, a),

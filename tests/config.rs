@@ -99,3 +99,28 @@ fn shipped_site_and_mount_are_the_papers() {
         "nodes/tests/common's mount setup"
     );
 }
+
+#[test]
+fn bad_realtime_settings_are_named() {
+    let err = load_variant(|s| s.replacen("policy = \"fifo\"", "policy = \"fast\"", 1))
+        .expect_err("unknown policy");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("policy") && msg.contains("fifo") && msg.contains("line"),
+        "{msg}"
+    );
+    let err = load_variant(|s| s.replacen("sync = 49", "sync = 100", 1)).expect_err("priority");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("`realtime.priority.sync`") && msg.contains("1..=99"),
+        "{msg}"
+    );
+    let err = load_variant(|s| s.replacen("cycle_budget_us = 1000", "cycle_budget_us = 0", 1))
+        .expect_err("budget");
+    assert!(
+        err.to_string().contains("`realtime.cycle_budget_us`"),
+        "{err}"
+    );
+    let err = load_variant(|s| s.replacen("cpus = []", "cpus = [9999]", 1)).expect_err("cpus");
+    assert!(err.to_string().contains("`realtime.cpus`"), "{err}");
+}

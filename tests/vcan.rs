@@ -50,6 +50,14 @@ fn iface() -> Option<String> {
     }
 }
 
+/// In a VM without acceleration (`scripts/vcan-tests` says so): the whole process stack
+/// there runs some 15–30 cycles a second, stepped, so SYNC in real time is paced (`torus node
+/// sync --paced`: on the period's grid, never before the last cycle was answered), while
+/// every node keeps its real-time thread and wall-clock supervision.
+fn slow_host() -> bool {
+    std::env::var_os("TORUS_VCAN_SLOW").is_some_and(|v| v == "1")
+}
+
 /// The stack's processes; killed when dropped so a failing test leaves nothing behind.
 struct Stack {
     dir: tempfile::TempDir,
@@ -79,23 +87,39 @@ impl Stack {
     /// Every loop runs `law` (the shipped config runs the MPC on the velocity loops and the
     /// PID on the position loops; these tests are about the bus, so they choose one law).
     fn with_law(iface: &str, port: u16, law: ControllerKind) -> Self {
+        Self::configured(iface, port, Some(law))
+    }
+
+    /// `law` on every loop, and `[realtime]` as shipped: memory locked too.
+    fn locked(iface: &str, port: u16, law: ControllerKind) -> Self {
+        let stack = Self::configured(iface, port, Some(law));
+        let text = std::fs::read_to_string(&stack.config).expect("config");
+        let locked = text.replacen("lock_memory = false", "lock_memory = true", 1);
+        assert_ne!(locked, text, "lock_memory line not found");
+        std::fs::write(&stack.config, locked).expect("config");
+        stack
+    }
+
+    fn configured(iface: &str, port: u16, law: Option<ControllerKind>) -> Self {
         let dir = tempfile::tempdir().expect("tempdir");
         let shipped =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
                 .expect("config");
-        let cfg = shipped
+        // Memory stays unlocked but where a test asks for the shipped `[realtime]`: locking
+        // reads every page of the binary in, over the VM's 9p share, and holds it, in each of
+        // a test's eight processes (in a 2 GiB VM); stepped SYNC needs no real time.
+        let mut cfg = shipped
             .replace(
                 "plant_link = \"127.0.0.1:47800\"",
                 &format!("plant_link = \"127.0.0.1:{port}\""),
             )
-            .replace(
-                "controller = \"pid\"",
-                &format!("controller = \"{}\"", law.name()),
-            )
-            .replace(
-                "controller = \"mpc\"",
-                &format!("controller = \"{}\"", law.name()),
-            );
+            .replacen("lock_memory = true", "lock_memory = false", 1);
+        if let Some(law) = law {
+            let name = format!("controller = \"{}\"", law.name());
+            cfg = cfg
+                .replace("controller = \"pid\"", &name)
+                .replace("controller = \"mpc\"", &name);
+        }
         assert_ne!(cfg, shipped, "plant_link line not found in config");
         let config = dir.path().join("torus.toml");
         std::fs::write(&config, cfg).expect("write config");
@@ -131,6 +155,17 @@ impl Stack {
 
     /// The same, leaving out the named nodes (e.g. "ascension-controller").
     async fn start_without(&mut self, tool: &mut Tool<SocketCanBus>, skip: &[&str]) {
+        self.start_nodes(tool, skip, true).await
+    }
+
+    /// The stack as on the mount: real-time SYNC every period, wall-clock supervision, each
+    /// node on its real-time thread.
+    async fn start_in_real_time(&mut self, tool: &mut Tool<SocketCanBus>) {
+        self.start_nodes(tool, &[], false).await
+    }
+
+    async fn start_nodes(&mut self, tool: &mut Tool<SocketCanBus>, skip: &[&str], stepped: bool) {
+        let step: &[&str] = if stepped { &["--stepped"] } else { &[] };
         let truth = self.truth_file();
         let iface = self.iface.clone();
         let mut args = vec!["node", "plant", "--record", truth.to_str().expect("utf8")];
@@ -153,10 +188,8 @@ impl Stack {
                 if skip.contains(&name.as_str()) {
                     continue;
                 }
-                self.spawn(
-                    &name,
-                    &["node", kind, "--axis", axis, "--can", &iface, "--stepped"],
-                );
+                let args = [&["node", kind, "--axis", axis, "--can", &iface][..], step].concat();
+                self.spawn(&name, &args);
                 pending.push(id);
             }
         }
@@ -176,7 +209,13 @@ impl Stack {
                 .collect();
             panic!("nodes {pending:?} never sent a heartbeat; exited: {exited:?}");
         }
-        self.spawn("sync", &["node", "sync", "--can", &iface, "--stepped"]);
+        let step: &[&str] = match (stepped, slow_host()) {
+            (true, _) => &["--stepped"],
+            (false, true) => &["--paced"],
+            (false, false) => &[],
+        };
+        let args = [&["node", "sync", "--can", &iface][..], step].concat();
+        self.spawn("sync", &args);
         tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC running");
     }
 
@@ -1536,4 +1575,291 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     let report = stack.stop("mount");
     assert_eq!(report["accepted"], 4, "{report}");
     assert_eq!(report["refused"], 2, "{report}");
+}
+
+/// A busy loop on every core of the VM (a CPU hog of normal priority); killed when dropped.
+fn cpu_hogs() -> Vec<common::KillOnDrop> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    (0..cores)
+        .map(|_| {
+            common::KillOnDrop(
+                Command::new("sh")
+                    .args(["-c", "while :; do :; done"])
+                    .spawn()
+                    .expect("sh"),
+            )
+        })
+        .collect()
+}
+
+/// Every node its own process, in real time as on the mount (SYNC every 10 ms, wall-clock
+/// supervision, each node on its SCHED_FIFO thread, memory locked), both axes moving, beside a
+/// CPU hog on every core of a VM without acceleration: no node faults. (No timing is
+/// asserted: the VM is far slower than the mount. The PID on every loop: there, the shipped
+/// MPC's QP alone takes longer than a period, and its bounded-time fallback is measured by
+/// `torus bench` in the VM instead — docs/realtime.md. What is asserted is that a load of
+/// normal priority cannot take the loop's time.)
+#[tokio::test]
+async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::locked(&iface, 47_828, ControllerKind::Pid);
+    let mut tool = tool(&iface);
+    stack.start_in_real_time(&mut tool).await;
+    let hogs = cpu_hogs();
+    enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, -5.0]).await;
+    let mut faults = Vec::new();
+    let mut moving = [false; 2];
+    let mut syncs = 0;
+    while syncs < 1000 {
+        match tool.wait_for(HANG_GUARD, |_| true).await {
+            Some(Message::Sync { .. }) => syncs += 1,
+            Some(Message::Fault { node, code, detail }) => faults.push((node, code, detail)),
+            Some(Message::DriveStatus {
+                node,
+                state: DriveState::Enabled,
+                applied_hz,
+                ..
+            }) if applied_hz != 0 => {
+                for (axis, moving) in moving.iter_mut().enumerate() {
+                    *moving |= node == driver_of(axis);
+                }
+            }
+            Some(_) => {}
+            None => panic!("the bus went quiet"),
+        }
+    }
+    drop(hogs);
+    assert!(faults.is_empty(), "{faults:?}");
+    assert_eq!(moving, [true, true], "both axes driven");
+    disable_both(&mut tool).await;
+    for name in ["ascension-controller", "declination-controller"] {
+        let r = stack.stop(name);
+        assert!(r["fault"].is_null(), "{name}: {r}");
+        eprintln!("{name} timing (TCG, loaded): {}", r["timing"]["cycle"]);
+    }
+}
+
+/// Start-up in any order, at any speed: the node processes started one by one, seconds
+/// apart, each before the peers it listens to (SYNC first, the encoders last), in real time
+/// (wall-clock supervision) in a VM without acceleration, ten and more times slower than the
+/// mount. Each waits pre-operational until its peers answer, the mount node enables both
+/// drives at power-up, and no fault is ever latched.
+#[tokio::test]
+async fn node_processes_started_one_by_one_in_any_order_come_up_enabled() {
+    let Some(iface) = iface() else { return };
+    let mut stack = Stack::locked(&iface, 47_830, ControllerKind::Pid);
+    let mut tool = tool(&iface);
+    let truth = stack.truth_file();
+    stack.spawn(
+        "plant",
+        &["node", "plant", "--record", truth.to_str().expect("utf8")],
+    );
+    wait_for_plant(&stack.config).await;
+    let mut faults = Vec::new();
+    let node = |kind: &str, axis: &str| {
+        let mut args = vec!["node".to_string(), kind.to_string()];
+        if !axis.is_empty() {
+            args.extend(["--axis".to_string(), axis.to_string()]);
+        }
+        args.extend(["--can".to_string(), iface.clone()]);
+        args
+    };
+    let order = [
+        ("sync", {
+            let mut args = node("sync", "");
+            if slow_host() {
+                args.push("--paced".into());
+            }
+            args
+        }),
+        ("mount", node("mount", "")),
+        ("declination-controller", node("controller", "declination")),
+        ("ascension-driver", node("driver", "ascension")),
+        ("ascension-controller", node("controller", "ascension")),
+        ("declination-driver", node("driver", "declination")),
+        ("declination-encoder", node("encoder", "declination")),
+        ("ascension-encoder", node("encoder", "ascension")),
+    ];
+    for (name, args) in order {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        stack.spawn(name, &args);
+        // Three seconds before the next one, watching the bus for faults meanwhile.
+        let until = tokio::time::Instant::now() + Duration::from_secs(3);
+        loop {
+            let left = until.saturating_duration_since(tokio::time::Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            if let Some(Message::Fault { node, code, detail }) = tool
+                .wait_for(left, |m| matches!(m, Message::Fault { .. }))
+                .await
+            {
+                faults.push((node, code, detail));
+            }
+        }
+    }
+    let mut enabled = [false; 2];
+    let up = tool
+        .wait_for(HANG_GUARD, |m| {
+            match *m {
+                Message::DriveStatus { node, state, .. } => {
+                    for (axis, enabled) in enabled.iter_mut().enumerate() {
+                        if node == driver_of(axis) {
+                            *enabled = state == DriveState::Enabled;
+                        }
+                    }
+                }
+                Message::Fault { node, code, detail } => faults.push((node, code, detail)),
+                _ => {}
+            }
+            enabled == [true, true]
+        })
+        .await;
+    assert!(
+        up.is_some(),
+        "both drives enabled at power-up: {enabled:?}, faults {faults:?}"
+    );
+    // And they stay so for a hundred cycles.
+    let mut syncs = 0;
+    while syncs < 100 {
+        match tool.wait_for(HANG_GUARD, |_| true).await {
+            Some(Message::Sync { .. }) => syncs += 1,
+            Some(Message::Fault { node, code, detail }) => faults.push((node, code, detail)),
+            Some(_) => {}
+            None => panic!("the bus went quiet"),
+        }
+    }
+    assert!(faults.is_empty(), "{faults:?}");
+    disable_both(&mut tool).await;
+    for name in ["ascension-controller", "declination-controller"] {
+        let r = stack.stop(name);
+        assert!(r["fault"].is_null(), "{name}: {r}");
+    }
+}
+
+/// Disable both drives before a test stops its nodes: a controller stopped under an enabled
+/// drive faults it, rightly.
+async fn disable_both(tool: &mut Tool<SocketCanBus>) {
+    tool.send(Message::MountCommand {
+        command: MountCommandKind::Disable,
+        axes: AxisMask::BOTH,
+    })
+    .await;
+    tool.wait_syncs(3, HANG_GUARD).await.expect("SYNC");
+}
+
+/// `torus sim --can` in a VM without acceleration (SYNC cannot keep 100 Hz there): it comes
+/// up with no fault — parked, drives enabled by the mount at power-up — and an independent
+/// client's raw frames (`cansend`: unpark, then a velocity step on both axes) drive both axes,
+/// with no fault. The simulated world runs as slowly as the VM lets it.
+#[tokio::test]
+async fn sim_over_can_in_a_slow_vm_comes_up_and_follows_raw_frames() {
+    let Some(iface) = iface() else { return };
+    let mut tool = tool(&iface);
+    let mut sim = common::KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_torus"))
+            .args([
+                "sim",
+                "--can",
+                &iface,
+                "--no-bridge",
+                "--duration",
+                "40",
+                "--json",
+            ])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("torus sim --can"),
+    );
+    let ids = NodeIds::default();
+    // Up: both drives enabled (by the mount node's power-up) and the mount parked.
+    let mut enabled = [false; 2];
+    let mut parked = false;
+    let mut faults = Vec::new();
+    let up = tool
+        .wait_for(HANG_GUARD, |m| {
+            match *m {
+                Message::DriveStatus { node, state, .. } => {
+                    for (axis, enabled) in enabled.iter_mut().enumerate() {
+                        if node == driver_of(axis) {
+                            *enabled = matches!(state, DriveState::Ready | DriveState::Enabled);
+                        }
+                    }
+                }
+                Message::TelescopeStatus { node, state, .. } if node == ids.mount => {
+                    parked = state == torus_protocol::can::TelescopeState::Parked;
+                }
+                Message::Fault { node, code, .. } => faults.push((node, code)),
+                _ => {}
+            }
+            enabled == [true, true] && parked
+        })
+        .await;
+    assert!(
+        up.is_some(),
+        "came up enabled and parked: {enabled:?} {parked}"
+    );
+    let cansend = |m: Message| {
+        let f = m.encode().expect("frame");
+        let hex: String = f.data().iter().map(|b| format!("{b:02X}")).collect();
+        let ok = Command::new("cansend")
+            .args([iface.as_str(), &format!("{:03X}#{hex}", f.id)])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(ok, "cansend {m:?}");
+    };
+    cansend(Message::TelescopeCommand {
+        node: ids.mount,
+        command: torus_protocol::can::TelescopeCommandKind::Unpark,
+    });
+    tool.wait_syncs(20, HANG_GUARD).await.expect("SYNC");
+    for axis in 0..2 {
+        cansend(Message::Setpoint {
+            node: controller_of(axis),
+            mode: SetpointMode::Velocity,
+            seq: 1,
+            value: 2.0,
+        });
+    }
+    let mut moving = [0u32; 2];
+    let driven = tool
+        .wait_for(HANG_GUARD, |m| {
+            match *m {
+                Message::DriveStatus {
+                    node,
+                    state: DriveState::Enabled,
+                    applied_hz,
+                    ..
+                } if applied_hz != 0 => {
+                    for (axis, moving) in moving.iter_mut().enumerate() {
+                        if node == driver_of(axis) {
+                            *moving += 1;
+                        }
+                    }
+                }
+                Message::Fault { node, code, .. } => faults.push((node, code)),
+                _ => {}
+            }
+            moving.iter().all(|n| *n > 200)
+        })
+        .await;
+    assert!(
+        driven.is_some(),
+        "both axes driven for 200 cycles: {moving:?}"
+    );
+    assert!(faults.is_empty(), "{faults:?}");
+    // Its report once its 40 s of simulated time are done.
+    let mut out = Vec::new();
+    std::io::Read::read_to_end(&mut sim.0.stdout.take().expect("stdout"), &mut out)
+        .expect("read the report");
+    let _ = sim.0.wait();
+    let report: serde_json::Value = serde_json::from_slice(&out).expect("json report");
+    for kind in ["drivers", "controllers"] {
+        for n in report["nodes"][kind].as_array().into_iter().flatten() {
+            assert!(n["fault"].is_null(), "{kind}: {n}");
+        }
+    }
+    eprintln!("torus sim --can in the VM: stalls {}", report["stalls"]);
 }

@@ -456,7 +456,10 @@ async fn bench_stack(
     real_time: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let plant = cfg.plant_sim()?.shared();
-    let plan = cfg.node_plan(!real_time, None)?;
+    let mut plan = cfg.node_plan(!real_time, None)?;
+    if real_time {
+        plan.timing.timers = torus_nodes::timer::Timers::HighResolution;
+    }
     match iface {
         None => {
             bench_on(
@@ -557,11 +560,18 @@ async fn bench_on<B: CanBus + 'static>(
     .await;
     tool.wait_syncs(2, long).await;
     let report = sys.shutdown().await;
+    // SYNC → drive command inside each controller, and SYNC → command applied at each drive.
     let inside: Vec<_> = report
         .controllers
         .iter()
         .flatten()
-        .map(|c| c.cycle_latency)
+        .map(|c| c.timing.cycle)
+        .collect();
+    let at_drive: Vec<_> = report
+        .drivers
+        .iter()
+        .flatten()
+        .map(|d| d.timing.cycle)
         .collect();
     latencies.sort_by(f64::total_cmp);
     // The observer does not hear its own frames; every node's frames reach it.
@@ -574,7 +584,8 @@ async fn bench_on<B: CanBus + 'static>(
         "cycles": cycles,
         "wall_s": wall,
         "cycles_per_s": f64::from(cycles) / wall,
-        "controller_latency_us": inside,
+        "controller_sync_to_command_us": inside,
+        "drive_sync_to_applied_us": at_drive,
         "observer_latency_us": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last(), "n": latencies.len()},
         "frames_per_cycle": per_cycle,
         "bits_per_cycle": {"nominal": bits_nominal / f64::from(cycles), "worst_case_stuffing": bits_worst / f64::from(cycles)},

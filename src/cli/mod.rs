@@ -31,6 +31,7 @@ pub(crate) mod poles;
 pub(crate) mod record;
 pub(crate) mod replay;
 pub(crate) mod router;
+pub(crate) mod rt;
 pub(crate) mod sim;
 pub(crate) mod simulate;
 pub(crate) mod step;

@@ -12,7 +12,10 @@ use torus_nodes::bus::SocketCanBus;
 use torus_nodes::hardware::serve_plant;
 use torus_nodes::plan::{Attach, Backend, BusNode, StopSignal};
 use torus_nodes::plant::{SharedPlant, lock};
+use torus_nodes::realtime::{ControlKind, ControlThread};
 use torus_nodes::runtime::shutdown_signal;
+use torus_nodes::sync::SyncMode;
+use torus_nodes::timer::Timers;
 
 use super::{open_bus, runtime};
 
@@ -23,7 +26,8 @@ report of what it counted and exits 0.\n\nExamples:\n  \
     torus node plant                                     # simulated telescope on bus.plant_link\n  \
     torus node plant --solves --zenoh-listen tcp/127.0.0.1:7448   # …and its simulated plate solves\n  \
     torus node driver --axis ascension --can can0\n  \
-    torus node sync --can can0 --stepped                  # simulation only: SYNC as fast as the drives answer"
+    torus node sync --can can0 --stepped                  # simulation only: SYNC as fast as the drives answer\n  \
+    torus node sync --can vcan0 --paced                   # simulation on a slow host: at most once a period"
 )]
 pub(crate) struct NodeCliArgs {
     #[arg(value_enum)]
@@ -40,6 +44,12 @@ pub(crate) struct NodeCliArgs {
     /// Stepped SYNC (simulation): no wall-clock supervision; the SYNC node waits for the drives.
     #[arg(long)]
     stepped: bool,
+    /// SYNC node, simulated hardware only: SYNC on the period's grid, but never before every
+    /// drive and encoder answered the last cycle (as `torus sim` paces it). For a stack on a
+    /// host that cannot keep the period at all (a VM without acceleration): the nodes keep
+    /// their real-time threads and wall-clock supervision, and the world slows down.
+    #[arg(long, conflicts_with = "stepped")]
+    paced: bool,
     /// SYNC node: stop after N cycles.
     #[arg(long, value_name = "N")]
     cycles: Option<u32>,
@@ -82,12 +92,46 @@ impl NodeKind {
 /// encoder; a dead plant answers "connection refused" at once anyway.
 const PLANT_LINK_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// `torus node KIND`: until SIGINT/SIGTERM.
+/// `torus node KIND`: until SIGINT/SIGTERM. The nodes of the control path run on a thread of
+/// their own with `[realtime]`'s policy, and so does the plant (the devices' stand-in); the
+/// bridge at normal priority.
 pub(crate) fn run(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
-    runtime()?.block_on(run_node(cfg, a))
+    let kind = match a.kind {
+        NodeKind::Encoder => ControlKind::Encoder,
+        NodeKind::Driver => ControlKind::Driver,
+        NodeKind::Controller => ControlKind::Controller,
+        NodeKind::Sync => ControlKind::Sync,
+        NodeKind::Mount => ControlKind::Mount,
+        NodeKind::Bridge => return runtime()?.block_on(run_node(cfg.clone(), a)),
+        NodeKind::Plant => {
+            // The devices' stand-in answers on a real-time thread, as hardware would whatever
+            // the host's load; its plate solves and files stay at normal priority.
+            let control = ControlThread::start("torus-plant", &cfg.realtime, ControlKind::Plant)
+                .context("starting the plant's thread")?;
+            return runtime()?.block_on(run_plant(cfg, &a, &control));
+        }
+    };
+    let name = format!("torus-{}", a.kind.name());
+    let control = ControlThread::start(&name, &cfg.realtime, kind)
+        .with_context(|| format!("starting the {} node's thread", a.kind.name()))?;
+    let g = control.granted();
+    tracing::info!(
+        scheduling = %g.scheduling,
+        memory_locked = g.memory_locked,
+        cpus = ?g.cpus,
+        "{} node: control thread started", a.kind.name()
+    );
+    let waiter = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .context("starting the async runtime")?;
+    let cfg = cfg.clone();
+    waiter
+        .block_on(control.run(run_node(cfg, a)))
+        .context("the node's thread")?
 }
 
-async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
+async fn run_node(cfg: TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
+    let cfg = &cfg;
     let iface = a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone());
     let bx = match &a.box_name {
         Some(n) => Some((n.clone(), cfg.box_config(n)?.clone())),
@@ -116,10 +160,11 @@ async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
     let node = match a.kind {
         NodeKind::Mount => {
             let bus = open_bus(&iface)?;
-            let r = cfg
-                .mount_node(a.stepped)?
-                .run(bus, shutdown_signal())
-                .await?;
+            let mut node = cfg.mount_node(a.stepped)?;
+            if !a.stepped {
+                node.timing.timers = Timers::HighResolution;
+            }
+            let r = node.run(bus, shutdown_signal()).await?;
             return print_report("mount", &r);
         }
         NodeKind::Bridge => {
@@ -128,7 +173,7 @@ async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
             let r = torus::remote::run_bridge(cfg, bus, session, shutdown_signal()).await?;
             return print_report("bridge", &r);
         }
-        NodeKind::Plant => return run_plant(cfg, &a).await,
+        NodeKind::Plant => bail!("the plant node starts from `run`, on its own thread"),
         NodeKind::Encoder => BusNode::Encoder(axis()?),
         NodeKind::Driver => BusNode::Driver(axis()?),
         NodeKind::Controller => BusNode::Controller(axis()?),
@@ -146,7 +191,19 @@ async fn run_node(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
     };
     open_bus(&iface)?; // fail early with the helpful message
     let attach: Attach<SocketCanBus> = std::sync::Arc::new(move || SocketCanBus::open(&iface));
-    let plan = cfg.node_plan(a.stepped, a.cycles)?;
+    let mut plan = cfg.node_plan(a.stepped, a.cycles)?;
+    if a.paced {
+        if matches!(backend, Backend::Devices { .. }) {
+            bail!("--paced is for simulated hardware: a real mount's SYNC keeps the period");
+        }
+        // Waiting for a silent node at most half the drives' SYNC-loss backstop.
+        let max_wait = Duration::from_millis(plan.timing.sync_loss_ms / 2);
+        plan.sync.mode = SyncMode::paced_within(&cfg.bus.nodes, plan.timing.period(), max_wait);
+    }
+    if !a.stepped {
+        // A node in real time: SYNC's tick to the microsecond, not tokio's millisecond.
+        plan.timing.timers = Timers::HighResolution;
+    }
     let report = plan
         .run(node, backend, attach, StopSignal::on_shutdown())
         .await?;
@@ -176,7 +233,11 @@ fn print_report(kind: &str, report: &impl serde::Serialize) -> anyhow::Result<()
 }
 
 /// The simulated telescope, serving encoder reads and drive writes on the plant link.
-async fn run_plant(cfg: &TorusConfig, a: &NodeCliArgs) -> anyhow::Result<()> {
+async fn run_plant(
+    cfg: &TorusConfig,
+    a: &NodeCliArgs,
+    control: &ControlThread,
+) -> anyhow::Result<()> {
     let record = a.record.as_deref();
     if a.solves && a.stepped && cfg.mount.epoch.is_none() {
         bail!(
@@ -184,9 +245,6 @@ async fn run_plant(cfg: &TorusConfig, a: &NodeCliArgs) -> anyhow::Result<()> {
         );
     }
     let addr = cfg.plant_link()?;
-    let socket = tokio::net::UdpSocket::bind(addr)
-        .await
-        .with_context(|| format!("binding the plant link on {addr}"))?;
     let mut sim = cfg.plant_sim()?;
     sim.set_recording(record.is_some());
     let plant = sim.shared();
@@ -225,8 +283,15 @@ async fn run_plant(cfg: &TorusConfig, a: &NodeCliArgs) -> anyhow::Result<()> {
         None
     };
     tracing::info!(%addr, "plant simulator serving");
+    let served = plant.clone();
+    let link = control.handle().spawn(async move {
+        let socket = tokio::net::UdpSocket::bind(addr)
+            .await
+            .with_context(|| format!("binding the plant link on {addr}"))?;
+        serve_plant(socket, served).await.context("plant link")
+    });
     tokio::select! {
-        r = serve_plant(socket, plant.clone()) => r.context("plant link")?,
+        r = link => r.context("the plant's thread")??,
         _ = shutdown_signal() => {}
     }
     let _ = stop_solves.send(true);

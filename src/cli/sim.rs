@@ -9,16 +9,20 @@ use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
 use torus_control::rate::{DISPLAY_WINDOW_S, WindowedRate};
 use torus_nodes::bus::{CanBus, SocketCanBus};
+use torus_nodes::clock::{NodeClock, Stalls, WorldClock};
 use torus_nodes::plan::Attach;
 use torus_nodes::plant::lock;
+use torus_nodes::realtime::{ControlKind, ControlThread, Granted};
 use torus_nodes::runtime::shutdown_signal;
-use torus_nodes::system::{RunningSystem, SystemReport, Tool};
+use torus_nodes::sync::SyncMode;
+use torus_nodes::system::{RunningSystem, SystemReport};
+use torus_nodes::timer::Timers;
 use torus_protocol::Message;
 use torus_protocol::can::{
     AxisMask, AxisState, DriveState, MountCommandKind, SetpointMode, TelescopeState,
 };
 
-use super::{open_bus, print_json, runtime};
+use super::{network_runtime, open_bus, print_json};
 
 #[derive(Args)]
 #[command(
@@ -89,10 +93,17 @@ pub(crate) struct SimCliArgs {
     no_web: bool,
 }
 
-/// `torus sim`.
+/// `torus sim`: the nodes on a control thread of their own (real-time where granted), the
+/// bridge, gateways and the status line on the network runtime beside them.
 pub(crate) fn run(cfg: &TorusConfig, a: SimCliArgs) -> anyhow::Result<()> {
-    runtime()?.block_on(run_sim(cfg, &a))
+    network_runtime()?.block_on(run_sim(cfg, &a))
 }
+
+/// The longest gap between two readings of the simulated world's clock taken as time passing:
+/// every node reads it each 10 ms SYNC, so a longer gap is the process not running (a loaded
+/// host, a VM without acceleration, Ctrl-Z), which the world does not see. Well under every
+/// supervision timeout (`sync_loss_ms` 200, the heartbeat's 350 ms).
+const WORLD_MAX_STEP: Duration = Duration::from_millis(50);
 
 /// The Alpaca gateway on loopback, a Zenoh client of the bridge like any other.
 fn start_alpaca(
@@ -250,6 +261,10 @@ struct SimReport {
     sync: &'static str,
     /// `memory` or the CAN interface.
     bus: String,
+    /// How the nodes' thread was scheduled.
+    realtime: Granted,
+    /// Stalls of this process the simulated world did not see (real time only).
+    stalls: Option<Stalls>,
     axes: Vec<AxisFigures>,
     nodes: SystemReport,
 }
@@ -278,32 +293,92 @@ pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
     {
         bail!("--duration must be between 0 and 86400 s, got {d}");
     }
-    let plan = cfg.node_plan(a.fast, None)?;
-    let plant = cfg.plant_sim()?.shared();
+    let mut plan = cfg.node_plan(a.fast, None)?;
+    // In real time the nodes, the plant and their supervision share the world's clock and
+    // SYNC waits for each cycle to be answered: a stall of this process pauses the simulated
+    // telescope instead of faulting it (`--fast` steps as fast as the nodes answer anyway).
+    let world = (!a.fast).then(|| WorldClock::leaked(WORLD_MAX_STEP));
+    if let Some(w) = world {
+        plan.timing.clock = NodeClock::World(w);
+        plan.timing.timers = Timers::HighResolution;
+        plan.sync.mode = SyncMode::paced(&cfg.bus.nodes, plan.timing.period());
+    }
+    let mut sim = cfg.plant_sim()?;
+    // The true trajectory is kept only for a scripted step's figures: a simulator left
+    // running for a night must not grow with it.
+    sim.set_recording(!a.setpoints.is_empty());
+    let plant = sim.shared();
+    // Every node of the bus on one thread: they stall together or not at all, so a stall is
+    // the world's. The mount coordinator, whose astronomy takes far longer than a node's
+    // cycle, on its own at its lower priority (as on the mount, where it is its own process).
+    let control = ControlThread::start("torus-nodes", &cfg.realtime, ControlKind::AllNodes)
+        .context("starting the nodes' thread")?;
+    let mount = ControlThread::start("torus-mount", &cfg.realtime, ControlKind::Mount)
+        .context("starting the mount node's thread")?;
+    if !a.json {
+        eprintln!("{}", realtime_line(control.granted()));
+    }
+    let sim = Sim {
+        world,
+        control: &control,
+        mount: &mount,
+    };
     match &a.can {
         None => {
-            let sys = RunningSystem::spawn(plan, plant);
-            drive_sim(cfg, sys, a).await
+            let sys = RunningSystem::spawn_in(control.handle(), plan, plant);
+            drive_sim(cfg, sys, a, &sim).await
         }
         Some(iface) => {
             let name = iface.clone();
             open_bus(iface)?; // fail early with the helpful message
             let attach: Attach<SocketCanBus> =
                 std::sync::Arc::new(move || SocketCanBus::open(&name));
-            let sys = RunningSystem::spawn_on(plan, plant, attach)?;
-            drive_sim(cfg, sys, a).await
+            let sys = RunningSystem::spawn_with(control.handle(), plan, plant, attach)?;
+            drive_sim(cfg, sys, a, &sim).await
         }
     }
+}
+
+/// What `torus sim` runs its nodes on.
+struct Sim<'a> {
+    /// The simulated world's clock (real time; `None` with `--fast`).
+    world: Option<&'static WorldClock>,
+    control: &'a ControlThread,
+    mount: &'a ControlThread,
+}
+
+/// One line on how the control path is scheduled.
+pub(crate) fn realtime_line(g: &Granted) -> String {
+    let mut parts = vec![g.scheduling.clone()];
+    if g.memory_locked {
+        parts.push("memory locked".into());
+    }
+    if let Some(c) = &g.cpus {
+        parts.push(format!("CPUs {c:?}"));
+    }
+    let note = if g.refused.is_empty() {
+        String::new()
+    } else {
+        " (not all of [realtime] was granted: see the warning above)".to_string()
+    };
+    format!(
+        "control path: {} on a thread of its own{note}",
+        parts.join(", ")
+    )
 }
 
 async fn drive_sim<B: CanBus + 'static>(
     cfg: &TorusConfig,
     sys: RunningSystem<B>,
     a: &SimCliArgs,
+    sim: &Sim<'_>,
 ) -> anyhow::Result<()> {
-    let ids = cfg.bus.nodes;
     // The mount coordinator (built here: the plate solver keeps the mount's clock).
     let mut node = cfg.mount_node(a.fast)?;
+    if let Some(w) = sim.world {
+        node.timing.clock = NodeClock::World(w);
+        node.timing.timers = Timers::HighResolution;
+    }
     // The bridge rides on the same bus, like any node; it stops with the run.
     let (stop_bridge, bridge_stopped) = tokio::sync::watch::channel(false);
     let bridge = if !a.no_bridge {
@@ -311,7 +386,7 @@ async fn drive_sim<B: CanBus + 'static>(
         let session = torus::remote::bridge_session(cfg, listen)
             .await
             .context("starting the Zenoh bridge (--no-bridge runs without it)")?;
-        let bus = sys.tool(ids.bridge)?.port.bus;
+        let bus = sys.attach_outside()?;
         let cfg = cfg.clone();
         let mut rx = bridge_stopped.clone();
         let eps = listen.unwrap_or(&cfg.bridge.listen);
@@ -376,13 +451,14 @@ async fn drive_sim<B: CanBus + 'static>(
                 "the mount starts unparked, in manual: --setpoint drives the axes directly until a telescope command (goto, track, stop, park) takes them back"
             );
         }
-        let bus = sys.attach()?;
+        // Relayed like the bridge: a thread of its own must not take the nodes' locks.
+        let bus = sys.attach_outside()?;
         let mut rx = bridge_stopped.clone();
-        tokio::spawn(node.run(bus, async move {
+        sim.mount.handle().spawn(node.run(bus, async move {
             let _ = rx.wait_for(|s| *s).await;
         }))
     };
-    let out = drive_sim_inner(cfg, sys, a).await;
+    let out = drive_sim_inner(cfg, sys, a, sim).await;
     let _ = stop_bridge.send(true);
     match mount.await {
         Ok(Ok(r)) => tracing::info!(?r, "mount node stopped"),
@@ -404,10 +480,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     cfg: &TorusConfig,
     sys: RunningSystem<B>,
     a: &SimCliArgs,
+    sim: &Sim<'_>,
 ) -> anyhow::Result<()> {
     let ids = cfg.bus.nodes;
     let ts = cfg.control.period_s;
-    let mut tool: Tool<B> = sys.tool(ids.tool)?;
+    let mut tool = sys.tool_outside(ids.tool)?;
     let long = Duration::from_secs(30);
     // Let every node be heard, then enable and command.
     tool.wait_syncs(5, long)
@@ -472,7 +549,8 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                 }
                 if let Some(l) = &mut live && l.due() {
                     let clients = torus::clients::connected(&port_numbers);
-                    l.show(&status_line(f64::from(seen) * ts, mount, &view, clients.as_ref(), &ports));
+                    let stalls = sim.world.map(WorldClock::stalls);
+                    l.show(&status_line(f64::from(seen) * ts, mount, &view, clients.as_ref(), &ports, stalls));
                 }
             }
         } => false,
@@ -486,6 +564,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
             &view,
             clients.as_ref(),
             &ports,
+            sim.world.map(WorldClock::stalls),
         ));
     }
     // The run's figures cover the cycles counted above, not the ones SYNC keeps stepping
@@ -537,6 +616,8 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         interrupted,
         sync: if a.fast { "stepped" } else { "real-time" },
         bus: a.can.clone().unwrap_or_else(|| "memory".into()),
+        realtime: sim.control.granted().clone(),
+        stalls: sim.world.map(WorldClock::stalls),
         axes,
         nodes: report,
     };
@@ -597,6 +678,7 @@ fn status_line(
     v: &[AxisView; 2],
     clients: Option<&std::collections::BTreeMap<u16, usize>>,
     ports: &[(u16, &str)],
+    stalls: Option<Stalls>,
 ) -> String {
     let one = |name: &str, a: &AxisView| {
         let mode = a.mode.map_or("-", |m| m.name());
@@ -625,8 +707,17 @@ fn status_line(
     } else {
         format!(" │ clients {}", who.join(", "))
     };
+    // The world paused while the process did not run: say so, and for how long.
+    let stalled = match stalls {
+        Some(s) if s.count > 0 => format!(
+            " │ stalled {}× (longest {:.0} ms)",
+            s.count,
+            s.longest.as_secs_f64() * 1e3
+        ),
+        _ => String::new(),
+    };
     format!(
-        "t {t:>7.2} s │ mount {} │ {} │ {}{clients}",
+        "t {t:>7.2} s │ mount {} │ {} │ {}{clients}{stalled}",
         mount.map_or("-", |m| m.name()),
         one("RA", &v[0]),
         one("DEC", &v[1])

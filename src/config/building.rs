@@ -74,6 +74,7 @@ impl TorusConfig {
         Timing {
             period_s: self.control.period_s,
             wall_clock,
+            cycle_budget: self.realtime.cycle_budget(),
             ..self.bus.timing
         }
     }
@@ -211,6 +212,7 @@ impl TorusConfig {
             setup: self.mount_setup(stepped)?,
             pointing_file: self.mount.pointing_model.clone(),
             settings_file: self.mount.settings.clone(),
+            enable_at_power_up: self.mount.enable_at_power_up,
         })
     }
 

@@ -60,6 +60,7 @@ pub struct TorusConfig {
     pub site: torus_control::astro::Site,
     pub mount: MountConfig,
     pub boxes: std::collections::BTreeMap<String, BoxConfig>,
+    pub realtime: torus_nodes::realtime::RealtimeConfig,
     #[serde(skip)]
     pub origin: String,
 }
@@ -106,6 +107,10 @@ pub struct MountConfig {
     /// they last until the mount node stops.
     #[serde(default)]
     pub settings: Option<std::path::PathBuf>,
+    /// Enable each axis's drive once its encoder, controller and drive are up (the mount
+    /// powers up holding its park, as `torus sim` does); a drive that faults later waits for
+    /// an operator's clear and enable.
+    pub enable_at_power_up: bool,
     pub geometry: torus_control::kinematics::MountGeometry,
     pub pier: torus_control::mount::Pier,
     #[serde(default)]

@@ -305,6 +305,9 @@ impl TorusConfig {
                 return Err(c.fail(key("enable_line"), "must differ from direction_line"));
             }
         }
+        if let Err((key, reason)) = self.realtime.check() {
+            return Err(c.fail(format!("realtime.{key}"), reason));
+        }
         if s.sidereal_settle_s >= s.sidereal_duration_s {
             return Err(c.fail(
                 "scenario.sidereal_settle_s",

@@ -138,12 +138,18 @@ check(back < TOLERANCE, f"sync back: {back:.1f}″")
 check(T.GuideRateRightAscension > 0 and T.GuideRateDeclination > 0, "guide rates")
 for d in (GuideDirections.guideNorth, GuideDirections.guideSouth,
           GuideDirections.guideEast, GuideDirections.guideWest):
+    ra0, dec0 = T.RightAscension, T.Declination
     t0 = time.monotonic()
     T.PulseGuide(d, 2000)
     check(T.IsPulseGuiding, f"IsPulseGuiding right after PulseGuide({d.name})")
     t_end = wait(lambda: not T.IsPulseGuiding, 6, f"pulse {d.name} over")
     # At least the pulse (ConformU allows up to 6 s for it to end: the wait above).
     check(t_end - t0 > 1.8, f"pulse {d.name} lasted {t_end - t0:.2f} s")
+    # What the pulse moved, as reported (a figure: the axes settle after the pulse ends).
+    name = d.name.removeprefix("guide").lower()
+    dra = ((T.RightAscension - ra0 + 12.0) % 24.0 - 12.0) * 15.0 * 3600.0
+    figures[f"pulse_{name}_ra_arcsec"] = round(dra, 2)
+    figures[f"pulse_{name}_dec_arcsec"] = round((T.Declination - dec0) * 3600.0, 2)
 # (alpyca's PulseGuide takes only its enum: send the bad direction as a raw PUT.)
 expect(InvalidValueException, "pulse direction 4",
        lambda: T._put("pulseguide", Direction=4, Duration=100))
