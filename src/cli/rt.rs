@@ -153,6 +153,7 @@ async fn check(cfg: &TorusConfig, a: &RtCheckArgs) -> anyhow::Result<CheckReport
     }
     let mut faults = Vec::new();
     let mut cycles = 0u32;
+    let mut first_sync: Option<u32> = None;
     let mut live = (!a.json).then(torus::live::LiveLine::stderr);
     let until = tokio::time::Instant::now() + Duration::from_secs_f64(a.duration);
     let started = tokio::time::Instant::now();
@@ -161,7 +162,11 @@ async fn check(cfg: &TorusConfig, a: &RtCheckArgs) -> anyhow::Result<CheckReport
             continue;
         };
         match m {
-            Message::Sync { .. } => cycles += 1,
+            // From SYNC's cycle number: this reader at normal priority may miss a frame.
+            Message::Sync { cycle } => {
+                let first = *first_sync.get_or_insert(cycle);
+                cycles = cycle.wrapping_sub(first).wrapping_add(1);
+            }
             Message::Fault { node, code, detail } => {
                 faults.push(format!("{} {code:?} (detail {detail})", ids.key_name(node)));
             }

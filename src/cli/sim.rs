@@ -522,6 +522,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let count_deg = 360.0 / cfg.encoder.counts_per_rev;
     let mut rates = [(); 2].map(|_| WindowedRate::new(count_deg, DISPLAY_WINDOW_S));
     let mut seen = 0u32;
+    let mut first_sync: Option<u32> = None;
     let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
     let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
     let interrupted = tokio::select! {
@@ -529,7 +530,12 @@ async fn drive_sim_inner<B: CanBus + 'static>(
             while cycles.is_none_or(|c| seen < c) {
                 let Ok(Some(m)) = tool.port.recv().await else { continue };
                 match m {
-                    Message::Sync { .. } => seen += 1,
+                    // Counted from SYNC's own cycle number: this reader runs at normal
+                    // priority and may miss frames (stepped, the nodes outrun it).
+                    Message::Sync { cycle } => {
+                        let first = *first_sync.get_or_insert(cycle);
+                        seen = cycle.wrapping_sub(first).wrapping_add(1);
+                    }
                     Message::AxisTelemetry { node, position_deg, .. } => if let Some(i) = ctrl_of(node) {
                         view[i].position = position_deg;
                         rates[i].push(f64::from(seen) * ts, f64::from(position_deg));
