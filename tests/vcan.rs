@@ -90,14 +90,9 @@ impl Stack {
         Self::configured(iface, port, Some(law))
     }
 
-    /// `law` on every loop, and `[realtime]` as shipped: memory locked too.
+    /// `law` on every loop, and `[realtime]` as shipped (memory locked), as every stack.
     fn locked(iface: &str, port: u16, law: ControllerKind) -> Self {
-        let stack = Self::configured(iface, port, Some(law));
-        let text = std::fs::read_to_string(&stack.config).expect("config");
-        let locked = text.replacen("lock_memory = false", "lock_memory = true", 1);
-        assert_ne!(locked, text, "lock_memory line not found");
-        std::fs::write(&stack.config, locked).expect("config");
-        stack
+        Self::configured(iface, port, Some(law))
     }
 
     fn configured(iface: &str, port: u16, law: Option<ControllerKind>) -> Self {
@@ -105,15 +100,10 @@ impl Stack {
         let shipped =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
                 .expect("config");
-        // Memory stays unlocked but where a test asks for the shipped `[realtime]`: locking
-        // reads every page of the binary in, over the VM's 9p share, and holds it, in each of
-        // a test's eight processes (in a 2 GiB VM); stepped SYNC needs no real time.
-        let mut cfg = shipped
-            .replace(
-                "plant_link = \"127.0.0.1:47800\"",
-                &format!("plant_link = \"127.0.0.1:{port}\""),
-            )
-            .replacen("lock_memory = true", "lock_memory = false", 1);
+        let mut cfg = shipped.replace(
+            "plant_link = \"127.0.0.1:47800\"",
+            &format!("plant_link = \"127.0.0.1:{port}\""),
+        );
         if let Some(law) = law {
             let name = format!("controller = \"{}\"", law.name());
             cfg = cfg

@@ -342,8 +342,16 @@ pub fn answer_every_sync<B: CanBus + 'static>(
                 _ = stopped.changed() => return sent,
             };
             if let Ok(f) = f
-                && let Ok(Message::Sync { cycle }) = Message::decode(&f)
+                && let Ok(Message::Sync { mut cycle }) = Message::decode(&f)
             {
+                // A device answers the SYNC of now: if this task fell behind (a slow host),
+                // the SYNCs already waiting are read first and only the newest answered,
+                // never a burst of answers to old ones.
+                while let Ok(Ok(f)) = tokio::time::timeout(Duration::ZERO, bus.recv()).await {
+                    if let Ok(Message::Sync { cycle: newer }) = Message::decode(&f) {
+                        cycle = newer;
+                    }
+                }
                 for _ in 0..per_cycle {
                     if bus.send(reply(cycle)).await.is_ok() {
                         sent += 1;

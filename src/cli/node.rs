@@ -12,7 +12,7 @@ use torus_nodes::bus::SocketCanBus;
 use torus_nodes::hardware::serve_plant;
 use torus_nodes::plan::{Attach, Backend, BusNode, StopSignal};
 use torus_nodes::plant::{SharedPlant, lock};
-use torus_nodes::realtime::{ControlKind, ControlThread};
+use torus_nodes::realtime::{ControlKind, ControlThread, Policy};
 use torus_nodes::runtime::shutdown_signal;
 use torus_nodes::sync::SyncMode;
 use torus_nodes::timer::Timers;
@@ -104,9 +104,16 @@ pub(crate) fn run(cfg: &TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
         NodeKind::Mount => ControlKind::Mount,
         NodeKind::Bridge => return runtime()?.block_on(run_node(cfg.clone(), a)),
         NodeKind::Plant => {
-            // The devices' stand-in answers on a real-time thread, as hardware would whatever
-            // the host's load; its plate solves and files stay at normal priority.
-            let control = ControlThread::start("torus-plant", &cfg.realtime, ControlKind::Plant)
+            // In real time the devices' stand-in answers on a real-time thread, as hardware
+            // would whatever the host's load; its plate solves and files stay at normal
+            // priority. Stepped, nothing waits on the clock: normal priority.
+            let mut realtime = cfg.realtime.clone();
+            if a.stepped {
+                realtime.policy = Policy::Other;
+                realtime.lock_memory = false;
+                realtime.cpu_dma_latency_us = None;
+            }
+            let control = ControlThread::start("torus-plant", &realtime, ControlKind::Plant)
                 .context("starting the plant's thread")?;
             return runtime()?.block_on(run_plant(cfg, &a, &control));
         }
