@@ -90,11 +90,6 @@ impl Stack {
         Self::configured(iface, port, Some(law))
     }
 
-    /// `law` on every loop, and `[realtime]` as shipped (memory locked), as every stack.
-    fn locked(iface: &str, port: u16, law: ControllerKind) -> Self {
-        Self::configured(iface, port, Some(law))
-    }
-
     fn configured(iface: &str, port: u16, law: Option<ControllerKind>) -> Self {
         let dir = tempfile::tempdir().expect("tempdir");
         let shipped =
@@ -1592,7 +1587,7 @@ fn cpu_hogs() -> Vec<common::KillOnDrop> {
 #[tokio::test]
 async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
     let Some(iface) = iface() else { return };
-    let mut stack = Stack::locked(&iface, 47_828, ControllerKind::Pid);
+    let mut stack = Stack::with_law(&iface, 47_828, ControllerKind::Pid);
     let mut tool = tool(&iface);
     stack.start_in_real_time(&mut tool).await;
     let hogs = cpu_hogs();
@@ -1637,7 +1632,7 @@ async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
 #[tokio::test]
 async fn node_processes_started_one_by_one_in_any_order_come_up_enabled() {
     let Some(iface) = iface() else { return };
-    let mut stack = Stack::locked(&iface, 47_830, ControllerKind::Pid);
+    let mut stack = Stack::with_law(&iface, 47_830, ControllerKind::Pid);
     let mut tool = tool(&iface);
     let truth = stack.truth_file();
     stack.spawn(
