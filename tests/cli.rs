@@ -420,18 +420,21 @@ fn bad_arguments_get_clear_errors() {
     );
     // record --mcap: from CAN or from Zenoh, not both, and not mixed with the CSV recorder's
     // options; a missing interface said so before any file is made.
+    let out_dir = tempfile::tempdir().expect("tempdir");
+    let out = out_dir.path().join("x.mcap");
+    let out_s = out.to_str().expect("utf8");
     let (ok, _, err) = torus(&["record"]);
     assert!(
         !ok && err.contains("--axis") && err.contains("--out"),
         "{err}"
     );
-    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--can", "notacan0"]);
+    let (ok, _, err) = torus(&["record", "--mcap", out_s, "--can", "notacan0"]);
     assert!(!ok && err.contains("is `notacan0` up?"), "{err}");
-    assert!(!std::path::Path::new("/tmp/x.mcap").exists());
+    assert!(!out.exists(), "a refused recording makes no file");
     let (ok, _, err) = torus(&[
         "record",
         "--mcap",
-        "/tmp/x.mcap",
+        out_s,
         "--can",
         "notacan0",
         "--zenoh",
@@ -448,12 +451,12 @@ fn bad_arguments_get_clear_errors() {
     assert!(!ok && err.contains("reading /nonexistent.mcap"), "{err}");
     let (ok, _, err) = torus(&["replay", junk.to_str().expect("utf8")]);
     assert!(!ok && err.contains("--can"), "{err}");
-    let (ok, _, err) = torus(&["record", "--mcap", "/tmp/x.mcap", "--axis", "ascension"]);
+    let (ok, _, err) = torus(&["record", "--mcap", out_s, "--axis", "ascension"]);
     assert!(!ok && err.contains("cannot be used with"), "{err}");
     let (ok, _, err) = torus(&[
         "record",
         "--mcap",
-        "/tmp/x.mcap",
+        out_s,
         "--zenoh",
         "tcp/127.0.0.1:1",
         "--duration",
@@ -664,17 +667,18 @@ fn hw_jog_refuses_without_yes_and_above_the_jog_limit() {
     );
 }
 
-/// Real character-device GPIO lines where the kernel has gpio-sim (configfs); Debian's stock
-/// kernel and this CI kernel have neither gpio-sim nor gpio-mockup, so it says why it skips.
+/// Real character-device GPIO lines where the kernel has gpio-sim (configfs). Debian's stock
+/// kernel and this CI kernel have neither gpio-sim nor gpio-mockup: `#[ignore]`d, and
+/// `scripts/test` runs it where `/sys/kernel/config/gpio-sim` exists. The line logic is
+/// tested everywhere with the release-on-close double in nodes/tests/linux_hw.rs.
 #[test]
+#[ignore = "needs gpio-sim (/sys/kernel/config/gpio-sim): scripts/test runs it where the kernel has it"]
 fn gpio_lines_on_gpio_sim_when_available() {
     let configfs = std::path::Path::new("/sys/kernel/config/gpio-sim");
-    if !configfs.exists() {
-        eprintln!(
-            "skipped: this kernel has no gpio-sim (/sys/kernel/config/gpio-sim missing); the line logic is tested with the release-on-close double in nodes/tests/linux_hw.rs"
-        );
-        return;
-    }
+    assert!(
+        configfs.exists(),
+        "this kernel has no gpio-sim (/sys/kernel/config/gpio-sim missing)"
+    );
     // gpio-sim: create a bank of 8 lines, request the enable line through GpioLine, check the
     // simulated line level follows, release, check it falls back to the pull-down.
     let dev = configfs.join(format!("torus{}", std::process::id()));

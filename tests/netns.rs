@@ -8,8 +8,8 @@
 //! `torus certs`, the bridge and the campus client each with their own certificate and user.
 //! Telemetry reaches the campus client through the router; cutting the campus link leaves the
 //! control loop's figures exactly as in a run without any network; when the link returns,
-//! telemetry resumes to the same client without restarting anything. Needs root (`ip netns`);
-//! set TORUS_SKIP_NETNS=1 to skip where that is not available.
+//! telemetry resumes to the same client without restarting anything. Needs root (`ip netns`):
+//! `#[ignore]`d, so that elsewhere it shows as ignored; `scripts/test` runs it where it can.
 
 mod common;
 
@@ -58,11 +58,8 @@ fn in_ns(ns: &str, args: &[&str]) -> Command {
 }
 
 #[test]
+#[ignore = "needs root and network namespaces (ip netns): scripts/test runs it"]
 fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
-    if std::env::var_os("TORUS_SKIP_NETNS").is_some() {
-        eprintln!("skipped: TORUS_SKIP_NETNS is set");
-        return;
-    }
     let tag = std::process::id() % 10_000;
     let (mount, server, campus) = (
         format!("tmount{tag}"),
@@ -75,7 +72,7 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
         .expect("ip");
     assert!(
         probe.status.success(),
-        "cannot create network namespaces (root needed; TORUS_SKIP_NETNS=1 skips): {}",
+        "cannot create network namespaces (root needed): {}",
         String::from_utf8_lossy(&probe.stderr)
     );
     let _guard = Namespaces(vec![mount.clone(), server.clone(), campus.clone()]);

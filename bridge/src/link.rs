@@ -208,17 +208,6 @@ impl MountLink {
         self.axis_states.subscribe()
     }
 
-    /// Wait until the mount has been heard (status and settings), or `within` passes.
-    pub async fn wait_heard(&self, within: Duration) -> bool {
-        let mut rx = self.view.subscribe();
-        tokio::time::timeout(
-            within,
-            rx.wait_for(|v| v.status.is_some() && v.settings.is_some()),
-        )
-        .await
-        .is_ok_and(|r| r.is_ok())
-    }
-
     /// The telescope service: send `cmd`, return the mount's verdict and the status it led
     /// to (which the view takes at once, so a slew shows as slewing from the reply on).
     pub async fn request(&self, cmd: &TelescopeCommandMsg) -> Result<TelescopeReplyMsg, LinkError> {

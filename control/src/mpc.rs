@@ -183,8 +183,6 @@ pub struct Mpc {
     /// Observer model: `[(θ); ω; ω̇; d̃]` (θ whenever the filter measures the angle); its
     /// state matrix is `kf_a`.
     bo: DVector<f64>,
-    /// Steady gain of a period without an edge time (reports and tests).
-    lo: DVector<f64>,
     /// The filter's model, noise and covariance (after the last correction), padded to 4×4.
     kf_a: Matrix4<f64>,
     kf_q: Matrix4<f64>,
@@ -564,7 +562,6 @@ impl Mpc {
 
             x_hat: DVector::zeros(no),
             bo,
-            lo,
             kf_a,
             kf_q,
             kf_p: kf_p0,
@@ -635,11 +632,6 @@ impl Mpc {
                 .edge
                 .is_none_or(|e| e.age_s.is_finite() && e.age_s >= 0.0 && e.offset_deg.is_finite());
         self.encoder = ok.then_some(angle);
-    }
-
-    /// Observer gain (for reports and tests).
-    pub fn observer_gain(&self) -> &DVector<f64> {
-        &self.lo
     }
 
     /// Block starts of the input plan.

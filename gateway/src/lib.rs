@@ -8,7 +8,7 @@
 //!   and INDI's LX200 drivers.
 //! * [`stellarium`]: Stellarium's own binary telescope protocol.
 //! * [`indi`]: INDI's XML protocol, for KStars/Ekos and PHD2.
-//! * [`web`]: the live dashboard for browsers (shows; does not command yet).
+//! * [`web`]: the live dashboard for browsers: shows the mount and, for a signed-in operator, commands it.
 //!
 //! [`mount_client`] is what they share: a fresh status, commands with the mount's refusals,
 //! settings, the mount's clock and the client's epoch.

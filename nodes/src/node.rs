@@ -1,7 +1,7 @@
 //! What every node shares: decoding with counting, sending, heartbeats, timing configuration.
 
 use serde::Deserialize;
-use torus_protocol::can::{FLOOD_FRAMES_PER_CYCLE, FaultCode, NodeRole, NodeState};
+use torus_protocol::can::{FLOOD_FRAMES_PER_CYCLE, NodeRole, NodeState};
 use torus_protocol::{Message, RawFrame};
 
 use crate::bus::{BusError, CanBus};
@@ -367,10 +367,6 @@ impl Heartbeat {
             counter: self.counter,
         }
     }
-}
-
-pub fn fault_bits(codes: &[FaultCode]) -> u32 {
-    codes.iter().fold(0, |b, c| b | c.bit())
 }
 
 /// SYNC cycles compare modulo 2³²: `a` is after `b` if it is less than half the range ahead.

@@ -1,7 +1,7 @@
 //! A babbling node and impostors on a bus with real timing: the in-memory hub carries frames
 //! at 1 Mbit/s, one at a time, lowest id first (`BusTiming::CLASSIC_1M`), with SYNC from the
 //! 10 ms timer and wall-clock supervision, on tokio's paused clock. vcan has no bit rate, so
-//! this is where starvation and the time to a safe state are measured; `tests/vcan.rs` of the
+//! this is where starvation and the time to a safe state are measured; `tests/vcan/` of the
 //! workspace shows the same behaviour among real processes, without timing.
 
 mod common;

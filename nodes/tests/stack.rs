@@ -1,6 +1,6 @@
 //! The whole stack over the in-memory bus with tokio's paused clock: deterministic, and a
 //! minute of motion takes milliseconds. The same node code runs one per process on vcan in
-//! `tests/vcan.rs` of the workspace root.
+//! `tests/vcan/` of the workspace root.
 
 mod common;
 

@@ -27,7 +27,7 @@
 //!
 //! The first field is always `version: u8` = [`VERSION`]; a payload with another version, a
 //! wrong length or an out-of-range field is refused as a whole. The Zenoh encoding is
-//! `application/octet-stream` with schema `torus/1/<TypeName>` (e.g. `torus/1/AxisStateMsg`).
+//! `application/octet-stream` with schema `torus/<VERSION>/<TypeName>` (e.g. `torus/5/AxisStateMsg`).
 //! `clients/python/torus_client/wire.py` decodes them without a postcard library.
 
 use serde::{Deserialize, Serialize};

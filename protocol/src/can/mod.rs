@@ -8,7 +8,7 @@
 //!
 //! Every payload has a fixed length (checked exactly on decode) and a fixed little-endian
 //! layout; units are in the field names. Each message is declared once, in the `catalogue!`
-//! near the end of this file: its number, addressing, DBC description and fields in wire
+//! at the end of `catalogue.rs`: its number, addressing, DBC description and fields in wire
 //! order, each with a codec that knows its wire type and its checks. [`Command`],
 //! [`Message`], the encoder and decoder, [`layout`] and the DBC (`torus.dbc`) all come from
 //! that one declaration, so adding a message is one edit.
