@@ -16,6 +16,7 @@ use torus_protocol::remote::{
     RemoteCommand, SetpointMsg, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg,
     TelescopeStatusMsg, TimingFiguresMsg, VERSION,
 };
+use torus_protocol::telescope::TelescopeCommand;
 
 /// xorshift64*: fast, deterministic, good enough to pick mutations.
 #[derive(Debug, Clone)]
@@ -135,7 +136,7 @@ fn any_text(rng: &mut Rng) -> String {
 
 /// Every remote payload type with arbitrary fields.
 fn generate_remote(rng: &mut Rng) -> Vec<u8> {
-    use torus_protocol::can::{MountCommandKind, SetpointMode, TrackMode};
+    use torus_protocol::can::{AxisState, MountCommandKind, SetpointMode, TrackMode};
     let mode = [
         SetpointMode::Position,
         SetpointMode::Velocity,
@@ -150,8 +151,8 @@ fn generate_remote(rng: &mut Rng) -> Vec<u8> {
             },
             axis: rng.next_u64() as u8,
             time_s: any_f64(rng),
-            mode: rng.next_u64() as u8,
-            state: rng.next_u64() as u8,
+            mode: SetpointMode::ALL[rng.below(SetpointMode::ALL.len())],
+            state: AxisState::ALL[rng.below(AxisState::ALL.len())],
             setpoint: any_f64(rng) as f32,
             position_deg: any_f64(rng) as f32,
             velocity_deg_s: any_f64(rng) as f32,
@@ -165,12 +166,17 @@ fn generate_remote(rng: &mut Rng) -> Vec<u8> {
             rng.next_u64() as u8,
         )
         .encode(),
-        3 => TelescopeCommandMsg::goto(any_f64(rng), any_f64(rng)).encode(),
-        4 => TelescopeCommandMsg::track(TrackMode::Custom, any_f64(rng), any_f64(rng)).encode(),
+        3 => TelescopeCommandMsg::new(TelescopeCommand::goto(any_f64(rng), any_f64(rng))).encode(),
+        4 => TelescopeCommandMsg::new(TelescopeCommand::track(
+            TrackMode::Custom,
+            any_f64(rng),
+            any_f64(rng),
+        ))
+        .encode(),
         _ => MountStatusMsg {
             version: VERSION,
             time_s: any_f64(rng),
-            axis_state: [rng.next_u64() as u8, rng.next_u64() as u8],
+            axis_state: [0, 1].map(|_| AxisState::ALL.get(rng.below(8)).copied()),
             nodes_alive: (0..rng.below(300)).map(|_| rng.next_u64() as u8).collect(),
             accepted: rng.next_u64() as u32,
             rejected: rng.next_u64() as u32,
@@ -271,8 +277,8 @@ fn axis_state() -> AxisStateMsg {
         version: VERSION,
         axis: 1,
         time_s: 12.34,
-        mode: 2,
-        state: 1,
+        mode: torus_protocol::can::SetpointMode::Position,
+        state: torus_protocol::can::AxisState::Running,
         setpoint: 45.0,
         position_deg: 44.9,
         velocity_deg_s: 0.1,
@@ -282,18 +288,18 @@ fn axis_state() -> AxisStateMsg {
 }
 
 fn remote_seeds() -> Vec<Vec<u8>> {
-    use torus_protocol::can::{MountCommandKind, SetpointMode, TrackMode};
+    use torus_protocol::can::{AxisState, MountCommandKind, SetpointMode, TrackMode};
     vec![
         axis_state().encode(),
         SetpointMsg::new(SetpointMode::Position, 12.5).encode(),
         MountCommandMsg::new(RemoteCommand::Mount(MountCommandKind::ClearFaults), 3).encode(),
         MountCommandMsg::new(RemoteCommand::EStop, 1).encode(),
-        TelescopeCommandMsg::goto(5.5, -20.0).encode(),
-        TelescopeCommandMsg::track(TrackMode::Custom, 15.0, 1.0).encode(),
+        TelescopeCommandMsg::new(TelescopeCommand::goto(5.5, -20.0)).encode(),
+        TelescopeCommandMsg::new(TelescopeCommand::track(TrackMode::Custom, 15.0, 1.0)).encode(),
         MountStatusMsg {
             version: VERSION,
             time_s: 3.0,
-            axis_state: [1, 255],
+            axis_state: [Some(AxisState::Running), None],
             nodes_alive: vec![1, 2, 3],
             accepted: 4,
             rejected: 1,

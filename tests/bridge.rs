@@ -10,7 +10,7 @@ use common::{KillOnDrop, campus_router, sim_command, sim_through_router, spawn_u
 
 use serde_json::Value;
 use torus_bridge::zenoh;
-use torus_protocol::can::TelescopeState;
+use torus_protocol::can::{SetpointMode, TelescopeState};
 use torus_protocol::remote::{MountStatusMsg, Payload, TelescopeStatusMsg};
 
 /// The stack in real time with its bridge on `port`, once the bridge says it listens.
@@ -225,9 +225,13 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
         latest[0].clone().expect("asc"),
         latest[1].clone().expect("dec"),
     );
-    assert_eq!(dec.mode, 2, "declination in position mode: {dec:?}");
+    assert_eq!(
+        dec.mode,
+        SetpointMode::Position,
+        "declination in position mode: {dec:?}"
+    );
     assert_eq!(dec.setpoint, 30.0);
-    assert_eq!(asc.mode, 1, "{asc:?}");
+    assert_eq!(asc.mode, SetpointMode::Velocity, "{asc:?}");
     assert_eq!(
         asc.setpoint, 2.0,
         "the refused setpoints never reached the bus"
@@ -333,7 +337,7 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
             .rev()
             .find(|s| s["axis"] == axis)
             .unwrap_or_else(|| panic!("no {axis} state"));
-        assert_eq!(st["state"], 3, "{axis} not e-stopped: {st}");
+        assert_eq!(st["state"], "EStopped", "{axis} not e-stopped: {st}");
     }
 }
 
@@ -621,7 +625,7 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
         !ok && json(&out)["reason"]
             .as_str()
             .expect("reason")
-            .contains("ra_h"),
+            .contains("right ascension 25 h"),
         "{out}"
     );
     // An axis position setpoint that would turn the counterweight up is refused by the bridge.
@@ -674,7 +678,7 @@ async fn telescope_commands_go_through_the_bridge_to_the_mount_node() {
         loop {
             let sample = telescope.recv_async().await.expect("status");
             if let Ok(m) = TelescopeStatusMsg::decode(&sample.payload().to_bytes())
-                && m.state == TelescopeState::Tracking as u8
+                && m.state == TelescopeState::Tracking
             {
                 return;
             }

@@ -192,3 +192,56 @@ fn every_command_shown_exists() {
         "commands in the docs that torus does not have: {bad:?}"
     );
 }
+
+/// The Python client's enumeration tables are the vocabulary's: the same names in the same
+/// order as the CAN catalogue numbers them (what `wire.py` decodes a status byte with).
+#[test]
+fn python_tables_are_the_vocabulary() {
+    use torus_protocol::can::{
+        AxisState, PierSideCode, RefusalCode, SettingKey, TelescopeRequest, TelescopeState,
+        TrackMode,
+    };
+    let wire =
+        read(&Path::new(env!("CARGO_MANIFEST_DIR")).join("clients/python/torus_client/wire.py"));
+    let table = |name: &str| -> Vec<String> {
+        let start = wire
+            .find(&format!("\n{name} = "))
+            .unwrap_or_else(|| panic!("wire.py has no {name}"));
+        let body = &wire[start + 1..];
+        let end = [body.find("]\n"), body.find("}\n")]
+            .into_iter()
+            .flatten()
+            .min()
+            .unwrap_or(body.len());
+        body[..end]
+            .split('"')
+            .skip(1)
+            .step_by(2)
+            .map(str::to_string)
+            .collect()
+    };
+    let names = |all: &[&str]| all.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let of = |v: Vec<&'static str>| names(&v);
+    assert_eq!(
+        table("TELESCOPE_STATES"),
+        of(TelescopeState::ALL.iter().map(|m| m.name()).collect())
+    );
+    assert_eq!(
+        table("PIER_SIDES"),
+        of(PierSideCode::ALL.iter().map(|m| m.name()).collect())
+    );
+    assert_eq!(
+        table("TRACK_MODES"),
+        of(TrackMode::ALL.iter().map(|m| m.name()).collect())
+    );
+    assert_eq!(
+        table("REFUSALS"),
+        of(RefusalCode::ALL.iter().map(|m| m.name()).collect())
+    );
+    assert_eq!(
+        table("AXIS_STATES"),
+        of(AxisState::ALL.iter().map(|m| m.name()).collect())
+    );
+    assert_eq!(table("REQUESTS").len(), TelescopeRequest::ALL.len());
+    assert_eq!(table("SETTINGS").len(), SettingKey::ALL.len());
+}

@@ -10,15 +10,15 @@ use std::time::Duration;
 use torus_nodes::node::Heartbeat;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisMask, AxisState, GuideDirection, ModelTerm, NodeRole, NodeState, PierSideCode, RefusalCode,
-    SetpointMode, SettingKey, TelescopeAxis, TelescopeCommandKind, TelescopeRequest,
-    TelescopeState, TrackMode,
+    AxisMask, AxisState, ModelTerm, NodeRole, NodeState, PierSideCode, RefusalCode, SetpointMode,
+    TelescopeRequest, TelescopeState,
 };
 use torus_protocol::remote::{
     AxisStateMsg, MountCommandMsg, MountStatusMsg, NodeTimingMsg, Payload, RemoteCommand,
     SetpointMsg, TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg,
     VERSION, refusal_text,
 };
+use torus_protocol::telescope::Equatorial;
 
 use crate::timing::NodeTimings;
 use crate::{AXES, BridgeConfig, BridgeReport};
@@ -64,8 +64,9 @@ struct Pending {
 #[derive(Default, Clone, Copy)]
 struct AxisView {
     cycle: u32,
-    mode: u8,
-    state: Option<u8>,
+    /// `None` until the controller's status is heard.
+    mode: Option<SetpointMode>,
+    state: Option<AxisState>,
     setpoint: f32,
     faults: u16,
     drive_faults: u8,
@@ -195,7 +196,7 @@ impl BridgeCore {
         MountStatusMsg {
             version: VERSION,
             time_s: f64::from(a[0].cycle.max(a[1].cycle)) * self.cfg.period_s,
-            axis_state: [a[0].state.unwrap_or(255), a[1].state.unwrap_or(255)],
+            axis_state: [a[0].state, a[1].state],
             nodes_alive: self.alive.keys().copied().collect(),
             accepted: self.report.accepted,
             rejected: self.report.rejected,
@@ -468,18 +469,19 @@ impl BridgeCore {
                 let msg = TelescopeStatusMsg {
                     version: VERSION,
                     time_s: f64::from(self.axes[0].cycle) * self.cfg.period_s,
-                    state: state as u8,
-                    pier_side: pier_side as u8,
-                    track: track as u8,
-                    refusal: refusal as u8,
+                    state,
+                    pier_side,
+                    track,
+                    refusal,
                     reason: if refusal == RefusalCode::None {
                         String::new()
                     } else {
                         self.telescope_reason.clone()
                     },
-                    has_target: u8::from(target.is_some()),
-                    target_ra_h: target.map_or(0.0, |t| f64::from(t.0)),
-                    target_dec_deg: target.map_or(0.0, |t| f64::from(t.1)),
+                    target: target.map(|(ra, dec)| Equatorial {
+                        ra_h: f64::from(ra),
+                        dec_deg: f64::from(dec),
+                    }),
                     time_to_target_s,
                     following_error_arcsec,
                     axis_ra_deg: ra,
@@ -488,10 +490,10 @@ impl BridgeCore {
                     az_deg: az,
                     guiding: self.motion.0,
                     moving: self.motion.1,
-                    flags: self.motion.2,
-                    has_position: u8::from(position.is_some()),
-                    ra_h: position.map_or(0.0, |p| p.0),
-                    dec_deg: position.map_or(0.0, |p| p.1),
+                    // TelescopeMotion.flags: bit 0 tracking, bit 1 at home.
+                    tracking: self.motion.2 & 1 != 0,
+                    at_home: self.motion.2 & 2 != 0,
+                    position: position.map(|(ra_h, dec_deg)| Equatorial { ra_h, dec_deg }),
                     utc_unix_s: utc,
                     lst_h: lst,
                 };
@@ -522,8 +524,8 @@ impl BridgeCore {
             } => {
                 if let Some(i) = ids.axis_of_controller(node) {
                     let a = &mut self.axes[usize::from(i)];
-                    a.mode = mode as u8;
-                    a.state = Some(state as u8);
+                    a.mode = Some(mode);
+                    a.state = Some(state);
                     a.faults = faults;
                     a.setpoint = setpoint;
                 }
@@ -562,8 +564,8 @@ impl BridgeCore {
                 version: VERSION,
                 axis: i as u8,
                 time_s: f64::from(a.cycle) * self.cfg.period_s,
-                mode: a.mode,
-                state: a.state.unwrap_or(AxisState::Idle as u8),
+                mode: a.mode.unwrap_or(SetpointMode::Stop),
+                state: a.state.unwrap_or(AxisState::Idle),
                 setpoint: a.setpoint,
                 position_deg: a.position,
                 velocity_deg_s: a.velocity,
@@ -582,9 +584,9 @@ impl BridgeCore {
     ) -> TelescopeReplyMsg {
         TelescopeReplyMsg {
             version: VERSION,
-            request: request as u8,
-            refusal: refusal as u8,
-            pier_side: self.reply_side as u8,
+            request,
+            refusal,
+            pier_side: self.reply_side,
             reason,
             status: self.last_telescope.clone(),
         }
@@ -668,7 +670,7 @@ impl BridgeCore {
             )));
         };
         let m = SetpointMsg::decode(payload).map_err(|e| Refusal::malformed(e.to_string()))?;
-        let mode = m.mode();
+        let mode = m.mode;
         // The one authority over the axes (as the controllers enforce it on the bus): a
         // parked mount keeps them; otherwise a direct setpoint takes them over (Manual).
         if self.mount_state == Some(TelescopeState::Parked) && mode != SetpointMode::Stop {
@@ -790,59 +792,8 @@ impl BridgeCore {
                 return self.refuse(key, Refusal::malformed(e.to_string()));
             }
         };
-        let node = self.cfg.ids.mount;
-        let request = m.request().unwrap_or(TelescopeRequest::Stop);
-        let command = |command| Message::TelescopeCommand { node, command };
-        let msg = match request {
-            TelescopeRequest::Goto => Message::TelescopeGoto {
-                node,
-                ra_h: m.ra_h as f32,
-                dec_deg: m.dec_deg as f32,
-            },
-            TelescopeRequest::Track => Message::TelescopeTrack {
-                node,
-                mode: m.track_mode().unwrap_or(TrackMode::Off),
-                ra_rate_arcsec_s: m.ra_rate_arcsec_s as f32,
-                dec_rate_arcsec_s: m.dec_rate_arcsec_s as f32,
-            },
-            TelescopeRequest::Stop => command(TelescopeCommandKind::Stop),
-            TelescopeRequest::Park => command(TelescopeCommandKind::Park),
-            TelescopeRequest::Unpark => command(TelescopeCommandKind::Unpark),
-            TelescopeRequest::ClearModel => command(TelescopeCommandKind::ClearModel),
-            TelescopeRequest::Sync => Message::TelescopeSync {
-                node,
-                ra_h: m.ra_h as f32,
-                dec_deg: m.dec_deg as f32,
-            },
-            TelescopeRequest::SetPark => command(TelescopeCommandKind::SetPark),
-            TelescopeRequest::Home => command(TelescopeCommandKind::Home),
-            TelescopeRequest::Guide => Message::TelescopeGuide {
-                node,
-                direction: m.guide_direction().unwrap_or(GuideDirection::North),
-                // Checked to 1..=60000 by decode.
-                duration_ms: u16::try_from(m.duration_ms).unwrap_or(u16::MAX),
-            },
-            TelescopeRequest::Move => Message::TelescopeMove {
-                node,
-                axis: m.move_axis_code().unwrap_or(TelescopeAxis::Ascension),
-                rate_deg_s: m.rate_deg_s as f32,
-            },
-            TelescopeRequest::Destination => Message::TelescopeDestination {
-                node,
-                ra_h: m.ra_h as f32,
-                dec_deg: m.dec_deg as f32,
-            },
-            TelescopeRequest::Set => Message::TelescopeSet {
-                node,
-                key: m.setting_key().unwrap_or(SettingKey::Latitude),
-                value: m.value as f32,
-            },
-            TelescopeRequest::GotoAltAz => Message::TelescopeGotoAltAz {
-                node,
-                alt_deg: m.alt_deg as f32,
-                az_deg: m.az_deg as f32,
-            },
-        };
+        let request = m.request();
+        let msg = m.command.to_can(self.cfg.ids.mount);
         // f32 on the wire: an RA just below 24 h may round up to 24.
         if msg.encode().is_err() {
             let reason = format!("{msg:?} does not fit the CAN frame");
@@ -867,7 +818,9 @@ impl BridgeCore {
 mod tests {
     use super::*;
     use torus_nodes::controller::AxisLimits;
+    use torus_protocol::can::TrackMode;
     use torus_protocol::nodes::NodeIds;
+    use torus_protocol::telescope::TelescopeCommand;
 
     fn core() -> BridgeCore {
         let limits = AxisLimits {
@@ -1009,7 +962,7 @@ mod tests {
         let [first, second] = &st[..] else {
             panic!("{out:?}")
         };
-        assert!(first.tracking() && !first.at_home());
+        assert!(first.tracking && !first.at_home);
         let (ra, dec) = first.position().expect("position");
         assert!((ra - 5.9195).abs() < 1e-6 && (dec - 7.4071).abs() < 1e-5);
         assert_eq!((first.alt_deg, first.az_deg), (40.5, 80.25));
@@ -1141,7 +1094,7 @@ mod tests {
         c.on_telescope_command(
             ms(0),
             key,
-            &TelescopeCommandMsg::goto(5.9, 7.4).encode(),
+            &TelescopeCommandMsg::new(TelescopeCommand::goto(5.9, 7.4)).encode(),
             &mut out,
         );
         assert!(matches!(
@@ -1162,7 +1115,7 @@ mod tests {
                 .contains("refused by the mount")
         );
         // A command nobody answers is refused after the timeout.
-        let park = TelescopeCommandMsg::new(TelescopeRequest::Park).encode();
+        let park = TelescopeCommandMsg::new(TelescopeCommand::Park).encode();
         c.on_telescope_command(ms(1000), key, &park, &mut out);
         c.on_status_tick(ms(2500), &mut out);
         assert_eq!(c.report.rejected, 1, "not yet");

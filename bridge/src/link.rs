@@ -383,30 +383,8 @@ mod tests {
 
     fn status(time_s: f64, state: TelescopeState) -> TelescopeStatusMsg {
         TelescopeStatusMsg {
-            version: VERSION,
             time_s,
-            state: state as u8,
-            pier_side: 2,
-            track: 1,
-            refusal: 0,
-            reason: String::new(),
-            has_target: 0,
-            target_ra_h: 0.0,
-            target_dec_deg: 0.0,
-            time_to_target_s: 0.0,
-            following_error_arcsec: 0.0,
-            axis_ra_deg: 0.0,
-            axis_dec_deg: 0.0,
-            alt_deg: 0.0,
-            az_deg: 0.0,
-            guiding: 0,
-            moving: 0,
-            flags: 0,
-            has_position: 0,
-            ra_h: 0.0,
-            dec_deg: 0.0,
-            utc_unix_s: 0.0,
-            lst_h: 0.0,
+            ..TelescopeStatusMsg::new(state)
         }
     }
 
@@ -419,11 +397,20 @@ mod tests {
         v.take_status(status(10.1, TelescopeState::Slewing), true);
         v.take_status(status(10.1, TelescopeState::Stopped), false);
         v.take_status(status(10.0, TelescopeState::Stopped), false);
-        assert_eq!(v.status.as_ref().map(|s| s.state), Some(2));
+        assert_eq!(
+            v.status.as_ref().map(|s| s.state),
+            Some(TelescopeState::Slewing)
+        );
         v.take_status(status(10.2, TelescopeState::Slewing), false);
         v.take_status(status(10.2, TelescopeState::Tracking), false);
-        assert_eq!(v.status.as_ref().map(|s| s.state), Some(3));
+        assert_eq!(
+            v.status.as_ref().map(|s| s.state),
+            Some(TelescopeState::Tracking)
+        );
         v.take_status(status(0.1, TelescopeState::Parked), false);
-        assert_eq!(v.status.as_ref().map(|s| s.state), Some(0));
+        assert_eq!(
+            v.status.as_ref().map(|s| s.state),
+            Some(TelescopeState::Parked)
+        );
     }
 }

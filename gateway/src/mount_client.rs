@@ -9,6 +9,7 @@ use torus_protocol::can::{RefusalCode, SettingKey, TelescopeState};
 use torus_protocol::remote::{
     TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, refusal_text,
 };
+use torus_protocol::telescope::TelescopeCommand;
 
 use crate::service::{FRESH, TelescopeService};
 
@@ -44,13 +45,11 @@ pub enum Epoch {
 /// Whether the mount is moving on its own (a slew, park, flip or manual motion).
 pub fn is_slewing(s: &TelescopeStatusMsg) -> bool {
     matches!(
-        s.telescope_state(),
-        Some(
-            TelescopeState::Slewing
-                | TelescopeState::Parking
-                | TelescopeState::Flipping
-                | TelescopeState::Moving
-        )
+        s.state,
+        TelescopeState::Slewing
+            | TelescopeState::Parking
+            | TelescopeState::Flipping
+            | TelescopeState::Moving
     ) || s.moving != 0
 }
 
@@ -134,7 +133,7 @@ impl<S: TelescopeService> MountClient<S> {
             .request(cmd)
             .await
             .map_err(|e| Refusal::Link(e.to_string()))?;
-        let code = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
+        let code = r.refusal;
         if code != RefusalCode::None {
             let reason = if r.reason.is_empty() {
                 refusal_text(code).to_string()
@@ -148,7 +147,8 @@ impl<S: TelescopeService> MountClient<S> {
 
     /// Change a setting; the view has it at once.
     pub async fn set(&self, key: SettingKey, value: f64) -> Result<(), Refusal> {
-        self.ask(TelescopeCommandMsg::set(key, value)).await?;
+        self.ask(TelescopeCommandMsg::new(TelescopeCommand::set(key, value)))
+            .await?;
         self.service.note_setting(key, value);
         Ok(())
     }

@@ -18,6 +18,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::io::AsyncReadExt;
 use tokio::net::{TcpListener, TcpStream};
 use torus_protocol::remote::TelescopeCommandMsg;
+use torus_protocol::telescope::TelescopeCommand;
 
 use crate::mount_client::{Epoch, MountClient};
 use crate::service::TelescopeService;
@@ -189,7 +190,7 @@ impl<S: TelescopeService> StellariumServer<S> {
                             self.gotos.fetch_add(1, Ordering::Relaxed);
                             // The protocol has no answer: a refusal is logged, and the
                             // position shows the mount did not go.
-                            let cmd = TelescopeCommandMsg::goto(ra_h.rem_euclid(24.0), dec_deg);
+                            let cmd = TelescopeCommandMsg::new(TelescopeCommand::goto(ra_h.rem_euclid(24.0), dec_deg));
                             if let Err(r) = self.mount.ask(cmd).await {
                                 self.gotos_refused.fetch_add(1, Ordering::Relaxed);
                                 tracing::warn!(%peer, "Stellarium goto {ra_h:.4} h {dec_deg:.4}° refused: {r}");

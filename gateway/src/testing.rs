@@ -6,10 +6,13 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::watch;
 use torus_bridge::{LinkError, MountView};
-use torus_protocol::can::{RefusalCode, SettingKey, TelescopeRequest, TelescopeState, TrackMode};
+use torus_protocol::can::{
+    PierSideCode, RefusalCode, SettingKey, TelescopeRequest, TelescopeState,
+};
 use torus_protocol::remote::{
     TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
 };
+use torus_protocol::telescope::Equatorial;
 
 use crate::service::TelescopeService;
 
@@ -22,32 +25,23 @@ pub(crate) struct FakeMount {
     pub(crate) axis_states: tokio::sync::broadcast::Sender<torus_protocol::remote::AxisStateMsg>,
 }
 
+/// A status as a tracking mount would send it; `flags` as `TelescopeMotion.flags` (bit 0
+/// tracking, bit 1 at home).
 pub(crate) fn status(state: TelescopeState, flags: u8) -> TelescopeStatusMsg {
     TelescopeStatusMsg {
-        version: VERSION,
         time_s: 1.0,
-        state: state as u8,
-        pier_side: 1,
-        track: TrackMode::Sidereal as u8,
-        refusal: 0,
-        reason: String::new(),
-        has_target: 0,
-        target_ra_h: 0.0,
-        target_dec_deg: 0.0,
-        time_to_target_s: 0.0,
-        following_error_arcsec: 0.0,
-        axis_ra_deg: 0.0,
-        axis_dec_deg: 0.0,
+        pier_side: PierSideCode::West,
         alt_deg: 45.0,
         az_deg: 90.0,
-        guiding: 0,
-        moving: 0,
-        flags,
-        has_position: 1,
-        ra_h: 5.5,
-        dec_deg: -5.0,
+        tracking: flags & 1 != 0,
+        at_home: flags & 2 != 0,
+        position: Some(Equatorial {
+            ra_h: 5.5,
+            dec_deg: -5.0,
+        }),
         utc_unix_s: 1_797_523_200.5,
         lst_h: 7.25,
+        ..TelescopeStatusMsg::new(state)
     }
 }
 
@@ -97,9 +91,9 @@ impl TelescopeService for FakeMount {
             .unwrap_or((RefusalCode::None, String::new()));
         Ok(TelescopeReplyMsg {
             version: VERSION,
-            request: cmd.request,
-            refusal: refusal as u8,
-            pier_side: 0,
+            request: cmd.request(),
+            refusal,
+            pier_side: PierSideCode::East,
             reason,
             status: None,
         })
@@ -119,7 +113,7 @@ impl TelescopeService for FakeMount {
     }
 }
 
-pub(crate) fn requests(m: &FakeMount) -> Vec<Option<TelescopeRequest>> {
+pub(crate) fn requests(m: &FakeMount) -> Vec<TelescopeRequest> {
     m.sent
         .lock()
         .expect("lock")

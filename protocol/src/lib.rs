@@ -5,12 +5,15 @@
 //! * [`nodes`]: the default node-id assignment the DBC documents;
 //! * [`dbc`]: `torus.dbc`, generated from the catalogue, for cantools/SavvyCAN/Wireshark;
 //! * [`plant_link`]: the link between simulated hardware and the plant-simulator process.
-//! * [`remote`]: Zenoh payloads between the bridge and remote clients.
+//! * [`remote`]: Zenoh payloads between the bridge and remote clients;
+//! * [`telescope`]: the telescope's vocabulary (commands, places, tracking rates) and its one
+//!   mapping onto CAN frames.
 
 pub mod can;
 pub mod dbc;
 pub mod nodes;
 pub mod plant_link;
 pub mod remote;
+pub mod telescope;
 
 pub use can::{Command, DecodeError, Message, RawFrame};

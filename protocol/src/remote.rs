@@ -35,10 +35,11 @@ use thiserror::Error;
 
 use crate::can::{
     AxisState, FaultCode, GuideDirection, MountCommandKind, PierSideCode, RefusalCode,
-    SetpointMode, SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState, TrackMode,
+    SetpointMode, SettingKey, TelescopeRequest, TelescopeState, TrackMode,
 };
+use crate::telescope::{Equatorial, TelescopeCommand};
 
-pub const VERSION: u8 = 5;
+pub const VERSION: u8 = 6;
 
 /// Default key prefix.
 pub const PREFIX: &str = "torus";
@@ -145,10 +146,8 @@ pub struct AxisStateMsg {
     pub axis: u8,
     /// SYNC cycle × period, s (the stack's own clock).
     pub time_s: f64,
-    /// [`SetpointMode`] value.
-    pub mode: u8,
-    /// [`AxisState`] value.
-    pub state: u8,
+    pub mode: SetpointMode,
+    pub state: AxisState,
     /// Setpoint in force (deg/s or deg by `mode`).
     pub setpoint: f32,
     pub position_deg: f32,
@@ -166,8 +165,6 @@ impl Payload for AxisStateMsg {
         if self.axis > 1 {
             return Err(format!("axis {} is not 0 or 1", self.axis));
         }
-        SetpointMode::from_u8(self.mode).ok_or(format!("mode {}", self.mode))?;
-        AxisState::from_u8(self.state).ok_or(format!("state {}", self.state))?;
         finite("time_s", self.time_s)?;
         for (n, v) in [
             ("setpoint", self.setpoint),
@@ -208,8 +205,7 @@ impl AxisStateMsg {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SetpointMsg {
     pub version: u8,
-    /// [`SetpointMode`] value.
-    pub mode: u8,
+    pub mode: SetpointMode,
     /// deg/s (velocity) or deg (position); ignored for stop.
     pub value: f64,
 }
@@ -218,20 +214,15 @@ impl SetpointMsg {
     pub fn new(mode: SetpointMode, value: f64) -> Self {
         Self {
             version: VERSION,
-            mode: mode as u8,
+            mode,
             value,
         }
-    }
-
-    pub fn mode(&self) -> SetpointMode {
-        SetpointMode::from_u8(self.mode).unwrap_or(SetpointMode::Stop)
     }
 }
 
 impl Payload for SetpointMsg {
     const NAME: &'static str = "SetpointMsg";
     fn check(&self) -> Result<(), String> {
-        SetpointMode::from_u8(self.mode).ok_or(format!("mode {} is not 0, 1 or 2", self.mode))?;
         finite("value", self.value)
     }
 }
@@ -292,8 +283,8 @@ impl Payload for MountCommandMsg {
 pub struct MountStatusMsg {
     pub version: u8,
     pub time_s: f64,
-    /// [`AxisState`] value of each axis controller (255 = not heard yet).
-    pub axis_state: [u8; 2],
+    /// Each axis controller's state; `None` until heard.
+    pub axis_state: [Option<AxisState>; 2],
     /// Node ids heard heartbeating within the timeout.
     pub nodes_alive: Vec<u8>,
     pub accepted: u32,
@@ -353,215 +344,38 @@ impl Payload for NodeTimingMsg {
     }
 }
 
-/// A telescope command from an operator: GOTO an ICRS place, set tracking, stop, park, unpark.
-/// Fields a command does not use are sent as 0.
+/// A telescope command from an operator, on `{prefix}/mount/telescope/command` and in the
+/// telescope service's queries: the [`TelescopeCommand`] as it is (postcard: its variant
+/// number, the [`TelescopeRequest`] value, then the variant's fields).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TelescopeCommandMsg {
     pub version: u8,
-    /// [`TelescopeRequest`] value: 0 goto, 1 track, 2 stop (every motion), 3 park,
-    /// 4 unpark, 5 sync, 6 clear the pointing model, 7 guide, 8 move an axis, 9 goto alt/az,
-    /// 10 set the park position here, 11 home, 12 change a setting, 13 which pier side a GOTO
-    /// to `ra_h`, `dec_deg` would use (nothing moves; the reply's `pier_side`).
-    pub request: u8,
-    /// GOTO and sync: ICRS right ascension, h (0 ≤ ra < 24), and declination, deg.
-    pub ra_h: f64,
-    pub dec_deg: f64,
-    /// Track: [`TrackMode`] value (0 off, 1 sidereal, 2 lunar, 3 solar, 4 custom).
-    pub track: u8,
-    /// Track custom: RA rate ″/s (15.041067 = sidereal, |·| ≤ 100) and Dec rate ″/s (|·| ≤ 300).
-    pub ra_rate_arcsec_s: f64,
-    pub dec_rate_arcsec_s: f64,
-    /// Guide: [`GuideDirection`] value (0 north, 1 south, 2 east, 3 west) and the pulse, ms
-    /// (1..=60000). Move: the axis (0 ascension, 1 declination).
-    pub direction: u8,
-    pub duration_ms: u32,
-    pub axis: u8,
-    /// Move: deg/s, positive = RA or Dec increasing; 0 stops the axis (version 2).
-    pub rate_deg_s: f64,
-    /// Goto alt/az: altitude 0..=90°, azimuth 0 ≤ az < 360° (north through east).
-    pub alt_deg: f64,
-    pub az_deg: f64,
-    /// Set: the [`SettingKey`] value and its new value (units as the key says).
-    pub setting: u8,
-    pub value: f64,
+    pub command: TelescopeCommand,
 }
 
 impl TelescopeCommandMsg {
-    pub fn new(request: TelescopeRequest) -> Self {
+    pub fn new(command: TelescopeCommand) -> Self {
         Self {
             version: VERSION,
-            request: request as u8,
-            ra_h: 0.0,
-            dec_deg: 0.0,
-            track: 0,
-            ra_rate_arcsec_s: 0.0,
-            dec_rate_arcsec_s: 0.0,
-            direction: 0,
-            duration_ms: 0,
-            axis: 0,
-            rate_deg_s: 0.0,
-            alt_deg: 0.0,
-            az_deg: 0.0,
-            setting: 0,
-            value: 0.0,
+            command,
         }
     }
 
-    /// Change a setting.
-    pub fn set(key: SettingKey, value: f64) -> Self {
-        Self {
-            setting: key as u8,
-            value,
-            ..Self::new(TelescopeRequest::Set)
-        }
+    pub fn request(&self) -> TelescopeRequest {
+        self.command.request()
     }
+}
 
-    pub fn setting_key(&self) -> Option<SettingKey> {
-        SettingKey::from_u8(self.setting)
-    }
-
-    /// A guide pulse of `ms` towards `direction`.
-    pub fn guide(direction: GuideDirection, ms: u32) -> Self {
-        Self {
-            direction: direction as u8,
-            duration_ms: ms,
-            ..Self::new(TelescopeRequest::Guide)
-        }
-    }
-
-    /// Move `axis` at `rate_deg_s` (0 stops it).
-    pub fn move_axis(axis: TelescopeAxis, rate_deg_s: f64) -> Self {
-        Self {
-            axis: axis as u8,
-            rate_deg_s,
-            ..Self::new(TelescopeRequest::Move)
-        }
-    }
-
-    pub fn goto_altaz(alt_deg: f64, az_deg: f64) -> Self {
-        Self {
-            alt_deg,
-            az_deg,
-            ..Self::new(TelescopeRequest::GotoAltAz)
-        }
-    }
-
-    pub fn guide_direction(&self) -> Option<GuideDirection> {
-        GuideDirection::from_u8(self.direction)
-    }
-
-    pub fn move_axis_code(&self) -> Option<TelescopeAxis> {
-        TelescopeAxis::from_u8(self.axis)
-    }
-
-    pub fn goto(ra_h: f64, dec_deg: f64) -> Self {
-        Self {
-            ra_h,
-            dec_deg,
-            ..Self::new(TelescopeRequest::Goto)
-        }
-    }
-
-    /// The tube points at this ICRS place now (a plate solve): a pointing observation.
-    pub fn sync(ra_h: f64, dec_deg: f64) -> Self {
-        Self {
-            ra_h,
-            dec_deg,
-            ..Self::new(TelescopeRequest::Sync)
-        }
-    }
-
-    pub fn track(mode: TrackMode, ra_rate_arcsec_s: f64, dec_rate_arcsec_s: f64) -> Self {
-        Self {
-            track: mode as u8,
-            ra_rate_arcsec_s,
-            dec_rate_arcsec_s,
-            ..Self::new(TelescopeRequest::Track)
-        }
-    }
-
-    pub fn request(&self) -> Option<TelescopeRequest> {
-        TelescopeRequest::from_u8(self.request)
-    }
-
-    pub fn track_mode(&self) -> Option<TrackMode> {
-        TrackMode::from_u8(self.track)
+impl From<TelescopeCommand> for TelescopeCommandMsg {
+    fn from(command: TelescopeCommand) -> Self {
+        Self::new(command)
     }
 }
 
 impl Payload for TelescopeCommandMsg {
     const NAME: &'static str = "TelescopeCommandMsg";
     fn check(&self) -> Result<(), String> {
-        let r = self
-            .request()
-            .ok_or(format!("request {} is not 0..=13", self.request))?;
-        for (n, v) in [
-            ("ra_h", self.ra_h),
-            ("dec_deg", self.dec_deg),
-            ("ra_rate_arcsec_s", self.ra_rate_arcsec_s),
-            ("dec_rate_arcsec_s", self.dec_rate_arcsec_s),
-            ("rate_deg_s", self.rate_deg_s),
-            ("alt_deg", self.alt_deg),
-            ("az_deg", self.az_deg),
-            ("value", self.value),
-        ] {
-            finite(n, v)?;
-        }
-        match r {
-            TelescopeRequest::Goto | TelescopeRequest::Sync | TelescopeRequest::Destination => {
-                if !(0.0..24.0).contains(&self.ra_h) {
-                    return Err(format!("ra_h {} is outside 0 ≤ ra < 24 h", self.ra_h));
-                }
-                if !(-90.0..=90.0).contains(&self.dec_deg) {
-                    return Err(format!("dec_deg {} is outside −90..=90°", self.dec_deg));
-                }
-            }
-            TelescopeRequest::Track => {
-                self.track_mode()
-                    .ok_or(format!("track {} is not 0..=5", self.track))?;
-                if self.ra_rate_arcsec_s.abs() > 100.0 || self.dec_rate_arcsec_s.abs() > 300.0 {
-                    return Err(format!(
-                        "rates {}″/s, {}″/s exceed |RA| ≤ 100, |Dec| ≤ 300",
-                        self.ra_rate_arcsec_s, self.dec_rate_arcsec_s
-                    ));
-                }
-            }
-            TelescopeRequest::Guide => {
-                self.guide_direction()
-                    .ok_or(format!("direction {} is not 0..=3", self.direction))?;
-                if !(1..=60_000).contains(&self.duration_ms) {
-                    return Err(format!(
-                        "duration_ms {} is outside 1..=60000",
-                        self.duration_ms
-                    ));
-                }
-            }
-            TelescopeRequest::Move => {
-                self.move_axis_code()
-                    .ok_or(format!("axis {} is not 0 or 1", self.axis))?;
-                if self.rate_deg_s.abs() > 100.0 {
-                    return Err(format!("rate_deg_s {} exceeds 100 deg/s", self.rate_deg_s));
-                }
-            }
-            TelescopeRequest::Set => {
-                self.setting_key()
-                    .ok_or(format!("setting {} is not 0..=9", self.setting))?;
-                if self.value.abs() > 100_000.0 {
-                    return Err(format!("value {} exceeds |x| ≤ 100000", self.value));
-                }
-            }
-            TelescopeRequest::GotoAltAz
-                if !(0.0..=90.0).contains(&self.alt_deg)
-                    || !(0.0..360.0).contains(&self.az_deg) =>
-            {
-                return Err(format!(
-                    "alt {}°, az {}°: altitude is 0..=90°, azimuth 0 ≤ az < 360°",
-                    self.alt_deg, self.az_deg
-                ));
-            }
-            _ => {}
-        }
-        Ok(())
+        self.command.check()
     }
 }
 
@@ -570,21 +384,15 @@ impl Payload for TelescopeCommandMsg {
 pub struct TelescopeStatusMsg {
     pub version: u8,
     pub time_s: f64,
-    /// [`TelescopeState`] value: 0 parked, 1 stopped, 2 slewing, 3 tracking, 4 parking,
-    /// 5 flipping, 6 manual (a direct axis setpoint took over).
-    pub state: u8,
-    /// [`PierSideCode`] value: 0 east, 1 west, 2 unknown.
-    pub pier_side: u8,
-    /// [`TrackMode`] value.
-    pub track: u8,
-    /// [`RefusalCode`] of the last command (0 = accepted).
-    pub refusal: u8,
+    pub state: TelescopeState,
+    pub pier_side: PierSideCode,
+    pub track: TrackMode,
+    /// Of the last command ([`RefusalCode::None`] = accepted).
+    pub refusal: RefusalCode,
     /// Empty, or why the last command was refused / tracking stopped.
     pub reason: String,
-    /// 1 when a catalogue target is set; then its ICRS place.
-    pub has_target: u8,
-    pub target_ra_h: f64,
-    pub target_dec_deg: f64,
+    /// The catalogue target, when one is set.
+    pub target: Option<Equatorial>,
     pub time_to_target_s: f32,
     pub following_error_arcsec: f32,
     /// Mechanical axis angles (from the axes' telemetry).
@@ -594,18 +402,16 @@ pub struct TelescopeStatusMsg {
     /// model; from the mechanical axes until the mount reports them).
     pub alt_deg: f64,
     pub az_deg: f64,
-    /// Guide pulses in progress: bits 0–3 = north, south, east, west (version 2).
+    /// Guide pulses in progress: bits 0–3 = north, south, east, west.
     pub guiding: u8,
     /// Manual motion in progress: bit 0 = ascension, bit 1 = declination.
     pub moving: u8,
-    /// Bit 0 = tracking (following the sky, or slewing to a target it will track), bit 1 =
-    /// at home (version 3).
-    pub flags: u8,
-    /// 1 once the mount has said where the tube points; then its ICRS place (RA h, Dec deg),
-    /// through the pointing model: what a client reports as the telescope's position.
-    pub has_position: u8,
-    pub ra_h: f64,
-    pub dec_deg: f64,
+    /// Following the sky, or slewing to a target it will track.
+    pub tracking: bool,
+    pub at_home: bool,
+    /// Where the tube points, once the mount has said: its ICRS place through the pointing
+    /// model — what a client reports as the telescope's position.
+    pub position: Option<Equatorial>,
     /// The mount's UTC (Unix seconds; 0 until heard) and the local apparent sidereal time
     /// there, h.
     pub utc_unix_s: f64,
@@ -613,51 +419,61 @@ pub struct TelescopeStatusMsg {
 }
 
 impl TelescopeStatusMsg {
-    pub const FLAG_TRACKING: u8 = 1;
-    pub const FLAG_AT_HOME: u8 = 2;
-
-    pub fn tracking(&self) -> bool {
-        self.flags & Self::FLAG_TRACKING != 0
-    }
-
-    pub fn at_home(&self) -> bool {
-        self.flags & Self::FLAG_AT_HOME != 0
+    /// A status of which only the state is known: at time 0, pier side unknown, sidereal
+    /// tracking selected, no target, no position (a fake mount's, a test's start).
+    pub fn new(state: TelescopeState) -> Self {
+        Self {
+            version: VERSION,
+            time_s: 0.0,
+            state,
+            pier_side: PierSideCode::Unknown,
+            track: TrackMode::Sidereal,
+            refusal: RefusalCode::None,
+            reason: String::new(),
+            target: None,
+            time_to_target_s: 0.0,
+            following_error_arcsec: 0.0,
+            axis_ra_deg: 0.0,
+            axis_dec_deg: 0.0,
+            alt_deg: 0.0,
+            az_deg: 0.0,
+            guiding: 0,
+            moving: 0,
+            tracking: false,
+            at_home: false,
+            position: None,
+            utc_unix_s: 0.0,
+            lst_h: 0.0,
+        }
     }
 
     /// The ICRS place the tube points at, once the mount has said.
     pub fn position(&self) -> Option<(f64, f64)> {
-        (self.has_position == 1).then_some((self.ra_h, self.dec_deg))
+        self.position.map(|p| (p.ra_h, p.dec_deg))
     }
 
-    pub fn telescope_state(&self) -> Option<TelescopeState> {
-        TelescopeState::from_u8(self.state)
+    /// A guide pulse towards `d` is in progress.
+    pub fn is_guiding(&self, d: GuideDirection) -> bool {
+        self.guiding & (1 << d as u8) != 0
     }
 }
 
 impl Payload for TelescopeStatusMsg {
     const NAME: &'static str = "TelescopeStatusMsg";
     fn check(&self) -> Result<(), String> {
-        TelescopeState::from_u8(self.state).ok_or(format!("state {}", self.state))?;
-        PierSideCode::from_u8(self.pier_side).ok_or(format!("pier_side {}", self.pier_side))?;
-        TrackMode::from_u8(self.track).ok_or(format!("track {}", self.track))?;
-        RefusalCode::from_u8(self.refusal).ok_or(format!("refusal {}", self.refusal))?;
         for (n, v) in [
             ("time_s", self.time_s),
-            ("target_ra_h", self.target_ra_h),
-            ("target_dec_deg", self.target_dec_deg),
             ("axis_ra_deg", self.axis_ra_deg),
             ("axis_dec_deg", self.axis_dec_deg),
             ("alt_deg", self.alt_deg),
             ("az_deg", self.az_deg),
-            ("ra_h", self.ra_h),
-            ("dec_deg", self.dec_deg),
             ("utc_unix_s", self.utc_unix_s),
             ("lst_h", self.lst_h),
         ] {
             finite(n, v)?;
         }
-        if self.has_position > 1 {
-            return Err(format!("has_position {}", self.has_position));
+        for p in [self.target, self.position].into_iter().flatten() {
+            p.check()?;
         }
         Ok(())
     }
@@ -669,24 +485,26 @@ impl Payload for TelescopeStatusMsg {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TelescopeReplyMsg {
     pub version: u8,
-    /// [`TelescopeRequest`] value.
-    pub request: u8,
-    /// [`RefusalCode`] value (0 = accepted).
-    pub refusal: u8,
-    /// [`PierSideCode`] the request leads to: a GOTO's, or a destination query's answer.
-    pub pier_side: u8,
+    pub request: TelescopeRequest,
+    /// [`RefusalCode::None`] = accepted.
+    pub refusal: RefusalCode,
+    /// The pier side the request leads to: a GOTO's, or a destination query's answer.
+    pub pier_side: PierSideCode,
     /// Empty when accepted.
     pub reason: String,
     /// The status after the verdict; `None` (one byte, 0) before the mount was ever heard.
     pub status: Option<TelescopeStatusMsg>,
 }
 
+impl TelescopeReplyMsg {
+    pub fn accepted(&self) -> bool {
+        self.refusal == RefusalCode::None
+    }
+}
+
 impl Payload for TelescopeReplyMsg {
     const NAME: &'static str = "TelescopeReplyMsg";
     fn check(&self) -> Result<(), String> {
-        TelescopeRequest::from_u8(self.request).ok_or(format!("request {}", self.request))?;
-        RefusalCode::from_u8(self.refusal).ok_or(format!("refusal {}", self.refusal))?;
-        PierSideCode::from_u8(self.pier_side).ok_or(format!("pier_side {}", self.pier_side))?;
         if let Some(s) = &self.status {
             s.check()?;
         }
@@ -789,8 +607,8 @@ mod tests {
             version: VERSION,
             axis: 0,
             time_s: 0.0,
-            mode: 0,
-            state: 2,
+            mode: SetpointMode::Stop,
+            state: AxisState::Fault,
             setpoint: 0.0,
             position_deg: 0.0,
             velocity_deg_s: 0.0,
@@ -824,7 +642,7 @@ mod tests {
         let m = MountStatusMsg {
             version: VERSION,
             time_s: 0.0,
-            axis_state: [1, 255],
+            axis_state: [Some(AxisState::Running), None],
             nodes_alive: vec![1, 2],
             accepted: 300,
             rejected: 0,
@@ -834,51 +652,70 @@ mod tests {
         let b = m.encode();
         let mut expect = vec![VERSION];
         expect.extend_from_slice(&0.0f64.to_le_bytes());
-        expect.extend_from_slice(&[1, 255, 2, 1, 2, 0xAC, 0x02, 0, 1, 2, b'n', b'o']);
+        expect.extend_from_slice(&[1, 1, 0, 2, 1, 2, 0xAC, 0x02, 0, 1, 2, b'n', b'o']);
         assert_eq!(b, expect);
     }
 
     #[test]
     fn telescope_commands_are_validated() {
-        let g = TelescopeCommandMsg::goto(5.9195, 7.407);
+        let g = TelescopeCommandMsg::new(TelescopeCommand::Goto(Equatorial {
+            ra_h: 5.9195,
+            dec_deg: 7.407,
+        }));
         let b = g.encode();
-        assert_eq!(b[..2], [VERSION, 0]);
+        // version, the variant (Goto = request 0), RA and Dec as f64.
+        let mut expect = vec![VERSION, 0];
+        expect.extend_from_slice(&5.9195f64.to_le_bytes());
+        expect.extend_from_slice(&7.407f64.to_le_bytes());
+        assert_eq!(b, expect);
+        // As docs/remote.md shows it.
+        let hex: Vec<String> = b.iter().map(|x| format!("{x:02x}")).collect();
+        assert_eq!(
+            hex.join(" "),
+            "06 00 21 b0 72 68 91 ad 17 40 54 e3 a5 9b c4 a0 1d 40"
+        );
         assert_eq!(TelescopeCommandMsg::decode(&b), Ok(g));
-        for bad in [
-            TelescopeCommandMsg::goto(24.0, 0.0),
-            TelescopeCommandMsg::goto(1.0, -91.0),
-            TelescopeCommandMsg::goto(f64::NAN, 0.0),
-            TelescopeCommandMsg::track(TrackMode::Custom, 150.0, 0.0),
-            TelescopeCommandMsg {
-                request: 14,
-                ..TelescopeCommandMsg::new(TelescopeRequest::Stop)
-            },
-            TelescopeCommandMsg {
-                setting: 10,
-                ..TelescopeCommandMsg::set(SettingKey::Latitude, 4.6)
-            },
-            TelescopeCommandMsg::guide(GuideDirection::North, 0),
-            TelescopeCommandMsg::guide(GuideDirection::North, 60_001),
-            TelescopeCommandMsg {
-                direction: 4,
-                ..TelescopeCommandMsg::guide(GuideDirection::North, 100)
-            },
-            TelescopeCommandMsg::move_axis(TelescopeAxis::Declination, f64::INFINITY),
-            TelescopeCommandMsg {
-                axis: 2,
-                ..TelescopeCommandMsg::move_axis(TelescopeAxis::Declination, 1.0)
-            },
-            TelescopeCommandMsg::goto_altaz(91.0, 10.0),
-            TelescopeCommandMsg::goto_altaz(45.0, 360.0),
-        ] {
-            assert!(
-                matches!(
-                    TelescopeCommandMsg::decode(&bad.encode()),
-                    Err(RemoteError::Invalid { .. })
-                ),
-                "{bad:?}"
-            );
+        let bad = TelescopeCommandMsg::new(TelescopeCommand::Goto(Equatorial {
+            ra_h: 24.0,
+            dec_deg: 0.0,
+        }));
+        assert!(matches!(
+            TelescopeCommandMsg::decode(&bad.encode()),
+            Err(RemoteError::Invalid { .. })
+        ));
+        // An unknown request (variant 14), an unknown direction in a guide pulse.
+        assert!(matches!(
+            TelescopeCommandMsg::decode(&[VERSION, 14]),
+            Err(RemoteError::Malformed { .. })
+        ));
+        assert!(matches!(
+            TelescopeCommandMsg::decode(&[VERSION, 7, 4, 100]),
+            Err(RemoteError::Malformed { .. })
+        ));
+    }
+
+    /// Postcard writes an enum as its variant number: for the enums these payloads carry,
+    /// that is their CAN-catalogue value (each numbers its variants 0, 1, 2, … in order), so
+    /// a status byte reads the same on the bus and on Zenoh.
+    #[test]
+    fn payload_enums_are_their_catalogue_values() {
+        fn same<T: Serialize + Copy + std::fmt::Debug>(all: &[T], value: fn(T) -> u8) {
+            for (i, v) in all.iter().enumerate() {
+                let bytes = postcard::to_stdvec(v).expect("encode");
+                assert_eq!(bytes, [value(*v)], "{v:?}");
+                assert_eq!(usize::from(value(*v)), i, "{v:?}");
+            }
         }
+        same(TelescopeState::ALL, |v| v as u8);
+        same(PierSideCode::ALL, |v| v as u8);
+        same(TrackMode::ALL, |v| v as u8);
+        same(RefusalCode::ALL, |v| v as u8);
+        same(TelescopeRequest::ALL, |v| v as u8);
+        same(GuideDirection::ALL, |v| v as u8);
+        same(crate::can::TelescopeAxis::ALL, |v| v as u8);
+        same(SettingKey::ALL, |v| v as u8);
+        same(SetpointMode::ALL, |v| v as u8);
+        same(AxisState::ALL, |v| v as u8);
     }
 
     #[test]

@@ -5,6 +5,7 @@ use clap::{Args, Subcommand};
 use torus::config::TorusConfig;
 use torus_control::axis::Axis;
 use torus_protocol::can::{SetpointMode, TrackMode};
+use torus_protocol::telescope::TelescopeCommand;
 
 use super::{network_runtime, print_json};
 
@@ -185,7 +186,8 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
         }
         ClientCommand::Status => rt.block_on(remote::client_status(&o))?,
         ClientCommand::Goto { ra, dec } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::goto(ra, dec);
+            let m =
+                torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::goto(ra, dec));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Track {
@@ -193,47 +195,56 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             ra_rate,
             dec_rate,
         } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::track(mode, ra_rate, dec_rate);
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::track(
+                mode, ra_rate, dec_rate,
+            ));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Solve { sync } => {
             let solved = rt.block_on(remote::client_solve(&o))?;
             let mut out = serde_json::json!({ "solve": solved });
             if sync {
-                let m =
-                    torus_protocol::remote::TelescopeCommandMsg::sync(solved.ra_h, solved.dec_deg);
+                let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::sync(
+                    solved.ra_h,
+                    solved.dec_deg,
+                ));
                 out["sync"] = rt.block_on(remote::client_telescope(&o, m))?;
             }
             out
         }
         ClientCommand::Sync { ra, dec } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::sync(ra, dec);
+            let m =
+                torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::sync(ra, dec));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Guide { direction, ms } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::guide(direction, ms);
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::guide(
+                direction, ms,
+            ));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Move { axis, rate } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::move_axis(axis, rate);
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::move_axis(
+                axis, rate,
+            ));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Set { key, value } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::set(key, value);
+            let m =
+                torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::set(key, value));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Settings => rt.block_on(remote::client_settings(&o))?,
         ClientCommand::Destination { ra, dec } => {
-            use torus_protocol::can::TelescopeRequest;
-            let m = torus_protocol::remote::TelescopeCommandMsg {
-                ra_h: ra,
-                dec_deg: dec,
-                ..torus_protocol::remote::TelescopeCommandMsg::new(TelescopeRequest::Destination)
-            };
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(
+                TelescopeCommand::destination(ra, dec),
+            );
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::GotoAltaz { alt, az } => {
-            let m = torus_protocol::remote::TelescopeCommandMsg::goto_altaz(alt, az);
+            let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::goto_altaz(
+                alt, az,
+            ));
             rt.block_on(remote::client_telescope(&o, m))?
         }
         ClientCommand::Park
@@ -242,14 +253,13 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
         | ClientCommand::ClearModel
         | ClientCommand::SetPark
         | ClientCommand::Home => {
-            use torus_protocol::can::TelescopeRequest;
             let r = match a.command {
-                ClientCommand::Park => TelescopeRequest::Park,
-                ClientCommand::Unpark => TelescopeRequest::Unpark,
-                ClientCommand::ClearModel => TelescopeRequest::ClearModel,
-                ClientCommand::SetPark => TelescopeRequest::SetPark,
-                ClientCommand::Home => TelescopeRequest::Home,
-                _ => TelescopeRequest::Stop,
+                ClientCommand::Park => TelescopeCommand::Park,
+                ClientCommand::Unpark => TelescopeCommand::Unpark,
+                ClientCommand::ClearModel => TelescopeCommand::ClearModel,
+                ClientCommand::SetPark => TelescopeCommand::SetPark,
+                ClientCommand::Home => TelescopeCommand::Home,
+                _ => TelescopeCommand::Stop,
             };
             let m = torus_protocol::remote::TelescopeCommandMsg::new(r);
             rt.block_on(remote::client_telescope(&o, m))?

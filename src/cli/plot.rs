@@ -50,8 +50,7 @@ fn figure(name: &str, trace: &AxisTrace, t0: f64) -> String {
     let s = &trace.states;
     let t: Vec<f64> = s.iter().map(|m| m.time_s - t0).collect();
     let position: Vec<f64> = s.iter().map(|m| f64::from(m.position_deg)).collect();
-    let in_position =
-        |m: &torus_protocol::remote::AxisStateMsg| m.mode == SetpointMode::Position as u8;
+    let in_position = |m: &torus_protocol::remote::AxisStateMsg| m.mode == SetpointMode::Position;
     let setpoint: Vec<f64> = s
         .iter()
         .map(|m| {

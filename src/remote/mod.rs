@@ -11,7 +11,7 @@ use torus_bridge::{Bridge, BridgeConfig};
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_nodes::bus::CanBus;
-use torus_protocol::can::{AxisState, SetpointMode};
+use torus_protocol::can::SetpointMode;
 use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
 
 use crate::config::TorusConfig;
@@ -311,9 +311,8 @@ pub async fn client_telescope(
         .result()
         .map_err(|e| anyhow::anyhow!("{key}: {:?}", e.payload().to_bytes()))?;
     let r = TelescopeReplyMsg::decode(&sample.payload().to_bytes())?;
-    let refusal = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
-    let side = torus_protocol::can::PierSideCode::from_u8(r.pier_side)
-        .map_or("?", torus_protocol::can::PierSideCode::name);
+    let refusal = r.refusal;
+    let side = r.pier_side.name();
     let mut out = if refusal == RefusalCode::None {
         json!({"verdict": "accepted", "pier_side": side})
     } else {
@@ -326,15 +325,13 @@ pub async fn client_telescope(
 }
 
 pub fn telescope_json(t: &torus_protocol::remote::TelescopeStatusMsg) -> serde_json::Value {
-    use torus_protocol::can::{PierSideCode, RefusalCode, TelescopeState, TrackMode};
-    let name = |o: Option<&'static str>| o.unwrap_or("?");
     json!({
-        "state": name(TelescopeState::from_u8(t.state).map(TelescopeState::name)),
-        "pier_side": name(PierSideCode::from_u8(t.pier_side).map(PierSideCode::name)),
-        "track": name(TrackMode::from_u8(t.track).map(TrackMode::name)),
-        "refusal": name(RefusalCode::from_u8(t.refusal).map(RefusalCode::name)),
+        "state": t.state.name(),
+        "pier_side": t.pier_side.name(),
+        "track": t.track.name(),
+        "refusal": t.refusal.name(),
         "reason": t.reason,
-        "target": (t.has_target == 1).then(|| json!({"ra_h": t.target_ra_h, "dec_deg": t.target_dec_deg})),
+        "target": t.target.map(|p| json!({"ra_h": p.ra_h, "dec_deg": p.dec_deg})),
         "time_to_target_s": t.time_to_target_s,
         "following_error_arcsec": t.following_error_arcsec,
         "axis_ra_deg": t.axis_ra_deg, "axis_dec_deg": t.axis_dec_deg,
@@ -344,8 +341,8 @@ pub fn telescope_json(t: &torus_protocol::remote::TelescopeStatusMsg) -> serde_j
             "east": t.guiding & 4 != 0, "west": t.guiding & 8 != 0,
         },
         "moving": {"ascension": t.moving & 1 != 0, "declination": t.moving & 2 != 0},
-        "tracking": t.tracking(),
-        "at_home": t.at_home(),
+        "tracking": t.tracking,
+        "at_home": t.at_home,
         "position": t.position().map(|(ra, dec)| json!({"ra_h": ra, "dec_deg": dec})),
         "utc_unix_s": t.utc_unix_s,
         "lst_h": t.lst_h,
@@ -597,7 +594,7 @@ fn watch_line(
                 let faults = a.fault_words();
                 format!(
                     "{n} {:>8} {:>10.4}° {rate:>9}°/s {:>8.0} Hz{}",
-                    AxisState::from_u8(a.state).map_or("?", |s| s.name()),
+                    a.state.name(),
                     a.position_deg,
                     a.command_hz,
                     if faults.is_empty() {

@@ -1,13 +1,15 @@
-"""The bridge's payloads (protocol/src/remote.rs, version 2), by hand: postcard's layout is
-simple enough (u8 = 1 byte; u16/u32/u64 = LEB128 varint; f32/f64 = little-endian; String =
-varint length + UTF-8; Option = 0, or 1 and the value; fields in declaration order; the first
-field of every payload is its version)."""
+"""The bridge's payloads (protocol/src/remote.rs, version 6), by hand: postcard's layout is
+simple enough (u8 = 1 byte; u16/u32/u64 = LEB128 varint; f32/f64 = little-endian; bool = 1
+byte 0/1; String = varint length + UTF-8; Option = 0, or 1 and the value; an enum = its variant
+number as a varint, then the variant's fields; fields in declaration order; the first field of
+every payload is its version). The enumerations below are the CAN catalogue's, in its order
+(a Rust test checks them against protocol/src/can/mod.rs)."""
 
 import struct
 from dataclasses import dataclass, field
 from typing import Optional
 
-VERSION = 5
+VERSION = 6
 
 # Enumerations as the CAN catalogue numbers them (protocol/src/can/mod.rs).
 TELESCOPE_STATES = ["Parked", "Stopped", "Slewing", "Tracking", "Parking", "Flipping", "Manual", "Moving"]
@@ -28,7 +30,7 @@ SETTINGS = [
     "latitude", "longitude", "elevation", "utc_offset", "guide_rate_ra", "guide_rate_dec",
     "ra_rate_offset", "dec_rate_offset", "park_ra", "park_dec",
 ]
-AXIS_STATES = {0: "Idle", 1: "Running", 2: "Fault", 3: "EStopped", 255: "unknown"}
+AXIS_STATES = ["Idle", "Running", "Fault", "EStopped"]
 MODES = {"stop": 0, "velocity": 1, "position": 2}
 COMMANDS = {"stop": 0, "clear": 1, "enable": 2, "disable": 3, "estop": 255}
 
@@ -138,18 +140,36 @@ class TelescopeStatus:
         return any(self.guiding.values())
 
 
+def _option(r: Reader, read):
+    tag = r.u8()
+    if tag not in (0, 1):
+        raise ValueError(f"option tag {tag}")
+    return read() if tag == 1 else None
+
+
+def _bool(r: Reader) -> bool:
+    b = r.u8()
+    if b not in (0, 1):
+        raise ValueError(f"bool {b}")
+    return b == 1
+
+
+def _place(r: Reader):
+    return _option(r, lambda: (r.f64(), r.f64()))
+
+
 def read_status(r: Reader) -> TelescopeStatus:
     r.version("TelescopeStatusMsg")
     time_s = r.f64()
-    state, side, track, refusal = r.u8(), r.u8(), r.u8(), r.u8()
+    state, side, track, refusal = r.varint(), r.varint(), r.varint(), r.varint()
     reason = r.string()
-    has_target = r.u8()
-    ra, dec = r.f64(), r.f64()
+    target = _place(r)
     ttt, ferr = r.f32(), r.f32()
     axis_ra, axis_dec, alt, az = r.f64(), r.f64(), r.f64(), r.f64()
     guiding, moving = r.u8(), r.u8()
-    flags, has_position = r.u8(), r.u8()
-    pos_ra, pos_dec, utc, lst = r.f64(), r.f64(), r.f64(), r.f64()
+    tracking, at_home = _bool(r), _bool(r)
+    position = _place(r)
+    utc, lst = r.f64(), r.f64()
     return TelescopeStatus(
         time_s=time_s,
         state=_name(TELESCOPE_STATES, state),
@@ -157,7 +177,7 @@ def read_status(r: Reader) -> TelescopeStatus:
         track=_name(TRACK_MODES, track),
         refusal=_name(REFUSALS, refusal),
         reason=reason,
-        target=(ra, dec) if has_target == 1 else None,
+        target=target,
         time_to_target_s=ttt,
         following_error_arcsec=ferr,
         axis_ra_deg=axis_ra,
@@ -166,9 +186,9 @@ def read_status(r: Reader) -> TelescopeStatus:
         az_deg=az,
         guiding={d: bool(guiding & (1 << i)) for d, i in GUIDE_DIRECTIONS.items()},
         moving={a: bool(moving & (1 << i)) for a, i in AXES.items()},
-        tracking=bool(flags & 1),
-        at_home=bool(flags & 2),
-        position=(pos_ra, pos_dec) if has_position == 1 else None,
+        tracking=tracking,
+        at_home=at_home,
+        position=position,
         utc_unix_s=utc,
         lst_h=lst,
     )
@@ -199,12 +219,9 @@ class Reply:
 def decode_reply(data: bytes) -> Reply:
     r = Reader(data)
     r.version("TelescopeReplyMsg")
-    request, refusal, side = r.u8(), r.u8(), r.u8()
+    request, refusal, side = r.varint(), r.varint(), r.varint()
     reason = r.string()
-    tag = r.u8()
-    if tag not in (0, 1):
-        raise ValueError(f"option tag {tag}")
-    status = read_status(r) if tag == 1 else None
+    status = _option(r, lambda: read_status(r))
     r.done()
     return Reply(request, _name(REFUSALS, refusal), _name(PIER_SIDES, side), reason, status)
 
@@ -265,19 +282,22 @@ def encode_command(
     setting=0,
     value=0.0,
 ) -> bytes:
-    """A `TelescopeCommandMsg`; the fields a request does not use stay 0."""
-    return (
-        bytes([VERSION, REQUESTS[request]])
-        + struct.pack("<dd", ra_h, dec_deg)
-        + bytes([track])
-        + struct.pack("<dd", ra_rate, dec_rate)
-        + bytes([direction])
-        + varint(duration_ms)
-        + bytes([axis])
-        + struct.pack("<ddd", rate_deg_s, alt_deg, az_deg)
-        + bytes([setting])
-        + struct.pack("<d", value)
-    )
+    """A `TelescopeCommandMsg`: the version, the command's variant (its request number), then
+    only the fields that command has."""
+    head = bytes([VERSION]) + varint(REQUESTS[request])
+    if request in ("goto", "sync", "destination"):
+        return head + struct.pack("<dd", ra_h, dec_deg)
+    if request == "track":
+        return head + varint(track) + struct.pack("<dd", ra_rate, dec_rate)
+    if request == "guide":
+        return head + varint(direction) + varint(duration_ms)
+    if request == "move":
+        return head + varint(axis) + struct.pack("<d", rate_deg_s)
+    if request == "goto_altaz":
+        return head + struct.pack("<dd", alt_deg, az_deg)
+    if request == "set":
+        return head + varint(setting) + struct.pack("<d", value)
+    return head
 
 
 def decode_axis_state(data: bytes) -> dict:
@@ -286,8 +306,8 @@ def decode_axis_state(data: bytes) -> dict:
     m = {
         "axis": ["ascension", "declination"][r.u8()],
         "time_s": r.f64(),
-        "mode": r.u8(),
-        "state": AXIS_STATES.get(r.u8(), "?"),
+        "mode": r.varint(),
+        "state": _name(AXIS_STATES, r.varint()),
         "setpoint": r.f32(),
         "position_deg": r.f32(),
         "velocity_deg_s": r.f32(),
@@ -301,7 +321,8 @@ def decode_axis_state(data: bytes) -> dict:
 def decode_mount_status(data: bytes) -> dict:
     r = Reader(data)
     r.version("MountStatusMsg")
-    m = {"time_s": r.f64(), "axis_state": [r.u8(), r.u8()]}
+    m = {"time_s": r.f64()}
+    m["axis_state"] = [_option(r, lambda: _name(AXIS_STATES, r.varint())) or "unknown" for _ in range(2)]
     m["nodes_alive"] = [r.u8() for _ in range(r.varint())]
     m["accepted"] = r.varint()
     m["rejected"] = r.varint()

@@ -19,9 +19,10 @@ use torus_protocol::can::{
     GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeStatusMsg};
+use torus_protocol::telescope::TelescopeCommand;
 
 use super::request::{BadRequest, Method, Params, Request};
-use crate::mount_client::is_slewing;
+use crate::mount_client::{MountClient, Refusal, is_slewing};
 use crate::service::{FRESH, TelescopeService};
 
 /// ASCOM error numbers.
@@ -164,7 +165,7 @@ struct Shared {
 
 /// ITelescopeV4 over a [`TelescopeService`].
 pub struct AlpacaTelescope<S> {
-    service: S,
+    mount: MountClient<S>,
     info: DeviceInfo,
     shared: Mutex<Shared>,
 }
@@ -236,12 +237,26 @@ fn refusal_error(code: RefusalCode) -> u32 {
     }
 }
 
+/// A gateway refusal as the ASCOM error a client shows: the mount's refusals by their code,
+/// a read-only server's as an invalid operation, the rest as a driver error.
+fn ascom_error(r: Refusal) -> Answer {
+    let number = match &r {
+        Refusal::Mount { code, .. } => refusal_error(*code),
+        Refusal::ReadOnly => error::INVALID_OPERATION,
+        Refusal::Invalid(_) => error::INVALID_VALUE,
+        Refusal::NotHeard | Refusal::Stale | Refusal::NoSettings | Refusal::Link(_) => {
+            error::DRIVER
+        }
+    };
+    err(number, r.to_string())
+}
+
 /// ASCOM's PierSide for the mount's code: pierEast 0, pierWest 1, pierUnknown −1.
-fn ascom_pier_side(code: u8) -> i32 {
-    match PierSideCode::from_u8(code) {
-        Some(PierSideCode::East) => 0,
-        Some(PierSideCode::West) => 1,
-        _ => -1,
+fn ascom_pier_side(side: PierSideCode) -> i32 {
+    match side {
+        PierSideCode::East => 0,
+        PierSideCode::West => 1,
+        PierSideCode::Unknown => -1,
     }
 }
 
@@ -272,14 +287,14 @@ pub fn iso8601(unix: f64) -> String {
 impl<S: TelescopeService> AlpacaTelescope<S> {
     pub fn new(service: S, info: DeviceInfo) -> Self {
         Self {
-            service,
+            mount: MountClient::new(service, info.read_only),
             info,
             shared: Mutex::new(Shared::default()),
         }
     }
 
     pub fn service(&self) -> &S {
-        &self.service
+        self.mount.service()
     }
 
     fn shared(&self) -> std::sync::MutexGuard<'_, Shared> {
@@ -289,57 +304,20 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
 
     /// The status, if fresh enough to report as the telescope's.
     fn status(&self) -> Result<TelescopeStatusMsg, Answer> {
-        let v = self.service.view();
-        match v.status {
-            Some(s) if v.is_fresh(FRESH) => {
-                if is_slewing(&s) {
-                    self.shared().last_slewing = Some(Instant::now());
-                }
-                Ok(s)
-            }
-            Some(_) => Err(err(
-                error::DRIVER,
-                "the mount has not been heard for more than 3 s (bridge or network down?)",
-            )),
-            None => Err(err(
-                error::DRIVER,
-                "the mount has not been heard yet through the bridge",
-            )),
+        let s = self.mount.status().map_err(ascom_error)?;
+        if is_slewing(&s) {
+            self.shared().last_slewing = Some(Instant::now());
         }
+        Ok(s)
     }
 
     fn settings(&self) -> Result<torus_protocol::remote::TelescopeSettingsMsg, Answer> {
-        self.service.view().settings.ok_or_else(|| {
-            err(
-                error::DRIVER,
-                "the mount's settings have not been heard yet (they come every second)",
-            )
-        })
+        self.mount.settings().map_err(ascom_error)
     }
 
     /// One telescope command; the mount's refusal becomes the ASCOM error it means.
     async fn ask(&self, cmd: TelescopeCommandMsg) -> Result<TelescopeReplyMsg, Answer> {
-        if self.info.read_only {
-            return Err(err(
-                error::INVALID_OPERATION,
-                "this Alpaca server is read-only (started with --read-only): it refuses every command",
-            ));
-        }
-        let r = self
-            .service
-            .request(cmd)
-            .await
-            .map_err(|e| err(error::DRIVER, e.to_string()))?;
-        let code = RefusalCode::from_u8(r.refusal).unwrap_or(RefusalCode::NotReady);
-        if code != RefusalCode::None {
-            let reason = if r.reason.is_empty() {
-                torus_protocol::remote::refusal_text(code).to_string()
-            } else {
-                r.reason.clone()
-            };
-            return Err(err(refusal_error(code), reason));
-        }
-        Ok(r)
+        self.mount.ask(cmd).await.map_err(ascom_error)
     }
 
     async fn act(&self, cmd: TelescopeCommandMsg) -> Answer {
@@ -350,7 +328,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
     }
 
     fn not_parked(&self, s: &TelescopeStatusMsg, what: &str) -> Result<(), Answer> {
-        if s.telescope_state() == Some(TelescopeState::Parked) {
+        if s.state == TelescopeState::Parked {
             return Err(err(
                 error::PARKED,
                 format!("{what} while parked: unpark first"),
@@ -361,7 +339,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
 
     /// The DriveRate in force: the mount's mode while it tracks, else the one chosen here.
     fn drive_rate(&self, s: &TelescopeStatusMsg) -> TrackMode {
-        TrackMode::from_u8(s.track)
+        Some(s.track)
             .filter(|m| drive_rate_code(*m).is_some())
             .or(self.shared().drive_rate)
             .unwrap_or(TrackMode::Sidereal)
@@ -380,15 +358,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
 
     /// Wait until the mount stops slewing (synchronous slews, deprecated but answered).
     async fn wait_slew(&self) -> Answer {
-        let mut rx = self.service.changes();
-        let done = tokio::time::timeout(
-            SLEW_WAIT,
-            rx.wait_for(|v| v.status.as_ref().is_some_and(|s| !is_slewing(s))),
-        )
-        .await;
-        match done {
-            Ok(Ok(_)) => Answer::Done,
-            _ => err(
+        match self.mount.wait_slew(SLEW_WAIT).await {
+            true => Answer::Done,
+            false => err(
                 error::DRIVER,
                 "the slew did not end within 10 minutes (it goes on; AbortSlew stops it)",
             ),
@@ -576,15 +548,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("altitude", Get) => v(json!(status!().alt_deg))?,
             ("azimuth", Get) => v(json!(status!().az_deg))?,
             ("siderealtime", Get) => v(json!(status!().lst_h))?,
-            ("utcdate", Get) => {
-                let s = status!();
-                let age = self
-                    .service
-                    .view()
-                    .heard
-                    .map_or(0.0, |t| t.elapsed().as_secs_f64());
-                v(json!(iso8601(s.utc_unix_s + age)))?
-            }
+            ("utcdate", Get) => match self.mount.utc_now() {
+                Ok(unix) => v(json!(iso8601(unix)))?,
+                Err(r) => ascom_error(r),
+            },
             ("utcdate", Put) => {
                 let text = p.text("UTCDate")?;
                 let Ok(want) = torus_control::astro::Utc::parse_rfc3339(text) else {
@@ -593,15 +560,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                         format!("UTCDate {text:?} is not an ISO 8601 date and time"),
                     ));
                 };
-                let s = status!();
-                let st = settings!();
-                let age = self
-                    .service
-                    .view()
-                    .heard
-                    .map_or(0.0, |t| t.elapsed().as_secs_f64());
-                let offset = st.utc_offset_s + (want.unix_seconds() - (s.utc_unix_s + age));
-                self.set(SettingKey::UtcOffset, offset).await
+                match self.mount.set_utc(want.unix_seconds()).await {
+                    Ok(()) => Answer::Done,
+                    Err(r) => ascom_error(r),
+                }
             }
             ("sitelatitude", Get) => v(json!(settings!().latitude_deg))?,
             ("sitelongitude", Get) => v(json!(settings!().longitude_deg))?,
@@ -627,12 +589,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 let s = status!();
                 v(json!(self.slewing(&s)))?
             }
-            ("atpark", Get) => v(json!(
-                status!().telescope_state() == Some(TelescopeState::Parked)
-            ))?,
-            ("athome", Get) => v(json!(status!().at_home()))?,
+            ("atpark", Get) => v(json!(status!().state == TelescopeState::Parked))?,
+            ("athome", Get) => v(json!(status!().at_home))?,
             ("ispulseguiding", Get) => v(json!(status!().guiding != 0))?,
-            ("tracking", Get) => v(json!(status!().tracking()))?,
+            ("tracking", Get) => v(json!(status!().tracking))?,
             ("sideofpier", Get) => v(json!(ascom_pier_side(status!().pier_side)))?,
             ("sideofpier", Put) => err(
                 error::NOT_IMPLEMENTED,
@@ -642,14 +602,14 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 let s = status!();
                 let mut items = vec![
                     json!({"Name": "Altitude", "Value": s.alt_deg}),
-                    json!({"Name": "AtHome", "Value": s.at_home()}),
-                    json!({"Name": "AtPark", "Value": s.telescope_state() == Some(TelescopeState::Parked)}),
+                    json!({"Name": "AtHome", "Value": s.at_home}),
+                    json!({"Name": "AtPark", "Value": s.state == TelescopeState::Parked}),
                     json!({"Name": "Azimuth", "Value": s.az_deg}),
                     json!({"Name": "IsPulseGuiding", "Value": s.guiding != 0}),
                     json!({"Name": "SideOfPier", "Value": ascom_pier_side(s.pier_side)}),
                     json!({"Name": "SiderealTime", "Value": s.lst_h}),
                     json!({"Name": "Slewing", "Value": self.slewing(&s)}),
-                    json!({"Name": "Tracking", "Value": s.tracking()}),
+                    json!({"Name": "Tracking", "Value": s.tracking}),
                     json!({"Name": "UTCDate", "Value": iso8601(s.utc_unix_s)}),
                     json!({"Name": "TimeStamp", "Value": iso8601(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64()))}),
                 ];
@@ -667,18 +627,23 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 if on {
                     check!(self.not_parked(&s, "Tracking on"));
                     let mode = self.drive_rate(&s);
-                    self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                    self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
+                        mode, 0.0, 0.0,
+                    )))
+                    .await
                 } else {
-                    if let Some(m) =
-                        TrackMode::from_u8(s.track).filter(|m| drive_rate_code(*m).is_some())
-                    {
+                    if let Some(m) = Some(s.track).filter(|m| drive_rate_code(*m).is_some()) {
                         self.shared().drive_rate = Some(m);
                     }
-                    if s.telescope_state() == Some(TelescopeState::Parked) {
+                    if s.state == TelescopeState::Parked {
                         return Ok(Answer::Done);
                     }
-                    self.act(TelescopeCommandMsg::track(TrackMode::Off, 0.0, 0.0))
-                        .await
+                    self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
+                        TrackMode::Off,
+                        0.0,
+                        0.0,
+                    )))
+                    .await
                 }
             }
             ("trackingrate", Get) => {
@@ -695,8 +660,11 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 };
                 let s = status!();
                 self.shared().drive_rate = Some(mode);
-                if s.tracking() {
-                    self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                if s.tracking {
+                    self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
+                        mode, 0.0, 0.0,
+                    )))
+                    .await
                 } else {
                     Answer::Done
                 }
@@ -815,13 +783,17 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
                 let s = status!();
                 check!(self.not_parked(&s, "slewing"));
-                if s.tracking() {
+                if s.tracking {
                     return Ok(err(
                         error::INVALID_OPERATION,
                         "an alt/az slew needs Tracking off (the mount stops there)",
                     ));
                 }
-                let a = self.act(TelescopeCommandMsg::goto_altaz(alt, az)).await;
+                let a = self
+                    .act(TelescopeCommandMsg::new(TelescopeCommand::goto_altaz(
+                        alt, az,
+                    )))
+                    .await;
                 if a == Answer::Done && member == "slewtoaltaz" {
                     self.wait_slew().await
                 } else {
@@ -843,13 +815,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("destinationsideofpier", Get) => {
                 let (ra, dec) = check!(Self::ra_dec(p)?);
                 match self
-                    .ask(TelescopeCommandMsg {
-                        ra_h: ra,
-                        dec_deg: dec,
-                        ..TelescopeCommandMsg::new(
-                            torus_protocol::can::TelescopeRequest::Destination,
-                        )
-                    })
+                    .ask(TelescopeCommandMsg::new(TelescopeCommand::destination(
+                        ra, dec,
+                    )))
                     .await
                 {
                     Ok(r) => v(json!(ascom_pier_side(r.pier_side)))?,
@@ -862,18 +830,18 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 if !is_slewing(&s) {
                     Answer::Done
                 } else {
-                    let resume =
-                        s.tracking() && s.telescope_state() != Some(TelescopeState::Moving);
+                    let resume = s.tracking && s.state != TelescopeState::Moving;
                     match self
-                        .act(TelescopeCommandMsg::new(
-                            torus_protocol::can::TelescopeRequest::Stop,
-                        ))
+                        .act(TelescopeCommandMsg::new(TelescopeCommand::Stop))
                         .await
                     {
                         Answer::Done if resume => {
                             // A GOTO aborted leaves tracking on where it stopped, as ASCOM has it.
                             let mode = self.drive_rate(&s);
-                            self.act(TelescopeCommandMsg::track(mode, 0.0, 0.0)).await
+                            self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
+                                mode, 0.0, 0.0,
+                            )))
+                            .await
                         }
                         a => a,
                     }
@@ -883,34 +851,26 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             // Park and home.
             ("park", Put) => {
                 let s = status!();
-                if s.telescope_state() == Some(TelescopeState::Parked) {
+                if s.state == TelescopeState::Parked {
                     Answer::Done
                 } else {
-                    self.act(TelescopeCommandMsg::new(
-                        torus_protocol::can::TelescopeRequest::Park,
-                    ))
-                    .await
+                    self.act(TelescopeCommandMsg::new(TelescopeCommand::Park))
+                        .await
                 }
             }
             ("unpark", Put) => {
-                self.act(TelescopeCommandMsg::new(
-                    torus_protocol::can::TelescopeRequest::Unpark,
-                ))
-                .await
+                self.act(TelescopeCommandMsg::new(TelescopeCommand::Unpark))
+                    .await
             }
             ("setpark", Put) => {
-                self.act(TelescopeCommandMsg::new(
-                    torus_protocol::can::TelescopeRequest::SetPark,
-                ))
-                .await
+                self.act(TelescopeCommandMsg::new(TelescopeCommand::SetPark))
+                    .await
             }
             ("findhome", Put) => {
                 let s = status!();
                 check!(self.not_parked(&s, "FindHome"));
-                self.act(TelescopeCommandMsg::new(
-                    torus_protocol::can::TelescopeRequest::Home,
-                ))
-                .await
+                self.act(TelescopeCommandMsg::new(TelescopeCommand::Home))
+                    .await
             }
             ("slewsettletime", Get) => v(json!(self.shared().settle_s.round() as i64))?,
             ("slewsettletime", Put) => {
@@ -951,8 +911,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 if ms == 0 {
                     Answer::Done
                 } else {
-                    self.act(TelescopeCommandMsg::guide(direction, ms as u32))
-                        .await
+                    self.act(TelescopeCommandMsg::new(TelescopeCommand::guide(
+                        direction, ms as u32,
+                    )))
+                    .await
                 }
             }
             ("moveaxis", Put) => {
@@ -975,7 +937,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
                 let s = status!();
                 check!(self.not_parked(&s, "MoveAxis"));
-                self.act(TelescopeCommandMsg::move_axis(axis, rate)).await
+                self.act(TelescopeCommandMsg::new(TelescopeCommand::move_axis(
+                    axis, rate,
+                )))
+                .await
             }
             // A member of the interface asked with the other method.
             _ => return Err(wrong_method(member, method)),
@@ -984,7 +949,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
     }
 
     fn connect(&self, client: u32) -> Answer {
-        let v = self.service.view();
+        let v = self.mount.service().view();
         if !v.is_fresh(FRESH) || v.settings.is_none() {
             return err(
                 error::NOT_CONNECTED,
@@ -1007,18 +972,17 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
     }
 
     async fn set(&self, key: SettingKey, value: f64) -> Answer {
-        let a = self.act(TelescopeCommandMsg::set(key, value)).await;
-        if a == Answer::Done {
-            self.service.note_setting(key, value);
+        match self.mount.set(key, value).await {
+            Ok(()) => Answer::Done,
+            Err(r) => ascom_error(r),
         }
-        a
     }
 
     /// What an RA/Dec slew or sync asks first (ITelescopeV4): unparked, and tracking.
     fn on_the_sky(&self, what: &str) -> Result<(), Answer> {
         let s = self.status()?;
         self.not_parked(&s, what)?;
-        if !s.tracking() {
+        if !s.tracking {
             return Err(err(
                 error::INVALID_OPERATION,
                 format!("{what} on RA/Dec needs Tracking on (set Tracking true first)"),
@@ -1036,7 +1000,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             sh.target_ra_h = Some(ra);
             sh.target_dec_deg = Some(dec);
         }
-        let a = self.act(TelescopeCommandMsg::goto(ra, dec)).await;
+        let a = self
+            .act(TelescopeCommandMsg::new(TelescopeCommand::goto(ra, dec)))
+            .await;
         if a == Answer::Done {
             self.shared().last_slewing = Some(Instant::now());
         }
@@ -1047,7 +1013,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
         if let Err(a) = self.on_the_sky("syncing") {
             return a;
         }
-        let a = self.act(TelescopeCommandMsg::sync(ra, dec)).await;
+        let a = self
+            .act(TelescopeCommandMsg::new(TelescopeCommand::sync(ra, dec)))
+            .await;
         if a == Answer::Done {
             let mut sh = self.shared();
             sh.target_ra_h = Some(ra);

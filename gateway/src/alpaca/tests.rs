@@ -4,6 +4,8 @@
 use serde_json::Value;
 use torus_protocol::can::{RefusalCode, SettingKey, TelescopeRequest, TelescopeState, TrackMode};
 
+use torus_protocol::telescope::TelescopeCommand;
+
 use super::*;
 use crate::testing::{FakeMount, requests, status};
 
@@ -224,10 +226,7 @@ async fn ascom_rules_are_enforced_before_the_mount_is_asked() {
     );
     assert_eq!(
         requests(&m),
-        [
-            Some(TelescopeRequest::GotoAltAz),
-            Some(TelescopeRequest::Goto)
-        ]
+        [TelescopeRequest::GotoAltAz, TelescopeRequest::Goto]
     );
     // Wrong method, unknown member, missing or unparseable parameter: HTTP 400.
     for (method, member, body) in [
@@ -269,9 +268,12 @@ async fn units_refusals_read_only_and_basic_authentication() {
         0
     );
     let sent = m.sent.lock().expect("lock").last().cloned().expect("sent");
-    assert_eq!(sent.setting_key(), Some(SettingKey::RaRateOffset));
+    let TelescopeCommand::Set { key, value } = sent.command else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(key, SettingKey::RaRateOffset);
     assert!(
-        (sent.value - 0.1 * 15.0 / 0.997_269_566_3).abs() < 1e-9,
+        (value - 0.1 * 15.0 / 0.997_269_566_3).abs() < 1e-9,
         "{sent:?}"
     );
     assert!(
@@ -301,7 +303,7 @@ async fn units_refusals_read_only_and_basic_authentication() {
     );
     m.view.send_modify(|v| {
         if let Some(st) = &mut v.status {
-            st.track = TrackMode::Lunar as u8;
+            st.track = TrackMode::Lunar;
         }
     });
     assert_eq!(get(&s, "trackingrate", "").await["Value"].as_i64(), Some(1));

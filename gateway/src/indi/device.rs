@@ -5,9 +5,10 @@
 
 use torus_protocol::can::{
     AxisState, GuideDirection, ModelTerm, PierSideCode, RefusalCode, SettingKey, TelescopeAxis,
-    TelescopeRequest, TelescopeState, TrackMode,
+    TelescopeState, TrackMode,
 };
 use torus_protocol::remote::TelescopeCommandMsg;
+use torus_protocol::telescope::{TelescopeCommand, rate};
 
 use super::property::{Kind, Perm, Rule, State, Vector};
 use super::xml::Element;
@@ -17,7 +18,31 @@ use crate::service::TelescopeService;
 pub const DEVICE: &str = "Torus Mount";
 /// DRIVER_INTERFACE: TELESCOPE (1) | GUIDER (4), how KStars classifies the device.
 pub const DRIVER_INTERFACE: u32 = 1 | 4;
-const SIDEREAL: f64 = 15.041_067;
+const SIDEREAL: f64 = rate::SIDEREAL;
+
+/// TELESCOPE_TRACK_MODE's switches, from the vocabulary: `TRACK_SIDEREAL`, `TRACK_LUNAR`, … as
+/// INDI's drivers name them, one per mode a person picks (`King` included).
+fn track_switches() -> &'static [(TrackMode, &'static str, &'static str)] {
+    static SWITCHES: std::sync::LazyLock<Vec<(TrackMode, &'static str, &'static str)>> =
+        std::sync::LazyLock::new(|| {
+            TrackMode::rates()
+                .map(|m| {
+                    // Once per process: the property builder keeps `&'static str` names.
+                    let name: &'static str =
+                        Box::leak(format!("TRACK_{}", m.name().to_uppercase()).into_boxed_str());
+                    (m, name, m.name())
+                })
+                .collect()
+        });
+    &SWITCHES
+}
+
+fn track_switch(mode: TrackMode) -> Option<&'static str> {
+    track_switches()
+        .iter()
+        .find(|(m, ..)| *m == mode)
+        .map(|(_, name, _)| *name)
+}
 
 const MAIN: &str = "Main Control";
 const MOTION: &str = "Motion Control";
@@ -149,11 +174,10 @@ impl TorusDevice {
             v("TELESCOPE_TRACK_STATE", "Tracking", MAIN, Switch, Rw)
                 .switch("TRACK_ON", "On", false)
                 .switch("TRACK_OFF", "Off", true),
-            v("TELESCOPE_TRACK_MODE", "Track Mode", MAIN, Switch, Rw)
-                .switch("TRACK_SIDEREAL", "Sidereal", true)
-                .switch("TRACK_SOLAR", "Solar", false)
-                .switch("TRACK_LUNAR", "Lunar", false)
-                .switch("TRACK_CUSTOM", "Custom", false),
+            track_switches().iter().fold(
+                v("TELESCOPE_TRACK_MODE", "Track Mode", MAIN, Switch, Rw),
+                |p, (m, name, label)| p.switch(name, label, *m == TrackMode::Sidereal),
+            ),
             v("TELESCOPE_TRACK_RATE", "Track Rates", MAIN, Number, Rw)
                 .number(
                     "TRACK_RATE_RA",
@@ -372,8 +396,8 @@ impl TorusDevice {
                 };
             }
         }
-        if s.has_target != 0
-            && let Ok((ra, dec)) = mount.from_icrs(Epoch::JNow, s.target_ra_h, s.target_dec_deg)
+        if let Some(t) = s.target
+            && let Ok((ra, dec)) = mount.from_icrs(Epoch::JNow, t.ra_h, t.dec_deg)
             && let Some(p) = self.prop_mut("TARGET_EOD_COORD")
         {
             p.set_number("RA", ra);
@@ -385,7 +409,7 @@ impl TorusDevice {
             p.set_number("ALT", s.alt_deg);
             p.state = State::Ok;
         }
-        let state = s.telescope_state();
+        let state = Some(s.state);
         if let Some(p) = self.prop_mut("TELESCOPE_PARK") {
             match state {
                 Some(TelescopeState::Parked) => {
@@ -402,22 +426,17 @@ impl TorusDevice {
                 }
             }
         }
-        let tracking = s.tracking();
+        let tracking = s.tracking;
         if let Some(p) = self.prop_mut("TELESCOPE_TRACK_STATE") {
             p.choose(if tracking { "TRACK_ON" } else { "TRACK_OFF" });
             p.state = if tracking { State::Busy } else { State::Idle };
         }
         if tracking && let Some(p) = self.prop_mut("TELESCOPE_TRACK_MODE") {
-            p.choose(match TrackMode::from_u8(s.track) {
-                Some(TrackMode::Solar) => "TRACK_SOLAR",
-                Some(TrackMode::Lunar) => "TRACK_LUNAR",
-                Some(TrackMode::Custom) => "TRACK_CUSTOM",
-                _ => "TRACK_SIDEREAL",
-            });
+            p.choose(track_switch(s.track).unwrap_or("TRACK_SIDEREAL"));
             p.state = State::Ok;
         }
         if let Some(p) = self.prop_mut("TELESCOPE_PIER_SIDE") {
-            match PierSideCode::from_u8(s.pier_side) {
+            match Some(s.pier_side) {
                 Some(PierSideCode::West) => p.choose("PIER_WEST"),
                 Some(PierSideCode::East) => p.choose("PIER_EAST"),
                 _ => p.choose(""),
@@ -456,7 +475,7 @@ impl TorusDevice {
             let words = state.map_or("unknown".to_string(), |st| format!("{st:?}"));
             p.set_text("STATE", &words);
             p.set_text("REASON", &s.reason);
-            p.state = if s.refusal == 0 {
+            p.state = if s.refusal == RefusalCode::None {
                 State::Ok
             } else {
                 State::Alert
@@ -478,7 +497,7 @@ impl TorusDevice {
             for (a, state, faults) in [(0, "RA_STATE", "RA_FAULTS"), (1, "DEC_STATE", "DEC_FAULTS")]
             {
                 let Some(msg) = &axes[a] else { continue };
-                let st = AxisState::from_u8(msg.state);
+                let st = Some(msg.state);
                 trouble |=
                     msg.faults != 0 || matches!(st, Some(AxisState::Fault | AxisState::EStopped));
                 p.set_text(state, st.map_or("unknown", AxisState::name));
@@ -655,7 +674,7 @@ impl TorusDevice {
                 Some((m, _)) => {
                     let m = m.clone();
                     self.choose(pname, &m);
-                    let tracking = mount.status().is_ok_and(|s| s.tracking());
+                    let tracking = mount.status().is_ok_and(|s| s.tracking);
                     if tracking {
                         self.track(mount, true).await.map(|()| None)
                     } else {
@@ -665,7 +684,7 @@ impl TorusDevice {
                 None => Err(format!("{pname}: one switch must be On")),
             },
             "TELESCOPE_ABORT_MOTION" => {
-                let r = ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Stop)).await;
+                let r = ask(mount, TelescopeCommandMsg::new(TelescopeCommand::Stop)).await;
                 if r.is_ok() {
                     self.alerts.push("EQUATORIAL_EOD_COORD");
                 }
@@ -673,11 +692,11 @@ impl TorusDevice {
             }
             "TELESCOPE_PARK" => {
                 if on("PARK") {
-                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Park))
+                    ask(mount, TelescopeCommandMsg::new(TelescopeCommand::Park))
                         .await
                         .map(|()| Some("parking".into()))
                 } else if on("UNPARK") {
-                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::Unpark))
+                    ask(mount, TelescopeCommandMsg::new(TelescopeCommand::Unpark))
                         .await
                         .map(|()| Some("unparked".into()))
                 } else {
@@ -686,7 +705,7 @@ impl TorusDevice {
             }
             "TELESCOPE_PARK_OPTION" => {
                 if on("PARK_CURRENT") {
-                    ask(mount, TelescopeCommandMsg::new(TelescopeRequest::SetPark))
+                    ask(mount, TelescopeCommandMsg::new(TelescopeCommand::SetPark))
                         .await
                         .map(|()| Some("the current pose is the park position".into()))
                 } else if on("PARK_WRITE_DATA") {
@@ -716,7 +735,11 @@ impl TorusDevice {
                 } else {
                     (0.0, "")
                 };
-                let res = ask(mount, TelescopeCommandMsg::move_axis(axis, r)).await;
+                let res = ask(
+                    mount,
+                    TelescopeCommandMsg::new(TelescopeCommand::move_axis(axis, r)),
+                )
+                .await;
                 if res.is_ok() {
                     self.choose(pname, chosen);
                 }
@@ -758,8 +781,14 @@ impl TorusDevice {
                         Err(format!("{pname}: {ms} ms is longer than 60 s"))
                     }
                     (None, Some((m, dir, ms))) => {
-                        let r =
-                            ask(mount, TelescopeCommandMsg::guide(dir, ms.round() as u32)).await;
+                        let r = ask(
+                            mount,
+                            TelescopeCommandMsg::new(TelescopeCommand::guide(
+                                dir,
+                                ms.round() as u32,
+                            )),
+                        )
+                        .await;
                         if r.is_ok()
                             && let Some(p) = self.prop_mut(pname)
                         {
@@ -930,18 +959,17 @@ impl TorusDevice {
         on: bool,
     ) -> Result<(), String> {
         let s = mount.status().map_err(|e| e.to_string())?;
-        if s.telescope_state() == Some(TelescopeState::Parked) {
+        if s.state == TelescopeState::Parked {
             return Err("parked: unpark first".into());
         }
         let mode = if !on {
             TrackMode::Off
         } else {
-            match self.chosen("TELESCOPE_TRACK_MODE") {
-                Some("TRACK_SOLAR") => TrackMode::Solar,
-                Some("TRACK_LUNAR") => TrackMode::Lunar,
-                Some("TRACK_CUSTOM") => TrackMode::Custom,
-                _ => TrackMode::Sidereal,
-            }
+            let chosen = self.chosen("TELESCOPE_TRACK_MODE");
+            track_switches()
+                .iter()
+                .find(|(_, name, _)| Some(*name) == chosen)
+                .map_or(TrackMode::Sidereal, |(m, ..)| *m)
         };
         let rates = self.prop("TELESCOPE_TRACK_RATE");
         let ra = rates
@@ -950,7 +978,11 @@ impl TorusDevice {
         let de = rates
             .and_then(|p| p.number_of("TRACK_RATE_DE"))
             .unwrap_or(0.0);
-        ask(mount, TelescopeCommandMsg::track(mode, ra, de)).await
+        ask(
+            mount,
+            TelescopeCommandMsg::new(TelescopeCommand::track(mode, ra, de)),
+        )
+        .await
     }
 
     /// EQUATORIAL_EOD_COORD set: ON_COORD_SET says slew (TRACK and SLEW both track on
@@ -970,10 +1002,18 @@ impl TorusDevice {
             .to_icrs(Epoch::JNow, ra, dec)
             .map_err(|e| e.to_string())?;
         if self.chosen("ON_COORD_SET") == Some("SYNC") {
-            ask(mount, TelescopeCommandMsg::sync(ira, idec)).await?;
+            ask(
+                mount,
+                TelescopeCommandMsg::new(TelescopeCommand::sync(ira, idec)),
+            )
+            .await?;
             return Ok(Some("synced".into()));
         }
-        ask(mount, TelescopeCommandMsg::goto(ira, idec)).await?;
+        ask(
+            mount,
+            TelescopeCommandMsg::new(TelescopeCommand::goto(ira, idec)),
+        )
+        .await?;
         if let Some(p) = self.prop_mut("EQUATORIAL_EOD_COORD") {
             p.state = State::Busy;
         }
@@ -1079,7 +1119,7 @@ async fn set<S: TelescopeService>(
 mod tests {
     use super::*;
     use crate::testing::{FakeMount, status};
-    use torus_protocol::can::FaultCode;
+    use torus_protocol::can::{FaultCode, SetpointMode};
     use torus_protocol::remote::{AxisStateMsg, VERSION};
 
     fn device() -> TorusDevice {
@@ -1094,8 +1134,8 @@ mod tests {
             version: VERSION,
             axis,
             time_s: 1.0,
-            mode: 1,
-            state: state as u8,
+            mode: SetpointMode::Velocity,
+            state,
             setpoint: 0.0,
             position_deg: 0.0,
             velocity_deg_s: 0.0,
@@ -1183,7 +1223,10 @@ mod tests {
             .lock()
             .expect("lock")
             .iter()
-            .map(|c| (c.setting_key(), c.value))
+            .filter_map(|c| match c.command {
+                TelescopeCommand::Set { key, value } => Some((Some(key), value)),
+                _ => None,
+            })
             .collect();
         // LAT refused; LONG from INDI's 0..360 east to ±180; ELEV as given.
         assert_eq!(set.len(), 2, "{set:?}");
@@ -1202,8 +1245,11 @@ mod tests {
         );
         let last = mount.service().sent.lock().expect("lock").last().cloned();
         let last = last.expect("the RA offset set");
-        assert_eq!(last.setting_key(), Some(SettingKey::RaRateOffset));
-        assert!((last.value - 0.5).abs() < 1e-9);
+        let TelescopeCommand::Set { key, value } = last.command else {
+            panic!("{last:?}")
+        };
+        assert_eq!(key, SettingKey::RaRateOffset);
+        assert!((value - 0.5).abs() < 1e-9);
     }
 
     #[test]

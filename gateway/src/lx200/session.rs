@@ -5,10 +5,10 @@ use std::sync::Mutex;
 
 use torus_control::astro::Utc;
 use torus_protocol::can::{
-    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeRequest,
-    TelescopeState, TrackMode,
+    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeState, TrackMode,
 };
 use torus_protocol::remote::TelescopeCommandMsg;
+use torus_protocol::telescope::TelescopeCommand;
 
 use super::command::{Command, Direction, SlewRate, format_angle, format_clock, format_ra};
 use crate::mount_client::{Epoch, MountClient, Refusal, is_slewing};
@@ -18,7 +18,7 @@ use crate::service::TelescopeService;
 const SETTINGS_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
 
 /// Sidereal rate, ″/s.
-const SIDEREAL_ARCSEC_S: f64 = 15.041_067;
+const SIDEREAL_ARCSEC_S: f64 = torus_protocol::telescope::rate::SIDEREAL;
 
 /// What the server knows beyond one session.
 #[derive(Debug, Clone, Copy)]
@@ -173,10 +173,7 @@ impl Lx200Session {
                 self.target_dec_deg = Some(d);
                 reply("1")
             }
-            Command::Slew => match self
-                .with_target(mount, opts, TelescopeCommandMsg::goto)
-                .await
-            {
+            Command::Slew => match self.with_target(mount, opts, TelescopeCommand::goto).await {
                 Ok(()) => reply("0"),
                 Err(r) => {
                     let (digit, text) = slew_error(&r);
@@ -184,10 +181,7 @@ impl Lx200Session {
                     reply(format!("{digit}{text}#"))
                 }
             },
-            Command::Sync => match self
-                .with_target(mount, opts, TelescopeCommandMsg::sync)
-                .await
-            {
+            Command::Sync => match self.with_target(mount, opts, TelescopeCommand::sync).await {
                 Ok(()) => reply("Coordinates     matched.        #"),
                 Err(r) => {
                     tracing::info!("LX200 sync refused: {r}");
@@ -196,14 +190,17 @@ impl Lx200Session {
             },
             Command::StopAll => {
                 let _ = mount
-                    .ask(TelescopeCommandMsg::new(TelescopeRequest::Stop))
+                    .ask(TelescopeCommandMsg::new(TelescopeCommand::Stop))
                     .await
                     .map_err(|r| tracing::info!("LX200 stop: {r}"));
                 None
             }
             Command::Stop(d) => {
                 let _ = mount
-                    .ask(TelescopeCommandMsg::move_axis(axis_of(d), 0.0))
+                    .ask(TelescopeCommandMsg::new(TelescopeCommand::move_axis(
+                        axis_of(d),
+                        0.0,
+                    )))
                     .await
                     .map_err(|r| tracing::info!("LX200 stop {d:?}: {r}"));
                 None
@@ -216,7 +213,10 @@ impl Lx200Session {
                     -1.0
                 };
                 let _ = mount
-                    .ask(TelescopeCommandMsg::move_axis(axis_of(d), sign * rate))
+                    .ask(TelescopeCommandMsg::new(TelescopeCommand::move_axis(
+                        axis_of(d),
+                        sign * rate,
+                    )))
                     .await
                     .map_err(|r| tracing::info!("LX200 move {d:?}: {r}"));
                 None
@@ -233,7 +233,7 @@ impl Lx200Session {
                     Direction::West => GuideDirection::West,
                 };
                 let _ = mount
-                    .ask(TelescopeCommandMsg::guide(dir, ms))
+                    .ask(TelescopeCommandMsg::new(TelescopeCommand::guide(dir, ms)))
                     .await
                     .map_err(|r| tracing::info!("LX200 guide {d:?}: {r}"));
                 None
@@ -243,10 +243,7 @@ impl Lx200Session {
                 reply(if moving { "\u{7f}#" } else { "#" })
             }
             Command::PierSide => {
-                let side = mount
-                    .status()
-                    .ok()
-                    .and_then(|s| PierSideCode::from_u8(s.pier_side));
+                let side = mount.status().ok().map(|s| s.pier_side);
                 reply(match side {
                     Some(PierSideCode::East) => "E#",
                     Some(PierSideCode::West) => "W#",
@@ -309,11 +306,7 @@ impl Lx200Session {
             Command::GetClockFormat => reply("24#"),
             Command::GetSiteName => reply("Torus#"),
             Command::GetTrackingRate => {
-                let mode = mount
-                    .status()
-                    .ok()
-                    .filter(|s| s.tracking())
-                    .and_then(|s| TrackMode::from_u8(s.track));
+                let mode = mount.status().ok().filter(|s| s.tracking).map(|s| s.track);
                 // Meade's units: 60.0 = solar, sidereal 60.2.
                 reply(match mode {
                     Some(TrackMode::Lunar) => "57.9#",
@@ -345,12 +338,12 @@ impl Lx200Session {
             Command::SetMaxRate => reply("1"),
             Command::Park => {
                 let _ = self
-                    .command(mount, TelescopeRequest::Park)
+                    .command(mount, TelescopeCommand::Park)
                     .await
                     .map_err(|r| tracing::info!("LX200 park: {r}"));
                 None
             }
-            Command::Unpark => ok01(self.command(mount, TelescopeRequest::Unpark).await),
+            Command::Unpark => ok01(self.command(mount, TelescopeCommand::Unpark).await),
             Command::TrackSidereal | Command::TrackLunar | Command::TrackSolar => {
                 let mode = match cmd {
                     Command::TrackLunar => TrackMode::Lunar,
@@ -391,21 +384,21 @@ impl Lx200Session {
         &self,
         mount: &MountClient<S>,
         opts: &Lx200Options,
-        make: fn(f64, f64) -> TelescopeCommandMsg,
+        make: fn(f64, f64) -> TelescopeCommand,
     ) -> Result<(), Refusal> {
         let (ra, dec) = self.target()?;
         let (ra, dec) = mount.to_icrs(opts.epoch, ra, dec)?;
-        mount.ask(make(ra, dec)).await.map(|_| ())
+        mount.ask(make(ra, dec).into()).await.map(|_| ())
     }
 
     /// A command that carries no values (park, unpark).
     async fn command<S: TelescopeService>(
         &self,
         mount: &MountClient<S>,
-        request: TelescopeRequest,
+        command: TelescopeCommand,
     ) -> Result<(), Refusal> {
         mount
-            .ask(TelescopeCommandMsg::new(request))
+            .ask(TelescopeCommandMsg::new(command))
             .await
             .map(|_| ())
     }
@@ -417,14 +410,16 @@ impl Lx200Session {
         mode: TrackMode,
     ) -> Result<(), Refusal> {
         let s = mount.status()?;
-        if s.telescope_state() == Some(TelescopeState::Parked) {
+        if s.state == TelescopeState::Parked {
             return Err(Refusal::Mount {
                 code: RefusalCode::Parked,
                 reason: "parked: unpark first".into(),
             });
         }
         mount
-            .ask(TelescopeCommandMsg::track(mode, 0.0, 0.0))
+            .ask(TelescopeCommandMsg::new(TelescopeCommand::track(
+                mode, 0.0, 0.0,
+            )))
             .await
             .map(|_| ())
     }

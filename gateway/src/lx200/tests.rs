@@ -7,6 +7,9 @@ use torus_protocol::can::{
     GuideDirection, RefusalCode, SettingKey, TelescopeAxis, TelescopeRequest, TelescopeState,
 };
 
+use torus_protocol::remote::TelescopeCommandMsg;
+use torus_protocol::telescope::TelescopeCommand;
+
 use super::command::{Command, Frame, Framer};
 use super::*;
 use crate::mount_client::Epoch;
@@ -94,11 +97,14 @@ async fn slew_sync_and_their_refusals_with_the_meade_digits() {
     assert_eq!(c.send(b":Gr#:Gd#").await, "06:45:09#-16*42:58#");
     assert_eq!(c.send(b":MS#").await, "0");
     let sent = m.sent.lock().expect("lock").last().cloned().expect("goto");
-    assert_eq!(sent.request(), Some(TelescopeRequest::Goto));
-    assert!((sent.ra_h - (6.0 + 45.0 / 60.0 + 9.0 / 3600.0)).abs() < 1e-9);
-    assert!((sent.dec_deg + (16.0 + 42.0 / 60.0 + 58.0 / 3600.0)).abs() < 1e-9);
+    assert_eq!(sent.request(), TelescopeRequest::Goto);
+    let TelescopeCommand::Goto(p) = sent.command else {
+        panic!("{sent:?}")
+    };
+    assert!((p.ra_h - (6.0 + 45.0 / 60.0 + 9.0 / 3600.0)).abs() < 1e-9);
+    assert!((p.dec_deg + (16.0 + 42.0 / 60.0 + 58.0 / 3600.0)).abs() < 1e-9);
     assert_eq!(c.send(b":CM#").await, "Coordinates     matched.        #");
-    assert_eq!(requests(&m).last(), Some(&Some(TelescopeRequest::Sync)));
+    assert_eq!(requests(&m).last(), Some(&TelescopeRequest::Sync));
 
     *m.refuse.lock().expect("lock") = Some((RefusalCode::BelowHorizon, String::new()));
     assert_eq!(c.send(b":MS#").await, "1Object below the horizon#");
@@ -127,24 +133,25 @@ async fn manual_motion_guiding_rates_park_and_tracking() {
     assert_eq!(c.send(b":RS#:Mn#:Qn#:RG#:Mw#:Q#").await, "");
     let sent = m.sent.lock().expect("lock").clone();
     assert_eq!(sent.len(), 4);
-    assert_eq!(sent[0].move_axis_code(), Some(TelescopeAxis::Declination));
-    assert_eq!(sent[0].rate_deg_s, 4.0);
-    assert_eq!(sent[1].rate_deg_s, 0.0);
-    assert_eq!(sent[2].move_axis_code(), Some(TelescopeAxis::Ascension));
+    let mv = |axis, rate| TelescopeCommand::move_axis(axis, rate);
+    assert_eq!(sent[0].command, mv(TelescopeAxis::Declination, 4.0));
+    assert_eq!(sent[1].command, mv(TelescopeAxis::Declination, 0.0));
     // Guide rate 7.52″/s, westwards (−RA), but no slower than the mount moves (7.56″/s).
-    assert_eq!(sent[2].rate_deg_s, -0.0021);
-    assert_eq!(sent[3].request(), Some(TelescopeRequest::Stop));
+    assert_eq!(sent[2].command, mv(TelescopeAxis::Ascension, -0.0021));
+    assert_eq!(sent[3].request(), TelescopeRequest::Stop);
 
     assert_eq!(c.send(b":Mgs1500#").await, "");
     let g = m.sent.lock().expect("lock").last().cloned().expect("guide");
-    assert_eq!(g.guide_direction(), Some(GuideDirection::South));
-    assert_eq!(g.duration_ms, 1500);
+    assert_eq!(
+        g.command,
+        TelescopeCommand::guide(GuideDirection::South, 1500)
+    );
 
     assert_eq!(c.send(b":hP#").await, "");
-    assert_eq!(requests(&m).last(), Some(&Some(TelescopeRequest::Park)));
+    assert_eq!(requests(&m).last(), Some(&TelescopeRequest::Park));
     assert_eq!(c.send(b":hR#").await, "1");
     assert_eq!(c.send(b":Td#:Te#").await, "11");
-    assert_eq!(requests(&m).last(), Some(&Some(TelescopeRequest::Track)));
+    assert_eq!(requests(&m).last(), Some(&TelescopeRequest::Track));
     m.set_state(TelescopeState::Slewing, 1);
     assert_eq!(c.send(b":D#").await, "\u{7f}#");
 }
@@ -155,11 +162,15 @@ async fn site_and_time_with_lx200_signs() {
     let mut c = Client::new(&m, false);
     assert_eq!(c.send(b":St+04*35#:Sg074*04#").await, "11");
     let sent = m.sent.lock().expect("lock").clone();
-    assert_eq!(sent[0].setting_key(), Some(SettingKey::Latitude));
-    assert!((sent[0].value - (4.0 + 35.0 / 60.0)).abs() < 1e-9);
-    assert_eq!(sent[1].setting_key(), Some(SettingKey::Longitude));
+    let set = |c: &TelescopeCommandMsg| match c.command {
+        TelescopeCommand::Set { key, value } => (key, value),
+        _ => panic!("{c:?}"),
+    };
+    assert_eq!(set(&sent[0]).0, SettingKey::Latitude);
+    assert!((set(&sent[0]).1 - (4.0 + 35.0 / 60.0)).abs() < 1e-9);
+    assert_eq!(set(&sent[1]).0, SettingKey::Longitude);
     assert!(
-        (sent[1].value + (74.0 + 4.0 / 60.0)).abs() < 1e-9,
+        (set(&sent[1]).1 + (74.0 + 4.0 / 60.0)).abs() < 1e-9,
         "east-positive"
     );
     // Local 11:00:10 on 12/17/26 at UTC−5 is 10 s after the mount's clock (16:00:00.5
@@ -167,9 +178,10 @@ async fn site_and_time_with_lx200_signs() {
     assert_eq!(c.send(b":SG+05#:SL11:00:10#").await, "11");
     let r = c.send(b":SC12/17/26#").await;
     assert!(r.starts_with('1') && r.matches('#').count() == 2, "{r}");
-    let set = m.sent.lock().expect("lock").last().cloned().expect("set");
-    assert_eq!(set.setting_key(), Some(SettingKey::UtcOffset));
-    assert!((set.value - 9.5).abs() < 0.5, "{}", set.value);
+    let last = m.sent.lock().expect("lock").last().cloned().expect("set");
+    let (key, value) = set(&last);
+    assert_eq!(key, SettingKey::UtcOffset);
+    assert!((value - 9.5).abs() < 0.5, "{value}");
     // A date far off is refused, not applied.
     let before = requests(&m).len();
     assert_eq!(c.send(b":SL19:00:00#:SC01/01/20#").await, "10");
@@ -203,7 +215,10 @@ async fn jnow_clients_get_and_give_apparent_places() {
     // A JNow target goes to the mount as ICRS: the same shift back.
     assert_eq!(c.send(b":Sr05:31:24#:Sd-05*00:00#:MS#").await, "110");
     let sent = m.sent.lock().expect("lock").last().cloned().expect("goto");
-    let back_s = (5.0 + 31.0 / 60.0 + 24.0 / 3600.0 - sent.ra_h) * 3600.0;
+    let TelescopeCommand::Goto(p) = sent.command else {
+        panic!("{sent:?}")
+    };
+    let back_s = (5.0 + 31.0 / 60.0 + 24.0 / 3600.0 - p.ra_h) * 3600.0;
     assert!((back_s - shift_s).abs() < 2.0, "{back_s} vs {shift_s}");
     let _ = Command::Ack;
 }

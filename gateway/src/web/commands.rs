@@ -9,8 +9,9 @@ use std::future::Future;
 
 use serde::{Deserialize, Serialize};
 use torus_bridge::{CommandLink, LinkOptions};
-use torus_protocol::can::{MountCommandKind, RefusalCode, TelescopeRequest, TrackMode};
+use torus_protocol::can::{MountCommandKind, RefusalCode, TrackMode};
 use torus_protocol::remote::{RemoteCommand, TelescopeCommandMsg};
+use torus_protocol::telescope::{Equatorial, TelescopeCommand};
 
 /// What the page's controls send.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -27,22 +28,15 @@ pub enum PageCommand {
         ra_h: f64,
         dec_deg: f64,
     },
+    /// A mode by its label (`TrackMode::label`: sidereal, lunar, solar, king, off); custom
+    /// rates are not the page's.
     Track {
-        mode: PageTrack,
+        mode: String,
     },
     /// The emergency stop: both axes' controllers e-stop at once.
     Estop {},
     /// Clear both axes' latched faults (after an e-stop, once the cause is gone).
     Clear {},
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PageTrack {
-    Off,
-    Sidereal,
-    Lunar,
-    Solar,
 }
 
 /// How a command reaches the mount.
@@ -58,37 +52,44 @@ impl PageCommand {
     /// Parse and check a command's JSON.
     pub fn parse(body: &[u8]) -> Result<Self, String> {
         let c: Self = serde_json::from_slice(body).map_err(|e| format!("bad command: {e}"))?;
-        if let Self::Goto { ra_h, dec_deg } = c {
-            if !(ra_h.is_finite() && (0.0..24.0).contains(&ra_h)) {
-                return Err(format!("ra_h {ra_h}: must be 0 ≤ ra_h < 24 (hours)"));
+        match &c {
+            Self::Goto { ra_h, dec_deg } => {
+                Equatorial::new(*ra_h, *dec_deg)?;
             }
-            if !(dec_deg.is_finite() && (-90.0..=90.0).contains(&dec_deg)) {
-                return Err(format!("dec_deg {dec_deg}: must be -90 ≤ dec_deg ≤ 90"));
-            }
+            Self::Track { mode } => match TrackMode::from_label(mode) {
+                Some(TrackMode::Custom) | None => {
+                    let menu: Vec<&str> = TrackMode::ALL
+                        .iter()
+                        .filter(|m| **m != TrackMode::Custom)
+                        .map(|m| m.label())
+                        .collect();
+                    return Err(format!(
+                        "track mode {mode:?}: one of {} (custom rates are not the page's)",
+                        menu.join(", ")
+                    ));
+                }
+                Some(_) => {}
+            },
+            _ => {}
         }
         Ok(c)
     }
 
     /// What goes on the wire.
     pub fn outgoing(&self) -> Outgoing {
-        let telescope = |r: TelescopeRequest| Outgoing::Telescope(TelescopeCommandMsg::new(r));
+        let telescope = |c: TelescopeCommand| Outgoing::Telescope(TelescopeCommandMsg::new(c));
         match *self {
-            Self::Unpark {} => telescope(TelescopeRequest::Unpark),
-            Self::Park {} => telescope(TelescopeRequest::Park),
-            Self::Stop {} => telescope(TelescopeRequest::Stop),
-            Self::Goto { ra_h, dec_deg } => {
-                Outgoing::Telescope(TelescopeCommandMsg::goto(ra_h, dec_deg))
-            }
-            Self::Track { mode } => Outgoing::Telescope(TelescopeCommandMsg::track(
-                match mode {
-                    PageTrack::Off => TrackMode::Off,
-                    PageTrack::Sidereal => TrackMode::Sidereal,
-                    PageTrack::Lunar => TrackMode::Lunar,
-                    PageTrack::Solar => TrackMode::Solar,
-                },
-                0.0,
-                0.0,
+            Self::Unpark {} => telescope(TelescopeCommand::Unpark),
+            Self::Park {} => telescope(TelescopeCommand::Park),
+            Self::Stop {} => telescope(TelescopeCommand::Stop),
+            Self::Goto { ra_h, dec_deg } => Outgoing::Telescope(TelescopeCommandMsg::new(
+                TelescopeCommand::goto(ra_h, dec_deg),
             )),
+            Self::Track { ref mode } => {
+                // `parse` let only a known mode through.
+                let mode = TrackMode::from_label(mode).unwrap_or(TrackMode::Sidereal);
+                telescope(TelescopeCommand::track_at(mode))
+            }
             Self::Estop {} => Outgoing::Mount(RemoteCommand::EStop),
             Self::Clear {} => Outgoing::Mount(RemoteCommand::Mount(MountCommandKind::ClearFaults)),
         }
@@ -161,7 +162,7 @@ impl Commander for ZenohCommander {
     async fn send(&self, link: &CommandLink, out: Outgoing) -> Verdict {
         match out {
             Outgoing::Telescope(m) => match link.request(&m).await {
-                Ok(r) if r.refusal == RefusalCode::None as u8 => Verdict {
+                Ok(r) if r.refusal == RefusalCode::None => Verdict {
                     verdict: "accepted",
                     reason: String::new(),
                 },
@@ -199,11 +200,15 @@ mod tests {
         );
         assert_eq!(
             goto.outgoing(),
-            Outgoing::Telescope(TelescopeCommandMsg::goto(5.5, -22.25))
+            Outgoing::Telescope(TelescopeCommandMsg::new(TelescopeCommand::goto(
+                5.5, -22.25
+            )))
         );
         let track = PageCommand::parse(br#"{"command":"track","mode":"lunar"}"#).expect("track");
         match track.outgoing() {
-            Outgoing::Telescope(m) => assert_eq!(m.track_mode(), Some(TrackMode::Lunar)),
+            Outgoing::Telescope(m) => {
+                assert_eq!(m.command, TelescopeCommand::track_at(TrackMode::Lunar))
+            }
             o => panic!("{o:?}"),
         }
         assert_eq!(
@@ -211,8 +216,14 @@ mod tests {
             Ok(Outgoing::Mount(RemoteCommand::EStop))
         );
         for (body, says) in [
-            (&br#"{"command":"goto","ra_h":24,"dec_deg":0}"#[..], "ra_h"),
-            (br#"{"command":"goto","ra_h":1,"dec_deg":91}"#, "dec_deg"),
+            (
+                &br#"{"command":"goto","ra_h":24,"dec_deg":0}"#[..],
+                "right ascension",
+            ),
+            (
+                br#"{"command":"goto","ra_h":1,"dec_deg":91}"#,
+                "declination",
+            ),
             (br#"{"command":"goto","ra_h":1}"#, "dec_deg"),
             (
                 br#"{"command":"goto","ra_h":"1","dec_deg":0}"#,
@@ -220,7 +231,8 @@ mod tests {
             ),
             (br#"{"command":"park","now":true}"#, "unknown field"),
             (br#"{"command":"selfdestruct"}"#, "unknown variant"),
-            (br#"{"command":"track","mode":"custom"}"#, "unknown variant"),
+            (br#"{"command":"track","mode":"custom"}"#, "not the page's"),
+            (br#"{"command":"track","mode":"warp"}"#, "one of off, sidereal"),
             (br#"{}"#, "command"),
             (b"\xff\xfe", "bad command"),
             (b"", "bad command"),

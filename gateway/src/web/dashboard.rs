@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 
 use serde::Serialize;
 use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
-use torus_protocol::can::{AxisState, PierSideCode, SetpointMode, TelescopeState, TrackMode};
+use torus_protocol::can::{AxisState, PierSideCode, RefusalCode, SetpointMode, TrackMode};
 use torus_protocol::remote::{AxisStateMsg, TelescopeStatusMsg};
 
 use crate::mount_client::is_slewing;
@@ -171,7 +171,7 @@ impl Dashboard {
         };
         let position = f64::from(m.position_deg);
         a.rate.push(m.time_s, position);
-        let in_position = SetpointMode::from_u8(m.mode) == Some(SetpointMode::Position);
+        let in_position = Some(m.mode) == Some(SetpointMode::Position);
         let setpoint = in_position.then_some(f64::from(m.setpoint));
         let p = &mut a.pending;
         p.t.push(m.time_s);
@@ -195,14 +195,14 @@ impl Dashboard {
 
     /// The telescope's status; a new refusal reason joins the list.
     pub fn on_status(&mut self, s: &TelescopeStatusMsg) {
-        if s.refusal != 0 && !s.reason.is_empty() && s.reason != self.last_reason {
+        if s.refusal != RefusalCode::None && !s.reason.is_empty() && s.reason != self.last_reason {
             self.refusals.push_front(RefusalFrame {
                 utc_unix_s: s.utc_unix_s,
                 reason: s.reason.clone(),
             });
             self.refusals.truncate(REFUSALS_KEPT);
         }
-        if s.refusal != 0 {
+        if s.refusal != RefusalCode::None {
             self.last_reason.clone_from(&s.reason);
         } else {
             self.last_reason.clear();
@@ -286,12 +286,8 @@ impl Dashboard {
             let m = a.latest.as_ref();
             AxisFrame {
                 name: ["RA", "Dec"][i],
-                state: m
-                    .and_then(|m| AxisState::from_u8(m.state))
-                    .map_or("unknown", AxisState::name),
-                mode: m
-                    .and_then(|m| SetpointMode::from_u8(m.mode))
-                    .map_or("unknown", SetpointMode::name),
+                state: m.map(|m| m.state).map_or("unknown", AxisState::name),
+                mode: m.map(|m| m.mode).map_or("unknown", SetpointMode::name),
                 faults: m.map(AxisStateMsg::fault_words).unwrap_or_default(),
                 position_deg: m.map(|m| f64::from(m.position_deg)),
                 rate_deg_s: a.rate.rate(),
@@ -328,29 +324,28 @@ pub fn alt_az(ra_h: f64, dec_deg: f64, lst_h: f64, latitude_deg: f64) -> [f64; 2
 }
 
 fn telescope_frame(s: &TelescopeStatusMsg, latitude_deg: Option<f64>) -> TelescopeFrame {
-    let has_position = s.has_position != 0;
-    let has_target = s.has_target != 0;
     TelescopeFrame {
-        state: s.telescope_state().map_or("unknown", TelescopeState::name),
+        state: s.state.name(),
         slewing: is_slewing(s),
-        tracking: s.tracking(),
-        track_mode: TrackMode::from_u8(s.track).map_or("unknown", TrackMode::name),
-        pier_side: match PierSideCode::from_u8(s.pier_side) {
+        tracking: s.tracking,
+        track_mode: Some(s.track).map_or("unknown", TrackMode::name),
+        pier_side: match Some(s.pier_side) {
             Some(PierSideCode::East) => "east",
             Some(PierSideCode::West) => "west",
             _ => "unknown",
         },
-        ra_h: has_position.then_some(s.ra_h),
-        dec_deg: has_position.then_some(s.dec_deg),
+        ra_h: s.position.map(|p| p.ra_h),
+        dec_deg: s.position.map(|p| p.dec_deg),
         alt_deg: s.alt_deg,
         az_deg: s.az_deg,
         lst_h: s.lst_h,
         utc_unix_s: s.utc_unix_s,
-        target: has_target.then_some([s.target_ra_h, s.target_dec_deg]),
-        target_alt_az: latitude_deg
-            .filter(|_| has_target)
-            .map(|lat| alt_az(s.target_ra_h, s.target_dec_deg, s.lst_h, lat)),
-        time_to_target_s: (has_target && s.time_to_target_s > 0.0)
+        target: s.target.map(|t| [t.ra_h, t.dec_deg]),
+        target_alt_az: s
+            .target
+            .zip(latitude_deg)
+            .map(|(t, lat)| alt_az(t.ra_h, t.dec_deg, s.lst_h, lat)),
+        time_to_target_s: (s.target.is_some() && s.time_to_target_s > 0.0)
             .then_some(f64::from(s.time_to_target_s)),
         following_error_arcsec: f64::from(s.following_error_arcsec),
     }
@@ -359,6 +354,7 @@ fn telescope_frame(s: &TelescopeStatusMsg, latitude_deg: Option<f64>) -> Telesco
 #[cfg(test)]
 mod tests {
     use super::*;
+    use torus_protocol::can::TelescopeState;
 
     #[test]
     fn the_working_area_is_read_checked_from_the_config_document() {
@@ -384,8 +380,8 @@ mod tests {
             version: VERSION,
             axis,
             time_s: t,
-            mode: mode as u8,
-            state: AxisState::Running as u8,
+            mode,
+            state: AxisState::Running,
             setpoint,
             position_deg: position,
             velocity_deg_s: 0.0,
@@ -461,18 +457,18 @@ mod tests {
     fn faults_refusals_nodes_and_bus_load_are_shown() {
         let mut d = Dashboard::new();
         let mut m = axis(1, 0.0, SetpointMode::Stop, 0.0, 0.0);
-        m.state = AxisState::Fault as u8;
+        m.state = AxisState::Fault;
         m.faults = FaultCode::EncoderTimeout.bit();
         d.on_axis(&m);
         let mut s = status(TelescopeState::Parked, 0);
-        s.refusal = 3;
+        s.refusal = RefusalCode::AxisRange;
         s.reason = "parked: unpark first".into();
         d.on_status(&s);
         d.on_status(&s);
-        s.refusal = 0;
+        s.refusal = RefusalCode::None;
         s.reason.clear();
         d.on_status(&s);
-        s.refusal = 3;
+        s.refusal = RefusalCode::AxisRange;
         s.reason = "parked: unpark first".into();
         d.on_status(&s);
         let doc = |rx: u64, tx: u64| {

@@ -25,6 +25,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
+use torus_protocol::telescope::TrackMode;
 
 use http_body_util::{BodyExt, Full, Limited, combinators::BoxBody};
 use hyper::body::{Bytes, Frame, Incoming};
@@ -432,6 +433,17 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
                 StatusCode::OK,
                 "application/json",
                 self.latest.borrow().clone(),
+            ),
+            // The tracking menu, from the vocabulary (every mode a person picks, then off).
+            "/api/track-modes" => json(
+                StatusCode::OK,
+                &serde_json::json!(
+                    TrackMode::rates()
+                        .filter(|m| *m != TrackMode::Custom)
+                        .chain([TrackMode::Off])
+                        .map(TrackMode::label)
+                        .collect::<Vec<_>>()
+                ),
             ),
             "/api/working-area" => full(
                 StatusCode::OK,

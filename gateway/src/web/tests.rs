@@ -6,6 +6,7 @@ use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use torus_protocol::can::TelescopeState;
+use torus_protocol::telescope::TelescopeCommand;
 
 use super::auth::{self, Accounts};
 use super::commands::{Commander, Outgoing, Verdict};
@@ -264,7 +265,9 @@ async fn operators_command_observers_and_forgers_are_refused() {
         commander.sent.lock().expect("lock").as_slice(),
         [(
             "operator".to_string(),
-            Outgoing::Telescope(torus_protocol::remote::TelescopeCommandMsg::goto(5.5, 20.0))
+            Outgoing::Telescope(torus_protocol::remote::TelescopeCommandMsg::new(
+                TelescopeCommand::goto(5.5, 20.0)
+            ))
         )]
     );
     // Forged: without the token, with another, from another site's page; a bad command.
@@ -303,7 +306,10 @@ async fn operators_command_observers_and_forgers_are_refused() {
         r#"{"command":"goto","ra_h":25,"dec_deg":0}"#,
     )
     .await;
-    assert!(r.starts_with("HTTP/1.1 400") && r.contains("ra_h"), "{r}");
+    assert!(
+        r.starts_with("HTTP/1.1 400") && r.contains("right ascension 25 h"),
+        "{r}"
+    );
     let huge = format!(r#"{{"command":"stop","pad":"{}"}}"#, "x".repeat(10_000));
     let r = command(addr, &same_site, &huge).await;
     assert!(r.starts_with("HTTP/1.1 413"), "{r:.300}");

@@ -23,6 +23,8 @@ use torus_protocol::can::{
     AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, SettingKey,
     TelescopeState, TrackMode,
 };
+pub use torus_protocol::telescope::TelescopeCommand;
+use torus_protocol::telescope::rate;
 
 use crate::node::BusCounters;
 
@@ -69,9 +71,9 @@ pub struct MountSetup {
 
 /// The slowest manual motion, deg/s: half sidereal (the slowest hand-paddle rate; the
 /// fastest is the slew velocity).
-pub const MOVE_RATE_MIN_DEG_S: f64 = astro::rates::SIDEREAL / 2.0 / 3600.0;
+pub const MOVE_RATE_MIN_DEG_S: f64 = rate::SIDEREAL / 2.0 / 3600.0;
 /// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
-pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * astro::rates::SIDEREAL;
+pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * rate::SIDEREAL;
 /// The longest guide pulse accepted, ms.
 pub const MAX_GUIDE_MS: u32 = 60_000;
 /// Manual motion looks this far ahead of the axis (beyond its stopping distance) for the edge
@@ -92,51 +94,6 @@ const RESIDUAL_TAU_S: f64 = 1.0;
 const MAX_SYNC_DEG: f64 = 5.0;
 /// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
 const SETTLE_CYCLES: u32 = 100;
-
-/// A telescope command, decoded.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum TelescopeCommand {
-    Goto(Star),
-    Track {
-        mode: TrackMode,
-        ra_rate: f64,
-        dec_rate: f64,
-    },
-    Stop,
-    Park,
-    Unpark,
-    /// The tube points at this catalogue place now: a pointing observation.
-    Sync(Star),
-    /// Forget the pointing model and its observations.
-    ClearModel,
-    /// A guide pulse of `ms` at the guide rate (while tracking).
-    Guide {
-        direction: GuideDirection,
-        ms: u32,
-    },
-    /// Move an axis (0 ascension, 1 declination) at this rate, deg/s, positive = RA or Dec
-    /// increasing, on top of tracking; 0 stops it.
-    Move {
-        axis: usize,
-        rate_deg_s: f64,
-    },
-    /// Slew to an altitude and azimuth (deg, azimuth north through east) and stay there.
-    GotoAltAz {
-        alt_deg: f64,
-        az_deg: f64,
-    },
-    /// The current pose becomes the park position.
-    SetPark,
-    /// Slew to the home pose (where the encoders counted from at power-up) and stop.
-    Home,
-    /// Change a run-time setting.
-    Set {
-        key: SettingKey,
-        value: f64,
-    },
-    /// Which pier side a GOTO to this place now would use (nothing moves).
-    Destination(Star),
-}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Target {
@@ -279,22 +236,14 @@ pub struct MountCoordinator {
 /// against the stars; where it is `dt` seconds on.
 fn drift(star: &Star, ra_rate: f64, dec_rate: f64, dt: f64) -> Star {
     Star {
-        ra_h: (star.ra_h + (astro::rates::SIDEREAL - ra_rate) * dt / 15.0 / 3600.0)
-            .rem_euclid(24.0),
+        ra_h: (star.ra_h + (rate::SIDEREAL - ra_rate) * dt / 15.0 / 3600.0).rem_euclid(24.0),
         dec_deg: (star.dec_deg + dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
         ..*star
     }
 }
 
 fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
-    match mode {
-        TrackMode::Off => 0.0,
-        TrackMode::Sidereal => astro::rates::SIDEREAL,
-        TrackMode::Lunar => astro::rates::LUNAR,
-        TrackMode::Solar => astro::rates::SOLAR,
-        TrackMode::Custom => custom,
-        TrackMode::King => astro::rates::KING,
-    }
+    mode.ra_rate_arcsec_s().unwrap_or(custom)
 }
 
 impl MountCoordinator {
@@ -317,9 +266,9 @@ impl MountCoordinator {
             activity,
             target: None,
             track: TrackMode::Sidereal,
-            ra_rate: astro::rates::SIDEREAL,
+            ra_rate: rate::SIDEREAL,
             dec_rate: 0.0,
-            custom: (astro::rates::SIDEREAL, 0.0),
+            custom: (rate::SIDEREAL, 0.0),
             offsets: [0.0; 2],
             utc_offset_s,
             settings_changed: false,
@@ -847,7 +796,7 @@ impl MountCoordinator {
         self.reason.clear();
         self.answer_side = None;
         match cmd {
-            TelescopeCommand::Sync(star) => self.sync(t, star)?,
+            TelescopeCommand::Sync(p) => self.sync(t, Star::at(p.ra_h, p.dec_deg))?,
             TelescopeCommand::ClearModel => {
                 self.setup.pointing = PointingModel::default();
                 self.pointing_changed = true;
@@ -880,16 +829,20 @@ impl MountCoordinator {
             }
             TelescopeCommand::SetPark => self.set_park()?,
             TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
-            TelescopeCommand::Destination(star) => {
-                let side = self.destination(t, &star)?;
+            TelescopeCommand::Destination(p) => {
+                let side = self.destination(t, &Star::at(p.ra_h, p.dec_deg))?;
                 self.answer_side = Some(side);
             }
-            TelescopeCommand::Guide { direction, ms } => self.guide(t, direction, ms)?,
-            TelescopeCommand::Move { axis, rate_deg_s } => self.move_axis(axis, rate_deg_s)?,
-            TelescopeCommand::GotoAltAz { alt_deg, az_deg } => {
-                self.goto_altaz(t, alt_deg, az_deg)?
+            TelescopeCommand::Guide {
+                direction,
+                duration_ms,
+            } => self.guide(t, direction, duration_ms)?,
+            TelescopeCommand::Move { axis, rate_deg_s } => {
+                self.move_axis(axis as usize, rate_deg_s)?
             }
-            TelescopeCommand::Goto(star) => {
+            TelescopeCommand::GotoAltAz(h) => self.goto_altaz(t, h.alt_deg, h.az_deg)?,
+            TelescopeCommand::Goto(p) => {
+                let star = Star::at(p.ra_h, p.dec_deg);
                 self.may_point_at(&star)?;
                 let previous = (self.target, self.pulses, self.guided, self.moves);
                 self.clear_motion();
@@ -916,8 +869,8 @@ impl MountCoordinator {
             }
             TelescopeCommand::Track {
                 mode,
-                ra_rate,
-                dec_rate,
+                ra_rate_arcsec_s: ra_rate,
+                dec_rate_arcsec_s: dec_rate,
             } => {
                 if !(ra_rate.is_finite() && dec_rate.is_finite()) {
                     return self.refuse(
@@ -1211,7 +1164,7 @@ impl MountCoordinator {
             SettingKey::Elevation => (-500.0, 9000.0),
             SettingKey::UtcOffset => (-MAX_UTC_OFFSET_S, MAX_UTC_OFFSET_S),
             SettingKey::GuideRateRa | SettingKey::GuideRateDec => {
-                (f64::MIN_POSITIVE, 4.0 * astro::rates::SIDEREAL)
+                (f64::MIN_POSITIVE, 4.0 * rate::SIDEREAL)
             }
             SettingKey::RaRateOffset | SettingKey::DecRateOffset => (-100.0, 100.0),
             SettingKey::ParkRa | SettingKey::ParkDec => {

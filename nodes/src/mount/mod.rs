@@ -16,13 +16,12 @@ pub use coordinator::{
     MountCoordinator, MountReport, MountSetup, Pointing, TelescopeCommand,
 };
 
-use torus_control::astro::{Star, Utc};
+use torus_control::astro::Utc;
 use torus_control::mount::PierSide;
 use torus_control::pointing::Term;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    ModelTerm, NodeRole, NodeState, PierSideCode, SettingKey, TelescopeCommandKind,
-    TelescopeRequest,
+    ModelTerm, NodeRole, NodeState, PierSideCode, SettingKey, TelescopeRequest,
 };
 
 fn side_code(side: Option<PierSide>) -> PierSideCode {
@@ -227,7 +226,8 @@ impl MountCore {
     }
 
     /// Carry out a telescope command and answer it (the verdict, in the order received).
-    fn command(&mut self, cmd: TelescopeCommand, request: TelescopeRequest, out: &mut Effects) {
+    fn command(&mut self, cmd: TelescopeCommand, out: &mut Effects) {
+        let request = cmd.request();
         let _ = self.c.command(self.t, cmd);
         if let Some(m) = self.c.take_changed_pointing()
             && let Some(tx) = &self.persist
@@ -346,109 +346,13 @@ impl NodeCore for MountCore {
             Message::Setpoint { node, .. } if self.axis_of(node).is_some() => {
                 self.c.direct_setpoint()
             }
-            Message::TelescopeGoto {
-                node,
-                ra_h,
-                dec_deg,
-            } if node == id => {
-                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
-                self.command(TelescopeCommand::Goto(star), TelescopeRequest::Goto, out);
-                self.send_target(out);
-                true
-            }
-            Message::TelescopeTrack {
-                node,
-                mode,
-                ra_rate_arcsec_s,
-                dec_rate_arcsec_s,
-            } if node == id => {
-                let cmd = TelescopeCommand::Track {
-                    mode,
-                    ra_rate: f64::from(ra_rate_arcsec_s),
-                    dec_rate: f64::from(dec_rate_arcsec_s),
-                };
-                self.command(cmd, TelescopeRequest::Track, out);
-                true
-            }
-            Message::TelescopeCommand { node, command } if node == id => {
-                let (cmd, request) = match command {
-                    TelescopeCommandKind::Stop => (TelescopeCommand::Stop, TelescopeRequest::Stop),
-                    TelescopeCommandKind::Park => (TelescopeCommand::Park, TelescopeRequest::Park),
-                    TelescopeCommandKind::Unpark => {
-                        (TelescopeCommand::Unpark, TelescopeRequest::Unpark)
-                    }
-                    TelescopeCommandKind::ClearModel => {
-                        (TelescopeCommand::ClearModel, TelescopeRequest::ClearModel)
-                    }
-                    TelescopeCommandKind::SetPark => {
-                        (TelescopeCommand::SetPark, TelescopeRequest::SetPark)
-                    }
-                    TelescopeCommandKind::Home => (TelescopeCommand::Home, TelescopeRequest::Home),
-                };
-                self.command(cmd, request, out);
-                true
-            }
-            Message::TelescopeSync {
-                node,
-                ra_h,
-                dec_deg,
-            } if node == id => {
-                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
-                self.command(TelescopeCommand::Sync(star), TelescopeRequest::Sync, out);
-                true
-            }
-            Message::TelescopeGuide {
-                node,
-                direction,
-                duration_ms,
-            } if node == id => {
-                let cmd = TelescopeCommand::Guide {
-                    direction,
-                    ms: u32::from(duration_ms),
-                };
-                self.command(cmd, TelescopeRequest::Guide, out);
-                true
-            }
-            Message::TelescopeMove {
-                node,
-                axis,
-                rate_deg_s,
-            } if node == id => {
-                let cmd = TelescopeCommand::Move {
-                    axis: axis as usize,
-                    rate_deg_s: f64::from(rate_deg_s),
-                };
-                self.command(cmd, TelescopeRequest::Move, out);
-                true
-            }
-            Message::TelescopeGotoAltAz {
-                node,
-                alt_deg,
-                az_deg,
-            } if node == id => {
-                let cmd = TelescopeCommand::GotoAltAz {
-                    alt_deg: f64::from(alt_deg),
-                    az_deg: f64::from(az_deg),
-                };
-                self.command(cmd, TelescopeRequest::GotoAltAz, out);
-                true
-            }
-            Message::TelescopeDestination {
-                node,
-                ra_h,
-                dec_deg,
-            } if node == id => {
-                let star = Star::at(f64::from(ra_h), f64::from(dec_deg));
-                let cmd = TelescopeCommand::Destination(star);
-                self.command(cmd, TelescopeRequest::Destination, out);
-                true
-            }
-            Message::TelescopeSet { node, key, value } if node == id => {
-                let cmd = TelescopeCommand::Set {
-                    key,
-                    value: f64::from(value),
-                };
-                self.command(cmd, TelescopeRequest::Set, out);
+            _ if let Some((node, cmd)) = TelescopeCommand::from_can(&msg)
+                && node == id =>
+            {
+                self.command(cmd, out);
+                if matches!(cmd, TelescopeCommand::Goto(_)) {
+                    self.send_target(out);
+                }
                 true
             }
             Message::EStop { .. } => {
@@ -496,5 +400,22 @@ impl NodeCore for MountCore {
             state: Some(self.c.state() as u8),
             ..self.c.report
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use torus_control::astro::rates;
+    use torus_protocol::telescope::{TrackMode, rate};
+
+    /// The vocabulary's tracking rates are the astronomy's.
+    #[test]
+    fn track_mode_rates_are_the_astronomy_rates() {
+        let of = |m: TrackMode| m.ra_rate_arcsec_s();
+        assert_eq!(of(TrackMode::Sidereal), Some(rates::SIDEREAL));
+        assert_eq!(of(TrackMode::Lunar), Some(rates::LUNAR));
+        assert_eq!(of(TrackMode::Solar), Some(rates::SOLAR));
+        assert_eq!(of(TrackMode::King), Some(rates::KING));
+        assert_eq!(rate::SIDEREAL, rates::SIDEREAL);
     }
 }

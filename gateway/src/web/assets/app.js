@@ -235,6 +235,10 @@ function wireControls() {
     b.addEventListener("click", () => command({ command: b.dataset.command }));
   }
   $("track-set").addEventListener("click", () => command({ command: "track", mode: $("track-mode").value }));
+  // The tracking menu is the mount's vocabulary: every mode it tracks at, then off.
+  fetch("/api/track-modes").then((r) => r.json()).then((modes) => {
+    $("track-mode").replaceChildren(...modes.map((m) => Object.assign(document.createElement("option"), { textContent: m })));
+  }).catch(() => {});
   $("goto-form").addEventListener("submit", (e) => {
     e.preventDefault();
     const ra = sexagesimal($("goto-ra").value), dec = sexagesimal($("goto-dec").value);
