@@ -370,58 +370,39 @@ impl BridgeCore {
                 }
             }
             Message::TelescopeReply {
-                node,
                 request,
                 refusal,
                 pier_side,
-            } if node == ids.mount => {
+            } => {
                 self.reply_side = pier_side;
                 self.on_reply(request, refusal, out);
             }
             Message::TelescopeModelTerm {
-                node,
                 term,
                 observations,
                 value_arcsec,
                 sigma_arcsec,
-            } if node == ids.mount => {
+            } => {
                 self.model[term as usize] = Some((value_arcsec, sigma_arcsec));
                 self.model_observations = observations;
             }
-            Message::TelescopeTarget {
-                node,
-                ra_h,
-                dec_deg,
-            } if node == ids.mount => self.target = Some((ra_h, dec_deg)),
+            Message::TelescopeTarget { ra_h, dec_deg } => self.target = Some((ra_h, dec_deg)),
             Message::TelescopeMotion {
-                node,
                 guiding,
                 moving,
                 flags,
                 ..
-            } if node == ids.mount => self.motion = (guiding, moving, flags),
-            Message::TelescopePosition {
-                node,
-                ra_h,
-                dec_deg,
-            } if node == ids.mount => {
+            } => self.motion = (guiding, moving, flags),
+            Message::TelescopePosition { ra_h, dec_deg } => {
                 self.position = Some(((ra_h.into(), dec_deg.into()), now));
             }
-            Message::TelescopeHorizontal {
-                node,
-                alt_deg,
-                az_deg,
-            } if node == ids.mount => {
+            Message::TelescopeHorizontal { alt_deg, az_deg } => {
                 self.horizontal = Some(((alt_deg.into(), az_deg.into()), now));
             }
-            Message::TelescopeClock {
-                node,
-                utc_s,
-                utc_us,
-            } if node == ids.mount => {
+            Message::TelescopeClock { utc_s, utc_us } => {
                 self.clock = Some(f64::from(utc_s) + f64::from(utc_us) * 1e-6);
             }
-            Message::TelescopeSetting { node, key, value } if node == ids.mount => {
+            Message::TelescopeSetting { key, value } => {
                 let (k, v) = (key as usize, f64::from(value));
                 let changed = self.settings[k] != Some(v);
                 self.settings[k] = Some(v);
@@ -430,14 +411,13 @@ impl BridgeCore {
                 }
             }
             Message::TelescopeStatus {
-                node,
                 state,
                 pier_side,
                 track,
                 refusal,
                 time_to_target_s,
                 following_error_arcsec,
-            } if node == ids.mount => {
+            } => {
                 self.mount_state = Some(state);
                 let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
                 if let Some(t) = &self.cfg.telescope {
@@ -793,7 +773,7 @@ impl BridgeCore {
             }
         };
         let request = m.request();
-        let msg = m.command.to_can(self.cfg.ids.mount);
+        let msg = m.command.to_can();
         // f32 on the wire: an RA just below 24 h may round up to 24.
         if msg.encode().is_err() {
             let reason = format!("{msg:?} does not fit the CAN frame");
@@ -910,9 +890,7 @@ mod tests {
             area: paper::working_area(),
             site: paper::site(),
         });
-        let node = NodeIds::default().mount;
         let status = Message::TelescopeStatus {
-            node,
             state: TelescopeState::Tracking,
             pier_side: torus_protocol::can::PierSideCode::West,
             track: TrackMode::Sidereal,
@@ -924,7 +902,6 @@ mod tests {
         let mut out = vec![];
         for m in [
             Message::TelescopeMotion {
-                node,
                 guiding: 0,
                 moving: 0,
                 guide_left_ra_ms: 0,
@@ -932,17 +909,14 @@ mod tests {
                 flags: 1,
             },
             Message::TelescopeClock {
-                node,
                 utc_s: utc.unix_seconds().floor() as u32,
                 utc_us: 250_000,
             },
             Message::TelescopePosition {
-                node,
                 ra_h: 5.9195,
                 dec_deg: 7.4071,
             },
             Message::TelescopeHorizontal {
-                node,
                 alt_deg: 40.5,
                 az_deg: 80.25,
             },
@@ -984,7 +958,6 @@ mod tests {
         let mut c = core();
         let mut out = vec![];
         let status = |state| Message::TelescopeStatus {
-            node: NodeIds::default().mount,
             state,
             pier_side: torus_protocol::can::PierSideCode::Unknown,
             track: TrackMode::Sidereal,
@@ -1097,12 +1070,8 @@ mod tests {
             &TelescopeCommandMsg::new(TelescopeCommand::goto(5.9, 7.4)).encode(),
             &mut out,
         );
-        assert!(matches!(
-            sent(&out)[..],
-            [Message::TelescopeGoto { node: 10, .. }]
-        ));
+        assert!(matches!(sent(&out)[..], [Message::TelescopeGoto { .. }]));
         let refused = Message::TelescopeReply {
-            node: 10,
             request: TelescopeRequest::Goto,
             refusal: RefusalCode::BelowHorizon,
             pier_side: PierSideCode::Unknown,

@@ -539,7 +539,7 @@ impl NodeCore for AxisController {
             Message::MountCommand { command, axes } if axes.contains(self.node.axis) => {
                 self.on_mount_command(command)
             }
-            Message::TelescopeStatus { node, state, .. } if node == self.node.mount => {
+            Message::TelescopeStatus { state, .. } => {
                 self.mount_parked = state == TelescopeState::Parked;
             }
             _ => {}
@@ -780,7 +780,6 @@ mod tests {
 
     fn mount_status(state: TelescopeState) -> Message {
         Message::TelescopeStatus {
-            node: 10,
             state,
             pier_side: torus_protocol::can::PierSideCode::Unknown,
             track: torus_protocol::can::TrackMode::Sidereal,
@@ -805,14 +804,6 @@ mod tests {
         on(&mut c, 0.0, mount_status(TelescopeState::Stopped));
         on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
         assert_eq!(c.state, AxisState::Running);
-        // Another node's status is not the mount's.
-        let mut other = mount_status(TelescopeState::Parked);
-        if let Message::TelescopeStatus { node, .. } = &mut other {
-            *node = 11;
-        }
-        on(&mut c, 0.0, other);
-        on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 2.0));
-        assert_eq!(c.setpoint, 2.0);
     }
 
     #[test]

@@ -108,21 +108,13 @@ impl Telescope {
     }
 
     async fn command(&mut self, command: TelescopeCommandKind) {
-        let node = NodeIds::default().mount;
-        self.tool
-            .send(Message::TelescopeCommand { node, command })
-            .await;
+        self.tool.send(Message::TelescopeCommand { command }).await;
     }
 
     async fn goto(&mut self, ra_h: f64, dec_deg: f64) {
-        let node = NodeIds::default().mount;
         let (ra_h, dec_deg) = (ra_h as f32, dec_deg as f32);
         self.tool
-            .send(Message::TelescopeGoto {
-                node,
-                ra_h,
-                dec_deg,
-            })
+            .send(Message::TelescopeGoto { ra_h, dec_deg })
             .await;
     }
 
@@ -737,7 +729,6 @@ async fn syncs_on_twenty_stars_fit_a_model_that_lands_the_next_twenty_gotos() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("pointing-model.json");
     let mut scope = Telescope::start_with(setup, Some(file.clone())).await;
-    let node = NodeIds::default().mount;
     scope.command(TelescopeCommandKind::Unpark).await;
     // Without a model: where 20 GOTOs land.
     let mut before = Vec::new();
@@ -750,11 +741,7 @@ async fn syncs_on_twenty_stars_fit_a_model_that_lands_the_next_twenty_gotos() {
         let (ra_h, dec_deg) = (ra_h as f32, dec_deg as f32);
         scope
             .tool
-            .send(Message::TelescopeSync {
-                node,
-                ra_h,
-                dec_deg,
-            })
+            .send(Message::TelescopeSync { ra_h, dec_deg })
             .await;
         let reply = scope
             .tool
@@ -860,10 +847,8 @@ fn mean_offset(scope: &Telescope, star: Star, from: u32, to: u32) -> (f64, f64) 
 #[tokio::test(start_paused = true)]
 async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
     let mut scope = Telescope::start(mount()).await;
-    let node = NodeIds::default().mount;
     scope.command(TelescopeCommandKind::Unpark).await;
     let guide = |direction, duration_ms| Message::TelescopeGuide {
-        node,
         direction,
         duration_ms,
     };
@@ -991,12 +976,7 @@ async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
 #[tokio::test(start_paused = true)]
 async fn manual_moves_alt_az_slews_and_home() {
     let mut scope = Telescope::start(mount()).await;
-    let node = NodeIds::default().mount;
-    let mv = |axis, rate_deg_s| Message::TelescopeMove {
-        node,
-        axis,
-        rate_deg_s,
-    };
+    let mv = |axis, rate_deg_s| Message::TelescopeMove { axis, rate_deg_s };
     scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(500, LONG).await.expect("SYNC");
     // Out of range: refused, nothing moves.
@@ -1074,7 +1054,6 @@ async fn manual_moves_alt_az_slews_and_home() {
     scope
         .tool
         .send(Message::TelescopeGotoAltAz {
-            node,
             alt_deg: 45.0,
             az_deg: 120.0,
         })
@@ -1141,8 +1120,7 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("mount-settings.json");
     let mut scope = Telescope::start_with_files(mount(), None, Some(file.clone())).await;
-    let node = NodeIds::default().mount;
-    let set = |key, value| Message::TelescopeSet { node, key, value };
+    let set = |key, value| Message::TelescopeSet { key, value };
     let verdict = |m: &Message| match *m {
         Message::TelescopeReply {
             request: TelescopeRequest::Set,
@@ -1198,7 +1176,6 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
         scope
             .tool
             .send(Message::TelescopeDestination {
-                node,
                 ra_h: ra_h as f32,
                 dec_deg: dec_deg as f32,
             })
@@ -1256,7 +1233,6 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
     scope
         .tool
         .send(Message::TelescopeTrack {
-            node,
             mode: torus_protocol::can::TrackMode::King,
             ra_rate_arcsec_s: 0.0,
             dec_rate_arcsec_s: 0.0,
@@ -1298,7 +1274,6 @@ async fn settings_from_a_client_persist_and_rate_offsets_move_the_target() {
 #[tokio::test(start_paused = true)]
 async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
     let mut scope = Telescope::start(mount()).await;
-    let node = NodeIds::default().mount;
     scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
     let before = true_axes(&scope);
@@ -1307,7 +1282,6 @@ async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
     scope
         .tool
         .send(Message::TelescopeSync {
-            node,
             ra_h: synced.0 as f32,
             dec_deg: synced.1 as f32,
         })

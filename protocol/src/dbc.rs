@@ -19,7 +19,7 @@ fn carriers(ids: &NodeIds, c: Carriers) -> Vec<u8> {
         Carriers::Encoders => axes.iter().map(|a| a.encoder).collect(),
         Carriers::Drivers => axes.iter().map(|a| a.driver).collect(),
         Carriers::Controllers => axes.iter().map(|a| a.controller).collect(),
-        Carriers::Mount => vec![ids.mount],
+        Carriers::Telescope => vec![ids.mount],
     }
 }
 

@@ -123,13 +123,13 @@ impl NodeIds {
         self.axis_where(id, |a| a.encoder)
     }
 
-    /// Every id in 1..=63 and no two alike.
+    /// Every id in 1..=47 and no two alike.
     pub fn validate(&self) -> Result<(), String> {
         let named = self.named();
         for (i, (id, name)) in named.iter().enumerate() {
             if *id == 0 || *id > crate::can::MAX_NODE {
                 return Err(format!(
-                    "{name} has id {id}: node ids are 1..=63 (0 is broadcast)"
+                    "{name} has id {id}: node ids are 1..=47 (0 is broadcast, 48–63 address the telescope frames)"
                 ));
             }
             if let Some((_, other)) = named[..i].iter().find(|(o, _)| o == id) {
@@ -154,6 +154,16 @@ impl NodeIds {
         } else {
             "?"
         })
+    }
+
+    /// Who sent `frame`, for people: [`Self::sender_label`] of its node, or `telescope` for a
+    /// frame of the telescope block (the mount node's, or a client's to it).
+    pub fn frame_sender(&self, frame: &crate::RawFrame) -> &'static str {
+        if frame.is_telescope() {
+            "telescope"
+        } else {
+            self.sender_label(frame.node())
+        }
     }
 }
 

@@ -333,8 +333,8 @@ pub struct NodeTimingMsg {
 impl Payload for NodeTimingMsg {
     const NAME: &'static str = "NodeTimingMsg";
     fn check(&self) -> Result<(), String> {
-        if !(1..=63).contains(&self.node) {
-            return Err(format!("node {} is not a node id (1..=63)", self.node));
+        if !(1..=crate::can::MAX_NODE).contains(&self.node) {
+            return Err(format!("node {} is not a node id (1..=47)", self.node));
         }
         let plain = |c: char| c.is_ascii_alphanumeric() || matches!(c, '/' | '_' | '-');
         if self.name.is_empty() || self.name.len() > 64 || !self.name.chars().all(plain) {

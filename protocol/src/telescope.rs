@@ -300,10 +300,10 @@ impl TelescopeCommand {
         }
     }
 
-    /// The CAN frame that carries the command to the mount node `node`. A checked command
-    /// fits its frame (f32 fields, a u16 guide duration).
-    pub fn to_can(&self, node: u8) -> Message {
-        let kind = |command| Message::TelescopeCommand { node, command };
+    /// The CAN frame that carries the command to the mount node. A checked command fits its
+    /// frame (f32 fields, a u16 guide duration).
+    pub fn to_can(&self) -> Message {
+        let kind = |command| Message::TelescopeCommand { command };
         let (f, g) = (
             |x: f64| x as f32,
             |p: Equatorial| (p.ra_h as f32, p.dec_deg as f32),
@@ -311,34 +311,21 @@ impl TelescopeCommand {
         match *self {
             TelescopeCommand::Goto(p) => {
                 let (ra_h, dec_deg) = g(p);
-                Message::TelescopeGoto {
-                    node,
-                    ra_h,
-                    dec_deg,
-                }
+                Message::TelescopeGoto { ra_h, dec_deg }
             }
             TelescopeCommand::Sync(p) => {
                 let (ra_h, dec_deg) = g(p);
-                Message::TelescopeSync {
-                    node,
-                    ra_h,
-                    dec_deg,
-                }
+                Message::TelescopeSync { ra_h, dec_deg }
             }
             TelescopeCommand::Destination(p) => {
                 let (ra_h, dec_deg) = g(p);
-                Message::TelescopeDestination {
-                    node,
-                    ra_h,
-                    dec_deg,
-                }
+                Message::TelescopeDestination { ra_h, dec_deg }
             }
             TelescopeCommand::Track {
                 mode,
                 ra_rate_arcsec_s,
                 dec_rate_arcsec_s,
             } => Message::TelescopeTrack {
-                node,
                 mode,
                 ra_rate_arcsec_s: f(ra_rate_arcsec_s),
                 dec_rate_arcsec_s: f(dec_rate_arcsec_s),
@@ -347,22 +334,18 @@ impl TelescopeCommand {
                 direction,
                 duration_ms,
             } => Message::TelescopeGuide {
-                node,
                 direction,
                 duration_ms: u16::try_from(duration_ms).unwrap_or(u16::MAX),
             },
             TelescopeCommand::Move { axis, rate_deg_s } => Message::TelescopeMove {
-                node,
                 axis,
                 rate_deg_s: f(rate_deg_s),
             },
             TelescopeCommand::GotoAltAz(h) => Message::TelescopeGotoAltAz {
-                node,
                 alt_deg: f(h.alt_deg),
                 az_deg: f(h.az_deg),
             },
             TelescopeCommand::Set { key, value } => Message::TelescopeSet {
-                node,
                 key,
                 value: f(value),
             },
@@ -375,94 +358,47 @@ impl TelescopeCommand {
         }
     }
 
-    /// The command a CAN frame carries, and the mount node it is for; `None` for frames
-    /// that are not telescope commands.
-    pub fn from_can(msg: &Message) -> Option<(u8, TelescopeCommand)> {
+    /// The command a CAN frame carries; `None` for frames that are not telescope commands.
+    pub fn from_can(msg: &Message) -> Option<TelescopeCommand> {
         let f = f64::from;
         let place = |ra_h: f32, dec_deg: f32| Equatorial {
             ra_h: f(ra_h),
             dec_deg: f(dec_deg),
         };
         Some(match *msg {
-            Message::TelescopeGoto {
-                node,
-                ra_h,
-                dec_deg,
-            } => (node, TelescopeCommand::Goto(place(ra_h, dec_deg))),
-            Message::TelescopeSync {
-                node,
-                ra_h,
-                dec_deg,
-            } => (node, TelescopeCommand::Sync(place(ra_h, dec_deg))),
-            Message::TelescopeDestination {
-                node,
-                ra_h,
-                dec_deg,
-            } => (node, TelescopeCommand::Destination(place(ra_h, dec_deg))),
+            Message::TelescopeGoto { ra_h, dec_deg } => {
+                TelescopeCommand::Goto(place(ra_h, dec_deg))
+            }
+            Message::TelescopeSync { ra_h, dec_deg } => {
+                TelescopeCommand::Sync(place(ra_h, dec_deg))
+            }
+            Message::TelescopeDestination { ra_h, dec_deg } => {
+                TelescopeCommand::Destination(place(ra_h, dec_deg))
+            }
             Message::TelescopeTrack {
-                node,
                 mode,
                 ra_rate_arcsec_s,
                 dec_rate_arcsec_s,
-            } => (
-                node,
-                TelescopeCommand::Track {
-                    mode,
-                    ra_rate_arcsec_s: f(ra_rate_arcsec_s),
-                    dec_rate_arcsec_s: f(dec_rate_arcsec_s),
-                },
-            ),
+            } => TelescopeCommand::track(mode, f(ra_rate_arcsec_s), f(dec_rate_arcsec_s)),
             Message::TelescopeGuide {
-                node,
                 direction,
                 duration_ms,
-            } => (
-                node,
-                TelescopeCommand::Guide {
-                    direction,
-                    duration_ms: u32::from(duration_ms),
-                },
-            ),
-            Message::TelescopeMove {
-                node,
-                axis,
-                rate_deg_s,
-            } => (
-                node,
-                TelescopeCommand::Move {
-                    axis,
-                    rate_deg_s: f(rate_deg_s),
-                },
-            ),
-            Message::TelescopeGotoAltAz {
-                node,
-                alt_deg,
-                az_deg,
-            } => (
-                node,
-                TelescopeCommand::GotoAltAz(Horizontal {
-                    alt_deg: f(alt_deg),
-                    az_deg: f(az_deg),
-                }),
-            ),
-            Message::TelescopeSet { node, key, value } => (
-                node,
-                TelescopeCommand::Set {
-                    key,
-                    value: f(value),
-                },
-            ),
-            Message::TelescopeCommand { node, command } => (
-                node,
-                match command {
-                    TelescopeCommandKind::Stop => TelescopeCommand::Stop,
-                    TelescopeCommandKind::Park => TelescopeCommand::Park,
-                    TelescopeCommandKind::Unpark => TelescopeCommand::Unpark,
-                    TelescopeCommandKind::ClearModel => TelescopeCommand::ClearModel,
-                    TelescopeCommandKind::SetPark => TelescopeCommand::SetPark,
-                    TelescopeCommandKind::Home => TelescopeCommand::Home,
-                },
-            ),
+            } => TelescopeCommand::guide(direction, u32::from(duration_ms)),
+            Message::TelescopeMove { axis, rate_deg_s } => {
+                TelescopeCommand::move_axis(axis, f(rate_deg_s))
+            }
+            Message::TelescopeGotoAltAz { alt_deg, az_deg } => {
+                TelescopeCommand::goto_altaz(f(alt_deg), f(az_deg))
+            }
+            Message::TelescopeSet { key, value } => TelescopeCommand::set(key, f(value)),
+            Message::TelescopeCommand { command } => match command {
+                TelescopeCommandKind::Stop => TelescopeCommand::Stop,
+                TelescopeCommandKind::Park => TelescopeCommand::Park,
+                TelescopeCommandKind::Unpark => TelescopeCommand::Unpark,
+                TelescopeCommandKind::ClearModel => TelescopeCommand::ClearModel,
+                TelescopeCommandKind::SetPark => TelescopeCommand::SetPark,
+                TelescopeCommandKind::Home => TelescopeCommand::Home,
+            },
             _ => return None,
         })
     }
@@ -515,12 +451,12 @@ mod tests {
         );
         for c in all {
             assert_eq!(c.check(), Ok(()), "{c:?}");
-            let frame = c.to_can(10).encode().expect("encodes");
+            let frame = c.to_can().encode().expect("encodes");
+            assert!(frame.is_telescope(), "{c:?}");
             let back = Message::decode(&frame).expect("decodes");
-            let (node, got) = TelescopeCommand::from_can(&back).expect("a command");
-            assert_eq!(node, 10);
+            let got = TelescopeCommand::from_can(&back).expect("a command");
             // f32 on the bus: equal to the f32 of every field.
-            assert_eq!(got.to_can(10), c.to_can(10), "{c:?}");
+            assert_eq!(got.to_can(), c.to_can(), "{c:?}");
             assert_eq!(got.request(), c.request());
         }
         assert_eq!(

@@ -29,7 +29,12 @@ fn dbc_parses_and_matches_the_catalogue() {
             can_dbc::MessageId::Standard(id) => id,
             other => panic!("extended id {other:?}"),
         };
-        let command = Command::from_u8((id & 0x1F) as u8).expect("known command");
+        let number = if id >= torus_protocol::can::TELESCOPE_BASE {
+            id
+        } else {
+            id & 0x1F
+        };
+        let command = Command::from_number(number).expect("known command");
         assert_eq!(m.size as usize, command.dlc(), "{}", m.name);
         let fields = layout(command);
         assert_eq!(m.signals.len(), fields.len(), "{}", m.name);

@@ -142,7 +142,7 @@ async fn can_dump(
             Ok(f) => {
                 n += 1;
                 let decoded = Message::decode(&f);
-                let who = names.sender_label(f.node());
+                let who = names.frame_sender(&f);
                 if json_out {
                     let v = match &decoded {
                         Ok(m) => {

@@ -550,7 +550,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                         view[i].drive = Some(state);
                         view[i].command = applied_hz;
                     },
-                    Message::TelescopeStatus { node, state, .. } if node == ids.mount => mount = Some(state),
+                    Message::TelescopeStatus { state, .. } => mount = Some(state),
                     _ => {}
                 }
                 if let Some(l) = &mut live && l.due() {

@@ -70,7 +70,7 @@ impl<W: Write + Seek> CanRecording<W> {
         let now = Duration::from_nanos(time_ns.saturating_sub(first));
         let decoded = Message::decode(frame);
         let node = frame.node();
-        let who = self.names.sender_label(node);
+        let who = self.names.frame_sender(frame);
         // Fields of fixed types (empty strings, not nulls): Foxglove's schema and plots want them.
         let v = json!({
             "id": frame.id,

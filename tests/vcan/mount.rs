@@ -54,7 +54,6 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         other => panic!("no reply: {other:?}"),
     };
     let goto = Message::TelescopeGoto {
-        node: mount,
         ra_h: 5.919_529,
         dec_deg: 7.407_064,
     };
@@ -65,7 +64,6 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     );
     assert_eq!(r, RefusalCode::Parked);
     tool.send(Message::TelescopeCommand {
-        node: mount,
         command: TelescopeCommandKind::Unpark,
     })
     .await;
@@ -103,7 +101,6 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         "{tracking:?}"
     );
     tool.send(Message::TelescopeGoto {
-        node: mount,
         ra_h: 17.0,
         dec_deg: -20.0,
     })
@@ -154,7 +151,6 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     {
         if i > 0 {
             tool.send(Message::TelescopeGoto {
-                node: mount,
                 ra_h: ra_h as f32,
                 dec_deg: dec_deg as f32,
             })
@@ -204,7 +200,6 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         misses.push(miss);
         if i == 0 {
             tool.send(Message::TelescopeSync {
-                node: mount,
                 ra_h: s.ra_h as f32,
                 dec_deg: s.dec_deg as f32,
             })

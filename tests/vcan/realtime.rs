@@ -200,7 +200,6 @@ async fn sim_over_can_in_a_slow_vm_comes_up_and_follows_raw_frames() {
             .spawn()
             .expect("torus sim --can"),
     );
-    let ids = NodeIds::default();
     // Up: both drives enabled (by the mount node's power-up) and the mount parked.
     let mut enabled = [false; 2];
     let mut parked = false;
@@ -215,7 +214,7 @@ async fn sim_over_can_in_a_slow_vm_comes_up_and_follows_raw_frames() {
                         }
                     }
                 }
-                Message::TelescopeStatus { node, state, .. } if node == ids.mount => {
+                Message::TelescopeStatus { state, .. } => {
                     parked = state == torus_protocol::can::TelescopeState::Parked;
                 }
                 Message::Fault { node, code, .. } => faults.push((node, code)),
@@ -239,7 +238,6 @@ async fn sim_over_can_in_a_slow_vm_comes_up_and_follows_raw_frames() {
         assert!(ok, "cansend {m:?}");
     };
     cansend(Message::TelescopeCommand {
-        node: ids.mount,
         command: torus_protocol::can::TelescopeCommandKind::Unpark,
     });
     tool.wait_syncs(20, HANG_GUARD).await.expect("SYNC");

@@ -232,7 +232,10 @@ mod tests {
             (br#"{"command":"park","now":true}"#, "unknown field"),
             (br#"{"command":"selfdestruct"}"#, "unknown variant"),
             (br#"{"command":"track","mode":"custom"}"#, "not the page's"),
-            (br#"{"command":"track","mode":"warp"}"#, "one of off, sidereal"),
+            (
+                br#"{"command":"track","mode":"warp"}"#,
+                "one of off, sidereal",
+            ),
             (br#"{}"#, "command"),
             (b"\xff\xfe", "bad command"),
             (b"", "bad command"),

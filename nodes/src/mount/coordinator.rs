@@ -1572,9 +1572,8 @@ impl MountCoordinator {
         self.stop_here();
     }
 
-    pub fn status(&self, node: u8) -> Message {
+    pub fn status(&self) -> Message {
         Message::TelescopeStatus {
-            node,
             state: self.state(),
             pier_side: match self.side {
                 Some(PierSide::East) => PierSideCode::East,
@@ -1589,12 +1588,11 @@ impl MountCoordinator {
     }
 
     /// Guiding and manual motion, for the status that goes with every `status`.
-    pub fn motion(&self, node: u8, t: f64) -> Message {
+    pub fn motion(&self, t: f64) -> Message {
         let left = self
             .guide_left(t)
             .map(|s| (s * 1000.0).round().min(65535.0) as u16);
         Message::TelescopeMotion {
-            node,
             guiding: self.guiding_bits(),
             moving: self.moving_bits(),
             guide_left_ra_ms: left[0],
@@ -1654,14 +1652,13 @@ impl MountCoordinator {
 
     /// The frames that say where the tube points and the mount's time, sent before every
     /// status (none for what the mount does not know yet).
-    pub fn pointing_frames(&self, node: u8, t: f64) -> Vec<Message> {
+    pub fn pointing_frames(&self, t: f64) -> Vec<Message> {
         let mut out = Vec::with_capacity(3);
         if let Some(utc) = self.utc_at(t) {
             let unix = utc.unix_seconds();
             if (0.0..f64::from(u32::MAX)).contains(&unix) {
                 let s = unix.floor();
                 out.push(Message::TelescopeClock {
-                    node,
                     utc_s: s as u32,
                     utc_us: (((unix - s) * 1e6) as u32).min(999_999),
                 });
@@ -1674,12 +1671,10 @@ impl MountCoordinator {
                 if v >= top { 0.0 } else { v }
             };
             out.push(Message::TelescopePosition {
-                node,
                 ra_h: wrap(p.ra_h, 24.0),
                 dec_deg: p.dec_deg as f32,
             });
             out.push(Message::TelescopeHorizontal {
-                node,
                 alt_deg: p.alt_deg as f32,
                 az_deg: wrap(p.az_deg, 360.0),
             });

@@ -218,7 +218,6 @@ impl MountCore {
     fn send_target(&self, out: &mut Effects) {
         if let Some((ra_h, dec_deg)) = self.c.target_place(self.t) {
             out.send(Message::TelescopeTarget {
-                node: self.id,
                 ra_h: ra_h as f32,
                 dec_deg: dec_deg as f32,
             });
@@ -239,7 +238,6 @@ impl MountCore {
             tx.send_replace(m.to_json());
         }
         out.send(Message::TelescopeReply {
-            node: self.id,
             request,
             refusal: self.c.refusal,
             pier_side: side_code(self.c.answer_side()),
@@ -271,7 +269,6 @@ impl MountCore {
             (t, fit) => {
                 let Some(t) = Term::parse(t.name()) else {
                     return Message::TelescopeModelTerm {
-                        node: self.id,
                         term,
                         observations,
                         value_arcsec: 0.0,
@@ -286,7 +283,6 @@ impl MountCore {
             }
         };
         Message::TelescopeModelTerm {
-            node: self.id,
             term,
             observations,
             value_arcsec: value as f32,
@@ -296,7 +292,6 @@ impl MountCore {
 
     fn setting_frame(&self, key: SettingKey) -> Message {
         Message::TelescopeSetting {
-            node: self.id,
             key,
             value: self.c.setting(key) as f32,
         }
@@ -312,7 +307,6 @@ impl NodeCore for MountCore {
     }
 
     fn on_message(&mut self, now: NodeTime, msg: Message, out: &mut Effects) {
-        let id = self.id;
         if let Some(axes) = self.power_up.heard(&msg) {
             out.send(Message::MountCommand {
                 command: torus_protocol::can::MountCommandKind::Enable,
@@ -346,9 +340,7 @@ impl NodeCore for MountCore {
             Message::Setpoint { node, .. } if self.axis_of(node).is_some() => {
                 self.c.direct_setpoint()
             }
-            _ if let Some((node, cmd)) = TelescopeCommand::from_can(&msg)
-                && node == id =>
-            {
+            _ if let Some(cmd) = TelescopeCommand::from_can(&msg) => {
                 self.command(cmd, out);
                 if matches!(cmd, TelescopeCommand::Goto(_)) {
                     self.send_target(out);
@@ -364,7 +356,7 @@ impl NodeCore for MountCore {
         if answer {
             // Motion, place and time first: a listener that builds its view on the status
             // frame has them fresh.
-            out.send(self.c.motion(id, self.t));
+            out.send(self.c.motion(self.t));
             // The answer to a command always carries the place (a client reads the position
             // right after a sync); periodic statuses carry it at most every POINTING_EVERY.
             let due = !periodic
@@ -374,11 +366,11 @@ impl NodeCore for MountCore {
                 });
             if due {
                 self.last_pointing = Some((now.since_start, self.t));
-                for m in self.c.pointing_frames(id, self.t) {
+                for m in self.c.pointing_frames(self.t) {
                     out.send(m);
                 }
             }
-            out.send(self.c.status(id));
+            out.send(self.c.status());
             // One setting or model term in turn with each status: all within two seconds.
             let (keys, terms) = (SettingKey::ALL, ModelTerm::ALL);
             self.next_setting = (self.next_setting + 1) % (keys.len() + terms.len());

@@ -17,7 +17,8 @@ pub enum Carriers {
     Encoders,
     Drivers,
     Controllers,
-    Mount,
+    /// A telescope frame: one id, the mount node's (it sends them, or they are for it).
+    Telescope,
 }
 
 /// Who transmits a message, given the node id in its frame id (for the DBC).
@@ -76,9 +77,10 @@ macro_rules! catalogue {
             $( $field:ident $(: $ty:ty)? => $codec:ty, $wire:literal, $unit:literal; )*
         }
     )*) => {
-        /// Command numbers (the low 5 bits of the id).
+        /// Command numbers: the low 5 bits of a node frame's id, or a telescope frame's whole
+        /// id (`TELESCOPE_BASE + n`).
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-        #[repr(u8)]
+        #[repr(u16)]
         pub enum Command {
             $($name = $cmd,)*
         }
@@ -86,11 +88,17 @@ macro_rules! catalogue {
         impl Command {
             pub const ALL: [Command; count!($($name)*)] = [$(Command::$name,)*];
 
-            pub fn from_u8(v: u8) -> Option<Command> {
+            /// The command of a node frame's command bits, or of a telescope frame's id.
+            pub fn from_number(v: u16) -> Option<Command> {
                 match v {
                     $($cmd => Some(Command::$name),)*
                     _ => None,
                 }
+            }
+
+            /// A message of the telescope block.
+            pub fn is_telescope(self) -> bool {
+                self as u16 >= TELESCOPE_BASE
             }
 
             /// Broadcast commands exist only at node 0; all others only at nodes 1–63.
@@ -189,7 +197,7 @@ macro_rules! catalogue {
                 let command = self.command();
                 let message = command.name();
                 let node = self.node();
-                if !command.is_broadcast() {
+                if !command.is_broadcast() && !command.is_telescope() {
                     check_node(message, node)?;
                 }
                 let mut w = Writer::new();
@@ -209,10 +217,13 @@ macro_rules! catalogue {
                     node,
                     command: frame.command_bits(),
                 };
-                let command = Command::from_u8(frame.command_bits()).ok_or(unknown.clone())?;
-                if command.is_broadcast() != (node == BROADCAST) {
-                    return Err(unknown);
+                let command = if frame.is_telescope() {
+                    Command::from_number(frame.id)
+                } else {
+                    Command::from_number(u16::from(frame.command_bits()))
+                        .filter(|c| c.is_broadcast() == (node == BROADCAST))
                 }
+                .ok_or(unknown)?;
                 let message = command.name();
                 let data = frame.data();
                 if data.len() != command.dlc() {
@@ -319,34 +330,30 @@ catalogue! {
         velocity_deg_s: f32 => Real<Bounded>, "velocity", "deg/s";
     }
     /// To mount node `node`: slew to this ICRS place, then track it.
-    TelescopeGoto = 0x0B, broadcast: false, Mount, Bridge,
+    TelescopeGoto = 0x600, broadcast: false, Telescope, Bridge,
         "Slew to this ICRS place (RA h, Dec deg), then track it" {
-        node: u8 => NodeId, "node", "";
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
     /// To mount node `node`: tracking rate (`ra_rate` ″/s of RA, `dec_rate` ″/s; used by Custom).
-    TelescopeTrack = 0x0C, broadcast: false, Mount, Bridge,
+    TelescopeTrack = 0x601, broadcast: false, Telescope, Bridge,
         "Tracking rate: off, sidereal, lunar, solar or custom (RA, Dec arcsec/s)" {
-        node: u8 => NodeId, "node", "";
         mode: TrackMode => Enum<TrackMode>, "mode", "";
         reserved => Reserved, "reserved", "";
         dec_rate_arcsec_s: f32 => DecRate, "dec_rate", "0.01 arcsec/s";
         ra_rate_arcsec_s: f32 => Real<RaRate>, "ra_rate", "arcsec/s";
     }
     /// To mount node `node`.
-    TelescopeCommand = 0x0D, broadcast: false, Mount, Bridge,
+    TelescopeCommand = 0x602, broadcast: false, Telescope, Bridge,
         "Stop, park or unpark the telescope" {
-        node: u8 => NodeId, "node", "";
         command: TelescopeCommandKind => Enum<TelescopeCommandKind>, "command", "";
     }
     /// From mount node `node`, 10 Hz and on every change: what the telescope is doing.
     /// `time_to_target_s`: slew time left, s (0.1 s resolution, ≤ 6553.5);
     /// `following_error_arcsec`: sky distance between target and the measured pointing,
     /// arcsec (0.1″, ≤ 6553.5).
-    TelescopeStatus = 0x0E, broadcast: false, Mount, Itself,
+    TelescopeStatus = 0x603, broadcast: false, Telescope, Itself,
         "Telescope state, pier side, tracking, last refusal, slew time left, following error" {
-        node: u8 => NodeId, "node", "";
         state: TelescopeState => Enum<TelescopeState>, "state", "";
         pier_side: PierSideCode => Enum<PierSideCode>, "pier_side", "";
         track: TrackMode => Enum<TrackMode>, "track", "";
@@ -355,43 +362,38 @@ catalogue! {
         following_error_arcsec: f32 => Tenths, "following_error", "0.1 arcsec";
     }
     /// From mount node `node`, 1 Hz and on a new target: the target's ICRS place.
-    TelescopeTarget = 0x0F, broadcast: false, Mount, Itself,
+    TelescopeTarget = 0x604, broadcast: false, Telescope, Itself,
         "The mount node's current target (ICRS RA h, Dec deg)" {
-        node: u8 => NodeId, "node", "";
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
     /// From mount node `node`: the verdict on each telescope command, in the order received,
     /// and the pier side it leads to (a GOTO's or a `TelescopeDestination`'s; protocol 4).
-    TelescopeReply = 0x10, broadcast: false, Mount, Itself,
+    TelescopeReply = 0x605, broadcast: false, Telescope, Itself,
         "Verdict on each telescope command, in the order received, and the pier side it leads to" {
-        node: u8 => NodeId, "node", "";
         request: TelescopeRequest => Enum<TelescopeRequest>, "request", "";
         refusal: RefusalCode => Enum<RefusalCode>, "refusal", "";
         pier_side: PierSideCode => Enum<PierSideCode>, "pier_side", "";
     }
     /// To mount node `node`: the telescope points at this ICRS place now (a plate solve, or a
     /// centred star): a pointing observation for the model (protocol 3).
-    TelescopeSync = 0x11, broadcast: false, Mount, Bridge,
+    TelescopeSync = 0x606, broadcast: false, Telescope, Bridge,
         "Sync: the tube points at this ICRS place (RA h, Dec deg) now" {
-        node: u8 => NodeId, "node", "";
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
     /// To mount node `node`: a guide pulse, `duration_ms` at the guide rate in `direction`
     /// (north = +Dec, east = +RA), while tracking. A pulse on an axis that is already guiding
     /// replaces it; the two axes guide independently (protocol 4).
-    TelescopeGuide = 0x12, broadcast: false, Mount, Bridge,
+    TelescopeGuide = 0x607, broadcast: false, Telescope, Bridge,
         "Guide pulse: direction (N, S, E, W) for duration_ms at the guide rate, while tracking" {
-        node: u8 => NodeId, "node", "";
         direction: GuideDirection => Enum<GuideDirection>, "direction", "";
         duration_ms: u16 => Plain<u16>, "duration", "ms";
     }
     /// To mount node `node`: move `axis` at `rate_deg_s` (positive: RA or Dec increasing) on
     /// top of tracking, until a rate of 0 stops it (hand paddle, ASCOM MoveAxis; protocol 4).
-    TelescopeMove = 0x13, broadcast: false, Mount, Bridge,
+    TelescopeMove = 0x608, broadcast: false, Telescope, Bridge,
         "Manual motion: move an axis at rate deg/s on top of tracking (0 stops it)" {
-        node: u8 => NodeId, "node", "";
         axis: TelescopeAxis => Enum<TelescopeAxis>, "axis", "";
         reserved => Reserved, "reserved", "";
         rate_deg_s: f32 => Real<Bounded>, "rate", "deg/s";
@@ -401,9 +403,8 @@ catalogue! {
     /// declination; the time left of each axis' pulse, ms (protocol 4). `flags` (protocol 5):
     /// bit 0 = tracking (following the sky, or slewing to a target it will track), bit 1 = at
     /// home (stopped at the home pose).
-    TelescopeMotion = 0x14, broadcast: false, Mount, Itself,
+    TelescopeMotion = 0x609, broadcast: false, Telescope, Itself,
         "Guide pulses (bits N S E W) and manual moves (bits RA Dec) in progress, pulse time left, flags (tracking, at home)" {
-        node: u8 => NodeId, "node", "";
         guiding: u8 => Plain<u8>, "guiding", "";
         moving: u8 => Plain<u8>, "moving", "";
         guide_left_ra_ms: u16 => Plain<u16>, "guide_left_ra", "ms";
@@ -412,16 +413,14 @@ catalogue! {
     }
     /// To mount node `node`: slew to this altitude and azimuth (north = 0°, east = 90°) and
     /// stay there, not tracking (protocol 4).
-    TelescopeGotoAltAz = 0x15, broadcast: false, Mount, Bridge,
+    TelescopeGotoAltAz = 0x60A, broadcast: false, Telescope, Bridge,
         "Slew to this altitude, azimuth (deg, azimuth from north through east) and stop there" {
-        node: u8 => NodeId, "node", "";
         alt_deg: f32 => Real<AltDeg>, "alt", "deg";
         az_deg: f32 => Real<AzDeg>, "az", "deg";
     }
     /// To mount node `node`: change a run-time setting (protocol 4).
-    TelescopeSet = 0x16, broadcast: false, Mount, Bridge,
+    TelescopeSet = 0x60B, broadcast: false, Telescope, Bridge,
         "Change a mount setting (site, time offset, guide rates, rate offsets)" {
-        node: u8 => NodeId, "node", "";
         key: SettingKey => Enum<SettingKey>, "key", "";
         reserved => Reserved, "reserved", "";
         reserved2 => Reserved, "reserved2", "";
@@ -430,9 +429,8 @@ catalogue! {
     }
     /// From mount node `node`: one setting's value, on every change and one per status in
     /// turn, so every listener learns them all within a second or two (protocol 4).
-    TelescopeSetting = 0x17, broadcast: false, Mount, Itself,
+    TelescopeSetting = 0x60C, broadcast: false, Telescope, Itself,
         "A mount setting's value (sent on change and in turn with the status)" {
-        node: u8 => NodeId, "node", "";
         key: SettingKey => Enum<SettingKey>, "key", "";
         reserved => Reserved, "reserved", "";
         reserved2 => Reserved, "reserved2", "";
@@ -442,9 +440,8 @@ catalogue! {
     /// To mount node `node`: on which side of the pier would a GOTO to this ICRS place now
     /// put the tube? Answered by a `TelescopeReply` with the side (or why it cannot go);
     /// nothing moves (ASCOM's DestinationSideOfPier; protocol 4).
-    TelescopeDestination = 0x18, broadcast: false, Mount, Bridge,
+    TelescopeDestination = 0x60D, broadcast: false, Telescope, Bridge,
         "Which pier side a GOTO to this ICRS place (RA h, Dec deg) would use; nothing moves" {
-        node: u8 => NodeId, "node", "";
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
@@ -452,9 +449,8 @@ catalogue! {
     /// uncertainty (0.1″; 6553.5 = not fitted), and the observations it rests on; term `Rms`
     /// carries the fit's sky RMS after (value) and before (sigma). Sent after every sync or
     /// clear, and in turn with the status (protocol 4).
-    TelescopeModelTerm = 0x19, broadcast: false, Mount, Itself,
+    TelescopeModelTerm = 0x60E, broadcast: false, Telescope, Itself,
         "A pointing-model term (arcsec) with its uncertainty, and the observation count" {
-        node: u8 => NodeId, "node", "";
         term: ModelTerm => Enum<ModelTerm>, "term", "";
         observations: u8 => Plain<u8>, "observations", "";
         value_arcsec: f32 => Real<Bounded>, "value", "arcsec";
@@ -464,27 +460,24 @@ catalogue! {
     /// mount reckons it (the measured axes through the pointing model, then from observed to
     /// ICRS at the mount's time and site). What a client reports as the telescope's position;
     /// not sent before the mount has telemetry and time (protocol 5).
-    TelescopePosition = 0x1A, broadcast: false, Mount, Itself,
+    TelescopePosition = 0x60F, broadcast: false, Telescope, Itself,
         "Where the tube points: ICRS RA (h), Dec (deg), through the pointing model" {
-        node: u8 => NodeId, "node", "";
         ra_h: f32 => Real<RaHours>, "ra", "h";
         dec_deg: f32 => Real<DecDeg>, "dec", "deg";
     }
     /// From mount node `node`, before every status: where the tube points in the observer's
     /// sky (observed altitude, refraction included, and azimuth north through east), through
     /// the pointing model (protocol 5).
-    TelescopeHorizontal = 0x1B, broadcast: false, Mount, Itself,
+    TelescopeHorizontal = 0x610, broadcast: false, Telescope, Itself,
         "Where the tube points: observed altitude and azimuth (deg, azimuth from north through east)" {
-        node: u8 => NodeId, "node", "";
         alt_deg: f32 => Real<SignedAltDeg>, "alt", "deg";
         az_deg: f32 => Real<AzDeg>, "az", "deg";
     }
     /// From mount node `node`, before every status: the mount's clock (UTC, its clock offset
     /// included) as Unix seconds and microseconds, so every client shows the time the mount
     /// points by, simulated or not (protocol 5).
-    TelescopeClock = 0x1C, broadcast: false, Mount, Itself,
+    TelescopeClock = 0x611, broadcast: false, Telescope, Itself,
         "The mount's UTC: Unix seconds and microseconds" {
-        node: u8 => NodeId, "node", "";
         utc_s: u32 => Plain<u32>, "utc_s", "s";
         utc_us: u32 => Micros, "utc_us", "us";
     }

@@ -1,10 +1,17 @@
 //! The CAN frame catalogue, protocol version [`VERSION`].
 //!
-//! Classic CAN, 11-bit identifiers laid out as ODrive's CANSimple: `id = node << 5 | command`
-//! (node 0–63, command 0–31). Node 0 is the broadcast address, so its frames — e-stop (0x000),
-//! SYNC (0x001), mount command (0x002) — win arbitration against everything else. Frames to a
-//! node (drive command, setpoint) carry the *addressee's* node id; frames from a node
-//! (heartbeat, samples, status) carry the sender's.
+//! Classic CAN, 11-bit identifiers in two blocks:
+//!
+//! * **node frames**, laid out as ODrive's CANSimple: `id = node << 5 | command` (node 0–47,
+//!   command 0–31). Node 0 is the broadcast address, so its frames — e-stop (0x000), SYNC
+//!   (0x001), mount command (0x002) — win arbitration against everything else. Frames to a node
+//!   (drive command, setpoint) carry the *addressee's* node id; frames from a node (heartbeat,
+//!   samples, status) carry the sender's.
+//! * **telescope frames** (protocol 8), the telescope's vocabulary between the mount node and
+//!   its clients: `id = 0x600 + n` (n = 0–511), the block the node field's values 48–63 would
+//!   address, so no node id can collide with them. One mount per bus, so the id needs no node;
+//!   and the block sits below every node frame in priority, so a burst of telescope status can
+//!   never delay a control frame. 18 are used (0x600–0x611): room for 494 more.
 //!
 //! Every payload has a fixed length (checked exactly on decode) and a fixed little-endian
 //! layout; units are in the field names. Each message is declared once, in the `catalogue!`
@@ -22,9 +29,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 7;
+pub const VERSION: u8 = 8;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (7)";
+const VERSION_EXPECTED: &str = "this protocol version (8)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 
@@ -70,8 +77,10 @@ impl CountUnwrapper {
 
 /// The broadcast address.
 pub const BROADCAST: u8 = 0;
-/// Highest node id that fits the 6-bit field.
-pub const MAX_NODE: u8 = 63;
+/// Highest node id: the node field's values above it address the telescope block.
+pub const MAX_NODE: u8 = 47;
+/// The first id of the telescope block (`0x600 + n`).
+pub const TELESCOPE_BASE: u16 = 0x600;
 /// Frames of one id within one SYNC cycle above which that id is flooding the bus. The busiest
 /// id sends 3 a cycle (a controller's command, status and telemetry go under three ids; a
 /// mount's burst of status frames is under distinct ids), and a 10 ms cycle at 1 Mbit/s carries
@@ -85,9 +94,15 @@ const DRIVE_RANGE: &str = "-350000..=350000 Hz";
 /// Largest |setpoint| accepted on the wire (deg or deg/s); nodes apply their configured limits.
 pub const SETPOINT_WIRE_LIMIT: f32 = 100_000.0;
 
-/// `node << 5 | command`.
+/// `node << 5 | command` for a node frame; the telescope frame's own id for a telescope
+/// message (the node is not part of it).
 pub const fn frame_id(node: u8, command: Command) -> u16 {
-    ((node as u16) << 5) | command as u16
+    let number = command as u16;
+    if number >= TELESCOPE_BASE {
+        number
+    } else {
+        ((node as u16) << 5) | number
+    }
 }
 
 /// A classic CAN data frame as the bus carries it: an 11-bit id and 0–8 bytes.
@@ -119,8 +134,14 @@ impl RawFrame {
         &self.data[..self.len as usize]
     }
 
+    /// The node field of a node frame (48–63 for a telescope frame: see [`Self::is_telescope`]).
     pub fn node(&self) -> u8 {
         (self.id >> 5) as u8
+    }
+
+    /// A frame of the telescope block (`0x600..=0x7FF`).
+    pub fn is_telescope(&self) -> bool {
+        self.id >= TELESCOPE_BASE
     }
 
     pub fn command_bits(&self) -> u8 {
@@ -487,7 +508,7 @@ pub(crate) fn range(
 
 pub(crate) fn check_node(message: &'static str, node: u8) -> Result<(), DecodeError> {
     if node == BROADCAST || node > MAX_NODE {
-        return Err(range(message, "node", node, "1..=63"));
+        return Err(range(message, "node", node, "1..=47"));
     }
     Ok(())
 }

@@ -102,22 +102,18 @@ pub(crate) fn samples() -> Vec<Message> {
             velocity_deg_s: -0.004166,
         },
         Message::TelescopeGoto {
-            node: 10,
             ra_h: 6.7525,
             dec_deg: -16.75,
         },
         Message::TelescopeTrack {
-            node: 10,
             mode: TrackMode::Custom,
             ra_rate_arcsec_s: 15.5,
             dec_rate_arcsec_s: -1.25,
         },
         Message::TelescopeCommand {
-            node: 10,
             command: TelescopeCommandKind::Park,
         },
         Message::TelescopeStatus {
-            node: 10,
             state: TelescopeState::Tracking,
             pier_side: PierSideCode::West,
             track: TrackMode::Sidereal,
@@ -126,33 +122,27 @@ pub(crate) fn samples() -> Vec<Message> {
             following_error_arcsec: 1.5,
         },
         Message::TelescopeTarget {
-            node: 10,
             ra_h: 0.0,
             dec_deg: 90.0,
         },
         Message::TelescopeReply {
-            node: 10,
             request: TelescopeRequest::Goto,
             refusal: RefusalCode::Collision,
             pier_side: PierSideCode::West,
         },
         Message::TelescopeSync {
-            node: 10,
             ra_h: 5.9195,
             dec_deg: 7.4071,
         },
         Message::TelescopeGuide {
-            node: 10,
             direction: GuideDirection::West,
             duration_ms: 1500,
         },
         Message::TelescopeMove {
-            node: 10,
             axis: TelescopeAxis::Declination,
             rate_deg_s: -0.25,
         },
         Message::TelescopeMotion {
-            node: 10,
             guiding: 0b0101,
             moving: 0b10,
             guide_left_ra_ms: 120,
@@ -160,44 +150,36 @@ pub(crate) fn samples() -> Vec<Message> {
             flags: 0b01,
         },
         Message::TelescopeGotoAltAz {
-            node: 10,
             alt_deg: 45.5,
             az_deg: 359.75,
         },
         Message::TelescopeSet {
-            node: 10,
             key: SettingKey::UtcOffset,
             value: -2.5,
         },
         Message::TelescopeSetting {
-            node: 10,
             key: SettingKey::Longitude,
             value: -74.0661,
         },
         Message::TelescopeDestination {
-            node: 10,
             ra_h: 5.9195,
             dec_deg: 7.4071,
         },
         Message::TelescopeModelTerm {
-            node: 10,
             term: ModelTerm::MA,
             observations: 20,
             value_arcsec: 122.3,
             sigma_arcsec: 2.0,
         },
         Message::TelescopePosition {
-            node: 10,
             ra_h: 23.999,
             dec_deg: -89.5,
         },
         Message::TelescopeHorizontal {
-            node: 10,
             alt_deg: -4.6,
             az_deg: 359.9,
         },
         Message::TelescopeClock {
-            node: 10,
             utc_s: 1_797_523_200,
             utc_us: 999_999,
         },
@@ -222,7 +204,6 @@ pub(crate) fn samples() -> Vec<Message> {
 fn telescope_frames_refuse_bad_places_and_rates() {
     for (ra, dec) in [(24.0, 0.0), (-0.1, 0.0), (1.0, 90.5), (f32::NAN, 0.0)] {
         let m = Message::TelescopeGoto {
-            node: 10,
             ra_h: ra,
             dec_deg: dec,
         };
@@ -237,7 +218,6 @@ fn telescope_frames_refuse_bad_places_and_rates() {
         ));
     }
     let fast = Message::TelescopeTrack {
-        node: 10,
         mode: TrackMode::Custom,
         ra_rate_arcsec_s: 150.0,
         dec_rate_arcsec_s: 0.0,
@@ -245,7 +225,6 @@ fn telescope_frames_refuse_bad_places_and_rates() {
     assert!(fast.encode().is_err());
     // Saturating, non-negative status fields.
     let st = Message::TelescopeStatus {
-        node: 10,
         state: TelescopeState::Slewing,
         pier_side: PierSideCode::East,
         track: TrackMode::Off,
@@ -271,7 +250,7 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000707"),
+        (0x043, "0202010000000708"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
@@ -279,27 +258,28 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x068, "020005000000B5C2"),
         (0x069, "0101000000002041"),
         (0x06A, "00004441F18288BB"),
-        (0x14B, "7B14D840000086C1"),
-        (0x14C, "040083FF00007841"),
-        (0x14D, "01"),
-        (0x14E, "030101017D000F00"),
-        (0x14F, "000000000000B442"),
-        (0x150, "000201"),
+        // Protocol 8: the telescope block, 0x600 + n.
+        (0x600, "7B14D840000086C1"),
+        (0x601, "040083FF00007841"),
+        (0x602, "01"),
+        (0x603, "030101017D000F00"),
+        (0x604, "000000000000B442"),
+        (0x605, "000201"),
         // Protocol 3: TelescopeSync.
-        (0x151, "8B6CBD40F706ED40"),
+        (0x606, "8B6CBD40F706ED40"),
         // Protocol 4: guide, move, motion, alt/az.
-        (0x152, "03DC05"),
-        (0x153, "0100000080BE"),
-        (0x154, "05027800FFFF01"),
-        (0x155, "0000364200E0B343"),
-        (0x156, "03000000000020C0"),
-        (0x157, "01000000D82194C2"),
-        (0x158, "8B6CBD40F706ED40"),
-        (0x159, "04149A99F4421400"),
+        (0x607, "03DC05"),
+        (0x608, "0100000080BE"),
+        (0x609, "05027800FFFF01"),
+        (0x60A, "0000364200E0B343"),
+        (0x60B, "03000000000020C0"),
+        (0x60C, "01000000D82194C2"),
+        (0x60D, "8B6CBD40F706ED40"),
+        (0x60E, "04149A99F4421400"),
         // Protocol 5: motion flags (above), position, horizontal, clock.
-        (0x15A, "F4FDBF410000B3C2"),
-        (0x15B, "333393C033F3B343"),
-        (0x15C, "0007246B3F420F00"),
+        (0x60F, "F4FDBF410000B3C2"),
+        (0x610, "333393C033F3B343"),
+        (0x611, "0007246B3F420F00"),
         // Protocol 7: node timing.
         (0x07D, "020C003000360100"),
         (0x07E, "02D403FFFF020000"),
@@ -647,5 +627,22 @@ fn layout_table_describes_the_encoded_bytes() {
             ],
         };
         assert_eq!(values, expect, "{m:?}");
+    }
+}
+
+/// The telescope block holds the telescope's messages with room for many more, and no node
+/// frame, of any node id, reaches into it.
+#[test]
+fn the_telescope_block_has_room_and_no_node_frame_enters_it() {
+    let used = Command::ALL.iter().filter(|c| c.is_telescope()).count();
+    let room = 0x800 - usize::from(TELESCOPE_BASE) - used;
+    assert!(room >= 32, "{room} telescope ids free");
+    for c in Command::ALL {
+        let nodes = if c.is_broadcast() { 0..=0 } else { 1..=MAX_NODE };
+        for node in nodes {
+            let id = frame_id(node, c);
+            assert_eq!(id >= TELESCOPE_BASE, c.is_telescope(), "{c:?} at node {node}");
+            assert!(id <= 0x7FF);
+        }
     }
 }
