@@ -638,10 +638,18 @@ fn the_telescope_block_has_room_and_no_node_frame_enters_it() {
     let room = 0x800 - usize::from(TELESCOPE_BASE) - used;
     assert!(room >= 32, "{room} telescope ids free");
     for c in Command::ALL {
-        let nodes = if c.is_broadcast() { 0..=0 } else { 1..=MAX_NODE };
+        let nodes = if c.is_broadcast() {
+            0..=0
+        } else {
+            1..=MAX_NODE
+        };
         for node in nodes {
             let id = frame_id(node, c);
-            assert_eq!(id >= TELESCOPE_BASE, c.is_telescope(), "{c:?} at node {node}");
+            assert_eq!(
+                id >= TELESCOPE_BASE,
+                c.is_telescope(),
+                "{c:?} at node {node}"
+            );
             assert!(id <= 0x7FF);
         }
     }

@@ -1,0 +1,822 @@
+//! The mount's behaviour with an explicit clock (seconds since the node's reference instant)
+//! and no I/O: telescope commands in, one pair of axis setpoints per cycle out.
+//!
+//! * Slews follow a synchronised trapezoid (both axes arrive together) within the configured
+//!   velocity and acceleration, as velocity setpoints with position feedback on the profile;
+//!   every pose on the way is checked against the working area before the slew starts.
+//! * Tracking sends position setpoints every cycle: the target's observed hour angle and
+//!   declination (SOFA, refreshed every second, interpolated between) turned into axis angles
+//!   through the pointing model.
+//! * Pier side West flips to East when the target passes `flip_limit_deg` beyond the meridian;
+//!   a target that leaves the working area (sets, or would need the counterweight up) stops
+//!   tracking with `TargetLost`.
+//! * Every refused command leaves its code and reason in `refusal` / `reason`.
+
+use torus_control::astro::{self, Site, Star, Utc};
+use torus_control::mount::{
+    AxisAngles, MAX_UTC_OFFSET_S, MountFrame, MountSettings, PierSide, Refusal, Slew, WorkingArea,
+    separation_arcsec,
+};
+use torus_control::pointing::{Observation, PointingModel};
+use torus_protocol::Message;
+use torus_protocol::can::{
+    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, SettingKey,
+    TelescopeState, TrackMode,
+};
+pub use torus_protocol::telescope::TelescopeCommand;
+use torus_protocol::telescope::rate;
+
+use crate::node::BusCounters;
+
+mod frames;
+mod guiding;
+mod manual;
+mod motion;
+mod planner;
+mod settings;
+use guiding::Guiding;
+use manual::ManualMotion;
+
+/// Where the tube points, as the mount reckons it ([`MountCoordinator::pointing_at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pointing {
+    /// ICRS right ascension (h, 0 ≤ ra < 24) and declination (deg).
+    pub ra_h: f64,
+    pub dec_deg: f64,
+    /// Observed altitude (refraction included) and azimuth (north through east), deg.
+    pub alt_deg: f64,
+    pub az_deg: f64,
+    pub utc: Utc,
+}
+
+/// Where UTC comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MountClock {
+    /// The system clock (the mount; NTP/PTP-disciplined).
+    System,
+    /// `epoch` at SYNC cycle 0, one period per cycle: simulations and tests.
+    Simulated { epoch: Utc },
+}
+
+#[derive(Debug, Clone)]
+pub struct MountSetup {
+    pub area: WorkingArea,
+    pub frame: MountFrame,
+    pub site: Site,
+    pub clock: MountClock,
+    pub period_s: f64,
+    pub slew_velocity_deg_s: f64,
+    pub slew_acceleration_deg_s2: f64,
+    /// Power up parked (the mount: the encoders count from park), or in Manual, for runs
+    /// that drive the axes with direct setpoints from the start (`torus sim --setpoint`).
+    pub starts_parked: bool,
+    /// The pointing model in force at start (its file, read by the caller).
+    pub pointing: PointingModel,
+    /// Guide rates, ″/s: RA (″ of right ascension per second) and Dec.
+    pub guide_rate_arcsec_s: [f64; 2],
+    /// Seconds added to the clock (a client's correction, persisted with the settings).
+    pub utc_offset_s: f64,
+}
+
+/// The slowest manual motion, deg/s: half sidereal (the slowest hand-paddle rate; the
+/// fastest is the slew velocity).
+pub const MOVE_RATE_MIN_DEG_S: f64 = rate::SIDEREAL / 2.0 / 3600.0;
+/// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
+pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * rate::SIDEREAL;
+/// The longest guide pulse accepted, ms.
+pub const MAX_GUIDE_MS: u32 = 60_000;
+/// Manual motion looks this far ahead of the axis (beyond its stopping distance) for the edge
+/// of the working area, s.
+const MOVE_LOOKAHEAD_S: f64 = 0.5;
+
+/// Gain of the position feedback on the slew profile, 1/s.
+const SLEW_KP: f64 = 2.0;
+/// After the profile, keep closing the position error through the fast velocity loop until it
+/// is below one encoder count (0.0035°) before the slow position loop takes over, or give up
+/// waiting after `SETTLE_MAX_S`.
+const SETTLE_TOL_DEG: f64 = 0.003;
+const SETTLE_MAX_S: f64 = 8.0;
+/// Time constant of the encoder residual that what the mount reports is smoothed by, s.
+const RESIDUAL_TAU_S: f64 = 1.0;
+/// A sync farther than this from where the mount points is a wrong plate solve (or a wrong
+/// time or site), not a pointing error.
+const MAX_SYNC_DEG: f64 = 5.0;
+/// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
+const SETTLE_CYCLES: u32 = 100;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Target {
+    /// A catalogue place, drifting at (rate − sidereal) for non-sidereal rates.
+    Place { star: Star, since: f64 },
+    /// Wherever the mount pointed when tracking started (HA, Dec at `since`).
+    Here { ha: f64, dec: f64, since: f64 },
+    /// A fixed hour angle and declination (an alt/az slew): not tracked.
+    Fixed { ha: f64, dec: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum After {
+    Track,
+    Park,
+    /// Stay at the end of the slew, not tracking (alt/az slews, home).
+    Stop,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Activity {
+    Parked,
+    Stopped {
+        hold: [f64; 2],
+    },
+    Slewing {
+        slew: Slew,
+        start: f64,
+        then: After,
+        flip: bool,
+    },
+    Tracking,
+    /// A direct axis setpoint took the axes over: nothing is commanded until the next
+    /// telescope command takes them back.
+    Manual,
+}
+
+/// What to send this cycle: one setpoint per axis (loop coordinates).
+pub type AxisSetpoints = [(SetpointMode, f64); 2];
+
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct MountReport {
+    pub accepted: u64,
+    pub refused: u64,
+    pub flips: u64,
+    pub targets_lost: u64,
+    /// Direct axis setpoints that took the axes over (the mount went to Manual).
+    pub takeovers: u64,
+    pub state: Option<u8>,
+    pub bus: BusCounters,
+    pub timing: crate::timing::TimingReport,
+}
+
+pub struct MountCoordinator {
+    setup: MountSetup,
+    reference: Option<Utc>,
+    activity: Activity,
+    target: Option<Target>,
+    track: TrackMode,
+    ra_rate: f64,
+    dec_rate: f64,
+    /// Track custom's own rates (″/s), and the rate offsets on top of any tracking rate.
+    custom: (f64, f64),
+    offsets: [f64; 2],
+    /// Seconds a client added to the clock.
+    utc_offset_s: f64,
+    settings_changed: bool,
+    side: Option<PierSide>,
+    /// A destination query's answer, for the reply.
+    answer_side: Option<PierSide>,
+    pub refusal: RefusalCode,
+    pub reason: String,
+    /// Observed (HA, Dec) of the target at whole seconds, for interpolation.
+    cache: [Option<(i64, (f64, f64))>; 2],
+    /// Loop positions from the controllers' telemetry.
+    pub measured: [Option<f64>; 2],
+    pub axis_state: [Option<AxisState>; 2],
+    pub drive_state: [Option<DriveState>; 2],
+    pub following_error_arcsec: f64,
+    time_to_target_s: f64,
+    last_hold_sent: f64,
+    settled_cycles: u32,
+    /// Tracking was switched on where the mount cannot track: the next GOTO tracks.
+    track_armed: bool,
+    /// The position reference of the last cycle (loop positions), the encoders' smoothed
+    /// residual against it, and when it was taken ([`Self::estimate`]).
+    axis_reference: Option<[f64; 2]>,
+    residual: [f64; 2],
+    estimate_t: f64,
+    park_hold: bool,
+    /// Set when the pointing model changed (the shell persists it).
+    pointing_changed: bool,
+    /// Guide pulses and what they added to the target until the next GOTO.
+    guiding: Guiding,
+    moves: ManualMotion,
+    /// The park position in force (settable); home is `setup.frame.park`.
+    park: AxisAngles,
+    last_t: Option<f64>,
+    pub report: MountReport,
+}
+
+/// A place tracked at `ra_rate` (″/s of RA; sidereal = no drift) and `dec_rate` (″/s) moves
+/// against the stars; where it is `dt` seconds on.
+fn drift(star: &Star, ra_rate: f64, dec_rate: f64, dt: f64) -> Star {
+    Star {
+        ra_h: (star.ra_h + (rate::SIDEREAL - ra_rate) * dt / 15.0 / 3600.0).rem_euclid(24.0),
+        dec_deg: (star.dec_deg + dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
+        ..*star
+    }
+}
+
+fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
+    mode.ra_rate_arcsec_s().unwrap_or(custom)
+}
+
+impl MountCoordinator {
+    /// Powered up parked (the incremental encoders count from the park position), or in
+    /// manual where the setup says so (runs that drive the axes directly).
+    pub fn new(setup: MountSetup) -> Self {
+        let activity = if setup.starts_parked {
+            Activity::Parked
+        } else {
+            Activity::Manual
+        };
+        let park = AxisAngles {
+            ra_deg: setup.frame.park[0],
+            dec_deg: setup.frame.park[1],
+        };
+        let utc_offset_s = setup.utc_offset_s;
+        Self {
+            setup,
+            reference: None,
+            activity,
+            target: None,
+            track: TrackMode::Sidereal,
+            ra_rate: rate::SIDEREAL,
+            dec_rate: 0.0,
+            custom: (rate::SIDEREAL, 0.0),
+            offsets: [0.0; 2],
+            utc_offset_s,
+            settings_changed: false,
+            answer_side: None,
+            side: None,
+            refusal: RefusalCode::None,
+            reason: String::new(),
+            cache: [None; 2],
+            measured: [None; 2],
+            axis_state: [None; 2],
+            drive_state: [None; 2],
+            following_error_arcsec: 0.0,
+            time_to_target_s: 0.0,
+            last_hold_sent: f64::NEG_INFINITY,
+            settled_cycles: 0,
+            track_armed: false,
+            axis_reference: None,
+            residual: [0.0; 2],
+            estimate_t: 0.0,
+            park_hold: false,
+            pointing_changed: false,
+            guiding: Guiding::default(),
+            moves: ManualMotion::default(),
+            park,
+            last_t: None,
+            report: MountReport::default(),
+        }
+    }
+
+    /// Fix the reference instant (seconds count from here).
+    pub fn set_reference(&mut self, utc: Utc) {
+        self.reference = Some(utc);
+    }
+
+    /// UTC at `t`, with the clock offset a client set.
+    pub fn utc_at(&self, t: f64) -> Option<Utc> {
+        self.reference
+            .map(|r| r.plus_seconds(t + self.utc_offset_s))
+    }
+
+    pub fn state(&self) -> TelescopeState {
+        match self.activity {
+            Activity::Parked => TelescopeState::Parked,
+            Activity::Stopped { .. } => TelescopeState::Stopped,
+            Activity::Slewing {
+                then: After::Park, ..
+            } => TelescopeState::Parking,
+            Activity::Slewing { flip: true, .. } => TelescopeState::Flipping,
+            Activity::Slewing { .. } => TelescopeState::Slewing,
+            _ if self.moves.active() => TelescopeState::Moving,
+            Activity::Tracking => TelescopeState::Tracking,
+            Activity::Manual => TelescopeState::Manual,
+        }
+    }
+
+    /// Someone else sent an axis a setpoint. The one rule: while parked the axis controllers
+    /// refuse it (the mount keeps the axes); otherwise it takes the axes over, and the mount
+    /// stops commanding them (Manual) until the next telescope command. True if the state
+    /// changed.
+    pub fn direct_setpoint(&mut self) -> bool {
+        if matches!(self.activity, Activity::Parked | Activity::Manual) {
+            return false;
+        }
+        tracing::warn!(
+            from = ?self.state(),
+            "a direct axis setpoint took the axes over: the mount commands nothing until the next telescope command"
+        );
+        self.activity = Activity::Manual;
+        self.clear_motion();
+        self.time_to_target_s = 0.0;
+        self.following_error_arcsec = 0.0;
+        self.report.takeovers += 1;
+        true
+    }
+
+    pub fn pier_side(&self) -> Option<PierSide> {
+        self.side
+    }
+
+    fn measured_axes(&self) -> Option<AxisAngles> {
+        Some(
+            self.setup
+                .frame
+                .axes([self.measured[0]?, self.measured[1]?]),
+        )
+    }
+
+    /// Where the axes must go for the tube to point where the ideal pose `ideal` would.
+    fn through_model(&self, ideal: AxisAngles) -> AxisAngles {
+        self.setup
+            .pointing
+            .terms
+            .to_mount(ideal, self.setup.site.latitude_deg)
+    }
+
+    /// The ideal pose (and so the sky place) the tube points at with the axes at `mount`.
+    fn sky_of(&self, mount: AxisAngles) -> AxisAngles {
+        self.setup
+            .pointing
+            .terms
+            .to_ideal(mount, self.setup.site.latitude_deg)
+    }
+
+    pub fn pointing(&self) -> &PointingModel {
+        &self.setup.pointing
+    }
+
+    /// The model, once, if it changed since the last call.
+    pub fn take_changed_pointing(&mut self) -> Option<&PointingModel> {
+        std::mem::take(&mut self.pointing_changed).then_some(&self.setup.pointing)
+    }
+
+    /// What a GOTO and a sync ask first: a valid place, unparked, both axes ready.
+    fn may_point_at(&mut self, star: &Star) -> Result<(), String> {
+        if let Err(e) = star.validate() {
+            return self.refuse(RefusalCode::InvalidTarget, e.to_string());
+        }
+        if self.activity == Activity::Parked {
+            return self.refuse_parked();
+        }
+        if let Err(e) = self.ready() {
+            return self.refuse(RefusalCode::NotReady, e);
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self, t: f64, star: Star) -> Result<(), String> {
+        self.may_point_at(&star)?;
+        if matches!(self.activity, Activity::Slewing { .. }) {
+            return self.refuse(
+                RefusalCode::BadSync,
+                "the mount is slewing: sync once it points where the image was taken".into(),
+            );
+        }
+        let Some(mount) = self.measured_axes() else {
+            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+        };
+        let Some(utc) = self.utc_at(t) else {
+            return self.refuse(RefusalCode::NotReady, "no time reference yet".into());
+        };
+        let (ha, dec) = match astro::observed_hadec(&self.setup.site, utc, &star) {
+            Ok(v) => v,
+            Err(e) => return self.refuse(RefusalCode::InvalidTarget, e.to_string()),
+        };
+        // The place on the side of the pier the tube is on.
+        let (_, _, side) = self.sky_of(mount).to_hadec();
+        let sky = AxisAngles::from_hadec(ha, dec, side);
+        let want = self.through_model(sky);
+        let off =
+            separation_arcsec((want.ra_deg, want.dec_deg), (mount.ra_deg, mount.dec_deg)) / 3600.0;
+        if off > MAX_SYNC_DEG {
+            return self.refuse(
+                RefusalCode::BadSync,
+                format!(
+                    "the sync place is {off:.2}° from where the mount points (more than {MAX_SYNC_DEG}°): a wrong plate solve or a wrong time/site?"
+                ),
+            );
+        }
+        let lat = self.setup.site.latitude_deg;
+        match self.setup.pointing.add(Observation { mount, sky }, lat) {
+            Ok(f) => {
+                tracing::info!(
+                    observations = f.observations,
+                    terms = f.terms.len(),
+                    rms_before = f.rms_before_arcsec,
+                    rms_after = f.rms_after_arcsec,
+                    "synced: pointing model refitted"
+                );
+                self.pointing_changed = true;
+                self.cache = [None; 2];
+                // A sync moves nothing (ASCOM, INDI and LX200 all mean that): the tube points
+                // at the synced place now, so tracking goes on from it rather than re-aiming at
+                // the old target through the new model. A client re-slews to centre a target.
+                let moving = self.moves.engaged();
+                if self.activity == Activity::Tracking && !moving {
+                    self.target = Some(Target::Place { star, since: t });
+                    self.guiding.anchored(t);
+                }
+                Ok(())
+            }
+            Err(e) => self.refuse(RefusalCode::BadSync, e.to_string()),
+        }
+    }
+
+    fn ready(&self) -> Result<(), String> {
+        for (i, name) in ["ascension", "declination"].into_iter().enumerate() {
+            match self.axis_state[i] {
+                Some(AxisState::Fault | AxisState::EStopped) => {
+                    return Err(format!("the {name} axis is faulted: clear faults first"));
+                }
+                None => return Err(format!("no status from the {name} controller yet")),
+                _ => {}
+            }
+            if !matches!(
+                self.drive_state[i],
+                Some(DriveState::Ready | DriveState::Enabled)
+            ) {
+                return Err(format!(
+                    "the {name} drive is not enabled: enable the axes first"
+                ));
+            }
+            if self.measured[i].is_none() {
+                return Err(format!("no telemetry from the {name} controller yet"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Observed (HA deg, Dec deg) of a catalogue place at `t`, interpolated between whole
+    /// seconds (HA moves 15″/s; the curvature over a second is far below a milliarcsecond).
+    fn place_hadec(&mut self, star: &Star, since: f64, t: f64) -> Result<(f64, f64), String> {
+        let k = t.floor() as i64;
+        let mut at = |slot: usize, sec: i64| -> Result<(f64, f64), String> {
+            if let Some((s, v)) = self.cache[slot]
+                && s == sec
+            {
+                return Ok(v);
+            }
+            let utc = self.utc_at(sec as f64).ok_or("no time reference yet")?;
+            // Non-sidereal rates: the place drifts against the stars.
+            let drifted = drift(star, self.ra_rate, self.dec_rate, sec as f64 - since);
+            let v = astro::observed_hadec(&self.setup.site, utc, &drifted)
+                .map_err(|e| e.to_string())?;
+            self.cache[slot] = Some((sec, v));
+            Ok(v)
+        };
+        // Slots alternate by parity so consecutive seconds reuse each other's value.
+        let a = at((k.rem_euclid(2)) as usize, k)?;
+        let b = at(((k + 1).rem_euclid(2)) as usize, k + 1)?;
+        let f = t - k as f64;
+        let dha = torus_control::kinematics::wrap180(b.0 - a.0);
+        Ok((
+            torus_control::kinematics::wrap180(a.0 + f * dha),
+            a.1 + f * (b.1 - a.1),
+        ))
+    }
+
+    /// The target's observed (HA, Dec) at `t`, moved by guiding.
+    fn target_hadec(&mut self, t: f64) -> Result<(f64, f64), String> {
+        let (ha, dec) = match self.target {
+            Some(Target::Place { star, since }) => self.place_hadec(&star, since, t)?,
+            Some(Target::Here { ha, dec, since }) => {
+                let dt = t - since;
+                (
+                    torus_control::kinematics::wrap180(ha + self.ra_rate * dt / 3600.0),
+                    (dec + self.dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
+                )
+            }
+            Some(Target::Fixed { ha, dec }) => (ha, dec),
+            None => return Err("no target".into()),
+        };
+        // Guiding east moves the pointing to larger RA, i.e. smaller hour angle.
+        let g = self.guiding.offset(t);
+        Ok((
+            torus_control::kinematics::wrap180(ha - g[0] / 3600.0),
+            (dec + g[1] / 3600.0).clamp(-90.0, 90.0),
+        ))
+    }
+
+    /// Bits 0–3: a pulse north, south, east, west in progress.
+    pub fn guiding_bits(&self) -> u8 {
+        self.guiding.bits()
+    }
+
+    /// Bit 0: the RA axis moves manually, bit 1: the Dec axis.
+    pub fn moving_bits(&self) -> u8 {
+        self.moves.bits()
+    }
+
+    /// Time left of each axis' pulse at `t`, s.
+    pub fn guide_left(&self, t: f64) -> [f64; 2] {
+        self.guiding.left(t)
+    }
+
+    /// The rates manual motion accepts, deg/s (|rate|; 0 stops): the guide rate to the slew
+    /// velocity.
+    pub fn move_rates(&self) -> (f64, f64) {
+        (MOVE_RATE_MIN_DEG_S, self.setup.slew_velocity_deg_s)
+    }
+
+    /// Forget guiding and manual motion (a new target, a stop, a takeover).
+    fn clear_motion(&mut self) {
+        self.guiding = Guiding::default();
+        self.moves = ManualMotion::default();
+    }
+
+    /// Finish pulses that are over and ramp manual rates towards what was asked, up to `t`.
+    fn advance(&mut self, t: f64) {
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        self.guiding.advance(t);
+        self.moves.advance(dt, self.setup.slew_acceleration_deg_s2);
+    }
+
+    fn refuse(&mut self, code: RefusalCode, reason: String) -> Result<(), String> {
+        tracing::warn!(?code, "telescope command refused: {reason}");
+        self.refusal = code;
+        self.reason = reason.clone();
+        self.report.refused += 1;
+        Err(reason)
+    }
+
+    fn refuse_parked(&mut self) -> Result<(), String> {
+        self.refuse(
+            RefusalCode::Parked,
+            "the telescope is parked: unpark first".into(),
+        )
+    }
+
+    fn code_of(r: Refusal) -> RefusalCode {
+        match r {
+            Refusal::BelowHorizon => RefusalCode::BelowHorizon,
+            Refusal::Collision => RefusalCode::Collision,
+            Refusal::AxisRange => RefusalCode::AxisRange,
+            Refusal::InvalidTarget => RefusalCode::InvalidTarget,
+        }
+    }
+
+    /// Apply a command at time `t`. Err carries the reason (also kept in `reason`).
+    pub fn command(&mut self, t: f64, cmd: TelescopeCommand) -> Result<(), String> {
+        self.refusal = RefusalCode::None;
+        self.reason.clear();
+        self.answer_side = None;
+        match cmd {
+            TelescopeCommand::Sync(p) => self.sync(t, Star::at(p.ra_h, p.dec_deg))?,
+            TelescopeCommand::ClearModel => {
+                self.setup.pointing = PointingModel::default();
+                self.pointing_changed = true;
+                tracing::info!("pointing model cleared");
+            }
+            TelescopeCommand::Unpark => {
+                if self.activity == Activity::Parked {
+                    let hold = self.setup.frame.loop_positions(self.park_axes());
+                    self.activity = Activity::Stopped { hold };
+                    self.last_hold_sent = f64::NEG_INFINITY;
+                }
+            }
+            TelescopeCommand::Stop => {
+                if !matches!(self.activity, Activity::Parked) {
+                    self.stop_here();
+                }
+            }
+            TelescopeCommand::Park => {
+                if self.activity == Activity::Parked {
+                    return Ok(());
+                }
+                self.slew_to_pose(t, self.park, "to park", After::Park)?;
+            }
+            TelescopeCommand::Home => {
+                if self.activity == Activity::Parked {
+                    return self.refuse_parked();
+                }
+                self.slew_to_pose(t, self.park_axes(), "home", After::Stop)?;
+                self.target = None;
+            }
+            TelescopeCommand::SetPark => self.set_park()?,
+            TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
+            TelescopeCommand::Destination(p) => {
+                let side = self.destination(t, &Star::at(p.ra_h, p.dec_deg))?;
+                self.answer_side = Some(side);
+            }
+            TelescopeCommand::Guide {
+                direction,
+                duration_ms,
+            } => self.guide(t, direction, duration_ms)?,
+            TelescopeCommand::Move { axis, rate_deg_s } => {
+                self.move_axis(axis as usize, rate_deg_s)?
+            }
+            TelescopeCommand::GotoAltAz(h) => self.goto_altaz(t, h.alt_deg, h.az_deg)?,
+            TelescopeCommand::Goto(p) => {
+                let star = Star::at(p.ra_h, p.dec_deg);
+                self.may_point_at(&star)?;
+                let previous = (self.target, self.guiding, self.moves);
+                self.clear_motion();
+                self.target = Some(Target::Place { star, since: t });
+                self.cache = [None; 2];
+                match self.plan_to_target(t, None) {
+                    Ok((slew, side)) => {
+                        self.side = Some(side);
+                        self.start_slew(slew, t, After::Track, false);
+                        tracing::info!(
+                            ra_h = star.ra_h,
+                            dec = star.dec_deg,
+                            side = side.name(),
+                            seconds = slew.duration(),
+                            "slewing"
+                        );
+                    }
+                    Err((code, reason)) => {
+                        (self.target, self.guiding, self.moves) = previous;
+                        self.cache = [None; 2];
+                        return self.refuse(code, reason);
+                    }
+                }
+            }
+            TelescopeCommand::Track {
+                mode,
+                ra_rate_arcsec_s: ra_rate,
+                dec_rate_arcsec_s: dec_rate,
+            } => {
+                if !(ra_rate.is_finite() && dec_rate.is_finite()) {
+                    return self.refuse(
+                        RefusalCode::InvalidTarget,
+                        "tracking rates must be finite".into(),
+                    );
+                }
+                self.reanchor(t);
+                self.track = mode;
+                self.custom = (ra_rate, dec_rate);
+                self.apply_rates();
+                match (mode, self.activity) {
+                    (_, Activity::Parked) => {}
+                    (TrackMode::Off, Activity::Tracking) => self.stop_here(),
+                    (TrackMode::Off, _) => {}
+                    (_, Activity::Stopped { .. } | Activity::Manual) => {
+                        if let Err(e) = self.ready() {
+                            return self.refuse(RefusalCode::NotReady, e);
+                        }
+                        // Track from here: the current pointing becomes the target.
+                        let Some((ha, dec, side)) =
+                            self.measured_axes().map(|m| self.sky_of(m).to_hadec())
+                        else {
+                            return self.refuse(RefusalCode::NotReady, "no telemetry".into());
+                        };
+                        if let Err(e) = self
+                            .setup
+                            .area
+                            .check_target(AxisAngles::from_hadec(ha, dec, side))
+                        {
+                            // Where it points cannot be tracked (the park pose, below the
+                            // horizon limit): nothing moves, and the next GOTO tracks on
+                            // arrival. Clients that switch tracking on before slewing (NINA,
+                            // Ekos) see tracking on.
+                            tracing::info!(
+                                reason = e.reason,
+                                "tracking armed: the mount points where it cannot track; the next GOTO tracks"
+                            );
+                            self.track_armed = true;
+                        } else {
+                            self.clear_motion();
+                            self.target = Some(Target::Here { ha, dec, since: t });
+                            self.side = Some(side);
+                            self.activity = Activity::Tracking;
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        self.report.accepted += 1;
+        Ok(())
+    }
+
+    /// Re-anchor a moving target at `t` before its rates change, so it goes on from where it
+    /// is now.
+    fn reanchor(&mut self, t: f64) {
+        if let Some(Target::Place { star, since }) = self.target {
+            let drifted = drift(&star, self.ra_rate, self.dec_rate, t - since);
+            self.target = Some(Target::Place {
+                star: drifted,
+                since: t,
+            });
+        }
+        if let (Some(Target::Here { .. }), Ok(hd)) = (self.target, self.target_hadec(t)) {
+            self.target = Some(Target::Here {
+                ha: hd.0,
+                dec: hd.1,
+                since: t,
+            });
+            self.guiding.anchored(t);
+        }
+        self.cache = [None; 2];
+    }
+
+    /// The rates the target moves at: the tracking mode's (or the custom ones) with the rate
+    /// offsets on top (a positive RA offset moves the target to larger RA).
+    fn apply_rates(&mut self) {
+        let on = self.track != TrackMode::Off;
+        let custom_dec = if self.track == TrackMode::Custom {
+            self.custom.1
+        } else {
+            0.0
+        };
+        let (ra_off, dec_off) = if on {
+            (self.offsets[0], self.offsets[1])
+        } else {
+            (0.0, 0.0)
+        };
+        self.ra_rate = mode_rate(self.track, self.custom.0) - ra_off;
+        self.dec_rate = custom_dec + dec_off;
+        self.cache = [None; 2];
+    }
+
+    /// The pier side the last command leads to: a destination query's answer, else the side
+    /// the mount is (or is slewing) on.
+    pub fn answer_side(&self) -> Option<PierSide> {
+        self.answer_side.or(self.side)
+    }
+
+    fn park_axes(&self) -> AxisAngles {
+        AxisAngles {
+            ra_deg: self.setup.frame.park[0],
+            dec_deg: self.setup.frame.park[1],
+        }
+    }
+
+    /// Abort whatever moves and hold the axes where they are.
+    pub fn stop_here(&mut self) {
+        self.track_armed = false;
+        let hold = match (self.measured[0], self.measured[1]) {
+            (Some(a), Some(b)) => [a, b],
+            _ => [0.0, 0.0],
+        };
+        self.activity = Activity::Stopped { hold };
+        self.clear_motion();
+        self.last_hold_sent = f64::NEG_INFINITY;
+        self.time_to_target_s = 0.0;
+    }
+
+    /// Following the sky: tracking (a manual move or guide pulse on top included), flipping,
+    /// or slewing to a target it will track on arrival. What ASCOM's `Tracking` and INDI's
+    /// TELESCOPE_TRACK_STATE report.
+    pub fn is_tracking(&self) -> bool {
+        match self.activity {
+            Activity::Tracking => true,
+            Activity::Stopped { .. } => self.track_armed && self.track != TrackMode::Off,
+            Activity::Slewing { flip: true, .. } => true,
+            Activity::Slewing {
+                then: After::Track, ..
+            } => self.track != TrackMode::Off,
+            _ => false,
+        }
+    }
+
+    /// Stopped at the home pose (after `Home`, or unparked at it and not moved since).
+    pub fn at_home(&self) -> bool {
+        let Activity::Stopped { hold } = self.activity else {
+            return false;
+        };
+        let home = self.setup.frame.loop_positions(self.park_axes());
+        hold.iter().zip(home).all(|(h, p)| (h - p).abs() < 1e-3)
+    }
+
+    /// Where the tube points at `t`, as the mount reckons it: the measured axes through the
+    /// pointing model, as an ICRS place and as observed altitude/azimuth. `None` before the
+    /// mount has telemetry of both axes and a time reference.
+    pub fn pointing_at(&self, t: f64) -> Option<Pointing> {
+        let raw = self.measured_axes()?;
+        let mount = match self.axis_reference {
+            Some(r) => self
+                .setup
+                .frame
+                .axes([r[0] + self.residual[0], r[1] + self.residual[1]]),
+            None => raw,
+        };
+        let utc = self.utc_at(t)?;
+        let (ha, dec, _) = self.sky_of(mount).to_hadec();
+        let (ra_h, dec_deg) = astro::icrs_of_observed(&self.setup.site, utc, ha, dec).ok()?;
+        let (alt_deg, az_deg) = astro::hadec_to_altaz(ha, dec, self.setup.site.latitude_deg);
+        Some(Pointing {
+            ra_h: ra_h.rem_euclid(24.0),
+            dec_deg: dec_deg.clamp(-90.0, 90.0),
+            alt_deg,
+            az_deg: az_deg.rem_euclid(360.0),
+            utc,
+        })
+    }
+
+    /// The target's ICRS place now (for the target frame), if it is a catalogue place.
+    pub fn target_place(&self, t: f64) -> Option<(f64, f64)> {
+        match self.target {
+            Some(Target::Place { star, since }) => {
+                let d = drift(&star, self.ra_rate, self.dec_rate, t - since);
+                Some((d.ra_h, d.dec_deg))
+            }
+            _ => None,
+        }
+    }
+}
