@@ -436,10 +436,10 @@ pub fn targets() -> Vec<Target> {
             run: |b| {
                 let t = text(b);
                 let _ = torus_gateway::web::auth::cookie_token(Some(&t));
-                if let Ok(users) = torus_gateway::alpaca::Users::parse("operator:s3cret") {
+                if let Ok(users) = torus_gateway::serving::Users::parse("operator:s3cret") {
                     let _ = users.admits(Some(&t));
                 }
-                let _ = torus_gateway::alpaca::Users::parse(&t);
+                let _ = torus_gateway::serving::Users::parse(&t);
             },
             generate: None,
         },

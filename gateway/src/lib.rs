@@ -11,14 +11,17 @@
 //! * [`web`]: the live dashboard for browsers: shows the mount and, for a signed-in operator, commands it.
 //!
 //! [`mount_client`] is what they share: a fresh status, commands with the mount's refusals,
-//! settings, the mount's clock and the client's epoch.
+//! settings, the mount's clock and the client's epoch; [`serving`] what the HTTP ones share
+//! (the port, HTTPS, users); [`civil_time`] the date and time texts.
 
 pub mod alpaca;
+pub mod civil_time;
 mod http;
 pub mod indi;
 pub mod lx200;
 pub mod mount_client;
 pub mod service;
+pub mod serving;
 pub mod stellarium;
 pub mod tcp;
 #[cfg(test)]

@@ -9,7 +9,8 @@ use anyhow::Context;
 use clap::Args;
 use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink};
-use torus_gateway::alpaca::{self, AlpacaConfig, AlpacaServer, DeviceInfo, TlsFiles, Users};
+use torus_gateway::alpaca::{self, AlpacaConfig, AlpacaServer, DeviceInfo};
+use torus_gateway::serving::{self, TlsFiles, Users};
 
 use super::network_runtime;
 
@@ -122,7 +123,7 @@ pub(crate) async fn serve(
     a: &AlpacaServerArgs,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<alpaca::AlpacaReport> {
-    let listener = alpaca::bind(a.listen).await?;
+    let listener = serving::bind(a.listen).await?;
     let users = a.users.as_deref().map(Users::load).transpose()?;
     let tls = match (&a.tls_cert, &a.tls_key) {
         (Some(cert), Some(key)) => Some(TlsFiles {

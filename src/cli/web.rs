@@ -9,7 +9,7 @@ use anyhow::Context;
 use clap::Args;
 use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink, RouterAccess};
-use torus_gateway::alpaca::{TlsFiles, Users};
+use torus_gateway::serving::{TlsFiles, Users};
 use torus_gateway::tcp;
 use torus_gateway::web::auth::Accounts;
 use torus_gateway::web::commands::ZenohCommander;

@@ -22,6 +22,7 @@ use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSt
 use torus_protocol::telescope::TelescopeCommand;
 
 use super::request::{BadRequest, Method, Params, Request};
+use crate::civil_time::iso8601;
 use crate::mount_client::{MountClient, Refusal, is_slewing};
 use crate::service::{FRESH, TelescopeService};
 
@@ -258,30 +259,6 @@ fn ascom_pier_side(side: PierSideCode) -> i32 {
         PierSideCode::West => 1,
         PierSideCode::Unknown => -1,
     }
-}
-
-/// `2026-12-17T18:30:05.1234567Z` from Unix seconds (ASCOM's UTCDate form).
-pub fn iso8601(unix: f64) -> String {
-    let secs = unix.floor();
-    let frac = ((unix - secs) * 1e7).round().min(9_999_999.0) as u64;
-    let secs = secs as i64;
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Civil from days (Howard Hinnant's algorithm), proleptic Gregorian.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{frac:07}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
 }
 
 impl<S: TelescopeService> AlpacaTelescope<S> {

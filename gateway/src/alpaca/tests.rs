@@ -366,10 +366,3 @@ async fn units_refusals_read_only_and_basic_authentication() {
     assert_eq!(code, 200);
     assert!(Users::parse("nocolon").is_err() && Users::parse("").is_err());
 }
-
-#[test]
-fn utc_dates_are_iso_8601() {
-    assert_eq!(iso8601(0.0), "1970-01-01T00:00:00.0000000Z");
-    assert_eq!(iso8601(951_782_400.25), "2000-02-29T00:00:00.2500000Z");
-    assert_eq!(iso8601(1_797_523_199.75), "2026-12-17T15:59:59.7500000Z");
-}

@@ -510,7 +510,7 @@ impl TorusDevice {
         if let Ok(unix) = mount.utc_now()
             && let Some(p) = self.prop_mut("TIME_UTC")
         {
-            let iso = crate::alpaca::iso8601(unix.floor());
+            let iso = crate::civil_time::iso8601(unix.floor());
             p.set_text("UTC", &iso[..19]);
             p.state = State::Ok;
         }

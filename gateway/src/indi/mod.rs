@@ -59,7 +59,7 @@ pub fn timestamp() -> String {
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs() as f64);
-    crate::alpaca::iso8601(now)[..19].to_string()
+    crate::civil_time::iso8601(now)[..19].to_string()
 }
 
 impl<S: TelescopeService> IndiServer<S> {

@@ -297,7 +297,7 @@ impl Lx200Session {
                         reply(format!("{h:02}{}#", &format_clock(day_s)[2..]))
                     }
                     _ => {
-                        let iso = crate::alpaca::iso8601(local);
+                        let iso = crate::civil_time::iso8601(local);
                         // YYYY-MM-DD… → MM/DD/YY
                         reply(format!("{}/{}/{}#", &iso[5..7], &iso[8..10], &iso[2..4]))
                     }

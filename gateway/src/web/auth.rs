@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use tokio::time::Instant;
 
-use crate::alpaca::Users;
+use crate::serving::Users;
 
 /// The session cookie's name.
 pub const COOKIE: &str = "torus_session";
@@ -240,7 +240,7 @@ pub fn clear_cookie(secure: bool) -> String {
 
 /// Whether `a` and `b` are the same token, in time that does not say where they differ.
 pub fn same_token(a: &str, b: &str) -> bool {
-    crate::alpaca::same(a.as_bytes(), b.as_bytes())
+    crate::serving::same(a.as_bytes(), b.as_bytes())
 }
 
 #[cfg(test)]

@@ -33,9 +33,9 @@ use hyper::{Method, Request, Response, StatusCode, header};
 use tokio::net::TcpListener;
 use tokio::sync::{broadcast, mpsc, watch};
 
-use crate::alpaca::{AlpacaError, TlsFiles};
 use crate::mount_client::MountClient;
 use crate::service::{FRESH, TelescopeService};
+use crate::serving::{ServeError, TlsFiles};
 use auth::{Accounts, Role, Session, Sessions};
 use commands::{Commander, NoCommands, PageCommand};
 use dashboard::Dashboard;
@@ -633,12 +633,12 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
         self: Arc<Self>,
         listener: TcpListener,
         stop: impl std::future::Future<Output = ()>,
-    ) -> Result<WebReport, AlpacaError> {
+    ) -> Result<WebReport, ServeError> {
         let tls = self
             .cfg
             .tls
             .as_ref()
-            .map(crate::alpaca::tls_acceptor)
+            .map(crate::serving::tls_acceptor)
             .transpose()?;
         let framer = tokio::spawn(Arc::clone(&self).frames());
         let server = Arc::clone(&self);

@@ -141,7 +141,7 @@ async fn server_with_logins() -> (
 ) {
     let mount = Arc::new(FakeMount::new(status(TelescopeState::Parked, 0)));
     let users =
-        crate::alpaca::Users::parse("operator:o-secret\nobserver:w-secret\n").expect("users");
+        crate::serving::Users::parse("operator:o-secret\nobserver:w-secret\n").expect("users");
     let accounts = Accounts::new(users, |u| u == "operator");
     let commander = Arc::new(FakeCommander::default());
     let web = Arc::new(WebServer::with_commands(
