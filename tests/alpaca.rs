@@ -440,14 +440,15 @@ fn https_basic_authentication_and_read_only() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    // Read-only: reads work, every command is refused and nothing reaches the mount.
+    // Read-only: reads work, every command is refused and nothing reaches the mount. (Its
+    // port is one no other test uses: test binaries run at once.)
     let _ro = spawn_until(
-        gateway(&["--listen", "127.0.0.1:47891", "--read-only"]),
+        gateway(&["--listen", "127.0.0.1:47960", "--read-only"]),
         "Alpaca server listening",
     );
-    connect_when_heard(47_891, 3);
-    assert_eq!(get(47_891, "atpark", "ClientID=3")["Value"], true);
-    let v = put(47_891, "unpark", "ClientID=3");
+    connect_when_heard(47_960, 3);
+    assert_eq!(get(47_960, "atpark", "ClientID=3")["Value"], true);
+    let v = put(47_960, "unpark", "ClientID=3");
     assert_eq!(v["ErrorNumber"], 0x40B, "{v}");
     assert!(
         v["ErrorMessage"]
@@ -456,9 +457,9 @@ fn https_basic_authentication_and_read_only() {
             .contains("read-only"),
         "{v}"
     );
-    assert_eq!(get(47_891, "atpark", "ClientID=3")["Value"], true);
+    assert_eq!(get(47_960, "atpark", "ClientID=3")["Value"], true);
     // A second server on a port in use says so.
-    let out = gateway(&["--listen", "127.0.0.1:47891"])
+    let out = gateway(&["--listen", "127.0.0.1:47960"])
         .output()
         .expect("torus alpaca");
     assert!(!out.status.success());

@@ -6,6 +6,7 @@
 //! the gateway's operator rights. So it listens on loopback unless told otherwise, and on the
 //! campus it should run with `--tls-cert/--tls-key` and `--users`.
 
+mod ascom;
 pub mod request;
 pub mod telescope;
 

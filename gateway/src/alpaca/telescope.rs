@@ -15,120 +15,22 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
-use torus_protocol::can::{
-    GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeAxis, TelescopeState, TrackMode,
-};
+use torus_protocol::can::{GuideDirection, SettingKey, TelescopeAxis, TelescopeState, TrackMode};
 use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeStatusMsg};
 use torus_protocol::telescope::TelescopeCommand;
 
+pub use super::ascom::{Answer, error};
+use super::ascom::{MEMBERS, ascom_error, ascom_pier_side, drive_rate_code, drive_rate_of, err};
 use super::request::{BadRequest, Method, Params, Request};
 use crate::civil_time::iso8601;
-use crate::mount_client::{MountClient, Refusal, is_slewing};
+use crate::mount_client::{MountClient, is_slewing};
 use crate::service::{FRESH, TelescopeService};
-
-/// ASCOM error numbers.
-pub mod error {
-    pub const NOT_IMPLEMENTED: u32 = 0x400;
-    pub const INVALID_VALUE: u32 = 0x401;
-    pub const VALUE_NOT_SET: u32 = 0x402;
-    pub const NOT_CONNECTED: u32 = 0x407;
-    pub const PARKED: u32 = 0x408;
-    pub const INVALID_OPERATION: u32 = 0x40B;
-    pub const ACTION_NOT_IMPLEMENTED: u32 = 0x40C;
-    /// Driver-specific: the mount did not answer, or is not heard.
-    pub const DRIVER: u32 = 0x500;
-}
 
 /// Seconds of time in a sidereal second: ASCOM's RightAscensionRate is in seconds of RA per
 /// sidereal second, the mount's offset in ″ per SI second.
 const SI_PER_SIDEREAL_S: f64 = 0.997_269_566_3;
 /// How long a synchronous slew may take before the call gives up (the slew goes on).
 const SLEW_WAIT: Duration = Duration::from_secs(600);
-
-/// The members of ITelescopeV4 this server answers, each with whether it needs a connection.
-/// The `Can*` flags, names and versions answer before connecting, as clients expect.
-const MEMBERS: &[(&str, bool)] = &[
-    ("abortslew", true),
-    ("action", true),
-    ("alignmentmode", false),
-    ("altitude", true),
-    ("aperturearea", true),
-    ("aperturediameter", true),
-    ("athome", true),
-    ("atpark", true),
-    ("axisrates", false),
-    ("azimuth", true),
-    ("canfindhome", false),
-    ("canmoveaxis", false),
-    ("canpark", false),
-    ("canpulseguide", false),
-    ("cansetdeclinationrate", false),
-    ("cansetguiderates", false),
-    ("cansetpark", false),
-    ("cansetpierside", false),
-    ("cansetrightascensionrate", false),
-    ("cansettracking", false),
-    ("canslew", false),
-    ("canslewaltaz", false),
-    ("canslewaltazasync", false),
-    ("canslewasync", false),
-    ("cansync", false),
-    ("cansyncaltaz", false),
-    ("canunpark", false),
-    ("commandblind", true),
-    ("commandbool", true),
-    ("commandstring", true),
-    ("connect", false),
-    ("connected", false),
-    ("connecting", false),
-    ("declination", true),
-    ("declinationrate", true),
-    ("description", false),
-    ("destinationsideofpier", true),
-    ("devicestate", true),
-    ("disconnect", false),
-    ("doesrefraction", true),
-    ("driverinfo", false),
-    ("driverversion", false),
-    ("equatorialsystem", false),
-    ("findhome", true),
-    ("focallength", true),
-    ("guideratedeclination", true),
-    ("guideraterightascension", true),
-    ("interfaceversion", false),
-    ("ispulseguiding", true),
-    ("moveaxis", true),
-    ("name", false),
-    ("park", true),
-    ("pulseguide", true),
-    ("rightascension", true),
-    ("rightascensionrate", true),
-    ("setpark", true),
-    ("sideofpier", true),
-    ("siderealtime", true),
-    ("siteelevation", true),
-    ("sitelatitude", true),
-    ("sitelongitude", true),
-    ("slewing", true),
-    ("slewsettletime", true),
-    ("slewtoaltaz", true),
-    ("slewtoaltazasync", true),
-    ("slewtocoordinates", true),
-    ("slewtocoordinatesasync", true),
-    ("slewtotarget", true),
-    ("slewtotargetasync", true),
-    ("supportedactions", false),
-    ("synctoaltaz", true),
-    ("synctocoordinates", true),
-    ("synctotarget", true),
-    ("targetdeclination", true),
-    ("targetrightascension", true),
-    ("tracking", true),
-    ("trackingrate", true),
-    ("trackingrates", false),
-    ("unpark", true),
-    ("utcdate", true),
-];
 
 /// What is fixed about this device.
 #[derive(Debug, Clone)]
@@ -137,18 +39,6 @@ pub struct DeviceInfo {
     pub read_only: bool,
     /// MoveAxis rates, deg/s: slowest and fastest either way.
     pub move_rates: (f64, f64),
-}
-
-/// One member's outcome: a value (or nothing, for methods), or an ASCOM error.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Answer {
-    Value(Value),
-    Done,
-    Error(u32, String),
-}
-
-fn err(n: u32, m: impl Into<String>) -> Answer {
-    Answer::Error(n, m.into())
 }
 
 /// Gateway-side state: the ASCOM properties a client sets that the mount does not keep.
@@ -199,65 +89,6 @@ fn wrong_method(member: &str, method: Method) -> BadRequest {
                 Method::Put => "writable",
             }
         ),
-    }
-}
-
-fn drive_rate_code(m: TrackMode) -> Option<u8> {
-    match m {
-        TrackMode::Sidereal => Some(0),
-        TrackMode::Lunar => Some(1),
-        TrackMode::Solar => Some(2),
-        TrackMode::King => Some(3),
-        TrackMode::Off | TrackMode::Custom => None,
-    }
-}
-
-fn drive_rate_of(code: i64) -> Option<TrackMode> {
-    match code {
-        0 => Some(TrackMode::Sidereal),
-        1 => Some(TrackMode::Lunar),
-        2 => Some(TrackMode::Solar),
-        3 => Some(TrackMode::King),
-        _ => None,
-    }
-}
-
-/// ASCOM's number for a refusal of the mount.
-fn refusal_error(code: RefusalCode) -> u32 {
-    match code {
-        RefusalCode::Parked => error::PARKED,
-        RefusalCode::BelowHorizon
-        | RefusalCode::Collision
-        | RefusalCode::AxisRange
-        | RefusalCode::InvalidTarget
-        | RefusalCode::BadRequest => error::INVALID_VALUE,
-        RefusalCode::NotTracking | RefusalCode::Busy | RefusalCode::BadSync => {
-            error::INVALID_OPERATION
-        }
-        RefusalCode::NotReady | RefusalCode::TargetLost | RefusalCode::None => error::DRIVER,
-    }
-}
-
-/// A gateway refusal as the ASCOM error a client shows: the mount's refusals by their code,
-/// a read-only server's as an invalid operation, the rest as a driver error.
-fn ascom_error(r: Refusal) -> Answer {
-    let number = match &r {
-        Refusal::Mount { code, .. } => refusal_error(*code),
-        Refusal::ReadOnly => error::INVALID_OPERATION,
-        Refusal::Invalid(_) => error::INVALID_VALUE,
-        Refusal::NotHeard | Refusal::Stale | Refusal::NoSettings | Refusal::Link(_) => {
-            error::DRIVER
-        }
-    };
-    err(number, r.to_string())
-}
-
-/// ASCOM's PierSide for the mount's code: pierEast 0, pierWest 1, pierUnknown −1.
-fn ascom_pier_side(side: PierSideCode) -> i32 {
-    match side {
-        PierSideCode::East => 0,
-        PierSideCode::West => 1,
-        PierSideCode::Unknown => -1,
     }
 }
 

@@ -9,6 +9,7 @@
 
 pub mod device;
 pub mod property;
+mod vectors;
 pub mod xml;
 
 use std::net::SocketAddr;
