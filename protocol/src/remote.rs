@@ -34,8 +34,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::can::{
-    AxisState, FaultCode, GuideDirection, MountCommandKind, PierSideCode, RefusalCode,
-    SetpointMode, SettingKey, TelescopeRequest, TelescopeState, TrackMode,
+    AxisState, FaultCode, MountCommandKind, PierSideCode, RefusalCode, SetpointMode, SettingKey,
+    TelescopeRequest, TelescopeState, TrackMode,
 };
 use crate::telescope::{Equatorial, TelescopeCommand};
 
@@ -451,11 +451,6 @@ impl TelescopeStatusMsg {
     pub fn position(&self) -> Option<(f64, f64)> {
         self.position.map(|p| (p.ra_h, p.dec_deg))
     }
-
-    /// A guide pulse towards `d` is in progress.
-    pub fn is_guiding(&self, d: GuideDirection) -> bool {
-        self.guiding & (1 << d as u8) != 0
-    }
 }
 
 impl Payload for TelescopeStatusMsg {
@@ -494,12 +489,6 @@ pub struct TelescopeReplyMsg {
     pub reason: String,
     /// The status after the verdict; `None` (one byte, 0) before the mount was ever heard.
     pub status: Option<TelescopeStatusMsg>,
-}
-
-impl TelescopeReplyMsg {
-    pub fn accepted(&self) -> bool {
-        self.refusal == RefusalCode::None
-    }
 }
 
 impl Payload for TelescopeReplyMsg {
@@ -711,7 +700,7 @@ mod tests {
         same(TrackMode::ALL, |v| v as u8);
         same(RefusalCode::ALL, |v| v as u8);
         same(TelescopeRequest::ALL, |v| v as u8);
-        same(GuideDirection::ALL, |v| v as u8);
+        same(crate::can::GuideDirection::ALL, |v| v as u8);
         same(crate::can::TelescopeAxis::ALL, |v| v as u8);
         same(SettingKey::ALL, |v| v as u8);
         same(SetpointMode::ALL, |v| v as u8);
