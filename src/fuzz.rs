@@ -373,7 +373,7 @@ fn text(b: &[u8]) -> std::borrow::Cow<'_, str> {
 
 /// A recording of a few axis states, for the MCAP reader.
 fn mcap_seed() -> Vec<u8> {
-    let mut r = match crate::recording::McapRecorder::new(std::io::Cursor::new(Vec::new())) {
+    let mut r = match torus_recording::McapRecorder::new(std::io::Cursor::new(Vec::new())) {
         Ok(r) => r,
         Err(_) => return Vec::new(),
     };
@@ -479,8 +479,8 @@ pub fn targets() -> Vec<Target> {
             seeds: vec![mcap_seed()],
             // What `torus plot` and `torus replay` read.
             run: |b| {
-                let _ = crate::recording::read_axes(b);
-                let _ = crate::recording::load_replay(b);
+                let _ = torus_recording::read_axes(b);
+                let _ = torus_recording::load_replay(b);
             },
             generate: None,
         },
@@ -718,7 +718,7 @@ mod tests {
         }
         // The seeds decode (they are what the mutations start from).
         assert!(AxisStateMsg::decode(&remote_seeds()[0]).is_ok());
-        assert!(crate::recording::read_axes(&mcap_seed()).is_ok());
+        assert!(torus_recording::read_axes(&mcap_seed()).is_ok());
         assert!(
             crate::config::TorusConfig::parse(include_str!("../config/torus.toml"), "x").is_ok()
         );

@@ -11,7 +11,6 @@ pub mod hw;
 pub mod live;
 pub mod logging;
 pub mod plot;
-pub mod recording;
 pub mod remote;
 pub mod report;
 pub mod sysid;

@@ -66,6 +66,18 @@ impl LiveLine {
     }
 }
 
+impl torus_recording::Progress for LiveLine {
+    fn due(&self) -> bool {
+        LiveLine::due(self)
+    }
+    fn show(&mut self, line: &str) {
+        LiveLine::show(self, line)
+    }
+    fn finish(&mut self, line: &str) {
+        LiveLine::finish(self, line)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

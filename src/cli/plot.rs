@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 use torus::plot::{Panel, Series, render};
-use torus::recording::{AxisTrace, read_axes};
 use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_protocol::can::SetpointMode;
+use torus_recording::{AxisTrace, read_axes};
 
 use super::{print_json, write_file};
 

@@ -6,10 +6,12 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use torus::config::TorusConfig;
+use torus::live::LiveLine;
 use torus_control::axis::Axis;
 use torus_nodes::bus::CanBus;
 use torus_nodes::runtime::shutdown_signal;
 use torus_protocol::Message;
+use torus_recording::{McapRecorder, RecordingReport, ZenohRecording, ZenohTopic, unix_ns};
 
 use super::{open_bus, print_json, runtime};
 
@@ -124,12 +126,8 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
             .clone()
             .unwrap_or_else(|| cfg.bridge.prefix.clone()),
     )?;
-    let report = super::network_runtime()?.block_on(torus::recording::record_zenoh(
-        &o,
-        path,
-        duration,
-        shutdown_signal(),
-    ))?;
+    let report =
+        super::network_runtime()?.block_on(record_zenoh(&o, path, duration, shutdown_signal()))?;
     if a.json {
         return print_json(&report);
     }
@@ -142,6 +140,85 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
         report.bytes
     );
     Ok(())
+}
+
+/// `torus record --mcap FILE --zenoh ENDPOINT`: the bridge's telemetry, statuses and
+/// refusals into `path` until `stop` or `duration`; progress on stderr (in place on a
+/// terminal, a line a second otherwise).
+async fn record_zenoh(
+    o: &torus::remote::ClientOptions,
+    path: &std::path::Path,
+    duration: Option<std::time::Duration>,
+    stop: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<RecordingReport> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut rec = ZenohRecording::new(McapRecorder::new(std::io::BufWriter::new(file))?);
+    let session = torus::remote::client_session(o).await?;
+    let mut subs = Vec::new();
+    for topic in ZenohTopic::ALL {
+        let key = topic.key(&o.prefix);
+        let sub = session
+            .declare_subscriber(&key)
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+        subs.push((topic, sub));
+    }
+    eprintln!("recording {} into {}", o.prefix, path.display());
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<(ZenohTopic, Vec<u8>)>(4096);
+    let mut forwarders = Vec::new();
+    for (topic, sub) in subs {
+        let tx = tx.clone();
+        forwarders.push(tokio::spawn(async move {
+            while let Ok(sample) = sub.recv_async().await {
+                if tx
+                    .send((topic, sample.payload().to_bytes().into_owned()))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
+        }));
+    }
+    drop(tx);
+    let deadline = torus_recording::after(duration);
+    tokio::pin!(stop);
+    tokio::pin!(deadline);
+    let mut live = LiveLine::stderr();
+    let outcome: anyhow::Result<()> = loop {
+        tokio::select! {
+            _ = &mut stop => break Ok(()),
+            _ = &mut deadline => break Ok(()),
+            got = rx.recv() => {
+                let Some((topic, payload)) = got else { break Ok(()) };
+                if let Err(e) = rec.on_payload(topic, &payload, unix_ns()) {
+                    break Err(e.into());
+                }
+                if live.due() {
+                    let r = rec.recorder.report();
+                    live.show(&format!("recording: {} messages, {} malformed", r.messages, r.malformed));
+                }
+            }
+        }
+    };
+    for f in forwarders {
+        f.abort();
+    }
+    let r = rec.recorder.report().clone();
+    live.finish(&format!(
+        "recorded: {} messages, {} malformed",
+        r.messages, r.malformed
+    ));
+    if let Err(e) = outcome {
+        // Finishing may fail too (the disk is full): what was closed stays readable.
+        let _ = rec.recorder.finish();
+        return Err(e.context(format!("{} messages were recorded before it", r.messages)));
+    }
+    let (w, mut report) = rec.recorder.finish()?;
+    report.bytes = torus_recording::sync_file(w, path)?;
+    let _ = session.close().await;
+    Ok(report)
 }
 
 /// `torus record --mcap FILE [--can IFACE]`.
@@ -161,7 +238,17 @@ fn record_mcap_can(
     let report = runtime()?.block_on(async {
         let mut bus = open_bus(&iface)?;
         bus.enable_timestamps()?;
-        torus::recording::record_can(&mut bus, bridge, path, duration, shutdown_signal()).await
+        eprintln!("recording {} into {}", bus.name(), path.display());
+        let mut live = LiveLine::stderr();
+        torus_recording::record_can(
+            &mut bus,
+            bridge,
+            path,
+            duration,
+            shutdown_signal(),
+            &mut live,
+        )
+        .await
     })?;
     if a.json {
         return print_json(&report);

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::Args;
 use torus::config::TorusConfig;
-use torus::recording::{ReplayReport, load_replay, replay_can, replay_zenoh};
+use torus::live::LiveLine;
 use torus_nodes::runtime::shutdown_signal;
+use torus_recording::{ReplayReport, load_replay, replay_can, replay_telemetry};
 
 use super::{network_runtime, open_bus, print_json, runtime};
 
@@ -71,7 +72,7 @@ pub(crate) fn run(cfg: &TorusConfig, a: ReplayArgs) -> anyhow::Result<()> {
             bail!("--quiet {}: seconds, 0 or more", a.quiet);
         }
         if content.frames.is_empty() {
-            return Err(torus::recording::ReplayError::NoFrames.into());
+            return Err(torus_recording::ReplayError::NoFrames.into());
         }
         let quiet = std::time::Duration::from_secs_f64(a.quiet);
         eprintln!(
@@ -88,6 +89,7 @@ pub(crate) fn run(cfg: &TorusConfig, a: ReplayArgs) -> anyhow::Result<()> {
                 a.speed,
                 quiet,
                 shutdown_signal(),
+                &mut LiveLine::stderr(),
             )
             .await?;
             anyhow::Ok(r)
@@ -133,4 +135,35 @@ pub(crate) fn run(cfg: &TorusConfig, a: ReplayArgs) -> anyhow::Result<()> {
         }
     );
     Ok(())
+}
+
+/// `torus replay FILE --zenoh ENDPOINT`: the telemetry published under `o.prefix` (the replay
+/// prefix), through a client session.
+async fn replay_zenoh(
+    o: &torus::remote::ClientOptions,
+    telemetry: &[(u64, String, Vec<u8>)],
+    speed: f64,
+    stop: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<ReplayReport> {
+    let session = torus::remote::client_session(o).await?;
+    let prefix = o.prefix.trim_end_matches('/');
+    let s = &session;
+    let report = replay_telemetry(
+        telemetry,
+        speed,
+        |key, payload| {
+            let key = format!("{prefix}/{key}");
+            let payload = payload.to_vec();
+            async move {
+                s.put(&key, payload)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("publishing {key}: {e}"))
+            }
+        },
+        stop,
+        &mut LiveLine::stderr(),
+    )
+    .await;
+    let _ = session.close().await;
+    report
 }

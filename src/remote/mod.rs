@@ -233,7 +233,7 @@ pub fn password(
     }
 }
 
-pub(crate) async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
+pub async fn client_session(o: &ClientOptions) -> anyhow::Result<zenoh::Session> {
     let zc = torus_bridge::client_config(o)?;
     torus_bridge::open(zc).await.with_context(|| {
         let tls = o.connect.iter().any(|e| e.starts_with("tls/"));

@@ -22,11 +22,24 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         .map(String::from)
         .to_vec();
     let text = std::fs::read_to_string(&stack.config).expect("config");
-    let dated = text.replace(
-        "# epoch = \"2026-12-12T05:00:00Z\"",
-        "epoch = \"2026-12-12T03:00:00Z\"",
+    // Slews three times as brisk as the shipped ones (within the axes' 20 °/s): what is tested
+    // is the layer among the processes, and every simulated second costs the VM four.
+    let dated = text
+        .replace(
+            "# epoch = \"2026-12-12T05:00:00Z\"",
+            "epoch = \"2026-12-12T03:00:00Z\"",
+        )
+        .replace("slew_velocity_deg_s = 4.0", "slew_velocity_deg_s = 12.0")
+        .replace(
+            "slew_acceleration_deg_s2 = 2.0",
+            "slew_acceleration_deg_s2 = 6.0",
+        );
+    assert!(
+        dated.contains("epoch = \"2026-12-12T03:00:00Z\"")
+            && dated.contains("slew_velocity_deg_s = 12.0")
+            && dated.contains("slew_acceleration_deg_s2 = 6.0"),
+        "mount.epoch or slew lines not found"
     );
-    assert_ne!(dated, text, "mount.epoch line not found");
     std::fs::write(&stack.config, dated).expect("config");
     let mut tool = tool(&iface);
     // The mount process first: starting a process in the VM (a large binary over 9p) can
@@ -78,7 +91,7 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
             .await,
     );
     assert_eq!(r, RefusalCode::None);
-    // The slew (about 70 s of simulated time), then tracking on pier side west.
+    // The slew (some 15 s of simulated time), then tracking on pier side west.
     let tracking = tool
         .wait_for(Duration::from_secs(900), |m| {
             matches!(
@@ -183,8 +196,8 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
             .await
             .expect("tracking");
         }
-        // Into the tracking, past the settle.
-        tool.wait_syncs(1000, Duration::from_secs(900))
+        // Into the tracking, past the settle (4 s).
+        tool.wait_syncs(400, Duration::from_secs(900))
             .await
             .expect("SYNC");
         let s = solve().await;

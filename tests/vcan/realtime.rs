@@ -69,12 +69,26 @@ async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
 /// apart, each before the peers it listens to (SYNC first, the encoders last), in real time
 /// (wall-clock supervision) in a VM without acceleration, ten and more times slower than the
 /// mount. Each waits pre-operational until its peers answer, the mount node enables both
-/// drives at power-up, and no fault is ever latched.
+/// drives at power-up, and no fault is ever latched. What is tested is the order, not the
+/// timing: in the VM a process start (a 50 MB binary over 9p) can stall every other process
+/// for longer than the mount's wall-clock backstops (SYNC loss 200 ms, heartbeat 350 ms; a
+/// CI run saw 203 ms), so there they are relaxed to 3 s; the period watchdogs stay as shipped.
 #[tokio::test]
 #[ignore = "needs a vcan interface in TORUS_VCAN: scripts/vcan-tests runs it"]
 async fn node_processes_started_one_by_one_in_any_order_come_up_enabled() {
     let iface = iface();
     let mut stack = Stack::with_law(&iface, 47_830, ControllerKind::Pid);
+    if slow_host() {
+        let text = std::fs::read_to_string(&stack.config).expect("config");
+        let relaxed = text
+            .replace("sync_loss_ms = 200", "sync_loss_ms = 3000")
+            .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000");
+        assert!(
+            relaxed.contains("sync_loss_ms = 3000")
+                && relaxed.contains("heartbeat_timeout_ms = 3000")
+        );
+        std::fs::write(&stack.config, relaxed).expect("config");
+    }
     let mut tool = tool(&iface);
     let truth = stack.truth_file();
     stack.spawn(

@@ -1,4 +1,5 @@
-//! Recording the bridge's key space: `torus record --mcap FILE --zenoh ENDPOINT`.
+//! Recording the bridge's key space (`torus record --mcap FILE --zenoh ENDPOINT`): what each
+//! key carries and how its payloads go into the recording. The session is the caller's.
 
 use std::io::{Seek, Write};
 
@@ -8,7 +9,7 @@ use torus_protocol::remote::{
     TelescopeStatusMsg,
 };
 
-use super::{AXES, McapRecorder, RecordingError, RecordingReport, unix_ns};
+use super::{AXES, McapRecorder, RecordingError};
 
 /// What a Zenoh key carries, and where it goes in the recording.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -150,84 +151,4 @@ fn changed(held: &mut String, new: String) -> Option<String> {
     }
     held.clone_from(&new);
     (!new.is_empty()).then_some(new)
-}
-
-/// `torus record --mcap FILE --zenoh ENDPOINT`: the bridge's telemetry, statuses and
-/// refusals into `path` until `stop` or `duration`; progress on stderr (in place on a
-/// terminal, a line a second otherwise).
-pub async fn record_zenoh(
-    o: &crate::remote::ClientOptions,
-    path: &std::path::Path,
-    duration: Option<std::time::Duration>,
-    stop: impl std::future::Future<Output = ()>,
-) -> anyhow::Result<RecordingReport> {
-    use anyhow::Context;
-    let file =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut rec = ZenohRecording::new(McapRecorder::new(std::io::BufWriter::new(file))?);
-    let session = crate::remote::client_session(o).await?;
-    let mut subs = Vec::new();
-    for topic in ZenohTopic::ALL {
-        let key = topic.key(&o.prefix);
-        let sub = session
-            .declare_subscriber(&key)
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-        subs.push((topic, sub));
-    }
-    eprintln!("recording {} into {}", o.prefix, path.display());
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<(ZenohTopic, Vec<u8>)>(4096);
-    let mut forwarders = Vec::new();
-    for (topic, sub) in subs {
-        let tx = tx.clone();
-        forwarders.push(tokio::spawn(async move {
-            while let Ok(sample) = sub.recv_async().await {
-                if tx
-                    .send((topic, sample.payload().to_bytes().into_owned()))
-                    .await
-                    .is_err()
-                {
-                    return;
-                }
-            }
-        }));
-    }
-    drop(tx);
-    let deadline = super::after(duration);
-    tokio::pin!(stop);
-    tokio::pin!(deadline);
-    let mut live = crate::live::LiveLine::stderr();
-    let outcome: anyhow::Result<()> = loop {
-        tokio::select! {
-            _ = &mut stop => break Ok(()),
-            _ = &mut deadline => break Ok(()),
-            got = rx.recv() => {
-                let Some((topic, payload)) = got else { break Ok(()) };
-                if let Err(e) = rec.on_payload(topic, &payload, unix_ns()) {
-                    break Err(e.into());
-                }
-                if live.due() {
-                    let r = rec.recorder.report();
-                    live.show(&format!("recording: {} messages, {} malformed", r.messages, r.malformed));
-                }
-            }
-        }
-    };
-    for f in forwarders {
-        f.abort();
-    }
-    let r = rec.recorder.report().clone();
-    live.finish(&format!(
-        "recorded: {} messages, {} malformed",
-        r.messages, r.malformed
-    ));
-    if let Err(e) = outcome {
-        // Finishing may fail too (the disk is full): what was closed stays readable.
-        let _ = rec.recorder.finish();
-        return Err(e.context(format!("{} messages were recorded before it", r.messages)));
-    }
-    let (w, mut report) = rec.recorder.finish()?;
-    report.bytes = super::sync_file(w, path)?;
-    let _ = session.close().await;
-    Ok(report)
 }

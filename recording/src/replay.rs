@@ -16,7 +16,7 @@ use torus_protocol::remote::{
     AxisStateMsg, MountStatusMsg, Payload, TelescopeSettingsMsg, TelescopeStatusMsg,
 };
 
-use super::{AXES, FRAMES_TOPIC, RecordingError, read_messages};
+use super::{AXES, FRAMES_TOPIC, Progress, RecordingError, read_messages};
 
 /// What a recording holds to be replayed, checked before anything is sent.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -168,6 +168,7 @@ pub async fn replay_can<B: CanBus>(
     speed: f64,
     quiet: Duration,
     stop: impl std::future::Future<Output = ()>,
+    progress: &mut dyn Progress,
 ) -> Result<ReplayReport, ReplayError> {
     check_speed(speed)?;
     let (Some(first), Some(last)) = (frames.first(), frames.last()) else {
@@ -200,7 +201,10 @@ pub async fn replay_can<B: CanBus>(
         ..Default::default()
     };
     let start = tokio::time::Instant::now();
-    let mut progress = Progress::new(report.span_s);
+    let mut progress = Played {
+        out: progress,
+        span_s: report.span_s,
+    };
     for (t, frame) in frames {
         tokio::select! {
             biased;
@@ -226,6 +230,7 @@ pub async fn replay_telemetry<F, Fut>(
     speed: f64,
     mut put: F,
     stop: impl std::future::Future<Output = ()>,
+    progress: &mut dyn Progress,
 ) -> anyhow::Result<ReplayReport>
 where
     F: FnMut(&str, &[u8]) -> Fut,
@@ -243,7 +248,10 @@ where
     };
     tokio::pin!(stop);
     let start = tokio::time::Instant::now();
-    let mut progress = Progress::new(report.span_s);
+    let mut progress = Played {
+        out: progress,
+        span_s: report.span_s,
+    };
     for (t, key, payload) in telemetry {
         tokio::select! {
             biased;
@@ -262,23 +270,16 @@ where
     Ok(report)
 }
 
-/// The replay's live line on stderr.
-struct Progress {
-    live: crate::live::LiveLine,
+/// How far a replay has got, as a line.
+struct Played<'a> {
+    out: &'a mut dyn Progress,
     span_s: f64,
 }
 
-impl Progress {
-    fn new(span_s: f64) -> Self {
-        Self {
-            live: crate::live::LiveLine::stderr(),
-            span_s,
-        }
-    }
-
+impl Played<'_> {
     fn show(&mut self, at_s: f64, sent: u64) {
-        if self.live.due() {
-            self.live.show(&format!(
+        if self.out.due() {
+            self.out.show(&format!(
                 "replaying: {at_s:.1} of {:.1} s, {sent} sent",
                 self.span_s
             ));
@@ -286,39 +287,9 @@ impl Progress {
     }
 
     fn finish(&mut self, at_s: f64, sent: u64) {
-        self.live.finish(&format!(
+        self.out.finish(&format!(
             "replayed: {at_s:.1} of {:.1} s, {sent} sent",
             self.span_s
         ));
     }
-}
-
-/// `torus replay FILE --zenoh ENDPOINT`: the telemetry published under `o.prefix` (the replay
-/// prefix), through a client session.
-pub async fn replay_zenoh(
-    o: &crate::remote::ClientOptions,
-    telemetry: &[(u64, String, Vec<u8>)],
-    speed: f64,
-    stop: impl std::future::Future<Output = ()>,
-) -> anyhow::Result<ReplayReport> {
-    let session = crate::remote::client_session(o).await?;
-    let prefix = o.prefix.trim_end_matches('/');
-    let s = &session;
-    let report = replay_telemetry(
-        telemetry,
-        speed,
-        |key, payload| {
-            let key = format!("{prefix}/{key}");
-            let payload = payload.to_vec();
-            async move {
-                s.put(&key, payload)
-                    .await
-                    .map_err(|e| anyhow::anyhow!("publishing {key}: {e}"))
-            }
-        },
-        stop,
-    )
-    .await;
-    let _ = session.close().await;
-    report
 }

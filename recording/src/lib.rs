@@ -176,16 +176,38 @@ impl<W: Write + Seek> McapRecorder<W> {
 }
 
 mod can;
+mod keyspace;
 mod read;
 mod replay;
-mod zenoh;
 pub use can::*;
+pub use keyspace::*;
 pub use read::*;
 pub use replay::*;
-pub use zenoh::*;
+
+/// Where a recording or a replay that runs for minutes says how far it has got (the CLI's
+/// status line on stderr; [`Silent`] in tests).
+pub trait Progress: Send {
+    /// Whether a line is due now: the caller builds the line only then.
+    fn due(&self) -> bool;
+    /// Show `line` if it is due.
+    fn show(&mut self, line: &str);
+    /// The last state, shown whether due or not.
+    fn finish(&mut self, line: &str);
+}
+
+/// No progress shown.
+pub struct Silent;
+
+impl Progress for Silent {
+    fn due(&self) -> bool {
+        false
+    }
+    fn show(&mut self, _: &str) {}
+    fn finish(&mut self, _: &str) {}
+}
 
 /// Resolves once `duration` has passed (tokio's clock), never without one.
-async fn after(duration: Option<std::time::Duration>) {
+pub async fn after(duration: Option<std::time::Duration>) {
     match duration {
         Some(d) => tokio::time::sleep(d).await,
         None => std::future::pending().await,
@@ -193,7 +215,10 @@ async fn after(duration: Option<std::time::Duration>) {
 }
 
 /// A finished recording onto the disk (flushed, synced); its size.
-fn sync_file(w: std::io::BufWriter<std::fs::File>, path: &std::path::Path) -> anyhow::Result<u64> {
+pub fn sync_file(
+    w: std::io::BufWriter<std::fs::File>,
+    path: &std::path::Path,
+) -> anyhow::Result<u64> {
     use anyhow::Context;
     let file = w
         .into_inner()
@@ -204,9 +229,10 @@ fn sync_file(w: std::io::BufWriter<std::fs::File>, path: &std::path::Path) -> an
 }
 
 /// The axes' names in topics, by index.
-const AXES: [&str; 2] = ["ascension", "declination"];
+pub const AXES: [&str; 2] = ["ascension", "declination"];
 
-fn unix_ns() -> u64 {
+/// Now, as Foxglove's timeline counts: Unix time, ns.
+pub fn unix_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
