@@ -290,12 +290,19 @@ async fn sim_over_can_in_a_slow_vm_comes_up_and_follows_raw_frames() {
         "both axes driven for 200 cycles: {moving:?}"
     );
     assert!(faults.is_empty(), "{faults:?}");
-    // Its report once its 40 s of simulated time are done.
+    // Done: Ctrl-C rather than waiting out its 40 s of simulated time (minutes in the VM),
+    // and its report.
+    let ok = Command::new("kill")
+        .args(["-INT", &sim.0.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "SIGINT to torus sim");
     let mut out = Vec::new();
     std::io::Read::read_to_end(&mut sim.0.stdout.take().expect("stdout"), &mut out)
         .expect("read the report");
     let _ = sim.0.wait();
     let report: serde_json::Value = serde_json::from_slice(&out).expect("json report");
+    assert_eq!(report["interrupted"], true, "{report}");
     for kind in ["drivers", "controllers"] {
         for n in report["nodes"][kind].as_array().into_iter().flatten() {
             assert!(n["fault"].is_null(), "{kind}: {n}");
