@@ -459,7 +459,7 @@ pub fn targets() -> Vec<Target> {
             name: "config",
             seeds: vec![include_bytes!("../config/torus.toml").to_vec()],
             run: |b| {
-                let _ = crate::config::TorusConfig::parse(&text(b), "fuzz");
+                let _ = torus_config::TorusConfig::parse(&text(b), "fuzz");
             },
             generate: None,
         },
@@ -720,7 +720,7 @@ mod tests {
         assert!(AxisStateMsg::decode(&remote_seeds()[0]).is_ok());
         assert!(torus_recording::read_axes(&mcap_seed()).is_ok());
         assert!(
-            crate::config::TorusConfig::parse(include_str!("../config/torus.toml"), "x").is_ok()
+            torus_config::TorusConfig::parse(include_str!("../config/torus.toml"), "x").is_ok()
         );
         // Panics are caught and counted by `run`; here there must be none.
         let prev = std::panic::take_hook();

@@ -7,7 +7,7 @@ use serde::Serialize;
 use torus_control::axis::Axis;
 use torus_nodes::hardware::{DriveHardware, EncoderHardware};
 
-use crate::config::{Backend, TorusConfig};
+use torus_config::{Backend, TorusConfig};
 
 /// What `torus hw check` found of one device.
 #[derive(Debug, Serialize)]

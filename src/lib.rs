@@ -4,7 +4,6 @@
 pub mod certs;
 pub mod clients;
 pub mod clock;
-pub mod config;
 pub mod data;
 pub mod fuzz;
 pub mod hw;

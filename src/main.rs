@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 
 mod cli;
 

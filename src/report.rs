@@ -15,8 +15,8 @@ use torus_control::scenario::{
 
 use torus_control::build::{DesignReport, LoopBuild};
 
-use crate::config::TorusConfig;
 use crate::plot::{self, Panel, Series};
+use torus_config::TorusConfig;
 
 /// `ess` counts as zero within this fraction of the reference (Table 1 asks for ess = 0; a
 /// finite run can only approach it).

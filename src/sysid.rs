@@ -14,8 +14,8 @@ use torus_control::scenario::TestKind;
 use torus_control::build::complex_pairs;
 use torus_control::design::Discretisation;
 
-use crate::config::TorusConfig;
 use crate::report::{self, Meets, Overrides};
+use torus_config::TorusConfig;
 
 /// `torus identify`: the model kept, how every file ranked, and its validation.
 #[derive(Debug, Serialize)]

@@ -9,7 +9,7 @@ use torus_control::kinematics::{self, Branch, JointAngles};
 use torus_control::mount::{AxisAngles, PierSide, Refusal, WorkingArea};
 
 use crate::clock::utc_at;
-use crate::config::TorusConfig;
+use torus_config::TorusConfig;
 
 /// The UTC instant of `--time`, or now.
 pub fn forward(cfg: &TorusConfig, theta1: f64, theta2: f64, json_out: bool) -> anyhow::Result<()> {

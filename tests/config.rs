@@ -1,6 +1,6 @@
 //! Configuration errors name the key; the shipped file is the paper.
 
-use torus::config::{ConfigError, TorusConfig};
+use torus_config::{ConfigError, TorusConfig};
 
 const SHIPPED: &str = include_str!("../config/torus.toml");
 
@@ -80,7 +80,7 @@ fn unreadable_file_names_the_path() {
 
 #[test]
 fn built_in_copy_equals_the_shipped_file() {
-    assert_eq!(torus::config::BUILTIN, SHIPPED);
+    assert_eq!(torus_config::BUILTIN, SHIPPED);
 }
 
 /// The observatory's reference values in `torus_control::paper` (which the nodes' tests use

@@ -230,7 +230,7 @@ fn a_zenoh_recording_reads_back_in_the_reference_reader() {
 mod from_the_bus {
     use std::time::Duration;
 
-    use torus::config::{BUILTIN, TorusConfig};
+    use torus_config::{BUILTIN, TorusConfig};
     use torus_nodes::bus::CanBus;
     use torus_nodes::bus::MemoryHub;
     use torus_nodes::system::RunningSystem;

@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink};
+use torus_config::TorusConfig;
 use torus_gateway::alpaca::{self, AlpacaConfig, AlpacaServer, DeviceInfo};
 use torus_gateway::serving::{self, TlsFiles, Users};
 

@@ -6,8 +6,8 @@ use anyhow::{Context, bail};
 
 use clap::Args;
 use serde_json::json;
-use torus::config::TorusConfig;
 use torus::report::{self, Overrides};
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::{ControllerKind, LoopController};
 use torus_control::scenario::{self, TestKind};

@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 use serde_json::json;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::Axis;
 use torus_nodes::bus::{BusError, CanBus};
 use torus_nodes::node::Port;

@@ -2,7 +2,7 @@
 
 use anyhow::bail;
 use clap::{Args, Subcommand};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::Axis;
 use torus_protocol::can::{SetpointMode, TrackMode};
 use torus_protocol::telescope::TelescopeCommand;

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
 

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_nodes::bus::CanBus;
 use torus_nodes::exciter::{Exciter, Schedule};

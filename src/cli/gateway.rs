@@ -2,8 +2,8 @@
 //! and how `torus sim` starts them beside it.
 
 use clap::Args;
-use torus::config::TorusConfig;
 use torus_bridge::LinkOptions;
+use torus_config::TorusConfig;
 
 /// How a gateway reaches the bridge.
 #[derive(Args, Clone)]

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::Axis;
 
 use super::{print_json, runtime};

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink};
+use torus_config::TorusConfig;
 use torus_gateway::indi::{IndiOptions, IndiServer};
 use torus_gateway::mount_client::MountClient;
 use torus_gateway::tcp;

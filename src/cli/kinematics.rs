@@ -1,7 +1,7 @@
 //! `torus kinematics`: the paper's direct and inverse kinematics.
 
 use clap::{Args, Subcommand};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink};
+use torus_config::TorusConfig;
 use torus_gateway::lx200::{Lx200Options, Lx200Server};
 use torus_gateway::mount_client::{Epoch, MountClient};
 use torus_gateway::stellarium::{self, StellariumServer};

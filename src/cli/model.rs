@@ -2,7 +2,7 @@
 
 use clap::Args;
 use nalgebra::{DMatrix, DVector, RowDVector};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::build::complex_pairs;
 use torus_control::lti::TransferFunction;

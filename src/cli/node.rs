@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use torus::config::{Backend as BoxBackend, TorusConfig};
+use torus_config::{Backend as BoxBackend, TorusConfig};
 use torus_control::axis::Axis;
 use torus_nodes::bus::SocketCanBus;
 use torus_nodes::hardware::serve_plant;

@@ -1,7 +1,7 @@
 //! `torus pointing`: where a star is and the axis angles that point at it.
 
 use clap::Args;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \

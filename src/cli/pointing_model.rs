@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::pointing::{self, Observation, PointingModel, Term};
 
 use super::print_json;

@@ -1,7 +1,7 @@
 //! `torus poles`: continuous designs against the 10 ms discrete loop.
 
 use clap::Args;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::build::DesignReport;
 use torus_control::controller::ControllerKind;

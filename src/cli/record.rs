@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use torus::config::TorusConfig;
 use torus::live::LiveLine;
+use torus_config::TorusConfig;
 use torus_control::axis::Axis;
 use torus_nodes::bus::CanBus;
 use torus_nodes::runtime::shutdown_signal;

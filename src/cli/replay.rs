@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use torus::config::TorusConfig;
 use torus::live::LiveLine;
+use torus_config::TorusConfig;
 use torus_nodes::runtime::shutdown_signal;
 use torus_recording::{ReplayReport, load_replay, replay_can, replay_telemetry};
 

@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use serde::Serialize;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_nodes::realtime::{ControlKind, ControlThread, Granted, cpu_hogs, timer_latency};
 use torus_nodes::system::{RunningSystem, SystemReport};
 use torus_nodes::timer::Timers;

@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
 use torus_control::rate::{DISPLAY_WINDOW_S, WindowedRate};

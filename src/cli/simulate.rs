@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::bail;
 use clap::Args;
-use torus::config::TorusConfig;
 use torus::report::{self, Overrides};
+use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::ControllerKind;
 use torus_control::scenario::TestKind;

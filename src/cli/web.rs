@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use torus::config::TorusConfig;
 use torus_bridge::{LinkOptions, MountLink, RouterAccess};
+use torus_config::TorusConfig;
 use torus_gateway::serving::{TlsFiles, Users};
 use torus_gateway::tcp;
 use torus_gateway::web::auth::Accounts;

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use torus::config::TorusConfig;
+use torus_config::TorusConfig;
 
 #[derive(Args)]
 #[command(after_help = "Example:\n  torus workspace --plot workspace.svg\n\n\

@@ -8,7 +8,7 @@ use torus_protocol::can::SetpointMode;
 use torus_protocol::remote::{AxisStateMsg, Payload};
 
 use super::{ClientOptions, bridge_session, client_session, run_bridge};
-use crate::config::TorusConfig;
+use torus_config::TorusConfig;
 
 /// `torus bench --bridge`: latency from a CAN frame on the in-memory bus to a Zenoh
 /// subscriber's callback (loopback TCP), with `subscribers` sessions listening in a process

@@ -14,7 +14,7 @@ use torus_nodes::bus::CanBus;
 use torus_protocol::can::SetpointMode;
 use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
 
-use crate::config::TorusConfig;
+use torus_config::TorusConfig;
 
 /// Cell size of the unreachable sky in the configuration document, deg.
 const UNREACHABLE_STEP_DEG: f64 = 5.0;

@@ -451,7 +451,7 @@ fn in_process(
         ..Default::default()
     };
     let spec = ScenarioSpec::tracking(lp, reference, duration, TS, meas);
-    let cfg = torus::config::TorusConfig::builtin().expect("config");
+    let cfg = torus_config::TorusConfig::builtin().expect("config");
     // Built as a node builds it: velocity from count differences.
     let mut b = cfg.loop_build(axis, lp, law);
     b.measurement = meas;
