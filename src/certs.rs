@@ -185,7 +185,7 @@ pub fn issue(
     let (ca_cert, ca_key) = (dir.join(CA_CERT), dir.join(CA_KEY));
     let ca_pem = std::fs::read_to_string(&ca_cert)
         .with_context(|| format!("{} (make one with `torus certs ca`)", ca_cert.display()))?;
-    crate::remote::private_file(&ca_key, "the CA's key")?;
+    torus_bridge::client::private_file(&ca_key, "the CA's key")?;
     let key_pem = std::fs::read_to_string(&ca_key)
         .with_context(|| format!("reading {}", ca_key.display()))?;
     let ca_key = KeyPair::from_pem(&key_pem)

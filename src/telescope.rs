@@ -178,27 +178,6 @@ fn sample(area: &WorkingArea, step: f64) -> Vec<Sample> {
     out
 }
 
-/// The cells of sky above the horizon limit that the mount cannot reach (on the pier side it
-/// would choose): centres `[alt, az]` (deg) of alt/az cells `step_deg` on a side, for the
-/// dashboard to shade on its chart.
-pub fn unreachable_sky(area: &WorkingArea, step_deg: f64) -> Vec<[f64; 2]> {
-    let lat = 90.0 - area.geometry.alpha_deg;
-    let mut cells = Vec::new();
-    let mut alt = area.horizon_deg + step_deg / 2.0;
-    while alt < 90.0 {
-        let mut az = step_deg / 2.0;
-        while az < 360.0 {
-            let (ha, dec) = astro::altaz_to_hadec(alt, az, lat);
-            if area.pose_for(ha, dec, None).is_err() {
-                cells.push([alt, az]);
-            }
-            az += step_deg;
-        }
-        alt += step_deg;
-    }
-    cells
-}
-
 pub fn workspace(
     cfg: &TorusConfig,
     step: f64,
@@ -404,7 +383,7 @@ mod tests {
     fn the_unreachable_sky_is_above_the_horizon_and_spares_the_zenith() {
         let cfg = TorusConfig::builtin().expect("config");
         // The shipped mount reaches the whole sky above its horizon limit.
-        assert!(unreachable_sky(&cfg.mount.working_area(), 5.0).is_empty());
+        assert!(cfg.mount.working_area().unreachable_sky(5.0).is_empty());
         // With a cable wrap that keeps the RA axis out of 60°..100°, it does not.
         let mut area = cfg.mount.working_area();
         area.zones.push(torus_control::mount::AxisZone {
@@ -412,7 +391,7 @@ mod tests {
             ra_deg: [60.0, 100.0],
             dec_deg: [-180.0, 180.0],
         });
-        let cells = unreachable_sky(&area, 5.0);
+        let cells = area.unreachable_sky(5.0);
         let total = 16 * 72;
         eprintln!("unreachable: {} of {total} cells", cells.len());
         assert!(

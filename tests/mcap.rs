@@ -288,7 +288,7 @@ mod from_the_bus {
             })
             .await;
         }
-        let bridge = torus::remote::bridge_config(&cfg).expect("bridge config");
+        let bridge = cfg.bridge_config().expect("bridge config");
         let report = record_can(
             &mut bus,
             bridge,
@@ -356,7 +356,7 @@ mod from_the_bus {
         let mut player = hub.attach();
         let mut listener = hub.attach();
         let again = dir.path().join("again.mcap");
-        let bridge = torus::remote::bridge_config(&cfg).expect("bridge config");
+        let bridge = cfg.bridge_config().expect("bridge config");
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let recorder = tokio::spawn({
             let again = again.clone();

@@ -22,6 +22,7 @@ use torus_protocol::remote::{
 use zenoh::bytes::Encoding;
 
 pub mod access;
+pub mod client;
 mod core;
 pub mod link;
 mod timing;

@@ -22,6 +22,8 @@ use torus_nodes::controller::AxisLimits;
 use torus_nodes::node::Timing;
 use torus_protocol::nodes::NodeIds;
 
+mod bridge;
+
 /// The configuration shipped in the repository, used when no file is given or found.
 pub const BUILTIN: &str = include_str!("../../config/torus.toml");
 pub const DEFAULT_PATH: &str = "config/torus.toml";

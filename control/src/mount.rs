@@ -154,6 +154,27 @@ fn refuse<T>(code: Refusal, reason: String) -> Result<T, Refused> {
 }
 
 impl WorkingArea {
+    /// The cells of sky above the horizon limit that the mount cannot reach (on the pier side it
+    /// would choose): centres `[alt, az]` (deg) of alt/az cells `step_deg` on a side, for the
+    /// dashboard to shade on its chart.
+    pub fn unreachable_sky(&self, step_deg: f64) -> Vec<[f64; 2]> {
+        let lat = 90.0 - self.geometry.alpha_deg;
+        let mut cells = Vec::new();
+        let mut alt = self.horizon_deg + step_deg / 2.0;
+        while alt < 90.0 {
+            let mut az = step_deg / 2.0;
+            while az < 360.0 {
+                let (ha, dec) = crate::astro::altaz_to_hadec(alt, az, lat);
+                if self.pose_for(ha, dec, None).is_err() {
+                    cells.push([alt, az]);
+                }
+                az += step_deg;
+            }
+            alt += step_deg;
+        }
+        cells
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         self.geometry.validate().map_err(|e| e.to_string())?;
         let range = |what: &str, r: [f64; 2], lo: f64, hi: f64| {

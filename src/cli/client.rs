@@ -160,18 +160,18 @@ pub(crate) enum ClientCommand {
 
 /// `torus client …`: a Zenoh session on the network runtime, one request, its verdict.
 pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
-    use torus::remote;
+    use torus_bridge::client as bridge_client;
     let o = a.login.link(
-        remote::endpoints(&a.connect),
+        bridge_client::endpoints(&a.connect),
         a.prefix.unwrap_or_else(|| cfg.bridge.prefix.clone()),
     )?;
     let rt = network_runtime()?;
     let out = match a.command {
         ClientCommand::Watch { count } => {
-            return rt.block_on(remote::client_watch(&o, a.json, count));
+            return rt.block_on(torus::remote::client_watch(&o, a.json, count));
         }
         ClientCommand::Setpoint { axis, mode, value } => {
-            rt.block_on(remote::client_setpoint(&o, axis, mode, value))?
+            rt.block_on(bridge_client::setpoint(&o, axis, mode, value))?
         }
         ClientCommand::Command { name, axis } => {
             let Some(command) = torus_bridge::parse_command(&name) else {
@@ -182,13 +182,13 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
                 Some(Axis::Ascension) => 0b01,
                 Some(Axis::Declination) => 0b10,
             };
-            rt.block_on(remote::client_command(&o, command, axes))?
+            rt.block_on(bridge_client::command(&o, command, axes))?
         }
-        ClientCommand::Status => rt.block_on(remote::client_status(&o))?,
+        ClientCommand::Status => rt.block_on(bridge_client::status(&o))?,
         ClientCommand::Goto { ra, dec } => {
             let m =
                 torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::goto(ra, dec));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Track {
             mode,
@@ -198,54 +198,54 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
             let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::track(
                 mode, ra_rate, dec_rate,
             ));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Solve { sync } => {
-            let solved = rt.block_on(remote::client_solve(&o))?;
+            let solved = rt.block_on(bridge_client::solve(&o))?;
             let mut out = serde_json::json!({ "solve": solved });
             if sync {
                 let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::sync(
                     solved.ra_h,
                     solved.dec_deg,
                 ));
-                out["sync"] = rt.block_on(remote::client_telescope(&o, m))?;
+                out["sync"] = rt.block_on(bridge_client::telescope(&o, m))?;
             }
             out
         }
         ClientCommand::Sync { ra, dec } => {
             let m =
                 torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::sync(ra, dec));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Guide { direction, ms } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::guide(
                 direction, ms,
             ));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Move { axis, rate } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::move_axis(
                 axis, rate,
             ));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Set { key, value } => {
             let m =
                 torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::set(key, value));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
-        ClientCommand::Settings => rt.block_on(remote::client_settings(&o))?,
+        ClientCommand::Settings => rt.block_on(bridge_client::settings(&o))?,
         ClientCommand::Destination { ra, dec } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::new(
                 TelescopeCommand::destination(ra, dec),
             );
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::GotoAltaz { alt, az } => {
             let m = torus_protocol::remote::TelescopeCommandMsg::new(TelescopeCommand::goto_altaz(
                 alt, az,
             ));
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
         ClientCommand::Park
         | ClientCommand::Unpark
@@ -262,7 +262,7 @@ pub(crate) fn client(cfg: &TorusConfig, a: ClientArgs) -> anyhow::Result<()> {
                 _ => TelescopeCommand::Stop,
             };
             let m = torus_protocol::remote::TelescopeCommandMsg::new(r);
-            rt.block_on(remote::client_telescope(&o, m))?
+            rt.block_on(bridge_client::telescope(&o, m))?
         }
     };
     if a.json {

@@ -36,7 +36,7 @@ impl ZenohLogin {
     /// secrets not readable by others, pairs complete).
     pub(crate) fn link(&self, connect: Vec<String>, prefix: String) -> anyhow::Result<LinkOptions> {
         let password =
-            torus::remote::password(self.password_file.as_deref(), self.password.clone())?;
+            torus_bridge::client::password(self.password_file.as_deref(), self.password.clone())?;
         let tls = match (&self.zenoh_ca, &self.zenoh_cert, &self.zenoh_key) {
             (None, None, None) => None,
             (None, _, _) => anyhow::bail!(
@@ -44,7 +44,7 @@ impl ZenohLogin {
             ),
             (Some(ca), cert, key) => {
                 if let Some(k) = key {
-                    torus::remote::private_file(k, "--zenoh-key")?;
+                    torus_bridge::client::private_file(k, "--zenoh-key")?;
                 }
                 Some(ClientTls {
                     root_ca: ca.clone(),

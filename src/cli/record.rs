@@ -121,7 +121,7 @@ fn record_mcap(cfg: &TorusConfig, a: &RecordCliArgs, path: &std::path::Path) -> 
         bail!("--mcap records from one source: --can IFACE or --zenoh ENDPOINT, not both");
     }
     let o = a.login.link(
-        torus::remote::endpoints(&a.zenoh),
+        torus_bridge::client::endpoints(&a.zenoh),
         a.prefix
             .clone()
             .unwrap_or_else(|| cfg.bridge.prefix.clone()),
@@ -154,7 +154,7 @@ async fn record_zenoh(
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut rec = ZenohRecording::new(McapRecorder::new(std::io::BufWriter::new(file))?);
-    let session = torus::remote::client_session(o).await?;
+    let session = torus_bridge::client::session(o).await?;
     let mut subs = Vec::new();
     for topic in ZenohTopic::ALL {
         let key = topic.key(&o.prefix);
@@ -234,7 +234,7 @@ fn record_mcap_can(
         );
     }
     let iface = a.can.clone().unwrap_or_else(|| cfg.bus.interface.clone());
-    let bridge = torus::remote::bridge_config(cfg)?;
+    let bridge = cfg.bridge_config()?;
     let report = runtime()?.block_on(async {
         let mut bus = open_bus(&iface)?;
         bus.enable_timestamps()?;

@@ -107,7 +107,7 @@ pub(crate) fn run(cfg: &TorusConfig, a: ReplayArgs) -> anyhow::Result<()> {
         }
         let o = a
             .login
-            .link(torus::remote::endpoints(&a.zenoh), prefix.clone())?;
+            .link(torus_bridge::client::endpoints(&a.zenoh), prefix.clone())?;
         eprintln!(
             "replaying {} messages into Zenoh under {prefix}",
             content.telemetry.len()
@@ -145,7 +145,7 @@ async fn replay_zenoh(
     speed: f64,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<ReplayReport> {
-    let session = torus::remote::client_session(o).await?;
+    let session = torus_bridge::client::session(o).await?;
     let prefix = o.prefix.trim_end_matches('/');
     let s = &session;
     let report = replay_telemetry(

@@ -7,7 +7,8 @@ use serde_json::json;
 use torus_protocol::can::SetpointMode;
 use torus_protocol::remote::{AxisStateMsg, Payload};
 
-use super::{ClientOptions, bridge_session, client_session, run_bridge};
+use super::{ClientOptions, bridge_session, run_bridge};
+use torus_bridge::client::session as client_session;
 use torus_config::TorusConfig;
 
 /// `torus bench --bridge`: latency from a CAN frame on the in-memory bus to a Zenoh
