@@ -92,6 +92,41 @@ fn wrong_method(member: &str, method: Method) -> BadRequest {
     }
 }
 
+/// The mount's status, or the answer that says why there is none (from a member's family).
+macro_rules! status {
+    ($device:expr) => {
+        match $device.status() {
+            Ok(s) => s,
+            Err(a) => return Ok(Some(a)),
+        }
+    };
+}
+
+/// The mount's settings, or the answer that says why there are none.
+macro_rules! settings {
+    ($device:expr) => {
+        match $device.settings() {
+            Ok(s) => s,
+            Err(a) => return Ok(Some(a)),
+        }
+    };
+}
+
+/// The value, or the answer that refuses it.
+macro_rules! check {
+    ($e:expr) => {
+        match $e {
+            Ok(x) => x,
+            Err(a) => return Ok(Some(a)),
+        }
+    };
+}
+
+/// A value answered.
+fn v(x: Value) -> Result<Answer, BadRequest> {
+    Ok(Answer::Value(x))
+}
+
 impl<S: TelescopeService> AlpacaTelescope<S> {
     pub fn new(service: S, info: DeviceInfo) -> Self {
         Self {
@@ -228,37 +263,45 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
         }
     }
 
+    /// One member, by family; a member of the interface asked with the other method is a bad
+    /// request.
     async fn member(&self, member: &str, req: &Request) -> Result<Answer, BadRequest> {
+        if let Some(a) = self.identity(member, req)? {
+            return Ok(a);
+        }
+        if let Some(a) = self.connection(member, req)? {
+            return Ok(a);
+        }
+        if let Some(a) = self.position_and_time(member, req).await? {
+            return Ok(a);
+        }
+        if let Some(a) = self.state(member, req)? {
+            return Ok(a);
+        }
+        if let Some(a) = self.tracking(member, req).await? {
+            return Ok(a);
+        }
+        if let Some(a) = self.targets(member, req)? {
+            return Ok(a);
+        }
+        if let Some(a) = self.slews(member, req).await? {
+            return Ok(a);
+        }
+        if let Some(a) = self.park_and_home(member, req).await? {
+            return Ok(a);
+        }
+        if let Some(a) = self.guiding_and_motion(member, req).await? {
+            return Ok(a);
+        }
+        Err(wrong_method(member, req.method))
+    }
+
+    /// Identity and capabilities. `None`: not a member of this family.
+    fn identity(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
         use Method::{Get, Put};
         let p = &req.params;
-        let v = |x: Value| Ok(Answer::Value(x));
-        macro_rules! status {
-            () => {
-                match self.status() {
-                    Ok(s) => s,
-                    Err(a) => return Ok(a),
-                }
-            };
-        }
-        macro_rules! settings {
-            () => {
-                match self.settings() {
-                    Ok(s) => s,
-                    Err(a) => return Ok(a),
-                }
-            };
-        }
-        macro_rules! check {
-            ($e:expr) => {
-                match $e {
-                    Ok(x) => x,
-                    Err(a) => return Ok(a),
-                }
-            };
-        }
         let method = req.method;
         let answer = match (member, method) {
-            // Identity and capabilities.
             ("name", Get) => v(json!("Torus Mount"))?,
             ("description", Get) => v(json!(
                 "Torus Classic Cassegrain on a German equatorial mount, Observatorio Astronómico, Universidad Sergio Arboleda"
@@ -325,7 +368,17 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 "raw commands are not supported: the mount speaks the telescope service",
             ),
 
-            // Connection, per client.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Connection, per client. `None`: not a member of this family.
+    fn connection(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("connected", Get) => v(json!(self.shared().connected.contains(&req.client_id)))?,
             ("connecting", Get) => v(json!(false))?,
             ("connected", Put) => {
@@ -342,9 +395,23 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 Answer::Done
             }
 
-            // Where it points, and time.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Where it points, and time; the site. `None`: not a member of this family.
+    async fn position_and_time(
+        &self,
+        member: &str,
+        req: &Request,
+    ) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("rightascension" | "declination", Get) => {
-                let s = status!();
+                let s = status!(self);
                 match s.position() {
                     Some((ra, dec)) => v(json!(if member == "rightascension" { ra } else { dec }))?,
                     None => err(
@@ -353,9 +420,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     ),
                 }
             }
-            ("altitude", Get) => v(json!(status!().alt_deg))?,
-            ("azimuth", Get) => v(json!(status!().az_deg))?,
-            ("siderealtime", Get) => v(json!(status!().lst_h))?,
+            ("altitude", Get) => v(json!(status!(self).alt_deg))?,
+            ("azimuth", Get) => v(json!(status!(self).az_deg))?,
+            ("siderealtime", Get) => v(json!(status!(self).lst_h))?,
             ("utcdate", Get) => match self.mount.utc_now() {
                 Ok(unix) => v(json!(iso8601(unix)))?,
                 Err(r) => ascom_error(r),
@@ -363,19 +430,19 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("utcdate", Put) => {
                 let text = p.text("UTCDate")?;
                 let Ok(want) = torus_control::astro::Utc::parse_rfc3339(text) else {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("UTCDate {text:?} is not an ISO 8601 date and time"),
-                    ));
+                    )));
                 };
                 match self.mount.set_utc(want.unix_seconds()).await {
                     Ok(()) => Answer::Done,
                     Err(r) => ascom_error(r),
                 }
             }
-            ("sitelatitude", Get) => v(json!(settings!().latitude_deg))?,
-            ("sitelongitude", Get) => v(json!(settings!().longitude_deg))?,
-            ("siteelevation", Get) => v(json!(settings!().elevation_m))?,
+            ("sitelatitude", Get) => v(json!(settings!(self).latitude_deg))?,
+            ("sitelongitude", Get) => v(json!(settings!(self).longitude_deg))?,
+            ("siteelevation", Get) => v(json!(settings!(self).elevation_m))?,
             ("sitelatitude" | "sitelongitude" | "siteelevation", Put) => {
                 let (name, key, lo, hi) = match member {
                     "sitelatitude" => ("SiteLatitude", SettingKey::Latitude, -90.0, 90.0),
@@ -384,30 +451,39 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 };
                 let x = p.f64(name)?;
                 if !(lo..=hi).contains(&x) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("{name} {x} is outside {lo}..={hi}"),
-                    ));
+                    )));
                 }
                 self.set(key, x).await
             }
 
-            // State.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// State. `None`: not a member of this family.
+    fn state(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let method = req.method;
+        let answer = match (member, method) {
             ("slewing", Get) => {
-                let s = status!();
+                let s = status!(self);
                 v(json!(self.slewing(&s)))?
             }
-            ("atpark", Get) => v(json!(status!().state == TelescopeState::Parked))?,
-            ("athome", Get) => v(json!(status!().at_home))?,
-            ("ispulseguiding", Get) => v(json!(status!().guiding != 0))?,
-            ("tracking", Get) => v(json!(status!().tracking))?,
-            ("sideofpier", Get) => v(json!(ascom_pier_side(status!().pier_side)))?,
+            ("atpark", Get) => v(json!(status!(self).state == TelescopeState::Parked))?,
+            ("athome", Get) => v(json!(status!(self).at_home))?,
+            ("ispulseguiding", Get) => v(json!(status!(self).guiding != 0))?,
+            ("tracking", Get) => v(json!(status!(self).tracking))?,
+            ("sideofpier", Get) => v(json!(ascom_pier_side(status!(self).pier_side)))?,
             ("sideofpier", Put) => err(
                 error::NOT_IMPLEMENTED,
                 "the pier side cannot be forced: the mount chooses it for each GOTO and flips by itself past the meridian limit (slew to the target again after the meridian)",
             ),
             ("devicestate", Get) => {
-                let s = status!();
+                let s = status!(self);
                 let mut items = vec![
                     json!({"Name": "Altitude", "Value": s.alt_deg}),
                     json!({"Name": "AtHome", "Value": s.at_home}),
@@ -428,10 +504,20 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 v(json!(items))?
             }
 
-            // Tracking.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Tracking and its rates. `None`: not a member of this family.
+    async fn tracking(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("tracking", Put) => {
                 let on = p.bool("Tracking")?;
-                let s = status!();
+                let s = status!(self);
                 if on {
                     check!(self.not_parked(&s, "Tracking on"));
                     let mode = self.drive_rate(&s);
@@ -444,7 +530,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                         self.shared().drive_rate = Some(m);
                     }
                     if s.state == TelescopeState::Parked {
-                        return Ok(Answer::Done);
+                        return Ok(Some(Answer::Done));
                     }
                     self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
                         TrackMode::Off,
@@ -455,18 +541,18 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
             }
             ("trackingrate", Get) => {
-                let s = status!();
+                let s = status!(self);
                 v(json!(drive_rate_code(self.drive_rate(&s)).unwrap_or(0)))?
             }
             ("trackingrate", Put) => {
                 let code = p.i64("TrackingRate")?;
                 let Some(mode) = drive_rate_of(code) else {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("TrackingRate {code}: 0 sidereal, 1 lunar, 2 solar, 3 King"),
-                    ));
+                    )));
                 };
-                let s = status!();
+                let s = status!(self);
                 self.shared().drive_rate = Some(mode);
                 if s.tracking {
                     self.act(TelescopeCommandMsg::new(TelescopeCommand::track(
@@ -478,9 +564,9 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
             }
             ("rightascensionrate", Get) => v(json!(
-                settings!().ra_rate_offset_arcsec_s * SI_PER_SIDEREAL_S / 15.0
+                settings!(self).ra_rate_offset_arcsec_s * SI_PER_SIDEREAL_S / 15.0
             ))?,
-            ("declinationrate", Get) => v(json!(settings!().dec_rate_offset_arcsec_s))?,
+            ("declinationrate", Get) => v(json!(settings!(self).dec_rate_offset_arcsec_s))?,
             ("rightascensionrate" | "declinationrate", Put) => {
                 let (name, key, per_si) = if member == "rightascensionrate" {
                     (
@@ -492,22 +578,22 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     ("DeclinationRate", SettingKey::DecRateOffset, 1.0)
                 };
                 let x = p.f64(name)?;
-                let s = status!();
+                let s = status!(self);
                 if self.drive_rate(&s) != TrackMode::Sidereal {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_OPERATION,
                         format!(
                             "{name} is an offset to the sidereal rate: set TrackingRate to sidereal (0) first"
                         ),
-                    ));
+                    )));
                 }
                 self.set(key, x * per_si).await
             }
             ("guideraterightascension", Get) => {
-                v(json!(settings!().guide_rate_ra_arcsec_s / 3600.0))?
+                v(json!(settings!(self).guide_rate_ra_arcsec_s / 3600.0))?
             }
             ("guideratedeclination", Get) => {
-                v(json!(settings!().guide_rate_dec_arcsec_s / 3600.0))?
+                v(json!(settings!(self).guide_rate_dec_arcsec_s / 3600.0))?
             }
             ("guideraterightascension" | "guideratedeclination", Put) => {
                 let (name, key) = if member == "guideraterightascension" {
@@ -517,15 +603,25 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 };
                 let x = p.f64(name)?;
                 if !(x > 0.0 && x <= 4.0 * 15.041_067 / 3600.0) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("{name} {x} deg/s: above 0, at most 4× sidereal (0.0167)"),
-                    ));
+                    )));
                 }
                 self.set(key, x * 3600.0).await
             }
 
-            // Targets.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Targets. `None`: not a member of this family.
+    fn targets(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("targetrightascension", Get) => match self.shared().target_ra_h {
                 Some(x) => v(json!(x))?,
                 None => err(
@@ -540,10 +636,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("targetrightascension", Put) => {
                 let x = p.f64("TargetRightAscension")?;
                 if !(0.0..24.0).contains(&x) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("TargetRightAscension {x} is outside 0 ≤ RA < 24 h"),
-                    ));
+                    )));
                 }
                 self.shared().target_ra_h = Some(x);
                 Answer::Done
@@ -551,16 +647,26 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("targetdeclination", Put) => {
                 let x = p.f64("TargetDeclination")?;
                 if !(-90.0..=90.0).contains(&x) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("TargetDeclination {x} is outside −90..=90°"),
-                    ));
+                    )));
                 }
                 self.shared().target_dec_deg = Some(x);
                 Answer::Done
             }
 
-            // Slews and syncs.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Slews and syncs. `None`: not a member of this family.
+    async fn slews(&self, member: &str, req: &Request) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("slewtocoordinatesasync" | "slewtocoordinates", Put) => {
                 let (ra, dec) = check!(Self::ra_dec(p)?);
                 let a = self.slew_radec(ra, dec).await;
@@ -582,20 +688,20 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("slewtoaltazasync" | "slewtoaltaz", Put) => {
                 let (az, alt) = (p.f64("Azimuth")?, p.f64("Altitude")?);
                 if !(0.0..360.0).contains(&az) || !(0.0..=90.0).contains(&alt) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!(
                             "Azimuth {az}, Altitude {alt}: 0 ≤ az < 360°, 0..=90° (above the horizon)"
                         ),
-                    ));
+                    )));
                 }
-                let s = status!();
+                let s = status!(self);
                 check!(self.not_parked(&s, "slewing"));
                 if s.tracking {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_OPERATION,
                         "an alt/az slew needs Tracking off (the mount stops there)",
-                    ));
+                    )));
                 }
                 let a = self
                     .act(TelescopeCommandMsg::new(TelescopeCommand::goto_altaz(
@@ -633,7 +739,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
             }
             ("abortslew", Put) => {
-                let s = status!();
+                let s = status!(self);
                 check!(self.not_parked(&s, "AbortSlew"));
                 if !is_slewing(&s) {
                     Answer::Done
@@ -656,9 +762,23 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 }
             }
 
-            // Park and home.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Park and home. `None`: not a member of this family.
+    async fn park_and_home(
+        &self,
+        member: &str,
+        req: &Request,
+    ) -> Result<Option<Answer>, BadRequest> {
+        use Method::{Get, Put};
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("park", Put) => {
-                let s = status!();
+                let s = status!(self);
                 if s.state == TelescopeState::Parked {
                     Answer::Done
                 } else {
@@ -675,7 +795,7 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     .await
             }
             ("findhome", Put) => {
-                let s = status!();
+                let s = status!(self);
                 check!(self.not_parked(&s, "FindHome"));
                 self.act(TelescopeCommandMsg::new(TelescopeCommand::Home))
                     .await
@@ -684,16 +804,30 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             ("slewsettletime", Put) => {
                 let x = p.i64("SlewSettleTime")?;
                 if !(0..=600).contains(&x) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("SlewSettleTime {x} s: 0..=600"),
-                    ));
+                    )));
                 }
                 self.shared().settle_s = x as f64;
                 Answer::Done
             }
 
-            // Guiding and manual motion.
+            _ => return Ok(None),
+        };
+        Ok(Some(answer))
+    }
+
+    /// Guiding and manual motion. `None`: not a member of this family.
+    async fn guiding_and_motion(
+        &self,
+        member: &str,
+        req: &Request,
+    ) -> Result<Option<Answer>, BadRequest> {
+        use Method::Put;
+        let p = &req.params;
+        let method = req.method;
+        let answer = match (member, method) {
             ("pulseguide", Put) => {
                 let (d, ms) = (p.i64("Direction")?, p.i64("Duration")?);
                 let direction = match d {
@@ -702,19 +836,19 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                     2 => GuideDirection::East,
                     3 => GuideDirection::West,
                     _ => {
-                        return Ok(err(
+                        return Ok(Some(err(
                             error::INVALID_VALUE,
                             format!("Direction {d}: 0 north, 1 south, 2 east, 3 west"),
-                        ));
+                        )));
                     }
                 };
                 if !(0..=60_000).contains(&ms) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!("Duration {ms} ms: 0..=60000"),
-                    ));
+                    )));
                 }
-                let s = status!();
+                let s = status!(self);
                 check!(self.not_parked(&s, "PulseGuide"));
                 if ms == 0 {
                     Answer::Done
@@ -729,31 +863,30 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
                 let axis = check!(Self::axis(p)?);
                 let rate = p.f64("Rate")?;
                 let Some(axis) = axis else {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         "Axis 2: this mount has no tertiary axis",
-                    ));
+                    )));
                 };
                 let (lo, hi) = self.info.move_rates;
                 if rate != 0.0 && !(lo..=hi).contains(&rate.abs()) {
-                    return Ok(err(
+                    return Ok(Some(err(
                         error::INVALID_VALUE,
                         format!(
                             "Rate {rate} deg/s: 0 stops, else {lo:.5}..={hi} either way (AxisRates)"
                         ),
-                    ));
+                    )));
                 }
-                let s = status!();
+                let s = status!(self);
                 check!(self.not_parked(&s, "MoveAxis"));
                 self.act(TelescopeCommandMsg::new(TelescopeCommand::move_axis(
                     axis, rate,
                 )))
                 .await
             }
-            // A member of the interface asked with the other method.
-            _ => return Err(wrong_method(member, method)),
+            _ => return Ok(None),
         };
-        Ok(answer)
+        Ok(Some(answer))
     }
 
     fn connect(&self, client: u32) -> Answer {
