@@ -112,11 +112,35 @@ impl Lx200Session {
         opts: &Lx200Options,
         clock: &SharedClock,
     ) -> Option<Vec<u8>> {
+        let cmd = match self.pointing(cmd, mount, opts).await {
+            Ok(answer) => return answer,
+            Err(cmd) => cmd,
+        };
+        let cmd = match self.motion(cmd, mount, opts).await {
+            Ok(answer) => return answer,
+            Err(cmd) => cmd,
+        };
+        let cmd = match self.site_and_time(cmd, mount, clock).await {
+            Ok(answer) => return answer,
+            Err(cmd) => cmd,
+        };
+        let cmd = match self.tracking_and_park(cmd, mount).await {
+            Ok(answer) => return answer,
+            Err(cmd) => cmd,
+        };
+        self.identity(cmd)
+    }
+
+    /// Where it points and where it is to go: positions, targets, GOTO, sync, the pier side.
+    /// `Err`: not of this family, the command given back.
+    async fn pointing<S: TelescopeService>(
+        &mut self,
+        cmd: Command,
+        mount: &MountClient<S>,
+        opts: &Lx200Options,
+    ) -> Result<Option<Vec<u8>>, Command> {
         let hp = self.high_precision;
-        match cmd {
-            // Polar ('P': an equatorial mount), which every LX200 client knows; Autostar II's
-            // 'G' for German is not in INDI's lx200generic.
-            Command::Ack => reply("P"),
+        Ok(match cmd {
             Command::GetRa | Command::GetDec => {
                 mount.heard_within(SETTINGS_WAIT).await;
                 let place = mount.position(opts.epoch).ok().flatten();
@@ -188,6 +212,31 @@ impl Lx200Session {
                     reply(format!("E {}#", words(&r.to_string())))
                 }
             },
+            Command::Distance => {
+                let moving = mount.status().map(|s| is_slewing(&s)).unwrap_or(false);
+                reply(if moving { "\u{7f}#" } else { "#" })
+            }
+            Command::PierSide => {
+                let side = mount.status().ok().map(|s| s.pier_side);
+                reply(match side {
+                    Some(PierSideCode::East) => "E#",
+                    Some(PierSideCode::West) => "W#",
+                    _ => "N#",
+                })
+            }
+            other => return Err(other),
+        })
+    }
+
+    /// Manual motion and guiding: stops, moves, their rate, pulses.
+    /// `Err`: not of this family, the command given back.
+    async fn motion<S: TelescopeService>(
+        &mut self,
+        cmd: Command,
+        mount: &MountClient<S>,
+        opts: &Lx200Options,
+    ) -> Result<Option<Vec<u8>>, Command> {
+        Ok(match cmd {
             Command::StopAll => {
                 let _ = mount
                     .ask(TelescopeCommandMsg::new(TelescopeCommand::Stop))
@@ -238,22 +287,19 @@ impl Lx200Session {
                     .map_err(|r| tracing::info!("LX200 guide {d:?}: {r}"));
                 None
             }
-            Command::Distance => {
-                let moving = mount.status().map(|s| is_slewing(&s)).unwrap_or(false);
-                reply(if moving { "\u{7f}#" } else { "#" })
-            }
-            Command::PierSide => {
-                let side = mount.status().ok().map(|s| s.pier_side);
-                reply(match side {
-                    Some(PierSideCode::East) => "E#",
-                    Some(PierSideCode::West) => "W#",
-                    _ => "N#",
-                })
-            }
-            Command::Product => reply("Torus Mount#"),
-            Command::FirmwareVersion => reply(format!("{}#", env!("CARGO_PKG_VERSION"))),
-            Command::FirmwareDate => reply("Dec 17 2026#"),
-            Command::FirmwareTime => reply("00:00:00#"),
+            other => return Err(other),
+        })
+    }
+
+    /// The site and the clock.
+    /// `Err`: not of this family, the command given back.
+    async fn site_and_time<S: TelescopeService>(
+        &mut self,
+        cmd: Command,
+        mount: &MountClient<S>,
+        clock: &SharedClock,
+    ) -> Result<Option<Vec<u8>>, Command> {
+        Ok(match cmd {
             Command::GetLatitude => {
                 let lat = mount
                     .settings_within(SETTINGS_WAIT)
@@ -281,11 +327,11 @@ impl Lx200Session {
             }
             Command::GetLocalTime | Command::GetLocalTime12 | Command::GetDate => {
                 let Ok(unix) = mount.utc_now() else {
-                    return reply(if cmd == Command::GetDate {
+                    return Ok(reply(if cmd == Command::GetDate {
                         "01/01/00#"
                     } else {
                         "00:00:00#"
-                    });
+                    }));
                 };
                 let local = unix - self.utc_offset(mount, clock) * 3600.0;
                 let day_s = local.rem_euclid(86_400.0) as u32;
@@ -305,16 +351,6 @@ impl Lx200Session {
             }
             Command::GetClockFormat => reply("24#"),
             Command::GetSiteName => reply("Torus#"),
-            Command::GetTrackingRate => {
-                let mode = mount.status().ok().filter(|s| s.tracking).map(|s| s.track);
-                // Meade's units: 60.0 = solar, sidereal 60.2.
-                reply(match mode {
-                    Some(TrackMode::Lunar) => "57.9#",
-                    Some(TrackMode::Solar) => "60.0#",
-                    Some(_) => "60.2#",
-                    None => "00.0#",
-                })
-            }
             Command::SetLatitude(lat) => ok01(mount.set(SettingKey::Latitude, lat).await),
             Command::SetLongitude(lon) => ok01(mount.set(SettingKey::Longitude, lon).await),
             Command::SetUtcOffset(h) => {
@@ -334,6 +370,28 @@ impl Lx200Session {
                         reply("0")
                     }
                 }
+            }
+            other => return Err(other),
+        })
+    }
+
+    /// Tracking and park.
+    /// `Err`: not of this family, the command given back.
+    async fn tracking_and_park<S: TelescopeService>(
+        &mut self,
+        cmd: Command,
+        mount: &MountClient<S>,
+    ) -> Result<Option<Vec<u8>>, Command> {
+        Ok(match cmd {
+            Command::GetTrackingRate => {
+                let mode = mount.status().ok().filter(|s| s.tracking).map(|s| s.track);
+                // Meade's units: 60.0 = solar, sidereal 60.2.
+                reply(match mode {
+                    Some(TrackMode::Lunar) => "57.9#",
+                    Some(TrackMode::Solar) => "60.0#",
+                    Some(_) => "60.2#",
+                    None => "00.0#",
+                })
             }
             Command::SetMaxRate => reply("1"),
             Command::Park => {
@@ -358,12 +416,31 @@ impl Lx200Session {
             }
             Command::TrackOn => ok01(self.track(mount, TrackMode::Sidereal).await),
             Command::TrackOff => ok01(self.track(mount, TrackMode::Off).await),
+            other => return Err(other),
+        })
+    }
+
+    /// Who answers, and what is not in the subset.
+    fn identity(&self, cmd: Command) -> Option<Vec<u8>> {
+        match cmd {
+            // Polar ('P': an equatorial mount), which every LX200 client knows; Autostar II's
+            // 'G' for German is not in INDI's lx200generic.
+            Command::Ack => reply("P"),
+            Command::Product => reply("Torus Mount#"),
+            Command::FirmwareVersion => reply(format!("{}#", env!("CARGO_PKG_VERSION"))),
+            Command::FirmwareDate => reply("Dec 17 2026#"),
+            Command::FirmwareTime => reply("00:00:00#"),
             Command::BadValue(text) => {
                 tracing::debug!("LX200 bad value: {text:?}");
                 reply("0")
             }
             Command::Unknown(text) => {
                 tracing::debug!("LX200 command not in the subset: {text:?}");
+                None
+            }
+
+            other => {
+                tracing::debug!("LX200 command answered by no family: {other:?}");
                 None
             }
         }
