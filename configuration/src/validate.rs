@@ -58,6 +58,20 @@ impl TorusConfig {
         c.positive("control.period_s", self.control.period_s)?;
         c.positive("control.u_limit_hz", self.control.u_limit_hz)?;
         c.positive("encoder.counts_per_rev", self.encoder.counts_per_rev)?;
+        self.check_axes(&c)?;
+        self.check_bridge(&c)?;
+        self.check_mount(&c)?;
+        self.check_simulation(&c)?;
+        self.check_scenario(&c)?;
+        self.check_bus(&c)?;
+        if let Err((key, reason)) = self.realtime.check() {
+            return Err(c.fail(format!("realtime.{key}"), reason));
+        }
+        Ok(())
+    }
+
+    /// Each axis: its models, loops, gains and limits.
+    fn check_axes(&self, c: &Check) -> Result<(), ConfigError> {
         for axis in Axis::ALL {
             let a = self.axis(axis);
             for (k, v) in [
@@ -108,6 +122,11 @@ impl TorusConfig {
                     .map_err(|e| c.fail(format!("{p}.mpc"), e.to_string()))?;
             }
         }
+        Ok(())
+    }
+
+    /// The bridge's key prefix, endpoints and rates; the boxes' node kinds.
+    fn check_bridge(&self, c: &Check) -> Result<(), ConfigError> {
         let b = &self.bridge;
         if b.prefix.is_empty()
             || b.prefix.starts_with('/')
@@ -170,6 +189,11 @@ impl TorusConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The site and the mount: working area, park, epoch, slews, guide rates.
+    fn check_mount(&self, c: &Check) -> Result<(), ConfigError> {
         self.site
             .validate()
             .map_err(|e| c.fail("site", e.to_string()))?;
@@ -221,6 +245,11 @@ impl TorusConfig {
                 90.0 - self.site.latitude_deg
             );
         }
+        Ok(())
+    }
+
+    /// The simulated plant.
+    fn check_simulation(&self, c: &Check) -> Result<(), ConfigError> {
         if self.simulation.substeps == 0 || self.simulation.substeps > 1000 {
             return Err(c.fail("simulation.substeps", "must be between 1 and 1000"));
         }
@@ -246,6 +275,11 @@ impl TorusConfig {
                 "at most 60″ (a plate solve is better than an arcminute)",
             ));
         }
+        Ok(())
+    }
+
+    /// The paper's test scenarios.
+    fn check_scenario(&self, c: &Check) -> Result<(), ConfigError> {
         let s = &self.scenario;
         c.positive("scenario.velocity_duration_s", s.velocity_duration_s)?;
         c.positive("scenario.position_duration_s", s.position_duration_s)?;
@@ -253,6 +287,17 @@ impl TorusConfig {
         c.finite("scenario.sidereal_rate_deg_s", s.sidereal_rate_deg_s)?;
         c.positive("scenario.sidereal_duration_s", s.sidereal_duration_s)?;
         c.non_negative("scenario.sidereal_settle_s", s.sidereal_settle_s)?;
+        if s.sidereal_settle_s >= s.sidereal_duration_s {
+            return Err(c.fail(
+                "scenario.sidereal_settle_s",
+                "must be shorter than scenario.sidereal_duration_s",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The bus (interface, bitrate, plant link, timing, node ids) and the boxes' hardware.
+    fn check_bus(&self, c: &Check) -> Result<(), ConfigError> {
         let b = &self.bus;
         if b.interface.is_empty() || b.interface.len() > 15 {
             return Err(c.fail(
@@ -304,15 +349,6 @@ impl TorusConfig {
             if bx.direction_line == bx.enable_line {
                 return Err(c.fail(key("enable_line"), "must differ from direction_line"));
             }
-        }
-        if let Err((key, reason)) = self.realtime.check() {
-            return Err(c.fail(format!("realtime.{key}"), reason));
-        }
-        if s.sidereal_settle_s >= s.sidereal_duration_s {
-            return Err(c.fail(
-                "scenario.sidereal_settle_s",
-                "must be shorter than scenario.sidereal_duration_s",
-            ));
         }
         Ok(())
     }
