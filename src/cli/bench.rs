@@ -150,8 +150,48 @@ fn summarise_runs(runs: &[serde_json::Value]) -> serde_json::Value {
     })
 }
 
+/// What `torus bench` measured, by name.
+type Figures = serde_json::Map<String, serde_json::Value>;
+
 pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
-    use std::hint::black_box;
+    if a.subscribe.is_some() || a.bridge || a.web || a.alpaca {
+        return bench_remote(cfg, a);
+    }
+    let n = a.iterations.max(1);
+    let mut figures = Figures::new();
+    bench_laws(cfg, n, &mut figures)?;
+    bench_mpc(cfg, &mut figures)?;
+    bench_telescope(cfg, n, &mut figures)?;
+    bench_paper(cfg, &mut figures)?;
+    bench_identification(cfg, &mut figures)?;
+    let rt = runtime()?;
+    // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
+    // the 10 ms period, for the frames per cycle and bus load the mount will see.
+    let stack = rt.block_on(bench_stack(cfg, None, a.cycles, false))?;
+    figures.insert("stack_memory_stepped".into(), stack);
+    let stack = rt.block_on(bench_stack(cfg, None, 300, true))?;
+    figures.insert("stack_memory_real_time".into(), stack);
+    if let Some(iface) = &a.can {
+        let stack = rt.block_on(bench_stack(cfg, Some(iface), a.cycles, false))?;
+        figures.insert(format!("stack_{iface}_stepped"), stack);
+        let stack = rt.block_on(bench_stack(cfg, Some(iface), 300, true))?;
+        figures.insert(format!("stack_{iface}_real_time"), stack);
+    }
+    if a.json {
+        return print_json(&figures);
+    }
+    for (k, v) in &figures {
+        match v.as_f64() {
+            Some(x) => println!("{k:<36} {x:>14.1}"),
+            None if v.is_object() => println!("{k:<36} {}", serde_json::to_string_pretty(v)?),
+            None => println!("{k:<36} {v:>14}"),
+        }
+    }
+    Ok(())
+}
+
+/// `torus bench --subscribe N | --bridge | --web | --alpaca`: the benchmarks across a network.
+fn bench_remote(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
     if let Some(n) = a.subscribe {
         let prefix = a
             .subscribe_prefix
@@ -231,8 +271,12 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    let n = a.iterations.max(1);
-    let mut figures = serde_json::Map::new();
+    Ok(())
+}
+
+/// Every law's update, and 60 s of the position loop simulated with each.
+fn bench_laws(cfg: &TorusConfig, n: u64, figures: &mut Figures) -> anyhow::Result<()> {
+    use std::hint::black_box;
     for kind in ControllerKind::PAPER {
         let b = cfg.loop_build(Axis::Ascension, LoopKind::Position, kind);
         let (mut c, _) = cfg.controller(&b)?;
@@ -271,9 +315,13 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!(60.0 / secs),
         );
     }
-    // MPC: wall time of every update (observer + QP solve) over long runs of both loops with
-    // a load step, which is when the constraints are active; measured as on a node (whole
-    // counts, edge-timed).
+    Ok(())
+}
+
+/// MPC: wall time of every update (observer + QP solve) over long runs of both loops with
+/// a load step, which is when the constraints are active; measured as on a node (whole
+/// counts, edge-timed).
+fn bench_mpc(cfg: &TorusConfig, figures: &mut Figures) -> anyhow::Result<()> {
     for lp in LoopKind::ALL {
         let mut b = cfg.loop_build(Axis::Ascension, lp, ControllerKind::Mpc);
         b.measurement.quantise = true;
@@ -301,8 +349,13 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!({"n": w.len(), "p50": at(0.5), "p99": at(0.99), "max": at(1.0), "fallbacks": timed.inner.fallbacks()}),
         );
     }
-    // The telescope layer: one full SOFA pointing (ICRS → observed; the mount node does one
-    // per second), one inverse kinematics, one working-area check of a target.
+    Ok(())
+}
+
+/// The telescope layer: one full SOFA pointing (ICRS → observed; the mount node does one
+/// per second), one inverse kinematics, one working-area check of a target.
+fn bench_telescope(cfg: &TorusConfig, n: u64, figures: &mut Figures) -> anyhow::Result<()> {
+    use std::hint::black_box;
     {
         use torus_control::astro::{Star, Utc, observe};
         let utc = Utc::parse_rfc3339("2026-12-12T03:00:00Z")?;
@@ -348,6 +401,12 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!(start.elapsed().as_secs_f64() * 1e6 / reps as f64),
         );
     }
+    Ok(())
+}
+
+/// The paper's sixteen scenarios, and which build measured them.
+fn bench_paper(cfg: &TorusConfig, figures: &mut Figures) -> anyhow::Result<()> {
+    use std::hint::black_box;
     let start = Instant::now();
     for kind in ControllerKind::PAPER {
         for axis in Axis::ALL {
@@ -375,7 +434,11 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             "release"
         }),
     );
-    // Identification of 10⁵ samples (steps 50–350 kHz on the ascension model, exact data).
+    Ok(())
+}
+
+/// Identification of 10⁵ samples (steps 50–350 kHz on the ascension model, exact data).
+fn bench_identification(cfg: &TorusConfig, figures: &mut Figures) -> anyhow::Result<()> {
     {
         use torus_control::identify::{Dataset, IdOptions, identify, simulate_tf};
         let m = cfg.axis(Axis::Ascension).model;
@@ -400,29 +463,6 @@ pub(crate) fn bench(cfg: &TorusConfig, a: &BenchArgs) -> anyhow::Result<()> {
             json!(start.elapsed().as_secs_f64() * 1e3),
         );
         figures.insert("identify_1e5_iterations".into(), json!(id.iterations));
-    }
-    let rt = runtime()?;
-    // Stepped: the processing chain as fast as it goes (latency, cycles/s). Real time: 3 s at
-    // the 10 ms period, for the frames per cycle and bus load the mount will see.
-    let stack = rt.block_on(bench_stack(cfg, None, a.cycles, false))?;
-    figures.insert("stack_memory_stepped".into(), stack);
-    let stack = rt.block_on(bench_stack(cfg, None, 300, true))?;
-    figures.insert("stack_memory_real_time".into(), stack);
-    if let Some(iface) = &a.can {
-        let stack = rt.block_on(bench_stack(cfg, Some(iface), a.cycles, false))?;
-        figures.insert(format!("stack_{iface}_stepped"), stack);
-        let stack = rt.block_on(bench_stack(cfg, Some(iface), 300, true))?;
-        figures.insert(format!("stack_{iface}_real_time"), stack);
-    }
-    if a.json {
-        return print_json(&figures);
-    }
-    for (k, v) in &figures {
-        match v.as_f64() {
-            Some(x) => println!("{k:<36} {x:>14.1}"),
-            None if v.is_object() => println!("{k:<36} {}", serde_json::to_string_pretty(v)?),
-            None => println!("{k:<36} {v:>14}"),
-        }
     }
     Ok(())
 }
