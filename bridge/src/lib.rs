@@ -113,68 +113,15 @@ impl Bridge {
         let p = core.prefix().to_string();
         let cfg = core.config().clone();
         let mut port = Port::new(bus, cfg.id);
-
-        let mut state_pubs = Vec::new();
-        for axis in AXES {
-            state_pubs.push(
-                session
-                    .declare_publisher(format!("{p}/axis/{axis}/state"))
-                    .encoding(enc(AxisStateMsg::NAME))
-                    // Sent at once rather than batched: telemetry is small and latency matters.
-                    .express(true)
-                    // A slow or cut-off client loses states; it never holds up the bridge.
-                    .congestion_control(zenoh::qos::CongestionControl::Drop)
-                    .await
-                    .map_err(z)?,
-            );
-        }
-        let status_pub = session
-            .declare_publisher(format!("{p}/mount/status"))
-            .encoding(enc(MountStatusMsg::NAME))
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .await
-            .map_err(z)?;
-        let setpoints = session
-            .declare_subscriber(format!("{p}/axis/*/setpoint"))
-            .await
-            .map_err(z)?;
-        let commands = session
-            .declare_subscriber(format!("{p}/mount/command"))
-            .await
-            .map_err(z)?;
-        let telescope_commands = session
-            .declare_subscriber(format!("{p}/mount/telescope/command"))
-            .await
-            .map_err(z)?;
-        let telescope_pub = session
-            .declare_publisher(format!("{p}/mount/telescope/status"))
-            .encoding(enc(TelescopeStatusMsg::NAME))
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .await
-            .map_err(z)?;
-        let settings_pub = session
-            .declare_publisher(format!("{p}/mount/telescope/settings"))
-            .encoding(enc(TelescopeSettingsMsg::NAME))
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
-            .await
-            .map_err(z)?;
-        let telescope_requests = session
-            .declare_queryable(format!("{p}/mount/telescope/request"))
-            .await
-            .map_err(z)?;
-        // Queries waiting for the mount's verdict, by the id the core knows them by.
-        let mut waiting: BTreeMap<u64, zenoh::query::Query> = BTreeMap::new();
-        let mut next_query = 0u64;
-        let queryable = session
-            .declare_queryable(format!("{p}/config/**"))
-            .await
-            .map_err(z)?;
-        let status_key =
-            zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/status")).map_err(z)?;
-        let pointing_key =
-            zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/pointing")).map_err(z)?;
-
-        let mut tokens: BTreeMap<u8, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
+        let Declared {
+            publishers,
+            setpoints,
+            commands,
+            telescope_commands,
+            telescope_requests,
+            config,
+        } = Declared::on(&session, &p, cfg.ids).await?;
+        let mut pending = Pending::default();
         let mut beat = tokio::time::interval(cfg.heartbeat_period);
         beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut status_tick = tokio::time::interval(Duration::from_secs(1));
@@ -184,16 +131,7 @@ impl Bridge {
 
         // Zenoh's side runs in a task of its own: a slow network holds up publications (and
         // then drops them, counted), never the bus reader.
-        let (outbox, publisher) = Outbox::start(Publishers {
-            states: state_pubs,
-            status: status_pub,
-            telescope: telescope_pub,
-            settings: settings_pub,
-            timing: BTreeMap::new(),
-            session: session.clone(),
-            prefix: p.to_string(),
-            ids: cfg.ids,
-        });
+        let (outbox, publisher) = Outbox::start(publishers);
 
         loop {
             core.report.bus = port.counters;
@@ -226,77 +164,20 @@ impl Bridge {
                     let Ok(query) = q else { return Err(z("telescope request queryable closed")) };
                     let payload = query.payload().map(|b| b.to_bytes().to_vec()).unwrap_or_default();
                     let key = query.key_expr().as_str().to_string();
-                    next_query += 1;
-                    waiting.insert(next_query, query);
-                    core.on_telescope_request(now, &key, next_query, &payload, &mut out);
+                    pending.next_query += 1;
+                    let id = pending.next_query;
+                    pending.waiting.insert(id, query);
+                    core.on_telescope_request(now, &key, id, &payload, &mut out);
                 }
-                q = queryable.recv_async() => {
+                q = config.recv_async() => {
                     let Ok(query) = q else { return Err(z("queryable closed")) };
                     core.report.queries += 1;
-                    let asked = query.key_expr().clone();
-                    for (name, doc) in &cfg.documents {
-                        let Ok(k) = zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")) else { continue };
-                        if asked.intersects(&k) {
-                            reply_json(&query, k, doc).await;
-                        }
-                    }
-                    if asked.intersects(&pointing_key) {
-                        reply_json(&query, pointing_key.clone(), &core.pointing_document()).await;
-                    }
-                    if asked.intersects(&status_key) {
-                        reply_json(&query, status_key.clone(), &core.status_document(start.elapsed())).await;
-                    }
+                    answer_config(&query, &core, &p, start.elapsed()).await;
                 }
             }
             core.flush_status(start.elapsed(), &mut out);
             for o in out.drain(..) {
-                let report = &mut core.report;
-                match o {
-                    Out::Send(m) => {
-                        port.send(m).await;
-                    }
-                    Out::AxisState(i, msg) => {
-                        outbox.post(Topic::AxisState(i), msg.encode(), report)
-                    }
-                    Out::MountStatus(msg) => outbox.post(Topic::MountStatus, msg.encode(), report),
-                    Out::TelescopeStatus(msg) => {
-                        outbox.post(Topic::TelescopeStatus, msg.encode(), report)
-                    }
-                    Out::TelescopeSettings(msg) => {
-                        outbox.post(Topic::TelescopeSettings, msg.encode(), report)
-                    }
-                    Out::Answer(id, msg) => {
-                        if let Some(query) = waiting.remove(&id) {
-                            let key = query.key_expr().clone();
-                            if let Err(e) = query
-                                .reply(key, msg.encode())
-                                .encoding(enc(TelescopeReplyMsg::NAME))
-                                .await
-                            {
-                                tracing::warn!("telescope request reply: {e}");
-                            }
-                        }
-                    }
-                    Out::NodeUp(node) => {
-                        let key = format!("{p}/node/{}", cfg.ids.key_name(node));
-                        match session.liveliness().declare_token(key).await {
-                            Ok(t) => {
-                                tokens.insert(node, t);
-                            }
-                            Err(e) => {
-                                tracing::warn!(node, "liveliness token: {e}");
-                                core.token_failed(node);
-                            }
-                        }
-                    }
-                    // Dropping the token undeclares it: clients see the node leave.
-                    Out::NodeDown(node) => {
-                        tokens.remove(&node);
-                    }
-                    Out::NodeTiming(msg) => {
-                        outbox.post(Topic::NodeTiming(msg.node), msg.encode(), report)
-                    }
-                }
+                deliver(o, &mut core, &mut port, &outbox, &mut pending, &session).await;
             }
         }
         let Outbox { tx, counts } = outbox;
@@ -306,6 +187,175 @@ impl Bridge {
         core.report.bus = port.counters;
         Outbox::count_into(&counts, &mut core.report);
         Ok(core.report)
+    }
+}
+
+type Samples =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+type Queries = zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>;
+
+/// What the bridge declares on its session: the publishers (handed to the outbox's task), and
+/// the subscribers and queryables it serves.
+struct Declared {
+    publishers: Publishers,
+    setpoints: Samples,
+    commands: Samples,
+    telescope_commands: Samples,
+    telescope_requests: Queries,
+    config: Queries,
+}
+
+impl Declared {
+    async fn on(session: &zenoh::Session, p: &str, ids: NodeIds) -> Result<Self, BridgeError> {
+        let mut states = Vec::new();
+        for axis in AXES {
+            states.push(
+                session
+                    .declare_publisher(format!("{p}/axis/{axis}/state"))
+                    .encoding(enc(AxisStateMsg::NAME))
+                    // Sent at once rather than batched: telemetry is small and latency matters.
+                    .express(true)
+                    // A slow or cut-off client loses states; it never holds up the bridge.
+                    .congestion_control(zenoh::qos::CongestionControl::Drop)
+                    .await
+                    .map_err(z)?,
+            );
+        }
+        let publisher = |key: String, name: &'static str| {
+            session
+                .declare_publisher(key)
+                .encoding(enc(name))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+        };
+        let subscriber = |key: String| session.declare_subscriber(key);
+        Ok(Self {
+            publishers: Publishers {
+                states,
+                status: publisher(format!("{p}/mount/status"), MountStatusMsg::NAME)
+                    .await
+                    .map_err(z)?,
+                telescope: publisher(
+                    format!("{p}/mount/telescope/status"),
+                    TelescopeStatusMsg::NAME,
+                )
+                .await
+                .map_err(z)?,
+                settings: publisher(
+                    format!("{p}/mount/telescope/settings"),
+                    TelescopeSettingsMsg::NAME,
+                )
+                .await
+                .map_err(z)?,
+                timing: BTreeMap::new(),
+                session: session.clone(),
+                prefix: p.to_string(),
+                ids,
+            },
+            setpoints: subscriber(format!("{p}/axis/*/setpoint"))
+                .await
+                .map_err(z)?,
+            commands: subscriber(format!("{p}/mount/command")).await.map_err(z)?,
+            telescope_commands: subscriber(format!("{p}/mount/telescope/command"))
+                .await
+                .map_err(z)?,
+            telescope_requests: session
+                .declare_queryable(format!("{p}/mount/telescope/request"))
+                .await
+                .map_err(z)?,
+            config: session
+                .declare_queryable(format!("{p}/config/**"))
+                .await
+                .map_err(z)?,
+        })
+    }
+}
+
+/// What the Zenoh side holds across cycles: queries waiting for the mount's verdict (by the
+/// id the core knows them by), and a liveliness token per node heard.
+#[derive(Default)]
+struct Pending {
+    waiting: BTreeMap<u64, zenoh::query::Query>,
+    next_query: u64,
+    tokens: BTreeMap<u8, zenoh::liveliness::LivelinessToken>,
+}
+
+/// `config/**`: the configuration's documents, the pointing model and the bridge's status,
+/// each that the query's key matches.
+async fn answer_config(query: &zenoh::query::Query, core: &BridgeCore, p: &str, uptime: Duration) {
+    let asked = query.key_expr().clone();
+    for (name, doc) in &core.config().documents {
+        let Ok(k) = zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")) else {
+            continue;
+        };
+        if asked.intersects(&k) {
+            reply_json(query, k, doc).await;
+        }
+    }
+    for (name, doc) in [
+        ("pointing", core.pointing_document()),
+        ("status", core.status_document(uptime)),
+    ] {
+        let Ok(k) = zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")) else {
+            continue;
+        };
+        if asked.intersects(&k) {
+            reply_json(query, k, &doc).await;
+        }
+    }
+}
+
+/// One thing the core decided: onto the bus, into the outbox, a verdict to its query, a node's
+/// liveliness token declared or dropped.
+async fn deliver<B: CanBus>(
+    o: Out,
+    core: &mut BridgeCore,
+    port: &mut Port<B>,
+    outbox: &Outbox,
+    pending: &mut Pending,
+    session: &zenoh::Session,
+) {
+    let report = &mut core.report;
+    match o {
+        Out::Send(m) => {
+            port.send(m).await;
+        }
+        Out::AxisState(i, msg) => outbox.post(Topic::AxisState(i), msg.encode(), report),
+        Out::MountStatus(msg) => outbox.post(Topic::MountStatus, msg.encode(), report),
+        Out::TelescopeStatus(msg) => outbox.post(Topic::TelescopeStatus, msg.encode(), report),
+        Out::TelescopeSettings(msg) => outbox.post(Topic::TelescopeSettings, msg.encode(), report),
+        Out::Answer(id, msg) => {
+            if let Some(query) = pending.waiting.remove(&id) {
+                let key = query.key_expr().clone();
+                if let Err(e) = query
+                    .reply(key, msg.encode())
+                    .encoding(enc(TelescopeReplyMsg::NAME))
+                    .await
+                {
+                    tracing::warn!("telescope request reply: {e}");
+                }
+            }
+        }
+        Out::NodeUp(node) => {
+            let key = format!(
+                "{}/node/{}",
+                core.prefix(),
+                core.config().ids.key_name(node)
+            );
+            match session.liveliness().declare_token(key).await {
+                Ok(t) => {
+                    pending.tokens.insert(node, t);
+                }
+                Err(e) => {
+                    tracing::warn!(node, "liveliness token: {e}");
+                    core.token_failed(node);
+                }
+            }
+        }
+        // Dropping the token undeclares it: clients see the node leave.
+        Out::NodeDown(node) => {
+            pending.tokens.remove(&node);
+        }
+        Out::NodeTiming(msg) => outbox.post(Topic::NodeTiming(msg.node), msg.encode(), report),
     }
 }
 
