@@ -141,8 +141,21 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     // over Zenoh, the sync goes to the mount node over CAN. One sync on Betelgeuse fits the
     // model's offsets; a GOTO to Bellatrix, 8° away, then lands far closer than the first
     // GOTO did. (In memory, tests/mount.rs fits all eight terms from 20 stars.)
-    let zc = torus_bridge::zenoh_config("client", &[], &[solves.to_string()], None).expect("zc");
-    let session = torus_bridge::open(zc).await.expect("zenoh session");
+    // A client session to the plant's endpoint: in a loaded VM one attempt can outlast
+    // zenoh's connect timeout, so a few (a hang guard, not a timing check).
+    let mut session = None;
+    for attempt in 1..=5 {
+        let zc =
+            torus_bridge::zenoh_config("client", &[], &[solves.to_string()], None).expect("zc");
+        match torus_bridge::open(zc).await {
+            Ok(s) => {
+                session = Some(s);
+                break;
+            }
+            Err(e) => eprintln!("zenoh session to the plant, attempt {attempt}: {e}"),
+        }
+    }
+    let session = session.expect("a zenoh session to the plant's solves");
     let solve = || async {
         use torus_protocol::remote::{Payload, PlateSolveMsg};
         let replies = session
