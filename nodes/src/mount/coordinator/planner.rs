@@ -70,187 +70,204 @@ impl MountCoordinator {
             return None;
         }
         match self.activity {
-            Activity::Parked => {
-                // After a park slew: one position setpoint to the park pose, which the
-                // controllers then hold (they take no other setpoint while the mount is
-                // parked). At power-up the axes stand at park already.
-                let hold = self.setup.frame.loop_positions(self.park_axes());
-                if self.park_hold && self.ready().is_ok() {
-                    self.park_hold = false;
-                    Some([
-                        (SetpointMode::Position, hold[0]),
-                        (SetpointMode::Position, hold[1]),
-                    ])
-                } else {
-                    None
-                }
-            }
+            Activity::Parked => self.plan_parked(),
             Activity::Manual => None,
-            Activity::Stopped { hold } => {
-                self.following_error_arcsec = 0.0;
-                if self.moves.engaged() {
-                    let axes = self.moved(self.setup.frame.axes(hold));
-                    let sp = self.setpoints_for(axes, [0.0; 2]);
-                    self.settle_moves(t, axes);
-                    return Some(sp);
-                }
-                if self.ready().is_ok() {
-                    self.hold(t, hold)
-                } else {
-                    None
-                }
-            }
+            Activity::Stopped { hold } => self.plan_stopped(t, hold),
             Activity::Slewing {
                 slew, start, then, ..
-            } => {
-                let tau = t - start;
-                self.time_to_target_s = (slew.duration() - tau).max(0.0);
-                if tau >= slew.duration() && tau < slew.duration() + SETTLE_MAX_S {
-                    // Settle on the goal (the target as it moves now, or park).
-                    let goal = match then {
-                        After::Park => Some((self.park, [0.0, 0.0])),
-                        After::Stop => Some((slew.at(slew.duration()).0, [0.0, 0.0])),
-                        After::Track => {
-                            let side = self.side.unwrap_or(PierSide::East);
-                            self.target_hadec(t).ok().map(|(ha, dec)| {
-                                (
-                                    self.through_model(AxisAngles::from_hadec(ha, dec, side)),
-                                    [self.ra_rate / 3600.0, 0.0],
-                                )
-                            })
-                        }
-                    };
-                    if let (Some((goal, vff)), Some(m)) = (goal, self.measured_axes()) {
-                        let g = self.setup.frame.loop_positions(goal);
-                        let mm = self.setup.frame.loop_positions(m);
-                        let err = [g[0] - mm[0], g[1] - mm[1]];
-                        if err[0].abs() > SETTLE_TOL_DEG || err[1].abs() > SETTLE_TOL_DEG {
-                            self.settled_cycles = 0;
-                        } else {
-                            self.settled_cycles += 1;
-                        }
-                        if self.settled_cycles < SETTLE_CYCLES {
-                            let lim = self.setup.slew_velocity_deg_s;
-                            return Some([
-                                (
-                                    SetpointMode::Velocity,
-                                    (vff[0] + SLEW_KP * err[0]).clamp(-lim, lim),
-                                ),
-                                (
-                                    SetpointMode::Velocity,
-                                    (vff[1] + SLEW_KP * err[1]).clamp(-lim, lim),
-                                ),
-                            ]);
-                        }
-                    }
+            } => self.plan_slewing(t, slew, start, then),
+            Activity::Tracking => self.plan_tracking(t),
+        }
+    }
+
+    /// Parked.
+    fn plan_parked(&mut self) -> Option<AxisSetpoints> {
+        // After a park slew: one position setpoint to the park pose, which the
+        // controllers then hold (they take no other setpoint while the mount is
+        // parked). At power-up the axes stand at park already.
+        let hold = self.setup.frame.loop_positions(self.park_axes());
+        if self.park_hold && self.ready().is_ok() {
+            self.park_hold = false;
+            Some([
+                (SetpointMode::Position, hold[0]),
+                (SetpointMode::Position, hold[1]),
+            ])
+        } else {
+            None
+        }
+    }
+
+    /// Stopped, holding `hold` (loop positions), or moved from there by hand.
+    fn plan_stopped(&mut self, t: f64, hold: [f64; 2]) -> Option<AxisSetpoints> {
+        self.following_error_arcsec = 0.0;
+        if self.moves.engaged() {
+            let axes = self.moved(self.setup.frame.axes(hold));
+            let sp = self.setpoints_for(axes, [0.0; 2]);
+            self.settle_moves(t, axes);
+            return Some(sp);
+        }
+        if self.ready().is_ok() {
+            self.hold(t, hold)
+        } else {
+            None
+        }
+    }
+
+    /// Slewing along `slew` since `start`, then settling on the goal and going on to `then`.
+    fn plan_slewing(
+        &mut self,
+        t: f64,
+        slew: Slew,
+        start: f64,
+        then: After,
+    ) -> Option<AxisSetpoints> {
+        let tau = t - start;
+        self.time_to_target_s = (slew.duration() - tau).max(0.0);
+        if tau >= slew.duration() && tau < slew.duration() + SETTLE_MAX_S {
+            // Settle on the goal (the target as it moves now, or park).
+            let goal = match then {
+                After::Park => Some((self.park, [0.0, 0.0])),
+                After::Stop => Some((slew.at(slew.duration()).0, [0.0, 0.0])),
+                After::Track => {
+                    let side = self.side.unwrap_or(PierSide::East);
+                    self.target_hadec(t).ok().map(|(ha, dec)| {
+                        (
+                            self.through_model(AxisAngles::from_hadec(ha, dec, side)),
+                            [self.ra_rate / 3600.0, 0.0],
+                        )
+                    })
                 }
-                if tau >= slew.duration() {
-                    match then {
-                        After::Park => {
-                            self.activity = Activity::Parked;
-                            self.park_hold = true;
-                            self.side = None;
-                            self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.plan_cycle(t);
-                        }
-                        After::Stop => {
-                            let (end, _) = slew.at(slew.duration());
-                            let hold = self.setup.frame.loop_positions(end);
-                            self.activity = Activity::Stopped { hold };
-                            self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.plan_cycle(t);
-                        }
-                        After::Track if self.track == TrackMode::Off => {
-                            let (end, _) = slew.at(slew.duration());
-                            let hold = self.setup.frame.loop_positions(end);
-                            self.activity = Activity::Stopped { hold };
-                            self.last_hold_sent = f64::NEG_INFINITY;
-                            return self.plan_cycle(t);
-                        }
-                        After::Track => {
-                            self.activity = Activity::Tracking;
-                            return self.plan_cycle(t);
-                        }
-                    }
+            };
+            if let (Some((goal, vff)), Some(m)) = (goal, self.measured_axes()) {
+                let g = self.setup.frame.loop_positions(goal);
+                let mm = self.setup.frame.loop_positions(m);
+                let err = [g[0] - mm[0], g[1] - mm[1]];
+                if err[0].abs() > SETTLE_TOL_DEG || err[1].abs() > SETTLE_TOL_DEG {
+                    self.settled_cycles = 0;
+                } else {
+                    self.settled_cycles += 1;
                 }
-                let (p, v) = slew.at(tau);
-                let p = self.setup.frame.loop_positions(p);
-                let lim = 1.25 * self.setup.slew_velocity_deg_s;
-                let mut out = [(SetpointMode::Velocity, 0.0); 2];
-                for k in 0..2 {
-                    let m = self.measured[k].unwrap_or(p[k]);
-                    out[k].1 = (v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim);
-                }
-                Some(out)
-            }
-            Activity::Tracking => {
-                let (ha, dec) = match self.target_hadec(t) {
-                    Ok(v) => v,
-                    Err(e) => {
-                        self.refusal = RefusalCode::TargetLost;
-                        self.reason = e;
-                        self.stop_here();
-                        return None;
-                    }
-                };
-                let side = self.side.unwrap_or(PierSide::East);
-                let manual = self.moves.engaged();
-                if side == PierSide::West
-                    && !manual
-                    && self.setup.area.pier_side_for(ha, Some(side)) == PierSide::East
-                {
-                    // Past the flip limit: slew over to pier side East and carry on.
-                    match self.plan_to_target(t, Some(PierSide::East)) {
-                        Ok((slew, s)) => {
-                            tracing::info!(ha, seconds = slew.duration(), "meridian flip");
-                            self.side = Some(s);
-                            self.report.flips += 1;
-                            self.start_slew(slew, t, After::Track, true);
-                            return self.plan_cycle(t);
-                        }
-                        Err((_, reason)) => {
-                            self.target_lost(format!("meridian flip impossible: {reason}"));
-                            return None;
-                        }
-                    }
-                }
-                let unmoved = self.through_model(AxisAngles::from_hadec(ha, dec, side));
-                let axes = if manual { self.moved(unmoved) } else { unmoved };
-                if let Err(e) = self.setup.area.check_target(axes) {
-                    self.target_lost(e.reason);
-                    return None;
-                }
-                if let Some(m) = self.measured_axes() {
-                    let (mh, md, _) = self.sky_of(m).to_hadec();
-                    let (th, td, _) = self.sky_of(axes).to_hadec();
-                    self.following_error_arcsec = separation_arcsec((th, td), (mh, md));
-                }
-                self.time_to_target_s = 0.0;
-                if !manual {
-                    let p = self.setup.frame.loop_positions(axes);
+                if self.settled_cycles < SETTLE_CYCLES {
+                    let lim = self.setup.slew_velocity_deg_s;
                     return Some([
-                        (SetpointMode::Position, p[0]),
-                        (SetpointMode::Position, p[1]),
+                        (
+                            SetpointMode::Velocity,
+                            (vff[0] + SLEW_KP * err[0]).clamp(-lim, lim),
+                        ),
+                        (
+                            SetpointMode::Velocity,
+                            (vff[1] + SLEW_KP * err[1]).clamp(-lim, lim),
+                        ),
                     ]);
                 }
-                // Feed-forward: how the target alone moves the axes.
-                const DT: f64 = 0.1;
-                let vff = match self.target_hadec(t + DT) {
-                    Ok((h, d)) => {
-                        let later = self.through_model(AxisAngles::from_hadec(h, d, side));
-                        [
-                            torus_control::kinematics::wrap180(later.ra_deg - unmoved.ra_deg) / DT,
-                            torus_control::kinematics::wrap180(later.dec_deg - unmoved.dec_deg)
-                                / DT,
-                        ]
-                    }
-                    Err(_) => [0.0; 2],
-                };
-                let sp = self.setpoints_for(axes, vff);
-                self.settle_moves(t, axes);
-                Some(sp)
             }
         }
+        if tau >= slew.duration() {
+            match then {
+                After::Park => {
+                    self.activity = Activity::Parked;
+                    self.park_hold = true;
+                    self.side = None;
+                    self.last_hold_sent = f64::NEG_INFINITY;
+                    return self.plan_cycle(t);
+                }
+                After::Stop => {
+                    let (end, _) = slew.at(slew.duration());
+                    let hold = self.setup.frame.loop_positions(end);
+                    self.activity = Activity::Stopped { hold };
+                    self.last_hold_sent = f64::NEG_INFINITY;
+                    return self.plan_cycle(t);
+                }
+                After::Track if self.track == TrackMode::Off => {
+                    let (end, _) = slew.at(slew.duration());
+                    let hold = self.setup.frame.loop_positions(end);
+                    self.activity = Activity::Stopped { hold };
+                    self.last_hold_sent = f64::NEG_INFINITY;
+                    return self.plan_cycle(t);
+                }
+                After::Track => {
+                    self.activity = Activity::Tracking;
+                    return self.plan_cycle(t);
+                }
+            }
+        }
+        let (p, v) = slew.at(tau);
+        let p = self.setup.frame.loop_positions(p);
+        let lim = 1.25 * self.setup.slew_velocity_deg_s;
+        let mut out = [(SetpointMode::Velocity, 0.0); 2];
+        for k in 0..2 {
+            let m = self.measured[k].unwrap_or(p[k]);
+            out[k].1 = (v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim);
+        }
+        Some(out)
+    }
+
+    /// Tracking the target (and the meridian flip when it comes), or moved off it by hand.
+    fn plan_tracking(&mut self, t: f64) -> Option<AxisSetpoints> {
+        let (ha, dec) = match self.target_hadec(t) {
+            Ok(v) => v,
+            Err(e) => {
+                self.refusal = RefusalCode::TargetLost;
+                self.reason = e;
+                self.stop_here();
+                return None;
+            }
+        };
+        let side = self.side.unwrap_or(PierSide::East);
+        let manual = self.moves.engaged();
+        if side == PierSide::West
+            && !manual
+            && self.setup.area.pier_side_for(ha, Some(side)) == PierSide::East
+        {
+            // Past the flip limit: slew over to pier side East and carry on.
+            match self.plan_to_target(t, Some(PierSide::East)) {
+                Ok((slew, s)) => {
+                    tracing::info!(ha, seconds = slew.duration(), "meridian flip");
+                    self.side = Some(s);
+                    self.report.flips += 1;
+                    self.start_slew(slew, t, After::Track, true);
+                    return self.plan_cycle(t);
+                }
+                Err((_, reason)) => {
+                    self.target_lost(format!("meridian flip impossible: {reason}"));
+                    return None;
+                }
+            }
+        }
+        let unmoved = self.through_model(AxisAngles::from_hadec(ha, dec, side));
+        let axes = if manual { self.moved(unmoved) } else { unmoved };
+        if let Err(e) = self.setup.area.check_target(axes) {
+            self.target_lost(e.reason);
+            return None;
+        }
+        if let Some(m) = self.measured_axes() {
+            let (mh, md, _) = self.sky_of(m).to_hadec();
+            let (th, td, _) = self.sky_of(axes).to_hadec();
+            self.following_error_arcsec = separation_arcsec((th, td), (mh, md));
+        }
+        self.time_to_target_s = 0.0;
+        if !manual {
+            let p = self.setup.frame.loop_positions(axes);
+            return Some([
+                (SetpointMode::Position, p[0]),
+                (SetpointMode::Position, p[1]),
+            ]);
+        }
+        // Feed-forward: how the target alone moves the axes.
+        const DT: f64 = 0.1;
+        let vff = match self.target_hadec(t + DT) {
+            Ok((h, d)) => {
+                let later = self.through_model(AxisAngles::from_hadec(h, d, side));
+                [
+                    torus_control::kinematics::wrap180(later.ra_deg - unmoved.ra_deg) / DT,
+                    torus_control::kinematics::wrap180(later.dec_deg - unmoved.dec_deg) / DT,
+                ]
+            }
+            Err(_) => [0.0; 2],
+        };
+        let sp = self.setpoints_for(axes, vff);
+        self.settle_moves(t, axes);
+        Some(sp)
     }
 
     pub(super) fn target_lost(&mut self, reason: String) {
