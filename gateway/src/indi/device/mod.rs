@@ -123,8 +123,20 @@ impl TorusDevice {
         {
             p.state = State::Ok;
         }
+        self.show_position(&s, mount);
+        self.show_state(&s);
+        self.show_axes(mount);
+        self.show_time_and_site(mount);
+    }
+
+    /// Where it points (JNow), where it is to go, alt/az.
+    fn show_position<S: TelescopeService>(
+        &mut self,
+        s: &torus_protocol::remote::TelescopeStatusMsg,
+        mount: &MountClient<S>,
+    ) {
         let alerted = |me: &Self, name: &str| me.alerts.contains(&name);
-        let slewing = is_slewing(&s);
+        let slewing = is_slewing(s);
         if let Ok(Some((ra, dec))) = mount.position(Epoch::JNow) {
             let alert = alerted(self, "EQUATORIAL_EOD_COORD");
             if let Some(p) = self.prop_mut("EQUATORIAL_EOD_COORD") {
@@ -152,6 +164,11 @@ impl TorusDevice {
             p.set_number("ALT", s.alt_deg);
             p.state = State::Ok;
         }
+    }
+
+    /// Park, tracking, pier side, guiding and motion, the mount's state and reason, LST, the
+    /// axes' angles.
+    fn show_state(&mut self, s: &torus_protocol::remote::TelescopeStatusMsg) {
         let state = Some(s.state);
         if let Some(p) = self.prop_mut("TELESCOPE_PARK") {
             match state {
@@ -234,6 +251,10 @@ impl TorusDevice {
             p.set_number("FOLLOWING_ERROR", f64::from(s.following_error_arcsec));
             p.state = State::Ok;
         }
+    }
+
+    /// Each axis's state and faults, from the bridge's telemetry.
+    fn show_axes<S: TelescopeService>(&mut self, mount: &MountClient<S>) {
         let axes = mount.service().view().axes;
         if let Some(p) = self.prop_mut("TORUS_AXIS_STATE") {
             let mut trouble = false;
@@ -250,6 +271,10 @@ impl TorusDevice {
                 p.state = if trouble { State::Alert } else { State::Ok };
             }
         }
+    }
+
+    /// The mount's clock and the site, guide and tracking rates, park from its settings.
+    fn show_time_and_site<S: TelescopeService>(&mut self, mount: &MountClient<S>) {
         if let Ok(unix) = mount.utc_now()
             && let Some(p) = self.prop_mut("TIME_UTC")
         {
