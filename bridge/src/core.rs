@@ -410,79 +410,7 @@ impl BridgeCore {
                     out.push(Out::TelescopeSettings(msg));
                 }
             }
-            Message::TelescopeStatus {
-                state,
-                pier_side,
-                track,
-                refusal,
-                time_to_target_s,
-                following_error_arcsec,
-            } => {
-                self.mount_state = Some(state);
-                let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
-                if let Some(t) = &self.cfg.telescope {
-                    let p = [self.axes[0].position, self.axes[1].position];
-                    let a = t.frame.axes(p.map(f64::from));
-                    (ra, dec) = (a.ra_deg, a.dec_deg);
-                    (alt, az) = t.area.altaz(a);
-                }
-                // The mount sends where it points at most ten times a second (fewer statuses
-                // carry it when a simulation runs faster than real time): the last one holds
-                // for a second, then the mount is taken not to know.
-                let fresh = |v: Option<((f64, f64), Duration)>| {
-                    v.filter(|(_, at)| now.saturating_sub(*at) <= POINTING_FRESH)
-                        .map(|(p, _)| p)
-                };
-                if let Some(h) = fresh(self.horizontal) {
-                    (alt, az) = h;
-                }
-                let position = fresh(self.position);
-                let utc = self.clock.unwrap_or(0.0);
-                let lst = self
-                    .clock
-                    .and_then(|u| self.sidereal_time(u))
-                    .unwrap_or(0.0);
-                if refusal == RefusalCode::TargetLost && self.telescope_reason.is_empty() {
-                    self.telescope_reason = refusal_text(refusal).to_string();
-                }
-                let target = self.target;
-                let msg = TelescopeStatusMsg {
-                    version: VERSION,
-                    time_s: f64::from(self.axes[0].cycle) * self.cfg.period_s,
-                    state,
-                    pier_side,
-                    track,
-                    refusal,
-                    reason: if refusal == RefusalCode::None {
-                        String::new()
-                    } else {
-                        self.telescope_reason.clone()
-                    },
-                    target: target.map(|(ra, dec)| Equatorial {
-                        ra_h: f64::from(ra),
-                        dec_deg: f64::from(dec),
-                    }),
-                    time_to_target_s,
-                    following_error_arcsec,
-                    axis_ra_deg: ra,
-                    axis_dec_deg: dec,
-                    alt_deg: alt,
-                    az_deg: az,
-                    guiding: self.motion.0,
-                    moving: self.motion.1,
-                    // TelescopeMotion.flags: bit 0 tracking, bit 1 at home.
-                    tracking: self.motion.2 & 1 != 0,
-                    at_home: self.motion.2 & 2 != 0,
-                    position: position.map(|(ra_h, dec_deg)| Equatorial { ra_h, dec_deg }),
-                    utc_unix_s: utc,
-                    lst_h: lst,
-                };
-                self.last_telescope = Some(msg.clone());
-                out.push(Out::TelescopeStatus(msg));
-                for (id, request, refusal, reason) in std::mem::take(&mut self.answered) {
-                    out.push(Out::Answer(id, self.reply_msg(request, refusal, reason)));
-                }
-            }
+            m @ Message::TelescopeStatus { .. } => self.on_telescope_status(now, m, out),
             Message::DriveStatus {
                 node,
                 faults,
@@ -520,6 +448,86 @@ impl BridgeCore {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// The mount's status: completed with where the axes point, as the bridge publishes it;
+    /// the verdicts it was waiting for go out with it.
+    fn on_telescope_status(&mut self, now: Duration, m: Message, out: &mut Vec<Out>) {
+        let Message::TelescopeStatus {
+            state,
+            pier_side,
+            track,
+            refusal,
+            time_to_target_s,
+            following_error_arcsec,
+        } = m
+        else {
+            return;
+        };
+        self.mount_state = Some(state);
+        let (mut ra, mut dec, mut alt, mut az) = (0.0, 0.0, 0.0, 0.0);
+        if let Some(t) = &self.cfg.telescope {
+            let p = [self.axes[0].position, self.axes[1].position];
+            let a = t.frame.axes(p.map(f64::from));
+            (ra, dec) = (a.ra_deg, a.dec_deg);
+            (alt, az) = t.area.altaz(a);
+        }
+        // The mount sends where it points at most ten times a second (fewer statuses
+        // carry it when a simulation runs faster than real time): the last one holds
+        // for a second, then the mount is taken not to know.
+        let fresh = |v: Option<((f64, f64), Duration)>| {
+            v.filter(|(_, at)| now.saturating_sub(*at) <= POINTING_FRESH)
+                .map(|(p, _)| p)
+        };
+        if let Some(h) = fresh(self.horizontal) {
+            (alt, az) = h;
+        }
+        let position = fresh(self.position);
+        let utc = self.clock.unwrap_or(0.0);
+        let lst = self
+            .clock
+            .and_then(|u| self.sidereal_time(u))
+            .unwrap_or(0.0);
+        if refusal == RefusalCode::TargetLost && self.telescope_reason.is_empty() {
+            self.telescope_reason = refusal_text(refusal).to_string();
+        }
+        let target = self.target;
+        let msg = TelescopeStatusMsg {
+            version: VERSION,
+            time_s: f64::from(self.axes[0].cycle) * self.cfg.period_s,
+            state,
+            pier_side,
+            track,
+            refusal,
+            reason: if refusal == RefusalCode::None {
+                String::new()
+            } else {
+                self.telescope_reason.clone()
+            },
+            target: target.map(|(ra, dec)| Equatorial {
+                ra_h: f64::from(ra),
+                dec_deg: f64::from(dec),
+            }),
+            time_to_target_s,
+            following_error_arcsec,
+            axis_ra_deg: ra,
+            axis_dec_deg: dec,
+            alt_deg: alt,
+            az_deg: az,
+            guiding: self.motion.0,
+            moving: self.motion.1,
+            // TelescopeMotion.flags: bit 0 tracking, bit 1 at home.
+            tracking: self.motion.2 & 1 != 0,
+            at_home: self.motion.2 & 2 != 0,
+            position: position.map(|(ra_h, dec_deg)| Equatorial { ra_h, dec_deg }),
+            utc_unix_s: utc,
+            lst_h: lst,
+        };
+        self.last_telescope = Some(msg.clone());
+        out.push(Out::TelescopeStatus(msg));
+        for (id, request, refusal, reason) in std::mem::take(&mut self.answered) {
+            out.push(Out::Answer(id, self.reply_msg(request, refusal, reason)));
         }
     }
 
