@@ -286,6 +286,21 @@ struct AxisFigures {
     saturated_s: f64,
 }
 
+impl std::fmt::Display for AxisFigures {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} {}: tss {:.3} s, overshoot {:.2} %, ess {:.4}, u_max {:.1} kHz",
+            self.axis,
+            self.lp,
+            self.tss_s,
+            self.overshoot_pct,
+            self.ess,
+            self.u_max_hz / 1000.0
+        )
+    }
+}
+
 /// The whole stack in this process, on the in-memory bus or on `--can IFACE`.
 pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
     if let Some(d) = a.duration
@@ -586,37 +601,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     .await;
     let plant = sys.plant.clone();
     let report = sys.shutdown().await;
-    let mut axes = Vec::new();
-    for (sp, sent) in starts {
-        let i = sp.axis.index() as usize;
-        let p = lock(&plant);
-        // A setpoint that never moved the drive (zero, or refused) is measured from its sending.
-        let start = p.first_actuation(i).unwrap_or(sent);
-        let h: Vec<_> = p
-            .history(i)
-            .iter()
-            .filter(|s| s.cycle >= start && s.cycle <= end[i])
-            .copied()
-            .collect();
-        let lp = if sp.mode == SetpointMode::Position {
-            LoopKind::Position
-        } else {
-            LoopKind::Velocity
-        };
-        let fig = torus_nodes::plant::run_figures(&h, lp, ts, sp.value, cfg.control.u_limit_hz);
-        axes.push(AxisFigures {
-            axis: sp.axis,
-            lp,
-            controller: cfg.axis(sp.axis).loop_config(lp).controller,
-            reference: sp.value,
-            tss_s: fig.info.tss_s,
-            overshoot_pct: fig.info.overshoot_pct,
-            ess: fig.ess,
-            u_max_hz: fig.u_max_hz,
-            rise_s: fig.info.rise_s,
-            saturated_s: fig.saturated_s,
-        });
-    }
+    let axes = step_figures(cfg, &plant, starts, &end);
     let out = SimReport {
         duration_s: f64::from(seen) * ts,
         interrupted,
@@ -631,17 +616,57 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         return print_json(&out);
     }
     for ax in &out.axes {
-        println!(
-            "{} {}: tss {:.3} s, overshoot {:.2} %, ess {:.4}, u_max {:.1} kHz",
-            ax.axis,
-            ax.lp,
-            ax.tss_s,
-            ax.overshoot_pct,
-            ax.ess,
-            ax.u_max_hz / 1000.0
-        );
+        println!("{ax}");
     }
     Ok(())
+}
+
+/// Each scripted step's figures from the plant's history: from the cycle its first command
+/// reached the drive (or, if it never moved the drive, from its sending) to `end`.
+fn step_figures(
+    cfg: &TorusConfig,
+    plant: &torus_nodes::plant::SharedPlant,
+    starts: Vec<(SetpointArg, u32)>,
+    end: &[u32],
+) -> Vec<AxisFigures> {
+    let mut axes = Vec::new();
+    for (sp, sent) in starts {
+        let i = sp.axis.index() as usize;
+        let p = lock(plant);
+        // A setpoint that never moved the drive (zero, or refused) is measured from its sending.
+        let start = p.first_actuation(i).unwrap_or(sent);
+        let h: Vec<_> = p
+            .history(i)
+            .iter()
+            .filter(|s| s.cycle >= start && s.cycle <= end[i])
+            .copied()
+            .collect();
+        let lp = if sp.mode == SetpointMode::Position {
+            LoopKind::Position
+        } else {
+            LoopKind::Velocity
+        };
+        let fig = torus_nodes::plant::run_figures(
+            &h,
+            lp,
+            cfg.control.period_s,
+            sp.value,
+            cfg.control.u_limit_hz,
+        );
+        axes.push(AxisFigures {
+            axis: sp.axis,
+            lp,
+            controller: cfg.axis(sp.axis).loop_config(lp).controller,
+            reference: sp.value,
+            tss_s: fig.info.tss_s,
+            overshoot_pct: fig.info.overshoot_pct,
+            ess: fig.ess,
+            u_max_hz: fig.u_max_hz,
+            rise_s: fig.info.rise_s,
+            saturated_s: fig.saturated_s,
+        });
+    }
+    axes
 }
 
 /// The servers `torus sim` started, by port, for the clients on the status line.
