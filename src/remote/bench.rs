@@ -33,35 +33,10 @@ pub async fn bench_bridge(
     tls: Option<&std::path::Path>,
 ) -> anyhow::Result<serde_json::Value> {
     use torus_nodes::bus::MemoryHub;
-    use torus_protocol::Message;
-    use torus_protocol::can::AxisState as Ax;
     let hub = MemoryHub::new(4096);
     let scheme = if tls.is_some() { "tls" } else { "tcp" };
     let ep = format!("{scheme}/127.0.0.1:{port}");
-    let session = match tls {
-        None => bridge_session(cfg, Some(std::slice::from_ref(&ep))).await?,
-        // The bridge listening on TLS with mutual TLS, as the router does on the campus.
-        Some(dir) => {
-            let mut zc = torus_bridge::zenoh_config("peer", std::slice::from_ref(&ep), &[], None)?;
-            for (k, f) in [
-                ("root_ca_certificate", "ca.pem"),
-                ("listen_certificate", "bridge.pem"),
-                ("listen_private_key", "bridge.key"),
-            ] {
-                let path = dir.join(f).to_string_lossy().into_owned();
-                zc.insert_json5(
-                    &format!("transport/link/tls/{k}"),
-                    &serde_json::to_string(&path)?,
-                )
-                .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
-            }
-            zc.insert_json5("transport/link/tls/enable_mtls", "true")
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            torus_bridge::open(zc)
-                .await
-                .context("the bridge's TLS session")?
-        }
-    };
+    let session = bench_session(cfg, &ep, tls).await?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let bcfg = cfg.clone();
     let bus = hub.attach();
@@ -96,8 +71,6 @@ pub async fn bench_bridge(
     let cpu0 = process_cpu_s();
     let wall0 = std::time::Instant::now();
     let cycles = (seconds / period).round() as u32;
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(period));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let ids = cfg.bus.nodes;
     // When each axis's telemetry frame went onto the bus: the frame its state answers.
     let mut telemetry_sent: Vec<[Option<std::time::SystemTime>; 2]> =
@@ -105,37 +78,15 @@ pub async fn bench_bridge(
     if let Some(c) = &mut crowd {
         c.go().await?;
     }
-    for cycle in 1..=cycles {
-        tick.tick().await;
-        port_tool.send(Message::Sync { cycle }).await;
-        if let Ok(mut s) = sent.lock() {
-            s.insert(cycle, std::time::Instant::now());
-        }
-        for i in 0..2u8 {
-            let node = ids.axis(i).controller;
-            port_tool
-                .send(Message::AxisStatus {
-                    node,
-                    mode: SetpointMode::Velocity,
-                    state: Ax::Running,
-                    faults: 0,
-                    setpoint: 1.0,
-                })
-                .await;
-            // The system clock: the subscribers' process reads the same one.
-            let at = std::time::SystemTime::now();
-            port_tool
-                .send(Message::AxisTelemetry {
-                    node,
-                    position_deg: cycle as f32 * 0.01,
-                    velocity_deg_s: 1.0,
-                })
-                .await;
-            if let Some(slot) = telemetry_sent.get_mut(cycle as usize) {
-                slot[usize::from(i)] = Some(at);
-            }
-        }
-    }
+    publish_cycles(
+        &mut port_tool,
+        ids,
+        cycles,
+        period,
+        &sent,
+        &mut telemetry_sent,
+    )
+    .await;
     tokio::time::sleep(Duration::from_millis(200)).await;
     let wall = wall0.elapsed().as_secs_f64();
     let cpu = process_cpu_s() - cpu0;
@@ -182,6 +133,84 @@ pub async fn bench_bridge(
         "publish_dropped": report.publish_dropped,
         "tls": tls.is_some(),
     }))
+}
+
+/// The bridge's session for a benchmark: listening on `ep`, plain TCP, or with mutual TLS
+/// from the certificates in `tls` as the router does on the campus.
+async fn bench_session(
+    cfg: &TorusConfig,
+    ep: &str,
+    tls: Option<&std::path::Path>,
+) -> anyhow::Result<torus_bridge::zenoh::Session> {
+    let ep = [ep.to_string()];
+    let Some(dir) = tls else {
+        return bridge_session(cfg, Some(&ep)).await;
+    };
+    let mut zc = torus_bridge::zenoh_config("peer", &ep, &[], None)?;
+    for (k, f) in [
+        ("root_ca_certificate", "ca.pem"),
+        ("listen_certificate", "bridge.pem"),
+        ("listen_private_key", "bridge.key"),
+    ] {
+        let path = dir.join(f).to_string_lossy().into_owned();
+        zc.insert_json5(
+            &format!("transport/link/tls/{k}"),
+            &serde_json::to_string(&path)?,
+        )
+        .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+    }
+    zc.insert_json5("transport/link/tls/enable_mtls", "true")
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    torus_bridge::open(zc)
+        .await
+        .context("the bridge's TLS session")
+}
+
+/// `cycles` of the two controllers' frames onto the bus at the control period, as the nodes
+/// send them; when each cycle and each axis's telemetry went out.
+async fn publish_cycles<B: torus_nodes::bus::CanBus>(
+    port_tool: &mut torus_nodes::node::Port<B>,
+    ids: torus_protocol::nodes::NodeIds,
+    cycles: u32,
+    period: f64,
+    sent: &std::sync::Mutex<std::collections::HashMap<u32, std::time::Instant>>,
+    telemetry_sent: &mut [[Option<std::time::SystemTime>; 2]],
+) {
+    use torus_protocol::Message;
+    use torus_protocol::can::AxisState as Ax;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(period));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    for cycle in 1..=cycles {
+        tick.tick().await;
+        port_tool.send(Message::Sync { cycle }).await;
+        if let Ok(mut s) = sent.lock() {
+            s.insert(cycle, std::time::Instant::now());
+        }
+        for i in 0..2u8 {
+            let node = ids.axis(i).controller;
+            port_tool
+                .send(Message::AxisStatus {
+                    node,
+                    mode: SetpointMode::Velocity,
+                    state: Ax::Running,
+                    faults: 0,
+                    setpoint: 1.0,
+                })
+                .await;
+            // The system clock: the subscribers' process reads the same one.
+            let at = std::time::SystemTime::now();
+            port_tool
+                .send(Message::AxisTelemetry {
+                    node,
+                    position_deg: cycle as f32 * 0.01,
+                    velocity_deg_s: 1.0,
+                })
+                .await;
+            if let Some(slot) = telemetry_sent.get_mut(cycle as usize) {
+                slot[usize::from(i)] = Some(at);
+            }
+        }
+    }
 }
 
 /// The web dashboard over the bridge at `o`, served on loopback `port`, and `clients`
