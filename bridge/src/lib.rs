@@ -283,24 +283,24 @@ struct Pending {
 /// each that the query's key matches.
 async fn answer_config(query: &zenoh::query::Query, core: &BridgeCore, p: &str, uptime: Duration) {
     let asked = query.key_expr().clone();
+    let key = |name: &str| zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")).ok();
     for (name, doc) in &core.config().documents {
-        let Ok(k) = zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")) else {
-            continue;
-        };
-        if asked.intersects(&k) {
+        if let Some(k) = key(name)
+            && asked.intersects(&k)
+        {
             reply_json(query, k, doc).await;
         }
     }
-    for (name, doc) in [
-        ("pointing", core.pointing_document()),
-        ("status", core.status_document(uptime)),
-    ] {
-        let Ok(k) = zenoh::key_expr::KeyExpr::try_from(format!("{p}/config/{name}")) else {
-            continue;
-        };
-        if asked.intersects(&k) {
-            reply_json(query, k, &doc).await;
-        }
+    // The live documents are built only when a query asks for them.
+    if let Some(k) = key("pointing")
+        && asked.intersects(&k)
+    {
+        reply_json(query, k, &core.pointing_document()).await;
+    }
+    if let Some(k) = key("status")
+        && asked.intersects(&k)
+    {
+        reply_json(query, k, &core.status_document(uptime)).await;
     }
 }
 
