@@ -124,13 +124,7 @@ impl TorusConfig {
                     .map_err(|err| anyhow::anyhow!("mount.epoch: {err}"))?,
             },
             (None, true) => MountClock::Simulated {
-                epoch: {
-                    use anyhow::Context;
-                    let now = std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .context("system clock before 1970")?;
-                    Utc::from_unix(now.as_secs_f64())?
-                },
+                epoch: crate::utc_now()?,
             },
             (None, false) => MountClock::System,
         };

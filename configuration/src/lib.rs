@@ -24,6 +24,15 @@ use torus_protocol::nodes::NodeIds;
 
 mod bridge;
 
+/// Now, by the system clock (a stepped simulation without `mount.epoch` starts there).
+pub fn utc_now() -> anyhow::Result<torus_control::astro::Utc> {
+    use anyhow::Context;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .context("system clock before 1970")?;
+    Ok(torus_control::astro::Utc::from_unix(now.as_secs_f64())?)
+}
+
 /// The configuration shipped in the repository, used when no file is given or found.
 pub const BUILTIN: &str = include_str!("../../config/torus.toml");
 pub const DEFAULT_PATH: &str = "config/torus.toml";
