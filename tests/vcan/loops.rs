@@ -163,13 +163,10 @@ async fn position_steps_over_vcan_match_the_in_process_simulation() {
 async fn sync_can_be_a_role_of_the_ascension_controller() {
     let iface = iface();
     let mut stack = Stack::new(&iface, 47_818);
-    let cfg = std::fs::read_to_string(&stack.config)
-        .expect("config")
-        .replace(
-            "sync_producer = \"node\"",
-            "sync_producer = \"ascension-controller\"",
-        );
-    std::fs::write(&stack.config, cfg).expect("config");
+    stack.rewrite_config(&[(
+        "sync_producer = \"node\"",
+        "sync_producer = \"ascension-controller\"",
+    )]);
     let refused = Command::new(env!("CARGO_BIN_EXE_torus"))
         .args([
             "--config",

@@ -124,6 +124,16 @@ impl Stack {
         }
     }
 
+    /// Change lines of this stack's config file (`from` → `to`, each `from` must be there).
+    fn rewrite_config(&self, changes: &[(&str, &str)]) {
+        let mut text = std::fs::read_to_string(&self.config).expect("config");
+        for (from, to) in changes {
+            assert!(text.contains(from), "config line {from:?} not found");
+            text = text.replace(from, to);
+        }
+        std::fs::write(&self.config, text).expect("config");
+    }
+
     fn spawn(&mut self, name: &str, args: &[&str]) {
         let child = Command::new(env!("CARGO_BIN_EXE_torus"))
             .arg("--config")

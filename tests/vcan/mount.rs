@@ -21,26 +21,19 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
     stack.plant_args = ["--solves", "--stepped", "--zenoh-listen", solves]
         .map(String::from)
         .to_vec();
-    let text = std::fs::read_to_string(&stack.config).expect("config");
     // Slews three times as brisk as the shipped ones (within the axes' 20 °/s): what is tested
     // is the layer among the processes, and every simulated second costs the VM four.
-    let dated = text
-        .replace(
+    stack.rewrite_config(&[
+        (
             "# epoch = \"2026-12-12T05:00:00Z\"",
             "epoch = \"2026-12-12T03:00:00Z\"",
-        )
-        .replace("slew_velocity_deg_s = 4.0", "slew_velocity_deg_s = 12.0")
-        .replace(
+        ),
+        ("slew_velocity_deg_s = 4.0", "slew_velocity_deg_s = 12.0"),
+        (
             "slew_acceleration_deg_s2 = 2.0",
             "slew_acceleration_deg_s2 = 6.0",
-        );
-    assert!(
-        dated.contains("epoch = \"2026-12-12T03:00:00Z\"")
-            && dated.contains("slew_velocity_deg_s = 12.0")
-            && dated.contains("slew_acceleration_deg_s2 = 6.0"),
-        "mount.epoch or slew lines not found"
-    );
-    std::fs::write(&stack.config, dated).expect("config");
+        ),
+    ]);
     let mut tool = tool(&iface);
     // The mount process first: starting a process in the VM (a large binary over 9p) can
     // stall the others long enough to fault a running axis' supervision.

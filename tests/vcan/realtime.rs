@@ -34,18 +34,16 @@ async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
         // DriverLost on both axes): in the VM what is tested is that the nodes run on beside
         // the hogs, not the mount's timing, so supervision is relaxed there as in the
         // start-up test.
-        let text = std::fs::read_to_string(&stack.config).expect("config");
-        let relaxed = text
-            .replace("watchdog_periods = 3", "watchdog_periods = 20")
-            .replace(
+        stack.rewrite_config(&[
+            ("watchdog_periods = 3", "watchdog_periods = 20"),
+            (
                 "encoder_timeout_periods = 3",
                 "encoder_timeout_periods = 20",
-            )
-            .replace("driver_timeout_periods = 3", "driver_timeout_periods = 20")
-            .replace("sync_loss_ms = 200", "sync_loss_ms = 3000")
-            .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000");
-        assert!(relaxed.contains("driver_timeout_periods = 20"));
-        std::fs::write(&stack.config, relaxed).expect("config");
+            ),
+            ("driver_timeout_periods = 3", "driver_timeout_periods = 20"),
+            ("sync_loss_ms = 200", "sync_loss_ms = 3000"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000"),
+        ]);
     }
     let mut tool = tool(&iface);
     stack.start_in_real_time(&mut tool).await;
@@ -97,15 +95,10 @@ async fn node_processes_started_one_by_one_in_any_order_come_up_enabled() {
     let iface = iface();
     let mut stack = Stack::with_law(&iface, 47_830, ControllerKind::Pid);
     if slow_host() {
-        let text = std::fs::read_to_string(&stack.config).expect("config");
-        let relaxed = text
-            .replace("sync_loss_ms = 200", "sync_loss_ms = 3000")
-            .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000");
-        assert!(
-            relaxed.contains("sync_loss_ms = 3000")
-                && relaxed.contains("heartbeat_timeout_ms = 3000")
-        );
-        std::fs::write(&stack.config, relaxed).expect("config");
+        stack.rewrite_config(&[
+            ("sync_loss_ms = 200", "sync_loss_ms = 3000"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000"),
+        ]);
     }
     let mut tool = tool(&iface);
     let truth = stack.truth_file();
