@@ -7,7 +7,7 @@ use torus_protocol::can::{
     AxisState, GuideDirection, ModelTerm, PierSideCode, RefusalCode, SettingKey, TelescopeAxis,
     TelescopeState, TrackMode,
 };
-use torus_protocol::remote::TelescopeCommandMsg;
+use torus_protocol::remote::{TelescopeCommandMsg, TelescopeStatusMsg};
 use torus_protocol::telescope::{TelescopeCommand, rate};
 
 mod apply;
@@ -132,7 +132,7 @@ impl TorusDevice {
     /// Where it points (JNow), where it is to go, alt/az.
     fn show_position<S: TelescopeService>(
         &mut self,
-        s: &torus_protocol::remote::TelescopeStatusMsg,
+        s: &TelescopeStatusMsg,
         mount: &MountClient<S>,
     ) {
         let alerted = |me: &Self, name: &str| me.alerts.contains(&name);
@@ -168,7 +168,7 @@ impl TorusDevice {
 
     /// Park, tracking, pier side, guiding and motion, the mount's state and reason, LST, the
     /// axes' angles.
-    fn show_state(&mut self, s: &torus_protocol::remote::TelescopeStatusMsg) {
+    fn show_state(&mut self, s: &TelescopeStatusMsg) {
         let state = Some(s.state);
         if let Some(p) = self.prop_mut("TELESCOPE_PARK") {
             match state {
