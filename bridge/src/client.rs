@@ -9,6 +9,7 @@ use anyhow::{Context, bail};
 use serde_json::json;
 use torus_control::axis::Axis;
 use torus_protocol::can::SetpointMode;
+use torus_protocol::documents::{Document, DocumentError};
 use torus_protocol::remote::{MountStatusMsg, Payload, RemoteCommand};
 
 use crate::LinkOptions as ClientOptions;
@@ -251,6 +252,10 @@ pub async fn status(o: &ClientOptions) -> anyhow::Result<serde_json::Value> {
             let key = sample.key_expr().as_str().to_string();
             let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())
                 .unwrap_or_else(|e| json!({"error": format!("not JSON: {e}")}));
+            // Shown as it came, but a document that is not what its readers expect is said.
+            if let Err(e) = check_document(&key, &v) {
+                tracing::warn!("{e}");
+            }
             docs.insert(key, v);
         }
     }
@@ -258,6 +263,16 @@ pub async fn status(o: &ClientOptions) -> anyhow::Result<serde_json::Value> {
         bail!("no reply from a bridge under {p}/config/** (is it running, and may you query it?)");
     }
     Ok(serde_json::Value::Object(docs))
+}
+
+fn check_document(key: &str, v: &serde_json::Value) -> Result<(), DocumentError> {
+    use torus_protocol::documents::{ConfigDocument, PointingDocument, StatusDocument};
+    match key.rsplit('/').next() {
+        Some(ConfigDocument::NAME) => ConfigDocument::from_json(v).map(drop),
+        Some(StatusDocument::NAME) => StatusDocument::from_json(v).map(drop),
+        Some(PointingDocument::NAME) => PointingDocument::from_json(v).map(drop),
+        _ => Ok(()),
+    }
 }
 
 /// `torus client settings`: the mount's settings as the bridge last heard them (it publishes

@@ -22,6 +22,7 @@ use torus_protocol::telescope::Equatorial;
 
 use crate::timing::NodeTimings;
 use crate::{AXES, BridgeConfig, BridgeReport};
+use torus_protocol::documents::{NodeHeard, PointingDocument, PointingTerm, StatusDocument};
 
 /// How long the mount node has to answer a forwarded command.
 pub const REPLY_TIMEOUT: Duration = Duration::from_secs(2);
@@ -206,46 +207,46 @@ impl BridgeCore {
     }
 
     /// The answer to a `config/status` query.
-    pub fn status_document(&self, now: Duration) -> serde_json::Value {
-        let heard: Vec<serde_json::Value> = self
-            .alive
-            .iter()
-            .map(|(n, seen)| {
-                serde_json::json!({
-                    "name": self.cfg.ids.key_name(*n),
-                    "heard_ms_ago": now.saturating_sub(*seen).as_millis() as u64,
-                    "timing": self.timings.document(*n),
+    pub fn status_document(&self, now: Duration) -> StatusDocument {
+        StatusDocument {
+            axis_state: [self.axes[0].state, self.axes[1].state],
+            nodes_alive: self
+                .alive
+                .keys()
+                .map(|n| self.cfg.ids.key_name(*n))
+                .collect(),
+            nodes_heard: self
+                .alive
+                .iter()
+                .map(|(n, seen)| NodeHeard {
+                    name: self.cfg.ids.key_name(*n),
+                    heard_ms_ago: now.saturating_sub(*seen).as_millis() as u64,
+                    timing: self.timings.document(*n),
                 })
-            })
-            .collect();
-        serde_json::json!({
-            "axis_state": self.axes.iter().map(|a| a.state).collect::<Vec<_>>(),
-            "nodes_alive": self.alive.keys().map(|n| self.cfg.ids.key_name(*n)).collect::<Vec<_>>(),
-            "nodes_heard": heard,
-            "bridge": &self.report,
-        })
+                .collect(),
+            bridge: self.report.clone(),
+        }
     }
 
     /// `config/pointing`: the pointing model in force, as the mount node reports it (terms in
-    /// arcsec with their σ, null where not fitted; the fit's RMS before and after).
-    pub fn pointing_document(&self) -> serde_json::Value {
-        let mut terms = serde_json::Map::new();
-        for t in ModelTerm::ALL.iter().filter(|t| **t != ModelTerm::Rms) {
-            if let Some((v, s)) = self.model[*t as usize] {
+    /// arcsec with their σ, `None` where not fitted; the fit's RMS before and after).
+    pub fn pointing_document(&self) -> PointingDocument {
+        let terms_arcsec = ModelTerm::ALL
+            .iter()
+            .filter(|t| **t != ModelTerm::Rms)
+            .filter_map(|t| {
+                let (value, s) = self.model[*t as usize]?;
                 let sigma = (s < 6553.0).then_some(s);
-                terms.insert(
-                    t.name().into(),
-                    serde_json::json!({"value": v, "sigma": sigma}),
-                );
-            }
-        }
+                Some((t.name().to_string(), PointingTerm { value, sigma }))
+            })
+            .collect();
         let rms = self.model[ModelTerm::Rms as usize];
-        serde_json::json!({
-            "observations": self.model_observations,
-            "terms_arcsec": terms,
-            "rms_after_arcsec": rms.map(|r| r.0),
-            "rms_before_arcsec": rms.map(|r| r.1),
-        })
+        PointingDocument {
+            observations: self.model_observations,
+            terms_arcsec,
+            rms_after_arcsec: rms.map(|r| r.0),
+            rms_before_arcsec: rms.map(|r| r.1),
+        }
     }
 
     /// Count and log a refusal; `mount/status` then carries it.

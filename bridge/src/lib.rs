@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use torus_nodes::bus::{BusError, CanBus};
 use torus_nodes::controller::AxisLimits;
-use torus_nodes::node::{BusCounters, Port};
+use torus_nodes::node::Port;
 use torus_protocol::can::{MountCommandKind, SetpointMode};
 use torus_protocol::nodes::NodeIds;
 use torus_protocol::remote::{
@@ -81,19 +81,7 @@ pub struct TelescopeView {
     pub site: torus_control::astro::Site,
 }
 
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct BridgeReport {
-    pub published: u64,
-    pub publish_errors: u64,
-    /// Publications dropped because Zenoh had not taken the earlier ones yet: the bus reader
-    /// never waits for the network.
-    pub publish_dropped: u64,
-    pub accepted: u32,
-    pub rejected: u32,
-    pub malformed: u32,
-    pub queries: u64,
-    pub bus: BusCounters,
-}
+pub use torus_protocol::documents::BridgeReport;
 
 pub struct Bridge {
     pub cfg: BridgeConfig,
@@ -485,9 +473,15 @@ impl Outbox {
 async fn reply_json(
     query: &zenoh::query::Query,
     key: zenoh::key_expr::KeyExpr<'_>,
-    doc: &serde_json::Value,
+    doc: &impl serde::Serialize,
 ) {
-    let body = serde_json::to_vec(doc).unwrap_or_default();
+    let body = match serde_json::to_vec(doc) {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::warn!("{key}: not answered, the document does not serialise: {e}");
+            return;
+        }
+    };
     if let Err(e) = query
         .reply(key, body)
         .encoding(Encoding::APPLICATION_JSON)

@@ -41,6 +41,8 @@ pub enum LinkError {
     Decode(String, torus_protocol::remote::RemoteError),
     #[error("{0}: not JSON: {1}")]
     NotJson(String, serde_json::Error),
+    #[error(transparent)]
+    Document(#[from] torus_protocol::documents::DocumentError),
 }
 
 fn z(e: impl std::fmt::Display) -> LinkError {
@@ -229,6 +231,11 @@ impl MountLink {
                 *s = TelescopeSettingsMsg::from_values(values);
             }
         });
+    }
+
+    /// One of the bridge's documents, read as its type.
+    pub async fn read<D: torus_protocol::documents::Document>(&self) -> Result<D, LinkError> {
+        Ok(D::from_json(&self.document(D::NAME).await?)?)
     }
 
     /// One of the bridge's JSON documents (`config/<name>`: config, models, gains, status,

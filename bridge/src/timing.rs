@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::time::Duration;
+use torus_protocol::documents::{NodeTiming, TimingFigures};
 
 use torus_protocol::Message;
 use torus_protocol::can::TimingMetric;
@@ -82,22 +83,24 @@ impl NodeTimings {
     }
 
     /// One node's timing as the status document shows it (`None` before its first frame).
-    pub fn document(&self, node: u8) -> Option<serde_json::Value> {
+    pub fn document(&self, node: u8) -> Option<NodeTiming> {
         let v = self.nodes.get(&node)?;
         let metric = |m: TimingMetric| {
             let f = &v.figures[m as usize];
-            f.measured.then(|| {
-                serde_json::json!({
-                    "p50_us": f.p50_us, "p99_us": f.p99_us, "p999_us": f.p999_us,
-                    "p9999_us": f.p9999_us, "max_us": f.max_us, "over_budget": f.over_budget,
-                })
+            f.measured.then_some(TimingFigures {
+                p50_us: f.p50_us,
+                p99_us: f.p99_us,
+                p999_us: f.p999_us,
+                p9999_us: f.p9999_us,
+                max_us: f.max_us,
+                over_budget: f.over_budget,
             })
         };
-        Some(serde_json::json!({
-            "wake": metric(TimingMetric::Wake),
-            "run": metric(TimingMetric::Run),
-            "cycle": metric(TimingMetric::Cycle),
-        }))
+        Some(NodeTiming {
+            wake: metric(TimingMetric::Wake),
+            run: metric(TimingMetric::Run),
+            cycle: metric(TimingMetric::Cycle),
+        })
     }
 }
 
@@ -164,7 +167,7 @@ mod tests {
             "nothing new, nothing published"
         );
         let doc = t.document(3).expect("heard");
-        assert_eq!(doc["cycle"]["max_us"], 2_900);
-        assert!(doc["run"].is_null());
+        assert_eq!(doc.cycle.map(|c| c.max_us), Some(2_900));
+        assert!(doc.run.is_none());
     }
 }

@@ -7,6 +7,10 @@ use std::time::Duration;
 use serde_json::json;
 use torus_bridge::BridgeConfig;
 use torus_control::axis::{Axis, LoopKind};
+use torus_protocol::documents::{
+    AxisLimitsDocument, AxisPair, ConfigDocument, Document, ProtocolVersions, TelescopeDocument,
+    UnreachableSky,
+};
 
 use crate::TorusConfig;
 
@@ -39,31 +43,34 @@ impl TorusConfig {
             }
         }
         documents.insert("gains".into(), serde_json::Value::Object(gains));
-        documents.insert(
-        "config".into(),
-        json!({
-            "period_s": cfg.control.period_s,
-            "u_limit_hz": cfg.control.u_limit_hz,
-            "counts_per_rev": cfg.encoder.counts_per_rev,
-            "limits": {
-                "ascension": limits_json(cfg, Axis::Ascension),
-                "declination": limits_json(cfg, Axis::Declination),
+        let config = ConfigDocument {
+            period_s: cfg.control.period_s,
+            u_limit_hz: cfg.control.u_limit_hz,
+            counts_per_rev: cfg.encoder.counts_per_rev,
+            limits: AxisPair {
+                ascension: limits(cfg, Axis::Ascension),
+                declination: limits(cfg, Axis::Declination),
             },
-            "bridge": &cfg.bridge,
-            // What gateways tell their clients (ASCOM's AxisRates, INDI's slew rates).
-            "telescope": {
-                "slew_velocity_deg_s": cfg.mount.slew_velocity_deg_s,
-                "move_rate_min_deg_s": torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
-                "horizon_deg": cfg.mount.horizon_deg,
+            bridge: serde_json::to_value(&cfg.bridge)?,
+            telescope: TelescopeDocument {
+                slew_velocity_deg_s: cfg.mount.slew_velocity_deg_s,
+                move_rate_min_deg_s: torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
+                horizon_deg: cfg.mount.horizon_deg,
                 // The dashboard shades these on its sky chart.
-                "unreachable_sky": {
-                    "step_deg": UNREACHABLE_STEP_DEG,
-                    "cells": cfg.mount.working_area().unreachable_sky(UNREACHABLE_STEP_DEG),
+                unreachable_sky: UnreachableSky {
+                    step_deg: UNREACHABLE_STEP_DEG,
+                    cells: cfg
+                        .mount
+                        .working_area()
+                        .unreachable_sky(UNREACHABLE_STEP_DEG),
                 },
             },
-            "protocol": {"can": torus_protocol::can::VERSION, "remote": torus_protocol::remote::VERSION},
-        }),
-    );
+            protocol: ProtocolVersions {
+                can: torus_protocol::can::VERSION,
+                remote: torus_protocol::remote::VERSION,
+            },
+        };
+        documents.insert(ConfigDocument::NAME.into(), config.to_json());
         Ok(BridgeConfig {
             id: cfg.bus.nodes.bridge,
             ids: cfg.bus.nodes,
@@ -89,7 +96,27 @@ impl TorusConfig {
     }
 }
 
-fn limits_json(cfg: &TorusConfig, axis: Axis) -> serde_json::Value {
+fn limits(cfg: &TorusConfig, axis: Axis) -> AxisLimitsDocument {
     let l = cfg.axis_limits(axis);
-    json!({"max_velocity_deg_s": l.max_velocity_deg_s, "min_position_deg": l.min_position_deg, "max_position_deg": l.max_position_deg})
+    AxisLimitsDocument {
+        max_velocity_deg_s: l.max_velocity_deg_s,
+        min_position_deg: l.min_position_deg,
+        max_position_deg: l.max_position_deg,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_configuration_writes_a_config_document_its_readers_read() {
+        let cfg = TorusConfig::parse(include_str!("../../config/torus.toml"), "torus.toml")
+            .expect("the shipped configuration");
+        let b = cfg.bridge_config().expect("bridge settings");
+        let doc = ConfigDocument::from_json(&b.documents["config"]).expect("reads back");
+        assert_eq!(doc.telescope.horizon_deg, cfg.mount.horizon_deg);
+        assert_eq!(doc.limits.declination, limits(&cfg, Axis::Declination));
+        assert_eq!(doc.protocol.remote, torus_protocol::remote::VERSION);
+    }
 }

@@ -7,6 +7,7 @@ use std::time::Duration;
 use tokio::sync::{broadcast, watch};
 use torus_bridge::{LinkError, MountLink, MountView};
 use torus_protocol::can::SettingKey;
+use torus_protocol::documents::Document;
 use torus_protocol::remote::{AxisStateMsg, TelescopeCommandMsg, TelescopeReplyMsg};
 
 pub trait TelescopeService: Send + Sync + 'static {
@@ -28,6 +29,10 @@ pub trait TelescopeService: Send + Sync + 'static {
         &self,
         name: &str,
     ) -> impl Future<Output = Result<serde_json::Value, LinkError>> + Send;
+    /// One of the bridge's documents, read as its type.
+    fn read<D: Document>(&self) -> impl Future<Output = Result<D, LinkError>> + Send {
+        async move { Ok(D::from_json(&self.document(D::NAME).await?)?) }
+    }
 }
 
 impl TelescopeService for MountLink {

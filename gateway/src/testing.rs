@@ -9,6 +9,10 @@ use torus_bridge::{LinkError, MountView};
 use torus_protocol::can::{
     PierSideCode, RefusalCode, SettingKey, TelescopeRequest, TelescopeState,
 };
+use torus_protocol::documents::{
+    AxisLimitsDocument, AxisPair, ConfigDocument, ProtocolVersions, TelescopeDocument,
+    UnreachableSky,
+};
 use torus_protocol::remote::{
     TelescopeCommandMsg, TelescopeReplyMsg, TelescopeSettingsMsg, TelescopeStatusMsg, VERSION,
 };
@@ -42,6 +46,38 @@ pub(crate) fn status(state: TelescopeState, flags: u8) -> TelescopeStatusMsg {
         utc_unix_s: 1_797_523_200.5,
         lst_h: 7.25,
         ..TelescopeStatusMsg::new(state)
+    }
+}
+
+/// A `config/config` document as the shipped configuration writes it, with this horizon.
+pub(crate) fn config_document(horizon_deg: f64) -> ConfigDocument {
+    let limits = AxisLimitsDocument {
+        max_velocity_deg_s: 20.0,
+        min_position_deg: -190.0,
+        max_position_deg: 190.0,
+    };
+    ConfigDocument {
+        period_s: 0.01,
+        u_limit_hz: 350_000.0,
+        counts_per_rev: 101_600.0,
+        limits: AxisPair {
+            ascension: limits,
+            declination: limits,
+        },
+        bridge: serde_json::Value::Null,
+        telescope: TelescopeDocument {
+            slew_velocity_deg_s: 4.0,
+            move_rate_min_deg_s: 0.0001,
+            horizon_deg,
+            unreachable_sky: UnreachableSky {
+                step_deg: 5.0,
+                cells: vec![[12.5, 2.5]],
+            },
+        },
+        protocol: ProtocolVersions {
+            can: torus_protocol::can::VERSION,
+            remote: VERSION,
+        },
     }
 }
 

@@ -120,23 +120,7 @@ impl Timing {
     }
 }
 
-/// Counters every node keeps; a dropped frame is counted, never silently ignored.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
-pub struct BusCounters {
-    pub received: u64,
-    pub sent: u64,
-    /// Frames of our protocol that failed validation.
-    pub malformed: u64,
-    /// Frames this stack does not use (extended, remote, error frames).
-    pub foreign: u64,
-    /// Frames lost because the node read too slowly.
-    pub lost: u64,
-    pub send_errors: u64,
-    /// Receive errors (e.g. the interface went down); the node backs off and carries on.
-    pub recv_errors: u64,
-    /// Times an id was seen flooding the bus (once per id per cycle it floods).
-    pub floods: u64,
-}
+pub use torus_protocol::documents::BusCounters;
 
 /// Tells a babbling node: counts the frames of each id within a window — one SYNC cycle, or
 /// [`FloodWatch::MAX_WINDOW`] when SYNC is itself drowned — and names an id the first time

@@ -3,6 +3,7 @@
 //!
 //! * [`can`]: the CAN frame catalogue (protocol version [`can::VERSION`]);
 //! * [`nodes`]: the default node-id assignment the DBC documents;
+//! * [`documents`]: the bridge's JSON documents under `config/`;
 //! * [`dbc`]: `torus.dbc`, generated from the catalogue, for cantools/SavvyCAN/Wireshark;
 //! * [`plant_link`]: the link between simulated hardware and the plant-simulator process.
 //! * [`remote`]: Zenoh payloads between the bridge and remote clients;
@@ -11,6 +12,7 @@
 
 pub mod can;
 pub mod dbc;
+pub mod documents;
 pub mod nodes;
 pub mod plant_link;
 pub mod remote;

@@ -11,6 +11,7 @@ use torus_bridge::{LinkOptions, MountLink};
 use torus_config::TorusConfig;
 use torus_gateway::alpaca::{self, AlpacaConfig, AlpacaServer, DeviceInfo};
 use torus_gateway::serving::{self, TlsFiles, Users};
+use torus_protocol::documents::ConfigDocument;
 
 use super::network_runtime;
 
@@ -96,24 +97,26 @@ pub(crate) fn run(cfg: &TorusConfig, a: AlpacaArgs) -> anyhow::Result<()> {
 /// The manual-motion rates the mount accepts (deg/s, least and most), from the bridge's
 /// configuration document; this host's configuration if the bridge is not up yet.
 pub(crate) async fn move_rates(cfg: &TorusConfig, mount: &MountLink) -> (f64, f64) {
-    let mut rates = (
+    let here = (
         torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
         cfg.mount.slew_velocity_deg_s,
     );
-    if let Ok(doc) = tokio::time::timeout(Duration::from_secs(3), mount.document("config"))
-        .await
-        .map_err(|_| ())
-        .and_then(|r| r.map_err(|_| ()))
-    {
-        let t = &doc["telescope"];
-        if let (Some(lo), Some(hi)) = (
-            t["move_rate_min_deg_s"].as_f64(),
-            t["slew_velocity_deg_s"].as_f64(),
-        ) {
-            rates = (lo, hi);
+    match tokio::time::timeout(Duration::from_secs(3), mount.read::<ConfigDocument>()).await {
+        Ok(Ok(doc)) => (
+            doc.telescope.move_rate_min_deg_s,
+            doc.telescope.slew_velocity_deg_s,
+        ),
+        Ok(Err(e)) => {
+            tracing::warn!("AxisRates from this host's configuration: {e}");
+            here
+        }
+        Err(_) => {
+            tracing::info!(
+                "AxisRates from this host's configuration: the bridge did not answer within 3 s"
+            );
+            here
         }
     }
-    rates
 }
 
 /// Connect to the bridge, bind, say where, and serve until `stop`.

@@ -21,6 +21,9 @@ use tokio::io::AsyncReadExt;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{Mutex, broadcast};
 
+use torus_bridge::LinkError;
+use torus_protocol::documents::PointingDocument;
+
 use crate::mount_client::MountClient;
 use crate::service::TelescopeService;
 use crate::tcp;
@@ -122,11 +125,12 @@ impl<S: TelescopeService> IndiServer<S> {
             // outside the device's lock (the bridge may take its time answering).
             if tokio::time::Instant::now() >= pointing_due {
                 pointing_due = tokio::time::Instant::now() + POINTING_EVERY;
-                match self.mount.service().document("pointing").await {
+                match self.mount.service().read::<PointingDocument>().await {
                     Ok(doc) => {
                         let msgs = self.device.lock().await.take_pointing(&doc, &timestamp());
                         self.publish(msgs);
                     }
+                    Err(e @ LinkError::Document(_)) => tracing::warn!("INDI pointing model: {e}"),
                     Err(e) => tracing::debug!("INDI pointing model: {e}"),
                 }
             }

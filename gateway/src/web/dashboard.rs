@@ -11,6 +11,7 @@ use std::collections::VecDeque;
 use serde::Serialize;
 use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_protocol::can::{AxisState, PierSideCode, RefusalCode, SetpointMode, TrackMode};
+use torus_protocol::documents::{ConfigDocument, NodeTiming, StatusDocument};
 use torus_protocol::remote::{AxisStateMsg, TelescopeStatusMsg};
 
 use crate::mount_client::is_slewing;
@@ -86,17 +87,13 @@ pub struct NodeTimingFrame {
 }
 
 impl NodeTimingFrame {
-    fn from_document(t: &serde_json::Value) -> Option<Self> {
-        let metrics = ["wake", "run", "cycle"].map(|m| &t[m]);
-        if metrics.iter().all(|m| m.is_null()) {
-            return None;
-        }
-        let each = |k: &'static str| metrics.iter().filter_map(move |m| m[k].as_u64());
+    fn from_document(t: &NodeTiming) -> Option<Self> {
+        t.all().next()?;
         Some(Self {
-            wake_p99_us: t["wake"]["p99_us"].as_u64(),
-            cycle_p99_us: t["cycle"]["p99_us"].as_u64(),
-            max_us: each("max_us").max().unwrap_or(0),
-            over_budget: each("over_budget").sum(),
+            wake_p99_us: t.wake.map(|f| u64::from(f.p99_us)),
+            cycle_p99_us: t.cycle.map(|f| u64::from(f.p99_us)),
+            max_us: t.all().map(|f| u64::from(f.max_us)).max().unwrap_or(0),
+            over_budget: t.all().map(|f| u64::from(f.over_budget)).sum(),
         })
     }
 }
@@ -211,35 +208,29 @@ impl Dashboard {
     }
 
     /// The bridge's `config/status` document: nodes with their last-heard ages, bus counters.
-    /// Anything else, or a document missing them, leaves what was shown.
-    pub fn on_status_document(&mut self, doc: &serde_json::Value, utc_unix_s: f64) {
-        if let Some(nodes) = doc["nodes_heard"].as_array() {
-            self.nodes = nodes
-                .iter()
-                .filter_map(|n| {
-                    Some(NodeFrame {
-                        name: n["name"].as_str()?.to_string(),
-                        heard_ms_ago: n["heard_ms_ago"].as_u64()?,
-                        timing: NodeTimingFrame::from_document(&n["timing"]),
-                    })
-                })
-                .collect();
-        }
-        let bus = &doc["bridge"]["bus"];
-        if let (Some(rx), Some(tx)) = (bus["received"].as_u64(), bus["sent"].as_u64()) {
-            if let Some((t0, rx0, tx0)) = self.last_counts {
-                let dt = utc_unix_s - t0;
-                if dt > 0.0 {
-                    self.bus = Some(BusFrame {
-                        received_per_s: rx.saturating_sub(rx0) as f64 / dt,
-                        sent_per_s: tx.saturating_sub(tx0) as f64 / dt,
-                        malformed: bus["malformed"].as_u64().unwrap_or(0),
-                        lost: bus["lost"].as_u64().unwrap_or(0),
-                    });
-                }
+    pub fn on_status_document(&mut self, doc: &StatusDocument, utc_unix_s: f64) {
+        self.nodes = doc
+            .nodes_heard
+            .iter()
+            .map(|n| NodeFrame {
+                name: n.name.clone(),
+                heard_ms_ago: n.heard_ms_ago,
+                timing: n.timing.as_ref().and_then(NodeTimingFrame::from_document),
+            })
+            .collect();
+        let bus = &doc.bridge.bus;
+        if let Some((t0, rx0, tx0)) = self.last_counts {
+            let dt = utc_unix_s - t0;
+            if dt > 0.0 {
+                self.bus = Some(BusFrame {
+                    received_per_s: bus.received.saturating_sub(rx0) as f64 / dt,
+                    sent_per_s: bus.sent.saturating_sub(tx0) as f64 / dt,
+                    malformed: bus.malformed,
+                    lost: bus.lost,
+                });
             }
-            self.last_counts = Some((utc_unix_s, rx, tx));
         }
+        self.last_counts = Some((utc_unix_s, bus.received, bus.sent));
     }
 
     /// The site's latitude (the mount's settings), to place the target on the sky chart.
@@ -248,33 +239,9 @@ impl Dashboard {
     }
 
     /// The bridge's `config/config` document: the horizon limit.
-    pub fn on_config_document(&mut self, doc: &serde_json::Value) {
-        if let Some(h) = doc["telescope"]["horizon_deg"]
-            .as_f64()
-            .filter(|h| h.is_finite())
-        {
-            self.horizon_deg = Some(h);
-        }
+    pub fn on_config_document(&mut self, doc: &ConfigDocument) {
+        self.horizon_deg = Some(doc.telescope.horizon_deg);
     }
-}
-
-/// The sky the mount cannot reach, from the bridge's configuration document, checked: cells
-/// `[alt, az]` in range and their size. `None` if the document has none or a bad one.
-pub fn working_area(doc: &serde_json::Value) -> Option<serde_json::Value> {
-    let w = &doc["telescope"]["unreachable_sky"];
-    let step = w["step_deg"]
-        .as_f64()
-        .filter(|s| s.is_finite() && (0.5..=30.0).contains(s))?;
-    let cells = w["cells"].as_array()?;
-    let mut out = Vec::with_capacity(cells.len());
-    for c in cells {
-        let (alt, az) = (c.get(0)?.as_f64()?, c.get(1)?.as_f64()?);
-        if !((-90.0..=90.0).contains(&alt) && (0.0..=360.0).contains(&az)) {
-            return None;
-        }
-        out.push([alt, az]);
-    }
-    Some(serde_json::json!({ "step_deg": step, "cells": out }))
 }
 
 impl Dashboard {
@@ -356,23 +323,9 @@ mod tests {
     use super::*;
     use torus_protocol::can::TelescopeState;
 
-    #[test]
-    fn the_working_area_is_read_checked_from_the_config_document() {
-        let doc = serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[12.5, 2.5], [17.5, 357.5]]}}});
-        let w = working_area(&doc).expect("read");
-        assert_eq!(w["cells"].as_array().map(Vec::len), Some(2));
-        for bad in [
-            serde_json::json!({"telescope": {}}),
-            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 0.0, "cells": []}}}),
-            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[95.0, 2.5]]}}}),
-            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [["a", 2.5]]}}}),
-            serde_json::json!({"telescope": {"unreachable_sky": {"step_deg": 5.0, "cells": [[12.5]]}}}),
-        ] {
-            assert_eq!(working_area(&bad), None, "{bad}");
-        }
-    }
     use crate::testing::status;
     use torus_protocol::can::FaultCode;
+    use torus_protocol::documents::{BridgeReport, BusCounters, NodeHeard, TimingFigures};
     use torus_protocol::remote::VERSION;
 
     fn axis(axis: u8, t: f64, mode: SetpointMode, setpoint: f32, position: f32) -> AxisStateMsg {
@@ -471,24 +424,46 @@ mod tests {
         s.refusal = RefusalCode::AxisRange;
         s.reason = "parked: unpark first".into();
         d.on_status(&s);
-        let doc = |rx: u64, tx: u64| {
-            serde_json::json!({
-                "nodes_heard": [
-                    {"name": "mount", "heard_ms_ago": 40},
-                    {"name": "ascension/controller", "heard_ms_ago": 10, "timing": {
-                        "wake": {"p99_us": 48, "max_us": 400, "over_budget": 0},
-                        "run": {"p99_us": 8, "max_us": 60, "over_budget": 0},
-                        "cycle": {"p99_us": 184, "max_us": 2954, "over_budget": 2},
-                    }},
-                    {"bad": 1},
-                ],
-                "bridge": {"bus": {"received": rx, "sent": tx, "malformed": 2, "lost": 0}},
-            })
+        let figures = |p99_us, max_us, over_budget| TimingFigures {
+            p50_us: 0,
+            p99_us,
+            p999_us: 0,
+            p9999_us: 0,
+            max_us,
+            over_budget,
+        };
+        let doc = |rx: u64, tx: u64| StatusDocument {
+            axis_state: [None, None],
+            nodes_alive: Vec::new(),
+            nodes_heard: vec![
+                NodeHeard {
+                    name: "mount".into(),
+                    heard_ms_ago: 40,
+                    timing: None,
+                },
+                NodeHeard {
+                    name: "ascension/controller".into(),
+                    heard_ms_ago: 10,
+                    timing: Some(NodeTiming {
+                        wake: Some(figures(48, 400, 0)),
+                        run: Some(figures(8, 60, 0)),
+                        cycle: Some(figures(184, 2954, 2)),
+                    }),
+                },
+            ],
+            bridge: BridgeReport {
+                bus: BusCounters {
+                    received: rx,
+                    sent: tx,
+                    malformed: 2,
+                    ..BusCounters::default()
+                },
+                ..BridgeReport::default()
+            },
         };
         d.on_status_document(&doc(1000, 10), 100.0);
         d.on_status_document(&doc(1600, 30), 102.0);
-        d.on_status_document(&serde_json::json!("garbage"), 103.0);
-        d.on_config_document(&serde_json::json!({"telescope": {"horizon_deg": 10.0}}));
+        d.on_config_document(&crate::testing::config_document(10.0));
         let f = d.frame(true);
         assert_eq!(f.axes[1].state, "Fault");
         assert_eq!(f.axes[1].faults, "controller EncoderTimeout");

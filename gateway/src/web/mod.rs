@@ -25,6 +25,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
+use torus_protocol::documents::{ConfigDocument, StatusDocument};
 use torus_protocol::telescope::TrackMode;
 
 use http_body_util::{BodyExt, Full, Limited, combinators::BoxBody};
@@ -39,6 +40,12 @@ use crate::serving::{ServeError, TlsFiles};
 use auth::{Accounts, Role, Session, Sessions};
 use commands::{Commander, NoCommands, PageCommand};
 use dashboard::Dashboard;
+
+/// A document of the bridge's, asked beside the frames.
+enum Bridged {
+    Config(ConfigDocument),
+    Status(StatusDocument),
+}
 
 /// The dashboard's port by default.
 pub const DEFAULT_PORT: u16 = 8080;
@@ -270,12 +277,15 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
                 let mut have_config = false;
                 loop {
                     tick.tick().await;
-                    if !have_config && let Ok(c) = me.mount.service().document("config").await {
-                        have_config = docs_tx.send(("config", c)).await.is_ok();
+                    if !have_config {
+                        match me.mount.service().read::<ConfigDocument>().await {
+                            Ok(c) => have_config = docs_tx.send(Bridged::Config(c)).await.is_ok(),
+                            Err(e) => tracing::debug!("dashboard: bridge configuration: {e}"),
+                        }
                     }
-                    match me.mount.service().document("status").await {
+                    match me.mount.service().read::<StatusDocument>().await {
                         Ok(d) => {
-                            if docs_tx.send(("status", d)).await.is_err() {
+                            if docs_tx.send(Bridged::Status(d)).await.is_err() {
                                 return;
                             }
                         }
@@ -308,16 +318,19 @@ impl<S: TelescopeService, C: Commander> WebServer<S, C> {
                 last_status_time = s.time_s;
                 dash.on_status(s);
             }
-            while let Ok((name, doc)) = docs.try_recv() {
+            while let Ok(doc) = docs.try_recv() {
                 let utc = view.status.as_ref().map_or(0.0, |s| s.utc_unix_s);
-                match name {
-                    "config" => {
-                        dash.on_config_document(&doc);
-                        if let Some(w) = dashboard::working_area(&doc) {
-                            self.working_area.send_replace(Bytes::from(w.to_string()));
+                match doc {
+                    Bridged::Config(c) => {
+                        dash.on_config_document(&c);
+                        match serde_json::to_string(&c.telescope.unreachable_sky) {
+                            Ok(w) => {
+                                self.working_area.send_replace(Bytes::from(w));
+                            }
+                            Err(e) => tracing::warn!("dashboard: working area: {e}"),
                         }
                     }
-                    _ => dash.on_status_document(&doc, utc),
+                    Bridged::Status(d) => dash.on_status_document(&d, utc),
                 }
             }
             let frame = dash.frame(view.is_fresh(FRESH));

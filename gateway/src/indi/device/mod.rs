@@ -7,6 +7,7 @@ use torus_protocol::can::{
     AxisState, GuideDirection, ModelTerm, PierSideCode, RefusalCode, SettingKey, TelescopeAxis,
     TelescopeState, TrackMode,
 };
+use torus_protocol::documents::PointingDocument;
 use torus_protocol::remote::{TelescopeCommandMsg, TelescopeStatusMsg};
 use torus_protocol::telescope::{TelescopeCommand, rate};
 
@@ -312,29 +313,24 @@ impl TorusDevice {
     }
 
     /// The pointing model in force, from the bridge's `config/pointing` document; a
-    /// `set*Vector` if it changed. A document that does not read as one changes nothing.
-    pub fn take_pointing(&mut self, doc: &serde_json::Value, ts: &str) -> Broadcast {
+    /// `set*Vector` if it changed.
+    pub fn take_pointing(&mut self, doc: &PointingDocument, ts: &str) -> Broadcast {
         let Some(p) = self.prop_mut("TORUS_POINTING") else {
             return Vec::new();
         };
         let before = p.clone();
-        let number = |v: &serde_json::Value| v.as_f64().filter(|x| x.is_finite());
-        let Some(observations) = number(&doc["observations"]) else {
-            tracing::warn!("config/pointing without observations: {doc}");
-            return Vec::new();
-        };
-        p.set_number("OBSERVATIONS", observations);
-        p.set_number(
-            "RMS_BEFORE",
-            number(&doc["rms_before_arcsec"]).unwrap_or(0.0),
-        );
-        p.set_number("RMS_AFTER", number(&doc["rms_after_arcsec"]).unwrap_or(0.0));
+        let number = |v: Option<f32>| v.map_or(0.0, f64::from);
+        p.set_number("OBSERVATIONS", f64::from(doc.observations));
+        p.set_number("RMS_BEFORE", number(doc.rms_before_arcsec));
+        p.set_number("RMS_AFTER", number(doc.rms_after_arcsec));
         for t in ModelTerm::ALL.iter().filter(|t| **t != ModelTerm::Rms) {
             // A term not fitted reads 0: it contributes nothing.
-            let v = number(&doc["terms_arcsec"][t.name()]["value"]).unwrap_or(0.0);
-            p.set_number(t.name(), v);
+            p.set_number(
+                t.name(),
+                number(doc.terms_arcsec.get(t.name()).map(|t| t.value)),
+            );
         }
-        p.state = if observations > 0.0 {
+        p.state = if doc.observations > 0 {
             State::Ok
         } else {
             State::Idle
@@ -538,6 +534,7 @@ mod tests {
     use super::*;
     use crate::testing::{FakeMount, status};
     use torus_protocol::can::{FaultCode, SetpointMode};
+    use torus_protocol::documents::PointingTerm;
     use torus_protocol::remote::{AxisStateMsg, VERSION};
 
     fn device() -> TorusDevice {
@@ -671,14 +668,19 @@ mod tests {
     }
 
     #[test]
-    fn the_pointing_model_is_shown_and_bad_documents_change_nothing() {
+    fn the_pointing_model_is_shown_and_sent_only_when_it_changes() {
         let mut d = device();
-        let doc = serde_json::json!({
-            "observations": 12,
-            "terms_arcsec": {"IH": {"value": -42.5, "sigma": 1.5}, "NP": {"value": 7.0, "sigma": null}},
-            "rms_after_arcsec": 3.2,
-            "rms_before_arcsec": 150.0,
-        });
+        let term = |value, sigma| PointingTerm { value, sigma };
+        let doc = PointingDocument {
+            observations: 12,
+            terms_arcsec: [
+                ("IH".to_string(), term(-42.5, Some(1.5))),
+                ("NP".to_string(), term(7.0, None)),
+            ]
+            .into(),
+            rms_after_arcsec: Some(3.25),
+            rms_before_arcsec: Some(150.0),
+        };
         let sent = d.take_pointing(&doc, "t").join("");
         assert!(
             sent.contains("TORUS_POINTING") && sent.contains("-42.5"),
@@ -689,23 +691,17 @@ mod tests {
         assert_eq!(p.number_of("IH"), Some(-42.5));
         assert_eq!(p.number_of("NP"), Some(7.0));
         assert_eq!(p.number_of("CH"), Some(0.0), "not fitted");
-        assert_eq!(p.number_of("RMS_AFTER"), Some(3.2));
+        assert_eq!(p.number_of("RMS_AFTER"), Some(3.25));
         assert!(
             d.take_pointing(&doc, "t").is_empty(),
             "unchanged: nothing sent"
         );
-        for bad in [
-            serde_json::json!(null),
-            serde_json::json!({"observations": "many"}),
-            serde_json::json!([1, 2]),
-        ] {
-            assert!(d.take_pointing(&bad, "t").is_empty(), "{bad}");
-        }
-        assert_eq!(
-            d.prop("TORUS_POINTING").and_then(|p| p.number_of("IH")),
-            Some(-42.5)
-        );
-        let none = serde_json::json!({"observations": 0, "terms_arcsec": {}, "rms_after_arcsec": null, "rms_before_arcsec": null});
+        let none = PointingDocument {
+            observations: 0,
+            terms_arcsec: Default::default(),
+            rms_after_arcsec: None,
+            rms_before_arcsec: None,
+        };
         d.take_pointing(&none, "t");
         assert_eq!(d.prop("TORUS_POINTING").map(|p| p.state), Some(State::Idle));
     }
