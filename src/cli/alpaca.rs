@@ -3,17 +3,14 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
-use anyhow::Context;
 use clap::Args;
-use torus_bridge::{LinkOptions, MountLink};
+use torus_bridge::LinkOptions;
 use torus_config::TorusConfig;
 use torus_gateway::alpaca::{self, AlpacaConfig, AlpacaServer, DeviceInfo};
-use torus_gateway::serving::{self, TlsFiles, Users};
-use torus_protocol::documents::ConfigDocument;
+use torus_gateway::serving::{self, Users};
 
-use super::network_runtime;
+use super::gateway;
 
 #[derive(Args, Clone)]
 #[command(
@@ -30,7 +27,7 @@ use super::network_runtime;
 )]
 pub(crate) struct AlpacaArgs {
     #[command(flatten)]
-    link: super::gateway::BridgeLinkArgs,
+    link: gateway::BridgeLinkArgs,
     #[command(flatten)]
     server: AlpacaServerArgs,
 }
@@ -48,12 +45,8 @@ pub(crate) struct AlpacaServerArgs {
     /// No discovery responder.
     #[arg(long)]
     pub(crate) no_discovery: bool,
-    /// HTTPS: the server's certificate chain (PEM).
-    #[arg(long, requires = "tls_key", value_name = "FILE")]
-    tls_cert: Option<PathBuf>,
-    /// HTTPS: its private key (PEM).
-    #[arg(long, requires = "tls_cert", value_name = "FILE")]
-    tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    tls: super::gateway::TlsArgs,
     /// HTTP basic authentication: a file of `user:password` lines (mode 0600), as ASCOM
     /// Remote offers.
     #[arg(long, value_name = "FILE")]
@@ -70,8 +63,7 @@ impl AlpacaServerArgs {
             listen,
             discovery: SocketAddr::from(([0, 0, 0, 0], alpaca::DISCOVERY_PORT)),
             no_discovery: false,
-            tls_cert: None,
-            tls_key: None,
+            tls: super::gateway::TlsArgs::default(),
             users: None,
             read_only: false,
         }
@@ -80,43 +72,11 @@ impl AlpacaServerArgs {
 
 /// `torus alpaca`.
 pub(crate) fn run(cfg: &TorusConfig, a: AlpacaArgs) -> anyhow::Result<()> {
-    network_runtime()?.block_on(async {
-        let link = a.link.options(cfg)?;
-        let report = serve(
-            cfg,
-            &link,
-            &a.server,
-            torus_nodes::runtime::shutdown_signal(),
-        )
-        .await?;
+    gateway::run_until_signal(cfg, &a.link, |link, stop| async move {
+        let report = serve(cfg, &link, &a.server, stop).await?;
         tracing::info!(?report, "Alpaca server stopped");
         Ok(())
     })
-}
-
-/// The manual-motion rates the mount accepts (deg/s, least and most), from the bridge's
-/// configuration document; this host's configuration if the bridge is not up yet.
-pub(crate) async fn move_rates(cfg: &TorusConfig, mount: &MountLink) -> (f64, f64) {
-    let here = (
-        torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
-        cfg.mount.slew_velocity_deg_s,
-    );
-    match tokio::time::timeout(Duration::from_secs(3), mount.read::<ConfigDocument>()).await {
-        Ok(Ok(doc)) => (
-            doc.telescope.move_rate_min_deg_s,
-            doc.telescope.slew_velocity_deg_s,
-        ),
-        Ok(Err(e)) => {
-            tracing::warn!("AxisRates from this host's configuration: {e}");
-            here
-        }
-        Err(_) => {
-            tracing::info!(
-                "AxisRates from this host's configuration: the bridge did not answer within 3 s"
-            );
-            here
-        }
-    }
 }
 
 /// Connect to the bridge, bind, say where, and serve until `stop`.
@@ -128,17 +88,9 @@ pub(crate) async fn serve(
 ) -> anyhow::Result<alpaca::AlpacaReport> {
     let listener = serving::bind(a.listen).await?;
     let users = a.users.as_deref().map(Users::load).transpose()?;
-    let tls = match (&a.tls_cert, &a.tls_key) {
-        (Some(cert), Some(key)) => Some(TlsFiles {
-            cert: cert.clone(),
-            key: key.clone(),
-        }),
-        _ => None,
-    };
-    let mount = MountLink::connect(link)
-        .await
-        .with_context(|| format!("connecting to the bridge at {:?}", link.connect))?;
-    let move_rates = move_rates(cfg, &mount).await;
+    let tls = a.tls.files();
+    let mount = gateway::connect(link).await?;
+    let move_rates = gateway::move_rates(cfg, &mount).await;
     let exposed = !a.listen.ip().is_loopback();
     let scheme = if tls.is_some() { "https" } else { "http" };
     if exposed && (tls.is_none() || users.is_none()) && !a.read_only {
@@ -173,11 +125,7 @@ pub(crate) async fn serve(
     let local = listener.local_addr().unwrap_or(a.listen);
     eprintln!(
         "Alpaca server listening on {scheme}://{local}/api/v1/telescope/0/ ({}; discovery {})",
-        if a.read_only {
-            "read-only"
-        } else {
-            "read-write"
-        },
+        gateway::access(a.read_only),
         if discovery.is_none() {
             "off".to_string()
         } else {

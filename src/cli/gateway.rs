@@ -1,9 +1,95 @@
-//! What the gateway commands (`torus alpaca`, `torus lx200`) share: how they reach the bridge,
-//! and how `torus sim` starts them beside it.
+//! What the gateway commands (`torus alpaca`, `torus indi`, `torus lx200`, `torus web`)
+//! share: how they reach the bridge and what they learn from it, how they run until stopped,
+//! their HTTPS files, and how `torus sim` starts them beside the bridge.
 
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::time::Duration;
+
+use anyhow::Context;
 use clap::Args;
-use torus_bridge::LinkOptions;
+use torus_bridge::{LinkOptions, MountLink};
 use torus_config::TorusConfig;
+use torus_gateway::serving::TlsFiles;
+use torus_protocol::documents::ConfigDocument;
+
+/// What ends a gateway: Ctrl-C or SIGTERM for its own command, the bridge's end under `torus sim`.
+pub(crate) type Stop = Pin<Box<dyn Future<Output = ()> + Send>>;
+
+/// A gateway's command: on the network runtime, with the link its arguments say, until
+/// Ctrl-C or SIGTERM.
+pub(crate) fn run_until_signal<Fut>(
+    cfg: &TorusConfig,
+    link: &BridgeLinkArgs,
+    serve: impl FnOnce(LinkOptions, Stop) -> Fut,
+) -> anyhow::Result<()>
+where
+    Fut: Future<Output = anyhow::Result<()>>,
+{
+    let link = link.options(cfg)?;
+    super::network_runtime()?
+        .block_on(async { serve(link, Box::pin(torus_nodes::runtime::shutdown_signal())).await })
+}
+
+/// The gateway's link to the bridge, or why there is none.
+pub(crate) async fn connect(link: &LinkOptions) -> anyhow::Result<MountLink> {
+    MountLink::connect(link)
+        .await
+        .with_context(|| format!("connecting to the bridge at {:?}", link.connect))
+}
+
+/// How a gateway says what it lets its clients do.
+pub(crate) fn access(read_only: bool) -> &'static str {
+    if read_only { "read-only" } else { "read-write" }
+}
+
+/// The manual-motion rates the mount accepts (deg/s, least and most), from the bridge's
+/// configuration document; this host's configuration if the bridge is not up yet.
+pub(crate) async fn move_rates(cfg: &TorusConfig, mount: &MountLink) -> (f64, f64) {
+    let here = (
+        torus_nodes::mount::MOVE_RATE_MIN_DEG_S,
+        cfg.mount.slew_velocity_deg_s,
+    );
+    match tokio::time::timeout(Duration::from_secs(3), mount.read::<ConfigDocument>()).await {
+        Ok(Ok(doc)) => (
+            doc.telescope.move_rate_min_deg_s,
+            doc.telescope.slew_velocity_deg_s,
+        ),
+        Ok(Err(e)) => {
+            tracing::warn!("manual-motion rates from this host's configuration: {e}");
+            here
+        }
+        Err(_) => {
+            tracing::info!(
+                "manual-motion rates from this host's configuration: the bridge did not answer within 3 s"
+            );
+            here
+        }
+    }
+}
+
+/// HTTPS for the gateways that speak HTTP (Alpaca, the dashboard).
+#[derive(Args, Clone, Default)]
+pub(crate) struct TlsArgs {
+    /// HTTPS: the server's certificate chain (PEM).
+    #[arg(long, requires = "tls_key", value_name = "FILE")]
+    tls_cert: Option<PathBuf>,
+    /// HTTPS: its private key (PEM).
+    #[arg(long, requires = "tls_cert", value_name = "FILE")]
+    tls_key: Option<PathBuf>,
+}
+
+impl TlsArgs {
+    pub(crate) fn files(&self) -> Option<TlsFiles> {
+        match (&self.tls_cert, &self.tls_key) {
+            (Some(cert), Some(key)) => Some(TlsFiles {
+                cert: cert.clone(),
+                key: key.clone(),
+            }),
+            _ => None,
+        }
+    }
+}
 
 /// How a gateway reaches the bridge.
 #[derive(Args, Clone)]
@@ -41,9 +127,7 @@ pub(crate) fn spawn_beside_bridge<F, Fut>(
     mut stopped: tokio::sync::watch::Receiver<bool>,
     serve: F,
 ) where
-    F: FnOnce(TorusConfig, LinkOptions, std::pin::Pin<Box<dyn Future<Output = ()> + Send>>) -> Fut
-        + Send
-        + 'static,
+    F: FnOnce(TorusConfig, LinkOptions, Stop) -> Fut + Send + 'static,
     Fut: Future<Output = anyhow::Result<()>> + Send,
 {
     let Some(ep) = bridge_endpoints.first() else {
@@ -63,7 +147,7 @@ pub(crate) fn spawn_beside_bridge<F, Fut>(
     };
     let cfg = cfg.clone();
     tokio::spawn(async move {
-        let stop = Box::pin(async move {
+        let stop: Stop = Box::pin(async move {
             let _ = stopped.wait_for(|s| *s).await;
         });
         if let Err(e) = serve(cfg, link, stop).await {

@@ -4,15 +4,14 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use anyhow::Context;
 use clap::Args;
-use torus_bridge::{LinkOptions, MountLink};
+use torus_bridge::LinkOptions;
 use torus_config::TorusConfig;
 use torus_gateway::indi::{IndiOptions, IndiServer};
 use torus_gateway::mount_client::MountClient;
 use torus_gateway::tcp;
 
-use super::network_runtime;
+use super::gateway;
 
 #[derive(Args, Clone)]
 #[command(
@@ -30,7 +29,7 @@ use super::network_runtime;
 )]
 pub(crate) struct IndiArgs {
     #[command(flatten)]
-    link: super::gateway::BridgeLinkArgs,
+    link: gateway::BridgeLinkArgs,
     #[command(flatten)]
     server: IndiServerArgs,
 }
@@ -56,15 +55,8 @@ impl IndiServerArgs {
 
 /// `torus indi`.
 pub(crate) fn run(cfg: &TorusConfig, a: IndiArgs) -> anyhow::Result<()> {
-    network_runtime()?.block_on(async {
-        let link = a.link.options(cfg)?;
-        serve(
-            cfg,
-            &link,
-            &a.server,
-            torus_nodes::runtime::shutdown_signal(),
-        )
-        .await
+    gateway::run_until_signal(cfg, &a.link, |link, stop| async move {
+        serve(cfg, &link, &a.server, stop).await
     })
 }
 
@@ -76,10 +68,8 @@ pub(crate) async fn serve(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
     let listener = tcp::bind(a.listen).await?;
-    let mount = MountLink::connect(link)
-        .await
-        .with_context(|| format!("connecting to the bridge at {:?}", link.connect))?;
-    let (move_min_deg_s, move_max_deg_s) = super::alpaca::move_rates(cfg, &mount).await;
+    let mount = gateway::connect(link).await?;
+    let (move_min_deg_s, move_max_deg_s) = gateway::move_rates(cfg, &mount).await;
     if !a.listen.ip().is_loopback() && !a.read_only {
         eprintln!(
             "warning: the INDI server listens on {} without authentication (INDI has none): anyone who reaches it commands the mount with this gateway's rights (--read-only for a status feed)",
@@ -96,11 +86,7 @@ pub(crate) async fn serve(
     let local = listener.local_addr().unwrap_or(a.listen);
     eprintln!(
         "INDI server listening on {local} (device \"Torus Mount\"; {})",
-        if a.read_only {
-            "read-only"
-        } else {
-            "read-write"
-        }
+        gateway::access(a.read_only)
     );
     let report = server.serve(listener, stop).await;
     tracing::info!(?report, "INDI server stopped");

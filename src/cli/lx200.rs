@@ -6,14 +6,14 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use torus_bridge::{LinkOptions, MountLink};
+use torus_bridge::LinkOptions;
 use torus_config::TorusConfig;
 use torus_gateway::lx200::{Lx200Options, Lx200Server};
 use torus_gateway::mount_client::{Epoch, MountClient};
 use torus_gateway::stellarium::{self, StellariumServer};
 use torus_gateway::tcp;
 
-use super::network_runtime;
+use super::gateway;
 
 #[derive(Args, Clone)]
 #[command(
@@ -31,7 +31,7 @@ use super::network_runtime;
 )]
 pub(crate) struct Lx200Args {
     #[command(flatten)]
-    link: super::gateway::BridgeLinkArgs,
+    link: gateway::BridgeLinkArgs,
     #[command(flatten)]
     server: Lx200ServerArgs,
 }
@@ -80,15 +80,8 @@ impl Lx200ServerArgs {
 
 /// `torus lx200`.
 pub(crate) fn run(cfg: &TorusConfig, a: Lx200Args) -> anyhow::Result<()> {
-    network_runtime()?.block_on(async {
-        let link = a.link.options(cfg)?;
-        serve(
-            cfg,
-            &link,
-            &a.server,
-            torus_nodes::runtime::shutdown_signal(),
-        )
-        .await
+    gateway::run_until_signal(cfg, &a.link, |link, stop| async move {
+        serve(cfg, &link, &a.server, stop).await
     })
 }
 
@@ -105,12 +98,8 @@ pub(crate) async fn serve(
     } else {
         Some(tcp::bind(a.stellarium_listen).await?)
     };
-    let mount = Arc::new(
-        MountLink::connect(link)
-            .await
-            .with_context(|| format!("connecting to the bridge at {:?}", link.connect))?,
-    );
-    let (move_min_deg_s, move_max_deg_s) = super::alpaca::move_rates(cfg, &mount).await;
+    let mount = Arc::new(gateway::connect(link).await?);
+    let (move_min_deg_s, move_max_deg_s) = gateway::move_rates(cfg, &mount).await;
     let opts = Lx200Options {
         epoch: match a.epoch {
             EpochArg::Jnow => Epoch::JNow,
@@ -150,11 +139,7 @@ pub(crate) async fn serve(
     eprintln!(
         "LX200 server listening on {local} ({:?}; {})",
         opts.epoch,
-        if a.read_only {
-            "read-only"
-        } else {
-            "read-write"
-        }
+        gateway::access(a.read_only)
     );
     let mut rx2 = rx.clone();
     let serving = tokio::spawn(Arc::clone(&lx200).serve(listener, async move {

@@ -7,15 +7,15 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use torus_bridge::{LinkOptions, MountLink, RouterAccess};
+use torus_bridge::{LinkOptions, RouterAccess};
 use torus_config::TorusConfig;
-use torus_gateway::serving::{TlsFiles, Users};
+use torus_gateway::serving::Users;
 use torus_gateway::tcp;
 use torus_gateway::web::auth::Accounts;
 use torus_gateway::web::commands::ZenohCommander;
 use torus_gateway::web::{WebConfig, WebServer};
 
-use super::network_runtime;
+use super::gateway;
 
 #[derive(Args, Clone)]
 #[command(
@@ -37,7 +37,7 @@ use super::network_runtime;
 )]
 pub(crate) struct WebArgs {
     #[command(flatten)]
-    link: super::gateway::BridgeLinkArgs,
+    link: gateway::BridgeLinkArgs,
     #[command(flatten)]
     server: WebServerArgs,
     /// The observatory router's configuration (JSON5): its users log in, with its rights.
@@ -54,39 +54,28 @@ pub(crate) struct WebServerArgs {
     /// Address to serve the dashboard on.
     #[arg(long, default_value = "127.0.0.1:8080", value_name = "ADDR:PORT")]
     listen: SocketAddr,
-    /// HTTPS: the certificate chain (PEM).
-    #[arg(long, requires = "tls_key", value_name = "FILE")]
-    tls_cert: Option<PathBuf>,
-    /// HTTPS: its private key (PEM).
-    #[arg(long, requires = "tls_cert", value_name = "FILE")]
-    tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    tls: gateway::TlsArgs,
 }
 
 impl WebServerArgs {
     pub(crate) fn loopback(listen: SocketAddr) -> Self {
         Self {
             listen,
-            tls_cert: None,
-            tls_key: None,
+            tls: gateway::TlsArgs::default(),
         }
     }
 }
 
 /// `torus web`.
 pub(crate) fn run(cfg: &TorusConfig, a: WebArgs) -> anyhow::Result<()> {
-    let link = a.link.options(cfg)?;
+    let prefix = a.link.options(cfg)?.prefix;
     let accounts = match &a.router_config {
-        Some(path) => Some(accounts(path, a.users.as_deref(), &link.prefix)?),
+        Some(path) => Some(accounts(path, a.users.as_deref(), &prefix)?),
         None => None,
     };
-    network_runtime()?.block_on(async {
-        serve(
-            &link,
-            &a.server,
-            accounts,
-            torus_nodes::runtime::shutdown_signal(),
-        )
-        .await
+    gateway::run_until_signal(cfg, &a.link, |link, stop| async move {
+        serve(&link, &a.server, accounts, stop).await
     })
 }
 
@@ -124,17 +113,9 @@ pub(crate) async fn serve(
     accounts: Option<Accounts>,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<()> {
-    let tls = match (&a.tls_cert, &a.tls_key) {
-        (Some(cert), Some(key)) => Some(TlsFiles {
-            cert: cert.clone(),
-            key: key.clone(),
-        }),
-        _ => None,
-    };
+    let tls = a.tls.files();
     let listener = tcp::bind(a.listen).await?;
-    let mount = MountLink::connect(link)
-        .await
-        .with_context(|| format!("connecting to the bridge at {:?}", link.connect))?;
+    let mount = gateway::connect(link).await?;
     if !a.listen.ip().is_loopback() && tls.is_none() {
         eprintln!(
             "warning: the dashboard is served on {} over plain HTTP: anyone on the path sees the telescope's state (--tls-cert/--tls-key for HTTPS)",
