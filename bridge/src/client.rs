@@ -10,7 +10,7 @@ use serde_json::json;
 use torus_control::axis::Axis;
 use torus_protocol::can::SetpointMode;
 use torus_protocol::documents::{Document, DocumentError};
-use torus_protocol::remote::{MountStatusMsg, Payload, RemoteCommand};
+use torus_protocol::remote::{AxisStateMsg, MountStatusMsg, Payload, RemoteCommand};
 
 use crate::LinkOptions as ClientOptions;
 
@@ -347,4 +347,168 @@ pub fn endpoints(v: &[String]) -> Vec<String> {
         .map(|s| s.trim().to_string())
         .filter(|s| !s.is_empty())
         .collect()
+}
+
+/// What `torus client watch` hears: axis states as they come, nodes as they come and go.
+#[derive(Debug, Clone)]
+pub enum WatchEvent {
+    Axis(AxisStateMsg),
+    NodeUp(String),
+    NodeDown(String),
+}
+
+type Subscription =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// A client's view of the axes and the nodes' liveliness (nodes alive when it starts first).
+pub struct Watch {
+    states: Subscription,
+    nodes: Subscription,
+    /// Axis states that did not decode (a newer protocol, or damage on the way).
+    pub undecodable: u64,
+    _session: zenoh::Session,
+}
+
+/// Open a session and watch the mount under `o.prefix`.
+pub async fn watch(o: &ClientOptions) -> anyhow::Result<Watch> {
+    let s = session(o).await?;
+    let p = &o.prefix;
+    let states = s
+        .declare_subscriber(format!("{p}/axis/*/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let nodes = s
+        .liveliness()
+        .declare_subscriber(format!("{p}/node/*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(Watch {
+        states,
+        nodes,
+        undecodable: 0,
+        _session: s,
+    })
+}
+
+impl Watch {
+    /// The next thing heard; `None` once the session is closed.
+    pub async fn next(&mut self) -> Option<WatchEvent> {
+        loop {
+            tokio::select! {
+                n = self.nodes.recv_async() => {
+                    let n = n.ok()?;
+                    let name = n.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                    return Some(match n.kind() {
+                        zenoh::sample::SampleKind::Put => WatchEvent::NodeUp(name),
+                        zenoh::sample::SampleKind::Delete => WatchEvent::NodeDown(name),
+                    });
+                }
+                m = self.states.recv_async() => {
+                    let m = m.ok()?;
+                    match AxisStateMsg::decode(&m.payload().to_bytes()) {
+                        Ok(msg) => return Some(WatchEvent::Axis(msg)),
+                        Err(e) => {
+                            self.undecodable += 1;
+                            tracing::debug!("{}: {e}", m.key_expr());
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Raw payloads by key, for the tools that record and replay the key space: a client session
+/// that publishes bytes and merges subscriptions into one channel.
+pub struct KeySpace {
+    session: zenoh::Session,
+}
+
+/// Payloads from several keys, each tagged with what the caller knows its key by; the
+/// forwarding tasks end with it.
+pub struct Subscriptions<T> {
+    pub payloads: tokio::sync::mpsc::Receiver<(T, Vec<u8>)>,
+    forwarders: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl<T> Drop for Subscriptions<T> {
+    fn drop(&mut self) {
+        for f in &self.forwarders {
+            f.abort();
+        }
+    }
+}
+
+/// A subscription by callback ([`KeySpace::on_each`]), undeclared when dropped.
+pub struct CallbackSubscription {
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl KeySpace {
+    pub async fn open(o: &ClientOptions) -> anyhow::Result<Self> {
+        Ok(Self {
+            session: session(o).await?,
+        })
+    }
+
+    pub async fn put(&self, key: &str, payload: Vec<u8>) -> anyhow::Result<()> {
+        self.session
+            .put(key, payload)
+            .await
+            .map_err(|e| anyhow::anyhow!("publishing {key}: {e}"))
+    }
+
+    /// Subscribe to every `(tag, key)`; what arrives comes out tagged, at most `capacity`
+    /// waiting (a slow reader holds the subscribers back, as Zenoh's own channels would).
+    pub async fn subscribe<T: Copy + Send + 'static>(
+        &self,
+        keys: impl IntoIterator<Item = (T, String)>,
+        capacity: usize,
+    ) -> anyhow::Result<Subscriptions<T>> {
+        let (tx, payloads) = tokio::sync::mpsc::channel(capacity);
+        let mut forwarders = Vec::new();
+        for (tag, key) in keys {
+            let sub = self
+                .session
+                .declare_subscriber(&key)
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+            let tx = tx.clone();
+            forwarders.push(tokio::spawn(async move {
+                while let Ok(sample) = sub.recv_async().await {
+                    let bytes = sample.payload().to_bytes().into_owned();
+                    if tx.send((tag, bytes)).await.is_err() {
+                        return;
+                    }
+                }
+            }));
+        }
+        Ok(Subscriptions {
+            payloads,
+            forwarders,
+        })
+    }
+
+    /// Call `f` on each payload under `key` as Zenoh delivers it, on Zenoh's own thread (for
+    /// latency measurements: no channel in between). It is called until the handle is dropped.
+    pub async fn on_each(
+        &self,
+        key: &str,
+        f: impl Fn(&[u8]) + Send + Sync + 'static,
+    ) -> anyhow::Result<CallbackSubscription> {
+        let sub = self
+            .session
+            .declare_subscriber(key)
+            .callback(move |sample| f(&sample.payload().to_bytes()))
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+        Ok(CallbackSubscription { _sub: sub })
+    }
+
+    pub async fn close(self) {
+        if let Err(e) = self.session.close().await {
+            tracing::debug!("closing the session: {e}");
+        }
+    }
 }

@@ -25,6 +25,7 @@ pub mod access;
 pub mod client;
 mod core;
 pub mod link;
+pub mod sessions;
 mod timing;
 pub use access::{AccessError, RouterAccess};
 pub use core::{BridgeCore, Out, REPLY_TIMEOUT};
@@ -32,6 +33,7 @@ pub use link::{
     ClientTls, CommandLink, LinkError, LinkOptions, MountLink, MountView, client_config,
 };
 
+pub use sessions::Session;
 pub use zenoh;
 
 const AXES: [&str; 2] = ["ascension", "declination"];

@@ -154,34 +154,11 @@ async fn record_zenoh(
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut rec = ZenohRecording::new(McapRecorder::new(std::io::BufWriter::new(file))?);
-    let session = torus_bridge::client::session(o).await?;
-    let mut subs = Vec::new();
-    for topic in ZenohTopic::ALL {
-        let key = topic.key(&o.prefix);
-        let sub = session
-            .declare_subscriber(&key)
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-        subs.push((topic, sub));
-    }
+    let keys = torus_bridge::client::KeySpace::open(o).await?;
+    let mut subs = keys
+        .subscribe(ZenohTopic::ALL.iter().map(|t| (*t, t.key(&o.prefix))), 4096)
+        .await?;
     eprintln!("recording {} into {}", o.prefix, path.display());
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<(ZenohTopic, Vec<u8>)>(4096);
-    let mut forwarders = Vec::new();
-    for (topic, sub) in subs {
-        let tx = tx.clone();
-        forwarders.push(tokio::spawn(async move {
-            while let Ok(sample) = sub.recv_async().await {
-                if tx
-                    .send((topic, sample.payload().to_bytes().into_owned()))
-                    .await
-                    .is_err()
-                {
-                    return;
-                }
-            }
-        }));
-    }
-    drop(tx);
     let deadline = torus_recording::after(duration);
     tokio::pin!(stop);
     tokio::pin!(deadline);
@@ -190,7 +167,7 @@ async fn record_zenoh(
         tokio::select! {
             _ = &mut stop => break Ok(()),
             _ = &mut deadline => break Ok(()),
-            got = rx.recv() => {
+            got = subs.payloads.recv() => {
                 let Some((topic, payload)) = got else { break Ok(()) };
                 if let Err(e) = rec.on_payload(topic, &payload, unix_ns()) {
                     break Err(e.into());
@@ -202,9 +179,7 @@ async fn record_zenoh(
             }
         }
     };
-    for f in forwarders {
-        f.abort();
-    }
+    drop(subs);
     let r = rec.recorder.report().clone();
     live.finish(&format!(
         "recorded: {} messages, {} malformed",
@@ -217,7 +192,7 @@ async fn record_zenoh(
     }
     let (w, mut report) = rec.recorder.finish()?;
     report.bytes = torus_recording::sync_file(w, path)?;
-    let _ = session.close().await;
+    keys.close().await;
     Ok(report)
 }
 

@@ -145,25 +145,21 @@ async fn replay_zenoh(
     speed: f64,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<ReplayReport> {
-    let session = torus_bridge::client::session(o).await?;
+    let keys = torus_bridge::client::KeySpace::open(o).await?;
     let prefix = o.prefix.trim_end_matches('/');
-    let s = &session;
+    let s = &keys;
     let report = replay_telemetry(
         telemetry,
         speed,
         |key, payload| {
             let key = format!("{prefix}/{key}");
             let payload = payload.to_vec();
-            async move {
-                s.put(&key, payload)
-                    .await
-                    .map_err(|e| anyhow::anyhow!("publishing {key}: {e}"))
-            }
+            async move { s.put(&key, payload).await }
         },
         stop,
         &mut LiveLine::stderr(),
     )
     .await;
-    let _ = session.close().await;
+    keys.close().await;
     report
 }

@@ -8,7 +8,8 @@ use torus_protocol::can::SetpointMode;
 use torus_protocol::remote::{AxisStateMsg, Payload};
 
 use super::{ClientOptions, bridge_session, run_bridge};
-use torus_bridge::client::session as client_session;
+use torus_bridge::Session;
+use torus_bridge::client::KeySpace;
 use torus_config::TorusConfig;
 
 /// `torus bench --bridge`: latency from a CAN frame on the in-memory bus to a Zenoh
@@ -141,29 +142,13 @@ async fn bench_session(
     cfg: &TorusConfig,
     ep: &str,
     tls: Option<&std::path::Path>,
-) -> anyhow::Result<torus_bridge::zenoh::Session> {
-    let ep = [ep.to_string()];
-    let Some(dir) = tls else {
-        return bridge_session(cfg, Some(&ep)).await;
-    };
-    let mut zc = torus_bridge::zenoh_config("peer", &ep, &[], None)?;
-    for (k, f) in [
-        ("root_ca_certificate", "ca.pem"),
-        ("listen_certificate", "bridge.pem"),
-        ("listen_private_key", "bridge.key"),
-    ] {
-        let path = dir.join(f).to_string_lossy().into_owned();
-        zc.insert_json5(
-            &format!("transport/link/tls/{k}"),
-            &serde_json::to_string(&path)?,
-        )
-        .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
+) -> anyhow::Result<Session> {
+    match tls {
+        None => bridge_session(cfg, Some(&[ep.to_string()])).await,
+        Some(dir) => torus_bridge::sessions::listening_with_mtls(ep, dir)
+            .await
+            .context("the bridge's TLS session"),
     }
-    zc.insert_json5("transport/link/tls/enable_mtls", "true")
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    torus_bridge::open(zc)
-        .await
-        .context("the bridge's TLS session")
 }
 
 /// `cycles` of the two controllers' frames onto the bus at the control period, as the nodes
@@ -420,21 +405,19 @@ pub async fn bench_subscribers(o: &ClientOptions, n: usize, period: f64) -> anyh
     let mut sessions = Vec::new();
     let mut lists: Vec<Seen> = Vec::new();
     for _ in 0..n.max(1) {
-        let s = client_session(o).await?;
+        let s = KeySpace::open(o).await?;
         let seen: Seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::with_capacity(4096)));
         let mine = seen.clone();
         let sub = s
-            .declare_subscriber(format!("{}/axis/*/state", o.prefix))
-            .callback(move |sample| {
+            .on_each(&format!("{}/axis/*/state", o.prefix), move |payload| {
                 let now = std::time::SystemTime::now();
-                if let Ok(m) = AxisStateMsg::decode(&sample.payload().to_bytes())
+                if let Ok(m) = AxisStateMsg::decode(payload)
                     && let Ok(mut v) = mine.lock()
                 {
                     v.push((m.axis, (m.time_s / period).round() as u32, now));
                 }
             })
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .await?;
         lists.push(seen);
         sessions.push((s, sub));
     }

@@ -5,10 +5,11 @@
 use anyhow::Context;
 use serde_json::json;
 use torus_bridge::Bridge;
-use torus_bridge::zenoh;
+use torus_bridge::client::WatchEvent;
+use torus_bridge::sessions::{BridgeSession, Router, Session, plain_off_loopback};
 use torus_control::rate::{DISPLAY_WINDOW_S, MOUNT_COUNT_DEG, WindowedRate};
 use torus_nodes::bus::CanBus;
-use torus_protocol::remote::{AxisStateMsg, Payload};
+use torus_protocol::remote::AxisStateMsg;
 
 use torus_config::TorusConfig;
 
@@ -16,21 +17,17 @@ use torus_config::TorusConfig;
 pub async fn bridge_session(
     cfg: &TorusConfig,
     listen: Option<&[String]>,
-) -> anyhow::Result<zenoh::Session> {
+) -> anyhow::Result<Session> {
     let b = &cfg.bridge;
     let listen = listen.unwrap_or(&b.listen);
-    let mut zc =
-        torus_bridge::zenoh_config(&b.mode, listen, &b.connect, b.zenoh_config.as_deref())?;
-    // The mount must come up whether or not the observatory network is there: do not wait
-    // for the router, keep retrying in the background (1 s, backing off to 4 s).
-    for (k, v) in [
-        ("connect/timeout_ms", "0"),
-        ("connect/exit_on_failure", "false"),
-    ] {
-        zc.insert_json5(k, v)
-            .map_err(|e| anyhow::anyhow!("{k}: {e}"))?;
-    }
-    torus_bridge::open(zc)
+    let settings = BridgeSession {
+        mode: &b.mode,
+        listen,
+        connect: &b.connect,
+        file: b.zenoh_config.as_deref(),
+    };
+    settings
+        .open()
         .await
         .with_context(|| format!("opening the bridge's Zenoh session (listen {listen:?})"))
 }
@@ -39,7 +36,7 @@ pub async fn bridge_session(
 pub async fn run_bridge<B: CanBus>(
     cfg: &TorusConfig,
     bus: B,
-    session: zenoh::Session,
+    session: Session,
     stop: impl std::future::Future<Output = ()> + Send,
 ) -> anyhow::Result<torus_bridge::BridgeReport> {
     let bridge = Bridge {
@@ -52,53 +49,21 @@ pub async fn run_bridge<B: CanBus>(
 /// `torus router`: a Zenoh router (the zenoh library in router mode) for the observatory
 /// server. `file` carries authentication and access control.
 pub async fn run_router(listen: &[String], file: Option<&std::path::Path>) -> anyhow::Result<()> {
-    let zc = torus_bridge::zenoh_config("router", listen, &[], file)?;
-    let listen: Vec<String> = zc
-        .get_json("listen/endpoints")
-        .ok()
-        .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
-        .map(|v| endpoint_list(&v))
-        .unwrap_or_default();
+    let router = Router::start(listen, file)
+        .await
+        .context("starting the router")?;
+    let listen = &router.listening;
     for e in listen.iter().filter(|e| plain_off_loopback(e)) {
         tracing::warn!(endpoint = %e, "plain TCP off loopback: telemetry, setpoints and commands travel in the clear");
         eprintln!(
             "warning: {e} is plain TCP off loopback: anyone on the path reads and injects traffic (use tls/…, see the README's security section)"
         );
     }
-    let session = torus_bridge::open(zc)
-        .await
-        .context("starting the router")?;
-    tracing::info!(?listen, zid = %session.zid(), "router running");
+    tracing::info!(?listen, zid = %router.id(), "router running");
     eprintln!("Zenoh router listening on {listen:?}; Ctrl-C stops it.");
     torus_nodes::runtime::shutdown_signal().await;
-    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    router.close().await?;
     Ok(())
-}
-
-/// The endpoints of a `listen/endpoints` value: a list, or a map of lists per mode.
-fn endpoint_list(v: &serde_json::Value) -> Vec<String> {
-    match v {
-        serde_json::Value::String(s) => vec![s.clone()],
-        serde_json::Value::Array(a) => a.iter().flat_map(endpoint_list).collect(),
-        serde_json::Value::Object(m) => m.get("router").map(endpoint_list).unwrap_or_default(),
-        _ => vec![],
-    }
-}
-
-/// A TCP endpoint reachable from other machines (anything but 127.0.0.0/8, ::1, localhost).
-pub fn plain_off_loopback(endpoint: &str) -> bool {
-    let Some(addr) = endpoint.strip_prefix("tcp/") else {
-        return false;
-    };
-    let host = addr.split('#').next().unwrap_or(addr);
-    let host = match host.rsplit_once(':') {
-        Some((h, _)) => h.trim_start_matches('[').trim_end_matches(']'),
-        None => host,
-    };
-    match host.parse::<std::net::IpAddr>() {
-        Ok(ip) => !ip.is_loopback(),
-        Err(_) => host != "localhost",
-    }
 }
 
 /// `torus client watch`: live axis state in the terminal (or JSON lines).
@@ -107,18 +72,7 @@ pub async fn client_watch(
     json_lines: bool,
     count: Option<u64>,
 ) -> anyhow::Result<()> {
-    let s = torus_bridge::client::session(o).await?;
-    let p = &o.prefix;
-    let sub = s
-        .declare_subscriber(format!("{p}/axis/*/state"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let nodes = s
-        .liveliness()
-        .declare_subscriber(format!("{p}/node/*"))
-        .history(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut watch = torus_bridge::client::watch(o).await?;
     let mut latest: [Option<AxisStateMsg>; 2] = [None, None];
     // The per-period velocity reads 0 most periods while tracking: people see a windowed rate.
     let mut rates = [(); 2].map(|_| WindowedRate::new(MOUNT_COUNT_DEG, DISPLAY_WINDOW_S));
@@ -128,31 +82,34 @@ pub async fn client_watch(
     let stop = torus_nodes::runtime::shutdown_signal();
     tokio::pin!(stop);
     loop {
-        tokio::select! {
+        let event = tokio::select! {
             _ = &mut stop => break,
-            n = nodes.recv_async() => {
-                let Ok(n) = n else { break };
-                let name = n.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
-                match n.kind() {
-                    zenoh::sample::SampleKind::Put => { alive.insert(name); }
-                    zenoh::sample::SampleKind::Delete => { alive.remove(&name); }
-                }
+            e = watch.next() => e,
+        };
+        match event {
+            None => break,
+            Some(WatchEvent::NodeUp(name)) => {
+                alive.insert(name);
             }
-            m = sub.recv_async() => {
-                let Ok(m) = m else { break };
-                let Ok(msg) = AxisStateMsg::decode(&m.payload().to_bytes()) else { continue };
+            Some(WatchEvent::NodeDown(name)) => {
+                alive.remove(&name);
+            }
+            Some(WatchEvent::Axis(msg)) => {
                 seen += 1;
                 let i = usize::from(msg.axis.min(1));
                 rates[i].push(msg.time_s, f64::from(msg.position_deg));
                 if json_lines {
-                    println!("{}", json!({
-                        "axis": if msg.axis == 0 { "ascension" } else { "declination" },
-                        "time_s": msg.time_s, "mode": msg.mode, "state": msg.state,
-                        "setpoint": msg.setpoint, "position_deg": msg.position_deg,
-                        "velocity_deg_s": msg.velocity_deg_s, "rate_deg_s": rates[i].rate(),
-                        "command_hz": msg.command_hz, "faults": msg.faults,
-                        "fault_words": msg.fault_words(),
-                    }));
+                    println!(
+                        "{}",
+                        json!({
+                            "axis": if msg.axis == 0 { "ascension" } else { "declination" },
+                            "time_s": msg.time_s, "mode": msg.mode, "state": msg.state,
+                            "setpoint": msg.setpoint, "position_deg": msg.position_deg,
+                            "velocity_deg_s": msg.velocity_deg_s, "rate_deg_s": rates[i].rate(),
+                            "command_hz": msg.command_hz, "faults": msg.faults,
+                            "fault_words": msg.fault_words(),
+                        })
+                    );
                 } else {
                     latest[i] = Some(msg);
                     if live.due() {
@@ -164,6 +121,12 @@ pub async fn client_watch(
                 }
             }
         }
+    }
+    if watch.undecodable > 0 {
+        eprintln!(
+            "warning: {} axis states did not decode (a bridge of another protocol version?)",
+            watch.undecodable
+        );
     }
     if !json_lines {
         live.finish(&watch_line(&latest, &rates, alive.len()));
