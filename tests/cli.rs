@@ -109,16 +109,10 @@ fn the_shipped_laws_meet_table_1_on_every_loop_over_the_bus() {
 #[test]
 fn mpc_on_counts_only_misses_just_the_quantisation_bounded_load_steps() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
-    assert!(shipped.contains("\nedge_timing = true"));
-    let cfg = dir.path().join("torus.toml");
-    std::fs::write(
-        &cfg,
-        shipped.replacen("\nedge_timing = true", "\nedge_timing = false", 1),
-    )
-    .expect("write");
+    let mut shipped = torus_testing::shipped();
+    assert!(shipped.simulation.edge_timing);
+    shipped.simulation.edge_timing = false;
+    let cfg = torus_testing::write_config(dir.path(), &shipped);
     let c = cfg.to_str().expect("utf8");
     let v = json(&[
         "--config",
@@ -604,28 +598,15 @@ fn hw_check_probes_a_box_and_names_what_is_missing() {
     std::fs::create_dir_all(root.join("counter0/count0")).expect("counter");
     std::fs::write(root.join("counter0/count0/count"), "1234\n").expect("count");
     std::fs::write(root.join("counter0/count0/function"), "quadrature x4\n").expect("function");
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
-    let p = |x: &str| root.join(x).display().to_string();
-    let cfg = shipped
-        .replacen(
-            "pwm_chip = \"/sys/class/pwm/pwmchip0\"",
-            &format!("pwm_chip = \"{}\"", p("pwmchip0")),
-            1,
-        )
-        .replacen(
-            "gpio_chip = \"/dev/gpiochip0\"",
-            &format!("gpio_chip = \"{}\"", p("gpiochip9")),
-            1,
-        )
-        .replacen(
-            "counter = \"/sys/bus/counter/devices/counter0/count0\"",
-            &format!("counter = \"{}\"", p("counter0/count0")),
-            1,
-        );
-    let cfg_path = root.join("torus.toml");
-    std::fs::write(&cfg_path, cfg).expect("write");
+    let mut cfg = torus_testing::shipped();
+    let ra = cfg
+        .boxes
+        .get_mut("ra")
+        .expect("the shipped config has box ra");
+    ra.pwm_chip = root.join("pwmchip0");
+    ra.gpio_chip = root.join("gpiochip9");
+    ra.counter = root.join("counter0/count0");
+    let cfg_path = torus_testing::write_config(root, &cfg);
     let c = cfg_path.to_str().expect("utf8");
     let (ok, out, _) = torus(&["--config", c, "hw", "check", "--box", "ra", "--json"]);
     assert!(!ok, "a missing GPIO chip fails the check");

@@ -16,9 +16,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{
-    STEPS, bridge_tls_file, campus_pki, campus_router_file, spawn_until, tolerant_config,
-};
+use common::{STEPS, bridge_tls_file, campus_pki, campus_router_file, spawn_until, tolerant};
 
 use serde_json::Value;
 
@@ -125,22 +123,11 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
     // A peer that connects to the router: it comes up without the router and keeps
     // retrying (a Zenoh client would refuse to start without one). Supervision is widened
     // beyond this host's scheduler stalls: the test is about the network.
-    let cfg = tolerant_config()
-        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace("connect = []", "connect = [\"tls/10.77.1.2:7448\"]")
-        .replace(
-            "# zenoh_config = \"config/zenoh/bridge.json5\"",
-            &format!("zenoh_config = {:?}", bridge_file.to_str().expect("utf8")),
-        );
-    assert!(
-        cfg.contains("tls/10.77.1.2:7448")
-            && cfg.contains("bridge.json5")
-            && cfg.contains("listen = []")
-            && cfg.contains("driver_timeout_periods = 50")
-            && cfg.contains("sync_loss_ms = 3000")
-    );
-    let cfg_file = dir.path().join("torus.toml");
-    std::fs::write(&cfg_file, cfg).expect("write");
+    let mut cfg = tolerant();
+    cfg.bridge.listen.clear();
+    cfg.bridge.connect = vec!["tls/10.77.1.2:7448".into()];
+    cfg.bridge.zenoh_config = Some(bridge_file.clone());
+    let cfg_file = torus_testing::write_config(dir.path(), &cfg);
     let sim = in_ns(
         &mount,
         &[

@@ -205,12 +205,13 @@ fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
         ],
     );
     // A cable wrap the mount must keep out of: sky it cannot reach, for the chart to shade.
-    let cfg = dir.path().join("torus.toml");
-    let mut text = std::fs::read_to_string(&cfg).expect("config");
-    text.push_str(
-        "\n[[mount.zones]]\nname = \"cable wrap\"\nra_deg = [60.0, 100.0]\ndec_deg = [-180.0, 180.0]\n",
-    );
-    std::fs::write(&cfg, text).expect("config");
+    torus_testing::edit_config(&dir.path().join("torus.toml"), |c| {
+        c.mount.zones.push(torus_control::mount::AxisZone {
+            name: "cable wrap".into(),
+            ra_deg: [60.0, 100.0],
+            dec_deg: [-180.0, 180.0],
+        })
+    });
     let _sim = spawn_logged(cmd, "Web dashboard listening", &dir.path().join("sim.log"));
     let _driver = chromedriver(driver, dir.path());
     let browser = Browser::open(driver, &dir.path().join("profile"));

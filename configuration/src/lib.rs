@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::build::{DesignReport, LoopBuild, LoopLaws, PidLaw, SfLaw};
@@ -50,6 +50,11 @@ pub enum ConfigError {
         origin: String,
         source: Box<toml::de::Error>,
     },
+    #[error("configuration {origin} does not write as TOML: {source}")]
+    Write {
+        origin: String,
+        source: toml::ser::Error,
+    },
     #[error("configuration {origin}: `{key}` {reason}")]
     Invalid {
         origin: String,
@@ -58,7 +63,7 @@ pub enum ConfigError {
     },
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct TorusConfig {
     pub schema: u32,
@@ -80,7 +85,7 @@ pub struct TorusConfig {
 
 pub use torus_nodes::plan::SyncProducerRole;
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BusConfig {
     pub interface: String,
@@ -92,7 +97,7 @@ pub struct BusConfig {
 }
 
 /// `[mount]`: the working area, park position and slew limits of the telescope layer.
-#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MountConfig {
     pub ra_range_deg: [f64; 2],
@@ -135,7 +140,7 @@ fn default_guide_rate() -> [f64; 2] {
 }
 
 /// `[bridge]`: the Zenoh side of the bridge node.
-#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BridgeSection {
     /// Key prefix of everything the bridge publishes and serves.
@@ -154,7 +159,7 @@ pub struct BridgeSection {
     pub zenoh_config: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// The simulated plant over `bus.plant_link`.
@@ -174,7 +179,7 @@ impl Backend {
 }
 
 /// One Linux box on the mount: which axis it drives and with which devices.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoxConfig {
     pub axis: Axis,
@@ -191,14 +196,14 @@ pub struct BoxConfig {
     pub jog_limit_hz: f64,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LimitsConfig {
     pub ascension: AxisLimits,
     pub declination: AxisLimits,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControlConfig {
     pub period_s: f64,
@@ -206,20 +211,20 @@ pub struct ControlConfig {
     pub discretisation: Discretisation,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct EncoderConfig {
     pub counts_per_rev: f64,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct AxesConfig {
     pub ascension: AxisConfig,
     pub declination: AxisConfig,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct AxisConfig {
     pub model: AxisModel,
@@ -227,7 +232,7 @@ pub struct AxisConfig {
     pub position: LoopConfig,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LoopConfig {
     pub controller: ControllerKind,
@@ -236,7 +241,7 @@ pub struct LoopConfig {
     pub mpc: torus_control::mpc::MpcTuning,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AntiWindupKind {
     None,
@@ -244,7 +249,7 @@ pub enum AntiWindupKind {
     Conditional,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidConfig {
     pub kp: f64,
@@ -260,7 +265,7 @@ pub struct PidConfig {
     pub setpoint_weight: Option<f64>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SfConfig {
     pub k1: Vec<f64>,
@@ -268,7 +273,7 @@ pub struct SfConfig {
     pub observer_speed: f64,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulationConfig {
     pub substeps: usize,
@@ -285,7 +290,7 @@ pub struct SimulationConfig {
     pub pointing_errors: torus_control::pointing::PointingTerms,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioConfig {
     pub velocity_duration_s: f64,
@@ -329,6 +334,16 @@ impl TorusConfig {
         cfg.validate()?;
         Ok(cfg)
     }
+
+    /// The configuration as a file, which [`Self::parse`] reads back to an equal one: tests
+    /// and tools change typed fields and write this, rather than editing TOML text.
+    pub fn to_toml(&self) -> Result<String, ConfigError> {
+        toml::to_string(self).map_err(|source| ConfigError::Write {
+            origin: self.origin.clone(),
+            source,
+        })
+    }
+
     pub fn axis(&self, axis: Axis) -> &AxisConfig {
         match axis {
             Axis::Ascension => &self.axis.ascension,
@@ -359,3 +374,24 @@ impl AxisConfig {
 
 mod building;
 mod validate;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_configuration_writes_as_a_file_that_reads_back_the_same() {
+        let cfg = TorusConfig::parse(include_str!("../../config/torus.toml"), "torus.toml")
+            .expect("the shipped configuration");
+        let text = cfg.to_toml().expect("writes");
+        let again = TorusConfig::parse(&text, "written").expect("reads back");
+        assert_eq!(again.to_toml().expect("writes"), text);
+        assert_eq!(format!("{:?}", again.bus), format!("{:?}", cfg.bus));
+        assert_eq!(format!("{:?}", again.mount), format!("{:?}", cfg.mount));
+        assert_eq!(format!("{:?}", again.axis), format!("{:?}", cfg.axis));
+        assert_eq!(
+            format!("{:?}", again.simulation),
+            format!("{:?}", cfg.simulation)
+        );
+    }
+}

@@ -33,7 +33,7 @@ use crate::runtime::{self, Effects, NoHardware, NodeCore, NodeTime, RuntimeStats
 use crate::timing::TimingReport;
 
 /// What setpoints an axis accepts (`[limits.<axis>]`).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct AxisLimits {
     pub max_velocity_deg_s: f64,

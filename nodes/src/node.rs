@@ -9,7 +9,7 @@ use crate::clock::NodeClock;
 use crate::timer::Timers;
 
 /// Timing and supervision parameters (`[bus]` in `config/torus.toml`).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Timing {
     /// Control period (s), the SYNC interval in real-time mode.

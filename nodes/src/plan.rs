@@ -37,7 +37,7 @@ pub struct AxisPlan {
 }
 
 /// Who sends SYNC.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SyncProducerRole {
     /// Its own process: `torus node sync`.

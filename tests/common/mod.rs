@@ -1,65 +1,15 @@
 //! Scaffolding shared by the tests that run `torus` processes on a network.
 #![allow(dead_code)] // each test binary uses its own part of this
 
-use std::io::{BufRead, BufReader, Write};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 
-/// A child process killed (and reaped) when dropped, so a failing test leaves nothing behind.
-pub struct KillOnDrop(pub Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Start `cmd` and return once its stderr prints a line containing `marker` (then keep
-/// draining stderr so the process never blocks on it).
-pub fn spawn_until(mut cmd: Command, marker: &str) -> KillOnDrop {
-    let mut child = cmd
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn torus");
-    let stderr = child.stderr.take().expect("stderr");
-    let mut lines = BufReader::new(stderr).lines();
-    loop {
-        match lines.next() {
-            Some(Ok(l)) if l.contains(marker) => break,
-            Some(Ok(_)) => {}
-            other => panic!("process ended before printing {marker:?}: {other:?}"),
-        }
-    }
-    std::thread::spawn(move || for _ in lines {});
-    KillOnDrop(child)
-}
-
-/// The shipped configuration with supervision windows wider than this host's scheduler
-/// stalls (up to ~130 ms seen in CI): these tests are about the network, and a stall must not
-/// fault an axis under them (the 3-period supervision rightly would).
-pub fn tolerant_config() -> String {
-    let shipped =
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-            .expect("config");
-    let cfg = shipped
-        .replace("watchdog_periods = 3", "watchdog_periods = 50")
-        .replace(
-            "encoder_timeout_periods = 3",
-            "encoder_timeout_periods = 50",
-        )
-        .replace("driver_timeout_periods = 3", "driver_timeout_periods = 50")
-        .replace("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000")
-        .replace("sync_loss_ms = 200", "sync_loss_ms = 3000");
-    assert!(cfg.contains("driver_timeout_periods = 50") && cfg.contains("sync_loss_ms = 3000"));
-    cfg
-}
+#[allow(unused_imports)] // as the rest: each test binary uses its own part
+pub use torus_testing::{KillOnDrop, TorusConfig, spawn_logged, spawn_until, tolerant};
 
 /// `torus --config DIR/torus.toml sim ARGS` from the package root, on the
-/// [`tolerant_config`] (written into `dir`), not yet started.
+/// [`tolerant`] configuration (written into `dir`), not yet started.
 pub fn sim_command(dir: &std::path::Path, args: &[&str]) -> Command {
-    let cfg = dir.join("torus.toml");
-    std::fs::write(&cfg, tolerant_config()).expect("write config");
+    let cfg = torus_testing::write_config(dir, &tolerant());
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
     cmd.args(["--config", cfg.to_str().expect("utf8"), "sim"])
         .args(args)
@@ -86,35 +36,6 @@ pub fn json(args: &[&str]) -> serde_json::Value {
     let (ok, out, err) = torus(args);
     assert!(ok, "torus {args:?} failed: {err}");
     serde_json::from_str(&out).unwrap_or_else(|e| panic!("torus {args:?}: bad JSON ({e}): {out}"))
-}
-
-/// As `spawn_until`, keeping what the process prints in `log`.
-pub fn spawn_logged(mut cmd: Command, marker: &str, log: &std::path::Path) -> KillOnDrop {
-    let mut child = cmd
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn torus");
-    let stderr = child.stderr.take().expect("stderr");
-    let mut file = std::fs::File::create(log).expect("log");
-    let mut lines = std::io::BufReader::new(stderr).lines();
-    loop {
-        match lines.next() {
-            Some(Ok(l)) => {
-                let _ = writeln!(file, "{l}");
-                if l.contains(marker) {
-                    break;
-                }
-            }
-            other => panic!("process ended before printing {marker:?}: {other:?}"),
-        }
-    }
-    std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            let _ = writeln!(file, "{l}");
-        }
-    });
-    KillOnDrop(child)
 }
 
 /// The campus deployment on loopback: `torus router` on plain TCP `port` (its loopback door
@@ -262,25 +183,12 @@ pub fn sim_connecting(
     bridge_file: &std::path::Path,
     args: &[&str],
 ) -> Command {
-    let bridge_auth = bridge_file;
-    let shipped = tolerant_config();
-    let cfg = shipped
-        .replace(
-            "mode = \"peer\"                 # \"peer\"",
-            "mode = \"client\"               # \"peer\"",
-        )
-        .replace("listen = [\"tcp/127.0.0.1:7447\"]", "listen = []")
-        .replace("connect = []", &format!("connect = [{endpoint:?}]"))
-        .replace(
-            "# zenoh_config = \"config/zenoh/bridge.json5\"",
-            &format!("zenoh_config = {:?}", bridge_auth.to_str().expect("utf8")),
-        );
-    assert!(
-        cfg.contains(endpoint) && cfg.contains("listen = []") && cfg.contains("mode = \"client\""),
-        "config edits"
-    );
-    let cfg_file = dir.join("torus.toml");
-    std::fs::write(&cfg_file, &cfg).expect("write");
+    let mut cfg = tolerant();
+    cfg.bridge.mode = "client".into();
+    cfg.bridge.listen.clear();
+    cfg.bridge.connect = vec![endpoint.to_string()];
+    cfg.bridge.zenoh_config = Some(bridge_file.to_path_buf());
+    let cfg_file = torus_testing::write_config(dir, &cfg);
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
     cmd.args(["--config", cfg_file.to_str().expect("utf8"), "sim"])
         .args(args)

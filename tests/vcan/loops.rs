@@ -163,10 +163,9 @@ async fn position_steps_over_vcan_match_the_in_process_simulation() {
 async fn sync_can_be_a_role_of_the_ascension_controller() {
     let iface = iface();
     let mut stack = Stack::new(&iface, 47_818);
-    stack.rewrite_config(&[(
-        "sync_producer = \"node\"",
-        "sync_producer = \"ascension-controller\"",
-    )]);
+    stack.configure(|c| {
+        c.bus.sync_producer = torus_nodes::plan::SyncProducerRole::AscensionController;
+    });
     let refused = Command::new(env!("CARGO_BIN_EXE_torus"))
         .args([
             "--config",

@@ -99,22 +99,15 @@ impl Stack {
 
     fn configured(iface: &str, port: u16, law: Option<ControllerKind>) -> Self {
         let dir = tempfile::tempdir().expect("tempdir");
-        let shipped =
-            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/torus.toml"))
-                .expect("config");
-        let mut cfg = shipped.replace(
-            "plant_link = \"127.0.0.1:47800\"",
-            &format!("plant_link = \"127.0.0.1:{port}\""),
-        );
+        let mut cfg = torus_testing::shipped();
+        cfg.bus.plant_link = format!("127.0.0.1:{port}");
         if let Some(law) = law {
-            let name = format!("controller = \"{}\"", law.name());
-            cfg = cfg
-                .replace("controller = \"pid\"", &name)
-                .replace("controller = \"mpc\"", &name);
+            for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
+                axis.velocity.controller = law;
+                axis.position.controller = law;
+            }
         }
-        assert_ne!(cfg, shipped, "plant_link line not found in config");
-        let config = dir.path().join("torus.toml");
-        std::fs::write(&config, cfg).expect("write config");
+        let config = torus_testing::write_config(dir.path(), &cfg);
         Self {
             dir,
             config,
@@ -124,14 +117,9 @@ impl Stack {
         }
     }
 
-    /// Change lines of this stack's config file (`from` → `to`, each `from` must be there).
-    fn rewrite_config(&self, changes: &[(&str, &str)]) {
-        let mut text = std::fs::read_to_string(&self.config).expect("config");
-        for (from, to) in changes {
-            assert!(text.contains(from), "config line {from:?} not found");
-            text = text.replace(from, to);
-        }
-        std::fs::write(&self.config, text).expect("config");
+    /// Change this stack's configuration (typed) before its processes start.
+    fn configure(&self, change: impl FnOnce(&mut torus_testing::TorusConfig)) {
+        torus_testing::edit_config(&self.config, change);
     }
 
     fn spawn(&mut self, name: &str, args: &[&str]) {

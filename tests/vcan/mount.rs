@@ -23,17 +23,11 @@ async fn mount_node_over_vcan_slews_tracks_and_refuses() {
         .to_vec();
     // Slews three times as brisk as the shipped ones (within the axes' 20 °/s): what is tested
     // is the layer among the processes, and every simulated second costs the VM four.
-    stack.rewrite_config(&[
-        (
-            "# epoch = \"2026-12-12T05:00:00Z\"",
-            "epoch = \"2026-12-12T03:00:00Z\"",
-        ),
-        ("slew_velocity_deg_s = 4.0", "slew_velocity_deg_s = 12.0"),
-        (
-            "slew_acceleration_deg_s2 = 2.0",
-            "slew_acceleration_deg_s2 = 6.0",
-        ),
-    ]);
+    stack.configure(|c| {
+        c.mount.epoch = Some("2026-12-12T03:00:00Z".into());
+        c.mount.slew_velocity_deg_s = 12.0;
+        c.mount.slew_acceleration_deg_s2 = 6.0;
+    });
     let mut tool = tool(&iface);
     // The mount process first: starting a process in the VM (a large binary over 9p) can
     // stall the others long enough to fault a running axis' supervision.

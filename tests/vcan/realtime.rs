@@ -34,16 +34,7 @@ async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
         // DriverLost on both axes): in the VM what is tested is that the nodes run on beside
         // the hogs, not the mount's timing, so supervision is relaxed there as in the
         // start-up test.
-        stack.rewrite_config(&[
-            ("watchdog_periods = 3", "watchdog_periods = 20"),
-            (
-                "encoder_timeout_periods = 3",
-                "encoder_timeout_periods = 20",
-            ),
-            ("driver_timeout_periods = 3", "driver_timeout_periods = 20"),
-            ("sync_loss_ms = 200", "sync_loss_ms = 3000"),
-            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000"),
-        ]);
+        stack.configure(|c| torus_testing::widen_supervision(c, 20, 3000));
     }
     let mut tool = tool(&iface);
     stack.start_in_real_time(&mut tool).await;
@@ -95,10 +86,10 @@ async fn node_processes_started_one_by_one_in_any_order_come_up_enabled() {
     let iface = iface();
     let mut stack = Stack::with_law(&iface, 47_830, ControllerKind::Pid);
     if slow_host() {
-        stack.rewrite_config(&[
-            ("sync_loss_ms = 200", "sync_loss_ms = 3000"),
-            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 3000"),
-        ]);
+        stack.configure(|c| {
+            c.bus.timing.sync_loss_ms = 3000;
+            c.bus.timing.heartbeat_timeout_ms = 3000;
+        });
     }
     let mut tool = tool(&iface);
     let truth = stack.truth_file();

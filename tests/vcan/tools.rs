@@ -18,8 +18,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
     // out (tests/bridge.rs covers it). This test is about CAN against memory.
     let dir = tempfile::tempdir().expect("tempdir");
-    let config = dir.path().join("torus.toml");
-    std::fs::write(&config, common::tolerant_config()).expect("write config");
+    let config = torus_testing::write_config(dir.path(), &common::tolerant());
     let run = |extra: &[&str]| {
         let out = Command::new(torus)
             .arg("--config")
@@ -74,8 +73,7 @@ async fn a_can_recording_reads_back_and_replays_onto_a_quiet_bus() {
     let iface = iface();
     let torus = env!("CARGO_BIN_EXE_torus");
     let dir = tempfile::tempdir().expect("tempdir");
-    let config = dir.path().join("torus.toml");
-    std::fs::write(&config, common::tolerant_config()).expect("write config");
+    let config = torus_testing::write_config(dir.path(), &common::tolerant());
     let file = dir.path().join("bus.mcap");
     let mut recorder = Command::new(torus)
         .arg("--config")
