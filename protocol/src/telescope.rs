@@ -72,6 +72,9 @@ impl Horizontal {
     }
 }
 
+/// The longest guide pulse a mount takes, ms.
+pub const MAX_GUIDE_MS: u32 = 60_000;
+
 /// Tracking rates, ″/s (right ascension in ″ of RA per second of time); the same as the
 /// astronomy's own (`torus_control::astro::rates`, which the mount node's tests compare).
 pub mod rate {
@@ -269,11 +272,11 @@ impl TelescopeCommand {
                 }
             }
             TelescopeCommand::Guide { duration_ms, .. } => {
-                if (1..=60_000).contains(&duration_ms) {
+                if (1..=MAX_GUIDE_MS).contains(&duration_ms) {
                     Ok(())
                 } else {
                     Err(format!(
-                        "guide duration {duration_ms} ms is outside 1..=60000"
+                        "guide duration {duration_ms} ms is outside 1..={MAX_GUIDE_MS}"
                     ))
                 }
             }

@@ -320,7 +320,7 @@ impl NodeCore for MountCore {
                 node, position_deg, ..
             } => {
                 if let Some(k) = self.axis_of(node) {
-                    self.c.measured[k] = Some(f64::from(position_deg));
+                    self.c.on_axis_position(k, f64::from(position_deg));
                 }
                 false
             }

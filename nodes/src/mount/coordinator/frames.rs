@@ -12,7 +12,7 @@ impl MountCoordinator {
                 Some(PierSide::West) => PierSideCode::West,
                 None => PierSideCode::Unknown,
             },
-            track: self.track,
+            track: self.sky.mode(),
             refusal: self.refusal,
             time_to_target_s: self.time_to_target_s as f32,
             following_error_arcsec: self.following_error_arcsec as f32,

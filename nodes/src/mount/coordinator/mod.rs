@@ -11,6 +11,12 @@
 //!   a target that leaves the working area (sets, or would need the counterweight up) stops
 //!   tracking with `TargetLost`.
 //! * Every refused command leaves its code and reason in `refusal` / `reason`.
+//!
+//! Its parts, each in its own file: the target and its rates (`target.rs`, [`SkyTarget`]),
+//! where the axes are (`reckoning.rs`), guide pulses (`guiding.rs`), manual motion
+//! (`manual.rs`), slews, park and home (`motion.rs`), the cycle's setpoints (`planner.rs`),
+//! the settings (`settings.rs`) and what it says on the bus (`frames.rs`); the commands and
+//! the pointing model here.
 
 use torus_control::astro::{self, Site, Star, Utc};
 use torus_control::mount::{
@@ -33,9 +39,13 @@ mod guiding;
 mod manual;
 mod motion;
 mod planner;
+mod reckoning;
 mod settings;
+mod target;
 use guiding::Guiding;
 use manual::ManualMotion;
+use reckoning::AxisReckoning;
+use target::{SkyTarget, Target};
 
 /// Where the tube points, as the mount reckons it ([`MountCoordinator::pointing_at`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,8 +93,7 @@ pub struct MountSetup {
 pub const MOVE_RATE_MIN_DEG_S: f64 = rate::SIDEREAL / 2.0 / 3600.0;
 /// The default guide rate on both axes: half sidereal (PHD2's and most mounts' default).
 pub const GUIDE_RATE_DEFAULT: f64 = 0.5 * rate::SIDEREAL;
-/// The longest guide pulse accepted, ms.
-pub const MAX_GUIDE_MS: u32 = 60_000;
+pub use torus_protocol::telescope::MAX_GUIDE_MS;
 /// Manual motion looks this far ahead of the axis (beyond its stopping distance) for the edge
 /// of the working area, s.
 const MOVE_LOOKAHEAD_S: f64 = 0.5;
@@ -96,23 +105,11 @@ const SLEW_KP: f64 = 2.0;
 /// waiting after `SETTLE_MAX_S`.
 const SETTLE_TOL_DEG: f64 = 0.003;
 const SETTLE_MAX_S: f64 = 8.0;
-/// Time constant of the encoder residual that what the mount reports is smoothed by, s.
-const RESIDUAL_TAU_S: f64 = 1.0;
 /// A sync farther than this from where the mount points is a wrong plate solve (or a wrong
 /// time or site), not a pointing error.
 const MAX_SYNC_DEG: f64 = 5.0;
 /// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
 const SETTLE_CYCLES: u32 = 100;
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Target {
-    /// A catalogue place, drifting at (rate − sidereal) for non-sidereal rates.
-    Place { star: Star, since: f64 },
-    /// Wherever the mount pointed when tracking started (HA, Dec at `since`).
-    Here { ha: f64, dec: f64, since: f64 },
-    /// A fixed hour angle and declination (an alt/az slew): not tracked.
-    Fixed { ha: f64, dec: f64 },
-}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum After {
@@ -160,13 +157,8 @@ pub struct MountCoordinator {
     setup: MountSetup,
     reference: Option<Utc>,
     activity: Activity,
-    target: Option<Target>,
-    track: TrackMode,
-    ra_rate: f64,
-    dec_rate: f64,
-    /// Track custom's own rates (″/s), and the rate offsets on top of any tracking rate.
-    custom: (f64, f64),
-    offsets: [f64; 2],
+    /// The target and the rates it moves at.
+    sky: SkyTarget,
     /// Seconds a client added to the clock.
     utc_offset_s: f64,
     settings_changed: bool,
@@ -175,10 +167,8 @@ pub struct MountCoordinator {
     answer_side: Option<PierSide>,
     pub refusal: RefusalCode,
     pub reason: String,
-    /// Observed (HA, Dec) of the target at whole seconds, for interpolation.
-    cache: [Option<(i64, (f64, f64))>; 2],
-    /// Loop positions from the controllers' telemetry.
-    pub measured: [Option<f64>; 2],
+    /// Where the axes are, from the controllers' telemetry.
+    axes: AxisReckoning,
     pub axis_state: [Option<AxisState>; 2],
     pub drive_state: [Option<DriveState>; 2],
     pub following_error_arcsec: f64,
@@ -187,11 +177,6 @@ pub struct MountCoordinator {
     settled_cycles: u32,
     /// Tracking was switched on where the mount cannot track: the next GOTO tracks.
     track_armed: bool,
-    /// The position reference of the last cycle (loop positions), the encoders' smoothed
-    /// residual against it, and when it was taken ([`Self::estimate`]).
-    axis_reference: Option<[f64; 2]>,
-    residual: [f64; 2],
-    estimate_t: f64,
     park_hold: bool,
     /// Set when the pointing model changed (the shell persists it).
     pointing_changed: bool,
@@ -202,20 +187,6 @@ pub struct MountCoordinator {
     park: AxisAngles,
     last_t: Option<f64>,
     pub report: MountReport,
-}
-
-/// A place tracked at `ra_rate` (″/s of RA; sidereal = no drift) and `dec_rate` (″/s) moves
-/// against the stars; where it is `dt` seconds on.
-fn drift(star: &Star, ra_rate: f64, dec_rate: f64, dt: f64) -> Star {
-    Star {
-        ra_h: (star.ra_h + (rate::SIDEREAL - ra_rate) * dt / 15.0 / 3600.0).rem_euclid(24.0),
-        dec_deg: (star.dec_deg + dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
-        ..*star
-    }
-}
-
-fn mode_rate(mode: TrackMode, custom: f64) -> f64 {
-    mode.ra_rate_arcsec_s().unwrap_or(custom)
 }
 
 impl MountCoordinator {
@@ -236,20 +207,14 @@ impl MountCoordinator {
             setup,
             reference: None,
             activity,
-            target: None,
-            track: TrackMode::Sidereal,
-            ra_rate: rate::SIDEREAL,
-            dec_rate: 0.0,
-            custom: (rate::SIDEREAL, 0.0),
-            offsets: [0.0; 2],
+            sky: SkyTarget::default(),
             utc_offset_s,
             settings_changed: false,
             answer_side: None,
             side: None,
             refusal: RefusalCode::None,
             reason: String::new(),
-            cache: [None; 2],
-            measured: [None; 2],
+            axes: AxisReckoning::default(),
             axis_state: [None; 2],
             drive_state: [None; 2],
             following_error_arcsec: 0.0,
@@ -257,9 +222,6 @@ impl MountCoordinator {
             last_hold_sent: f64::NEG_INFINITY,
             settled_cycles: 0,
             track_armed: false,
-            axis_reference: None,
-            residual: [0.0; 2],
-            estimate_t: 0.0,
             park_hold: false,
             pointing_changed: false,
             guiding: Guiding::default(),
@@ -320,12 +282,13 @@ impl MountCoordinator {
         self.side
     }
 
+    /// A controller's telemetry: axis `k` (0 RA, 1 Dec) is at loop position `deg`.
+    pub fn on_axis_position(&mut self, k: usize, deg: f64) {
+        self.axes.on_position(k, deg);
+    }
+
     fn measured_axes(&self) -> Option<AxisAngles> {
-        Some(
-            self.setup
-                .frame
-                .axes([self.measured[0]?, self.measured[1]?]),
-        )
+        Some(self.setup.frame.axes(self.axes.both()?))
     }
 
     /// Where the axes must go for the tube to point where the ideal pose `ideal` would.
@@ -410,13 +373,13 @@ impl MountCoordinator {
                     "synced: pointing model refitted"
                 );
                 self.pointing_changed = true;
-                self.cache = [None; 2];
+                self.sky.forget_places();
                 // A sync moves nothing (ASCOM, INDI and LX200 all mean that): the tube points
                 // at the synced place now, so tracking goes on from it rather than re-aiming at
                 // the old target through the new model. A client re-slews to centre a target.
                 let moving = self.moves.engaged();
                 if self.activity == Activity::Tracking && !moving {
-                    self.target = Some(Target::Place { star, since: t });
+                    self.sky.set(Some(Target::Place { star, since: t }));
                     self.guiding.anchored(t);
                 }
                 Ok(())
@@ -442,56 +405,18 @@ impl MountCoordinator {
                     "the {name} drive is not enabled: enable the axes first"
                 ));
             }
-            if self.measured[i].is_none() {
+            if self.axes.measured()[i].is_none() {
                 return Err(format!("no telemetry from the {name} controller yet"));
             }
         }
         Ok(())
     }
 
-    /// Observed (HA deg, Dec deg) of a catalogue place at `t`, interpolated between whole
-    /// seconds (HA moves 15″/s; the curvature over a second is far below a milliarcsecond).
-    fn place_hadec(&mut self, star: &Star, since: f64, t: f64) -> Result<(f64, f64), String> {
-        let k = t.floor() as i64;
-        let mut at = |slot: usize, sec: i64| -> Result<(f64, f64), String> {
-            if let Some((s, v)) = self.cache[slot]
-                && s == sec
-            {
-                return Ok(v);
-            }
-            let utc = self.utc_at(sec as f64).ok_or("no time reference yet")?;
-            // Non-sidereal rates: the place drifts against the stars.
-            let drifted = drift(star, self.ra_rate, self.dec_rate, sec as f64 - since);
-            let v = astro::observed_hadec(&self.setup.site, utc, &drifted)
-                .map_err(|e| e.to_string())?;
-            self.cache[slot] = Some((sec, v));
-            Ok(v)
-        };
-        // Slots alternate by parity so consecutive seconds reuse each other's value.
-        let a = at((k.rem_euclid(2)) as usize, k)?;
-        let b = at(((k + 1).rem_euclid(2)) as usize, k + 1)?;
-        let f = t - k as f64;
-        let dha = torus_control::kinematics::wrap180(b.0 - a.0);
-        Ok((
-            torus_control::kinematics::wrap180(a.0 + f * dha),
-            a.1 + f * (b.1 - a.1),
-        ))
-    }
-
     /// The target's observed (HA, Dec) at `t`, moved by guiding.
     fn target_hadec(&mut self, t: f64) -> Result<(f64, f64), String> {
-        let (ha, dec) = match self.target {
-            Some(Target::Place { star, since }) => self.place_hadec(&star, since, t)?,
-            Some(Target::Here { ha, dec, since }) => {
-                let dt = t - since;
-                (
-                    torus_control::kinematics::wrap180(ha + self.ra_rate * dt / 3600.0),
-                    (dec + self.dec_rate * dt / 3600.0).clamp(-90.0, 90.0),
-                )
-            }
-            Some(Target::Fixed { ha, dec }) => (ha, dec),
-            None => return Err("no target".into()),
-        };
+        let (reference, offset_s) = (self.reference, self.utc_offset_s);
+        let utc_at = move |s: f64| reference.map(|r| r.plus_seconds(s + offset_s));
+        let (ha, dec) = self.sky.hadec(t, &self.setup.site, utc_at)?;
         // Guiding east moves the pointing to larger RA, i.e. smaller hour angle.
         let g = self.guiding.offset(t);
         Ok((
@@ -594,7 +519,7 @@ impl MountCoordinator {
                     return self.refuse_parked();
                 }
                 self.slew_to_pose(t, self.park_axes(), "home", After::Stop)?;
-                self.target = None;
+                self.sky.set(None);
             }
             TelescopeCommand::SetPark => self.set_park()?,
             TelescopeCommand::Set { key, value } => self.set(t, key, value)?,
@@ -613,10 +538,9 @@ impl MountCoordinator {
             TelescopeCommand::Goto(p) => {
                 let star = Star::at(p.ra_h, p.dec_deg);
                 self.may_point_at(&star)?;
-                let previous = (self.target, self.guiding, self.moves);
+                let previous = (self.sky.get(), self.guiding, self.moves);
                 self.clear_motion();
-                self.target = Some(Target::Place { star, since: t });
-                self.cache = [None; 2];
+                self.sky.set(Some(Target::Place { star, since: t }));
                 match self.plan_to_target(t, None) {
                     Ok((slew, side)) => {
                         self.side = Some(side);
@@ -630,8 +554,9 @@ impl MountCoordinator {
                         );
                     }
                     Err((code, reason)) => {
-                        (self.target, self.guiding, self.moves) = previous;
-                        self.cache = [None; 2];
+                        let target;
+                        (target, self.guiding, self.moves) = previous;
+                        self.sky.set(target);
                         return self.refuse(code, reason);
                     }
                 }
@@ -647,10 +572,8 @@ impl MountCoordinator {
                         "tracking rates must be finite".into(),
                     );
                 }
-                self.reanchor(t);
-                self.track = mode;
-                self.custom = (ra_rate, dec_rate);
-                self.apply_rates();
+                self.reanchor_here(t);
+                self.sky.set_mode(t, mode, (ra_rate, dec_rate));
                 match (mode, self.activity) {
                     (_, Activity::Parked) => {}
                     (TrackMode::Off, Activity::Tracking) => self.stop_here(),
@@ -681,7 +604,7 @@ impl MountCoordinator {
                             self.track_armed = true;
                         } else {
                             self.clear_motion();
-                            self.target = Some(Target::Here { ha, dec, since: t });
+                            self.sky.set(Some(Target::Here { ha, dec, since: t }));
                             self.side = Some(side);
                             self.activity = Activity::Tracking;
                         }
@@ -694,44 +617,14 @@ impl MountCoordinator {
         Ok(())
     }
 
-    /// Re-anchor a moving target at `t` before its rates change, so it goes on from where it
-    /// is now.
-    fn reanchor(&mut self, t: f64) {
-        if let Some(Target::Place { star, since }) = self.target {
-            let drifted = drift(&star, self.ra_rate, self.dec_rate, t - since);
-            self.target = Some(Target::Place {
-                star: drifted,
-                since: t,
-            });
-        }
-        if let (Some(Target::Here { .. }), Ok(hd)) = (self.target, self.target_hadec(t)) {
-            self.target = Some(Target::Here {
-                ha: hd.0,
-                dec: hd.1,
-                since: t,
-            });
+    /// Re-anchor a target tracked from where the mount pointed at `t` (guiding included)
+    /// before its rates change, so it goes on from where it is now; the sky target re-anchors
+    /// a catalogue place itself.
+    fn reanchor_here(&mut self, t: f64) {
+        if let (Some(Target::Here { .. }), Ok((ha, dec))) = (self.sky.get(), self.target_hadec(t)) {
+            self.sky.set(Some(Target::Here { ha, dec, since: t }));
             self.guiding.anchored(t);
         }
-        self.cache = [None; 2];
-    }
-
-    /// The rates the target moves at: the tracking mode's (or the custom ones) with the rate
-    /// offsets on top (a positive RA offset moves the target to larger RA).
-    fn apply_rates(&mut self) {
-        let on = self.track != TrackMode::Off;
-        let custom_dec = if self.track == TrackMode::Custom {
-            self.custom.1
-        } else {
-            0.0
-        };
-        let (ra_off, dec_off) = if on {
-            (self.offsets[0], self.offsets[1])
-        } else {
-            (0.0, 0.0)
-        };
-        self.ra_rate = mode_rate(self.track, self.custom.0) - ra_off;
-        self.dec_rate = custom_dec + dec_off;
-        self.cache = [None; 2];
     }
 
     /// The pier side the last command leads to: a destination query's answer, else the side
@@ -750,10 +643,7 @@ impl MountCoordinator {
     /// Abort whatever moves and hold the axes where they are.
     pub fn stop_here(&mut self) {
         self.track_armed = false;
-        let hold = match (self.measured[0], self.measured[1]) {
-            (Some(a), Some(b)) => [a, b],
-            _ => [0.0, 0.0],
-        };
+        let hold = self.axes.both().unwrap_or([0.0, 0.0]);
         self.activity = Activity::Stopped { hold };
         self.clear_motion();
         self.last_hold_sent = f64::NEG_INFINITY;
@@ -766,11 +656,11 @@ impl MountCoordinator {
     pub fn is_tracking(&self) -> bool {
         match self.activity {
             Activity::Tracking => true,
-            Activity::Stopped { .. } => self.track_armed && self.track != TrackMode::Off,
+            Activity::Stopped { .. } => self.track_armed && self.sky.mode() != TrackMode::Off,
             Activity::Slewing { flip: true, .. } => true,
             Activity::Slewing {
                 then: After::Track, ..
-            } => self.track != TrackMode::Off,
+            } => self.sky.mode() != TrackMode::Off,
             _ => false,
         }
     }
@@ -788,14 +678,7 @@ impl MountCoordinator {
     /// pointing model, as an ICRS place and as observed altitude/azimuth. `None` before the
     /// mount has telemetry of both axes and a time reference.
     pub fn pointing_at(&self, t: f64) -> Option<Pointing> {
-        let raw = self.measured_axes()?;
-        let mount = match self.axis_reference {
-            Some(r) => self
-                .setup
-                .frame
-                .axes([r[0] + self.residual[0], r[1] + self.residual[1]]),
-            None => raw,
-        };
+        let mount = self.setup.frame.axes(self.axes.estimate()?);
         let utc = self.utc_at(t)?;
         let (ha, dec, _) = self.sky_of(mount).to_hadec();
         let (ra_h, dec_deg) = astro::icrs_of_observed(&self.setup.site, utc, ha, dec).ok()?;
@@ -811,12 +694,6 @@ impl MountCoordinator {
 
     /// The target's ICRS place now (for the target frame), if it is a catalogue place.
     pub fn target_place(&self, t: f64) -> Option<(f64, f64)> {
-        match self.target {
-            Some(Target::Place { star, since }) => {
-                let d = drift(&star, self.ra_rate, self.dec_rate, t - since);
-                Some((d.ra_h, d.dec_deg))
-            }
-            _ => None,
-        }
+        self.sky.place(t)
     }
 }

@@ -146,9 +146,9 @@ impl MountCoordinator {
             return self.refuse(RefusalCode::NotReady, e);
         }
         let (ha, dec) = self.setup.area.hadec_of_altaz(alt, az);
-        let previous = (self.target, self.guiding, self.moves);
+        let previous = (self.sky.get(), self.guiding, self.moves);
         self.clear_motion();
-        self.target = Some(Target::Fixed { ha, dec });
+        self.sky.set(Some(Target::Fixed { ha, dec }));
         match self.plan_to_target(t, None) {
             Ok((slew, side)) => {
                 self.side = Some(side);
@@ -157,7 +157,9 @@ impl MountCoordinator {
                 Ok(())
             }
             Err((code, reason)) => {
-                (self.target, self.guiding, self.moves) = previous;
+                let target;
+                (target, self.guiding, self.moves) = previous;
+                self.sky.set(target);
                 self.refuse(code, reason)
             }
         }
@@ -309,7 +311,7 @@ impl MountCoordinator {
         let signs = self.move_signs();
         for k in 0..2 {
             if self.moves.axis_active(k) {
-                let m = self.measured[k].unwrap_or(p[k]);
+                let m = self.axes.measured()[k].unwrap_or(p[k]);
                 self.moves
                     .rest_cycle(k, (p[k] - m).abs() <= SETTLE_TOL_DEG, max_rest);
                 let rate = signs[k] * self.moves.rate(k);
@@ -333,8 +335,7 @@ impl MountCoordinator {
             Activity::Tracking => {
                 let (ha, dec, side) = self.sky_of(axes).to_hadec();
                 self.guiding.anchored(t);
-                self.target = Some(Target::Here { ha, dec, since: t });
-                self.cache = [None; 2];
+                self.sky.set(Some(Target::Here { ha, dec, since: t }));
                 self.side = Some(side);
             }
             Activity::Stopped { .. } => {

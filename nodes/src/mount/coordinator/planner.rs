@@ -26,11 +26,8 @@ impl MountCoordinator {
         }
     }
 
-    /// Where the axes are, for reporting: the position reference plus the smoothed residual
-    /// of the encoders against it. The raw reading is quantised (12.76″ counts) and dithers
-    /// by a count or two as the loop tracks; the residual's mean is what the tube does, so
-    /// a real following error still shows (within a second) while the quantisation noise
-    /// averages out. Without a position reference (slews, manual moves), the raw reading.
+    /// The cycle's position reference to the axis reckoning (`reckoning.rs`): what the
+    /// axes follow while tracking or holding still; none on slews and manual moves.
     pub(super) fn estimate(&mut self, t: f64, sp: Option<AxisSetpoints>) {
         let reference = match (self.activity, sp) {
             (
@@ -40,22 +37,7 @@ impl MountCoordinator {
             (Activity::Stopped { hold }, _) if !self.moves.engaged() => Some(hold),
             _ => None,
         };
-        let dt = (t - self.estimate_t).clamp(0.0, 1.0);
-        self.estimate_t = t;
-        match (reference, self.measured) {
-            (Some(r), [Some(a), Some(b)]) => {
-                let k = if self.axis_reference.is_some() {
-                    1.0 - (-dt / RESIDUAL_TAU_S).exp()
-                } else {
-                    1.0
-                };
-                for (i, m) in [a, b].into_iter().enumerate() {
-                    self.residual[i] += k * ((m - r[i]) - self.residual[i]);
-                }
-                self.axis_reference = Some(r);
-            }
-            _ => self.axis_reference = None,
-        }
+        self.axes.update(t, reference);
     }
 
     pub(super) fn plan_cycle(&mut self, t: f64) -> Option<AxisSetpoints> {
@@ -133,7 +115,7 @@ impl MountCoordinator {
                     self.target_hadec(t).ok().map(|(ha, dec)| {
                         (
                             self.through_model(AxisAngles::from_hadec(ha, dec, side)),
-                            [self.ra_rate / 3600.0, 0.0],
+                            [self.sky.ra_rate() / 3600.0, 0.0],
                         )
                     })
                 }
@@ -178,7 +160,7 @@ impl MountCoordinator {
                     self.last_hold_sent = f64::NEG_INFINITY;
                     return self.plan_cycle(t);
                 }
-                After::Track if self.track == TrackMode::Off => {
+                After::Track if self.sky.mode() == TrackMode::Off => {
                     let (end, _) = slew.at(slew.duration());
                     let hold = self.setup.frame.loop_positions(end);
                     self.activity = Activity::Stopped { hold };
@@ -196,7 +178,7 @@ impl MountCoordinator {
         let lim = 1.25 * self.setup.slew_velocity_deg_s;
         let mut out = [(SetpointMode::Velocity, 0.0); 2];
         for k in 0..2 {
-            let m = self.measured[k].unwrap_or(p[k]);
+            let m = self.axes.measured()[k].unwrap_or(p[k]);
             out[k].1 = (v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim);
         }
         Some(out)

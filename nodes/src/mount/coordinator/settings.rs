@@ -14,8 +14,8 @@ impl MountCoordinator {
             SettingKey::UtcOffset => self.utc_offset_s,
             SettingKey::GuideRateRa => self.setup.guide_rate_arcsec_s[0],
             SettingKey::GuideRateDec => self.setup.guide_rate_arcsec_s[1],
-            SettingKey::RaRateOffset => self.offsets[0],
-            SettingKey::DecRateOffset => self.offsets[1],
+            SettingKey::RaRateOffset => self.sky.offset(0),
+            SettingKey::DecRateOffset => self.sky.offset(1),
             SettingKey::ParkRa => self.park.ra_deg,
             SettingKey::ParkDec => self.park.dec_deg,
         }
@@ -82,15 +82,15 @@ impl MountCoordinator {
             SettingKey::GuideRateRa => self.setup.guide_rate_arcsec_s[0] = v,
             SettingKey::GuideRateDec => self.setup.guide_rate_arcsec_s[1] = v,
             SettingKey::RaRateOffset | SettingKey::DecRateOffset => {
-                self.reanchor(t);
-                self.offsets[usize::from(key == SettingKey::DecRateOffset)] = v;
-                self.apply_rates();
+                self.reanchor_here(t);
+                self.sky
+                    .set_offset(t, usize::from(key == SettingKey::DecRateOffset), v);
                 return Ok(());
             }
             SettingKey::ParkRa | SettingKey::ParkDec => {}
         }
         tracing::info!(setting = key.name(), value = v, "mount setting changed");
-        self.cache = [None; 2];
+        self.sky.forget_places();
         self.settings_changed = true;
         Ok(())
     }
