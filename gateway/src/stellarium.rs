@@ -76,7 +76,7 @@ pub fn decode(buf: &mut Vec<u8>, out: &mut Vec<Incoming>) -> Result<(), Stellari
         let dec = i32::from_le_bytes([msg[16], msg[17], msg[18], msg[19]]);
         let ra_h = f64::from(ra) * 24.0 / 4_294_967_296.0;
         let dec_deg = f64::from(dec) * 90.0 / 1_073_741_824.0;
-        if !(-90.0..=90.0).contains(&dec_deg) {
+        if torus_protocol::telescope::check_dec_deg(dec_deg).is_err() {
             return Err(StellariumError::Dec(dec_deg));
         }
         out.push(Incoming::Goto { ra_h, dec_deg });

@@ -120,13 +120,7 @@ impl Payload for PlateSolveMsg {
         ] {
             finite(n, v)?;
         }
-        if !(0.0..24.0).contains(&self.ra_h) || !(-90.0..=90.0).contains(&self.dec_deg) {
-            return Err(format!(
-                "place {} h, {}° is not on the sky",
-                self.ra_h, self.dec_deg
-            ));
-        }
-        Ok(())
+        crate::telescope::Equatorial::new(self.ra_h, self.dec_deg).map(drop)
     }
 }
 

@@ -28,19 +28,26 @@ impl Equatorial {
     }
 
     pub fn check(&self) -> Result<(), String> {
-        if !(self.ra_h.is_finite() && (0.0..24.0).contains(&self.ra_h)) {
-            return Err(format!(
-                "right ascension {} h is outside 0 ≤ ra < 24 h",
-                self.ra_h
-            ));
-        }
-        if !(self.dec_deg.is_finite() && (-90.0..=90.0).contains(&self.dec_deg)) {
-            return Err(format!(
-                "declination {}° is outside −90..=90°",
-                self.dec_deg
-            ));
-        }
+        check_ra_h(self.ra_h)?;
+        check_dec_deg(self.dec_deg)
+    }
+}
+
+/// A right ascension, 0 ≤ ra < 24 h, or why it is not one (every gateway's check).
+pub fn check_ra_h(ra_h: f64) -> Result<(), String> {
+    if ra_h.is_finite() && (0.0..24.0).contains(&ra_h) {
         Ok(())
+    } else {
+        Err(format!("right ascension {ra_h} h is outside 0 ≤ ra < 24 h"))
+    }
+}
+
+/// A declination, −90..=90°, or why it is not one.
+pub fn check_dec_deg(dec_deg: f64) -> Result<(), String> {
+    if dec_deg.is_finite() && (-90.0..=90.0).contains(&dec_deg) {
+        Ok(())
+    } else {
+        Err(format!("declination {dec_deg}° is outside −90..=90°"))
     }
 }
 

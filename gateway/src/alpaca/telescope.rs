@@ -17,7 +17,9 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 use torus_protocol::can::{GuideDirection, SettingKey, TelescopeAxis, TelescopeState, TrackMode};
 use torus_protocol::remote::{TelescopeCommandMsg, TelescopeReplyMsg, TelescopeStatusMsg};
-use torus_protocol::telescope::TelescopeCommand;
+use torus_protocol::telescope::{
+    Equatorial, Horizontal, TelescopeCommand, check_dec_deg, check_ra_h,
+};
 
 pub use super::ascom::{Answer, error};
 use super::ascom::{MEMBERS, ascom_error, ascom_pier_side, drive_rate_code, drive_rate_of, err};
@@ -179,19 +181,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
 
     fn ra_dec(p: &Params) -> Result<Result<(f64, f64), Answer>, BadRequest> {
         let (ra, dec) = (p.f64("RightAscension")?, p.f64("Declination")?);
-        if !(0.0..24.0).contains(&ra) {
-            return Ok(Err(err(
-                error::INVALID_VALUE,
-                format!("RightAscension {ra} is outside 0 ≤ RA < 24 h"),
-            )));
+        match Equatorial::new(ra, dec) {
+            Ok(_) => Ok(Ok((ra, dec))),
+            Err(e) => Ok(Err(err(error::INVALID_VALUE, e))),
         }
-        if !(-90.0..=90.0).contains(&dec) {
-            return Ok(Err(err(
-                error::INVALID_VALUE,
-                format!("Declination {dec} is outside −90..=90°"),
-            )));
-        }
-        Ok(Ok((ra, dec)))
     }
 
     fn axis(p: &Params) -> Result<Result<Option<TelescopeAxis>, Answer>, BadRequest> {

@@ -411,10 +411,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             },
             ("targetrightascension", Put) => {
                 let x = p.f64("TargetRightAscension")?;
-                if !(0.0..24.0).contains(&x) {
+                if let Err(e) = check_ra_h(x) {
                     return Ok(Some(err(
                         error::INVALID_VALUE,
-                        format!("TargetRightAscension {x} is outside 0 ≤ RA < 24 h"),
+                        format!("TargetRightAscension: {e}"),
                     )));
                 }
                 self.shared().target_ra_h = Some(x);
@@ -422,10 +422,10 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             }
             ("targetdeclination", Put) => {
                 let x = p.f64("TargetDeclination")?;
-                if !(-90.0..=90.0).contains(&x) {
+                if let Err(e) = check_dec_deg(x) {
                     return Ok(Some(err(
                         error::INVALID_VALUE,
-                        format!("TargetDeclination {x} is outside −90..=90°"),
+                        format!("TargetDeclination: {e}"),
                     )));
                 }
                 self.shared().target_dec_deg = Some(x);
@@ -463,13 +463,8 @@ impl<S: TelescopeService> AlpacaTelescope<S> {
             }
             ("slewtoaltazasync" | "slewtoaltaz", Put) => {
                 let (az, alt) = (p.f64("Azimuth")?, p.f64("Altitude")?);
-                if !(0.0..360.0).contains(&az) || !(0.0..=90.0).contains(&alt) {
-                    return Ok(Some(err(
-                        error::INVALID_VALUE,
-                        format!(
-                            "Azimuth {az}, Altitude {alt}: 0 ≤ az < 360°, 0..=90° (above the horizon)"
-                        ),
-                    )));
+                if let Err(e) = Horizontal::new(alt, az) {
+                    return Ok(Some(err(error::INVALID_VALUE, e)));
                 }
                 let s = status!(self);
                 check!(self.not_parked(&s, "slewing"));

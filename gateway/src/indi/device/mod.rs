@@ -407,11 +407,7 @@ impl TorusDevice {
         ra: f64,
         dec: f64,
     ) -> Result<Option<String>, String> {
-        if !(0.0..24.0).contains(&ra) || !(-90.0..=90.0).contains(&dec) {
-            return Err(format!(
-                "RA {ra} h / DEC {dec}° is outside 0..24 h, −90..90°"
-            ));
-        }
+        torus_protocol::telescope::Equatorial::new(ra, dec)?;
         let (ira, idec) = mount
             .to_icrs(Epoch::JNow, ra, dec)
             .map_err(|e| e.to_string())?;
