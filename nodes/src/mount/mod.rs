@@ -239,7 +239,7 @@ impl MountCore {
         }
         out.send(Message::TelescopeReply {
             request,
-            refusal: self.c.refusal,
+            refusal: self.c.refusal().0,
             pier_side: side_code(self.c.answer_side()),
         });
         if matches!(
@@ -326,13 +326,13 @@ impl NodeCore for MountCore {
             }
             Message::AxisStatus { node, state, .. } => {
                 if let Some(k) = self.axis_of(node) {
-                    self.c.axis_state[k] = Some(state);
+                    self.c.on_axis_state(k, state);
                 }
                 false
             }
             Message::DriveStatus { node, state, .. } => {
                 if let Some(k) = self.ids.axis_of_driver(node) {
-                    self.c.drive_state[usize::from(k)] = Some(state);
+                    self.c.on_drive_state(usize::from(k), state);
                 }
                 false
             }
@@ -390,7 +390,7 @@ impl NodeCore for MountCore {
             bus: stats.bus,
             timing: stats.timing,
             state: Some(self.c.state() as u8),
-            ..self.c.report
+            ..*self.c.report()
         }
     }
 }

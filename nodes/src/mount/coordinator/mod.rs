@@ -165,13 +165,13 @@ pub struct MountCoordinator {
     side: Option<PierSide>,
     /// A destination query's answer, for the reply.
     answer_side: Option<PierSide>,
-    pub refusal: RefusalCode,
-    pub reason: String,
+    refusal: RefusalCode,
+    reason: String,
     /// Where the axes are, from the controllers' telemetry.
     axes: AxisReckoning,
-    pub axis_state: [Option<AxisState>; 2],
-    pub drive_state: [Option<DriveState>; 2],
-    pub following_error_arcsec: f64,
+    axis_state: [Option<AxisState>; 2],
+    drive_state: [Option<DriveState>; 2],
+    following_error_arcsec: f64,
     time_to_target_s: f64,
     last_hold_sent: f64,
     settled_cycles: u32,
@@ -186,7 +186,7 @@ pub struct MountCoordinator {
     /// The park position in force (settable); home is `setup.frame.park`.
     park: AxisAngles,
     last_t: Option<f64>,
-    pub report: MountReport,
+    report: MountReport,
 }
 
 impl MountCoordinator {
@@ -285,6 +285,30 @@ impl MountCoordinator {
     /// A controller's telemetry: axis `k` (0 RA, 1 Dec) is at loop position `deg`.
     pub fn on_axis_position(&mut self, k: usize, deg: f64) {
         self.axes.on_position(k, deg);
+    }
+
+    /// Axis `k`'s controller reported its state.
+    pub fn on_axis_state(&mut self, k: usize, state: AxisState) {
+        if let Some(s) = self.axis_state.get_mut(k) {
+            *s = Some(state);
+        }
+    }
+
+    /// Axis `k`'s drive reported its state.
+    pub fn on_drive_state(&mut self, k: usize, state: DriveState) {
+        if let Some(s) = self.drive_state.get_mut(k) {
+            *s = Some(state);
+        }
+    }
+
+    /// Why the last command was refused (`None`: it was not), and in words.
+    pub fn refusal(&self) -> (RefusalCode, &str) {
+        (self.refusal, &self.reason)
+    }
+
+    /// What it has done so far (commands, flips, targets lost, takeovers).
+    pub fn report(&self) -> &MountReport {
+        &self.report
     }
 
     fn measured_axes(&self) -> Option<AxisAngles> {
