@@ -3,9 +3,8 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
-use common::KillOnDrop;
 
 /// The paper's steps on both loops, one law each: the MPC on the ascension's velocity loop, the
 /// PID on the declination's position loop.
@@ -49,22 +48,6 @@ fn faults(report: &serde_json::Value) -> Vec<String> {
     f
 }
 
-/// A busy loop of normal priority on every core, as a compiler or a browser would make.
-fn cpu_hogs() -> Vec<KillOnDrop> {
-    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
-    (0..cores)
-        .map(|_| {
-            KillOnDrop(
-                Command::new("sh")
-                    .args(["-c", "while :; do :; done"])
-                    .stdout(Stdio::null())
-                    .spawn()
-                    .expect("sh"),
-            )
-        })
-        .collect()
-}
-
 /// A minute of both steps beside a CPU hog on every core (`TORUS_LOAD_S` shortens it for a
 /// quick loop): nothing faults, and every figure is within the bus's tolerance of what the
 /// same steps give on a quiet machine (stepped as fast as the nodes answer, where timing
@@ -77,7 +60,7 @@ fn a_minute_beside_a_cpu_hog_on_every_core_is_a_quiet_minute() {
     quiet.args(STEPS);
     let (ok, reference, err) = run(quiet);
     assert!(ok, "quiet run: {err}");
-    let hogs = cpu_hogs();
+    let hogs = torus_testing::cpu_hogs();
     let mut loaded = sim(&["--duration", &seconds]);
     loaded.args(STEPS);
     let (ok, report, err) = run(loaded);

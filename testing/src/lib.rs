@@ -3,7 +3,7 @@
 //! * the shipped configuration as a typed [`TorusConfig`], which a test changes field by
 //!   field and writes where its processes read it (never by editing TOML text);
 //! * child processes that are killed and reaped with the test ([`KillOnDrop`]), started until
-//!   they say they are up ([`spawn_until`], [`spawn_logged`]).
+//!   they say they are up ([`spawn_until`], [`spawn_logged`]), and CPU hogs ([`cpu_hogs`]).
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test support: a failure is the test's
 
 use std::io::{BufRead, BufReader, Write};
@@ -58,6 +58,24 @@ pub fn edit_config(path: &Path, change: impl FnOnce(&mut TorusConfig)) {
         path,
         "edit_config wants DIR/torus.toml"
     );
+}
+
+/// A busy loop of normal priority on every core, as a compiler or a browser would make; each
+/// ends when dropped, and also by itself once the test process is gone (a test killed with
+/// SIGKILL runs no destructor: the loop checks that its parent is alive).
+pub fn cpu_hogs() -> Vec<KillOnDrop> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    (0..cores)
+        .map(|_| {
+            KillOnDrop(
+                Command::new("sh")
+                    .args(["-c", "p=$PPID; while kill -0 $p 2>/dev/null; do :; done"])
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .expect("sh"),
+            )
+        })
+        .collect()
 }
 
 /// A child process killed (and reaped) when dropped, so a failing test leaves nothing behind.

@@ -2,21 +2,6 @@
 
 use super::*;
 
-/// A busy loop on every core of the VM (a CPU hog of normal priority); killed when dropped.
-fn cpu_hogs() -> Vec<common::KillOnDrop> {
-    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
-    (0..cores)
-        .map(|_| {
-            common::KillOnDrop(
-                Command::new("sh")
-                    .args(["-c", "while :; do :; done"])
-                    .spawn()
-                    .expect("sh"),
-            )
-        })
-        .collect()
-}
-
 /// Every node its own process, in real time as on the mount (SYNC every 10 ms, wall-clock
 /// supervision, each node on its SCHED_FIFO thread, memory locked), both axes moving, beside a
 /// CPU hog on every core of a VM without acceleration: no node faults. (No timing is
@@ -38,7 +23,7 @@ async fn node_processes_in_real_time_beside_a_cpu_hog_never_fault() {
     }
     let mut tool = tool(&iface);
     stack.start_in_real_time(&mut tool).await;
-    let hogs = cpu_hogs();
+    let hogs = torus_testing::cpu_hogs();
     enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, -5.0]).await;
     let mut faults = Vec::new();
     let mut moving = [false; 2];
