@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::can::AxisState;
+use crate::remote::finite;
 
 /// A document that does not read as the type it should be.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -43,14 +44,6 @@ pub trait Document: Serialize + for<'de> Deserialize<'de> {
     /// What serde's types cannot say (ranges, finiteness).
     fn check(&self) -> Result<(), String> {
         Ok(())
-    }
-}
-
-fn finite(name: &str, v: f64) -> Result<(), String> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(format!("{name} = {v} is not a number"))
     }
 }
 

@@ -124,7 +124,8 @@ impl Payload for PlateSolveMsg {
     }
 }
 
-fn finite(name: &str, v: f64) -> Result<(), String> {
+/// `v` is a number, or `name` is said not to be.
+pub(crate) fn finite(name: &str, v: f64) -> Result<(), String> {
     if v.is_finite() {
         Ok(())
     } else {
