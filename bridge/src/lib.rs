@@ -34,6 +34,8 @@ pub use link::{
 };
 
 pub use sessions::Session;
+/// For the tests that act as foreign Zenoh clients (raw payloads, other users); the stack's
+/// own crates go through this crate's types.
 pub use zenoh;
 
 const AXES: [&str; 2] = ["ascension", "declination"];
