@@ -5,7 +5,6 @@ mod common;
 
 use std::process::Command;
 
-
 /// The paper's steps on both loops, one law each: the MPC on the ascension's velocity loop, the
 /// PID on the declination's position loop.
 const STEPS: [&str; 4] = [
