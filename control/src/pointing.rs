@@ -292,9 +292,24 @@ pub struct Fit {
 /// everything else down.
 const POLE_GUARD_DEG: f64 = 0.5;
 
+/// How many terms a fit of `observations` may take up: the term set grows with the points, as
+/// INDI's alignment subsystem grows it (1–2 → 2, 3–4 → 4, 5 → 5, 6–7 → 6), so that a few syncs
+/// fit an offset and a few corrections, never terms that two points cannot tell from noise;
+/// from 8 on every term the data determine.
+pub fn max_terms(observations: usize) -> usize {
+    match observations {
+        0..=2 => 2,
+        3..=4 => 4,
+        5 => 5,
+        6..=7 => 6,
+        _ => Term::ALL.len(),
+    }
+}
+
 /// Least-squares fit of the terms the observations determine, in [`Term::ALL`] order: a term
-/// is taken up only if it is not (nearly) a combination of those already in, and only while
-/// there are more residuals than unknowns. One star: IH and ID (an offset).
+/// is taken up only if it is not (nearly) a combination of those already in, only while there
+/// are more residuals than unknowns, and no more than [`max_terms`]. One star: IH and ID (an
+/// offset).
 pub fn fit(obs: &[Observation], lat_deg: f64) -> Result<Fit, PointingError> {
     let used: Vec<&Observation> = obs
         .iter()
@@ -342,7 +357,8 @@ pub fn fit(obs: &[Observation], lat_deg: f64) -> Result<Fit, PointingError> {
         trial.push(i);
         // Keep one residual of freedom per term beyond the unknowns, for the uncertainties,
         // except for the single-star offset (2 residuals, IH and ID).
-        let room = trial.len() < n || (trial.len() == n && n == 2);
+        let room = (trial.len() < n || (trial.len() == n && n == 2))
+            && trial.len() <= max_terms(used.len());
         if room && well_conditioned(&design(&columns, &trial)) {
             chosen = trial;
         } else {
@@ -434,6 +450,42 @@ pub struct PointingModel {
     pub fit: Option<Fit>,
 }
 
+impl Fit {
+    /// The fit moved by an offset (IH, ID: the same at every pose) so that `newest` holds
+    /// exactly: a sync says where the tube points now, and the mount must read that place
+    /// right after it (ASCOM's, INDI's and LX200's sync; NINA's centring), not a compromise
+    /// with earlier observations. The RMS is recomputed over `all`.
+    fn holding(mut self, newest: &Observation, all: &[Observation], lat_deg: f64) -> Self {
+        let want = self.model.to_mount(newest.sky, lat_deg);
+        let dh = (newest.mount.ra_deg - want.ra_deg) * 3600.0;
+        let dd = (newest.mount.dec_deg - want.dec_deg) * 3600.0;
+        for (t, d) in [(Term::IH, dh), (Term::ID, dd)] {
+            self.model.set(t, self.model.get(t) + d);
+            match self.terms.iter_mut().find(|f| f.term == t) {
+                Some(f) => f.value += d,
+                None => self.terms.insert(
+                    0,
+                    FittedTerm {
+                        term: t,
+                        value: d,
+                        sigma: 0.0,
+                    },
+                ),
+            }
+            self.undetermined.retain(|u| *u != t);
+        }
+        self.terms
+            .sort_by_key(|f| Term::ALL.iter().position(|t| *t == f.term));
+        let n = all.len().max(1) as f64;
+        let sum: f64 = all
+            .iter()
+            .map(|o| o.miss_arcsec(&self.model, lat_deg).powi(2))
+            .sum();
+        self.rms_after_arcsec = (sum / n).sqrt();
+        self
+    }
+}
+
 /// Observations kept: the oldest go first (a night's syncs are far fewer).
 pub const MAX_OBSERVATIONS: usize = 200;
 
@@ -451,7 +503,11 @@ impl PointingModel {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// Add an observation and refit; on a refused fit nothing changes.
+    /// Add an observation and refit, the newest holding exactly ([`Fit::holding`]). Where the
+    /// earlier observations and the new one make no pointing model together (a test offset, a
+    /// wrong solve long ago), the oldest are let go until they do: a sync is never refused
+    /// because of an earlier one. Refused (nothing changes) only if the new observation alone
+    /// is no model (an offset beyond [`MAX_TERM_ARCSEC`]).
     pub fn add(&mut self, obs: Observation, lat_deg: f64) -> Result<&Fit, PointingError> {
         let mut all = self.observations.clone();
         // A new solve where the axes were already observed replaces the old one (the latest
@@ -465,10 +521,25 @@ impl PointingModel {
         if all.len() > MAX_OBSERVATIONS {
             all.remove(0);
         }
-        let f = fit(&all, lat_deg)?;
-        self.terms = f.model;
-        self.observations = all;
-        Ok(self.fit.insert(f))
+        let mut last_error = None;
+        for start in 0..all.len() {
+            let kept = &all[start..];
+            let f = match fit(kept, lat_deg) {
+                Ok(f) => f.holding(&obs, kept, lat_deg),
+                Err(e) => {
+                    last_error = Some(e);
+                    continue;
+                }
+            };
+            if let Err(e) = f.model.validate() {
+                last_error = Some(e);
+                continue;
+            }
+            self.terms = f.model;
+            self.observations = kept.to_vec();
+            return Ok(self.fit.insert(f));
+        }
+        Err(last_error.unwrap_or_else(|| PointingError::Fit("no observation".into())))
     }
 }
 
@@ -492,6 +563,114 @@ mod tests {
         assert_eq!(m.observations.len(), 1);
         let back = m.terms.to_ideal(mount, LAT);
         assert!((back.dec_deg - mount.dec_deg).abs() < 1e-9, "{back:?}");
+    }
+
+    /// ConformU's sync test as it runs: sync 4 min of RA and 1° away from where the mount
+    /// points, slew to the original place through the new model, sync back there, then sync on
+    /// a target a few degrees on. Every sync is accepted and the mount reads the place just
+    /// synced within 10″ (here: to a milliarcsecond).
+    #[test]
+    fn conformu_s_sync_sequence_holds_every_sync() {
+        let mut m = PointingModel::default();
+        let reads = |m: &PointingModel, mount: AxisAngles| m.terms.to_ideal(mount, LAT);
+        let miss = |a: AxisAngles, b: AxisAngles| {
+            ((a.ra_deg - b.ra_deg).powi(2) + (a.dec_deg - b.dec_deg).powi(2)).sqrt() * 3600.0
+        };
+        for (ha, dec, side) in [
+            (-45.0, 7.5, PierSide::West),
+            (45.0, 7.5, PierSide::East),
+            (-135.0, 60.0, PierSide::West),
+        ] {
+            let here = AxisAngles::from_hadec(ha, dec, side);
+            let mount = m.terms.to_mount(here, LAT);
+            // Away: 4 min of RA (1°) and 1°.
+            let away = AxisAngles::from_hadec(ha - 1.0, dec + 1.0, side);
+            m.add(Observation { mount, sky: away }, LAT)
+                .expect("sync away");
+            assert!(miss(reads(&m, mount), away) < 0.001, "after the sync away");
+            // The slew back goes through the new model: the axes move by the offset.
+            let mount = m.terms.to_mount(here, LAT);
+            m.add(Observation { mount, sky: here }, LAT)
+                .expect("sync back");
+            assert!(miss(reads(&m, mount), here) < 0.001, "after the sync back");
+            // And on a target 3° on, where the mount stands after a GOTO to it.
+            let target = AxisAngles::from_hadec(ha + 3.0, dec - 2.0, side);
+            let mount = m.terms.to_mount(target, LAT);
+            let solved = AxisAngles::from_hadec(ha + 3.0 + 0.01, dec - 2.0 - 0.005, side);
+            m.add(Observation { mount, sky: solved }, LAT)
+                .expect("sync on target");
+            assert!(
+                miss(reads(&m, mount), solved) < 0.001,
+                "after the sync on target"
+            );
+            for t in [Term::CH, Term::NP, Term::MA, Term::ME, Term::TF, Term::DAF] {
+                assert!(
+                    m.terms.get(t).abs() < MAX_TERM_ARCSEC,
+                    "{t:?} = {}",
+                    m.terms.get(t)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_term_set_grows_with_the_observations() {
+        for (n, most) in [
+            (1, 2),
+            (2, 2),
+            (3, 4),
+            (4, 4),
+            (5, 5),
+            (6, 6),
+            (7, 6),
+            (8, 8),
+            (20, 8),
+        ] {
+            let f = fit(&observe(&truth(), &sky(n, 11)), LAT).expect("fit");
+            assert!(f.terms.len() <= most, "{n} observations: {:?}", f.terms);
+            assert_eq!(max_terms(n), most);
+        }
+        // Two syncs a degree apart fit an offset, not a 100 000″ NP.
+        let a = AxisAngles::from_hadec(-30.0, 10.0, PierSide::West);
+        let b = AxisAngles::from_hadec(-29.0, 11.0, PierSide::West);
+        let off = |p: AxisAngles, d: f64| AxisAngles {
+            dec_deg: p.dec_deg + d,
+            ..p
+        };
+        let f = fit(
+            &[
+                Observation {
+                    mount: a,
+                    sky: off(a, 1.0),
+                },
+                Observation { mount: b, sky: b },
+            ],
+            LAT,
+        )
+        .expect("fit");
+        let names: Vec<Term> = f.terms.iter().map(|t| t.term).collect();
+        assert_eq!(names, [Term::IH, Term::ID]);
+    }
+
+    #[test]
+    fn a_sync_contradicting_older_ones_is_accepted_and_holds() {
+        let mut m = PointingModel::default();
+        // Ten good syncs, then one 1.9° off (a wrong time, say) from where the model points.
+        for o in observe(&truth(), &sky(10, 3)) {
+            m.add(o, LAT).expect("good sync");
+        }
+        let here = AxisAngles::from_hadec(20.0, 30.0, PierSide::East);
+        let mount = m.terms.to_mount(here, LAT);
+        let wrong = AxisAngles::from_hadec(21.9, 30.0, PierSide::East);
+        m.add(Observation { mount, sky: wrong }, LAT)
+            .expect("accepted");
+        let back = m.terms.to_ideal(mount, LAT);
+        assert!((back.ra_deg - wrong.ra_deg).abs() * 3600.0 < 0.001);
+        // An offset no model can be is still refused, and nothing changes.
+        let before = m.clone();
+        let far = AxisAngles::from_hadec(25.0, 30.0, PierSide::East);
+        assert!(m.add(Observation { mount, sky: far }, LAT).is_err());
+        assert_eq!(m, before);
     }
 
     const LAT: f64 = 4.6015;
