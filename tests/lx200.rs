@@ -363,14 +363,23 @@ fn stellarium_protocol_goto_and_position_reports() {
         std::thread::sleep(Duration::from_millis(100));
     }
     a.wait_still(Duration::from_secs(180));
-    // Reports come every half second: take a fresh one.
+    // Reports come every half second: take fresh ones (after a second), until one is on the
+    // target. On a loaded host the real-time axes may still be settling when the slew is
+    // reported over (CI once saw 177″ one second on): up to 10 s.
     let t = Instant::now();
     let mut at = report();
-    while t.elapsed() < Duration::from_secs(1) {
+    let mut miss = f64::INFINITY;
+    while t.elapsed() < Duration::from_secs(10) {
         at = report();
+        miss = separation_arcsec(at, (ra, dec));
+        if t.elapsed() >= Duration::from_secs(1) && miss < GROSS_ARCSEC {
+            break;
+        }
     }
-    let miss = separation_arcsec(at, (ra, dec));
-    eprintln!("Stellarium goto: reported {miss:.1}″ from the target (J2000)");
+    eprintln!(
+        "Stellarium goto: reported {miss:.1}″ from the target (J2000), {:.1} s after the slew ended",
+        t.elapsed().as_secs_f64()
+    );
     assert!(miss < GROSS_ARCSEC, "{at:?} vs ({ra}, {dec})");
     // Garbage ends that client's connection, nobody else's.
     w.write_all(&[0xff, 0xff, 0, 0, 1, 2, 3]).expect("garbage");

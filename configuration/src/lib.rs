@@ -384,14 +384,13 @@ mod tests {
         let cfg = TorusConfig::parse(include_str!("../../config/torus.toml"), "torus.toml")
             .expect("the shipped configuration");
         let text = cfg.to_toml().expect("writes");
-        let again = TorusConfig::parse(&text, "written").expect("reads back");
+        let mut again = TorusConfig::parse(&text, "written").expect("reads back");
         assert_eq!(again.to_toml().expect("writes"), text);
-        assert_eq!(format!("{:?}", again.bus), format!("{:?}", cfg.bus));
-        assert_eq!(format!("{:?}", again.mount), format!("{:?}", cfg.mount));
-        assert_eq!(format!("{:?}", again.axis), format!("{:?}", cfg.axis));
+        again.origin.clone_from(&cfg.origin);
         assert_eq!(
-            format!("{:?}", again.simulation),
-            format!("{:?}", cfg.simulation)
+            format!("{again:?}"),
+            format!("{cfg:?}"),
+            "every section, every field"
         );
     }
 }
