@@ -332,6 +332,25 @@ impl WorkingArea {
         Ok(())
     }
 
+    /// A manual move from `from` on to `to` may go on: `to` is a target pose (clear of the
+    /// pier, the zones and the ranges, above the horizon limit) — or `from` is below the limit
+    /// (at park or home) and `to` no lower: a move that raises the tube is the way out from
+    /// below the horizon, one that lowers it is not.
+    pub fn check_move(&self, from: AxisAngles, to: AxisAngles) -> Result<(), Refused> {
+        match self.check_target(to) {
+            Err(e) if e.code == Refusal::BelowHorizon => {
+                let (from_alt, _) = self.altaz(from);
+                let (to_alt, _) = self.altaz(to);
+                if from_alt < self.horizon_deg && to_alt >= from_alt {
+                    Ok(())
+                } else {
+                    Err(e)
+                }
+            }
+            other => other,
+        }
+    }
+
     /// Every pose along the straight axis-space path from `a` to `b` (sampled every 0.5°)
     /// clears the pier, zones and ranges.
     pub fn check_path(&self, a: AxisAngles, b: AxisAngles) -> Result<(), Refused> {
@@ -651,6 +670,32 @@ mod tests {
             w.check_target(park).expect_err("refused").code,
             Refusal::BelowHorizon
         );
+    }
+
+    /// Below the horizon limit (on the meridian at Dec −80°: 5.4° high, the limit 10°) a manual
+    /// move that raises the tube goes on, one that lowers it does not; above the limit, a move
+    /// below it is refused as before.
+    #[test]
+    fn from_below_the_horizon_only_a_move_that_raises_the_tube_goes_on() {
+        let w = area();
+        let low = |dec| AxisAngles::from_hadec(0.0, dec, PierSide::East);
+        let (here, up, down) = (low(-80.0), low(-79.0), low(-81.0));
+        let (alt0, _) = w.altaz(here);
+        assert!(
+            alt0 < 10.0 && w.altaz(up).0 > alt0 && w.altaz(down).0 < alt0,
+            "{alt0}"
+        );
+        assert!(w.check_move(here, up).is_ok(), "raising the tube");
+        assert_eq!(
+            w.check_move(here, down).expect_err("lowering").code,
+            Refusal::BelowHorizon
+        );
+        // Above the limit: a move that would take the tube below it is refused.
+        let high = AxisAngles::from_hadec(0.0, 4.6, PierSide::East);
+        let low = AxisAngles::from_hadec(0.0, -84.0, PierSide::East);
+        assert!(w.altaz(high).0 > 10.0 && w.altaz(low).0 < 10.0);
+        assert!(w.check_move(high, low).is_err());
+        assert!(w.check_move(high, high).is_ok());
     }
 
     #[test]

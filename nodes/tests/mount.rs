@@ -968,6 +968,58 @@ async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
     scope.shutdown().await;
 }
 
+/// Unparked at the park pose (4.6° below the horizon here), a manual move that raises the
+/// tube is the way out (ConformU moves both axes there; before, every move was refused "below
+/// the horizon"): Dec off the pole at 1°/s moves (at this latitude nearly along the horizon:
+/// the tube rises by hundredths of a degree), it stops when asked, and a move back towards the
+/// pole, which lowers the tube, is refused.
+#[tokio::test(start_paused = true)]
+async fn from_park_a_manual_move_that_raises_the_tube_is_the_way_out() {
+    let mut scope = Telescope::start(mount()).await;
+    let mv = |axis, rate_deg_s| Message::TelescopeMove { axis, rate_deg_s };
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.tool.wait_syncs(100, LONG).await.expect("SYNC");
+    let (alt0, _) = scope.setup.area.altaz(true_axes(&scope));
+    assert!(alt0 < 0.0, "park is below the horizon here: {alt0}");
+    scope.tool.send(mv(TelescopeAxis::Declination, 1.0)).await;
+    let refused = std::cell::Cell::new(None);
+    scope
+        .until(300, |m| {
+            let s = state_of(m);
+            if let Some((_, code, _)) = s
+                && code != RefusalCode::None
+            {
+                refused.set(Some(code));
+                return true;
+            }
+            s.is_some_and(|s| s.0 == TelescopeState::Moving)
+        })
+        .await
+        .expect("moving, or refused");
+    assert_eq!(refused.get(), None, "the move up from park was refused");
+    scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
+    let (alt1, _) = scope.setup.area.altaz(true_axes(&scope));
+    eprintln!("moved 3 s from park: altitude {alt0:.2}° → {alt1:.2}°");
+    assert!(alt1 > alt0, "{alt0} → {alt1}");
+    scope.tool.send(mv(TelescopeAxis::Declination, 0.0)).await;
+    scope
+        .until_state(3000, TelescopeState::Stopped)
+        .await
+        .expect("stopped when asked");
+    // Back towards the pole lowers the tube: refused, nothing moves.
+    scope.tool.send(mv(TelescopeAxis::Declination, -1.0)).await;
+    let st = scope
+        .until(300, |m| {
+            state_of(m).is_some_and(|s| s.1 != RefusalCode::None)
+        })
+        .await;
+    assert!(
+        st.is_some(),
+        "lowering the tube below the horizon was not refused"
+    );
+    scope.shutdown().await;
+}
+
 /// Manual motion on top of tracking: the axis moves at the rate, `move 0` stops it and
 /// tracking goes on from where it stopped; a rate outside the declared range is refused; a
 /// move towards the edge of the working area stops there by itself with the reason; `stop`

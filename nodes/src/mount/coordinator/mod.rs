@@ -246,13 +246,14 @@ impl MountCoordinator {
     pub fn state(&self) -> TelescopeState {
         match self.activity {
             Activity::Parked => TelescopeState::Parked,
-            Activity::Stopped { .. } => TelescopeState::Stopped,
             Activity::Slewing {
                 then: After::Park, ..
             } => TelescopeState::Parking,
             Activity::Slewing { flip: true, .. } => TelescopeState::Flipping,
             Activity::Slewing { .. } => TelescopeState::Slewing,
+            // A manual move from a standstill moves too (ASCOM's Slewing is true meanwhile).
             _ if self.moves.active() => TelescopeState::Moving,
+            Activity::Stopped { .. } => TelescopeState::Stopped,
             Activity::Tracking => TelescopeState::Tracking,
             Activity::Manual => TelescopeState::Manual,
         }

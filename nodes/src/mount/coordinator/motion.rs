@@ -235,16 +235,17 @@ impl MountCoordinator {
         if let Err(e) = self.ready() {
             return self.refuse(RefusalCode::NotReady, e);
         }
-        let Some(mut probe) = self.measured_axes() else {
+        let Some(here) = self.measured_axes() else {
             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
         };
+        let mut probe = here;
         let step = self.move_signs()[axis] * rate * MOVE_LOOKAHEAD_S;
         if axis == 0 {
             probe.ra_deg += step;
         } else {
             probe.dec_deg += step;
         }
-        if let Err(e) = self.setup.area.check_target(probe) {
+        if let Err(e) = self.setup.area.check_move(here, probe) {
             let name = ["ascension", "declination"][axis];
             return self.refuse(
                 Self::code_of(e.code),
@@ -273,7 +274,7 @@ impl MountCoordinator {
             };
             let mut probe = offsets;
             probe[k] += ahead;
-            if let Err(e) = self.setup.area.check_target(pose(probe)) {
+            if let Err(e) = self.setup.area.check_move(pose(offsets), pose(probe)) {
                 let axis = ["ascension", "declination"][k];
                 let reason = format!(
                     "manual motion of the {axis} axis stopped at the edge of the working area: {}",
