@@ -233,11 +233,6 @@ impl MountLink {
         });
     }
 
-    /// One of the bridge's documents, read as its type.
-    pub async fn read<D: torus_protocol::documents::Document>(&self) -> Result<D, LinkError> {
-        Ok(D::from_json(&self.document(D::NAME).await?)?)
-    }
-
     /// One of the bridge's JSON documents (`config/<name>`: config, models, gains, status,
     /// pointing).
     pub async fn document(&self, name: &str) -> Result<serde_json::Value, LinkError> {

@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::time::Duration;
-use torus_protocol::documents::{NodeTiming, TimingFigures};
+use torus_protocol::documents::NodeTiming;
 
 use torus_protocol::Message;
 use torus_protocol::can::TimingMetric;
@@ -85,17 +85,7 @@ impl NodeTimings {
     /// One node's timing as the status document shows it (`None` before its first frame).
     pub fn document(&self, node: u8) -> Option<NodeTiming> {
         let v = self.nodes.get(&node)?;
-        let metric = |m: TimingMetric| {
-            let f = &v.figures[m as usize];
-            f.measured.then_some(TimingFigures {
-                p50_us: f.p50_us,
-                p99_us: f.p99_us,
-                p999_us: f.p999_us,
-                p9999_us: f.p9999_us,
-                max_us: f.max_us,
-                over_budget: f.over_budget,
-            })
-        };
+        let metric = |m: TimingMetric| v.figures[m as usize].figures();
         Some(NodeTiming {
             wake: metric(TimingMetric::Wake),
             run: metric(TimingMetric::Run),

@@ -311,6 +311,20 @@ pub struct TimingFiguresMsg {
     pub over_budget: u16,
 }
 
+impl TimingFiguresMsg {
+    /// The figures as the status document shows them; `None` where not measured.
+    pub fn figures(&self) -> Option<crate::documents::TimingFigures> {
+        self.measured.then_some(crate::documents::TimingFigures {
+            p50_us: self.p50_us,
+            p99_us: self.p99_us,
+            p999_us: self.p999_us,
+            p9999_us: self.p9999_us,
+            max_us: self.max_us,
+            over_budget: self.over_budget,
+        })
+    }
+}
+
 /// A node's timing since it started, on `{prefix}/node/{name}/timing`, at most once a second
 /// per node (protocol 5): how late it woke for SYNC, how long its handlers ran, and SYNC →
 /// its part of the cycle done (the controller's drive command sent, the driver's applied).

@@ -10,6 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use torus_bridge::{LinkOptions, MountLink};
 use torus_config::TorusConfig;
+use torus_gateway::service::TelescopeService;
 use torus_gateway::serving::TlsFiles;
 use torus_protocol::documents::ConfigDocument;
 
