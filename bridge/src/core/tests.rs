@@ -1,4 +1,3 @@
-
 use super::*;
 use torus_nodes::controller::AxisLimits;
 use torus_protocol::can::TrackMode;

@@ -1,4 +1,3 @@
-
 use super::*;
 use crate::runtime::Effect;
 use torus_control::pid::{AntiWindup, DerivativeOn, Pid, PidGains, PidOptions};
