@@ -82,6 +82,29 @@ impl SyncMode {
         }
     }
 
+    /// Stepped or paced, with a node stepped past only after `silence` without an answer or a
+    /// command (instead of `STEP_LIVENESS`). A run in which no node is meant to die (a
+    /// trajectory compared with another, on a host that may stall a process for seconds) sets
+    /// it long; a drive's supervision then counts only cycles that happen.
+    pub fn stepping_past_after(self, silence: Duration) -> Self {
+        match self {
+            SyncMode::Stepped {
+                drivers,
+                encoders,
+                max_wait,
+                pace,
+                ..
+            } => SyncMode::Stepped {
+                drivers,
+                encoders,
+                liveness: silence,
+                max_wait: max_wait.max(silence),
+                pace,
+            },
+            real_time => real_time,
+        }
+    }
+
     /// Paced, for node processes that keep wall-clock supervision (`torus node sync --paced`):
     /// a node that has not answered within `max_wait` is stepped past, so that SYNC never
     /// stops long enough for the drives' SYNC-loss backstop (`max_wait` below it).
@@ -533,5 +556,36 @@ mod tests {
         p.on_deadline(NodeTime::at(1.0), &mut out);
         assert_eq!(syncs(&mut out), [1, 2]);
         assert_eq!(p.r.timeouts, 2);
+    }
+
+    #[test]
+    fn a_long_step_past_window_waits_out_a_stalled_but_live_drive() {
+        let mode = stepped().stepping_past_after(Duration::from_secs(60));
+        let mut p = producer(mode, None);
+        let mut out = Effects::default();
+        p.on_start(&mut out);
+        let command = Message::DriveCommand {
+            node: 2,
+            hz: 0,
+            seq: 1,
+        };
+        let t = NodeTime::at(0.001);
+        p.on_message(t, command, &mut out);
+        p.on_message(t, sample(1), &mut out);
+        p.on_message(t, status(1), &mut out);
+        assert_eq!(syncs(&mut out), [1, 2]);
+        // The drive's process stalls for 20 s (a host that starves it): with the shipped 4 s
+        // window of `stepped()` it would be stepped past; with 60 s it is waited for.
+        p.on_message(NodeTime::at(0.002), sample(2), &mut out);
+        for s in 1..=4 {
+            let now = NodeTime::at(f64::from(s) * 5.0);
+            if p.deadline().is_some_and(|d| d <= now.since_start) {
+                p.on_deadline(now, &mut out);
+            }
+        }
+        assert!(syncs(&mut out).is_empty(), "stepped past a live drive");
+        p.on_message(NodeTime::at(20.0), status(2), &mut out);
+        assert_eq!(syncs(&mut out), [3]);
+        assert_eq!(p.r.timeouts, 0);
     }
 }

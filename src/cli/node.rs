@@ -50,6 +50,12 @@ pub(crate) struct NodeCliArgs {
     /// their real-time threads and wall-clock supervision, and the world slows down.
     #[arg(long, conflicts_with = "stepped")]
     paced: bool,
+    /// SYNC node with --stepped: a drive whose controller (or itself) has been silent this
+    /// long is no longer waited for, so that its supervision goes on counting [default: 10].
+    /// A run in which no node is meant to die may set it long: a host that stalls a process
+    /// for seconds then never breaks the lock-step.
+    #[arg(long, value_name = "SECONDS", requires = "stepped", value_parser = clap::value_parser!(u32).range(1..))]
+    step_past_after: Option<u32>,
     /// SYNC node: stop after N cycles.
     #[arg(long, value_name = "N")]
     cycles: Option<u32>,
@@ -206,6 +212,10 @@ async fn run_node(cfg: TorusConfig, a: NodeCliArgs) -> anyhow::Result<()> {
         // Waiting for a silent node at most half the drives' SYNC-loss backstop.
         let max_wait = Duration::from_millis(plan.timing.sync_loss_ms / 2);
         plan.sync.mode = SyncMode::paced_within(&cfg.bus.nodes, plan.timing.period(), max_wait);
+    }
+    if let Some(s) = a.step_past_after {
+        let silence = Duration::from_secs(u64::from(s));
+        plan.sync.mode = plan.sync.mode.clone().stepping_past_after(silence);
     }
     if !a.stepped {
         // A node in real time: SYNC's tick to the microsecond, not tokio's millisecond.

@@ -37,6 +37,8 @@ use torus_protocol::nodes::NodeIds;
 use torus_protocol::{Message, RawFrame};
 
 const HANG_GUARD: Duration = Duration::from_secs(120);
+/// `Stack::step_past_after_s` of a test in which no node dies: as long as SYNC waits at most.
+const NO_NODE_DIES_S: u32 = 60;
 /// `torus sim`'s scripted steps of the paper's tracking test: both axes 10 °/s from rest.
 const TABLE_1_STEPS: [&str; 4] = [
     "--setpoint",
@@ -73,6 +75,10 @@ struct Stack {
     children: Vec<(String, Child)>,
     /// More arguments for `torus node plant` (plate solves).
     plant_args: Vec<String>,
+    /// Stepped SYNC steps past a node silent this long (`--step-past-after`). Long unless the
+    /// test kills a node: in a VM under TCG a live process can stall for seconds, and being
+    /// stepped past would break the lock-step that the trajectory comparisons rest on.
+    step_past_after_s: Option<u32>,
 }
 
 impl Drop for Stack {
@@ -114,6 +120,7 @@ impl Stack {
             iface: iface.into(),
             children: Vec::new(),
             plant_args: Vec::new(),
+            step_past_after_s: Some(NO_NODE_DIES_S),
         }
     }
 
@@ -199,12 +206,14 @@ impl Stack {
                 .collect();
             panic!("nodes {pending:?} never sent a heartbeat; exited: {exited:?}");
         }
-        let step: &[&str] = match (stepped, slow_host()) {
-            (true, _) => &["--stepped"],
-            (false, true) => &["--paced"],
-            (false, false) => &[],
+        let patience = self.step_past_after_s.map(|s| s.to_string());
+        let step: Vec<&str> = match (stepped, slow_host(), &patience) {
+            (true, _, Some(s)) => vec!["--stepped", "--step-past-after", s],
+            (true, _, None) => vec!["--stepped"],
+            (false, true, _) => vec!["--paced"],
+            (false, false, _) => vec![],
         };
-        let args = [&["node", "sync", "--can", &iface][..], step].concat();
+        let args = [&["node", "sync", "--can", &iface][..], &step].concat();
         self.spawn("sync", &args);
         tool.wait_syncs(5, HANG_GUARD).await.expect("SYNC running");
     }
@@ -466,6 +475,8 @@ fn in_process(
 async fn moving_stack(port: u16) -> (Stack, Tool<SocketCanBus>) {
     let iface = iface();
     let mut stack = Stack::new(&iface, port);
+    // The faults tests kill nodes: SYNC steps past a silent one as shipped.
+    stack.step_past_after_s = None;
     let mut tool = tool(&iface);
     stack.start(&mut tool).await;
     enable_and_command(&mut tool, SetpointMode::Velocity, [5.0, 5.0]).await;
