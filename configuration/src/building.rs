@@ -248,6 +248,7 @@ impl TorusConfig {
                 velocity: self.node_controller(a, LoopKind::Velocity, wall_clock)?,
                 position: self.node_controller(a, LoopKind::Position, wall_clock)?,
                 limits: self.axis_limits(a),
+                hz_per_deg_s: 1.0 / self.axis(a).model.dc_gain(),
             })
         };
         let mode = if stepped {

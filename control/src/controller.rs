@@ -72,6 +72,27 @@ pub trait LoopController {
     fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
         self.update(future.first().copied().unwrap_or(f64::NAN), measurement)
     }
+    /// One period following a reference that moves: `reference` now, changing at `rate` per
+    /// second (a tracking position loop); `u_rate` is the command that holds that rate in
+    /// steady state (the rate over the model's DC gain). A law with preview plans along the
+    /// ramp; the others add `u_rate` to their output, so that no error has to build up to
+    /// drive the axis at the rate (the lag a position loop otherwise shows on a ramp).
+    fn update_ramp(&mut self, reference: f64, rate: f64, u_rate: f64, measurement: f64) -> f64 {
+        let _ = (rate, u_rate);
+        self.update(reference, measurement)
+    }
+    /// Take control of a position, held or moving, from `u_applied`. A law that feeds the
+    /// rate forward ([`LoopController::update_ramp`]; 0 for a hold) starts its own part at
+    /// zero: the feed-forward is then the model's whole steady command, and what the axis
+    /// needs beyond it (a load) is the integral's to learn. Seeding it from the applied
+    /// command instead starts a slow position integral (the paper's Ti = 28 s) from the
+    /// velocity loop's dither between counts, which pushed the axis 60″ off for half a
+    /// minute after a slew came to rest. A law with a load estimate of its own (the MPC's
+    /// filter) takes over from `u_applied` as [`LoopController::take_over`] does.
+    fn take_over_position(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        let _ = u_applied;
+        self.take_over(0.0, reference, measurement);
+    }
     /// Periods in which the law could not compute its command and applied its documented
     /// fallback (MPC solver failures); 0 for laws that cannot fail.
     fn fallbacks(&self) -> u64 {
@@ -144,6 +165,23 @@ impl LoopController for Controller {
         match self {
             Controller::Mpc(c) => c.update_previewed(future, measurement),
             _ => self.update(future.first().copied().unwrap_or(f64::NAN), measurement),
+        }
+    }
+
+    fn update_ramp(&mut self, reference: f64, rate: f64, u_rate: f64, measurement: f64) -> f64 {
+        match self {
+            Controller::Pid(c) => c.update_with_feedforward(reference, measurement, u_rate),
+            Controller::StateFeedback(c) => {
+                c.update_with_feedforward(reference, measurement, u_rate)
+            }
+            Controller::Mpc(c) => c.update_ramp(reference, rate, measurement),
+        }
+    }
+
+    fn take_over_position(&mut self, u_applied: f64, reference: f64, measurement: f64) {
+        match self {
+            Controller::Mpc(c) => c.take_over(u_applied, measurement),
+            _ => self.take_over(0.0, reference, measurement),
         }
     }
 

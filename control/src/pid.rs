@@ -179,6 +179,13 @@ impl Pid {
 
     /// One control period: reference and measurement in, clamped command (Hz) out.
     pub fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        self.update_with_feedforward(reference, measurement, 0.0)
+    }
+
+    /// One period with `u_ff` added to the law's output before the clamp (the command a
+    /// moving reference needs in steady state): the anti-windup sees the total, so the
+    /// integral does not wind against a feed-forward that saturates.
+    pub fn update_with_feedforward(&mut self, reference: f64, measurement: f64, u_ff: f64) -> f64 {
         let g = self.gains;
         let ts = self.ts;
         let e = reference - measurement;
@@ -192,7 +199,7 @@ impl Pid {
 
         let p = g.kp * (self.options.setpoint_weight * reference - measurement);
         let candidate_i = self.integral + g.ki * ts * e;
-        let u_unsat = p + candidate_i + self.derivative;
+        let u_unsat = p + candidate_i + self.derivative + u_ff;
         let lim = self.options.u_limit;
         let u = u_unsat.clamp(-lim, lim);
         self.integral = match self.options.anti_windup {

@@ -87,6 +87,12 @@ impl StateFeedback {
     }
 
     pub fn update(&mut self, reference: f64, measurement: f64) -> f64 {
+        self.update_with_feedforward(reference, measurement, 0.0)
+    }
+
+    /// One period with `u_ff` added before the clamp (the command a moving reference needs
+    /// in steady state); the integral's conditional stop sees the total.
+    pub fn update_with_feedforward(&mut self, reference: f64, measurement: f64, u_ff: f64) -> f64 {
         let m = &self.law.model;
         // Correct the prediction with the new measurement.
         let innovation = measurement - (m.c.dot(&self.x_bar.transpose()));
@@ -94,7 +100,7 @@ impl StateFeedback {
         self.x_hat.axpy(innovation, &self.law.l, 1.0);
 
         let e = reference - measurement;
-        let u_unsat = -self.law.k1.dot(&self.x_hat.transpose()) + self.law.k2 * self.xi;
+        let u_unsat = -self.law.k1.dot(&self.x_hat.transpose()) + self.law.k2 * self.xi + u_ff;
         let u = u_unsat.clamp(-self.u_limit, self.u_limit);
         // Conditional integration: hold ξ while saturated in the direction the error pushes.
         let winds_further = self.law.k2 * e * u_unsat > 0.0;

@@ -12,6 +12,10 @@
 //!   `BusFlood` too, naming the id that starved it.
 //! * E-stop latches `EStopped` until a clear; setpoints are refused meanwhile (and logged).
 //! * Setpoints are validated against the configured limits before they are used.
+//! * A moving position setpoint (`PositionRamp`, what the mount sends while tracking) is
+//!   followed from one frame to the next at its rate, which is fed forward; for at most
+//!   `RAMP_AHEAD_S` past its frame, then the reference stops there (a silent mount must not
+//!   drive the axis on).
 //! * Changing mode or starting from idle is bumpless: the loop not in control follows the
 //!   axis every cycle under the command being applied, and takes over from it.
 
@@ -80,6 +84,20 @@ pub struct AxisControllerNode {
     pub limits: AxisLimits,
     pub velocity: Controller,
     pub position: Controller,
+    /// The command that holds the axis at 1 deg/s, Hz per deg/s (the model's DC gain
+    /// inverted): what a ramp's rate is fed forward as.
+    pub hz_per_deg_s: f64,
+}
+
+/// How long a ramp is followed past its frame: some cycles of frames lost or late, never a
+/// mount gone silent.
+pub const RAMP_AHEAD_S: f64 = 1.0;
+
+/// A moving position setpoint: its rate, and the samples run on it since its frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Ramp {
+    rate_deg_s: f64,
+    samples: u32,
 }
 
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -121,6 +139,8 @@ pub struct AxisController {
     fault: Option<FaultCode>,
     mode: SetpointMode,
     setpoint: f64,
+    /// The position setpoint moves (`PositionRamp`).
+    ramp: Option<Ramp>,
     counts: CountUnwrapper,
     /// Angle and velocity from the samples (M/T where the encoder times its edges).
     tracker: EncoderTracker,
@@ -136,9 +156,10 @@ pub struct AxisController {
     since_sample: Option<u32>,
     since_status: Option<u32>,
     driver_state: DriveState,
-    /// Applied command low-passed over ~50 periods: what a takeover starts from. At low speed
-    /// the velocity loop dithers between counts (±8 kHz at sidereal rate); starting a slow
-    /// position loop's integral from one dither peak would push the axis off for minutes.
+    /// Applied command low-passed over ~50 periods: what a velocity loop (or an MPC) takes
+    /// over from. At low speed the velocity loop dithers between counts (±8 kHz at sidereal
+    /// rate), so not a single period's command; a PID or state-feedback position loop starts
+    /// its own part at zero instead (`take_over_position`).
     mean_u: f64,
     hb_encoder: Option<Duration>,
     hb_driver: Option<Duration>,
@@ -160,6 +181,7 @@ impl AxisController {
             fault: None,
             mode: SetpointMode::Stop,
             setpoint: 0.0,
+            ramp: None,
             counts: CountUnwrapper::default(),
             tracker,
             position_deg: 0.0,
@@ -343,7 +365,14 @@ impl AxisController {
         let u = if self.state == AxisState::Running && drive_ready {
             let (mode, sp) = (self.mode, self.setpoint);
             let ym = self.measured(mode);
-            let u = self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym));
+            let u = match (mode, self.ramp) {
+                (SetpointMode::Position, Some(ramp)) => {
+                    let (r, rate) = self.follow(ramp);
+                    let u_rate = rate * self.node.hz_per_deg_s;
+                    self.node.position.update_ramp(r, rate, u_rate, ym)
+                }
+                _ => self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym)),
+            };
             // The loop not in control follows the axis under this command, so that it takes
             // over from the present state (an MPC's filter left behind at the last hand-over
             // would plan a GOTO's final approach against a load that is not there).
@@ -418,19 +447,48 @@ impl AxisController {
         self.fault_now(code, NEVER_HEARD, out);
     }
 
-    fn on_setpoint(&mut self, mode: SetpointMode, value: f64) {
+    /// This sample's reference on `ramp` and the rate to feed forward, and one more sample
+    /// on it. Past `RAMP_AHEAD_S` the reference stops where it got to; it never leaves the
+    /// position limits.
+    fn follow(&mut self, ramp: Ramp) -> (f64, f64) {
+        let ahead = f64::from(ramp.samples) * self.node.timing.period_s;
+        let (ahead, rate) = if ahead <= RAMP_AHEAD_S {
+            (ahead, ramp.rate_deg_s)
+        } else {
+            (RAMP_AHEAD_S, 0.0)
+        };
+        let l = self.node.limits;
+        let r = self.setpoint + ramp.rate_deg_s * ahead;
+        let clamped = r.clamp(l.min_position_deg, l.max_position_deg);
+        self.ramp = Some(Ramp {
+            samples: ramp.samples.saturating_add(1),
+            ..ramp
+        });
+        (clamped, if clamped == r { rate } else { 0.0 })
+    }
+
+    /// A setpoint, or with `rate` a moving position setpoint.
+    fn on_setpoint(&mut self, mode: SetpointMode, value: f64, rate: Option<f64>) {
+        let limits = self.node.limits;
         let refusal = if self.faulted() {
             Some(format!("axis is {:?}: clear faults first", self.state))
         } else if self.mount_parked && mode != SetpointMode::Stop {
             Some("the mount is parked: unpark it first (the mount has the axes)".to_string())
         } else {
-            self.node.limits.check(mode, value).err()
+            limits
+                .check(mode, value)
+                .and_then(|()| rate.map_or(Ok(()), |r| limits.check(SetpointMode::Velocity, r)))
+                .err()
         };
         if let Some(why) = refusal {
             self.r.rejected_setpoints += 1;
-            tracing::warn!(node = self.node.id, ?mode, value, "setpoint refused: {why}");
+            tracing::warn!(node = self.node.id, ?mode, value, ?rate, "setpoint refused: {why}");
             return;
         }
+        self.ramp = rate.map(|rate_deg_s| Ramp {
+            rate_deg_s,
+            samples: 0,
+        });
         if mode == SetpointMode::Stop {
             self.state = AxisState::Idle;
             self.mode = SetpointMode::Stop;
@@ -440,8 +498,10 @@ impl AxisController {
             // Take over at the present state with zero error; the new setpoint then acts as a
             // step, as it would on a running loop.
             let (u, ym) = (self.mean_u, self.measured(mode));
-            if let Some(c) = self.loop_for(mode) {
-                c.take_over(u, ym, ym);
+            match (mode, self.loop_for(mode)) {
+                (SetpointMode::Position, Some(c)) => c.take_over_position(u, ym, ym),
+                (_, Some(c)) => c.take_over(u, ym, ym),
+                (_, None) => {}
             }
         }
         self.mode = mode;
@@ -530,7 +590,16 @@ impl NodeCore for AxisController {
             }
             Message::Setpoint {
                 node, mode, value, ..
-            } if node == id => self.on_setpoint(mode, f64::from(value)),
+            } if node == id => self.on_setpoint(mode, f64::from(value), None),
+            Message::PositionRamp {
+                node,
+                position_deg,
+                rate_deg_s,
+            } if node == id => self.on_setpoint(
+                SetpointMode::Position,
+                f64::from(position_deg),
+                Some(f64::from(rate_deg_s)),
+            ),
             Message::EStop { source } if self.state != AxisState::EStopped => {
                 self.state = AxisState::EStopped;
                 self.fault = Some(FaultCode::EStop);

@@ -34,6 +34,9 @@ pub struct AxisPlan {
     pub velocity: Controller,
     pub position: Controller,
     pub limits: AxisLimits,
+    /// Hz per deg/s that holds the axis at a rate (the model's DC gain inverted): a ramp's
+    /// feed-forward.
+    pub hz_per_deg_s: f64,
 }
 
 /// Who sends SYNC.
@@ -185,6 +188,7 @@ impl NodePlan {
             limits: a.limits,
             velocity: a.velocity.clone(),
             position: a.position.clone(),
+            hz_per_deg_s: a.hz_per_deg_s,
         }
     }
 

@@ -96,7 +96,9 @@ impl AxisRecorder {
                     return Progress::Done;
                 }
             }
-            Message::Setpoint { node, .. } if node == self.ids.controller && !self.triggered => {
+            Message::Setpoint { node, .. } | Message::PositionRamp { node, .. }
+                if node == self.ids.controller && !self.triggered =>
+            {
                 self.triggered = true;
                 self.trigger_row = Some(self.rows.len());
                 return Progress::Triggered;

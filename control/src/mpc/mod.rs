@@ -476,17 +476,36 @@ impl Mpc {
     /// One period with the reference known over the horizon: `future[i]` is the reference
     /// `i` periods from now (missing entries repeat the last one).
     pub fn update_previewed(&mut self, future: &[f64], measurement: f64) -> f64 {
-        let lim = self.setup.u_limit;
         if !measurement.is_finite() || future.is_empty() || !future.iter().all(|r| r.is_finite()) {
             // Nothing trustworthy to act on: follow the old plan (or stop).
-            return self.follow_plan(lim);
+            return self.follow_plan(self.setup.u_limit);
         }
-        self.observe(measurement);
-        let n = self.tuning.horizon;
         let last = future[future.len() - 1];
-        for i in 0..=n {
+        for i in 0..=self.tuning.horizon {
             self.refs[i] = future.get(i).copied().unwrap_or(last);
         }
+        self.plan_over_refs(measurement)
+    }
+
+    /// One period with a reference that moves on at `rate` per second from `reference` now
+    /// (a tracking position loop): planned along the ramp over the whole horizon, so the
+    /// steady input that holds the rate comes from the model, with no lag to build up.
+    pub fn update_ramp(&mut self, reference: f64, rate: f64, measurement: f64) -> f64 {
+        if !(measurement.is_finite() && reference.is_finite() && rate.is_finite()) {
+            return self.follow_plan(self.setup.u_limit);
+        }
+        let step = rate * self.setup.ts;
+        for i in 0..=self.tuning.horizon {
+            self.refs[i] = reference + step * i as f64;
+        }
+        self.plan_over_refs(measurement)
+    }
+
+    /// The plan from `self.refs` (the reference over the horizon) and the new measurement.
+    fn plan_over_refs(&mut self, measurement: f64) -> f64 {
+        let lim = self.setup.u_limit;
+        self.observe(measurement);
+        let n = self.tuning.horizon;
         let np = self.np();
         // The prediction states, as a view: nothing allocated on the hot path.
         let xp = self.x_hat.rows(self.xp_at, np);

@@ -35,6 +35,7 @@ fn core() -> AxisController {
         },
         velocity: pid(10_000.0),
         position: pid(1_000.0),
+        hz_per_deg_s: 16_000.0,
     })
 }
 
@@ -353,4 +354,53 @@ fn e_stop_latches() {
     ));
     assert_eq!(c.state, AxisState::EStopped);
     assert!(on(&mut c, 0.0, Message::EStop { source: 9 }).is_empty());
+}
+
+fn ramp(position_deg: f32, rate_deg_s: f32) -> Message {
+    Message::PositionRamp {
+        node: 3,
+        position_deg,
+        rate_deg_s,
+    }
+}
+
+/// The position loop is P-only (1 000 Hz/deg) and the axis stands at 0: each command is
+/// 1 000 × the reference plus the fed-forward 16 000 Hz per deg/s.
+#[test]
+fn a_ramp_is_followed_between_frames_with_its_rate_fed_forward_then_stops_after_a_second() {
+    let mut c = core();
+    on(&mut c, 0.0, ramp(1.0, 2.0));
+    assert_eq!(c.state, AxisState::Running);
+    assert_eq!(c.mode, SetpointMode::Position);
+    // The frame's own sample, then one period on at 2 °/s: 1.02°.
+    assert_eq!(drive_hz(&cycle(&mut c, 1, 0)), Some(1_000 + 32_000));
+    assert_eq!(drive_hz(&cycle(&mut c, 2, 0)), Some(1_020 + 32_000));
+    // A new frame restarts the ramp from its own position.
+    on(&mut c, 0.0, ramp(-1.0, -0.5));
+    assert_eq!(drive_hz(&cycle(&mut c, 3, 0)), Some(-1_000 - 8_000));
+    // No frame for more than a second (a silent mount): the reference stops 1 s on, at
+    // −1.5°, and nothing more is fed forward.
+    for k in 4..=102 {
+        cycle(&mut c, k, 0);
+    }
+    assert_eq!(drive_hz(&cycle(&mut c, 103, 0)), Some(-1_500 - 8_000));
+    assert_eq!(drive_hz(&cycle(&mut c, 104, 0)), Some(-1_500));
+    // A plain position setpoint holds still: no ramp any more.
+    on(&mut c, 0.0, setpoint(SetpointMode::Position, 0.5));
+    assert_eq!(drive_hz(&cycle(&mut c, 105, 0)), Some(500));
+    assert_eq!(drive_hz(&cycle(&mut c, 106, 0)), Some(500));
+}
+
+#[test]
+fn a_ramp_is_checked_against_the_limits_and_never_leaves_them() {
+    let mut c = core();
+    on(&mut c, 0.0, ramp(0.0, 11.0));
+    on(&mut c, 0.0, ramp(181.0, 0.0));
+    assert_eq!(c.r.rejected_setpoints, 2, "over 10 °/s, outside ±180°");
+    assert_eq!(c.state, AxisState::Idle);
+    // At 179.99° going up at 5 °/s: the reference stops at the limit, nothing fed forward.
+    on(&mut c, 0.0, ramp(179.99, 5.0));
+    cycle(&mut c, 1, 0);
+    let hz = drive_hz(&cycle(&mut c, 2, 0)).expect("a command");
+    assert_eq!(hz, 180_000, "1 000 × 180°, no feed-forward at the limit");
 }

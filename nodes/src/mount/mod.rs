@@ -12,7 +12,7 @@ mod power_up;
 pub use power_up::PowerUp;
 
 pub use coordinator::{
-    AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MOVE_RATE_MIN_DEG_S, MountClock,
+    AxisSetpoint, AxisSetpoints, GUIDE_RATE_DEFAULT, MAX_GUIDE_MS, MOVE_RATE_MIN_DEG_S, MountClock,
     MountCoordinator, MountReport, MountSetup, Pointing, TelescopeCommand,
 };
 
@@ -21,7 +21,7 @@ use torus_control::mount::PierSide;
 use torus_control::pointing::Term;
 use torus_protocol::Message;
 use torus_protocol::can::{
-    ModelTerm, NodeRole, NodeState, PierSideCode, SettingKey, TelescopeRequest,
+    ModelTerm, NodeRole, NodeState, PierSideCode, SetpointMode, SettingKey, TelescopeRequest,
 };
 
 fn side_code(side: Option<PierSide>) -> PierSideCode {
@@ -199,10 +199,23 @@ impl MountCore {
         self.last_cycle = Some(cycle);
         self.cycles += 1;
         if let Some(sp) = self.c.step(self.t) {
-            for (k, (mode, value)) in sp.into_iter().enumerate() {
+            for (k, sp) in sp.into_iter().enumerate() {
+                let node = self.ids.axis(k as u8).controller;
+                let (mode, value) = match sp {
+                    AxisSetpoint::Ramp { position, rate } => {
+                        out.send(Message::PositionRamp {
+                            node,
+                            position_deg: position as f32,
+                            rate_deg_s: rate as f32,
+                        });
+                        continue;
+                    }
+                    AxisSetpoint::Position(p) => (SetpointMode::Position, p),
+                    AxisSetpoint::Velocity(v) => (SetpointMode::Velocity, v),
+                };
                 self.setpoints = self.setpoints.wrapping_add(1);
                 out.send(Message::Setpoint {
-                    node: self.ids.axis(k as u8).controller,
+                    node,
                     mode,
                     seq: self.setpoints,
                     value: value as f32,
@@ -337,7 +350,9 @@ impl NodeCore for MountCore {
                 false
             }
             // A node never hears its own frames: a setpoint on the bus is someone else's.
-            Message::Setpoint { node, .. } if self.axis_of(node).is_some() => {
+            Message::Setpoint { node, .. } | Message::PositionRamp { node, .. }
+                if self.axis_of(node).is_some() =>
+            {
                 self.c.direct_setpoint()
             }
             _ if let Some(cmd) = TelescopeCommand::from_can(&msg) => {

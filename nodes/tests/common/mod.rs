@@ -156,6 +156,7 @@ pub fn setup_laws(
         velocity: velocity(a),
         position: pid(a, LoopKind::Position),
         limits: limits(),
+        hz_per_deg_s: 1.0 / AxisModel::paper(a).dc_gain(),
     };
     let plan = NodePlan {
         timing: timing(wall_clock),

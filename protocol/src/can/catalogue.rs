@@ -329,6 +329,16 @@ catalogue! {
         position_deg: f32 => Real<Bounded>, "position", "deg";
         velocity_deg_s: f32 => Real<Bounded>, "velocity", "deg/s";
     }
+    /// To controller `node` (protocol 9): a position setpoint that moves — be at
+    /// `position_deg` now and go on at `rate_deg_s`. The controller follows the ramp from one
+    /// frame to the next (for at most a second past the last) and feeds the rate forward, so
+    /// that an axis tracking a moving target does not lag behind it.
+    PositionRamp = 0x0B, broadcast: false, Controllers, Bridge,
+        "Position setpoint moving at a rate: follow position + rate*t, the rate fed forward" {
+        node: u8 => NodeId, "node", "";
+        position_deg: f32 => Real<Bounded>, "position", "deg";
+        rate_deg_s: f32 => Real<Bounded>, "rate", "deg/s";
+    }
     /// To mount node `node`: slew to this ICRS place, then track it.
     TelescopeGoto = 0x600, broadcast: false, Telescope, Bridge,
         "Slew to this ICRS place (RA h, Dec deg), then track it" {

@@ -29,9 +29,9 @@ pub use catalogue::{Carriers, Command, Message, Sender, layout};
 use codec::WireEnum;
 
 /// Protocol version; bump on any incompatible change of an id or a layout.
-pub const VERSION: u8 = 8;
+pub const VERSION: u8 = 9;
 /// What a heartbeat of another version is told (a test keeps it equal to [`VERSION`]).
-const VERSION_EXPECTED: &str = "this protocol version (8)";
+const VERSION_EXPECTED: &str = "this protocol version (9)";
 /// `EncoderSample::edge_age_us` when no edge time is known.
 pub const EDGE_AGE_UNKNOWN: u16 = u16::MAX;
 

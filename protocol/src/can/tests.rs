@@ -101,6 +101,11 @@ pub(crate) fn samples() -> Vec<Message> {
             position_deg: 12.25,
             velocity_deg_s: -0.004166,
         },
+        Message::PositionRamp {
+            node: 3,
+            position_deg: 90.25,
+            rate_deg_s: -0.5,
+        },
         Message::TelescopeGoto {
             ra_h: 6.7525,
             dec_deg: -16.75,
@@ -243,14 +248,15 @@ fn telescope_frames_refuse_bad_places_and_rates() {
 /// catalogue was a single declaration: the wire format must not move. (Version 3 only added
 /// `TelescopeState::Manual`; protocol 4 adds guide, move, motion and alt/az; the heartbeat
 /// carries the version; protocol 5 adds the motion flags, position, horizontal and clock;
-/// protocol 6 the fault codes `Impostor` and `BusFlood`; protocol 7 the node timing frames.)
+/// protocol 6 the fault codes `Impostor` and `BusFlood`; protocol 7 the node timing frames;
+/// protocol 8 the telescope block; protocol 9 `PositionRamp`.)
 #[test]
 fn frames_are_byte_identical_to_the_documented_layouts() {
-    let golden: [(u16, &str); 31] = [
+    let golden: [(u16, &str); 32] = [
         (0x000, "09"),
         (0x001, "EFBEADDE"),
         (0x002, "0203"),
-        (0x043, "0202010000000708"),
+        (0x043, "0202010000000709"),
         (0x044, "010003000000"),
         (0x025, "C01DFEFFFFFF7800"),
         (0x046, "D0A8FAFF2A00"),
@@ -258,6 +264,8 @@ fn frames_are_byte_identical_to_the_documented_layouts() {
         (0x068, "020005000000B5C2"),
         (0x069, "0101000000002041"),
         (0x06A, "00004441F18288BB"),
+        // Protocol 9: the moving position setpoint.
+        (0x06B, "0080B442000000BF"),
         // Protocol 8: the telescope block, 0x600 + n.
         (0x600, "7B14D840000086C1"),
         (0x601, "040083FF00007841"),
@@ -503,6 +511,11 @@ fn layout_table_describes_the_encoded_bytes() {
                 velocity_deg_s,
                 ..
             } => vec![position_deg.into(), velocity_deg_s.into()],
+            Message::PositionRamp {
+                position_deg,
+                rate_deg_s,
+                ..
+            } => vec![position_deg.into(), rate_deg_s.into()],
             Message::TelescopeGoto { ra_h, dec_deg, .. }
             | Message::TelescopeTarget { ra_h, dec_deg, .. }
             | Message::TelescopeSync { ra_h, dec_deg, .. } => {

@@ -26,7 +26,7 @@ use torus_control::mount::{
 use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SetpointMode, SettingKey,
+    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SettingKey,
     TelescopeState, TrackMode,
 };
 pub use torus_protocol::telescope::TelescopeCommand;
@@ -137,8 +137,30 @@ enum Activity {
     Manual,
 }
 
-/// What to send this cycle: one setpoint per axis (loop coordinates).
-pub type AxisSetpoints = [(SetpointMode, f64); 2];
+/// One axis' setpoint for a cycle (loop coordinates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AxisSetpoint {
+    /// Go to this position and hold it, deg.
+    Position(f64),
+    /// Move at this rate, deg/s.
+    Velocity(f64),
+    /// Be at `position` deg now and go on at `rate` deg/s: tracking, the rate fed forward
+    /// (`PositionRamp`).
+    Ramp { position: f64, rate: f64 },
+}
+
+impl AxisSetpoint {
+    /// Where the axis is to be now, if the setpoint says.
+    pub fn position(self) -> Option<f64> {
+        match self {
+            AxisSetpoint::Position(p) | AxisSetpoint::Ramp { position: p, .. } => Some(p),
+            AxisSetpoint::Velocity(_) => None,
+        }
+    }
+}
+
+/// What to send this cycle: one setpoint per axis.
+pub type AxisSetpoints = [AxisSetpoint; 2];
 
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct MountReport {

@@ -300,15 +300,18 @@ impl MountCoordinator {
 
     /// Setpoints for `axes` (where the axes should be now) with `vff` the feed-forward
     /// velocity of the unmoved target, deg/s: velocity setpoints with position feedback on an
-    /// axis in manual motion, position setpoints on the others.
+    /// axis in manual motion; on the others a ramp at `vff` (a hold where it is 0).
     pub(super) fn setpoints_for(&mut self, axes: AxisAngles, vff: [f64; 2]) -> AxisSetpoints {
         let p = self.setup.frame.loop_positions(axes);
         let lim = 1.25 * self.setup.slew_velocity_deg_s;
         let max_rest = (SETTLE_MAX_S / self.setup.period_s) as u32;
-        let mut out = [
-            (SetpointMode::Position, p[0]),
-            (SetpointMode::Position, p[1]),
-        ];
+        let mut out = [0, 1].map(|k| match vff[k] {
+            0.0 => AxisSetpoint::Position(p[k]),
+            rate => AxisSetpoint::Ramp {
+                position: p[k],
+                rate,
+            },
+        });
         let signs = self.move_signs();
         for k in 0..2 {
             if self.moves.axis_active(k) {
@@ -316,8 +319,7 @@ impl MountCoordinator {
                 self.moves
                     .rest_cycle(k, (p[k] - m).abs() <= SETTLE_TOL_DEG, max_rest);
                 let rate = signs[k] * self.moves.rate(k);
-                out[k] = (
-                    SetpointMode::Velocity,
+                out[k] = AxisSetpoint::Velocity(
                     (vff[k] + rate + SLEW_KP * (p[k] - m)).clamp(-lim, lim),
                 );
             }

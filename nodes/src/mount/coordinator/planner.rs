@@ -17,10 +17,7 @@ impl MountCoordinator {
         // Refresh once a second; the controllers keep their last setpoint meanwhile.
         if t - self.last_hold_sent >= 1.0 {
             self.last_hold_sent = t;
-            Some([
-                (SetpointMode::Position, hold[0]),
-                (SetpointMode::Position, hold[1]),
-            ])
+            Some(hold.map(AxisSetpoint::Position))
         } else {
             None
         }
@@ -29,11 +26,8 @@ impl MountCoordinator {
     /// The cycle's position reference to the axis reckoning (`reckoning.rs`): what the
     /// axes follow while tracking or holding still; none on slews and manual moves.
     pub(super) fn estimate(&mut self, t: f64, sp: Option<AxisSetpoints>) {
-        let reference = match (self.activity, sp) {
-            (
-                Activity::Tracking,
-                Some([(SetpointMode::Position, a), (SetpointMode::Position, b)]),
-            ) => Some([a, b]),
+        let reference = match (self.activity, sp.map(|s| s.map(AxisSetpoint::position))) {
+            (Activity::Tracking, Some([Some(a), Some(b)])) => Some([a, b]),
             (Activity::Stopped { hold }, _) if !self.moves.engaged() => Some(hold),
             _ => None,
         };
@@ -70,10 +64,7 @@ impl MountCoordinator {
         let hold = self.setup.frame.loop_positions(self.park_axes());
         if self.park_hold && self.ready().is_ok() {
             self.park_hold = false;
-            Some([
-                (SetpointMode::Position, hold[0]),
-                (SetpointMode::Position, hold[1]),
-            ])
+            Some(hold.map(AxisSetpoint::Position))
         } else {
             None
         }
@@ -131,16 +122,9 @@ impl MountCoordinator {
                 }
                 if self.settled_cycles < SETTLE_CYCLES {
                     let lim = self.setup.slew_velocity_deg_s;
-                    return Some([
-                        (
-                            SetpointMode::Velocity,
-                            (vff[0] + SLEW_KP * err[0]).clamp(-lim, lim),
-                        ),
-                        (
-                            SetpointMode::Velocity,
-                            (vff[1] + SLEW_KP * err[1]).clamp(-lim, lim),
-                        ),
-                    ]);
+                    return Some([0, 1].map(|k| {
+                        AxisSetpoint::Velocity((vff[k] + SLEW_KP * err[k]).clamp(-lim, lim))
+                    }));
                 }
             }
         }
@@ -176,12 +160,11 @@ impl MountCoordinator {
         let (p, v) = slew.at(tau);
         let p = self.setup.frame.loop_positions(p);
         let lim = 1.25 * self.setup.slew_velocity_deg_s;
-        let mut out = [(SetpointMode::Velocity, 0.0); 2];
-        for k in 0..2 {
-            let m = self.axes.measured()[k].unwrap_or(p[k]);
-            out[k].1 = (v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim);
-        }
-        Some(out)
+        let measured = self.axes.measured();
+        Some([0, 1].map(|k| {
+            let m = measured[k].unwrap_or(p[k]);
+            AxisSetpoint::Velocity((v[k] + SLEW_KP * (p[k] - m)).clamp(-lim, lim))
+        }))
     }
 
     /// Tracking the target (and the meridian flip when it comes), or moved off it by hand.
@@ -228,25 +211,26 @@ impl MountCoordinator {
             self.following_error_arcsec = separation_arcsec((th, td), (mh, md));
         }
         self.time_to_target_s = 0.0;
-        if !manual {
-            let p = self.setup.frame.loop_positions(axes);
-            return Some([
-                (SetpointMode::Position, p[0]),
-                (SetpointMode::Position, p[1]),
-            ]);
-        }
-        // Feed-forward: how the target alone moves the axes.
-        const DT: f64 = 0.1;
-        let vff = match self.target_hadec(t + DT) {
+        // Feed-forward: how the target alone moves the axes (sidereal, custom rates and
+        // offsets, guide pulses), over the next period.
+        let dt = self.setup.period_s;
+        let vff = match self.target_hadec(t + dt) {
             Ok((h, d)) => {
                 let later = self.through_model(AxisAngles::from_hadec(h, d, side));
                 [
-                    torus_control::kinematics::wrap180(later.ra_deg - unmoved.ra_deg) / DT,
-                    torus_control::kinematics::wrap180(later.dec_deg - unmoved.dec_deg) / DT,
+                    torus_control::kinematics::wrap180(later.ra_deg - unmoved.ra_deg) / dt,
+                    torus_control::kinematics::wrap180(later.dec_deg - unmoved.dec_deg) / dt,
                 ]
             }
             Err(_) => [0.0; 2],
         };
+        if !manual {
+            let p = self.setup.frame.loop_positions(axes);
+            return Some([0, 1].map(|k| AxisSetpoint::Ramp {
+                position: p[k],
+                rate: vff[k],
+            }));
+        }
         let sp = self.setpoints_for(axes, vff);
         self.settle_moves(t, axes);
         Some(sp)
