@@ -4,8 +4,8 @@
 use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::build::{self, LoopBuild, LoopLaws, PidLaw, SfLaw};
 use torus_control::controller::{Controller, ControllerKind, LoopController};
-use torus_control::mpc::MpcTuning;
 use torus_control::design::{self, Discretisation};
+use torus_control::mpc::MpcTuning;
 use torus_control::paper;
 use torus_control::pid::{AntiWindup, DerivativeOn, PidOptions};
 use torus_control::plant::{AxisPlant, MeasurementConfig};
@@ -285,10 +285,15 @@ fn a_ramp_fed_forward_is_followed_without_lag_by_the_pid_and_the_mpc() {
                 );
             }
             let lagging = short(ramp_moved(axis, ControllerKind::Pid, rate, false));
-            assert!(lagging > 0.05, "{axis} {rate_arcsec}″/s without feed-forward: {lagging}");
+            assert!(
+                lagging > 0.05,
+                "{axis} {rate_arcsec}″/s without feed-forward: {lagging}"
+            );
             let sf = short(ramp_moved(axis, ControllerKind::StateFeedback, rate, true));
             let sf_plain = short(ramp_moved(axis, ControllerKind::StateFeedback, rate, false));
-            eprintln!("{axis} {rate_arcsec}″/s short by: pid {lagging:.3} without; sf {sf:.3} with, {sf_plain:.3} without");
+            eprintln!(
+                "{axis} {rate_arcsec}″/s short by: pid {lagging:.3} without; sf {sf:.3} with, {sf_plain:.3} without"
+            );
             assert!(sf.abs() < sf_plain.abs(), "{axis} sf: {sf} vs {sf_plain}");
         }
     }

@@ -482,7 +482,13 @@ impl AxisController {
         };
         if let Some(why) = refusal {
             self.r.rejected_setpoints += 1;
-            tracing::warn!(node = self.node.id, ?mode, value, ?rate, "setpoint refused: {why}");
+            tracing::warn!(
+                node = self.node.id,
+                ?mode,
+                value,
+                ?rate,
+                "setpoint refused: {why}"
+            );
             return;
         }
         self.ramp = rate.map(|rate_deg_s| Ramp {

@@ -563,7 +563,9 @@ async fn tracking_flips_at_the_meridian_limit_and_parks() {
         let p = lock(&scope.sys.plant);
         let at = |k: usize| p.history(k).last().map_or(f64::NAN, |s| s.position_deg);
         let h = p.history(1);
-        for s in h[h.len() - 4000..].iter().step_by(100) { eprintln!("DBG {:.5} {:.0}", s.position_deg, s.applied_hz); }
+        for s in h[h.len() - 4000..].iter().step_by(100) {
+            eprintln!("DBG {:.5} {:.0}", s.position_deg, s.applied_hz);
+        }
         // Loop coordinates are zero at park.
         assert!(
             at(0).abs() < 0.01 && at(1).abs() < 0.01,

@@ -26,8 +26,8 @@ use torus_control::mount::{
 use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
 use torus_protocol::can::{
-    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SettingKey,
-    TelescopeState, TrackMode,
+    AxisState, DriveState, GuideDirection, PierSideCode, RefusalCode, SettingKey, TelescopeState,
+    TrackMode,
 };
 pub use torus_protocol::telescope::TelescopeCommand;
 use torus_protocol::telescope::rate;

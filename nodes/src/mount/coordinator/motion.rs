@@ -319,9 +319,8 @@ impl MountCoordinator {
                 self.moves
                     .rest_cycle(k, (p[k] - m).abs() <= SETTLE_TOL_DEG, max_rest);
                 let rate = signs[k] * self.moves.rate(k);
-                out[k] = AxisSetpoint::Velocity(
-                    (vff[k] + rate + SLEW_KP * (p[k] - m)).clamp(-lim, lim),
-                );
+                out[k] =
+                    AxisSetpoint::Velocity((vff[k] + rate + SLEW_KP * (p[k] - m)).clamp(-lim, lim));
             }
         }
         out
