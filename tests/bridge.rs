@@ -129,15 +129,24 @@ async fn bridge_publishes_telemetry_and_applies_only_valid_setpoints() {
             .any(|l| l.starts_with("RA") && l.contains("°/s")),
         "{lines}"
     );
-    // The windowed rate of an axis running at 2 °/s (the setpoint), with no faults.
-    let (ok, out, err) = client(port, &["watch", "--count", "40"]);
-    assert!(ok, "watch failed: {err}");
-    let states: Vec<Value> = out.lines().map(json).collect();
-    let last = states
-        .iter()
-        .rev()
-        .find(|s| s["axis"] == "ascension" && s["rate_deg_s"].is_f64())
-        .expect("a rate");
+    // The windowed rate of an axis running at 2 °/s (the setpoint), with no faults. The sim
+    // applies --setpoint once the nodes are up, which a loaded host delays past the reads
+    // above: read on until the axis runs (a bounded number of reads).
+    let mut last = Value::Null;
+    for _ in 0..30 {
+        let (ok, out, err) = client(port, &["watch", "--count", "40"]);
+        assert!(ok, "watch failed: {err}");
+        let states: Vec<Value> = out.lines().map(json).collect();
+        last = states
+            .iter()
+            .rev()
+            .find(|s| s["axis"] == "ascension" && s["rate_deg_s"].is_f64())
+            .expect("a rate")
+            .clone();
+        if last["mode"] == "Velocity" && last["time_s"].as_f64().unwrap_or(0.0) > 1.0 {
+            break;
+        }
+    }
     let rate = last["rate_deg_s"].as_f64().unwrap_or(f64::NAN);
     assert!((rate - 2.0).abs() < 0.1, "{last}");
     assert_eq!(last["fault_words"], "");

@@ -434,9 +434,10 @@ async fn a_goto_from_tracking_lands_with_the_velocity_pid_and_the_velocity_mpc()
         eprintln!(
             "velocity {law}: second GOTO {slewed:.2} s (planned {planned:.2} s); reported {reported:.1}″ from the target as tracking starts, true pointing within {truth:.1}″ 20 s later"
         );
-        // The profile, then at most the mount's 8 s of settling through the velocity loop.
+        // The profile, then at most the mount's 8 s of settling through the velocity loop,
+        // then the reported position on the target for half a second (under a second more).
         assert!(
-            slewed >= planned - 0.1 && slewed < planned + 8.5,
+            slewed >= planned - 0.1 && slewed < planned + 9.5,
             "{law}: slew {slewed} s, planned {planned} s"
         );
         assert!(
@@ -562,10 +563,6 @@ async fn tracking_flips_at_the_meridian_limit_and_parks() {
     {
         let p = lock(&scope.sys.plant);
         let at = |k: usize| p.history(k).last().map_or(f64::NAN, |s| s.position_deg);
-        let h = p.history(1);
-        for s in h[h.len() - 4000..].iter().step_by(100) {
-            eprintln!("DBG {:.5} {:.0}", s.position_deg, s.applied_hz);
-        }
         // Loop coordinates are zero at park.
         assert!(
             at(0).abs() < 0.01 && at(1).abs() < 0.01,
@@ -1020,6 +1017,72 @@ async fn from_park_a_manual_move_that_raises_the_tube_is_the_way_out() {
     assert!(
         st.is_some(),
         "lowering the tube below the horizon was not refused"
+    );
+    scope.shutdown().await;
+}
+
+/// At home (unparked at the park pose, 4.6° below the horizon here) tracking switched on
+/// tracks: the tube points at the pole, so the RA axis turns at the sidereal rate and the tube
+/// stays where it is (ConformU sets Tracking there and reads it back; before, it read true
+/// while nothing moved, and the next guide pulse was refused "needs the mount tracking").
+/// Guide pulses are then taken.
+#[tokio::test(start_paused = true)]
+async fn at_home_tracking_on_turns_the_ra_axis_and_keeps_the_tube_in_place() {
+    let mut scope = Telescope::start(mount()).await;
+    scope.command(TelescopeCommandKind::Unpark).await;
+    scope.tool.wait_syncs(100, LONG).await.expect("SYNC");
+    let start = true_axes(&scope);
+    let (alt0, _) = scope.setup.area.altaz(start);
+    assert!(alt0 < 0.0, "home is below the horizon here: {alt0}");
+    scope
+        .tool
+        .send(Message::TelescopeTrack {
+            mode: torus_protocol::can::TrackMode::Sidereal,
+            ra_rate_arcsec_s: 0.0,
+            dec_rate_arcsec_s: 0.0,
+        })
+        .await;
+    scope
+        .until_state(300, TelescopeState::Tracking)
+        .await
+        .expect("tracking at home");
+    assert_eq!(scope.motion_flags().await & 1, 1, "the tracking flag");
+    scope.tool.wait_syncs(6000, LONG).await.expect("SYNC");
+    let later = true_axes(&scope);
+    let (alt1, _) = scope.setup.area.altaz(later);
+    let turned = (later.ra_deg - start.ra_deg).abs() * 3600.0;
+    eprintln!(
+        "tracking at home for 60 s: RA axis turned {turned:.1}″ (sidereal 902.5″), altitude {alt0:.4}° → {alt1:.4}°"
+    );
+    assert!(
+        (turned - 60.0 * 15.041).abs() < 30.0,
+        "RA axis turned {turned}″"
+    );
+    assert!((alt1 - alt0).abs() < 1.0 / 60.0, "{alt0} → {alt1}");
+    let st = scope.status().await;
+    assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Tracking));
+    scope
+        .tool
+        .send(Message::TelescopeGuide {
+            direction: GuideDirection::North,
+            duration_ms: 1000,
+        })
+        .await;
+    let reply = scope
+        .tool
+        .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
+        .await
+        .expect("reply");
+    assert!(
+        matches!(
+            reply,
+            Message::TelescopeReply {
+                request: TelescopeRequest::Guide,
+                refusal: RefusalCode::None,
+                ..
+            }
+        ),
+        "{reply:?}"
     );
     scope.shutdown().await;
 }

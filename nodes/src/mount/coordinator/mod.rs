@@ -110,6 +110,52 @@ const SETTLE_MAX_S: f64 = 8.0;
 const MAX_SYNC_DEG: f64 = 5.0;
 /// Cycles the error must stay inside the band: an axis still coasting through it leaves it.
 const SETTLE_CYCLES: u32 = 100;
+/// A slew is over for clients when the position the mount reports (the reckoning's,
+/// `reckoning.rs`) has been within `ARRIVE_ARCSEC` of the goal on the sky for `ARRIVE_CYCLES`:
+/// ConformU's 10″ with a margin. A declination at rest sits on a whole encoder count, within
+/// half a count (6.4″) of any goal, so it can be met; `ARRIVE_MAX_S` bounds the wait.
+const ARRIVE_ARCSEC: f64 = 8.0;
+const ARRIVE_CYCLES: u32 = 50;
+const ARRIVE_MAX_S: f64 = 10.0;
+
+/// The end of a slew as clients see it (see `ARRIVE_ARCSEC`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Arrival {
+    since: f64,
+    within: u32,
+}
+
+impl Arrival {
+    fn since(t: f64) -> Self {
+        Arrival {
+            since: t,
+            within: 0,
+        }
+    }
+
+    /// One more cycle `off` arcsec from the goal at `t`: still arriving, or arrived (`None`).
+    fn cycle(self, t: f64, off: f64) -> Option<Self> {
+        let within = if off <= ARRIVE_ARCSEC {
+            self.within + 1
+        } else {
+            0
+        };
+        if within >= ARRIVE_CYCLES {
+            return None;
+        }
+        if t - self.since > ARRIVE_MAX_S {
+            tracing::warn!(
+                off_arcsec = off,
+                "the reported position is still {off:.1}″ from the goal {ARRIVE_MAX_S} s after the slew: reporting it over"
+            );
+            return None;
+        }
+        Some(Arrival { within, ..self })
+    }
+}
+/// Tracking from below the horizon limit may take the tube this much lower than where it
+/// started (numerics, guide pulses) and no more, deg.
+const TRACK_FLOOR_MARGIN_DEG: f64 = 1.0 / 60.0;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum After {
@@ -197,8 +243,17 @@ pub struct MountCoordinator {
     time_to_target_s: f64,
     last_hold_sent: f64,
     settled_cycles: u32,
+    /// The goal a slew is settling on (loop positions), this cycle: what the axis reckoning
+    /// smooths the residual against, so that the position reported when the slew ends is
+    /// already the settled one.
+    settle_goal: Option<[f64; 2]>,
+    /// A slew has ended and the reported position is not yet on the goal: still Slewing.
+    arriving: Option<Arrival>,
     /// Tracking was switched on where the mount cannot track: the next GOTO tracks.
     track_armed: bool,
+    /// Tracking from below the horizon limit where tracking does not lower the tube (the
+    /// home pose, at the pole): the lowest altitude it may go on at, deg.
+    track_floor_alt: Option<f64>,
     park_hold: bool,
     /// Set when the pointing model changed (the shell persists it).
     pointing_changed: bool,
@@ -243,7 +298,10 @@ impl MountCoordinator {
             time_to_target_s: 0.0,
             last_hold_sent: f64::NEG_INFINITY,
             settled_cycles: 0,
+            settle_goal: None,
+            arriving: None,
             track_armed: false,
+            track_floor_alt: None,
             park_hold: false,
             pointing_changed: false,
             guiding: Guiding::default(),
@@ -275,6 +333,9 @@ impl MountCoordinator {
             Activity::Slewing { .. } => TelescopeState::Slewing,
             // A manual move from a standstill moves too (ASCOM's Slewing is true meanwhile).
             _ if self.moves.active() => TelescopeState::Moving,
+            Activity::Stopped { .. } | Activity::Tracking if self.arriving.is_some() => {
+                TelescopeState::Slewing
+            }
             Activity::Stopped { .. } => TelescopeState::Stopped,
             Activity::Tracking => TelescopeState::Tracking,
             Activity::Manual => TelescopeState::Manual,
@@ -294,6 +355,7 @@ impl MountCoordinator {
             "a direct axis setpoint took the axes over: the mount commands nothing until the next telescope command"
         );
         self.activity = Activity::Manual;
+        self.arriving = None;
         self.clear_motion();
         self.time_to_target_s = 0.0;
         self.following_error_arcsec = 0.0;
@@ -635,25 +697,33 @@ impl MountCoordinator {
                         else {
                             return self.refuse(RefusalCode::NotReady, "no telemetry".into());
                         };
-                        if let Err(e) = self
+                        let floor = match self
                             .setup
                             .area
                             .check_target(AxisAngles::from_hadec(ha, dec, side))
                         {
-                            // Where it points cannot be tracked (the park pose, below the
-                            // horizon limit): nothing moves, and the next GOTO tracks on
-                            // arrival. Clients that switch tracking on before slewing (NINA,
-                            // Ekos) see tracking on.
-                            tracing::info!(
-                                reason = e.reason,
-                                "tracking armed: the mount points where it cannot track; the next GOTO tracks"
-                            );
-                            self.track_armed = true;
-                        } else {
-                            self.clear_motion();
-                            self.sky.set(Some(Target::Here { ha, dec, since: t }));
-                            self.side = Some(side);
-                            self.activity = Activity::Tracking;
+                            Ok(()) => Ok(None),
+                            Err(e) => self.tracking_floor(ha, dec, side).map(Some).ok_or(e),
+                        };
+                        match floor {
+                            Ok(floor) => {
+                                self.clear_motion();
+                                self.sky.set(Some(Target::Here { ha, dec, since: t }));
+                                self.side = Some(side);
+                                self.track_floor_alt = floor;
+                                self.activity = Activity::Tracking;
+                            }
+                            Err(e) => {
+                                // Where it points cannot be tracked (tracking would take the
+                                // tube lower below the horizon limit): nothing moves, the
+                                // mount says it is not tracking, and the next GOTO tracks on
+                                // arrival (NINA and Ekos switch tracking on before slewing).
+                                tracing::info!(
+                                    reason = e.reason,
+                                    "tracking armed, not tracking: the mount points where it cannot track; the next GOTO tracks"
+                                );
+                                self.track_armed = true;
+                            }
                         }
                     }
                     _ => {}
@@ -687,9 +757,29 @@ impl MountCoordinator {
         }
     }
 
+    /// Tracking from (`ha`, `dec`) below the horizon limit, at a pose otherwise allowed: the
+    /// altitude it may not go under, if tracking for the next ten minutes keeps the tube
+    /// where it is (within a minute of arc: at the pole, where the home pose points, the RA
+    /// axis turns the tube in place); `None` if tracking would lower it.
+    fn tracking_floor(&self, ha: f64, dec: f64, side: PierSide) -> Option<f64> {
+        let area = &self.setup.area;
+        let alt_at = |dt: f64| {
+            let ha = torus_control::kinematics::wrap180(ha + self.sky.ra_rate() * dt / 3600.0);
+            let pose = AxisAngles::from_hadec(ha, dec, side);
+            area.check_pose(pose).ok().map(|()| area.altaz(pose).0)
+        };
+        let floor = alt_at(0.0)? - TRACK_FLOOR_MARGIN_DEG;
+        [60.0, 300.0, 600.0]
+            .into_iter()
+            .all(|dt| alt_at(dt).is_some_and(|alt| alt >= floor))
+            .then_some(floor)
+    }
+
     /// Abort whatever moves and hold the axes where they are.
     pub fn stop_here(&mut self) {
         self.track_armed = false;
+        self.track_floor_alt = None;
+        self.arriving = None;
         let hold = self.axes.both().unwrap_or([0.0, 0.0]);
         self.activity = Activity::Stopped { hold };
         self.clear_motion();
@@ -703,7 +793,6 @@ impl MountCoordinator {
     pub fn is_tracking(&self) -> bool {
         match self.activity {
             Activity::Tracking => true,
-            Activity::Stopped { .. } => self.track_armed && self.sky.mode() != TrackMode::Off,
             Activity::Slewing { flip: true, .. } => true,
             Activity::Slewing {
                 then: After::Track, ..

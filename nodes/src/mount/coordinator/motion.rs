@@ -123,6 +123,8 @@ impl MountCoordinator {
     pub(super) fn start_slew(&mut self, slew: Slew, t: f64, then: After, flip: bool) {
         self.settled_cycles = 0;
         self.track_armed = false;
+        self.track_floor_alt = None;
+        self.arriving = None;
         self.activity = Activity::Slewing {
             slew,
             start: t,

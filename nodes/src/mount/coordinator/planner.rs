@@ -29,13 +29,45 @@ impl MountCoordinator {
         let reference = match (self.activity, sp.map(|s| s.map(AxisSetpoint::position))) {
             (Activity::Tracking, Some([Some(a), Some(b)])) => Some([a, b]),
             (Activity::Stopped { hold }, _) if !self.moves.engaged() => Some(hold),
+            (Activity::Slewing { .. }, _) => self.settle_goal,
             _ => None,
         };
         self.axes.update(t, reference);
+        self.check_arrival(t);
+    }
+
+    /// After a slew, until the position the mount reports is on the target (or hold pose) and
+    /// stays there for `ARRIVE_CYCLES`: the slew is not over for clients (ASCOM's Slewing),
+    /// though the position loops already have the axes. Gives up after `ARRIVE_MAX_S`, saying so.
+    fn check_arrival(&mut self, t: f64) {
+        let Some(a) = self.arriving else {
+            return;
+        };
+        let goal = match self.activity {
+            Activity::Tracking => self.target_hadec(t).ok(),
+            Activity::Stopped { hold } => {
+                let (h, d, _) = self.sky_of(self.setup.frame.axes(hold)).to_hadec();
+                Some((h, d))
+            }
+            _ => {
+                self.arriving = None;
+                return;
+            }
+        };
+        let reported = self.axes.estimate().map(|e| {
+            let (h, d, _) = self.sky_of(self.setup.frame.axes(e)).to_hadec();
+            (h, d)
+        });
+        let off = match (goal, reported) {
+            (Some(g), Some(r)) => separation_arcsec(g, r),
+            _ => f64::INFINITY,
+        };
+        self.arriving = a.cycle(t, off);
     }
 
     pub(super) fn plan_cycle(&mut self, t: f64) -> Option<AxisSetpoints> {
         self.advance(t);
+        self.settle_goal = None;
         // A faulted axis refuses setpoints; stop planning motion it cannot follow.
         let moving = matches!(self.activity, Activity::Slewing { .. } | Activity::Tracking)
             || self.moves.active();
@@ -115,6 +147,9 @@ impl MountCoordinator {
                 let g = self.setup.frame.loop_positions(goal);
                 let mm = self.setup.frame.loop_positions(m);
                 let err = [g[0] - mm[0], g[1] - mm[1]];
+                // The reckoning smooths against the goal from the settle on, so the position
+                // reported as the slew ends has settled with it.
+                self.settle_goal = Some(g);
                 if err[0].abs() > SETTLE_TOL_DEG || err[1].abs() > SETTLE_TOL_DEG {
                     self.settled_cycles = 0;
                 } else {
@@ -142,6 +177,7 @@ impl MountCoordinator {
                     let hold = self.setup.frame.loop_positions(end);
                     self.activity = Activity::Stopped { hold };
                     self.last_hold_sent = f64::NEG_INFINITY;
+                    self.arriving = Some(Arrival::since(t));
                     return self.plan_cycle(t);
                 }
                 After::Track if self.sky.mode() == TrackMode::Off => {
@@ -149,10 +185,12 @@ impl MountCoordinator {
                     let hold = self.setup.frame.loop_positions(end);
                     self.activity = Activity::Stopped { hold };
                     self.last_hold_sent = f64::NEG_INFINITY;
+                    self.arriving = Some(Arrival::since(t));
                     return self.plan_cycle(t);
                 }
                 After::Track => {
                     self.activity = Activity::Tracking;
+                    self.arriving = Some(Arrival::since(t));
                     return self.plan_cycle(t);
                 }
             }
@@ -202,8 +240,15 @@ impl MountCoordinator {
         let unmoved = self.through_model(AxisAngles::from_hadec(ha, dec, side));
         let axes = if manual { self.moved(unmoved) } else { unmoved };
         if let Err(e) = self.setup.area.check_target(axes) {
-            self.target_lost(e.reason);
-            return None;
+            // Tracking from below the horizon limit (at home) goes on while the tube does not
+            // get lower than where it started.
+            let floor = self
+                .track_floor_alt
+                .filter(|_| e.code == Refusal::BelowHorizon);
+            if !floor.is_some_and(|f| self.setup.area.altaz(axes).0 >= f) {
+                self.target_lost(e.reason);
+                return None;
+            }
         }
         if let Some(m) = self.measured_axes() {
             let (mh, md, _) = self.sky_of(m).to_hadec();
