@@ -435,9 +435,34 @@ pub fn observe(site: &Site, utc: Utc, star: &Star) -> Result<Observed, AstroErro
 }
 
 /// The ICRS place (RA h, Dec deg) seen at observed hour angle `ha_deg` and declination
-/// `dec_deg` from the site at `utc`: the inverse of [`observed_hadec`] (SOFA's atoc13), what
-/// a plate solve of the sky the tube sees reports.
+/// `dec_deg` from the site at `utc`: the inverse of [`observed_hadec`], what a plate solve of
+/// the sky the tube sees reports. SOFA's atoc13 inverts the refraction only approximately
+/// (at 750 hPa 14″ off in Dec and 4′ in RA 3° above the horizon near the pole), so a mount
+/// that slews to `observed_hadec(star)` would report a place that far from the star;
+/// corrections through the forward chain make it an exact inverse down to the horizon.
 pub fn icrs_of_observed(
+    site: &Site,
+    utc: Utc,
+    ha_deg: f64,
+    dec_deg: f64,
+) -> Result<(f64, f64), AstroError> {
+    let (mut ra_h, mut dec) = icrs_of_observed_sofa(site, utc, ha_deg, dec_deg)?;
+    for _ in 0..4 {
+        let star = Star::at(ra_h.rem_euclid(24.0), dec.clamp(-90.0, 90.0));
+        let (h, d) = observed_hadec(site, utc, &star)?;
+        let (dh, dd) = (wrap180(ha_deg - h), dec_deg - d);
+        if dh.abs().max(dd.abs()) * 3600.0 < 1e-4 {
+            break;
+        }
+        // A place further east (larger RA) is seen at a smaller hour angle.
+        ra_h -= dh / 15.0;
+        dec += dd;
+    }
+    Ok((ra_h.rem_euclid(24.0), dec.clamp(-90.0, 90.0)))
+}
+
+/// SOFA's approximate inverse of [`observed_hadec`] (atoc13).
+fn icrs_of_observed_sofa(
     site: &Site,
     utc: Utc,
     ha_deg: f64,
@@ -662,16 +687,34 @@ mod tests {
 
     #[test]
     fn observed_back_to_icrs_round_trips() {
-        let site = Site::bogota();
+        // With refraction (the observatory's 750 hPa), where SOFA's own inverse is approximate.
+        let site = Site {
+            pressure_hpa: 750.0,
+            ..Site::bogota()
+        };
         let utc = Utc::parse_rfc3339("2026-12-12T03:00:00Z").expect("utc");
-        for (ra, dec) in [(5.919_529, 7.407_064), (18.0, -40.0), (2.5, 60.0)] {
-            let (ha, d) = observed_hadec(&site, utc, &Star::at(ra, dec)).expect("observe");
+        // Down to the horizon: 3° high near the pole, 0.4° on the equator.
+        let (_, _, lst) = sidereal_time(&site, utc).expect("LST");
+        for (ra, dec) in [
+            (5.919_529, 7.407_064),
+            (18.0, -40.0),
+            (2.5, 60.0),
+            ((lst + 9.0).rem_euclid(24.0), 87.5),
+            ((lst - 6.0).rem_euclid(24.0), 1.0),
+        ] {
+            let star = Star::at(ra, dec);
+            let (ha, d) = observed_hadec(&site, utc, &star).expect("observe");
             let (r2, d2) = icrs_of_observed(&site, utc, ha, d).expect("inverse");
-            assert!(
-                ((r2 - ra) * 15.0 * dec.to_radians().cos()).abs() * 3600.0 < 0.05
-                    && (d2 - dec).abs() * 3600.0 < 0.05,
-                "{ra} {dec} → {r2} {d2}"
+            let (r1, d1) = icrs_of_observed_sofa(&site, utc, ha, d).expect("SOFA's inverse");
+            let off =
+                |r: f64, dd: f64| crate::mount::separation_arcsec((r * 15.0, dd), (ra * 15.0, dec));
+            let alt = observe(&site, utc, &star).expect("observe").alt_deg;
+            eprintln!(
+                "{ra:.3} h {dec}° at {alt:.1}°: round trip {:.5}″ (SOFA's atoc13 alone {:.2}″)",
+                off(r2, d2),
+                off(r1, d1)
             );
+            assert!(off(r2, d2) < 0.001, "{ra} {dec} at {alt}° → {r2} {d2}");
         }
     }
 }
