@@ -124,3 +124,41 @@ fn bad_realtime_settings_are_named() {
     let err = load_variant(|s| s.replacen("cpus = []", "cpus = [9999]", 1)).expect_err("cpus");
     assert!(err.to_string().contains("`realtime.cpus`"), "{err}");
 }
+
+/// `[simulation.mechanics.<axis>]`: absent in the shipped file (the paper's plant), read when
+/// given, a bad number named with its axis.
+#[test]
+fn simulated_mechanics_are_read_and_bad_ones_named() {
+    let shipped = load_variant(|s| s.to_string()).expect("valid");
+    assert_eq!(
+        shipped.simulation.mechanics,
+        torus_config::SimulationMechanics::default()
+    );
+    let section = "\n[simulation.mechanics.declination]\nbacklash_arcsec = 20.0\n\
+        [simulation.mechanics.declination.friction]\ncoulomb_hz = 400.0\nbreakaway_hz = 600.0\n\
+        [[simulation.mechanics.declination.periodic_error]]\nperiod_s = 230.5\namplitude_arcsec = 3.0\n";
+    let at = |s: &str| {
+        let k = s
+            .find("[simulation.pointing_errors]")
+            .expect("pointing errors");
+        format!("{}{section}{}", &s[..k], &s[k..])
+    };
+    let cfg = load_variant(at).expect("with mechanics");
+    let dec = &cfg.simulation.mechanics.declination;
+    assert_eq!(
+        (
+            dec.backlash_arcsec,
+            dec.friction.breakaway_hz,
+            dec.periodic_error.len()
+        ),
+        (20.0, 600.0, 1)
+    );
+    assert!(cfg.plant_sim().is_ok());
+    let err = load_variant(|s| at(s).replace("backlash_arcsec = 20.0", "backlash_arcsec = -1.0"))
+        .expect_err("negative play");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("simulation.mechanics.declination") && msg.contains("backlash_arcsec"),
+        "{msg}"
+    );
+}

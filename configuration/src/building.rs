@@ -221,12 +221,17 @@ impl TorusConfig {
             self.axis(Axis::Ascension).model,
             self.axis(Axis::Declination).model,
         ];
+        let m = &self.simulation.mechanics;
         Ok(torus_nodes::plant::PlantSim::new(
             models,
             self.control.period_s,
             self.simulation.substeps,
             self.control.u_limit_hz,
             self.measurement(),
+        )?
+        .with_mechanics(
+            [m.ascension.clone(), m.declination.clone()],
+            self.simulation.seed,
         )?)
     }
 

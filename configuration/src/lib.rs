@@ -288,6 +288,18 @@ pub struct SimulationConfig {
     /// The simulated mount's mechanical truth: its pointing errors (TPOINT terms, arcsec),
     /// seen only through the simulated plate solve. All zero: a perfect mount.
     pub pointing_errors: torus_control::pointing::PointingTerms,
+    /// The simulated mount's mechanics per axis (friction, backlash, periodic error, cable
+    /// drag, wind, the drive's resolution and delay); absent or all zero: the paper's plant.
+    #[serde(default)]
+    pub mechanics: SimulationMechanics,
+}
+
+/// `[simulation.mechanics.ascension]` and `[simulation.mechanics.declination]`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationMechanics {
+    pub ascension: torus_control::mechanics::Mechanics,
+    pub declination: torus_control::mechanics::Mechanics,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

@@ -269,6 +269,13 @@ impl TorusConfig {
             .pointing_errors
             .validate()
             .map_err(|e| c.fail("simulation.pointing_errors", e.to_string()))?;
+        for (axis, m) in [
+            ("ascension", &self.simulation.mechanics.ascension),
+            ("declination", &self.simulation.mechanics.declination),
+        ] {
+            m.validate()
+                .map_err(|e| c.fail(format!("simulation.mechanics.{axis}"), e.to_string()))?;
+        }
         if self.simulation.plate_solve_noise_arcsec > 60.0 {
             return Err(c.fail(
                 "simulation.plate_solve_noise_arcsec",

@@ -17,6 +17,7 @@ pub mod error;
 pub mod identify;
 pub mod kinematics;
 pub mod lti;
+pub mod mechanics;
 pub mod metrics;
 pub mod mount;
 pub mod mpc;

@@ -7,7 +7,8 @@ use std::sync::{Arc, Mutex};
 
 use torus_control::ControlError;
 use torus_control::axis::AxisModel;
-use torus_control::plant::{AxisPlant, EdgeTimer, EncoderModel, MeasurementConfig};
+use torus_control::mechanics::{AxisTwin, Mechanics};
+use torus_control::plant::{EdgeTimer, EncoderModel, MeasurementConfig};
 
 /// One recorded control period of one axis (true values, not measurements).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -58,7 +59,9 @@ pub fn run_figures(
 }
 
 struct AxisSim {
-    plant: AxisPlant,
+    model: AxisModel,
+    /// The paper's dynamics with the mount's mechanics on top (all off: the paper's plant).
+    plant: AxisTwin,
     encoder: EncoderModel,
     edges: EdgeTimer,
     /// Whether the simulated interface reports edge times.
@@ -133,8 +136,10 @@ impl PlantSim {
         for (i, m) in models.iter().enumerate() {
             let mut meas = measurement;
             meas.seed = measurement.seed.wrapping_add(i as u64);
+            let dt = ts / substeps.max(1) as f64;
             axes.push(AxisSim {
-                plant: AxisPlant::new(m, ts / substeps.max(1) as f64, u_limit)?,
+                model: *m,
+                plant: AxisTwin::new(m, dt, u_limit, Mechanics::default(), meas.seed)?,
                 encoder: EncoderModel::new(meas)?,
                 edges: EdgeTimer::new(360.0 / meas.counts_per_rev),
                 edge_timing: meas.edge_timing,
@@ -150,6 +155,21 @@ impl PlantSim {
             });
         }
         Ok(Self { axes, ts })
+    }
+
+    /// The mount's mechanics on each axis (friction, backlash, periodic error, cable drag,
+    /// wind, drive), the gusts from `seed`: before the first cycle, the axes at rest at zero.
+    pub fn with_mechanics(
+        mut self,
+        mechanics: [Mechanics; 2],
+        seed: u64,
+    ) -> Result<Self, ControlError> {
+        for (i, (a, m)) in self.axes.iter_mut().zip(mechanics).enumerate() {
+            let dt = a.plant.dt();
+            let u_limit = a.plant.u_limit();
+            a.plant = AxisTwin::new(&a.model, dt, u_limit, m, seed.wrapping_add(i as u64))?;
+        }
+        Ok(self)
     }
 
     pub fn shared(self) -> SharedPlant {
