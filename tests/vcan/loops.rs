@@ -153,11 +153,7 @@ async fn mpc_steps_over_vcan_match_the_in_process_simulation() {
 #[tokio::test]
 #[ignore = "needs a vcan interface in TORUS_VCAN: scripts/vcan-tests runs it"]
 async fn position_steps_over_vcan_match_the_in_process_simulation() {
-    // 60 s (the requirement's horizon) where vcan is native; in the TCG VM, where a stepped
-    // cycle is some 70 times slower, the first 20 s, as the MPC's: the comparison is cycle by
-    // cycle either way, and CI's VM stage stays inside its budget.
-    let duration = if slow_host() { 20.0 } else { 60.0 };
-    step_over_vcan(LoopKind::Position, duration, 47_812, ControllerKind::Pid).await;
+    step_over_vcan(LoopKind::Position, 60.0, 47_812, ControllerKind::Pid).await;
 }
 
 /// `bus.sync_producer = "ascension-controller"`: no SYNC process; the ascension controller
