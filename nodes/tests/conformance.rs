@@ -63,25 +63,9 @@ async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
         let before_from = lock(&scope.sys.plant).cycle(0).expect("cycle");
         scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
         let before_to = lock(&scope.sys.plant).cycle(0).expect("cycle");
-        scope.tool.send(guide(direction, ms)).await;
         // Guiding from the answer on (the motion frame right after the reply), over when the
         // pulse is.
-        let reply = scope
-            .tool
-            .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
-            .await
-            .expect("reply");
-        assert!(
-            matches!(
-                reply,
-                Message::TelescopeReply {
-                    request: TelescopeRequest::Guide,
-                    refusal: RefusalCode::None,
-                    ..
-                }
-            ),
-            "{reply:?}"
-        );
+        send_guide(&mut scope, direction, ms).await;
         let motion = scope
             .tool
             .wait_for(LONG, |m| matches!(m, Message::TelescopeMotion { .. }))
@@ -239,29 +223,7 @@ async fn at_home_tracking_on_turns_the_ra_axis_and_keeps_the_tube_in_place() {
     assert!((alt1 - alt0).abs() < 1.0 / 60.0, "{alt0} → {alt1}");
     let st = scope.status().await;
     assert_eq!(state_of(&st).map(|s| s.0), Some(TelescopeState::Tracking));
-    scope
-        .tool
-        .send(Message::TelescopeGuide {
-            direction: GuideDirection::North,
-            duration_ms: 1000,
-        })
-        .await;
-    let reply = scope
-        .tool
-        .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
-        .await
-        .expect("reply");
-    assert!(
-        matches!(
-            reply,
-            Message::TelescopeReply {
-                request: TelescopeRequest::Guide,
-                refusal: RefusalCode::None,
-                ..
-            }
-        ),
-        "{reply:?}"
-    );
+    send_guide(&mut scope, GuideDirection::North, 1000).await;
     scope.shutdown().await;
 }
 
@@ -543,9 +505,8 @@ fn off_target(reported: (f32, f32), (ra_h, dec_deg): (f64, f64)) -> f64 {
     )
 }
 
-/// One guide pulse as a client makes it: accepted at once, then wait until the mount says the
-/// pulse is over.
-async fn pulse(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
+/// A guide pulse sent, and accepted at once.
+async fn send_guide(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
     scope
         .tool
         .send(Message::TelescopeGuide {
@@ -569,6 +530,12 @@ async fn pulse(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
         ),
         "{direction:?}: {reply:?}"
     );
+}
+
+/// One guide pulse as a client makes it: accepted at once, then wait until the mount says the
+/// pulse is over.
+async fn pulse(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
+    send_guide(scope, direction, ms).await;
     scope
         .tool
         .syncs_until(u32::from(ms) / 10 + 100, LONG, |m| {
