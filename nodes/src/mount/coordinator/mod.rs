@@ -15,13 +15,13 @@
 //! Its parts, each in its own file: the target and its rates (`target.rs`, [`SkyTarget`]),
 //! where the axes are (`reckoning.rs`), guide pulses (`guiding.rs`), manual motion
 //! (`manual.rs`), slews, park and home (`motion.rs`), the cycle's setpoints (`planner.rs`),
-//! the settings (`settings.rs`) and what it says on the bus (`frames.rs`); the commands and
-//! the pointing model here.
+//! the settings (`settings.rs`, [`RunSettings`]: checked as the persisted file is) and what it
+//! says on the bus (`frames.rs`); the commands and the pointing model here. `tests.rs` drives
+//! the whole coordinator on an explicit time with axes that follow it exactly.
 
 use torus_control::astro::{self, Site, Star, Utc};
 use torus_control::mount::{
-    AxisAngles, MAX_UTC_OFFSET_S, MountFrame, MountSettings, PierSide, Refusal, Slew, WorkingArea,
-    separation_arcsec,
+    AxisAngles, MountFrame, MountSettings, PierSide, Refusal, Slew, WorkingArea, separation_arcsec,
 };
 use torus_control::pointing::{Observation, PointingModel};
 use torus_protocol::Message;
@@ -45,7 +45,10 @@ mod target;
 use guiding::Guiding;
 use manual::ManualMotion;
 use reckoning::AxisReckoning;
+use settings::RunSettings;
 use target::{SkyTarget, Target};
+#[cfg(test)]
+mod tests;
 
 /// Where the tube points, as the mount reckons it ([`MountCoordinator::pointing_at`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -227,9 +230,8 @@ pub struct MountCoordinator {
     activity: Activity,
     /// The target and the rates it moves at.
     sky: SkyTarget,
-    /// Seconds a client added to the clock.
-    utc_offset_s: f64,
-    settings_changed: bool,
+    /// Site, clock offset, guide rates and park: what clients set and the shell persists.
+    settings: RunSettings,
     side: Option<PierSide>,
     /// A destination query's answer, for the reply.
     answer_side: Option<PierSide>,
@@ -260,8 +262,6 @@ pub struct MountCoordinator {
     /// Guide pulses and what they added to the target until the next GOTO.
     guiding: Guiding,
     moves: ManualMotion,
-    /// The park position in force (settable); home is `setup.frame.park`.
-    park: AxisAngles,
     last_t: Option<f64>,
     report: MountReport,
 }
@@ -275,18 +275,12 @@ impl MountCoordinator {
         } else {
             Activity::Manual
         };
-        let park = AxisAngles {
-            ra_deg: setup.frame.park[0],
-            dec_deg: setup.frame.park[1],
-        };
-        let utc_offset_s = setup.utc_offset_s;
         Self {
+            settings: RunSettings::new(&setup),
             setup,
             reference: None,
             activity,
             sky: SkyTarget::default(),
-            utc_offset_s,
-            settings_changed: false,
             answer_side: None,
             side: None,
             refusal: RefusalCode::None,
@@ -306,7 +300,6 @@ impl MountCoordinator {
             pointing_changed: false,
             guiding: Guiding::default(),
             moves: ManualMotion::default(),
-            park,
             last_t: None,
             report: MountReport::default(),
         }
@@ -320,7 +313,7 @@ impl MountCoordinator {
     /// UTC at `t`, with the clock offset a client set.
     pub fn utc_at(&self, t: f64) -> Option<Utc> {
         self.reference
-            .map(|r| r.plus_seconds(t + self.utc_offset_s))
+            .map(|r| r.plus_seconds(t + self.settings.utc_offset_s()))
     }
 
     pub fn state(&self) -> TelescopeState {
@@ -405,7 +398,7 @@ impl MountCoordinator {
         self.setup
             .pointing
             .terms
-            .to_mount(ideal, self.setup.site.latitude_deg)
+            .to_mount(ideal, self.settings.site().latitude_deg)
     }
 
     /// The ideal pose (and so the sky place) the tube points at with the axes at `mount`.
@@ -413,7 +406,7 @@ impl MountCoordinator {
         self.setup
             .pointing
             .terms
-            .to_ideal(mount, self.setup.site.latitude_deg)
+            .to_ideal(mount, self.settings.site().latitude_deg)
     }
 
     pub fn pointing(&self) -> &PointingModel {
@@ -453,7 +446,7 @@ impl MountCoordinator {
         let Some(utc) = self.utc_at(t) else {
             return self.refuse(RefusalCode::NotReady, "no time reference yet".into());
         };
-        let (ha, dec) = match astro::observed_hadec(&self.setup.site, utc, &star) {
+        let (ha, dec) = match astro::observed_hadec(self.settings.site(), utc, &star) {
             Ok(v) => v,
             Err(e) => return self.refuse(RefusalCode::InvalidTarget, e.to_string()),
         };
@@ -471,7 +464,7 @@ impl MountCoordinator {
                 ),
             );
         }
-        let lat = self.setup.site.latitude_deg;
+        let lat = self.settings.site().latitude_deg;
         match self.setup.pointing.add(Observation { mount, sky }, lat) {
             Ok(f) => {
                 tracing::info!(
@@ -523,9 +516,9 @@ impl MountCoordinator {
 
     /// The target's observed (HA, Dec) at `t`, moved by guiding.
     fn target_hadec(&mut self, t: f64) -> Result<(f64, f64), String> {
-        let (reference, offset_s) = (self.reference, self.utc_offset_s);
+        let (reference, offset_s) = (self.reference, self.settings.utc_offset_s());
         let utc_at = move |s: f64| reference.map(|r| r.plus_seconds(s + offset_s));
-        let (ha, dec) = self.sky.hadec(t, &self.setup.site, utc_at)?;
+        let (ha, dec) = self.sky.hadec(t, self.settings.site(), utc_at)?;
         // Guiding east moves the pointing to larger RA, i.e. smaller hour angle.
         let g = self.guiding.offset(t);
         Ok((
@@ -621,7 +614,7 @@ impl MountCoordinator {
                 if self.activity == Activity::Parked {
                     return Ok(());
                 }
-                self.slew_to_pose(t, self.park, "to park", After::Park)?;
+                self.slew_to_pose(t, self.settings.park(), "to park", After::Park)?;
             }
             TelescopeCommand::Home => {
                 if self.activity == Activity::Parked {
@@ -817,8 +810,8 @@ impl MountCoordinator {
         let mount = self.setup.frame.axes(self.axes.estimate()?);
         let utc = self.utc_at(t)?;
         let (ha, dec, _) = self.sky_of(mount).to_hadec();
-        let (ra_h, dec_deg) = astro::icrs_of_observed(&self.setup.site, utc, ha, dec).ok()?;
-        let (alt_deg, az_deg) = astro::hadec_to_altaz(ha, dec, self.setup.site.latitude_deg);
+        let (ra_h, dec_deg) = astro::icrs_of_observed(self.settings.site(), utc, ha, dec).ok()?;
+        let (alt_deg, az_deg) = astro::hadec_to_altaz(ha, dec, self.settings.site().latitude_deg);
         Some(Pointing {
             ra_h: ra_h.rem_euclid(24.0),
             dec_deg: dec_deg.clamp(-90.0, 90.0),

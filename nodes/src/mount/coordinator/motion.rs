@@ -70,7 +70,7 @@ impl MountCoordinator {
             self.refuse(RefusalCode::NotReady, "no time reference yet".into())?;
             return Err(String::new());
         };
-        let (ha, dec) = match astro::observed_hadec(&self.setup.site, utc, star) {
+        let (ha, dec) = match astro::observed_hadec(self.settings.site(), utc, star) {
             Ok(v) => v,
             Err(e) => {
                 self.refuse(RefusalCode::InvalidTarget, e.to_string())?;
@@ -197,7 +197,7 @@ impl MountCoordinator {
                 );
             }
         }
-        let rates = self.setup.guide_rate_arcsec_s;
+        let rates = self.settings.guide_rates();
         self.guiding.pulse(t, direction, ms, rates);
         Ok(())
     }

@@ -131,7 +131,7 @@ impl MountCoordinator {
         if tau >= slew.duration() && tau < slew.duration() + SETTLE_MAX_S {
             // Settle on the goal (the target as it moves now, or park).
             let goal = match then {
-                After::Park => Some((self.park, [0.0, 0.0])),
+                After::Park => Some((self.settings.park(), [0.0, 0.0])),
                 After::Stop => Some((slew.at(slew.duration()).0, [0.0, 0.0])),
                 After::Track => {
                     let side = self.side.unwrap_or(PierSide::East);
