@@ -3,10 +3,15 @@
 
 use super::*;
 
-/// Steps on both axes through seven processes on vcan reach the in-process metrics within
-/// the same tolerance as the in-memory stack test: tss ±2 periods, %OS ±0.5 points, u_max
-/// ±1 kHz. Meanwhile `candump` records the bus and `cantools` decodes it with the DBC.
-async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerKind) {
+/// The largest difference between the bus and in-process trajectories, as a share of the step.
+const TRAJECTORY_TOL: f64 = 0.002;
+
+/// Steps on both axes through seven processes on vcan follow the in-process trajectory cycle
+/// by cycle (within `TRAJECTORY_TOL` of the step, the best of ±3 periods' alignment) and, in
+/// a `full` run (long enough to settle), reach its metrics within the same tolerance as the
+/// in-memory stack test: tss ±2 periods, %OS ±0.5 points, u_max ±1 kHz. Meanwhile `candump`
+/// records the bus and `cantools` decodes it with the DBC.
+async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerKind, full: bool) {
     let iface = iface();
     let mut stack = Stack::with_law(&iface, port, law);
     let mut tool = tool(&iface);
@@ -60,11 +65,31 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerK
         let reference = f64::from(values[i]);
         let fig = run_figures(run, lp, TS, reference, paper::U_LIMIT_HZ);
         let (bus, umax) = (fig.info, fig.u_max_hz);
-        let (local, local_umax) = in_process(axis, lp, duration, law);
+        let local = in_process(axis, lp, duration, law);
+        let local_umax = local.u_max_hz;
+        let (shift, off) = trajectory_offset(run, &local.y, lp);
         eprintln!(
-            "{law} {axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}",
-            bus.tss_s, bus.overshoot_pct, local.tss_s, local.overshoot_pct
+            "{law} {axis} {lp}: vcan tss {:.3} s %OS {:.2} u_max {umax:.0}; in-process {:.3} s {:.2} {local_umax:.0}; trajectories {off:.3e} apart ({shift:+} periods)",
+            bus.tss_s, bus.overshoot_pct, local.info.tss_s, local.info.overshoot_pct
         );
+        assert!(
+            off <= TRAJECTORY_TOL * reference.abs(),
+            "{axis} {lp}: the bus trajectory is {off} from the in-process one (best shift {shift} periods)"
+        );
+        assert!(
+            (umax - local_umax).abs() <= 1000.0,
+            "{axis} {lp}: u_max {umax} vs {local_umax}"
+        );
+        assert_eq!(
+            drivers[i]["stale_while_enabled"], 0,
+            "lock-step broken: {}",
+            drivers[i]
+        );
+        if !full {
+            // Too short a run for the settling figures: the trajectory is what was compared.
+            continue;
+        }
+        let local = local.info;
         // MPC re-plans from its estimate every period, so one period's difference in when the
         // setpoint lands shifts its figures more than a PID's; it must meet Table 1 as well.
         let (tss_tol, os_tol) = match law {
@@ -91,15 +116,6 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerK
             "{axis} {lp}: %OS {} vs {}",
             bus.overshoot_pct,
             local.overshoot_pct
-        );
-        assert!(
-            (umax - local_umax).abs() <= 1000.0,
-            "{axis} {lp}: u_max {umax} vs {local_umax}"
-        );
-        assert_eq!(
-            drivers[i]["stale_while_enabled"], 0,
-            "lock-step broken: {}",
-            drivers[i]
         );
     }
     // Independent peers: candump saw the traffic; cantools decodes it with the DBC.
@@ -136,24 +152,66 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerK
     }
 }
 
+/// Of a trajectory on the bus `run` and the in-process one `local`: the alignment (periods)
+/// at which they are closest, and how far apart they are there (the largest difference).
+fn trajectory_offset(run: &[TruthSample], local: &[f64], lp: LoopKind) -> (i32, f64) {
+    (-3..=3)
+        .map(|shift: i32| {
+            let off = run
+                .iter()
+                .enumerate()
+                .filter_map(|(k, s)| {
+                    let j = usize::try_from(k as i64 + i64::from(shift)).ok()?;
+                    Some((s.output(lp) - local.get(j)?).abs())
+                })
+                .fold(0.0, f64::max);
+            (shift, off)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((0, f64::INFINITY))
+}
+
 #[tokio::test]
 #[ignore = "needs a vcan interface in TORUS_VCAN: scripts/vcan-tests runs it"]
 async fn velocity_steps_over_vcan_match_the_in_process_simulation() {
-    step_over_vcan(LoopKind::Velocity, 2.0, 47_811, ControllerKind::Pid).await;
+    step_over_vcan(LoopKind::Velocity, 2.0, 47_811, ControllerKind::Pid, true).await;
 }
 
-/// MPC in the controller processes: the same figures as in-process, and Table 1 met.
+/// MPC in the controller processes: the same figures as in-process, and Table 1 met. In the
+/// VM the position step runs 12 s (the MPC settles in 4 and 8 s), natively 20 s.
 #[tokio::test]
 #[ignore = "needs a vcan interface in TORUS_VCAN: scripts/vcan-tests runs it"]
 async fn mpc_steps_over_vcan_match_the_in_process_simulation() {
-    step_over_vcan(LoopKind::Velocity, 2.0, 47_822, ControllerKind::Mpc).await;
-    step_over_vcan(LoopKind::Position, 20.0, 47_823, ControllerKind::Mpc).await;
+    step_over_vcan(LoopKind::Velocity, 2.0, 47_822, ControllerKind::Mpc, true).await;
+    let duration = if slow_host() { 12.0 } else { 20.0 };
+    step_over_vcan(
+        LoopKind::Position,
+        duration,
+        47_823,
+        ControllerKind::Mpc,
+        true,
+    )
+    .await;
 }
 
+/// The PID position loop settles in 56 s: natively the whole 60 s with its figures; in the VM
+/// (where a stepped cycle takes some 50 ms) the first 15 s, compared cycle by cycle.
 #[tokio::test]
 #[ignore = "needs a vcan interface in TORUS_VCAN: scripts/vcan-tests runs it"]
 async fn position_steps_over_vcan_match_the_in_process_simulation() {
-    step_over_vcan(LoopKind::Position, 60.0, 47_812, ControllerKind::Pid).await;
+    let (duration, full) = if slow_host() {
+        (15.0, false)
+    } else {
+        (60.0, true)
+    };
+    step_over_vcan(
+        LoopKind::Position,
+        duration,
+        47_812,
+        ControllerKind::Pid,
+        full,
+    )
+    .await;
 }
 
 /// `bus.sync_producer = "ascension-controller"`: no SYNC process; the ascension controller

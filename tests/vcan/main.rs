@@ -446,12 +446,14 @@ fn read_truth(path: &Path, axis: usize) -> Vec<TruthSample> {
         .collect()
 }
 
-fn in_process(
-    axis: Axis,
-    lp: LoopKind,
-    duration: f64,
-    law: ControllerKind,
-) -> (metrics::StepInfo, f64) {
+/// A step simulated in process: its figures and its trajectory, one sample per period.
+struct InProcess {
+    info: metrics::StepInfo,
+    u_max_hz: f64,
+    y: Vec<f64>,
+}
+
+fn in_process(axis: Axis, lp: LoopKind, duration: f64, law: ControllerKind) -> InProcess {
     let reference = paper::requirement(axis, lp).reference;
     let meas = MeasurementConfig {
         quantise: true,
@@ -465,10 +467,11 @@ fn in_process(
     let (mut c, _) = cfg.controller(&b).expect("controller");
     let tr = scenario::simulate(&spec, &AxisModel::paper(axis), &mut c).expect("simulate");
     let (t, y) = tr.per_period(spec.substeps);
-    (
-        metrics::step_info(&t, &y, 0.0, reference),
-        metrics::max_abs(&tr.u),
-    )
+    InProcess {
+        info: metrics::step_info(&t, &y, 0.0, reference),
+        u_max_hz: metrics::max_abs(&tr.u),
+        y,
+    }
 }
 
 /// A stack with both axes moving at 5 °/s, and a tool on its bus.
