@@ -70,6 +70,8 @@ pub struct Overrides {
     pub duration_s: Option<f64>,
     pub no_saturation: bool,
     pub quantise: bool,
+    /// The paper's plant or the twin (`[simulation.mechanics]`).
+    pub plant: torus_config::Plant,
 }
 
 pub struct Run {
@@ -105,15 +107,18 @@ pub fn run(
     build.measurement = spec.measurement;
     let (mut controller, design) = cfg.controller(&build)?;
     let model = cfg.axis(build.axis).model;
-    let trace = scenario::simulate(&spec, &model, &mut controller).with_context(|| {
-        format!(
-            "simulating {} {} {} {}",
-            build.axis,
-            build.lp,
-            build.kind,
-            test.name()
-        )
-    })?;
+    let mechanics = cfg.mechanics(ov.plant, build.axis);
+    let seed = cfg.simulation.seed;
+    let trace = scenario::simulate_on(&spec, &model, &mechanics, seed, &mut controller)
+        .with_context(|| {
+            format!(
+                "simulating {} {} {} {}",
+                build.axis,
+                build.lp,
+                build.kind,
+                test.name()
+            )
+        })?;
     let m = scenario::evaluate(&spec, &trace);
     let row = row(&build, test, &spec, &m, design);
     Ok(Run { row, spec, trace })

@@ -43,6 +43,33 @@ fn paper_json_has_all_16_scenarios_with_documented_keys() {
     assert_eq!(seen.len(), 16, "every combination once");
 }
 
+/// `--plant twin` runs the same scenarios on the twin (the shipped mechanics): other figures,
+/// said in the JSON; the paper's plant is the default.
+#[test]
+fn paper_on_the_twin_runs_the_same_scenarios_on_other_figures() {
+    let paper = json(&["paper", "--controller", "pid", "--json"]);
+    let twin = json(&["paper", "--controller", "pid", "--plant", "twin", "--json"]);
+    assert_eq!(
+        (paper["plant"].as_str(), twin["plant"].as_str()),
+        (Some("paper"), Some("twin"))
+    );
+    let (p, t) = (
+        paper["scenarios"].as_array().expect("scenarios"),
+        twin["scenarios"].as_array().expect("scenarios"),
+    );
+    assert_eq!(p.len(), 8);
+    assert_eq!(t.len(), 8);
+    for (a, b) in p.iter().zip(t) {
+        for k in ["axis", "loop", "test", "controller"] {
+            assert_eq!(a[k], b[k]);
+        }
+    }
+    assert!(
+        p.iter().zip(t).all(|(a, b)| a["ess"] != b["ess"]),
+        "friction and wind leave their mark on every scenario"
+    );
+}
+
 /// MPC meets every Table 1 requirement (tss, %OS, ess) in all 8 scenarios of the paper's
 /// in-process simulation, within the 350 kHz drive limit; the paper has no MPC row.
 #[test]

@@ -129,32 +129,47 @@ fn bad_realtime_settings_are_named() {
 /// given, a bad number named with its axis.
 #[test]
 fn simulated_mechanics_are_read_and_bad_ones_named() {
+    use torus_config::Plant;
+    use torus_control::axis::Axis;
     let shipped = load_variant(|s| s.to_string()).expect("valid");
+    // The twin's shipped numbers (docs/paper.md, "The twin's numbers"): a breakaway of 4 % of
+    // the drive on RA, and PHD2's periodic-error profile at 10″ peak to peak.
+    let ra = &shipped.simulation.mechanics.ascension;
+    assert_eq!(ra.friction.breakaway_hz, 0.04 * shipped.control.u_limit_hz);
+    let pe: Vec<f64> = (0..864_000)
+        .map(|i| ra.periodic_error_arcsec(f64::from(i) * 0.1 * 15.041 / 3600.0))
+        .collect();
+    let pp =
+        pe.iter().copied().fold(f64::MIN, f64::max) - pe.iter().copied().fold(f64::MAX, f64::min);
+    assert!(
+        (pp - 10.0).abs() < 0.05,
+        "periodic error {pp}″ peak to peak over a day"
+    );
+    // The paper's plant has none of it, whatever the file says.
+    for axis in Axis::ALL {
+        assert_eq!(shipped.mechanics(Plant::Paper, axis), Default::default());
+    }
     assert_eq!(
-        shipped.simulation.mechanics,
+        shipped
+            .mechanics(Plant::Twin, Axis::Declination)
+            .backlash_arcsec,
+        30.0
+    );
+    assert!(shipped.plant_sim(Plant::Twin).is_ok());
+    // Without the section: no mechanics, the twin is the paper's plant.
+    let bare = load_variant(|s| {
+        let k = s
+            .find("[simulation.mechanics.ascension]")
+            .expect("mechanics");
+        let end = s.find("[scenario]").expect("scenario");
+        format!("{}{}", &s[..k], &s[end..])
+    })
+    .expect("without mechanics");
+    assert_eq!(
+        bare.simulation.mechanics,
         torus_config::SimulationMechanics::default()
     );
-    let section = "\n[simulation.mechanics.declination]\nbacklash_arcsec = 20.0\n\
-        [simulation.mechanics.declination.friction]\ncoulomb_hz = 400.0\nbreakaway_hz = 600.0\n\
-        [[simulation.mechanics.declination.periodic_error]]\nperiod_s = 230.5\namplitude_arcsec = 3.0\n";
-    let at = |s: &str| {
-        let k = s
-            .find("[simulation.pointing_errors]")
-            .expect("pointing errors");
-        format!("{}{section}{}", &s[..k], &s[k..])
-    };
-    let cfg = load_variant(at).expect("with mechanics");
-    let dec = &cfg.simulation.mechanics.declination;
-    assert_eq!(
-        (
-            dec.backlash_arcsec,
-            dec.friction.breakaway_hz,
-            dec.periodic_error.len()
-        ),
-        (20.0, 600.0, 1)
-    );
-    assert!(cfg.plant_sim().is_ok());
-    let err = load_variant(|s| at(s).replace("backlash_arcsec = 20.0", "backlash_arcsec = -1.0"))
+    let err = load_variant(|s| s.replace("backlash_arcsec = 30.0", "backlash_arcsec = -1.0"))
         .expect_err("negative play");
     let msg = err.to_string();
     assert!(

@@ -271,7 +271,9 @@ mod from_the_bus {
         let cfg = config();
         let sys = RunningSystem::spawn(
             cfg.node_plan(false, None).expect("plan"),
-            cfg.plant_sim().expect("plant").shared(),
+            cfg.plant_sim(torus_config::Plant::Paper)
+                .expect("plant")
+                .shared(),
         );
         let ids = cfg.bus.nodes;
         let mut tool = sys.tool(ids.tool).expect("tool");
@@ -397,7 +399,9 @@ mod from_the_bus {
         // A running stack on the bus: refused before a frame is sent.
         let sys = RunningSystem::spawn(
             cfg.node_plan(false, None).expect("plan"),
-            cfg.plant_sim().expect("plant").shared(),
+            cfg.plant_sim(torus_config::Plant::Paper)
+                .expect("plant")
+                .shared(),
         );
         let mut player = sys.attach().expect("bus");
         let e = replay(&mut player, &content.frames, 1.0, Duration::from_secs(2))

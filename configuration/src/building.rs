@@ -216,12 +216,22 @@ impl TorusConfig {
         })
     }
 
-    pub fn plant_sim(&self) -> anyhow::Result<torus_nodes::plant::PlantSim> {
+    /// The mechanics an axis' simulation runs with: none on the paper's plant, the
+    /// configured `[simulation.mechanics.<axis>]` on the twin.
+    pub fn mechanics(&self, plant: Plant, axis: Axis) -> torus_control::mechanics::Mechanics {
+        match (plant, axis) {
+            (Plant::Paper, _) => Default::default(),
+            (Plant::Twin, Axis::Ascension) => self.simulation.mechanics.ascension.clone(),
+            (Plant::Twin, Axis::Declination) => self.simulation.mechanics.declination.clone(),
+        }
+    }
+
+    /// The simulated mount for the node stack: both axes on `plant`.
+    pub fn plant_sim(&self, plant: Plant) -> anyhow::Result<torus_nodes::plant::PlantSim> {
         let models = [
             self.axis(Axis::Ascension).model,
             self.axis(Axis::Declination).model,
         ];
-        let m = &self.simulation.mechanics;
         Ok(torus_nodes::plant::PlantSim::new(
             models,
             self.control.period_s,
@@ -230,7 +240,7 @@ impl TorusConfig {
             self.measurement(),
         )?
         .with_mechanics(
-            [m.ascension.clone(), m.declination.clone()],
+            Axis::ALL.map(|a| self.mechanics(plant, a)),
             self.simulation.seed,
         )?)
     }

@@ -15,6 +15,7 @@ use torus_control::axis::{Axis, AxisModel, LoopKind};
 use torus_control::build::{DesignReport, LoopBuild, LoopLaws, PidLaw, SfLaw};
 use torus_control::controller::{Controller, ControllerKind};
 use torus_control::design::Discretisation;
+pub use torus_control::mechanics::Plant;
 use torus_control::pid::{AntiWindup, DerivativeOn, PidGains};
 use torus_control::plant::MeasurementConfig;
 use torus_control::scenario::{LoadStep, ScenarioSpec, TestKind};

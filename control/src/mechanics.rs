@@ -103,6 +103,28 @@ pub struct Drive {
     pub delay_s: f64,
 }
 
+/// Which plant a simulation runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Plant {
+    /// The paper's identified linear models (what Table 1 was designed on).
+    #[default]
+    Paper,
+    /// The paper's models with the configured mechanics on top (`[simulation.mechanics]`):
+    /// friction, backlash, periodic error, cable drag, wind, the drive's resolution and delay.
+    Twin,
+}
+
+impl Plant {
+    pub fn name(self) -> &'static str {
+        match self {
+            Plant::Paper => "paper",
+            Plant::Twin => "twin",
+        }
+    }
+}
+
 /// The mechanical terms of one axis (`[simulation.mechanics.<axis>]`); all off by default.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

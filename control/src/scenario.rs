@@ -15,8 +15,9 @@ use crate::axis::{AxisModel, LoopKind};
 use crate::controller::LoopController;
 use crate::encoder::EncoderTracker;
 use crate::error::{ControlError, finite};
+use crate::mechanics::{AxisTwin, Mechanics};
 use crate::metrics::{self, StepInfo};
-use crate::plant::{AxisPlant, EdgeTimer, EncoderModel, MeasurementConfig};
+use crate::plant::{EdgeTimer, EncoderModel, MeasurementConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
@@ -149,15 +150,29 @@ impl Trace {
     }
 }
 
-/// Run `controller` against a fresh simulated axis.
+/// Run `controller` against a fresh simulated axis: the paper's plant.
 pub fn simulate(
     spec: &ScenarioSpec,
     model: &AxisModel,
     controller: &mut dyn LoopController,
 ) -> Result<Trace, ControlError> {
+    simulate_on(spec, model, &Mechanics::default(), 0, controller)
+}
+
+/// Run `controller` against a fresh simulated axis with `mechanics` on top of the paper's
+/// plant (friction, backlash, periodic error, cable, wind, drive; `seed` drives the gusts).
+/// The trace's output is the axis the encoder reads; with every term off it is [`simulate`]'s,
+/// bit for bit.
+pub fn simulate_on(
+    spec: &ScenarioSpec,
+    model: &AxisModel,
+    mechanics: &Mechanics,
+    seed: u64,
+    controller: &mut dyn LoopController,
+) -> Result<Trace, ControlError> {
     spec.validate()?;
     let dt = spec.ts / spec.substeps as f64;
-    let mut plant = AxisPlant::new(model, dt, spec.u_limit)?;
+    let mut plant = AxisTwin::new(model, dt, spec.u_limit, mechanics.clone(), seed)?;
     let mut encoder = EncoderModel::new(spec.measurement)?;
     // Whole counts are processed as the axis-controller node does (M/T velocity where the
     // interface times edges), so in-process and bus runs measure alike.
@@ -173,7 +188,7 @@ pub fn simulate(
         y: Vec::with_capacity(n),
         u: Vec::with_capacity(n),
     };
-    let output = |p: &AxisPlant| match spec.loop_kind {
+    let output = |p: &AxisTwin| match spec.loop_kind {
         LoopKind::Velocity => p.velocity(),
         LoopKind::Position => p.position(),
     };

@@ -495,7 +495,7 @@ async fn bench_stack(
     cycles: u32,
     real_time: bool,
 ) -> anyhow::Result<serde_json::Value> {
-    let plant = cfg.plant_sim()?.shared();
+    let plant = cfg.plant_sim(torus_config::Plant::Paper)?.shared();
     let mut plan = cfg.node_plan(!real_time, None)?;
     if real_time {
         plan.timing.timers = torus_nodes::timer::Timers::HighResolution;

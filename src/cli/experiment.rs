@@ -178,7 +178,8 @@ async fn run_experiment(
         None => {
             let mut plan = cfg.node_plan(true, None)?;
             plan.axes[a.axis.index() as usize].run_controller = a.lp == LoopKind::Position;
-            let sys = RunningSystem::spawn(plan, cfg.plant_sim()?.shared());
+            let sys =
+                RunningSystem::spawn(plan, cfg.plant_sim(torus_config::Plant::Paper)?.shared());
             let mut tool = sys.tool(ids.tool)?;
             let out = excite(cfg, &mut tool, exciter, a, levels).await;
             let _ = sys.shutdown().await;

@@ -59,6 +59,9 @@ pub(crate) struct NodeCliArgs {
     /// SYNC node: stop after N cycles.
     #[arg(long, value_name = "N")]
     cycles: Option<u32>,
+    /// Plant node: the paper's linear plant, or the twin (`[simulation.mechanics]`).
+    #[arg(long, value_enum, default_value = "paper")]
+    plant: torus_config::Plant,
     /// Plant node: write the true trajectory (CSV) here on exit.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
@@ -262,7 +265,7 @@ async fn run_plant(
         );
     }
     let addr = cfg.plant_link()?;
-    let mut sim = cfg.plant_sim()?;
+    let mut sim = cfg.plant_sim(a.plant)?;
     sim.set_recording(record.is_some());
     let plant = sim.shared();
     // The simulated camera beside the simulated telescope: nothing else knows where the tube

@@ -45,6 +45,11 @@ pub(crate) struct PaperArgs {
     /// figures from the plant's true trajectory.
     #[arg(long, conflicts_with_all = ["plots", "period", "discretisation"])]
     bus: bool,
+    /// The simulated axes: the paper's linear plant (what Table 1 was designed on), or the
+    /// twin (the paper's plant with `[simulation.mechanics]`: friction, backlash, periodic
+    /// error, cable drag, wind, the drive's resolution and delay).
+    #[arg(long, value_enum, default_value = "paper")]
+    plant: torus_config::Plant,
     #[command(flatten)]
     timing: LoopTiming,
 }
@@ -79,7 +84,9 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
                             test.name()
                         );
                     }
-                    rows.extend(runtime()?.block_on(scenario_over_bus(cfg, lp, kind, test))?);
+                    rows.extend(
+                        runtime()?.block_on(scenario_over_bus(cfg, a.plant, lp, kind, test))?,
+                    );
                 }
             }
         }
@@ -95,7 +102,11 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
                     let kind = law(kind, axis, lp);
                     let mut b = cfg.loop_build(axis, lp, kind);
                     apply_timing(&mut b, a.timing)?;
-                    let run = report::run(cfg, &b, test, Overrides::default())?;
+                    let ov = Overrides {
+                        plant: a.plant,
+                        ..Overrides::default()
+                    };
+                    let run = report::run(cfg, &b, test, ov)?;
                     if let Some(dir) = &a.plots {
                         let name = format!("{axis}-{lp}-{}-{}.svg", kind.name(), test.name());
                         write_file(&dir.join(name), &report::figure(&run))?;
@@ -106,7 +117,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         }
     }
     if a.json {
-        return print_json(&json!({ "scenarios": rows }));
+        return print_json(&json!({ "plant": a.plant.name(), "scenarios": rows }));
     }
     let b = {
         let mut b = cfg.loop_build(Axis::Ascension, LoopKind::Velocity, ControllerKind::Pid);
@@ -122,8 +133,13 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
             ", through the node stack on the in-memory bus (quantising encoder)"
         } else {
             ""
-        }
+        },
     );
+    if a.plant == torus_config::Plant::Twin {
+        println!(
+            "On the twin: the paper's plant with [simulation.mechanics] (friction, backlash, periodic error, cable, wind, drive).\n"
+        );
+    }
     print!("{}", report::table(&rows));
     for &kind in &kinds {
         let mine: Vec<_> = rows
@@ -157,6 +173,7 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
 /// plant's true trajectory, one sample per cycle.
 async fn scenario_over_bus(
     cfg: &TorusConfig,
+    plant: torus_config::Plant,
     lp: LoopKind,
     kind: Option<ControllerKind>,
     test: TestKind,
@@ -192,7 +209,7 @@ async fn scenario_over_bus(
         load: spec.load.map(|l| ((l.at_s / ts).round() as u32, l.hz)),
         periods: (spec.duration_s / ts).round() as u32,
     });
-    let sys = RunningSystem::spawn(cfg.node_plan(true, None)?, cfg.plant_sim()?.shared());
+    let sys = RunningSystem::spawn(cfg.node_plan(true, None)?, cfg.plant_sim(plant)?.shared());
     let ids = cfg.bus.nodes;
     let run = sys
         .step_both(ids.tool, &ids, steps, Duration::from_secs(600))

@@ -131,7 +131,11 @@ async fn check(cfg: &TorusConfig, a: &RtCheckArgs) -> anyhow::Result<CheckReport
         .context("starting the nodes' thread")?;
     let mut plan = cfg.node_plan(false, None)?;
     plan.timing.timers = Timers::HighResolution;
-    let sys = RunningSystem::spawn_in(control.handle(), plan, cfg.plant_sim()?.shared());
+    let sys = RunningSystem::spawn_in(
+        control.handle(),
+        plan,
+        cfg.plant_sim(torus_config::Plant::Paper)?.shared(),
+    );
     let ids = cfg.bus.nodes;
     let mut tool = sys.tool_outside(ids.tool)?;
     let long = Duration::from_secs(30);

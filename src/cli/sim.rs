@@ -46,6 +46,10 @@ pub(crate) struct SimCliArgs {
     /// Run the nodes over this SocketCAN interface instead of the in-memory bus.
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
+    /// The simulated mount: the paper's linear plant, or the twin (with the mechanics of
+    /// `[simulation.mechanics]`: friction, backlash, periodic error, cable, wind, drive).
+    #[arg(long, value_enum, default_value = "paper")]
+    plant: torus_config::Plant,
     /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop): a scripted step, measured
     /// against Table 1 at the end [default: none, the telescope parked].
     #[arg(long = "setpoint", value_name = "AXIS:MODE:VALUE")]
@@ -318,7 +322,7 @@ pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
         plan.timing.timers = Timers::HighResolution;
         plan.sync.mode = SyncMode::paced(&cfg.bus.nodes, plan.timing.period());
     }
-    let mut sim = cfg.plant_sim()?;
+    let mut sim = cfg.plant_sim(a.plant)?;
     // The true trajectory is kept only for a scripted step's figures: a simulator left
     // running for a night must not grow with it.
     sim.set_recording(!a.setpoints.is_empty());

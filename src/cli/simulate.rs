@@ -34,6 +34,10 @@ pub(crate) struct SimulateArgs {
     /// Quantise the encoder to whole counts (always on for sidereal).
     #[arg(long)]
     quantise: bool,
+    /// The simulated axis: the paper's linear plant, or the twin (the paper's plant with
+    /// `[simulation.mechanics]`: friction, backlash, periodic error, cable, wind, drive).
+    #[arg(long, value_enum, default_value = "paper")]
+    plant: torus_config::Plant,
     #[arg(long)]
     json: bool,
     /// Write the time series (t_s,reference,output,u_hz).
@@ -64,6 +68,7 @@ pub(crate) fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()
         duration_s: a.duration,
         no_saturation: a.no_saturation,
         quantise: a.quantise,
+        plant: a.plant,
     };
     let run = report::run(cfg, &b, a.test, ov)?;
     if let Some(p) = &a.csv {
