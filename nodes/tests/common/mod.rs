@@ -65,9 +65,14 @@ pub fn pid(axis: Axis, lp: LoopKind) -> Controller {
 /// The shipped velocity MPC (config/torus.toml's tuning) as a node runs it: on encoder counts
 /// with edge times (no solve deadline: the paused clock's tests are the same on any machine).
 pub fn mpc_velocity(axis: Axis) -> Controller {
+    mpc(axis, LoopKind::Velocity)
+}
+
+/// The shipped MPC of either loop (config/torus.toml's tuning), as [`mpc_velocity`].
+pub fn mpc(axis: Axis, lp: LoopKind) -> Controller {
     let b = LoopBuild {
         axis,
-        lp: LoopKind::Velocity,
+        lp,
         kind: ControllerKind::Mpc,
         period_s: TS,
         discretisation: Discretisation::PoleMatched,
@@ -81,7 +86,7 @@ pub fn mpc_velocity(axis: Axis) -> Controller {
     let laws = LoopLaws {
         model: AxisModel::paper(axis),
         pid: PidLaw {
-            gains: paper::pid_gains(axis, LoopKind::Velocity),
+            gains: paper::pid_gains(axis, lp),
             derivative_on: DerivativeOn::Error,
             anti_windup: AntiWindup::BackCalculation { tt: None },
             setpoint_weight: 1.0,
@@ -91,16 +96,29 @@ pub fn mpc_velocity(axis: Axis) -> Controller {
             k2: 0.0,
             observer_speed: 4.0,
         },
-        mpc: MpcTuning {
-            horizon: 40,
-            moves: 8,
-            output_weight: 1.0,
-            input_weight: 0.01,
-            rate_weight: 0.1,
-            rate_limit_hz_s: None,
-            load_drift_hz: 1500.0,
-            max_iter: 50,
-            time_limit_s: 0.005,
+        mpc: match lp {
+            LoopKind::Velocity => MpcTuning {
+                horizon: 40,
+                moves: 8,
+                output_weight: 1.0,
+                input_weight: 0.01,
+                rate_weight: 0.1,
+                rate_limit_hz_s: None,
+                load_drift_hz: 1500.0,
+                max_iter: 50,
+                time_limit_s: 0.005,
+            },
+            LoopKind::Position => MpcTuning {
+                horizon: 100,
+                moves: 10,
+                output_weight: 1.0,
+                input_weight: 0.01,
+                rate_weight: 0.001,
+                rate_limit_hz_s: None,
+                load_drift_hz: 100.0,
+                max_iter: 50,
+                time_limit_s: 0.005,
+            },
         },
     };
     build::controller(&b, &laws).expect("mpc design").0
@@ -137,6 +155,26 @@ pub fn setup_laws(
     meas: MeasurementConfig,
     velocity: impl Fn(Axis) -> Controller,
 ) -> Setup {
+    setup_on(
+        sync_mode,
+        wall_clock,
+        meas,
+        velocity,
+        Default::default(),
+        |a| pid(a, LoopKind::Position),
+    )
+}
+
+/// [`setup_laws`] on a twin (the paper's plant with `mechanics` per axis, seed 1), with the
+/// position loops' law given too.
+pub fn setup_on(
+    sync_mode: SyncMode,
+    wall_clock: bool,
+    meas: MeasurementConfig,
+    velocity: impl Fn(Axis) -> Controller,
+    mechanics: [torus_control::mechanics::Mechanics; 2],
+    position: impl Fn(Axis) -> Controller,
+) -> Setup {
     let ids = NodeIds::default();
     let plant = PlantSim::new(
         [
@@ -148,13 +186,14 @@ pub fn setup_laws(
         paper::U_LIMIT_HZ,
         meas,
     )
+    .and_then(|p| p.with_mechanics(mechanics, 1))
     .expect("plant")
     .shared();
     let axis = |a: Axis, ids| AxisPlan {
         ids,
         run_controller: true,
         velocity: velocity(a),
-        position: pid(a, LoopKind::Position),
+        position: position(a),
         limits: limits(),
         hz_per_deg_s: 1.0 / AxisModel::paper(a).dc_gain(),
     };

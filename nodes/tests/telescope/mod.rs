@@ -81,12 +81,38 @@ impl Telescope {
         quantise: bool,
         velocity: impl Fn(Axis) -> Controller,
     ) -> Self {
-        let ids = NodeIds::default();
         let meas = MeasurementConfig {
             quantise,
             ..Default::default()
         };
-        let sys = spawn(setup_laws(stepped(), false, meas, velocity));
+        let plant = setup_laws(stepped(), false, meas, velocity);
+        Self::start_plant(setup, pointing_file, settings_file, plant).await
+    }
+
+    /// On a twin: the paper's plant with `mechanics`, the encoders quantising; both loops'
+    /// laws given.
+    pub async fn start_twin(
+        setup: MountSetup,
+        mechanics: [torus_control::mechanics::Mechanics; 2],
+        velocity: impl Fn(Axis) -> Controller,
+        position: impl Fn(Axis) -> Controller,
+    ) -> Self {
+        let meas = MeasurementConfig {
+            quantise: true,
+            ..Default::default()
+        };
+        let plant = setup_on(stepped(), false, meas, velocity, mechanics, position);
+        Self::start_plant(setup, None, None, plant).await
+    }
+
+    async fn start_plant(
+        setup: MountSetup,
+        pointing_file: Option<std::path::PathBuf>,
+        settings_file: Option<std::path::PathBuf>,
+        plant: Setup,
+    ) -> Self {
+        let ids = NodeIds::default();
+        let sys = spawn(plant);
         let (stop, mut rx) = tokio::sync::watch::channel(false);
         let node = MountNode {
             id: ids.mount,

@@ -1,0 +1,129 @@
+//! The whole stack on the twin (the paper's plant with the shipped mechanics of
+//! `config/torus.toml`: friction, backlash, periodic error, cable, wind, drive): what the
+//! mount truly does when it tracks. Deterministic (stepped SYNC, paused clock, seeded wind):
+//! the figures are the same every run; they are printed, and what must hold is asserted.
+
+mod common;
+mod telescope;
+
+use common::{TS, mpc, mpc_velocity, pid};
+use telescope::*;
+use torus_control::astro::Star;
+use torus_control::axis::{Axis, LoopKind};
+use torus_control::controller::Controller;
+use torus_control::mechanics::Mechanics;
+use torus_nodes::plant::lock;
+use torus_protocol::can::TelescopeState;
+
+/// The shipped twin: `[simulation.mechanics.<axis>]` of the shipped configuration.
+fn shipped_mechanics() -> [Mechanics; 2] {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/torus.toml");
+    let text = std::fs::read_to_string(path).expect("config/torus.toml");
+    let table: toml::Table = text.parse().expect("TOML");
+    let of = |axis: &str| -> Mechanics {
+        table["simulation"]["mechanics"][axis]
+            .clone()
+            .try_into()
+            .expect("mechanics")
+    };
+    [of("ascension"), of("declination")]
+}
+
+/// Tracking statistics of one run: true pointing against the ideal track (SOFA), arcsec,
+/// every half second from `from` on.
+struct Figures {
+    rms: f64,
+    peak_to_peak: f64,
+    max: f64,
+}
+
+fn figures(e: &[f64]) -> Figures {
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let max = e.iter().copied().fold(0.0, f64::max);
+    let min = e.iter().copied().fold(f64::INFINITY, f64::min);
+    Figures {
+        rms,
+        peak_to_peak: max - min,
+        max,
+    }
+}
+
+/// The true RA axis' motion while it tracks: how often it stops or reverses (stick-slip
+/// shows as stops and reversals on the sidereal ramp) and the amplitude of its motion about
+/// its mean rate.
+fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
+    let p = lock(&scope.sys.plant);
+    let ra: Vec<(f64, f64)> = p
+        .history(0)
+        .iter()
+        .filter(|s| s.cycle >= from)
+        .map(|s| (f64::from(s.cycle) * TS, s.position_deg))
+        .collect();
+    // A reversal, or a stop: the friction holds the axis at exactly zero speed.
+    let reversals = p
+        .history(0)
+        .iter()
+        .filter(|s| s.cycle >= from)
+        .map(|s| s.velocity_deg_s)
+        .collect::<Vec<_>>()
+        .windows(2)
+        .filter(|w| w[0] != 0.0 && w[0] * w[1] <= 0.0)
+        .count();
+    // About the best straight line: the limit cycle's amplitude, arcsec.
+    let n = ra.len() as f64;
+    let (mt, mp) = (
+        ra.iter().map(|r| r.0).sum::<f64>() / n,
+        ra.iter().map(|r| r.1).sum::<f64>() / n,
+    );
+    let slope = ra.iter().map(|r| (r.0 - mt) * (r.1 - mp)).sum::<f64>()
+        / ra.iter().map(|r| (r.0 - mt).powi(2)).sum::<f64>();
+    let dev = ra
+        .iter()
+        .map(|r| (r.1 - mp - slope * (r.0 - mt)) * 3600.0)
+        .fold(0.0, |a: f64, d| a.max(d.abs()));
+    (reversals, dev)
+}
+
+/// Ten minutes of sidereal tracking of Betelgeuse on the twin with the MPC velocity loop
+/// for the slew and `position` for tracking (the rate fed forward): the true error from
+/// 120 s on (RMS, peak to peak, max), the RA axis' velocity reversals and its motion about
+/// its mean rate, arcsec.
+async fn track_on_the_twin(position: fn(Axis) -> Controller) -> (Figures, usize, f64) {
+    let mut scope =
+        Telescope::start_twin(mount(), shipped_mechanics(), mpc_velocity, position).await;
+    scope.unpark_and_track(BETELGEUSE).await;
+    let from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    scope.tool.wait_syncs(60_000, LONG).await.expect("SYNC");
+    assert_eq!(
+        state_of(&scope.status().await).map(|s| s.0),
+        Some(TelescopeState::Tracking)
+    );
+    let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
+    let steady = figures(&scope.tracking_errors(star, from + 12_000));
+    let (reversals, cycle) = stick_slip(&scope, from + 12_000);
+    let _ = scope.shutdown().await;
+    (steady, reversals, cycle)
+}
+
+/// The paper's PID position loop and the shipped position MPC, tracking on the twin. Today
+/// neither holds the arcsecond figures there (friction and wind are kHz-level loads: the
+/// PID's slow integral takes tens of seconds to answer them, the MPC's load observer follows
+/// the stick-slip only partly); the test asserts that the mount goes on tracking the star,
+/// and prints what each achieves.
+#[tokio::test(start_paused = true)]
+async fn sidereal_tracking_on_the_twin() {
+    for (name, law) in [
+        (
+            "PID",
+            (|a| pid(a, LoopKind::Position)) as fn(Axis) -> Controller,
+        ),
+        ("MPC", |a| mpc(a, LoopKind::Position)),
+    ] {
+        let (f, reversals, cycle) = track_on_the_twin(law).await;
+        eprintln!(
+            "twin, sidereal, {name} position loop, from 120 s to 600 s: true error RMS {:.1}″, peak to peak {:.1}″, max {:.1}″; RA axis: {reversals} stops or reversals, {cycle:.1}″ about its mean rate",
+            f.rms, f.peak_to_peak, f.max
+        );
+        assert!(f.rms.is_finite() && f.max < 3600.0, "{name}: lost the star");
+    }
+}
