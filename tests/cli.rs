@@ -112,7 +112,12 @@ fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
 /// encoder counts, meets Table 1 in all 8 scenarios.
 #[test]
 fn the_shipped_laws_meet_table_1_on_every_loop_over_the_bus() {
-    let v = json(&["paper", "--controller", "configured", "--bus", "--json"]);
+    // A stepped run says nothing it should not: no flood (the SYNC producer's window is the
+    // cycle it starts) and no cycle budget (wall time means nothing there).
+    let (ok, out, err) = torus(&["paper", "--controller", "configured", "--bus", "--json"]);
+    assert!(ok, "{err}");
+    assert!(!err.contains("WARN"), "{err}");
+    let v: Value = serde_json::from_str(&out).expect("JSON");
     let rows = v["scenarios"].as_array().expect("scenarios");
     assert_eq!(rows.len(), 8);
     for r in rows {

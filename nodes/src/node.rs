@@ -302,6 +302,12 @@ impl<B: CanBus> Port<B> {
             Ok(frame) => match self.bus.send(frame).await {
                 Ok(()) => {
                     self.counters.sent += 1;
+                    if matches!(msg, Message::Sync { .. }) {
+                        // The SYNC producer never hears its own SYNC (a CAN socket does not
+                        // receive what it sent): the cycle it starts is its window, or a
+                        // stepped run, many cycles within `MAX_WINDOW`, reads as a flood.
+                        self.flood.new_window(tokio::time::Instant::now());
+                    }
                     true
                 }
                 Err(e) => {

@@ -222,6 +222,9 @@ struct Shell<B, H> {
     timing: NodeTiming,
     /// When the current cycle's SYNC arrived.
     sync_arrived: Option<std::time::Instant>,
+    /// Log a sample over the budget (real time); a stepped run only counts it: there the
+    /// cycle's wall time says nothing about the node.
+    log_over_budget: bool,
     /// Which timing frame goes out with the next heartbeat tick.
     timing_turn: usize,
     deadline: Deadline,
@@ -264,7 +267,7 @@ impl<B: CanBus, H: Backend> Shell<B, H> {
     fn record(&mut self, node: u8, metric: TimingMetric, d: Duration) {
         let budget = self.timing.budget;
         let h = self.timing.metric_mut(metric);
-        if h.record(d) && h.over_budget().is_power_of_two() {
+        if h.record(d) && self.log_over_budget && h.over_budget().is_power_of_two() {
             tracing::warn!(
                 node,
                 metric = metric.name(),
@@ -384,6 +387,7 @@ where
         start: timing.clock.now(),
         timing: NodeTiming::new(timing.cycle_budget),
         sync_arrived: None,
+        log_over_budget: timing.wall_clock,
         timing_turn: 0,
         deadline: Deadline::new(timing.timers),
         queue: VecDeque::new(),
