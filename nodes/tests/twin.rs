@@ -127,3 +127,60 @@ async fn sidereal_tracking_on_the_twin() {
         assert!(f.rms.is_finite() && f.max < 3600.0, "{name}: lost the star");
     }
 }
+
+/// The sky Dec offset of the true pointing from `star`, mean over `secs` from now on, arcsec.
+async fn dec_offset_over(scope: &mut Telescope, star: Star, secs: f64) -> f64 {
+    let from = lock(&scope.sys.plant).cycle(0).expect("cycle");
+    let cycles = (secs / TS) as u32;
+    scope.tool.wait_syncs(cycles, LONG).await.expect("SYNC");
+    mean_offset(scope, star, from, from + cycles).1
+}
+
+/// Guide pulses on the twin (the shipped position MPC tracking): 2 s north, then 2 s south
+/// (the Dec axis reverses through its 30″ play), then 2 s south again. Each pulse's true
+/// motion on the sky (mean over 2 s before it against 2 s from 1 s after it) against rate ×
+/// duration (15.04″ at the default guide rate). Without backlash compensation the pulse
+/// across the reversal is the one that falls short; printed, and the pulses are asserted
+/// accepted and the mount still tracking.
+#[tokio::test(start_paused = true)]
+async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
+    use torus_protocol::Message;
+    use torus_protocol::can::GuideDirection;
+    let mut scope = Telescope::start_twin(mount(), shipped_mechanics(), mpc_velocity, |a| {
+        mpc(a, LoopKind::Position)
+    })
+    .await;
+    scope.unpark_and_track(BETELGEUSE).await;
+    scope.tool.wait_syncs(6_000, LONG).await.expect("SYNC");
+    let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
+    let want = torus_nodes::mount::GUIDE_RATE_DEFAULT * 2.0;
+    let mut line = Vec::new();
+    for (name, direction, sign) in [
+        ("north", GuideDirection::North, 1.0),
+        ("south across the reversal", GuideDirection::South, -1.0),
+        ("south again", GuideDirection::South, -1.0),
+    ] {
+        let before = dec_offset_over(&mut scope, star, 2.0).await;
+        scope
+            .tool
+            .send(Message::TelescopeGuide {
+                direction,
+                duration_ms: 2000,
+            })
+            .await;
+        scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
+        let after = dec_offset_over(&mut scope, star, 2.0).await;
+        let moved = sign * (after - before);
+        line.push(format!("{name} {moved:.1}″"));
+        scope.tool.wait_syncs(1_000, LONG).await.expect("SYNC");
+    }
+    eprintln!(
+        "twin, 2 s guide pulses (rate × duration {want:.2}″), true motion on the sky: {}",
+        line.join(", ")
+    );
+    assert_eq!(
+        state_of(&scope.status().await).map(|s| s.0),
+        Some(TelescopeState::Tracking)
+    );
+    let _ = scope.shutdown().await;
+}
