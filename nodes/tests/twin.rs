@@ -6,7 +6,7 @@
 mod common;
 mod telescope;
 
-use common::{TS, mpc, mpc_velocity, pid};
+use common::{TS, mpc, mpc_velocity, pid, shipped};
 use telescope::*;
 use torus_control::astro::Star;
 use torus_control::axis::{Axis, LoopKind};
@@ -17,16 +17,7 @@ use torus_protocol::can::TelescopeState;
 
 /// The shipped twin: `[simulation.mechanics.<axis>]` of the shipped configuration.
 fn shipped_mechanics() -> [Mechanics; 2] {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/torus.toml");
-    let text = std::fs::read_to_string(path).expect("config/torus.toml");
-    let table: toml::Table = text.parse().expect("TOML");
-    let of = |axis: &str| -> Mechanics {
-        table["simulation"]["mechanics"][axis]
-            .clone()
-            .try_into()
-            .expect("mechanics")
-    };
-    [of("ascension"), of("declination")]
+    ["ascension", "declination"].map(|axis| shipped(&["simulation", "mechanics", axis]))
 }
 
 /// Tracking statistics of one run: true pointing against the ideal track (SOFA), arcsec,

@@ -62,6 +62,22 @@ pub fn pid(axis: Axis, lp: LoopKind) -> Controller {
     .0
 }
 
+/// A table of the shipped configuration (`config/torus.toml`) at `path`, typed: what the
+/// shipped system runs, read from the file itself (this crate cannot build a `TorusConfig`).
+pub fn shipped<T: serde::de::DeserializeOwned>(path: &[&str]) -> T {
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/torus.toml");
+    let text = std::fs::read_to_string(file).expect("config/torus.toml");
+    let mut v: toml::Value = text.parse::<toml::Table>().expect("TOML").into();
+    for key in path {
+        v = v
+            .get(key)
+            .unwrap_or_else(|| panic!("{path:?} in config/torus.toml"))
+            .clone();
+    }
+    v.try_into()
+        .unwrap_or_else(|e| panic!("{path:?} in config/torus.toml: {e}"))
+}
+
 /// The shipped velocity MPC (config/torus.toml's tuning) as a node runs it: on encoder counts
 /// with edge times (no solve deadline: the paused clock's tests are the same on any machine).
 pub fn mpc_velocity(axis: Axis) -> Controller {
@@ -96,30 +112,7 @@ pub fn mpc(axis: Axis, lp: LoopKind) -> Controller {
             k2: 0.0,
             observer_speed: 4.0,
         },
-        mpc: match lp {
-            LoopKind::Velocity => MpcTuning {
-                horizon: 40,
-                moves: 8,
-                output_weight: 1.0,
-                input_weight: 0.01,
-                rate_weight: 0.1,
-                rate_limit_hz_s: None,
-                load_drift_hz: 1500.0,
-                max_iter: 50,
-                time_limit_s: 0.005,
-            },
-            LoopKind::Position => MpcTuning {
-                horizon: 100,
-                moves: 10,
-                output_weight: 1.0,
-                input_weight: 0.01,
-                rate_weight: 0.001,
-                rate_limit_hz_s: None,
-                load_drift_hz: 100.0,
-                max_iter: 50,
-                time_limit_s: 0.005,
-            },
-        },
+        mpc: shipped::<MpcTuning>(&["axis", axis.name(), lp.name(), "mpc"]),
     };
     build::controller(&b, &laws).expect("mpc design").0
 }
