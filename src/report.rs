@@ -60,6 +60,9 @@ pub struct ScenarioRow {
     pub disturbance: Option<DisturbanceMetrics>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sidereal: Option<SiderealMetrics>,
+    /// What rode on the law's command (`[axis.*.friction_compensation]`), when anything did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_compensation: Option<torus_control::friction::FrictionCompensation>,
     pub design: DesignReport,
 }
 
@@ -72,6 +75,8 @@ pub struct Overrides {
     pub quantise: bool,
     /// The paper's plant or the twin (`[simulation.mechanics]`).
     pub plant: torus_config::Plant,
+    /// Leave out `[axis.*.friction_compensation]` (the paper's laws as published).
+    pub no_friction_compensation: bool,
 }
 
 pub struct Run {
@@ -103,6 +108,9 @@ pub fn run(
     }
     if ov.quantise {
         spec.measurement.quantise = true;
+    }
+    if ov.no_friction_compensation {
+        spec.friction = Default::default();
     }
     build.measurement = spec.measurement;
     let (mut controller, design) = cfg.controller(&build)?;
@@ -174,6 +182,7 @@ pub fn row(
         discretisation: build.discretisation,
         disturbance: m.disturbance,
         sidereal: m.sidereal,
+        friction_compensation: (!spec.friction.is_off()).then_some(spec.friction),
         design,
     }
 }

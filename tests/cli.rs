@@ -70,6 +70,51 @@ fn paper_on_the_twin_runs_the_same_scenarios_on_other_figures() {
     );
 }
 
+/// The dither of `[axis.*.friction_compensation]` takes the stick-slip out of the position
+/// MPC's sidereal tracking on the twin (true axis error, in process), says what it added, and
+/// `--no-friction-compensation` leaves it out.
+#[test]
+fn dither_takes_the_stick_slip_out_of_sidereal_tracking_on_the_twin() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut shipped = torus_testing::shipped();
+    for a in [&mut shipped.axis.ascension, &mut shipped.axis.declination] {
+        a.friction_compensation.dither_hz = 20_000.0;
+    }
+    let cfg = torus_testing::write_config(dir.path(), &shipped);
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "--config",
+            cfg.to_str().expect("utf-8"),
+            "simulate",
+            "--axis",
+            "ascension",
+            "--loop",
+            "position",
+            "--controller",
+            "mpc",
+            "--test",
+            "sidereal",
+            "--plant",
+            "twin",
+            "--duration",
+            "120",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&args)
+    };
+    let (with, without) = (run(&[]), run(&["--no-friction-compensation"]));
+    let rms = |v: &Value| v["sidereal"]["rms_error_arcsec"].as_f64().expect("rms");
+    assert_eq!(with["friction_compensation"]["dither_hz"], 20000.0);
+    assert!(without.get("friction_compensation").is_none(), "{without}");
+    assert!(
+        rms(&with) < 0.5 * rms(&without),
+        "with the dither {:.1}″, without {:.1}″",
+        rms(&with),
+        rms(&without)
+    );
+}
+
 /// MPC meets every Table 1 requirement (tss, %OS, ess) in all 8 scenarios of the paper's
 /// in-process simulation, within the 350 kHz drive limit; the paper has no MPC row.
 #[test]

@@ -177,3 +177,50 @@ fn simulated_mechanics_are_read_and_bad_ones_named() {
         "{msg}"
     );
 }
+
+/// `[axis.<axis>.friction_compensation]`: shipped off (the paper's laws), its period chosen;
+/// absent means off; a bad value is named with its axis.
+#[test]
+fn friction_compensation_is_read_and_bad_ones_named() {
+    use torus_control::axis::{Axis, LoopKind};
+    use torus_control::controller::ControllerKind;
+    use torus_control::scenario::TestKind;
+    let shipped = load_variant(|s| s.to_string()).expect("valid");
+    for (axis, period) in [(Axis::Ascension, 4), (Axis::Declination, 6)] {
+        let f = shipped.axis(axis).friction_compensation;
+        assert!(f.is_off(), "{axis}: shipped off");
+        assert_eq!(f.dither_period_cycles, period);
+        // The position loop's scenario carries it; the velocity loop's never does.
+        let on = load_variant(|s| s.replace("dither_hz = 0.0", "dither_hz = 20000.0")).expect("on");
+        let pos = on.scenario(
+            &on.loop_build(axis, LoopKind::Position, ControllerKind::Mpc),
+            TestKind::Sidereal,
+        );
+        assert_eq!(pos.friction.dither_hz, 20_000.0);
+        let vel = on.scenario(
+            &on.loop_build(axis, LoopKind::Velocity, ControllerKind::Mpc),
+            TestKind::Tracking,
+        );
+        assert!(vel.friction.is_off());
+    }
+    let bare = load_variant(|s| {
+        let k = s
+            .find("[axis.declination.friction_compensation]")
+            .expect("section");
+        let end = s.find("[axis.declination.model]").expect("model");
+        format!("{}{}", &s[..k], &s[end..])
+    })
+    .expect("without the section");
+    assert!(bare.axis(Axis::Declination).friction_compensation.is_off());
+    let err = load_variant(|s| {
+        s.replace("dither_hz = 0.0", "dither_hz = 20000.0")
+            .replace("dither_period_cycles = 6", "dither_period_cycles = 5")
+    })
+    .expect_err("an odd period");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("axis.declination.friction_compensation")
+            && msg.contains("dither_period_cycles"),
+        "{msg}"
+    );
+}

@@ -264,6 +264,7 @@ impl TorusConfig {
                 position: self.node_controller(a, LoopKind::Position, wall_clock)?,
                 limits: self.axis_limits(a),
                 hz_per_deg_s: 1.0 / self.axis(a).model.dc_gain(),
+                friction: self.axis(a).friction_compensation,
             })
         };
         let mode = if stepped {
@@ -382,6 +383,10 @@ impl TorusConfig {
             ts: b.period_s,
             substeps: self.simulation.substeps,
             settle_s: s.sidereal_settle_s,
+            friction: match b.lp {
+                LoopKind::Position => self.axis(b.axis).friction_compensation,
+                LoopKind::Velocity => Default::default(),
+            },
         }
     }
 }

@@ -231,6 +231,10 @@ pub struct AxisConfig {
     pub model: AxisModel,
     pub velocity: LoopConfig,
     pub position: LoopConfig,
+    /// Added to the position loop's command while it tracks or holds (dither, Coulomb
+    /// feed-forward); absent = off.
+    #[serde(default)]
+    pub friction_compensation: torus_control::friction::FrictionCompensation,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

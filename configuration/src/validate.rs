@@ -276,6 +276,14 @@ impl TorusConfig {
             m.validate()
                 .map_err(|e| c.fail(format!("simulation.mechanics.{axis}"), e.to_string()))?;
         }
+        for (axis, a) in [
+            ("ascension", &self.axis.ascension),
+            ("declination", &self.axis.declination),
+        ] {
+            a.friction_compensation
+                .validate()
+                .map_err(|e| c.fail(format!("axis.{axis}.friction_compensation"), e.to_string()))?;
+        }
         if self.simulation.plate_solve_noise_arcsec > 60.0 {
             return Err(c.fail(
                 "simulation.plate_solve_noise_arcsec",

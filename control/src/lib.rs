@@ -14,6 +14,7 @@ pub mod controller;
 pub mod design;
 pub mod encoder;
 pub mod error;
+pub mod friction;
 pub mod identify;
 pub mod kinematics;
 pub mod lti;

@@ -15,6 +15,7 @@ use crate::axis::{AxisModel, LoopKind};
 use crate::controller::LoopController;
 use crate::encoder::EncoderTracker;
 use crate::error::{ControlError, finite};
+use crate::friction::FrictionCompensation;
 use crate::mechanics::{AxisTwin, Mechanics};
 use crate::metrics::{self, StepInfo};
 use crate::plant::{EdgeTimer, EncoderModel, MeasurementConfig};
@@ -60,6 +61,8 @@ pub struct ScenarioSpec {
     pub substeps: usize,
     /// Sidereal only: tracking-error statistics start here (after the start-up transient).
     pub settle_s: f64,
+    /// Added to the law's command, as the axis-controller node adds it (position loops).
+    pub friction: FrictionCompensation,
 }
 
 impl ScenarioSpec {
@@ -82,6 +85,7 @@ impl ScenarioSpec {
             ts,
             substeps: 10,
             settle_s: 0.0,
+            friction: FrictionCompensation::default(),
         }
     }
 
@@ -111,13 +115,21 @@ impl ScenarioSpec {
             finite("load time", l.at_s)?;
             finite("load", l.hz)?;
         }
-        Ok(())
+        self.friction.validate()
     }
 
     fn reference_at(&self, t: f64) -> f64 {
         match self.test {
             TestKind::Sidereal => self.reference * t,
             _ => self.reference,
+        }
+    }
+
+    /// The reference's rate: what friction compensation reads the direction from.
+    fn rate_at(&self) -> f64 {
+        match self.test {
+            TestKind::Sidereal => self.reference,
+            _ => 0.0,
         }
     }
 
@@ -214,6 +226,11 @@ pub fn simulate_on(
         preview.clear();
         preview.extend((0..=horizon).map(|i| spec.reference_at(tk + i as f64 * spec.ts)));
         let u = controller.update_previewed(&preview, y_m);
+        let u = if spec.friction.is_off() {
+            u
+        } else {
+            (u + spec.friction.command(k as u64, spec.rate_at())).clamp(-spec.u_limit, spec.u_limit)
+        };
         for j in 0..spec.substeps {
             let t = tk + j as f64 * dt;
             tr.t.push(t);

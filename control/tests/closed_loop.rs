@@ -38,6 +38,7 @@ fn position_step(axis: Axis, aw: AntiWindup) -> scenario::ScenarioMetrics {
         ts: paper::TS,
         substeps: 10,
         settle_s: 0.0,
+        friction: Default::default(),
     };
     let tr = scenario::simulate(&spec, &model, &mut c).expect("simulate");
     scenario::evaluate(&spec, &tr)
@@ -157,6 +158,7 @@ fn load_step_is_rejected_without_residual() {
         ts: paper::TS,
         substeps: 10,
         settle_s: 0.0,
+        friction: Default::default(),
     };
     let tr = scenario::simulate(&spec, &model, &mut c).expect("simulate");
     let m = scenario::evaluate(&spec, &tr);

@@ -24,6 +24,7 @@ use std::time::Duration;
 use serde::Deserialize;
 use torus_control::controller::{Controller, LoopController};
 use torus_control::encoder::EncoderTracker;
+use torus_control::friction::FrictionCompensation;
 use torus_protocol::Message;
 use torus_protocol::can::CountUnwrapper;
 use torus_protocol::can::{
@@ -87,6 +88,8 @@ pub struct AxisControllerNode {
     /// The command that holds the axis at 1 deg/s, Hz per deg/s (the model's DC gain
     /// inverted): what a ramp's rate is fed forward as.
     pub hz_per_deg_s: f64,
+    /// Added to the position loop's command while it holds or follows a ramp.
+    pub friction: FrictionCompensation,
 }
 
 /// How long a ramp is followed past its frame: some cycles of frames lost or late, never a
@@ -369,7 +372,12 @@ impl AxisController {
                 (SetpointMode::Position, Some(ramp)) => {
                     let (r, rate) = self.follow(ramp);
                     let u_rate = rate * self.node.hz_per_deg_s;
-                    self.node.position.update_ramp(r, rate, u_rate, ym)
+                    let u = self.node.position.update_ramp(r, rate, u_rate, ym);
+                    self.compensate_friction(u, rate)
+                }
+                (SetpointMode::Position, None) => {
+                    let u = self.node.position.update(sp, ym);
+                    self.compensate_friction(u, 0.0)
                 }
                 _ => self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym)),
             };
@@ -445,6 +453,12 @@ impl AxisController {
             limit.as_secs()
         );
         self.fault_now(code, NEVER_HEARD, out);
+    }
+
+    /// The position law's command `u` with the friction compensation for a reference moving
+    /// at `rate` (the drive's limit applies after, in `drive_hz`).
+    fn compensate_friction(&self, u: f64, rate: f64) -> f64 {
+        u + self.node.friction.command(self.r.cycles, rate)
     }
 
     /// This sample's reference on `ramp` and the rate to feed forward, and one more sample

@@ -25,6 +25,7 @@ use crate::linux::BoxDevices;
 use crate::node::Timing;
 use crate::plant::SharedPlant;
 use crate::sync::{SyncMode, SyncNode, SyncReport};
+use torus_control::friction::FrictionCompensation;
 
 /// One axis' nodes.
 pub struct AxisPlan {
@@ -37,6 +38,8 @@ pub struct AxisPlan {
     /// Hz per deg/s that holds the axis at a rate (the model's DC gain inverted): a ramp's
     /// feed-forward.
     pub hz_per_deg_s: f64,
+    /// Added to the position loop's command (dither, Coulomb feed-forward).
+    pub friction: FrictionCompensation,
 }
 
 /// Who sends SYNC.
@@ -189,6 +192,7 @@ impl NodePlan {
             velocity: a.velocity.clone(),
             position: a.position.clone(),
             hz_per_deg_s: a.hz_per_deg_s,
+            friction: a.friction,
         }
     }
 

@@ -11,6 +11,7 @@ use telescope::*;
 use torus_control::astro::Star;
 use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::Controller;
+use torus_control::friction::FrictionCompensation;
 use torus_control::mechanics::Mechanics;
 use torus_nodes::plant::lock;
 use torus_protocol::can::TelescopeState;
@@ -18,6 +19,16 @@ use torus_protocol::can::TelescopeState;
 /// The shipped twin: `[simulation.mechanics.<axis>]` of the shipped configuration.
 fn shipped_mechanics() -> [Mechanics; 2] {
     ["ascension", "declination"].map(|axis| shipped(&["simulation", "mechanics", axis]))
+}
+
+/// The friction compensation chosen on the twin (docs/controllers.md): the shipped
+/// `[axis.<axis>.friction_compensation]` with its dither on, ±20 kHz (off in the shipped file,
+/// whose position loops run the paper's PID).
+fn dither() -> [FrictionCompensation; 2] {
+    ["ascension", "declination"].map(|axis| FrictionCompensation {
+        dither_hz: 20_000.0,
+        ..shipped(&["axis", axis, "friction_compensation"])
+    })
 }
 
 /// Tracking statistics of one run: true pointing against the ideal track (SOFA), arcsec,
@@ -39,9 +50,9 @@ fn figures(e: &[f64]) -> Figures {
     }
 }
 
-/// The true RA axis' motion while it tracks: how often it stops or reverses (stick-slip
-/// shows as stops and reversals on the sidereal ramp) and the amplitude of its motion about
-/// its mean rate.
+/// The true RA axis' motion while it tracks: how often it stops or goes back over 0.12 s
+/// (a whole number of dither periods, so the dither's own reversals average out; stick-slip
+/// shows as stops on the sidereal ramp) and the amplitude of its motion about its mean rate.
 fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
     let p = lock(&scope.sys.plant);
     let ra: Vec<(f64, f64)> = p
@@ -50,15 +61,10 @@ fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
         .filter(|s| s.cycle >= from)
         .map(|s| (f64::from(s.cycle) * TS, s.position_deg))
         .collect();
-    // A reversal, or a stop: the friction holds the axis at exactly zero speed.
-    let reversals = p
-        .history(0)
-        .iter()
-        .filter(|s| s.cycle >= from)
-        .map(|s| s.velocity_deg_s)
-        .collect::<Vec<_>>()
-        .windows(2)
-        .filter(|w| w[0] != 0.0 && w[0] * w[1] <= 0.0)
+    let stops = ra
+        .chunks_exact(12)
+        .map(|w| w[11].1 - w[0].1)
+        .filter(|advance| *advance <= 0.0)
         .count();
     // About the best straight line: the limit cycle's amplitude, arcsec.
     let n = ra.len() as f64;
@@ -72,16 +78,25 @@ fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
         .iter()
         .map(|r| (r.1 - mp - slope * (r.0 - mt)) * 3600.0)
         .fold(0.0, |a: f64, d| a.max(d.abs()));
-    (reversals, dev)
+    (stops, dev)
 }
 
 /// Ten minutes of sidereal tracking of Betelgeuse on the twin with the MPC velocity loop
 /// for the slew and `position` for tracking (the rate fed forward): the true error from
 /// 120 s on (RMS, peak to peak, max), the RA axis' velocity reversals and its motion about
 /// its mean rate, arcsec.
-async fn track_on_the_twin(position: fn(Axis) -> Controller) -> (Figures, usize, f64) {
-    let mut scope =
-        Telescope::start_twin(mount(), shipped_mechanics(), mpc_velocity, position).await;
+async fn track_on_the_twin(
+    position: fn(Axis) -> Controller,
+    friction: [FrictionCompensation; 2],
+) -> (Figures, usize, f64) {
+    let mut scope = Telescope::start_twin(
+        mount(),
+        shipped_mechanics(),
+        mpc_velocity,
+        position,
+        friction,
+    )
+    .await;
     scope.unpark_and_track(BETELGEUSE).await;
     let from = lock(&scope.sys.plant).cycle(0).expect("cycle");
     scope.tool.wait_syncs(60_000, LONG).await.expect("SYNC");
@@ -91,32 +106,44 @@ async fn track_on_the_twin(position: fn(Axis) -> Controller) -> (Figures, usize,
     );
     let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
     let steady = figures(&scope.tracking_errors(star, from + 12_000));
-    let (reversals, cycle) = stick_slip(&scope, from + 12_000);
+    let (stops, cycle) = stick_slip(&scope, from + 12_000);
     let _ = scope.shutdown().await;
-    (steady, reversals, cycle)
+    (steady, stops, cycle)
 }
 
-/// The paper's PID position loop and the shipped position MPC, tracking on the twin. Today
-/// neither holds the arcsecond figures there (friction and wind are kHz-level loads: the
-/// PID's slow integral takes tens of seconds to answer them, the MPC's load observer follows
-/// the stick-slip only partly); the test asserts that the mount goes on tracking the star,
-/// and prints what each achieves.
+/// The paper's PID position loop and the position MPC, tracking on the twin, the MPC without
+/// and with the dither. Friction and wind are kHz-level loads: the PID's slow integral takes
+/// tens of seconds to answer them; the MPC's load observer follows the stick-slip only in
+/// part until the dither keeps the axis from sticking. The test asserts that the mount goes
+/// on tracking the star, that the dither takes out the stick-slip (fewer stops, a smaller
+/// error), and prints what each achieves.
 #[tokio::test(start_paused = true)]
 async fn sidereal_tracking_on_the_twin() {
-    for (name, law) in [
+    let off = [FrictionCompensation::default(); 2];
+    let mut rms = Vec::new();
+    for (name, law, friction) in [
         (
             "PID",
             (|a| pid(a, LoopKind::Position)) as fn(Axis) -> Controller,
+            off,
         ),
-        ("MPC", |a| mpc(a, LoopKind::Position)),
+        ("MPC", |a| mpc(a, LoopKind::Position), off),
+        ("MPC with dither", |a| mpc(a, LoopKind::Position), dither()),
     ] {
-        let (f, reversals, cycle) = track_on_the_twin(law).await;
+        let (f, stops, cycle) = track_on_the_twin(law, friction).await;
         eprintln!(
-            "twin, sidereal, {name} position loop, from 120 s to 600 s: true error RMS {:.1}″, peak to peak {:.1}″, max {:.1}″; RA axis: {reversals} stops or reversals, {cycle:.1}″ about its mean rate",
+            "twin, sidereal, {name} position loop, from 120 s to 600 s: true error RMS {:.1}″, peak to peak {:.1}″, max {:.1}″; RA axis: {stops} stops or reversals over 0.12 s, {cycle:.1}″ about its mean rate",
             f.rms, f.peak_to_peak, f.max
         );
         assert!(f.rms.is_finite() && f.max < 3600.0, "{name}: lost the star");
+        rms.push(f.rms);
     }
+    assert!(
+        rms[2] < 0.5 * rms[1],
+        "the dither should take out most of the stick-slip: {:.1}″ with it against {:.1}″ without",
+        rms[2],
+        rms[1]
+    );
 }
 
 /// The sky Dec offset of the true pointing from `star`, mean over `secs` from now on, arcsec.
@@ -137,9 +164,13 @@ async fn dec_offset_over(scope: &mut Telescope, star: Star, secs: f64) -> f64 {
 async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
     use torus_protocol::Message;
     use torus_protocol::can::GuideDirection;
-    let mut scope = Telescope::start_twin(mount(), shipped_mechanics(), mpc_velocity, |a| {
-        mpc(a, LoopKind::Position)
-    })
+    let mut scope = Telescope::start_twin(
+        mount(),
+        shipped_mechanics(),
+        mpc_velocity,
+        |a| mpc(a, LoopKind::Position),
+        dither(),
+    )
     .await;
     scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(6_000, LONG).await.expect("SYNC");

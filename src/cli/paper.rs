@@ -99,11 +99,15 @@ pub(crate) fn paper(cfg: &TorusConfig, a: &PaperArgs) -> anyhow::Result<()> {
         for axis in Axis::ALL {
             for lp in LoopKind::ALL {
                 for test in [TestKind::Tracking, TestKind::Disturbance] {
+                    let by_name = kind.is_some();
                     let kind = law(kind, axis, lp);
                     let mut b = cfg.loop_build(axis, lp, kind);
                     apply_timing(&mut b, a.timing)?;
+                    // A law by name is the paper's (or the MPC) alone; "configured" is what the
+                    // stack runs, friction compensation included.
                     let ov = Overrides {
                         plant: a.plant,
+                        no_friction_compensation: by_name,
                         ..Overrides::default()
                     };
                     let run = report::run(cfg, &b, test, ov)?;
@@ -188,6 +192,7 @@ async fn scenario_over_bus(
                 LoopKind::Velocity => axis.velocity.controller = kind,
                 LoopKind::Position => axis.position.controller = kind,
             }
+            axis.friction_compensation = Default::default();
         }
     }
     let ts = cfg.control.period_s;

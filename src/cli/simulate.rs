@@ -38,6 +38,10 @@ pub(crate) struct SimulateArgs {
     /// `[simulation.mechanics]`: friction, backlash, periodic error, cable, wind, drive).
     #[arg(long, value_enum, default_value = "paper")]
     plant: torus_config::Plant,
+    /// Leave out the position loop's `[axis.*.friction_compensation]` (dither, Coulomb
+    /// feed-forward): the law alone.
+    #[arg(long)]
+    no_friction_compensation: bool,
     #[arg(long)]
     json: bool,
     /// Write the time series (t_s,reference,output,u_hz).
@@ -69,6 +73,7 @@ pub(crate) fn simulate(cfg: &TorusConfig, a: &SimulateArgs) -> anyhow::Result<()
         no_saturation: a.no_saturation,
         quantise: a.quantise,
         plant: a.plant,
+        no_friction_compensation: a.no_friction_compensation,
     };
     let run = report::run(cfg, &b, a.test, ov)?;
     if let Some(p) = &a.csv {

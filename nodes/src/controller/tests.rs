@@ -36,6 +36,7 @@ fn core() -> AxisController {
         velocity: pid(10_000.0),
         position: pid(1_000.0),
         hz_per_deg_s: 16_000.0,
+        friction: Default::default(),
     })
 }
 
@@ -403,4 +404,35 @@ fn a_ramp_is_checked_against_the_limits_and_never_leaves_them() {
     cycle(&mut c, 1, 0);
     let hz = drive_hz(&cycle(&mut c, 2, 0)).expect("a command");
     assert_eq!(hz, 180_000, "1 000 × 180°, no feed-forward at the limit");
+}
+
+/// The dither rides on the position loop's command while it holds, and never on the
+/// velocity loop's.
+#[test]
+fn position_hold_carries_the_dither_and_velocity_does_not() {
+    let mut c = core();
+    c.node.friction = FrictionCompensation {
+        dither_hz: 20_000.0,
+        dither_period_cycles: 4,
+        dither_below_deg_s: 0.05,
+    };
+    cycle(&mut c, 1, 0);
+    on(&mut c, 0.0, setpoint(SetpointMode::Position, 0.0));
+    // At the setpoint the PID asks nothing: what the drive gets is the dither alone, a
+    // square wave of two cycles up, two down.
+    let hz: Vec<i32> = (2..10)
+        .map(|k| drive_hz(&cycle(&mut c, k, 0)).expect("a drive command"))
+        .collect();
+    assert!(hz.iter().all(|h| h.abs() == 20_000), "{hz:?}");
+    assert_eq!(hz.iter().sum::<i32>(), 0, "zero mean: {hz:?}");
+    assert!(
+        hz.windows(2).any(|w| w[0] == w[1]),
+        "a 4-cycle period: {hz:?}"
+    );
+    on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 0.0));
+    // The velocity loop takes over from the mean command (the dither's is zero): no dither.
+    for k in 10..14 {
+        let hz = drive_hz(&cycle(&mut c, k, 0)).expect("a drive command");
+        assert!(hz.abs() < 100, "{hz}");
+    }
 }

@@ -189,6 +189,7 @@ pub fn setup_on(
         position: position(a),
         limits: limits(),
         hz_per_deg_s: 1.0 / AxisModel::paper(a).dc_gain(),
+        friction: Default::default(),
     };
     let plan = NodePlan {
         timing: timing(wall_clock),

@@ -96,12 +96,16 @@ impl Telescope {
         mechanics: [torus_control::mechanics::Mechanics; 2],
         velocity: impl Fn(Axis) -> Controller,
         position: impl Fn(Axis) -> Controller,
+        friction: [torus_control::friction::FrictionCompensation; 2],
     ) -> Self {
         let meas = MeasurementConfig {
             quantise: true,
             ..Default::default()
         };
-        let plant = setup_on(stepped(), false, meas, velocity, mechanics, position);
+        let mut plant = setup_on(stepped(), false, meas, velocity, mechanics, position);
+        for (a, f) in plant.0.axes.iter_mut().zip(friction) {
+            a.friction = f;
+        }
         Self::start_plant(setup, None, None, plant).await
     }
 
