@@ -181,7 +181,7 @@ pub fn row(
         period_s: build.period_s,
         discretisation: build.discretisation,
         disturbance: m.disturbance,
-        sidereal: m.sidereal,
+        sidereal: m.sidereal.clone(),
         friction_compensation: (!spec.friction.is_off()).then_some(spec.friction),
         design,
     }
@@ -201,7 +201,19 @@ pub fn figure(run: &Run) -> String {
         r.period_s * 1000.0,
         r.discretisation
     );
-    let out_label = format!("{} ({unit})", r.lp);
+    let mut out_label = format!("{} ({unit})", r.lp);
+    // Sidereal: a degree-scale ramp hides arcseconds; the true error is what a person reads.
+    let error_arcsec: Vec<f64> = if r.test == TestKind::Sidereal {
+        out_label = "true error, reference − axis (″)".to_string();
+        run.trace
+            .r
+            .iter()
+            .zip(&run.trace.y)
+            .map(|(r, y)| (r - y) * 3600.0)
+            .collect()
+    } else {
+        Vec::new()
+    };
     let lim = run.spec.u_limit / 1000.0;
     let limits = if lim.is_finite() {
         vec![(lim, "+350 kHz limit"), (-lim, "−350 kHz limit")]
@@ -225,7 +237,13 @@ pub fn figure(run: &Run) -> String {
         },
     ];
     if r.test == TestKind::Sidereal {
-        top_series.reverse();
+        top_series = vec![Series {
+            label: "true error",
+            colour: "#0a58ca",
+            dashed: false,
+            x: &run.trace.t,
+            y: &error_arcsec,
+        }];
     }
     plot::render(
         &title,
@@ -326,10 +344,26 @@ pub fn table(rows: &[ScenarioRow]) -> String {
             num(r.u_max_hz / 1000.0, 1),
             p.map_or(String::new(), |p| format!("({})", num(p.u_max_hz / 1000.0, 0))),
         ));
-        if let Some(sd) = r.sidereal {
+        if let Some(sd) = &r.sidereal {
+            let lines: Vec<String> = sd
+                .lines
+                .iter()
+                .map(|l| format!("{:.1}\" at {:.2} s", l.amplitude, l.period_s))
+                .collect();
             s.push_str(&format!(
-                "{:>40} tracking error from {:.0} s to {:.0} s: RMS {:.2}\", max {:.2}\"\n",
-                "", sd.from_s, sd.to_s, sd.rms_error_arcsec, sd.max_error_arcsec
+                "{:>40} true tracking error from {:.0} s to {:.0} s: RMS {:.2}\", max {:.2}\", peak to peak {:.2}\"\n\
+                 {:>40} main lines: {}; stuck or back in {} of {} windows of {} periods\n",
+                "",
+                sd.from_s,
+                sd.to_s,
+                sd.rms_error_arcsec,
+                sd.max_error_arcsec,
+                sd.peak_to_peak_arcsec,
+                "",
+                if lines.is_empty() { "none".to_string() } else { lines.join(", ") },
+                sd.stops,
+                sd.windows,
+                torus_control::scenario::STOP_WINDOW_PERIODS,
             ));
         }
         if let Some(d) = r.disturbance {

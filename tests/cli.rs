@@ -113,6 +113,17 @@ fn dither_takes_the_stick_slip_out_of_sidereal_tracking_on_the_twin() {
         rms(&with),
         rms(&without)
     );
+    // The stick-slip limit cycle shows as the error's strongest line (a few seconds'
+    // period) and as windows in which the axis does not advance; the dither shrinks both.
+    let line = |v: &Value| {
+        v["sidereal"]["lines"][0]["amplitude"]
+            .as_f64()
+            .expect("line")
+    };
+    let stops = |v: &Value| v["sidereal"]["stops"].as_u64().expect("stops");
+    assert!(line(&with) < 0.5 * line(&without), "{with} {without}");
+    assert!(stops(&with) < stops(&without), "{with} {without}");
+    assert_eq!(with["sidereal"]["windows"], 500);
 }
 
 /// MPC meets every Table 1 requirement (tss, %OS, ess) in all 8 scenarios of the paper's

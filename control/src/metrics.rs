@@ -135,6 +135,109 @@ pub fn rms(x: &[f64]) -> f64 {
     (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
 }
 
+/// One line of a spectrum: a sinusoid's period and amplitude (half its peak to peak).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct SpectralLine {
+    pub period_s: f64,
+    pub amplitude: f64,
+}
+
+/// The `count` strongest lines of `x` sampled every `dt`: its mean and trend removed, a Hann
+/// window, the amplitude spectrum on a grid 4× finer than 1/T (so a line between bins is not
+/// lost), and its local maxima, largest first, one per main lobe. Periods longer than half the record are left
+/// out (the trend removal eats them).
+pub fn spectral_lines(x: &[f64], dt: f64, count: usize) -> Vec<SpectralLine> {
+    let n = x.len();
+    if n < 8 || dt <= 0.0 || !dt.is_finite() {
+        return Vec::new();
+    }
+    let d = detrend(x);
+    let w: Vec<f64> = (0..n)
+        .map(|i| {
+            let c = (std::f64::consts::TAU * i as f64 / (n - 1) as f64).cos();
+            0.5 * (1.0 - c)
+        })
+        .collect();
+    let gain: f64 = w.iter().sum::<f64>() / 2.0; // a sinusoid of amplitude A peaks at A·gain
+    let span = n as f64 * dt;
+    let df = 1.0 / (4.0 * span);
+    let f_min = 2.0 / span;
+    let f_max = 0.5 / dt;
+    let bins = ((f_max - f_min) / df).floor() as usize;
+    let spectrum: Vec<(f64, f64)> = (0..=bins)
+        .map(|k| {
+            let f = f_min + k as f64 * df;
+            let step = std::f64::consts::TAU * f * dt;
+            // The phasor by recurrence: one complex multiply per sample.
+            let (sr, si) = (step.cos(), step.sin());
+            let (mut cr, mut ci, mut re, mut im) = (1.0, 0.0, 0.0, 0.0);
+            for (v, wi) in d.iter().zip(&w) {
+                re += v * wi * cr;
+                im -= v * wi * ci;
+                (cr, ci) = (cr * sr - ci * si, cr * si + ci * sr);
+            }
+            (f, (re * re + im * im).sqrt() / gain)
+        })
+        .collect();
+    let mut peaks: Vec<SpectralLine> = spectrum
+        .windows(3)
+        .filter(|w| w[1].1 > w[0].1 && w[1].1 >= w[2].1)
+        .map(|w| SpectralLine {
+            period_s: 1.0 / w[1].0,
+            amplitude: w[1].1,
+        })
+        .collect();
+    peaks.sort_by(|a, b| b.amplitude.total_cmp(&a.amplitude));
+    // One line per Hann main lobe (±2/T): the side maxima of a noisy spectrum are the same
+    // line again.
+    let mut lines: Vec<SpectralLine> = Vec::with_capacity(count);
+    for p in peaks {
+        if lines.len() == count {
+            break;
+        }
+        if lines
+            .iter()
+            .all(|l| (1.0 / l.period_s - 1.0 / p.period_s).abs() > 2.0 / span)
+        {
+            lines.push(p);
+        }
+    }
+    lines
+}
+
+/// `x` less its least-squares straight line (over the sample index).
+pub fn detrend(x: &[f64]) -> Vec<f64> {
+    let n = x.len() as f64;
+    if x.len() < 2 {
+        return x.iter().map(|_| 0.0).collect();
+    }
+    let mi = (n - 1.0) / 2.0;
+    let mx = x.iter().sum::<f64>() / n;
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for (i, v) in x.iter().enumerate() {
+        let di = i as f64 - mi;
+        sxy += di * (v - mx);
+        sxx += di * di;
+    }
+    let slope = sxy / sxx;
+    x.iter()
+        .enumerate()
+        .map(|(i, v)| v - mx - slope * (i as f64 - mi))
+        .collect()
+}
+
+/// How many windows of `window` samples of a position record advance by nothing or go back:
+/// an axis tracking one way that sticks or reverses (stick-slip) shows there.
+pub fn stops(position: &[f64], window: usize, direction: f64) -> usize {
+    if window < 2 {
+        return 0;
+    }
+    position
+        .chunks_exact(window)
+        .filter(|w| (w[window - 1] - w[0]) * direction.signum() <= 0.0)
+        .count()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -179,5 +282,42 @@ mod tests {
         let t = [0.0, 1.0, 2.0];
         let y = [0.0, 0.5, 0.7];
         assert!(step_info(&t, &y, 0.0, 1.0).tss_s.is_nan());
+    }
+    #[test]
+    fn spectral_lines_find_two_sinusoids_with_their_amplitudes() {
+        // 600 s at 0.1 s: 3″ at 122 s and 0.5″ at 9.56 s, on a ramp and an offset.
+        let dt = 0.1;
+        let x: Vec<f64> = (0..6000)
+            .map(|i| {
+                let t = i as f64 * dt;
+                7.0 + 0.01 * t
+                    + 3.0 * (std::f64::consts::TAU * t / 122.0).sin()
+                    + 0.5 * (std::f64::consts::TAU * t / 9.56 + 1.0).sin()
+            })
+            .collect();
+        let lines = spectral_lines(&x, dt, 2);
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!((lines[0].period_s - 122.0).abs() < 3.0, "{lines:?}");
+        assert!((lines[0].amplitude - 3.0).abs() < 0.3, "{lines:?}");
+        assert!((lines[1].period_s - 9.56).abs() < 0.05, "{lines:?}");
+        assert!((lines[1].amplitude - 0.5).abs() < 0.05, "{lines:?}");
+    }
+
+    #[test]
+    fn detrend_leaves_nothing_of_a_line() {
+        let x: Vec<f64> = (0..50).map(|i| 3.0 - 0.2 * i as f64).collect();
+        assert!(detrend(&x).iter().all(|v| v.abs() < 1e-12));
+        assert!(spectral_lines(&x[..4], 0.1, 3).is_empty());
+    }
+
+    #[test]
+    fn stops_count_windows_that_do_not_advance() {
+        // Moving up, then stuck for two windows, then back down for one.
+        let mut x: Vec<f64> = (0..40).map(|i| i as f64).collect();
+        x.extend([40.0; 20]);
+        x.extend((0..10).map(|i| 40.0 - i as f64));
+        assert_eq!(stops(&x, 10, 1.0), 3);
+        assert_eq!(stops(&x, 10, -1.0), 6);
+        assert_eq!(stops(&x, 1, 1.0), 0);
     }
 }

@@ -17,7 +17,7 @@ use crate::encoder::EncoderTracker;
 use crate::error::{ControlError, finite};
 use crate::friction::FrictionCompensation;
 use crate::mechanics::{AxisTwin, Mechanics};
-use crate::metrics::{self, StepInfo};
+use crate::metrics::{self, SpectralLine, StepInfo};
 use crate::plant::{EdgeTimer, EncoderModel, MeasurementConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -262,19 +262,32 @@ pub struct DisturbanceMetrics {
     pub residual: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// The true axis angle against the ideal track (what the encoder cannot see between counts),
+/// over the statistics window.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SiderealMetrics {
     pub rms_error_arcsec: f64,
     pub max_error_arcsec: f64,
+    pub peak_to_peak_arcsec: f64,
+    /// The error's strongest spectral lines (periodic error, a limit cycle), largest first.
+    pub lines: Vec<SpectralLine>,
+    /// Windows of [`STOP_WINDOW_PERIODS`] in which the axis did not advance along the track:
+    /// it stuck or went back (stick-slip), of `windows`.
+    pub stops: usize,
+    pub windows: usize,
     /// Window over which the statistics were taken.
     pub from_s: f64,
     pub to_s: f64,
 }
 
+/// A stop is looked for over this many control periods: a whole number of any dither's
+/// period of 2, 4, 6 or 12 periods, so that its own reversals average out.
+pub const STOP_WINDOW_PERIODS: usize = 12;
+
 /// Figures of one run. For `Disturbance`, `tss_s`, `overshoot_pct` and `ess` describe the
 /// response to the load (recovery time, peak deviation as % of the reference, residual); for
 /// `Tracking` they are `stepinfo` values of the step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ScenarioMetrics {
     pub tss_s: f64,
     pub overshoot_pct: f64,
@@ -375,9 +388,21 @@ pub fn evaluate(spec: &ScenarioSpec, tr: &Trace) -> ScenarioMetrics {
                 .zip(&tr.r[from..])
                 .map(|(y, r)| (r - y) * 3600.0)
                 .collect();
+            let hi = err.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let lo = err.iter().copied().fold(f64::INFINITY, f64::min);
+            // The spectrum on a 0.1 s grid (lines up to 5 Hz: the periodic error's, the
+            // gusts', a limit cycle's), stops at the control instants.
+            let sub = spec.substeps.max(1);
+            let every = ((0.1 / dt).round() as usize).max(1);
+            let coarse: Vec<f64> = err.iter().step_by(every).copied().collect();
+            let at_samples: Vec<f64> = tr.y[from..].iter().step_by(sub).copied().collect();
             m.sidereal = Some(SiderealMetrics {
                 rms_error_arcsec: metrics::rms(&err),
                 max_error_arcsec: metrics::max_abs(&err),
+                peak_to_peak_arcsec: hi - lo,
+                lines: metrics::spectral_lines(&coarse, every as f64 * dt, 3),
+                stops: metrics::stops(&at_samples, STOP_WINDOW_PERIODS, spec.reference),
+                windows: at_samples.len() / STOP_WINDOW_PERIODS,
                 from_s: tr.t[from],
                 to_s: tr.t.last().copied().unwrap_or(0.0),
             });
