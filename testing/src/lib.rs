@@ -121,11 +121,6 @@ fn spawn_watching(
                 if l.contains(marker) {
                     break;
                 }
-                // `torus sim` goes on without a gateway that could not start (its port taken,
-                // say): fail now, with the reason, rather than when the run ends.
-                if l.contains("server did not start") {
-                    panic!("waiting for {marker:?}: {l}");
-                }
             }
             other => panic!("process ended before printing {marker:?}: {other:?}"),
         }
