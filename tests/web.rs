@@ -185,7 +185,8 @@ fn chromedriver(port: u16, dir: &std::path::Path) -> KillOnDrop {
 #[test]
 fn the_dashboard_shows_the_mount_live_in_a_real_browser() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let (zenoh, web, driver) = (47_921, 47_922, 47_923);
+    // Below Linux's ephemeral range (32768–60999): no outgoing connection is handed these.
+    let (zenoh, web, driver) = (31_921, 31_922, 31_923);
     let cmd = sim_command(
         dir.path(),
         &[
@@ -290,7 +291,8 @@ const LAST_VERDICT: &str =
 #[test]
 fn an_operator_slews_the_mount_from_the_page_and_an_observer_cannot() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let (router_port, web, driver) = (47_924, 47_925, 47_926);
+    // Below the ephemeral range, as above.
+    let (router_port, web, driver) = (31_924, 31_925, 31_926);
     let _router = campus_router(dir.path(), router_port);
     let cmd = sim_through_router(
         dir.path(),
