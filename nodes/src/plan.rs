@@ -38,7 +38,7 @@ pub struct AxisPlan {
     /// Hz per deg/s that holds the axis at a rate (the model's DC gain inverted): a ramp's
     /// feed-forward.
     pub hz_per_deg_s: f64,
-    /// Added to the position loop's command (dither, Coulomb feed-forward).
+    /// Added to the position loop's command while it holds or follows a ramp (the dither).
     pub friction: FrictionCompensation,
 }
 

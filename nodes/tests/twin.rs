@@ -13,6 +13,8 @@ use torus_control::axis::{Axis, LoopKind};
 use torus_control::controller::Controller;
 use torus_control::friction::FrictionCompensation;
 use torus_control::mechanics::Mechanics;
+use torus_control::metrics;
+use torus_control::scenario::STOP_WINDOW_PERIODS;
 use torus_nodes::plant::lock;
 use torus_protocol::can::TelescopeState;
 
@@ -40,7 +42,7 @@ struct Figures {
 }
 
 fn figures(e: &[f64]) -> Figures {
-    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let rms = metrics::rms(e);
     let max = e.iter().copied().fold(0.0, f64::max);
     let min = e.iter().copied().fold(f64::INFINITY, f64::min);
     Figures {
@@ -61,11 +63,8 @@ fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
         .filter(|s| s.cycle >= from)
         .map(|s| (f64::from(s.cycle) * TS, s.position_deg))
         .collect();
-    let stops = ra
-        .chunks_exact(12)
-        .map(|w| w[11].1 - w[0].1)
-        .filter(|advance| *advance <= 0.0)
-        .count();
+    let positions: Vec<f64> = ra.iter().map(|r| r.1).collect();
+    let stops = metrics::stops(&positions, STOP_WINDOW_PERIODS, 1.0);
     // About the best straight line: the limit cycle's amplitude, arcsec.
     let n = ra.len() as f64;
     let (mt, mp) = (
