@@ -171,16 +171,46 @@ pub fn read(path: &Path) -> anyhow::Result<Record> {
     parse(&text).with_context(|| format!("in {}", path.display()))
 }
 
+/// What the friction test's `segment` column holds (its `# segment:` comment).
+pub const SEGMENT_CODES: &str = "±(kind × 100000 + n): kind 1 breakaway ramp, 2 slide, 3 reversal pulse; the sign is the direction";
+
 /// Write an experiment file.
 pub fn write(path: &Path, comments: &[(&str, String)], rows: &[[f64; 4]]) -> anyhow::Result<()> {
+    write_rows(path, comments, rows, None)
+}
+
+/// Write a friction test's file: the experiment columns and each row's `segment`.
+pub fn write_with_segments(
+    path: &Path,
+    comments: &[(&str, String)],
+    rows: &[[f64; 4]],
+    segments: &[f64],
+) -> anyhow::Result<()> {
+    if segments.len() != rows.len() {
+        bail!("{} segments for {} rows", segments.len(), rows.len());
+    }
+    write_rows(path, comments, rows, Some(segments))
+}
+
+fn write_rows(
+    path: &Path,
+    comments: &[(&str, String)],
+    rows: &[[f64; 4]],
+    segments: Option<&[f64]>,
+) -> anyhow::Result<()> {
     let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut w = std::io::BufWriter::new(f);
     for (k, v) in comments {
         writeln!(w, "# {k}: {v}")?;
     }
-    writeln!(w, "{}", COLUMNS.join(","))?;
-    for r in rows {
-        writeln!(w, "{:.6},{},{},{}", r[0], r[1], r[2], r[3])?;
+    write!(w, "{}", COLUMNS.join(","))?;
+    writeln!(w, "{}", if segments.is_some() { ",segment" } else { "" })?;
+    for (i, r) in rows.iter().enumerate() {
+        write!(w, "{:.6},{},{},{}", r[0], r[1], r[2], r[3])?;
+        match segments.and_then(|s| s.get(i)) {
+            Some(s) => writeln!(w, ",{s}")?,
+            None => writeln!(w)?,
+        }
     }
     w.flush()
         .with_context(|| format!("writing {}", path.display()))

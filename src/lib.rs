@@ -5,6 +5,7 @@ pub mod certs;
 pub mod clients;
 pub mod clock;
 pub mod data;
+pub mod friction;
 pub mod fuzz;
 pub mod hw;
 pub mod live;

@@ -165,7 +165,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Workspace(a) => cli::workspace::run(&cfg()?, a),
         Command::Pointing(a) => cli::pointing::run(&cfg()?, a),
         Command::PointingModel(a) => cli::pointing_model::run(&cfg()?, a),
-        Command::Identify(a) => cli::identify::identify(&a),
+        Command::Identify(a) => cli::identify::identify(&a, || Ok(cfg()?)),
         Command::Design(a) => cli::design::design(&cfg()?, &a),
         Command::Experiment(a) => cli::experiment::experiment(&cfg()?, a),
         Command::Hw(a) => cli::hw::run(&cfg()?, a),

@@ -15,6 +15,7 @@ pub mod design;
 pub mod encoder;
 pub mod error;
 pub mod friction;
+pub mod friction_id;
 pub mod identify;
 pub mod kinematics;
 pub mod lti;

@@ -9,12 +9,13 @@
 //!   as the schedule changes level, and logs the drive's applied command.
 
 use torus_control::axis::LoopKind;
+use torus_control::friction_id::{FrictionTest, FrictionTestError};
 use torus_protocol::Message;
 use torus_protocol::can::{CountUnwrapper, DRIVE_LIMIT_HZ, DriveState, SetpointMode};
 use torus_protocol::nodes::AxisNodes;
 
 /// The input, in cycles.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Schedule {
     /// Each level for `hold` cycles, then `rest` cycles at 0.
     Steps {
@@ -25,6 +26,8 @@ pub enum Schedule {
     /// A repeatable pseudo-random binary sequence between `amplitude` and a fifth of it, one
     /// bit per 5 cycles, for `cycles` cycles.
     Prbs { amplitude: f64, cycles: u32 },
+    /// The friction and play test (velocity loop only): its commands follow the encoder.
+    Friction(Box<FrictionTest>),
 }
 
 impl Schedule {
@@ -53,6 +56,7 @@ impl Schedule {
                 let level = *levels.get((k / block) as usize)?;
                 Some(if k % block < hold { level } else { 0.0 })
             }
+            Schedule::Friction(_) => None,
         }
     }
 }
@@ -75,6 +79,10 @@ pub struct Exciter {
     applied_hz: f64,
     last_setpoint: Option<f64>,
     rows: Vec<ExcitationRow>,
+    /// The friction test's segment of each row (its code, `Segment::code`).
+    segments: Vec<f64>,
+    /// Why the friction test stopped early, if it did.
+    failure: Option<FrictionTestError>,
     done: bool,
 }
 
@@ -99,6 +107,8 @@ impl Exciter {
             applied_hz: 0.0,
             last_setpoint: None,
             rows: Vec::new(),
+            segments: Vec::new(),
+            failure: None,
             done: false,
         }
     }
@@ -119,9 +129,6 @@ impl Exciter {
                 self.applied_hz = f64::from(applied_hz);
                 self.enabled |= state == DriveState::Enabled;
             }
-            // Until the drive reports Enabled, hold it at 0 Hz and log nothing: commands sent
-            // before lock-step may be for past cycles (refused as stale), and logging them
-            // would misalign the data. (In the position loop the controller holds it.)
             // Until the drive reports Enabled, hold it at 0 Hz and log nothing: commands sent
             // before lock-step may be for past cycles (refused as stale), and logging them
             // would misalign the data. (In the position loop the controller holds it.)
@@ -154,7 +161,28 @@ impl Exciter {
             (position - self.prev_position) / self.ts
         };
         self.prev_position = position;
-        let Some(level) = self.schedule.at(k) else {
+        let next = match &mut self.schedule {
+            Schedule::Friction(test) => match test.next(self.counts.last().unwrap_or(0)) {
+                Ok(next) => next.map(|(u, seg)| {
+                    self.segments.push(seg.code());
+                    u
+                }),
+                Err(e) => {
+                    self.failure = Some(e);
+                    None
+                }
+            },
+            s => s.at(k),
+        };
+        let Some(level) = next else {
+            // Whatever ended it, the drive is told 0 Hz this cycle.
+            if self.lp == LoopKind::Velocity {
+                out.push(Message::DriveCommand {
+                    node: self.ids.driver,
+                    hz: 0,
+                    seq,
+                });
+            }
             self.done = true;
             return;
         };
@@ -188,6 +216,24 @@ impl Exciter {
 
     pub fn rows(&self) -> &[ExcitationRow] {
         &self.rows
+    }
+
+    /// The friction test's segment codes, one per row (empty for other schedules).
+    pub fn segments(&self) -> &[f64] {
+        &self.segments
+    }
+
+    /// Why the friction test stopped before its end.
+    pub fn failure(&self) -> Option<&FrictionTestError> {
+        self.failure.as_ref()
+    }
+
+    /// The friction test's breakaway and load so far, Hz.
+    pub fn friction_found(&self) -> Option<(f64, f64)> {
+        match &self.schedule {
+            Schedule::Friction(t) => Some(t.breakaway_and_load_hz()),
+            _ => None,
+        }
     }
 
     /// Seconds logged so far.
@@ -308,7 +354,62 @@ mod tests {
         assert!((e.rows()[1][3] - v).abs() < 1e-9);
         out.clear();
         assert!(e.observe(&sample(200, 10), &mut out), "schedule over");
-        assert!(out.is_empty() && e.rows().len() == 2);
+        assert_eq!(
+            out,
+            [Message::DriveCommand {
+                node: ids().driver,
+                hz: 0,
+                seq: 10
+            }],
+            "the drive is told 0 Hz when the schedule ends"
+        );
+        assert_eq!(e.rows().len(), 2);
+    }
+
+    #[test]
+    fn the_friction_test_ramps_on_the_encoder_and_a_runaway_stops_it_at_zero() {
+        use torus_control::friction_id::{FrictionPlan, Segment};
+        let plan = FrictionPlan {
+            max_travel_deg: 1.0,
+            ..FrictionPlan::default()
+        };
+        let test = FrictionTest::new(plan, 0.01, 360.0 / 101_600.0).expect("test");
+        let mut e = Exciter::new(
+            ids(),
+            LoopKind::Velocity,
+            Schedule::Friction(Box::new(test)),
+            0.01,
+            101_600.0,
+        );
+        let mut out = Vec::new();
+        e.observe(&enabled(), &mut out);
+        for seq in 1..=50 {
+            e.observe(&sample(0, seq), &mut out);
+        }
+        // A still axis: the ramp climbs 10 Hz a cycle (1 kHz/s), segment ramp+0.
+        let hz: Vec<i32> = out
+            .iter()
+            .filter_map(|m| match m {
+                Message::DriveCommand { hz, .. } => Some(*hz),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(hz[..4], [0, 10, 20, 30]);
+        let ramp = Segment::Ramp { dir: 1, n: 0 }.code();
+        assert!(e.segments().iter().all(|s| *s == ramp) && e.segments().len() == 50);
+        // The axis runs away past max_travel: the test ends, the drive gets 0 Hz.
+        out.clear();
+        assert!(e.observe(&sample(400, 51), &mut out));
+        assert_eq!(
+            out,
+            [Message::DriveCommand {
+                node: ids().driver,
+                hz: 0,
+                seq: 51
+            }]
+        );
+        let why = e.failure().expect("stopped").to_string();
+        assert!(why.contains("max_travel_deg"), "{why}");
     }
 
     #[test]

@@ -8,6 +8,7 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use torus_config::TorusConfig;
 use torus_control::axis::{Axis, LoopKind};
+use torus_control::friction_id::{FrictionPlan, FrictionTest};
 use torus_nodes::bus::CanBus;
 use torus_nodes::exciter::{Exciter, Schedule};
 use torus_nodes::node::Port;
@@ -22,7 +23,12 @@ use super::{open_bus, print_json, runtime};
 #[command(after_help = "Examples:\n  \
     torus experiment --axis ascension --loop velocity --sim --levels 50k,100k,250k,350k --out asc.csv\n  \
     torus experiment --axis declination --loop velocity --sim --input prbs --levels 200k --hold 20 --out prbs.csv\n  \
-    torus experiment --axis ascension --loop position --sim --levels 10,30,-20 --hold 30 --out pos.csv\n\n\
+    torus experiment --axis ascension --loop position --sim --levels 10,30,-20 --hold 30 --out pos.csv\n  \
+    torus experiment --axis declination --friction --sim --out dec-friction.csv\n\n\
+    --friction plays the friction and play test (breakaway ramps both ways, steady slides, \
+    + + − − reversal pulses; about 5 minutes, within --max-travel of where the axis stands): \
+    `torus identify --friction FILE` reads it. On the mount, do it on a calm night or with the \
+    dome closed: gusts move the breakaway and the pulses.\n\n\
     On the mount (--can can0) stop that axis' controller node first for velocity experiments: \
     this tool then commands the drive itself. Ctrl-C stops the axis and keeps what was recorded.")]
 pub(crate) struct ExperimentCliArgs {
@@ -36,6 +42,16 @@ pub(crate) struct ExperimentCliArgs {
     /// Run the stack's nodes on this SocketCAN interface.
     #[arg(long, value_name = "IFACE", conflicts_with = "sim")]
     can: Option<String>,
+    /// The simulated plant [default: the twin for --friction (the paper's plant has no
+    /// friction to find), the paper's otherwise].
+    #[arg(long, value_enum, conflicts_with = "can")]
+    plant: Option<torus_config::Plant>,
+    /// The friction and play test instead of --input/--levels (velocity loop: open loop).
+    #[arg(long)]
+    friction: bool,
+    /// Friction test: stop if the axis goes further than this from where it began, deg.
+    #[arg(long, default_value_t = 20.0, value_name = "DEG")]
+    max_travel: f64,
     #[arg(long, value_enum, default_value = "steps")]
     input: InputArg,
     /// Step levels: Hz (velocity; `k` suffix = ×1000) or deg (position); PRBS uses the first.
@@ -64,6 +80,16 @@ pub(crate) enum InputArg {
     Prbs,
 }
 
+impl ExperimentCliArgs {
+    fn sim_plant(&self) -> torus_config::Plant {
+        self.plant.unwrap_or(if self.friction {
+            torus_config::Plant::Twin
+        } else {
+            torus_config::Plant::Paper
+        })
+    }
+}
+
 pub(crate) fn parse_level(s: &str) -> anyhow::Result<f64> {
     let t = s.trim();
     let (body, scale) = match t.strip_suffix('k') {
@@ -85,6 +111,9 @@ struct Written {
     out: String,
     samples: usize,
     interrupted: bool,
+    /// Why the friction test stopped early.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    failure: Option<String>,
 }
 
 pub(crate) fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Result<()> {
@@ -97,6 +126,16 @@ pub(crate) fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Res
     let ts = cfg.control.period_s;
     let hold = (a.hold / ts).round().max(1.0) as u32;
     let schedule = match a.input {
+        _ if a.friction => {
+            let plan = FrictionPlan {
+                max_travel_deg: a.max_travel,
+                max_hz: cfg.control.u_limit_hz,
+                ..FrictionPlan::default()
+            };
+            let test = FrictionTest::new(plan, ts, 360.0 / cfg.encoder.counts_per_rev)
+                .context("the friction test")?;
+            Schedule::Friction(Box::new(test))
+        }
         InputArg::Prbs => Schedule::Prbs {
             amplitude: levels[0],
             cycles: hold * levels.len() as u32,
@@ -109,13 +148,33 @@ pub(crate) fn experiment(cfg: &TorusConfig, a: ExperimentCliArgs) -> anyhow::Res
     };
     let out = runtime()?.block_on(run_experiment(cfg, &a, &levels, schedule))?;
     if a.json {
-        return print_json(&out);
+        print_json(&out)?;
+    } else {
+        println!("{} samples written to {}", out.samples, out.out);
+        if a.friction && out.failure.is_none() {
+            println!("identify it: torus identify --friction {}", out.out);
+        }
     }
-    println!("{} samples written to {}", out.samples, out.out);
-    Ok(())
+    match out.failure {
+        Some(why) => bail!(
+            "the friction test stopped early: {why} (what was recorded is in {})",
+            out.out
+        ),
+        None => Ok(()),
+    }
 }
 
 fn check(cfg: &TorusConfig, a: &ExperimentCliArgs, levels: &[f64]) -> anyhow::Result<()> {
+    if a.friction {
+        if a.lp != LoopKind::Velocity {
+            bail!("--friction is an open-loop test: use it with --loop velocity (the default)");
+        }
+        if !(a.max_travel.is_finite() && a.max_travel > 0.0) {
+            bail!("--max-travel must be a positive number of degrees");
+        }
+        // The test sets its own levels from the breakaway it finds.
+        return Ok(());
+    }
     let limit = cfg.control.u_limit_hz;
     let lim = cfg.axis_limits(a.axis);
     if levels.is_empty() {
@@ -135,6 +194,7 @@ fn check(cfg: &TorusConfig, a: &ExperimentCliArgs, levels: &[f64]) -> anyhow::Re
     if !(a.hold > 0.0 && a.rest >= 0.0 && a.hold.is_finite() && a.rest.is_finite()) {
         bail!("--hold must be > 0 s and --rest ≥ 0 s");
     }
+
     Ok(())
 }
 
@@ -178,8 +238,7 @@ async fn run_experiment(
         None => {
             let mut plan = cfg.node_plan(true, None)?;
             plan.axes[a.axis.index() as usize].run_controller = a.lp == LoopKind::Position;
-            let sys =
-                RunningSystem::spawn(plan, cfg.plant_sim(torus_config::Plant::Paper)?.shared());
+            let sys = RunningSystem::spawn(plan, cfg.plant_sim(a.sim_plant())?.shared());
             let mut tool = sys.tool(ids.tool)?;
             let out = excite(cfg, &mut tool, exciter, a, levels).await;
             let _ = sys.shutdown().await;
@@ -234,13 +293,11 @@ async fn excite<B: CanBus>(
     })
     .await;
     let _ = tool.wait_syncs(2, long).await;
-    let source = a
-        .can
-        .as_deref()
-        .map_or("simulated plant (in-memory bus)".to_string(), |i| {
-            format!("bus {i}")
-        });
-    let comments = [
+    let source = a.can.as_deref().map_or(
+        format!("simulated plant ({}, in-memory bus)", a.sim_plant().name()),
+        |i| format!("bus {i}"),
+    );
+    let mut comments = vec![
         (
             "torus experiment",
             format!(
@@ -260,6 +317,7 @@ async fn excite<B: CanBus>(
         (
             "input",
             match a.input {
+                _ if a.friction => "friction test: breakaway ramps, slides, reversal pulses".into(),
                 InputArg::Prbs => format!("prbs amplitude {}", levels[0]),
                 InputArg::Steps => {
                     format!("steps {levels:?} hold {} s rest {} s", a.hold, a.rest)
@@ -270,10 +328,19 @@ async fn excite<B: CanBus>(
         ("interrupted", interrupted.to_string()),
     ];
     let rows = exciter.rows();
-    torus::data::write(&a.out, &comments, rows)?;
+    if a.friction {
+        comments.push(("segment", torus::data::SEGMENT_CODES.to_string()));
+        if let Some((b, l)) = exciter.friction_found() {
+            comments.push(("ramps", format!("breakaway {b:.0} Hz, load {l:.0} Hz")));
+        }
+        torus::data::write_with_segments(&a.out, &comments, rows, exciter.segments())?;
+    } else {
+        torus::data::write(&a.out, &comments, rows)?;
+    }
     Ok(Written {
         out: a.out.display().to_string(),
         samples: rows.len(),
         interrupted,
+        failure: exciter.failure().map(ToString::to_string),
     })
 }

@@ -4,19 +4,26 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use torus_config::TorusConfig;
+
 use super::print_json;
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
     torus identify run-250k.csv run-325k.csv --min-input 50000\n  \
-    torus identify steps.csv --validate prbs.csv --json > model.json\n\n\
+    torus identify steps.csv --validate prbs.csv --json > model.json\n  \
+    torus identify --friction dec-friction.csv\n\n\
     Files are CSV with a header (t_s,u_hz,position_deg,velocity_deg_s) and `#` comments, as \
     `torus experiment` writes them. A `# velocity: count-difference` comment (written by the \
     stack) makes the fit model the velocity as the encoder node measures it: a position \
     difference over one period.")]
 pub(crate) struct IdentifyCliArgs {
-    #[arg(required = true, value_name = "FILE.csv")]
+    #[arg(required_unless_present = "friction", value_name = "FILE.csv")]
     files: Vec<PathBuf>,
+    /// Friction, load and play from a `torus experiment --friction` file (with the axis'
+    /// configured model), instead of a transfer function.
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "files")]
+    friction: Option<PathBuf>,
     #[arg(long, default_value = "u_hz")]
     input: String,
     #[arg(long, default_value = "velocity_deg_s")]
@@ -44,7 +51,13 @@ pub(crate) struct IdentifyCliArgs {
     json: bool,
 }
 
-pub(crate) fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
+pub(crate) fn identify(
+    a: &IdentifyCliArgs,
+    cfg: impl FnOnce() -> anyhow::Result<TorusConfig>,
+) -> anyhow::Result<()> {
+    if let Some(file) = &a.friction {
+        return friction(file, &cfg()?, a.json);
+    }
     let args = torus::sysid::IdentifyArgs {
         files: a.files.clone(),
         input: a.input.clone(),
@@ -90,5 +103,37 @@ pub(crate) fn identify(a: &IdentifyCliArgs) -> anyhow::Result<()> {
     if let Some(b) = &out.config_block {
         println!("\nfor config/torus.toml ([axis.<axis>.model]):\n{b}");
     }
+    Ok(())
+}
+
+fn friction(file: &std::path::Path, cfg: &TorusConfig, json: bool) -> anyhow::Result<()> {
+    let r = torus::friction::identify_file(file, cfg)?;
+    if json {
+        return print_json(&r);
+    }
+    let f = &r.identified;
+    println!("{} axis, from {}:", r.axis, r.file);
+    let rows = [
+        ("breakaway", f.breakaway_hz, "Hz"),
+        ("Coulomb (sliding)", f.coulomb_hz, "Hz"),
+        ("viscous", f.viscous_hz_per_deg_s, "Hz per deg/s"),
+        ("constant load", f.load_hz, "Hz"),
+        ("backlash", f.backlash_arcsec, "arcsec"),
+    ];
+    for (what, e, unit) in rows {
+        println!("  {what:<18} {:>10.1} ± {:<8.1} {unit}", e.value, e.sigma);
+    }
+    println!(
+        "  {:<18} below {:.4} deg/s (not resolved: sliding is unstable there)",
+        "Stribeck speed", f.stribeck_below_deg_s
+    );
+    println!(
+        "  from {} ramps, {} slides (line residual {:.0} Hz RMS), {} reversals",
+        f.ramps, f.slides, f.residual_hz, f.reversals
+    );
+    println!(
+        "\nfor the configuration (the twin of this mount):\n{}",
+        r.config_block
+    );
     Ok(())
 }

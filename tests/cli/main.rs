@@ -1,6 +1,9 @@
 //! The `torus` binary as a user runs it: real processes, real files, JSON parsed back.
 
+#[path = "../common/mod.rs"]
 mod common;
+
+mod commissioning;
 
 use common::{json, torus};
 use serde_json::Value;
@@ -545,133 +548,6 @@ fn bad_arguments_get_clear_errors() {
         "0",
     ]);
     assert!(!ok && err.contains("positive number of seconds"), "{err}");
-}
-
-/// experiment → identify → design, as a person on the mount would run it (simulated plant).
-#[test]
-fn experiment_identify_design_pipeline() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let csv = dir.path().join("dec.csv");
-    let slow = dir.path().join("slow.csv");
-    let p = |x: &std::path::Path| x.to_str().expect("utf8").to_string();
-    let (ok, _, err) = torus(&[
-        "experiment",
-        "--axis",
-        "declination",
-        "--sim",
-        "--levels",
-        "100k,250k,325k",
-        "--out",
-        &p(&csv),
-    ]);
-    assert!(ok, "{err}");
-    let (ok, _, err) = torus(&[
-        "experiment",
-        "--axis",
-        "declination",
-        "--sim",
-        "--levels",
-        "20k",
-        "--out",
-        &p(&slow),
-    ]);
-    assert!(ok, "{err}");
-    let text = std::fs::read_to_string(&csv).expect("csv");
-    assert!(
-        text.contains("# velocity: count-difference")
-            && text.contains("t_s,u_hz,position_deg,velocity_deg_s")
-    );
-    let v = json(&[
-        "identify",
-        &p(&csv),
-        &p(&slow),
-        "--min-input",
-        "50000",
-        "--json",
-    ]);
-    let (k, a1, a0) = (
-        v["num"][0].as_f64().expect("K"),
-        v["den"][1].as_f64().expect("a1"),
-        v["den"][2].as_f64().expect("a0"),
-    );
-    for (got, want) in [(k, 0.1267), (a1, 34.72), (a0, 2018.0)] {
-        assert!((got - want).abs() / want < 0.01, "identified {k} {a1} {a0}");
-    }
-    assert_eq!(
-        v["skipped"].as_array().map(Vec::len),
-        Some(1),
-        "the 20 kHz set is below --min-input"
-    );
-    let model = dir.path().join("model.json");
-    std::fs::write(&model, v.to_string()).expect("model");
-    let d = json(&[
-        "design",
-        "--axis",
-        "declination",
-        "--loop",
-        "velocity",
-        "--controller",
-        "sf",
-        "--model",
-        &p(&model),
-        "--json",
-    ]);
-    let k2 = d["k2"].as_f64().expect("k2");
-    assert!((k2 - 115_297.94).abs() / 115_297.94 < 0.02, "k2 {k2}");
-    assert!(d["simulation"]["meets"]["ess"].as_bool().expect("meets"));
-}
-
-#[test]
-fn identify_names_the_bad_line() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let f = dir.path().join("bad.csv");
-    std::fs::write(
-        &f,
-        "# x: y\nt_s,u_hz,position_deg,velocity_deg_s\n0,1,0,0\n0.01,2,0,0\n0.01,3,0,0\n",
-    )
-    .expect("write");
-    let (ok, _, err) = torus(&["identify", f.to_str().expect("utf8")]);
-    assert!(
-        !ok && err.contains("line 5") && err.contains("time"),
-        "{err}"
-    );
-    std::fs::write(&f, "t_s,u_hz,position_deg,velocity_deg_s\n0,1,0,nan\n").expect("write");
-    let (ok, _, err) = torus(&["identify", f.to_str().expect("utf8")]);
-    assert!(!ok && err.contains("line 2"), "{err}");
-}
-
-/// A recording of normal operation (closed loop, starting mid-motion, taken by `torus record`
-/// over vcan) identifies the declination model: the file's `initial_state: operating` makes
-/// the fit estimate the initial state. A bad `initial_state` line is refused by name.
-#[test]
-fn identify_a_recording_of_operation() {
-    let file = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/data/recorded-declination-step.csv"
-    );
-    let (ok, out, err) = torus(&["identify", "--json", file]);
-    assert!(ok, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
-    assert_eq!(v["initial_state"], "estimate");
-    let (k, a1, a0) = (
-        v["num"][0].as_f64().expect("K"),
-        v["den"][1].as_f64().expect("a1"),
-        v["den"][2].as_f64().expect("a0"),
-    );
-    for (got, want) in [(k / a0, 0.1267 / 2018.0), (a1, 34.72), (a0, 2018.0)] {
-        assert!((got - want).abs() / want < 0.02, "K {k} a1 {a1} a0 {a0}");
-    }
-    assert!(v["fit_pct"].as_f64().expect("fit") > 95.0, "{v}");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let bad = dir.path().join("bad.csv");
-    let text = std::fs::read_to_string(file).expect("read");
-    std::fs::write(
-        &bad,
-        text.replace("# initial_state: operating", "# initial_state: moving"),
-    )
-    .expect("write");
-    let (ok, _, err) = torus(&["identify", bad.to_str().expect("utf8")]);
-    assert!(!ok && err.contains("initial_state: moving"), "{err}");
 }
 
 /// `torus hw check` on a box whose devices are a fake sysfs tree: finds the PWM chip and the
