@@ -17,10 +17,10 @@ use crate::plant::AxisPlant;
 
 /// The sidereal rate, ″/s: periodic-error periods are given, as they are measured, in seconds
 /// of sidereal tracking; the gear's phase is the motor angle.
-const SIDEREAL_ARCSEC_S: f64 = 15.041;
+const SIDEREAL_ARCSEC_S: f64 = crate::astro::rates::SIDEREAL;
 
 /// Below this speed (deg/s, a thousandth of the sidereal rate) the axis is taken as at rest.
-const REST_DEG_S: f64 = 15.041 / 3600.0 * 1e-3;
+const REST_DEG_S: f64 = SIDEREAL_ARCSEC_S / 3600.0 * 1e-3;
 
 /// Friction, as drive frequency (Hz): Coulomb + viscous + Stribeck, with a static breakaway
 /// above the Coulomb level. At rest the axis sticks until the drive exceeds the breakaway.

@@ -228,7 +228,12 @@ async fn a_babbling_encoder_id_faults_its_axis_with_the_id_named() {
     });
     declination_faults(&mut tool, FaultCode::BusFlood, u32::from(id)).await;
     let _ = stop.send(true);
-    assert!(babbler.await.expect("babbler") > 200);
+    // One burst can be enough: the controller may fault on the first SYNC's answers.
+    let sent = babbler.await.expect("babbler");
+    assert!(
+        sent > u64::from(torus_protocol::can::FLOOD_FRAMES_PER_CYCLE),
+        "the babbler got {sent} frames onto the bus"
+    );
     declination_recovers(&mut stack, &mut tool).await;
     let dec = stack.stop("declination-controller");
     assert!(dec["bus"]["floods"].as_u64().unwrap_or(0) > 0, "{dec}");

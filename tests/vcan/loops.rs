@@ -16,13 +16,17 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerK
     let mut stack = Stack::with_law(&iface, port, law);
     let mut tool = tool(&iface);
     let dump = stack.dir.path().join("candump.log");
-    let candump = Command::new("candump")
-        .args(["-L", &iface])
-        .stdout(std::fs::File::create(&dump).expect("dump file"))
-        .spawn()
-        .ok();
-    if let Some(c) = candump {
-        stack.children.push(("candump".into(), c));
+    // The independent peers' check (candump records, cantools decodes with the DBC) on every
+    // run natively; in the VM, where decoding thousands of frames in Python takes minutes, on
+    // the PID velocity step only.
+    let peers = !slow_host() || (lp == LoopKind::Velocity && law == ControllerKind::Pid);
+    if peers {
+        let candump = Command::new("candump")
+            .args(["-L", &iface])
+            .stdout(std::fs::File::create(&dump).expect("dump file"))
+            .spawn()
+            .expect("candump (Debian can-utils) is required for the peer check");
+        stack.children.push(("candump".into(), candump));
     }
     stack.start(&mut tool).await;
     let (mode, values) = match lp {
@@ -119,6 +123,9 @@ async fn step_over_vcan(lp: LoopKind, duration: f64, port: u16, law: ControllerK
         );
     }
     // Independent peers: candump saw the traffic; cantools decodes it with the DBC.
+    if !peers {
+        return;
+    }
     if stack.children.iter().any(|(n, _)| n == "candump") {
         let (_, mut c) = stack.children.remove(
             stack
