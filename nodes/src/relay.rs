@@ -38,22 +38,22 @@ impl Lane {
         })
     }
 
-    /// Queue a frame; whether the queue was empty, i.e. the reader may be asleep and must be
-    /// rung (it drains to empty before it waits, so a frame added to a queue that was not
-    /// empty will be seen).
-    fn put(&self, frame: RawFrame, at: std::time::Instant) -> bool {
-        let was_empty = self.frames.is_empty();
+    /// Queue a frame (the caller rings). Ringing only when the queue looked empty lost
+    /// wake-ups: between that look and the push the reader could take the last frame and go
+    /// to sleep, and the frame pushed then stayed unseen — and every later push found the
+    /// queue not empty, so the reader never woke again (an unprivileged `torus sim` under
+    /// load: its status reader stopped at cycle 280 while the nodes ran 22 000 more). So
+    /// every push is followed by a ring; a reader that is awake only finds the bell set.
+    fn put(&self, frame: RawFrame, at: std::time::Instant) {
         if self.frames.push((frame, at)).is_err() {
             self.lost.fetch_add(1, Ordering::Relaxed);
         }
-        was_empty
     }
 
-    /// Queue a frame and ring if the reader may be asleep.
+    /// Queue a frame and ring.
     fn push(&self, frame: RawFrame, at: std::time::Instant) {
-        if self.put(frame, at) {
-            ring(&self.bell);
-        }
+        self.put(frame, at);
+        ring(&self.bell);
     }
 
     /// The next frame, waiting for one; the frames lost since the last call first, as
@@ -177,7 +177,10 @@ pub fn relay<B: CanBus + 'static>(
                     let mut got = Some(got);
                     while let Some(g) = got.take() {
                         match g {
-                            Ok((f, at)) => ring_now |= inside.out.put(f, at),
+                            Ok((f, at)) => {
+                                inside.out.put(f, at);
+                                ring_now = true;
+                            }
                             Err(BusError::Lagged(n)) => {
                                 inside.out.lost.fetch_add(n, Ordering::Relaxed);
                                 ring_now = true;
