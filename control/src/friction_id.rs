@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::axis::AxisModel;
 use crate::error::{ControlError, finite};
+use crate::metrics;
 
 /// How the test is played (`torus experiment --friction`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -308,9 +309,9 @@ impl FrictionTest {
         };
         if self.index >= len {
             if matches!(self.phase, Phase::Ramps) {
-                let (b, l) = breakaway_and_load(&self.breakaways);
-                self.breakaway_hz = b;
-                self.load_hz = l;
+                // Every ramp ended with a breakaway or stopped the test, so both ways count.
+                (self.breakaway_hz, self.load_hz) = breakaway_and_load(&self.breakaways)
+                    .map_or((f64::NAN, f64::NAN), |(b, l, _)| (b.value, l.value));
             }
             self.phase = next;
             self.index = 0;
@@ -391,12 +392,28 @@ impl FrictionTest {
     }
 }
 
-/// Breakaway and constant load from the ramps' last still commands (the first ramp each way
-/// left out: it also took up the play).
-fn breakaway_and_load(ramps: &[(i8, u32, f64)]) -> (f64, f64) {
-    let mean = |d: i8| mean(ramps.iter().filter(|r| r.0 == d && r.1 > 0).map(|r| r.2));
-    let (up, down) = (mean(1).0, mean(-1).0);
-    ((up - down) / 2.0, -(up + down) / 2.0)
+/// Breakaway and constant load, with their standard errors, from the ramps' breakaway
+/// commands `(direction, ramp number, Hz)`, and how many ramps counted: the first ramp each
+/// way is left out (it also took up the play). `None` without a counted ramp each way.
+fn breakaway_and_load(ramps: &[(i8, u32, f64)]) -> Option<(Estimate, Estimate, usize)> {
+    let way = |d: i8| mean(ramps.iter().filter(|r| r.0 == d && r.1 > 0).map(|r| r.2));
+    let (up, down) = (way(1), way(-1));
+    if up.2 == 0 || down.2 == 0 {
+        return None;
+    }
+    // One ramp a way has no spread: its σ reads 0 (NaN otherwise).
+    let sigma = ((up.1.powi(2) + down.1.powi(2)).sqrt() / 2.0).max(0.0);
+    Some((
+        Estimate {
+            value: (up.0 - down.0) / 2.0,
+            sigma,
+        },
+        Estimate {
+            value: -(up.0 + down.0) / 2.0,
+            sigma,
+        },
+        up.2 + down.2,
+    ))
 }
 
 /// Mean, and its standard error, of the values.
@@ -476,23 +493,12 @@ pub fn identify_friction(
             }
         }
     }
-    let up = mean(ramps.iter().filter(|r| r.0 > 0 && r.1 > 0).map(|r| r.2));
-    let down = mean(ramps.iter().filter(|r| r.0 < 0 && r.1 > 0).map(|r| r.2));
-    if up.2 == 0 || down.2 == 0 {
-        return Err(not_enough(
+    let (breakaway, load, counted_ramps) = breakaway_and_load(&ramps).ok_or_else(|| {
+        not_enough(
             "ramps",
             "the record needs a ramp after the first each way on which the axis broke away".into(),
-        ));
-    }
-    let both = ((up.1.powi(2) + down.1.powi(2)).sqrt() / 2.0).max(0.0);
-    let breakaway = Estimate {
-        value: (up.0 - down.0) / 2.0,
-        sigma: both,
-    };
-    let load = Estimate {
-        value: -(up.0 + down.0) / 2.0,
-        sigma: both,
-    };
+        )
+    })?;
 
     // 2. Slides: the steady speed over the hold's last half, and the command that held it.
     let dc = model.dc_gain();
@@ -504,7 +510,11 @@ pub fn identify_friction(
             if tail.len() < 10 {
                 continue;
             }
-            let omega = slope(tail.iter().map(|s| (s.t, s.position_deg)));
+            let Some((omega, ..)) =
+                metrics::least_squares_line(tail.iter().map(|s| (s.t, s.position_deg)))
+            else {
+                continue;
+            };
             points.push((omega, tail[0].u - omega / dc));
         }
     }
@@ -566,7 +576,7 @@ pub fn identify_friction(
             sigma: b.1,
         },
         stribeck_below_deg_s,
-        ramps: up.2 + down.2,
+        ramps: counted_ramps,
         slides: points.len(),
         reversals: b.2,
         residual_hz,
@@ -598,19 +608,6 @@ fn split(rows: &[FrictionSample]) -> Vec<(Segment, &[FrictionSample])> {
         }
     }
     out
-}
-
-/// Least-squares slope of y over x.
-fn slope(points: impl Iterator<Item = (f64, f64)>) -> f64 {
-    let p: Vec<(f64, f64)> = points.collect();
-    let n = p.len() as f64;
-    let (mx, my) = (
-        p.iter().map(|q| q.0).sum::<f64>() / n,
-        p.iter().map(|q| q.1).sum::<f64>() / n,
-    );
-    let sxy: f64 = p.iter().map(|q| (q.0 - mx) * (q.1 - my)).sum();
-    let sxx: f64 = p.iter().map(|q| (q.0 - mx).powi(2)).sum();
-    sxy / sxx
 }
 
 struct Line {

@@ -205,21 +205,36 @@ pub fn spectral_lines(x: &[f64], dt: f64, count: usize) -> Vec<SpectralLine> {
     lines
 }
 
+/// The least-squares slope of `y` over `x` through `points` (x, y), and the means of x and y;
+/// `None` with fewer than two distinct x. Sums are taken about the first point, so that large
+/// times or angles lose no precision.
+pub fn least_squares_line<I>(points: I) -> Option<(f64, f64, f64)>
+where
+    I: Iterator<Item = (f64, f64)> + Clone,
+{
+    let (x0, y0) = points.clone().next()?;
+    let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for (x, y) in points.clone() {
+        n += 1.0;
+        sx += x - x0;
+        sy += y - y0;
+    }
+    let (mx, my) = (sx / n, sy / n);
+    let (mut sxx, mut sxy) = (0.0, 0.0);
+    for (x, y) in points {
+        let (dx, dy) = (x - x0 - mx, y - y0 - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+    }
+    (sxx > 0.0).then(|| (sxy / sxx, x0 + mx, y0 + my))
+}
+
 /// `x` less its least-squares straight line (over the sample index).
 pub fn detrend(x: &[f64]) -> Vec<f64> {
-    let n = x.len() as f64;
-    if x.len() < 2 {
+    let indexed = x.iter().enumerate().map(|(i, v)| (i as f64, *v));
+    let Some((slope, mi, mx)) = least_squares_line(indexed) else {
         return x.iter().map(|_| 0.0).collect();
-    }
-    let mi = (n - 1.0) / 2.0;
-    let mx = x.iter().sum::<f64>() / n;
-    let (mut sxy, mut sxx) = (0.0, 0.0);
-    for (i, v) in x.iter().enumerate() {
-        let di = i as f64 - mi;
-        sxy += di * (v - mx);
-        sxx += di * di;
-    }
-    let slope = sxy / sxx;
+    };
     x.iter()
         .enumerate()
         .map(|(i, v)| v - mx - slope * (i as f64 - mi))

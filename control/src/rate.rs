@@ -67,23 +67,8 @@ impl WindowedRate {
             .iter()
             .rposition(|(t, p)| (p_end - p).abs() >= self.enough_deg && t_end - t >= MIN_WINDOW_S)
             .unwrap_or(0);
-        let window = self.samples.range(start..);
-        let n = window.len() as f64;
-        if n < 2.0 {
-            return None;
-        }
-        // Centred sums, so that large times and positions lose no precision.
-        let (tm, pm) = window.clone().fold((0.0, 0.0), |(a, b), (t, p)| {
-            (a + (t - t_end), b + (p - p_end))
-        });
-        let (tm, pm) = (tm / n, pm / n);
-        let (mut stt, mut stp) = (0.0, 0.0);
-        for (t, p) in window {
-            let (dt, dp) = (t - t_end - tm, p - p_end - pm);
-            stt += dt * dt;
-            stp += dt * dp;
-        }
-        (stt > 0.0).then(|| stp / stt)
+        let window = self.samples.range(start..).copied();
+        crate::metrics::least_squares_line(window).map(|(slope, ..)| slope)
     }
 }
 

@@ -235,25 +235,19 @@ fn friction_test_and_identification_refuse_what_they_cannot_use() {
         out_s,
     ]);
     assert!(!ok && err.contains("open-loop"), "{err}");
-    std::fs::write(
-        &out,
-        "# axis: ascension\nt_s,u_hz,position_deg,velocity_deg_s\n0,0,0,0\n",
-    )
-    .expect("write");
-    let (ok, _, err) = torus(&["identify", "--friction", out_s]);
-    assert!(!ok && err.contains("segment"), "{err}");
-    std::fs::write(
-        &out,
+    // `torus identify --friction` on a file with this text: its error.
+    let refused = |text: &str| {
+        std::fs::write(&out, text).expect("write");
+        let (ok, _, err) = torus(&["identify", "--friction", out_s]);
+        assert!(!ok, "{text} was identified");
+        err
+    };
+    let err = refused("# axis: ascension\nt_s,u_hz,position_deg,velocity_deg_s\n0,0,0,0\n");
+    assert!(err.contains("segment"), "{err}");
+    let err = refused(
         "# axis: ascension\nt_s,u_hz,position_deg,velocity_deg_s,segment\n0,0,0,0,100000\n0.01,0,0,0,7\n",
-    )
-    .expect("write");
-    let (ok, _, err) = torus(&["identify", "--friction", out_s]);
-    assert!(!ok && err.contains("line 4"), "{err}");
-    std::fs::write(
-        &out,
-        "t_s,u_hz,position_deg,velocity_deg_s,segment\n0,0,0,0,100000\n",
-    )
-    .expect("write");
-    let (ok, _, err) = torus(&["identify", "--friction", out_s]);
-    assert!(!ok && err.contains("# axis:"), "{err}");
+    );
+    assert!(err.contains("line 4"), "{err}");
+    let err = refused("t_s,u_hz,position_deg,velocity_deg_s,segment\n0,0,0,0,100000\n");
+    assert!(err.contains("# axis:"), "{err}");
 }
