@@ -84,7 +84,9 @@ fn config_block(axis: Axis, f: &FrictionIdentified) -> String {
          \n\
          # The constant load during the test (imbalance, wind): {:.0} Hz ± {:.0}.\n\
          # Friction compensation that breaks this breakaway (docs/controllers.md, \"Friction\"):\n\
-         # [axis.{axis}.friction_compensation] dither_hz = {:.0}\n",
+         # [axis.{axis}.friction_compensation] dither_hz = {:.0}\n\
+         # or, without a dither, a take-up of the play on reversals:\n\
+         # backlash_arcsec = {:.1}, backlash_rate_deg_s = 0.01, backlash_kick_hz = {:.0}\n",
         f.backlash_arcsec.value,
         f.backlash_arcsec.sigma,
         f.breakaway_hz.value,
@@ -97,5 +99,7 @@ fn config_block(axis: Axis, f: &FrictionIdentified) -> String {
         f.load_hz.value,
         f.load_hz.sigma,
         (1.4 * f.breakaway_hz.value / 1000.0).round() * 1000.0,
+        f.backlash_arcsec.value,
+        f.coulomb_hz.value,
     )
 }

@@ -206,6 +206,8 @@ pub fn simulate_on(
     };
     let horizon = controller.preview_horizon();
     let mut preview = Vec::with_capacity(horizon + 1);
+    let mut take_up = crate::friction::TakeUp::default();
+    let hz_per_deg_s = 1.0 / model.dc_gain();
     for k in 0..periods {
         let tk = k as f64 * spec.ts;
         let (pos_m, vel_m) = if m.quantise {
@@ -229,7 +231,9 @@ pub fn simulate_on(
         let u = if spec.friction.is_off() {
             u
         } else {
-            (u + spec.friction.command(k as u64, spec.rate_at())).clamp(-spec.u_limit, spec.u_limit)
+            let rate = spec.rate_at();
+            let take_up = take_up.command(&spec.friction, rate, spec.ts, hz_per_deg_s);
+            (u + spec.friction.command(k as u64, rate) + take_up).clamp(-spec.u_limit, spec.u_limit)
         };
         for j in 0..spec.substeps {
             let t = tk + j as f64 * dt;

@@ -24,7 +24,7 @@ use std::time::Duration;
 use serde::Deserialize;
 use torus_control::controller::{Controller, LoopController};
 use torus_control::encoder::EncoderTracker;
-use torus_control::friction::FrictionCompensation;
+use torus_control::friction::{FrictionCompensation, TakeUp};
 use torus_protocol::Message;
 use torus_protocol::can::CountUnwrapper;
 use torus_protocol::can::{
@@ -172,6 +172,8 @@ pub struct AxisController {
     mount_parked: bool,
     /// Since when it waits to hear its peers (its first heartbeat, or the last clear).
     waiting_since: Option<Duration>,
+    /// The backlash take-up's way and play still to cross (`friction_compensation`).
+    take_up: TakeUp,
     r: ControllerReport,
 }
 
@@ -202,6 +204,7 @@ impl AxisController {
             telemetry_countdown: 0,
             mount_parked: false,
             waiting_since: None,
+            take_up: TakeUp::default(),
             r: ControllerReport::default(),
         }
     }
@@ -379,7 +382,11 @@ impl AxisController {
                     let u = self.node.position.update(sp, ym);
                     self.compensate_friction(u, 0.0)
                 }
-                _ => self.loop_for(mode).map_or(0.0, |c| c.update(sp, ym)),
+                (SetpointMode::Velocity, _) => {
+                    self.take_up.follow(sp);
+                    self.node.velocity.update(sp, ym)
+                }
+                (SetpointMode::Stop, _) => 0.0,
             };
             // The loop not in control follows the axis under this command, so that it takes
             // over from the present state (an MPC's filter left behind at the last hand-over
@@ -456,9 +463,14 @@ impl AxisController {
     }
 
     /// The position law's command `u` with the friction compensation for a reference moving
-    /// at `rate` (the drive's limit applies after, in `drive_hz`).
-    fn compensate_friction(&self, u: f64, rate: f64) -> f64 {
-        u + self.node.friction.command(self.r.cycles, rate)
+    /// at `rate`: the dither and the backlash take-up (the drive's limit applies after, in
+    /// `drive_hz`).
+    fn compensate_friction(&mut self, u: f64, rate: f64) -> f64 {
+        let n = &self.node;
+        let take_up = self
+            .take_up
+            .command(&n.friction, rate, n.timing.period_s, n.hz_per_deg_s);
+        u + n.friction.command(self.r.cycles, rate) + take_up
     }
 
     /// This sample's reference on `ramp` and the rate to feed forward, and one more sample

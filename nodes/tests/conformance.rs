@@ -7,11 +7,10 @@
 mod common;
 mod telescope;
 
-use common::TS;
+use telescope::conformu::*;
 use telescope::*;
-use torus_control::astro::{self, Star, Utc};
+use torus_control::astro::Star;
 use torus_control::mount::separation_arcsec;
-use torus_nodes::mount::MountSetup;
 use torus_nodes::plant::lock;
 use torus_protocol::Message;
 use torus_protocol::can::{
@@ -451,211 +450,30 @@ async fn a_sync_moves_nothing_and_the_mount_reports_the_synced_place() {
     scope.shutdown().await;
 }
 
-/// The mount's simulated clock now (the epoch is SYNC cycle 0).
-fn now(scope: &Telescope) -> Utc {
-    let cycle = lock(&scope.sys.plant).cycle(0).expect("cycle");
-    Utc::parse_rfc3339(EPOCH)
-        .expect("epoch")
-        .plus_seconds(f64::from(cycle) * TS)
-}
-
-/// The shipped mount with the horizon limit lowered to 0° for a conformance run, as
-/// docs/alpaca.md tells a ConformU user to (its HA ±9 targets are 3° high in Bogotá).
-fn conformance_mount() -> MountSetup {
-    let mut setup = mount();
-    setup.area.horizon_deg = 0.0;
-    setup
-}
-
-/// ConformU's SlewToHaDec: RA = local sidereal time − HA, Dec as given, then wait until the
-/// mount stops saying Slewing. Returns the target (ICRS, h and deg).
-async fn slew_to_hadec(scope: &mut Telescope, ha_h: f64, dec_deg: f64) -> (f64, f64) {
-    let (_, _, last) = astro::sidereal_time(&scope.setup.site, now(scope)).expect("LST");
-    let ra_h = (last - ha_h).rem_euclid(24.0);
-    scope.goto(ra_h, dec_deg).await;
-    let st = scope
-        .answer(|m| state_of(m).is_some_and(|s| s.0 == TelescopeState::Slewing))
-        .await;
-    assert_eq!(
-        state_of(&st).map(|s| (s.0, s.1)),
-        Some((TelescopeState::Slewing, RefusalCode::None)),
-        "GOTO HA {ha_h} h Dec {dec_deg}°"
-    );
-    scope
-        .until_state(30_000, TelescopeState::Tracking)
-        .await
-        .expect("tracking after the slew");
-    (ra_h, dec_deg)
-}
-
-/// Reported change from `a` to `b` (RA h, Dec deg): (RA in ″ of RA, Dec ″).
-fn change(a: (f32, f32), b: (f32, f32)) -> (f64, f64) {
-    let dra = (f64::from(b.0) - f64::from(a.0) + 12.0).rem_euclid(24.0) - 12.0;
-    (
-        dra * 15.0 * 3600.0,
-        (f64::from(b.1) - f64::from(a.1)) * 3600.0,
-    )
-}
-
-/// Separation of the reported place from the target, arcsec.
-fn off_target(reported: (f32, f32), (ra_h, dec_deg): (f64, f64)) -> f64 {
-    separation_arcsec(
-        (f64::from(reported.0) * 15.0, f64::from(reported.1)),
-        (ra_h * 15.0, dec_deg),
-    )
-}
-
-/// A guide pulse sent, and accepted at once.
-async fn send_guide(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
-    scope
-        .tool
-        .send(Message::TelescopeGuide {
-            direction,
-            duration_ms: ms,
-        })
-        .await;
-    let reply = scope
-        .tool
-        .wait_for(LONG, |m| matches!(m, Message::TelescopeReply { .. }))
-        .await
-        .expect("reply");
-    assert!(
-        matches!(
-            reply,
-            Message::TelescopeReply {
-                request: TelescopeRequest::Guide,
-                refusal: RefusalCode::None,
-                ..
-            }
-        ),
-        "{direction:?}: {reply:?}"
-    );
-}
-
-/// One guide pulse as a client makes it: accepted at once, then wait until the mount says the
-/// pulse is over.
-async fn pulse(scope: &mut Telescope, direction: GuideDirection, ms: u16) {
-    send_guide(scope, direction, ms).await;
-    scope
-        .tool
-        .syncs_until(u32::from(ms) / 10 + 100, LONG, |m| {
-            matches!(m, Message::TelescopeMotion { guiding: 0, .. })
-        })
-        .await
-        .expect("the pulse ends");
-}
-
-/// The resolution of the reported place on an axis that stands still: one encoder count
-/// (12.76″), since nothing moves the reading between counts. An axis that turns (RA while
-/// tracking) sweeps through the counts, and the smoothed residual resolves it finer.
-const COUNT_ARCSEC: f64 = 360.0 * 3600.0 / 101_600.0;
-
-/// ConformU's pulse-guide test and its slews, in its order: at HA −9, +9, −3, +3 (Dec 87.5° at
-/// ±9 h, 3° high here; the latitude at ±3 h) a slew, Slewing over only within 10″ of the target
-/// and still there 10 s later, then 5 s pulses N, S, E, W read on the reported place, each
-/// 37.6″ (0.5× sidereal) the right way. RA (an axis that turns while tracking, so the smoothed
-/// reading resolves finer than a count) within ConformU's 1″ (2.5″ of RA near the pole, 0.1″ on
-/// the sky); Dec (at rest on whole 12.76″ counts) within one count; the other axis by less.
+/// ConformU's pulse-guide test and its slews (telescope::conformu): at HA −9, +9, −3, +3 a
+/// slew, Slewing over only within 10″ of the target and still there 10 s later, then 5 s
+/// pulses N, S, E, W each 37.6″ the right way on the reported place; the true pointing
+/// settles within one count of the target within 5 s of the arrival.
 #[tokio::test(start_paused = true)]
 async fn conformu_s_pulse_guides_move_what_they_say_at_four_hour_angles() {
     let mut scope = Telescope::start(conformance_mount()).await;
-    scope.command(TelescopeCommandKind::Unpark).await;
-    let want = torus_nodes::mount::GUIDE_RATE_DEFAULT * 5.0;
-    let lat = scope.setup.site.latitude_deg;
-    let mut worst = (0.0f64, 0.0f64, 0.0f64);
-    for (ha, dec) in [(-9.0, 87.5), (9.0, 87.5), (-3.0, lat), (3.0, lat)] {
-        let polar = dec > 80.0;
-        let target = slew_to_hadec(&mut scope, ha, dec).await;
-        let arrived = off_target(scope.reported_position().await, target);
-        scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
-        let later = off_target(scope.reported_position().await, target);
-        eprintln!(
-            "HA {ha:+} h Dec {dec:.1}°: Slewing over {arrived:.1}″ from the target, {later:.1}″ 10 s later"
-        );
-        assert!(arrived <= 10.0 && later <= 10.0, "{arrived}″, {later}″");
-        worst.0 = worst.0.max(arrived).max(later);
-        for direction in [
-            GuideDirection::North,
-            GuideDirection::South,
-            GuideDirection::East,
-            GuideDirection::West,
-        ] {
-            let before = scope.reported_position().await;
-            pulse(&mut scope, direction, 5000).await;
-            let after = scope.reported_position().await;
-            let (dra, ddec) = change(before, after);
-            eprintln!(
-                "HA {ha:+} h {direction:?} 5 s: RA {dra:+.2}″ Dec {ddec:+.2}″ (want {want:.2}″)"
-            );
-            // The other axis on the sky: near the pole and the horizon (HA ±9 h, Dec 87.5°,
-            // 3° high) a Dec pulse moves the reported RA by tens of ″ of RA, 1–2″ on the sky:
-            // guiding turns the axes, and refraction's gradient 3° up moves the place with them.
-            let dra_sky = dra * dec.to_radians().cos();
-            // RA near the pole: 2.5″ of RA is 0.1″ on the sky.
-            let (ra_tol, sky_tol) = if polar { (2.5, 2.0) } else { (1.0, 1.0) };
-            let (moved, other, tol, other_tol) = match direction {
-                GuideDirection::North => (ddec, dra_sky, COUNT_ARCSEC, sky_tol),
-                GuideDirection::South => (-ddec, dra_sky, COUNT_ARCSEC, sky_tol),
-                GuideDirection::East => (dra, ddec, ra_tol, COUNT_ARCSEC),
-                GuideDirection::West => (-dra, ddec, ra_tol, COUNT_ARCSEC),
-            };
-            assert!(
-                moved > 0.0 && (moved - want).abs() <= tol && other.abs() <= other_tol,
-                "HA {ha} h {direction:?}: moved {moved:.2}″ (want {want:.2} ± {tol:.2}), other axis {other:.2}″"
-            );
-            worst.1 = worst.1.max((moved - want).abs());
-            worst.2 = worst.2.max(other.abs());
-        }
-    }
-    eprintln!(
-        "worst {:.1}″ from the target after a slew, pulse {:.2}″ off, other axis {:.2}″",
-        worst.0, worst.1, worst.2
-    );
+    let (slews, moves) = pulse_guides_at_four_hour_angles(&mut scope).await;
+    let misses = report("paper plant", &slews, &moves);
+    assert!(slews.iter().all(|s| s.holds(5.0, true)), "{slews:#?}");
+    assert!(misses.is_empty(), "{misses:#?}");
     scope.shutdown().await;
 }
 
-/// ConformU's rate-offset test: slew to HA −3 and +3 h at Dec 40°, set RightAscensionRate or
-/// DeclinationRate, wait 10 s, read the reported place. Both axes, ±0.05″/s and ±40″/s: each
-/// within 5 % of rate × 10 s, or within what the reported place resolves (one count on an axis
-/// at rest with the 12.76″ encoder), and the other axis still.
+/// ConformU's rate-offset test (telescope::conformu): at HA −3 and +3 h, Dec 40°, both axes'
+/// offsets of ±0.05″/s and ±40″/s move the reported place by rate × 10 s within 5 % (or what
+/// the place resolves), the other axis still.
 #[tokio::test(start_paused = true)]
 async fn conformu_s_rate_offsets_move_the_reported_place_at_the_rate() {
     let mut scope = Telescope::start(conformance_mount()).await;
-    scope.command(TelescopeCommandKind::Unpark).await;
-    let set = |key, value| Message::TelescopeSet { key, value };
-    for ha in [-3.0, 3.0] {
-        slew_to_hadec(&mut scope, ha, 40.0).await;
-        for (key, rate) in [
-            (SettingKey::RaRateOffset, 40.0),
-            (SettingKey::RaRateOffset, -40.0),
-            (SettingKey::RaRateOffset, 0.05),
-            (SettingKey::RaRateOffset, -0.05),
-            (SettingKey::DecRateOffset, 40.0),
-            (SettingKey::DecRateOffset, -40.0),
-            (SettingKey::DecRateOffset, 0.05),
-            (SettingKey::DecRateOffset, -0.05),
-        ] {
-            let before = scope.reported_position().await;
-            scope.tool.send(set(key, rate)).await;
-            scope.tool.wait_syncs(1000, LONG).await.expect("SYNC");
-            let after = scope.reported_position().await;
-            scope.tool.send(set(key, 0.0)).await;
-            let (dra, ddec) = change(before, after);
-            let ra = key == SettingKey::RaRateOffset;
-            let (moved, other) = if ra { (dra, ddec) } else { (ddec, dra) };
-            let want = f64::from(rate) * 10.0;
-            eprintln!(
-                "HA {ha:+} h {key:?} {rate:+}″/s for 10 s: moved {moved:+.3}″ (want {want:+.3}″), other axis {other:+.3}″"
-            );
-            let resolves = if ra { 1.0 } else { COUNT_ARCSEC };
-            let tol = (0.05 * want.abs()).max(resolves);
-            assert!(
-                (moved - want).abs() <= tol && other.abs() <= if ra { COUNT_ARCSEC } else { 1.0 },
-                "HA {ha} {key:?} {rate}: moved {moved}″ want {want}″ ± {tol}, other {other}″"
-            );
-            scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
-        }
-    }
+    let (slews, moves) = rate_offsets(&mut scope).await;
+    let misses = report("paper plant", &slews, &moves);
+    assert!(slews.iter().all(|s| s.holds(5.0, true)), "{slews:#?}");
+    assert!(misses.is_empty(), "{misses:#?}");
     scope.shutdown().await;
 }
 

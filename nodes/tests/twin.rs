@@ -153,14 +153,10 @@ async fn dec_offset_over(scope: &mut Telescope, star: Star, secs: f64) -> f64 {
     mean_offset(scope, star, from, from + cycles).1
 }
 
-/// Guide pulses on the twin (the shipped position MPC tracking): 2 s north, then 2 s south
-/// (the Dec axis reverses through its 30″ play), then 2 s south again. Each pulse's true
-/// motion on the sky (mean over 2 s before it against 2 s from 1 s after it) against rate ×
-/// duration (15.04″ at the default guide rate). Without backlash compensation the pulse
-/// across the reversal is the one that falls short; printed, and the pulses are asserted
-/// accepted and the mount still tracking.
-#[tokio::test(start_paused = true)]
-async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
+/// Three 2 s guide pulses on the twin, the position MPC tracking with `friction`: north, then
+/// south (the Dec axis reverses through its 30″ play), then south again. Each pulse's true
+/// motion on the sky (mean over 2 s before it against 2 s from 1 s after it), arcsec.
+async fn guide_pulses_across_a_reversal(friction: [FrictionCompensation; 2]) -> Vec<f64> {
     use torus_protocol::Message;
     use torus_protocol::can::GuideDirection;
     let mut scope = Telescope::start_twin(
@@ -168,18 +164,17 @@ async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
         shipped_mechanics(),
         mpc_velocity,
         |a| mpc(a, LoopKind::Position),
-        dither(),
+        friction,
     )
     .await;
     scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(6_000, LONG).await.expect("SYNC");
     let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
-    let want = torus_nodes::mount::GUIDE_RATE_DEFAULT * 2.0;
-    let mut line = Vec::new();
-    for (name, direction, sign) in [
-        ("north", GuideDirection::North, 1.0),
-        ("south across the reversal", GuideDirection::South, -1.0),
-        ("south again", GuideDirection::South, -1.0),
+    let mut moved = Vec::new();
+    for (direction, sign) in [
+        (GuideDirection::North, 1.0),
+        (GuideDirection::South, -1.0),
+        (GuideDirection::South, -1.0),
     ] {
         let before = dec_offset_over(&mut scope, star, 2.0).await;
         scope
@@ -191,17 +186,115 @@ async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
             .await;
         scope.tool.wait_syncs(300, LONG).await.expect("SYNC");
         let after = dec_offset_over(&mut scope, star, 2.0).await;
-        let moved = sign * (after - before);
-        line.push(format!("{name} {moved:.1}″"));
+        moved.push(sign * (after - before));
         scope.tool.wait_syncs(1_000, LONG).await.expect("SYNC");
     }
-    eprintln!(
-        "twin, 2 s guide pulses (rate × duration {want:.2}″), true motion on the sky: {}",
-        line.join(", ")
-    );
     assert_eq!(
         state_of(&scope.status().await).map(|s| s.0),
         Some(TelescopeState::Tracking)
     );
     let _ = scope.shutdown().await;
+    moved
+}
+
+/// Guide pulses across the Dec reversal (rate × duration 15.04″ at the default guide rate):
+/// with nothing for the play the reversing pulse falls short by about the play; with the
+/// dither (the twin's law) the motor swings inside the play and every pulse moves within one
+/// count of what it should; a backlash take-up (30″ at 0.02°/s on the Coulomb level, no
+/// dither) is measured beside them.
+#[tokio::test(start_paused = true)]
+async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
+    let want = torus_nodes::mount::GUIDE_RATE_DEFAULT * 2.0;
+    let off = [FrictionCompensation::default(); 2];
+    let take_up = [0, 1].map(|i| FrictionCompensation {
+        backlash_arcsec: if i == 1 { 30.0 } else { 0.0 },
+        backlash_rate_deg_s: 0.02,
+        backlash_kick_hz: 8_400.0,
+        ..off[i]
+    });
+    let mut dithered = Vec::new();
+    for (name, friction) in [
+        ("nothing for the play", off),
+        ("the dither", dither()),
+        ("a backlash take-up", take_up),
+    ] {
+        let moved = guide_pulses_across_a_reversal(friction).await;
+        eprintln!(
+            "twin, 2 s guide pulses (rate × duration {want:.2}″) with {name}, true motion on the sky: north {:.1}″, south across the reversal {:.1}″, south again {:.1}″",
+            moved[0], moved[1], moved[2]
+        );
+        if name == "the dither" {
+            dithered = moved;
+        }
+    }
+    let count = 360.0 * 3600.0 / 101_600.0;
+    assert!(
+        dithered.iter().all(|m| (m - want).abs() <= count),
+        "with the dither every pulse within one count of {want:.2}″: {dithered:?}"
+    );
+}
+
+/// The twin with the laws chosen on it: the velocity MPC for the slews, the position MPC
+/// with the dither for tracking.
+async fn twin_scope(setup: torus_nodes::mount::MountSetup) -> Telescope {
+    Telescope::start_twin(
+        setup,
+        shipped_mechanics(),
+        mpc_velocity,
+        |a| mpc(a, LoopKind::Position),
+        dither(),
+    )
+    .await
+}
+
+/// What holds on the twin of ConformU's checks: wind gusts move the true axes by several ″ in
+/// 5–10 s (the tracking error above), so ConformU's 1″ on RA and on the other axis is met only
+/// in part (the misses are printed); each move within one count (12.76″) of what was asked,
+/// the other axis within one count, is asserted.
+fn within_a_count(moves: &[telescope::conformu::Move]) -> Vec<&telescope::conformu::Move> {
+    let count = telescope::conformu::COUNT_ARCSEC;
+    moves
+        .iter()
+        .filter(|m| (m.moved - m.want).abs() > count.max(m.tol) || m.other.abs() > count)
+        .collect()
+}
+
+/// ConformU's pulse-guide test and its slews on the twin (telescope::conformu, the same
+/// procedure as conformance.rs on the paper's plant): Slewing over only within 10″ of the
+/// target, the true pointing within one count of it within 5 s of the arrival (and how long
+/// until it stays there, in the gusts), and the 5 s pulses, 37.6″, within one count.
+#[tokio::test(start_paused = true)]
+async fn conformu_s_pulse_guides_on_the_twin() {
+    use telescope::conformu::*;
+    let mut scope = twin_scope(conformance_mount()).await;
+    let (slews, moves) = pulse_guides_at_four_hour_angles(&mut scope).await;
+    let misses = report("twin", &slews, &moves);
+    let _ = scope.shutdown().await;
+    eprintln!(
+        "twin: {} of {} pulses within ConformU's tolerances",
+        moves.len() - misses.len(),
+        moves.len()
+    );
+    assert!(slews.iter().all(|s| s.holds(5.0, false)), "{slews:#?}");
+    let off = within_a_count(&moves);
+    assert!(off.is_empty(), "{off:#?}");
+}
+
+/// ConformU's rate-offset test on the twin (telescope::conformu): ±0.05″/s and ±40″/s on
+/// both axes, each move within 5 % of rate × 10 s or one count, the other axis within one count.
+#[tokio::test(start_paused = true)]
+async fn conformu_s_rate_offsets_on_the_twin() {
+    use telescope::conformu::*;
+    let mut scope = twin_scope(conformance_mount()).await;
+    let (slews, moves) = rate_offsets(&mut scope).await;
+    let misses = report("twin", &slews, &moves);
+    let _ = scope.shutdown().await;
+    eprintln!(
+        "twin: {} of {} rate offsets within ConformU's tolerances",
+        moves.len() - misses.len(),
+        moves.len()
+    );
+    assert!(slews.iter().all(|s| s.holds(5.0, false)), "{slews:#?}");
+    let off = within_a_count(&moves);
+    assert!(off.is_empty(), "{off:#?}");
 }

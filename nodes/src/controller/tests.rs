@@ -415,6 +415,7 @@ fn position_hold_carries_the_dither_and_velocity_does_not() {
         dither_hz: 20_000.0,
         dither_period_cycles: 4,
         dither_below_deg_s: 0.05,
+        ..FrictionCompensation::default()
     };
     cycle(&mut c, 1, 0);
     on(&mut c, 0.0, setpoint(SetpointMode::Position, 0.0));
@@ -435,4 +436,40 @@ fn position_hold_carries_the_dither_and_velocity_does_not() {
         let hz = drive_hz(&cycle(&mut c, k, 0)).expect("a drive command");
         assert!(hz.abs() < 100, "{hz}");
     }
+}
+
+/// A ramp that reverses gets the backlash take-up on top of the position loop's command
+/// for as long as crossing the play at the take-up rate takes; one that goes on its way, none.
+#[test]
+fn a_reversing_ramp_gets_the_backlash_take_up_and_a_steady_one_none() {
+    let mut c = core();
+    c.node.friction = FrictionCompensation {
+        backlash_arcsec: 36.0,      // 0.01°
+        backlash_rate_deg_s: 0.005, // 2 s, 200 periods
+        backlash_kick_hz: 5_000.0,
+        ..FrictionCompensation::default()
+    };
+    // P-only 1 000 Hz/deg at the reference, 16 000 Hz per deg/s fed forward: at 0° going up
+    // at 0.001 °/s, 16 Hz (and the reference's 1 Hz a period on).
+    on(&mut c, 0.0, ramp(0.0, 0.001));
+    assert_eq!(drive_hz(&cycle(&mut c, 1, 0)), Some(16));
+    on(&mut c, 0.0, ramp(0.0, 0.001));
+    assert_eq!(drive_hz(&cycle(&mut c, 2, 0)), Some(16));
+    // Reversed: −16 Hz, and the take-up −(5 000 + 0.005 × 16 000) = −5 080 Hz for 200 periods.
+    let take_up: Vec<i32> = (3..206)
+        .map(|k| {
+            on(&mut c, 0.0, ramp(0.0, -0.001));
+            drive_hz(&cycle(&mut c, k, 0)).expect("a drive command")
+        })
+        .collect();
+    assert!(
+        take_up[..200].iter().all(|h| *h == -16 - 5_080),
+        "{:?}",
+        &take_up[..3]
+    );
+    assert!(
+        take_up[200..].iter().all(|h| *h == -16),
+        "{:?}",
+        &take_up[198..]
+    );
 }

@@ -2,6 +2,8 @@
 //! the in-memory hub, stepped SYNC and tokio's paused clock (`mount.rs`, `conformance.rs`).
 #![allow(dead_code)]
 
+pub mod conformu;
+
 use std::time::Duration;
 
 use crate::common::*;
@@ -233,25 +235,35 @@ impl Telescope {
             .await
     }
 
-    /// True pointing (plant positions, not the quantised encoder) vs the target, arcsec, for
-    /// every cycle from `from` on: the target from SOFA directly, independent of the node's
+    /// True pointing (plant positions, not the quantised encoder) vs the target, arcsec, every
+    /// half second from `from` on: the target from SOFA directly, independent of the node's
     /// interpolation.
     pub fn tracking_errors(&self, star: Star, from: u32) -> Vec<f64> {
+        self.true_errors(star, from, 50)
+            .into_iter()
+            .map(|(_, e)| e)
+            .collect()
+    }
+
+    /// (time s, true pointing's distance from `star` ″) every `every` cycles from `from` on.
+    pub fn true_errors(&self, star: Star, from: u32, every: u32) -> Vec<(f64, f64)> {
         let p = lock(&self.sys.plant);
         let frame = self.setup.frame;
         let epoch = Utc::parse_rfc3339(EPOCH).expect("epoch");
-        let ts = TS;
         let (ra, dec) = (p.history(0), p.history(1));
         // The mount node's simulated clock: the epoch is SYNC cycle 0.
         ra.iter()
             .zip(dec.iter())
-            .filter(|(a, _)| a.cycle >= from && a.cycle % 50 == 0)
+            .filter(|(a, _)| a.cycle >= from && a.cycle % every == 0)
             .map(|(a, d)| {
-                let t = f64::from(a.cycle) * ts;
+                let t = f64::from(a.cycle) * TS;
                 let o = astro::observe(&self.setup.site, epoch.plus_seconds(t), &star)
                     .expect("observe");
                 let (h, dd, _) = frame.axes([a.position_deg, d.position_deg]).to_hadec();
-                separation_arcsec((o.ha_h * 15.0, o.dec_obs_deg), (h, dd))
+                (
+                    t,
+                    separation_arcsec((o.ha_h * 15.0, o.dec_obs_deg), (h, dd)),
+                )
             })
             .collect()
     }
