@@ -309,6 +309,7 @@ mod tests {
                 load_drift_hz: 100.0,
                 max_iter: 50,
                 time_limit_s: 0.005,
+                input_delay_s: 0.0,
             },
         };
         let mut b = build(LoopKind::Velocity, ControllerKind::Mpc, true);

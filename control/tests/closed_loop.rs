@@ -237,6 +237,7 @@ fn ramp_moved(axis: Axis, kind: ControllerKind, rate: f64, fed_forward: bool) ->
             load_drift_hz: 100.0,
             max_iter: 50,
             time_limit_s: 0.005,
+            input_delay_s: 0.0,
         },
     };
     let (mut c, _) = build::controller(&b, &laws).expect("design");

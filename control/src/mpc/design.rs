@@ -32,29 +32,84 @@ pub(super) fn check(setup: &MpcSetup) -> Result<(), ControlError> {
     Ok(())
 }
 
+/// A drive delay under one period: the input must act after it, and within the period.
+pub(super) fn check_delay(setup: &MpcSetup, tuning: &MpcTuning) -> Result<(), ControlError> {
+    if tuning.input_delay_s >= setup.ts {
+        return Err(ControlError::OutOfRange {
+            what: "input_delay_s",
+            reason: format!(
+                "{} s is not under one period ({} s): a longer delay is not modelled",
+                tuning.input_delay_s, setup.ts
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The input columns of a period with a drive delay `tau`: (this period's input, acting
+/// from `tau` to the period's end; the last period's, acting from its start to `tau`). They
+/// add up to the undelayed column. `None` without a delay.
+pub(super) fn delayed(
+    model: &AxisModel,
+    ts: f64,
+    tau: f64,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if tau <= 0.0 {
+        return None;
+    }
+    let (phi_rest, now) = zoh3(model, ts - tau);
+    let (_, early) = zoh3(model, tau);
+    Some((now, phi_rest * early))
+}
+
 /// The physical prediction model, input normalised (v = u/U), and its controlled output.
+/// With a drive delay the input that is still to act is one more state, last.
 pub(super) struct Prediction {
     pub phi: DMatrix<f64>,
     pub gamma: DVector<f64>,
     /// ω (velocity loop) or θ (position loop), the first physical state.
     pub cz: DVector<f64>,
+    /// How the load (at the drive input, not delayed) enters, where it differs from `gamma`.
+    pub load: Option<DVector<f64>>,
 }
 
-pub(super) fn prediction(setup: &MpcSetup, phi3: &Matrix3<f64>, gam3: &Vector3<f64>) -> Prediction {
+pub(super) fn prediction(
+    setup: &MpcSetup,
+    phi3: &Matrix3<f64>,
+    gam3: &Vector3<f64>,
+    delay: Option<&(Vector3<f64>, Vector3<f64>)>,
+) -> Prediction {
     let u = setup.u_limit;
-    let (phi, gamma) = match setup.loop_kind {
-        LoopKind::Velocity => (
-            DMatrix::from_fn(2, 2, |i, j| phi3[(i + 1, j + 1)]),
-            DVector::from_fn(2, |i, _| gam3[i + 1] * u),
-        ),
-        LoopKind::Position => (
-            DMatrix::from_fn(3, 3, |i, j| phi3[(i, j)]),
-            DVector::from_fn(3, |i, _| gam3[i] * u),
-        ),
+    let first = match setup.loop_kind {
+        LoopKind::Velocity => 1,
+        LoopKind::Position => 0,
+    };
+    let ns = 3 - first;
+    let col = |g: &Vector3<f64>| DVector::from_fn(ns, |i, _| g[first + i] * u);
+    let phys = DMatrix::from_fn(ns, ns, |i, j| phi3[(first + i, first + j)]);
+    let (phi, gamma, load) = match delay {
+        None => (phys, col(gam3), None),
+        Some((now, early)) => {
+            // [x; v_{k−1}]⁺ = [Φ Γ₁; 0 0]·[x; v_{k−1}] + [Γ₀; 1]·v_k.
+            let mut phi = DMatrix::zeros(ns + 1, ns + 1);
+            phi.view_mut((0, 0), (ns, ns)).copy_from(&phys);
+            phi.view_mut((0, ns), (ns, 1)).copy_from(&col(early));
+            let mut gamma = DVector::zeros(ns + 1);
+            gamma.rows_mut(0, ns).copy_from(&col(now));
+            gamma[ns] = 1.0;
+            let mut load = DVector::zeros(ns + 1);
+            load.rows_mut(0, ns).copy_from(&col(gam3));
+            (phi, gamma, Some(load))
+        }
     };
     let mut cz = DVector::zeros(phi.nrows());
     cz[0] = 1.0;
-    Prediction { phi, gamma, cz }
+    Prediction {
+        phi,
+        gamma,
+        cz,
+        load,
+    }
 }
 
 /// The load observer: a Kalman filter on `[(θ); ω; ω̇; d̃]`, in fixed-size copies padded to
@@ -64,6 +119,9 @@ pub(super) struct Observer {
     /// Observer states (3 or 4).
     pub states: usize,
     pub bo: DVector<f64>,
+    /// With a drive delay: the column of the input before last (`bo` is then last period's
+    /// share after the delay).
+    pub bo1: Option<DVector<f64>>,
     pub kf_a: Matrix4<f64>,
     pub kf_q: Matrix4<f64>,
     pub kf_p0: Matrix4<f64>,
@@ -79,6 +137,7 @@ pub(super) fn observer(
     tuning: &MpcTuning,
     phi3: &Matrix3<f64>,
     gam3: &Vector3<f64>,
+    delay: Option<&(Vector3<f64>, Vector3<f64>)>,
 ) -> Result<Observer, ControlError> {
     let u = setup.u_limit;
     // Observer [(θ); ω; ω̇; d̃]: the angle is measured in a position loop and, rebuilt
@@ -100,8 +159,11 @@ pub(super) fn observer(
             ao[(i, j)] = phi3[(first + i, first + j)];
         }
         ao[(i, id)] = gam3[first + i] * u;
-        bo[i] = gam3[first + i] * u;
+        bo[i] = delay.map_or(gam3, |d| &d.0)[first + i] * u;
     }
+    let bo1 = delay.map(|(_, early)| {
+        DVector::from_fn(no, |i, _| if i < ns { early[first + i] * u } else { 0.0 })
+    });
     ao[(id, id)] = 1.0;
     let mut co = DVector::zeros(no);
     co[0] = 1.0;
@@ -141,6 +203,7 @@ pub(super) fn observer(
     Ok(Observer {
         states: no,
         bo,
+        bo1,
         kf_a,
         kf_q,
         kf_p0,
@@ -195,12 +258,27 @@ pub(super) fn condensed(model: &Prediction, tuning: &MpcTuning) -> Result<Conden
         }
     }
     let gx = DMatrix::from_fn(n, np, |i, k| (cz.transpose() * &powers[i + 1])[k]);
-    let g1 = DVector::from_fn(n, |i, _| gu.row(i).sum());
     let mut sun = DMatrix::zeros(np, n);
     for j in 0..n {
         sun.column_mut(j).copy_from(&(&powers[n - 1 - j] * &gamma));
     }
-    let s1 = DVector::from_fn(np, |i, _| sun.row(i).sum());
+    // The response to a constant load: that to a constant input, unless the load enters
+    // otherwise (not delayed by the drive).
+    let (g1, s1) = match &model.load {
+        None => (
+            DVector::from_fn(n, |i, _| gu.row(i).sum()),
+            DVector::from_fn(np, |i, _| sun.row(i).sum()),
+        ),
+        Some(gd) => {
+            let hd: Vec<f64> = (0..n).map(|i| cz.dot(&(&powers[i] * gd))).collect();
+            let g1 = DVector::from_fn(n, |i, _| hd[..=i].iter().sum());
+            let mut s1 = DVector::zeros(np);
+            for j in 0..n {
+                s1 += &powers[n - 1 - j] * gd;
+            }
+            (g1, s1)
+        }
+    };
     let gum = &gu * &mmap;
     let sunm = &sun * &mmap;
     // Terminal weight: the LQR cost-to-go of the unconstrained tail.

@@ -82,6 +82,11 @@ pub struct MpcTuning {
     pub max_iter: u32,
     /// Wall-clock budget per solve in a real-time node, s (simulations have no deadline).
     pub time_limit_s: f64,
+    /// The drive's delay from a command to its action, s, under one period (0: none). The
+    /// model then carries it: each period's input acts from `input_delay_s` after the sample,
+    /// the previous one before that (a state of the prediction).
+    #[serde(default)]
+    pub input_delay_s: f64,
 }
 
 impl MpcTuning {
@@ -134,6 +139,10 @@ impl MpcTuning {
         if self.time_limit_s <= 0.0 {
             return bad("time_limit_s", "must be > 0");
         }
+        finite("input_delay_s", self.input_delay_s)?;
+        if self.input_delay_s < 0.0 {
+            return bad("input_delay_s", "must be ≥ 0");
+        }
         Ok(())
     }
 }
@@ -182,8 +191,10 @@ pub struct Mpc {
     /// Physical prediction model (normalised input).
     phi: DMatrix<f64>,
     /// Observer model: `[(θ); ω; ω̇; d̃]` (θ whenever the filter measures the angle); its
-    /// state matrix is `kf_a`.
+    /// state matrix is `kf_a`. `bo` is last period's input's column, `bo1` (with a drive
+    /// delay) the one before's, which acted over the delay at the start of the period.
     bo: DVector<f64>,
+    bo1: Option<DVector<f64>>,
     /// The filter's model, noise and covariance (after the last correction), padded to 4×4.
     kf_a: Matrix4<f64>,
     kf_q: Matrix4<f64>,
@@ -227,6 +238,11 @@ pub struct Mpc {
     // State.
     x_hat: DVector<f64>,
     v_prev: f64,
+    /// The input of the period before last (what still acts over a drive delay).
+    v_prev2: f64,
+    /// The prediction's state now: the physical states of `x_hat`, and with a drive delay
+    /// the input still to act (scratch, filled every period).
+    xp: DVector<f64>,
     initialised: bool,
     plan: Vec<f64>,
     plan_age: usize,
@@ -266,9 +282,11 @@ impl Mpc {
     pub fn new(setup: MpcSetup, tuning: MpcTuning) -> Result<Self, ControlError> {
         tuning.validate()?;
         design::check(&setup)?;
+        design::check_delay(&setup, &tuning)?;
         let (phi3, gam3) = design::zoh3(&setup.model, setup.ts);
-        let model = design::prediction(&setup, &phi3, &gam3);
-        let observer = design::observer(&setup, &tuning, &phi3, &gam3)?;
+        let split = design::delayed(&setup.model, setup.ts, tuning.input_delay_s);
+        let model = design::prediction(&setup, &phi3, &gam3, split.as_ref());
+        let observer = design::observer(&setup, &tuning, &phi3, &gam3, split.as_ref())?;
         let cost = design::condensed(&model, &tuning)?;
         let qp = design::qp(&cost, &setup, &tuning)?;
         let (n, np, nb) = (tuning.horizon, model.phi.nrows(), cost.block_start.len());
@@ -281,6 +299,7 @@ impl Mpc {
 
             x_hat: DVector::zeros(observer.states),
             bo: observer.bo,
+            bo1: observer.bo1,
             kf_a: observer.kf_a,
             kf_q: observer.kf_q,
             kf_p: observer.kf_p0,
@@ -305,6 +324,8 @@ impl Mpc {
             solver: qp.solver,
             rate_step: qp.rate_step,
             v_prev: 0.0,
+            v_prev2: 0.0,
+            xp: DVector::zeros(np),
             initialised: false,
             plan: Vec::with_capacity(n),
             plan_age: 0,
@@ -419,7 +440,12 @@ impl Mpc {
             x[i] = self.x_hat[i];
             b[i] = self.bo[i];
         }
-        let pred = self.kf_a * x + b * self.v_prev;
+        let mut pred = self.kf_a * x + b * self.v_prev;
+        if let Some(bo1) = &self.bo1 {
+            for i in 0..n {
+                pred[i] += bo1[i] * self.v_prev2;
+            }
+        }
         let p = self.kf_a * self.kf_p * self.kf_a.transpose() + self.kf_q;
         // What this sample says. With edge times: the edge (crossed `a` before the sample,
         // under a period: θ − aω + ½a²ω̇ then), exact; or, on the same count as before, that
@@ -507,8 +533,16 @@ impl Mpc {
         self.observe(measurement);
         let n = self.tuning.horizon;
         let np = self.np();
-        // The prediction states, as a view: nothing allocated on the hot path.
-        let xp = self.x_hat.rows(self.xp_at, np);
+        // The prediction states (scratch: nothing allocated on the hot path): the physical
+        // ones, and with a drive delay the input applied last period, still to act.
+        let physical = self.x_hat.len() - 1 - self.xp_at;
+        for i in 0..physical {
+            self.xp[i] = self.x_hat[self.xp_at + i];
+        }
+        if np > physical {
+            self.xp[physical] = self.v_prev;
+        }
+        let xp = &self.xp;
         let d = self.x_hat[self.x_hat.len() - 1];
         // Steady target at the end of the horizon.
         let r_n = self.refs[n];
@@ -525,13 +559,17 @@ impl Mpc {
                 rate / self.dc_gain_norm - d
             }
         };
+        if np > physical {
+            // The input still to act, at the end: the steady one.
+            self.target[physical] = v_ss;
+        }
         // Free response of the output and of the terminal state, load included.
-        self.zfree.gemv(1.0, &self.gx, &xp, 0.0);
+        self.zfree.gemv(1.0, &self.gx, xp, 0.0);
         self.zfree.axpy(d, &self.g1, 1.0);
         for i in 0..n {
             self.zfree[i] -= self.refs[i + 1];
         }
-        self.xfree.gemv(1.0, &self.phi_n, &xp, 0.0);
+        self.xfree.gemv(1.0, &self.phi_n, xp, 0.0);
         self.xfree.axpy(d, &self.s1, 1.0);
         self.xfree -= &self.target;
         self.f.gemv(1.0, &self.wz, &self.zfree, 0.0);
@@ -583,8 +621,14 @@ impl Mpc {
         }
         self.plan_age = 0;
         let v = self.plan[0];
-        self.v_prev = v;
+        self.applied(v);
         v * lim
+    }
+
+    /// `v` is this period's input: the last one becomes the one before.
+    fn applied(&mut self, v: f64) {
+        self.v_prev2 = self.v_prev;
+        self.v_prev = v;
     }
 
     /// The solve failed (or did not finish in time): the terminal cost's LQR law on the
@@ -593,7 +637,7 @@ impl Mpc {
         self.stats.fallbacks += 1;
         let mut dv = 0.0;
         for i in 0..self.np() {
-            dv += self.lqr_gain[i] * (self.x_hat[self.xp_at + i] - self.target[i]);
+            dv += self.lqr_gain[i] * (self.xp[i] - self.target[i]);
         }
         let v = self.v_ss - dv;
         let v = if v.is_finite() {
@@ -603,7 +647,7 @@ impl Mpc {
         };
         // The old plan no longer describes what is applied.
         self.plan.clear();
-        self.v_prev = v;
+        self.applied(v);
         v * lim
     }
 
@@ -617,7 +661,7 @@ impl Mpc {
         } else {
             0.0
         };
-        self.v_prev = v;
+        self.applied(v);
         v * lim
     }
 
@@ -632,6 +676,8 @@ impl Mpc {
         self.angle_origin = None;
         self.encoder = None;
         self.v_prev = 0.0;
+        self.v_prev2 = 0.0;
+        self.xp.fill(0.0);
         self.initialised = false;
         self.kf_p = self.kf_p0;
         self.count_deg = None;
@@ -660,11 +706,12 @@ impl Mpc {
             self.observe(measurement);
         }
         let lim = self.setup.u_limit;
-        self.v_prev = if u_applied.is_finite() {
+        let v = if u_applied.is_finite() {
             u_applied.clamp(-lim, lim) / lim
         } else {
             0.0
         };
+        self.applied(v);
         self.plan.clear();
     }
 }

@@ -12,6 +12,7 @@ fn tuning() -> MpcTuning {
         load_drift_hz: 1000.0,
         max_iter: 50,
         time_limit_s: 0.005,
+        input_delay_s: 0.0,
     }
 }
 
@@ -345,5 +346,63 @@ fn rate_limit_is_respected() {
         assert!((u - prev).abs() <= 50_000.0 * (1.0 + 1e-6), "{prev} → {u}");
         prev = u;
         plant.step(u, 0.0);
+    }
+}
+
+/// A velocity step on the paper's plant behind a drive that acts `delay_ms` after each
+/// command (1 ms sub-steps): the peak overshoot, %, and the error at the end, deg/s.
+fn step_behind_a_delayed_drive(delay_ms: usize, modelled_s: f64) -> (f64, f64) {
+    let s = setup(LoopKind::Velocity);
+    let t = MpcTuning {
+        input_weight: 0.01,
+        rate_weight: 0.1,
+        input_delay_s: modelled_s,
+        ..tuning()
+    };
+    let mut c = Mpc::new(s, t).expect("design");
+    let mut plant = crate::plant::AxisPlant::new(&s.model, 0.001, 350_000.0).expect("plant");
+    let mut queue = std::collections::VecDeque::from(vec![0.0; delay_ms]);
+    let mut peak = 0.0f64;
+    for _ in 0..50 {
+        let u = c.update(1.0, plant.velocity());
+        for _ in 0..10 {
+            queue.push_back(u);
+            let applied = queue.pop_front().unwrap_or(0.0);
+            plant.step(applied, 0.0);
+            peak = peak.max(plant.velocity());
+        }
+    }
+    (100.0 * (peak - 1.0), (plant.velocity() - 1.0).abs())
+}
+
+/// The drive's delay in the model: behind a 3 ms drive, the MPC that knows it overshoots
+/// less than the one that does not, and both settle; with no delay in the drive, modelling
+/// none is exactly today's controller (the other tests).
+#[test]
+fn a_modelled_drive_delay_takes_out_the_overshoot_it_causes() {
+    let (unaware, end_unaware) = step_behind_a_delayed_drive(3, 0.0);
+    let (aware, end_aware) = step_behind_a_delayed_drive(3, 0.003);
+    let (none, _) = step_behind_a_delayed_drive(0, 0.0);
+    eprintln!(
+        "velocity step behind a 3 ms drive: {unaware:.2} % overshoot unaware, {aware:.2} % with the delay modelled ({none:.2} % with no delay)"
+    );
+    assert!(aware < unaware, "{aware} % against {unaware} %");
+    assert!(
+        end_aware < 1e-3 && end_unaware < 1e-2,
+        "{end_aware}, {end_unaware}"
+    );
+}
+
+#[test]
+fn a_delay_of_a_period_or_more_or_below_zero_is_refused_by_name() {
+    for d in [0.01, 0.02, -0.001, f64::NAN] {
+        let t = MpcTuning {
+            input_delay_s: d,
+            ..tuning()
+        };
+        let e = Mpc::new(setup(LoopKind::Velocity), t)
+            .expect_err("refused")
+            .to_string();
+        assert!(e.contains("input_delay_s"), "{d}: {e}");
     }
 }
