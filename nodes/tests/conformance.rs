@@ -110,7 +110,7 @@ async fn guide_pulses_move_the_true_pointing_by_rate_times_duration() {
     // axis stands still while tracking, so its quantised loop rests on whole encoder counts
     // and a pulse moves the nearest whole number of counts (the setpoint, and so the sum of
     // many pulses, is exact; the true angle is within half a count of it).
-    let count = 360.0 * 3600.0 / 101_600.0;
+    let count = COUNT_ARCSEC;
     for (direction, ms, moved, want) in figures {
         if matches!(direction, GuideDirection::North | GuideDirection::South) {
             let counts = (want / count).round() * count;

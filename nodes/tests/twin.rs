@@ -66,13 +66,9 @@ fn stick_slip(scope: &Telescope, from: u32) -> (usize, f64) {
     let positions: Vec<f64> = ra.iter().map(|r| r.1).collect();
     let stops = metrics::stops(&positions, STOP_WINDOW_PERIODS, 1.0);
     // About the best straight line: the limit cycle's amplitude, arcsec.
-    let n = ra.len() as f64;
-    let (mt, mp) = (
-        ra.iter().map(|r| r.0).sum::<f64>() / n,
-        ra.iter().map(|r| r.1).sum::<f64>() / n,
-    );
-    let slope = ra.iter().map(|r| (r.0 - mt) * (r.1 - mp)).sum::<f64>()
-        / ra.iter().map(|r| (r.0 - mt).powi(2)).sum::<f64>();
+    let Some((slope, mt, mp)) = metrics::least_squares_line(ra.iter().copied()) else {
+        return (stops, 0.0);
+    };
     let dev = ra
         .iter()
         .map(|r| (r.1 - mp - slope * (r.0 - mt)) * 3600.0)
@@ -159,14 +155,7 @@ async fn dec_offset_over(scope: &mut Telescope, star: Star, secs: f64) -> f64 {
 async fn guide_pulses_across_a_reversal(friction: [FrictionCompensation; 2]) -> Vec<f64> {
     use torus_protocol::Message;
     use torus_protocol::can::GuideDirection;
-    let mut scope = Telescope::start_twin(
-        mount(),
-        shipped_mechanics(),
-        mpc_velocity,
-        |a| mpc(a, LoopKind::Position),
-        friction,
-    )
-    .await;
+    let mut scope = twin_scope(mount(), friction).await;
     scope.unpark_and_track(BETELGEUSE).await;
     scope.tool.wait_syncs(6_000, LONG).await.expect("SYNC");
     let star = Star::at(BETELGEUSE.0, BETELGEUSE.1);
@@ -227,74 +216,80 @@ async fn guide_pulses_across_a_dec_reversal_on_the_twin() {
             dithered = moved;
         }
     }
-    let count = 360.0 * 3600.0 / 101_600.0;
+    let count = telescope::conformu::COUNT_ARCSEC;
     assert!(
         dithered.iter().all(|m| (m - want).abs() <= count),
         "with the dither every pulse within one count of {want:.2}″: {dithered:?}"
     );
 }
 
-/// The twin with the laws chosen on it: the velocity MPC for the slews, the position MPC
-/// with the dither for tracking.
-async fn twin_scope(setup: torus_nodes::mount::MountSetup) -> Telescope {
+/// The twin with the laws chosen on it: the velocity MPC for the slews, the position MPC for
+/// tracking, with `friction` on it.
+async fn twin_scope(
+    setup: torus_nodes::mount::MountSetup,
+    friction: [FrictionCompensation; 2],
+) -> Telescope {
     Telescope::start_twin(
         setup,
         shipped_mechanics(),
         mpc_velocity,
         |a| mpc(a, LoopKind::Position),
-        dither(),
+        friction,
     )
     .await
 }
 
-/// What holds on the twin of ConformU's checks: wind gusts move the true axes by several ″ in
-/// 5–10 s (the tracking error above), so ConformU's 1″ on RA and on the other axis is met only
-/// in part (the misses are printed); each move within one count (12.76″) of what was asked,
-/// the other axis within one count, is asserted.
-fn within_a_count(moves: &[telescope::conformu::Move]) -> Vec<&telescope::conformu::Move> {
-    let count = telescope::conformu::COUNT_ARCSEC;
-    moves
+/// One of ConformU's procedures (telescope::conformu) on the twin with the dither, and what
+/// holds there: wind gusts move the true axes by several ″ in 5–10 s (the tracking error
+/// above), so ConformU's 1″ on RA and on the other axis is met only in part (the misses are
+/// printed); Slewing over within 10″ of the target and the true pointing within one count of
+/// it within 5 s, and each move within one count (12.76″) of what was asked, the other axis
+/// within one count, are asserted.
+async fn conformu_on_the_twin(
+    what: &str,
+    procedure: impl AsyncFnOnce(
+        &mut Telescope,
+    ) -> (
+        Vec<telescope::conformu::Slew>,
+        Vec<telescope::conformu::Move>,
+    ),
+) {
+    use telescope::conformu::*;
+    let mut scope = twin_scope(conformance_mount(), dither()).await;
+    let (slews, moves) = procedure(&mut scope).await;
+    let misses = report("twin", &slews, &moves);
+    let _ = scope.shutdown().await;
+    eprintln!(
+        "twin: {} of {} {what} within ConformU's tolerances",
+        moves.len() - misses.len(),
+        moves.len()
+    );
+    assert!(slews.iter().all(|s| s.holds(5.0, false)), "{slews:#?}");
+    let off: Vec<&Move> = moves
         .iter()
-        .filter(|m| (m.moved - m.want).abs() > count.max(m.tol) || m.other.abs() > count)
-        .collect()
+        .filter(|m| {
+            (m.moved - m.want).abs() > COUNT_ARCSEC.max(m.tol) || m.other.abs() > COUNT_ARCSEC
+        })
+        .collect();
+    assert!(off.is_empty(), "{off:#?}");
 }
 
-/// ConformU's pulse-guide test and its slews on the twin (telescope::conformu, the same
-/// procedure as conformance.rs on the paper's plant): Slewing over only within 10″ of the
-/// target, the true pointing within one count of it within 5 s of the arrival (and how long
-/// until it stays there, in the gusts), and the 5 s pulses, 37.6″, within one count.
+/// ConformU's pulse-guide test and its slews on the twin (the same procedure as
+/// conformance.rs on the paper's plant): the slews at four hour angles and 5 s pulses, 37.6″.
 #[tokio::test(start_paused = true)]
 async fn conformu_s_pulse_guides_on_the_twin() {
-    use telescope::conformu::*;
-    let mut scope = twin_scope(conformance_mount()).await;
-    let (slews, moves) = pulse_guides_at_four_hour_angles(&mut scope).await;
-    let misses = report("twin", &slews, &moves);
-    let _ = scope.shutdown().await;
-    eprintln!(
-        "twin: {} of {} pulses within ConformU's tolerances",
-        moves.len() - misses.len(),
-        moves.len()
-    );
-    assert!(slews.iter().all(|s| s.holds(5.0, false)), "{slews:#?}");
-    let off = within_a_count(&moves);
-    assert!(off.is_empty(), "{off:#?}");
+    conformu_on_the_twin("pulses", async |scope| {
+        telescope::conformu::pulse_guides_at_four_hour_angles(scope).await
+    })
+    .await;
 }
 
-/// ConformU's rate-offset test on the twin (telescope::conformu): ±0.05″/s and ±40″/s on
-/// both axes, each move within 5 % of rate × 10 s or one count, the other axis within one count.
+/// ConformU's rate-offset test on the twin: ±0.05″/s and ±40″/s on both axes, each move
+/// within 5 % of rate × 10 s or one count.
 #[tokio::test(start_paused = true)]
 async fn conformu_s_rate_offsets_on_the_twin() {
-    use telescope::conformu::*;
-    let mut scope = twin_scope(conformance_mount()).await;
-    let (slews, moves) = rate_offsets(&mut scope).await;
-    let misses = report("twin", &slews, &moves);
-    let _ = scope.shutdown().await;
-    eprintln!(
-        "twin: {} of {} rate offsets within ConformU's tolerances",
-        moves.len() - misses.len(),
-        moves.len()
-    );
-    assert!(slews.iter().all(|s| s.holds(5.0, false)), "{slews:#?}");
-    let off = within_a_count(&moves);
-    assert!(off.is_empty(), "{off:#?}");
+    conformu_on_the_twin("rate offsets", async |scope| {
+        telescope::conformu::rate_offsets(scope).await
+    })
+    .await;
 }

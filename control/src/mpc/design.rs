@@ -69,8 +69,8 @@ pub(super) struct Prediction {
     pub gamma: DVector<f64>,
     /// ω (velocity loop) or θ (position loop), the first physical state.
     pub cz: DVector<f64>,
-    /// How the load (at the drive input, not delayed) enters, where it differs from `gamma`.
-    pub load: Option<DVector<f64>>,
+    /// How a constant load enters: at the drive input, not delayed (`gamma` without a delay).
+    pub load: DVector<f64>,
 }
 
 pub(super) fn prediction(
@@ -88,7 +88,7 @@ pub(super) fn prediction(
     let col = |g: &Vector3<f64>| DVector::from_fn(ns, |i, _| g[first + i] * u);
     let phys = DMatrix::from_fn(ns, ns, |i, j| phi3[(first + i, first + j)]);
     let (phi, gamma, load) = match delay {
-        None => (phys, col(gam3), None),
+        None => (phys, col(gam3), col(gam3)),
         Some((now, early)) => {
             // [x; v_{k−1}]⁺ = [Φ Γ₁; 0 0]·[x; v_{k−1}] + [Γ₀; 1]·v_k.
             let mut phi = DMatrix::zeros(ns + 1, ns + 1);
@@ -99,7 +99,7 @@ pub(super) fn prediction(
             gamma[ns] = 1.0;
             let mut load = DVector::zeros(ns + 1);
             load.rows_mut(0, ns).copy_from(&col(gam3));
-            (phi, gamma, Some(load))
+            (phi, gamma, load)
         }
     };
     let mut cz = DVector::zeros(phi.nrows());
@@ -262,23 +262,16 @@ pub(super) fn condensed(model: &Prediction, tuning: &MpcTuning) -> Result<Conden
     for j in 0..n {
         sun.column_mut(j).copy_from(&(&powers[n - 1 - j] * &gamma));
     }
-    // The response to a constant load: that to a constant input, unless the load enters
-    // otherwise (not delayed by the drive).
-    let (g1, s1) = match &model.load {
-        None => (
-            DVector::from_fn(n, |i, _| gu.row(i).sum()),
-            DVector::from_fn(np, |i, _| sun.row(i).sum()),
-        ),
-        Some(gd) => {
-            let hd: Vec<f64> = (0..n).map(|i| cz.dot(&(&powers[i] * gd))).collect();
-            let g1 = DVector::from_fn(n, |i, _| hd[..=i].iter().sum());
-            let mut s1 = DVector::zeros(np);
-            for j in 0..n {
-                s1 += &powers[n - 1 - j] * gd;
-            }
-            (g1, s1)
-        }
-    };
+    // The response to a constant load, as that to a constant input but through the load's
+    // own column (at the drive input, the drive's delay does not hold it back).
+    let hd: Vec<f64> = (0..n)
+        .map(|i| cz.dot(&(&powers[i] * &model.load)))
+        .collect();
+    let g1 = DVector::from_fn(n, |i, _| (0..=i).map(|j| hd[i - j]).sum::<f64>());
+    let mut s1 = DVector::zeros(np);
+    for j in 0..n {
+        s1 += &powers[n - 1 - j] * &model.load;
+    }
     let gum = &gu * &mmap;
     let sunm = &sun * &mmap;
     // Terminal weight: the LQR cost-to-go of the unconstrained tail.

@@ -80,14 +80,8 @@ impl Slew {
 }
 
 /// ConformU's SlewToHaDec: RA = local sidereal time − HA, Dec as given, then wait until the
-/// mount stops saying Slewing; if `watch`, 10 s more. Returns the target (ICRS, h and deg) and
-/// what was read.
-pub async fn slew_to_hadec(
-    scope: &mut Telescope,
-    ha_h: f64,
-    dec_deg: f64,
-    watch: bool,
-) -> ((f64, f64), Slew) {
+/// mount stops saying Slewing; if `watch`, 10 s more. Returns what was read.
+pub async fn slew_to_hadec(scope: &mut Telescope, ha_h: f64, dec_deg: f64, watch: bool) -> Slew {
     let (_, _, last) = astro::sidereal_time(&scope.setup.site, now(scope)).expect("LST");
     let ra_h = (last - ha_h).rem_euclid(24.0);
     scope.goto(ra_h, dec_deg).await;
@@ -126,15 +120,12 @@ pub async fn slew_to_hadec(
             stays_s,
         });
     }
-    (
-        target,
-        Slew {
-            ha_h,
-            dec_deg,
-            arrived,
-            watched,
-        },
-    )
+    Slew {
+        ha_h,
+        dec_deg,
+        arrived,
+        watched,
+    }
 }
 
 /// A guide pulse sent, and accepted at once.
@@ -209,8 +200,7 @@ pub async fn pulse_guides_at_four_hour_angles(scope: &mut Telescope) -> (Vec<Sle
     let (mut slews, mut moves) = (Vec::new(), Vec::new());
     for (ha, dec) in [(-9.0, 87.5), (9.0, 87.5), (-3.0, lat), (3.0, lat)] {
         let polar = dec > 80.0;
-        let (_, slew) = slew_to_hadec(scope, ha, dec, true).await;
-        slews.push(slew);
+        slews.push(slew_to_hadec(scope, ha, dec, true).await);
         for direction in [
             GuideDirection::North,
             GuideDirection::South,
@@ -255,8 +245,7 @@ pub async fn rate_offsets(scope: &mut Telescope) -> (Vec<Slew>, Vec<Move>) {
     let set = |key, value| Message::TelescopeSet { key, value };
     let (mut slews, mut moves) = (Vec::new(), Vec::new());
     for ha in [-3.0, 3.0] {
-        let (_, slew) = slew_to_hadec(scope, ha, 40.0, false).await;
-        slews.push(slew);
+        slews.push(slew_to_hadec(scope, ha, 40.0, false).await);
         for (key, rate) in [
             (SettingKey::RaRateOffset, 40.0),
             (SettingKey::RaRateOffset, -40.0),
