@@ -18,7 +18,8 @@ use serde_json::Value;
 use torus_bridge::zenoh;
 
 const PORT: u16 = 47_976;
-/// Seconds of flooding once the crowd is connected: 60, or `TORUS_FLOOD_S` for a quick loop.
+/// Seconds of flooding once the crowd is connected: `TORUS_FLOOD_S`, 60 by default
+/// (`scripts/test` runs 20; docs/testing.md names the long run).
 fn flood_s() -> u64 {
     std::env::var("TORUS_FLOOD_S")
         .ok()

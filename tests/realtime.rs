@@ -47,13 +47,13 @@ fn faults(report: &serde_json::Value) -> Vec<String> {
     f
 }
 
-/// A minute of both steps beside a CPU hog on every core (`TORUS_LOAD_S` shortens it for a
-/// quick loop): nothing faults, and every figure is within the bus's tolerance of what the
+/// Both steps beside a CPU hog on every core, for `TORUS_LOAD_S` seconds (60 by default;
+/// `scripts/test` runs 20, docs/testing.md names the long run): nothing faults, and every figure is within the bus's tolerance of what the
 /// same steps give on a quiet machine (stepped as fast as the nodes answer, where timing
 /// cannot matter) — the nodes run at real-time priority, and what the host still takes from
 /// them the simulated world does not see. (This test runs alone: `.config/nextest.toml`.)
 #[test]
-fn a_minute_beside_a_cpu_hog_on_every_core_is_a_quiet_minute() {
+fn a_run_beside_a_cpu_hog_on_every_core_is_a_quiet_run() {
     let seconds = std::env::var("TORUS_LOAD_S").unwrap_or_else(|_| "60".into());
     let mut quiet = sim(&["--fast", "--duration", &seconds]);
     quiet.args(STEPS);
@@ -91,8 +91,13 @@ fn a_minute_beside_a_cpu_hog_on_every_core_is_a_quiet_minute() {
         }
     }
     eprintln!(
-        "loaded: stalls {}, scheduling {}",
-        report["stalls"], report["realtime"]["scheduling"]
+        "loaded: stalls {}, scheduling {}; ess {} / {} loaded, {} / {} quiet",
+        report["stalls"],
+        report["realtime"]["scheduling"],
+        b[0]["ess"],
+        b[1]["ess"],
+        a[0]["ess"],
+        a[1]["ess"]
     );
 }
 

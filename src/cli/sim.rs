@@ -37,7 +37,8 @@ use super::{network_runtime, open_bus, print_json};
     torus sim --can vcan0                                 # same nodes, each on its own SocketCAN socket"
 )]
 pub(crate) struct SimCliArgs {
-    /// Simulated time in s [default: until Ctrl-C].
+    /// Simulated time in s [default: until Ctrl-C]; with --setpoint, each step's figures
+    /// cover exactly this long from the cycle its command reached the drive.
     #[arg(long, allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Faster than real time: SYNC steps as soon as both drives have reported the cycle.
@@ -259,6 +260,7 @@ struct AxisView {
 /// What `torus sim --json` prints.
 #[derive(serde::Serialize)]
 struct SimReport {
+    /// Simulated time from the steps' sending to the end (each step's window is `--duration`).
     duration_s: f64,
     interrupted: bool,
     /// `stepped` or `real-time`.
@@ -515,6 +517,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     // t = 0 of a step is the cycle its first command reaches the drive, which the plant marks:
     // on a real bus the setpoint may be delivered cycles after this task sent it, and a window
     // that began on the rise would measure the overshoot from there.
+    // `--duration` is each step's own length from its t = 0, counted on the plant's (= SYNC's)
+    // cycle numbers: a reader that lags the stepped nodes, or still holds SYNCs queued before
+    // the steps, or a setpoint delivered a varying number of cycles late, can neither shorten
+    // nor stretch a step's window, and `--fast` gives the same figures every time.
+    let base = lock(&sys.plant).cycle(0).unwrap_or(0);
     let mut starts = Vec::new();
     for sp in &a.setpoints {
         let i = sp.axis.index() as usize;
@@ -541,19 +548,23 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     let count_deg = 360.0 / cfg.encoder.counts_per_rev;
     let mut rates = [(); 2].map(|_| WindowedRate::new(count_deg, DISPLAY_WINDOW_S));
     let mut seen = 0u32;
-    let mut first_sync: Option<u32> = None;
     let ctrl_of = |n: u8| ids.axis_of_controller(n).map(usize::from);
     let drv_of = |n: u8| ids.axis_of_driver(n).map(usize::from);
     let interrupted = tokio::select! {
         _ = async {
-            while cycles.is_none_or(|c| seen < c) {
+            let mut done = false;
+            while !done {
                 let Ok(Some(m)) = tool.port.recv().await else { continue };
                 match m {
                     // Counted from SYNC's own cycle number: this reader runs at normal
                     // priority and may miss frames (stepped, the nodes outrun it).
                     Message::Sync { cycle } => {
-                        let first = *first_sync.get_or_insert(cycle);
-                        seen = cycle.wrapping_sub(first).wrapping_add(1);
+                        seen = seen.max(cycle.saturating_sub(base));
+                        done = cycles.is_some_and(|c| {
+                            let p = lock(&sys.plant);
+                            starts.iter().all(|(sp, sent)| cycle >= step_start(&p, sp, *sent).saturating_add(c))
+                                && cycle >= base.saturating_add(c)
+                        });
                     }
                     Message::AxisTelemetry { node, position_deg, .. } => if let Some(i) = ctrl_of(node) {
                         view[i].position = position_deg;
@@ -605,7 +616,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     .await;
     let plant = sys.plant.clone();
     let report = sys.shutdown().await;
-    let axes = step_figures(cfg, &plant, starts, &end);
+    let axes = step_figures(cfg, &plant, starts, &end, cycles);
     let out = SimReport {
         duration_s: f64::from(seen) * ts,
         interrupted,
@@ -625,24 +636,31 @@ async fn drive_sim_inner<B: CanBus + 'static>(
     Ok(())
 }
 
-/// Each scripted step's figures from the plant's history: from the cycle its first command
-/// reached the drive (or, if it never moved the drive, from its sending) to `end`.
+/// A step's t = 0: the cycle its first command reached the drive, or, for a setpoint that never
+/// moved the drive (zero, or refused), its sending.
+fn step_start(p: &torus_nodes::plant::PlantSim, sp: &SetpointArg, sent: u32) -> u32 {
+    p.first_actuation(sp.axis.index() as usize).unwrap_or(sent)
+}
+
+/// Each scripted step's figures from the plant's history: `cycles` from its t = 0 (all of it
+/// to `end` without a duration).
 fn step_figures(
     cfg: &TorusConfig,
     plant: &torus_nodes::plant::SharedPlant,
     starts: Vec<(SetpointArg, u32)>,
     end: &[u32],
+    cycles: Option<u32>,
 ) -> Vec<AxisFigures> {
     let mut axes = Vec::new();
     for (sp, sent) in starts {
         let i = sp.axis.index() as usize;
         let p = lock(plant);
-        // A setpoint that never moved the drive (zero, or refused) is measured from its sending.
-        let start = p.first_actuation(i).unwrap_or(sent);
+        let start = step_start(&p, &sp, sent);
+        let last = cycles.map_or(end[i], |c| end[i].min(start.saturating_add(c)));
         let h: Vec<_> = p
             .history(i)
             .iter()
-            .filter(|s| s.cycle >= start && s.cycle <= end[i])
+            .filter(|s| s.cycle >= start && s.cycle <= last)
             .copied()
             .collect();
         let lp = if sp.mode == SetpointMode::Position {
