@@ -114,6 +114,8 @@ pub struct ControllerReport {
     /// Samples for a cycle already sampled, with other values: an impostor's or the real
     /// encoder's, not knowable which, so neither was used.
     pub conflicting_samples: u64,
+    /// The drive's Fault statuses from before it read a clear of faults, not taken as new ones.
+    pub stale_drive_faults: u64,
     pub bus: BusCounters,
     /// Cycles in which a law could not compute its command in time (the MPC's QP failed or
     /// ran out of its budget) and applied its bounded-time fallback; the drive still got a
@@ -159,6 +161,10 @@ pub struct AxisController {
     since_sample: Option<u32>,
     since_status: Option<u32>,
     driver_state: DriveState,
+    /// The SYNC cycle (as the drive's status numbers it) in which faults were last cleared: a
+    /// Fault status of that cycle or before it is the drive's from before it read the clear (a
+    /// drive SYNC has stepped past runs cycles behind), not a new fault.
+    cleared_in: Option<u16>,
     /// Applied command low-passed over ~50 periods: what a velocity loop (or an MPC) takes
     /// over from. At low speed the velocity loop dithers between counts (±8 kHz at sidereal
     /// rate), so not a single period's command; a PID or state-feedback position loop starts
@@ -197,6 +203,7 @@ impl AxisController {
             since_sample: None,
             since_status: None,
             driver_state: DriveState::Disabled,
+            cleared_in: None,
             mean_u: 0.0,
             hb_encoder: None,
             hb_driver: None,
@@ -335,6 +342,23 @@ impl AxisController {
     }
 
     fn on_sample(&mut self, counts: i32, seq: u16, edge_age_us: u16, out: &mut Effects) {
+        // A second sample for the cycle last used, with other values: two encoders answered
+        // that SYNC — even if this one comes a cycle late, after the next SYNC (an impostor
+        // slower than the real encoder). Which is the impostor cannot be told from the frames
+        // (CAN carries no sender), so neither value is used.
+        if let Some((prev, c, e)) = self.last_sample
+            && seq == prev
+        {
+            if (c, e) == (counts, edge_age_us) {
+                self.r.stale_samples += 1;
+            } else {
+                self.r.conflicting_samples += 1;
+                if !self.faulted() {
+                    self.fault_now(FaultCode::Impostor, u32::from(self.node.encoder), out);
+                }
+            }
+            return;
+        }
         // A sample answers the SYNC just seen (it cannot overtake it on the bus): one for
         // another cycle sat in a queue, or is not our encoder's. Counted, never used.
         if self.last_cycle.is_some_and(|c| c as u16 != seq) {
@@ -342,19 +366,6 @@ impl AxisController {
             return;
         }
         let steps = match self.last_sample {
-            Some((prev, c, e)) if seq == prev => {
-                if (c, e) == (counts, edge_age_us) {
-                    self.r.stale_samples += 1;
-                } else {
-                    // Two encoders answered this SYNC. Which is the impostor cannot be told
-                    // from the frames (CAN carries no sender), so neither value is used.
-                    self.r.conflicting_samples += 1;
-                    if !self.faulted() {
-                        self.fault_now(FaultCode::Impostor, u32::from(self.node.encoder), out);
-                    }
-                }
-                return;
-            }
             Some((prev, ..)) => u32::from(seq.wrapping_sub(prev)).max(1),
             None => 1,
         };
@@ -559,6 +570,7 @@ impl AxisController {
                 self.since_sample = self.since_sample.map(|_| 0);
                 self.since_status = self.since_status.map(|_| 0);
                 self.waiting_since = None;
+                self.cleared_in = self.last_cycle.map(|c| c as u16);
             }
             _ => {}
         }
@@ -600,11 +612,23 @@ impl NodeCore for AxisController {
                 node,
                 state,
                 faults,
+                seq,
                 ..
             } if node == driver => {
                 self.since_status = Some(0);
                 self.driver_state = state;
-                if state == DriveState::Fault && self.state == AxisState::Running {
+                let before_the_clear = self
+                    .cleared_in
+                    .is_some_and(|c| (seq.wrapping_sub(c) as i16) <= 0);
+                if before_the_clear {
+                    self.r.stale_drive_faults += u64::from(state == DriveState::Fault);
+                } else {
+                    self.cleared_in = None;
+                }
+                if state == DriveState::Fault
+                    && self.state == AxisState::Running
+                    && !before_the_clear
+                {
                     // A drive whose watchdog tripped in a flood was starved of commands.
                     let (code, detail) = self
                         .flood_within(now.since_start, self.driver_silence())

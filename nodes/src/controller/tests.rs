@@ -473,3 +473,71 @@ fn a_reversing_ramp_gets_the_backlash_take_up_and_a_steady_one_none() {
         &take_up[198..]
     );
 }
+
+/// A drive SYNC has stepped past runs cycles behind: its Fault statuses from before it read a
+/// clear of faults reach the controller after the clear, maybe after a new setpoint. They are
+/// not a new fault (counted, not latched); a Fault status of a later cycle still is.
+#[test]
+fn a_drive_s_fault_status_from_before_the_clear_is_not_a_new_fault() {
+    let mut c = core();
+    cycle(&mut c, 1, 0);
+    on(&mut c, 0.0, Message::EStop { source: 9 });
+    assert!(c.faulted());
+    cycle(&mut c, 2, 0);
+    on(
+        &mut c,
+        0.0,
+        Message::MountCommand {
+            command: MountCommandKind::ClearFaults,
+            axes: AxisMask::BOTH,
+        },
+    );
+    assert!(!c.faulted());
+    on(&mut c, 0.0, Message::Sync { cycle: 3 });
+    on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+    assert_eq!(c.state, AxisState::Running);
+    let fault_of = |seq: u16| Message::DriveStatus {
+        node: 2,
+        state: DriveState::Fault,
+        faults: FaultCode::EStop.bit() as u8,
+        seq,
+        applied_hz: 0,
+    };
+    // The drive's statuses of cycles 1 and 2, late: the drive had not yet read the clear.
+    for seq in [1, 2] {
+        let sent = on(&mut c, 0.0, fault_of(seq));
+        assert!(sent.is_empty() && !c.faulted(), "seq {seq}: {sent:?}");
+    }
+    assert_eq!(c.r.stale_drive_faults, 2);
+    // A fault of a cycle after the clear is the drive's own, new: latched and reported.
+    let sent = on(&mut c, 0.0, fault_of(3));
+    assert!(c.faulted(), "{sent:?}");
+    assert!(sent.iter().any(|m| matches!(
+        m,
+        Message::Fault {
+            code: FaultCode::DriverLost,
+            ..
+        }
+    )));
+}
+
+/// An impostor slower than the real encoder: its sample for a cycle arrives after the next
+/// SYNC. Still two different answers to one SYNC: the axis faults Impostor.
+#[test]
+fn a_late_different_sample_for_the_last_cycle_still_faults_impostor() {
+    let mut c = core();
+    cycle(&mut c, 1, 0);
+    on(&mut c, 0.0, setpoint(SetpointMode::Velocity, 5.0));
+    cycle(&mut c, 2, 10);
+    on(&mut c, 0.0, Message::Sync { cycle: 3 });
+    let sent = on(&mut c, 0.0, sample(123_456, 2));
+    assert_eq!(faults(&sent), [(FaultCode::Impostor, 1)]);
+    assert_eq!(c.r.conflicting_samples, 1);
+    // An older cycle's sample is only stale: nothing to compare it with.
+    let mut d = core();
+    cycle(&mut d, 1, 0);
+    cycle(&mut d, 2, 10);
+    on(&mut d, 0.0, Message::Sync { cycle: 3 });
+    assert!(faults(&on(&mut d, 0.0, sample(99, 1))).is_empty());
+    assert_eq!(d.r.stale_samples, 1);
+}
