@@ -178,8 +178,8 @@ fn simulated_mechanics_are_read_and_bad_ones_named() {
     );
 }
 
-/// `[axis.<axis>.friction_compensation]`: shipped off (the paper's laws), its period chosen;
-/// absent means off; a bad value is named with its axis.
+/// `[axis.<axis>.friction_compensation]`: the dither shipped on (±20 kHz, the period chosen per
+/// axis), the take-up off; absent means off; a bad value is named with its axis.
 #[test]
 fn friction_compensation_is_read_and_bad_ones_named() {
     use torus_control::axis::{Axis, LoopKind};
@@ -188,10 +188,17 @@ fn friction_compensation_is_read_and_bad_ones_named() {
     let shipped = load_variant(|s| s.to_string()).expect("valid");
     for (axis, period) in [(Axis::Ascension, 4), (Axis::Declination, 6)] {
         let f = shipped.axis(axis).friction_compensation;
-        assert!(f.is_off(), "{axis}: shipped off");
+        assert_eq!(f.dither_hz, 20_000.0, "{axis}: the dither ships on");
+        assert_eq!(f.backlash_arcsec, 0.0, "{axis}: the take-up ships off");
         assert_eq!(f.dither_period_cycles, period);
+        let off =
+            load_variant(|s| s.replace("dither_hz = 20000.0", "dither_hz = 0.0")).expect("off");
+        assert!(
+            off.axis(axis).friction_compensation.is_off(),
+            "{axis}: 0 is off"
+        );
         // The position loop's scenario carries it; the velocity loop's never does.
-        let on = load_variant(|s| s.replace("dither_hz = 0.0", "dither_hz = 20000.0")).expect("on");
+        let on = &shipped;
         let pos = on.scenario(
             &on.loop_build(axis, LoopKind::Position, ControllerKind::Mpc),
             TestKind::Sidereal,
@@ -212,11 +219,8 @@ fn friction_compensation_is_read_and_bad_ones_named() {
     })
     .expect("without the section");
     assert!(bare.axis(Axis::Declination).friction_compensation.is_off());
-    let err = load_variant(|s| {
-        s.replace("dither_hz = 0.0", "dither_hz = 20000.0")
-            .replace("dither_period_cycles = 6", "dither_period_cycles = 5")
-    })
-    .expect_err("an odd period");
+    let err = load_variant(|s| s.replace("dither_period_cycles = 6", "dither_period_cycles = 5"))
+        .expect_err("an odd period");
     let msg = err.to_string();
     assert!(
         msg.contains("axis.declination.friction_compensation")

@@ -5,8 +5,9 @@ mod common;
 
 use std::process::Command;
 
-/// The paper's steps on both loops, one law each: the MPC on the ascension's velocity loop, the
-/// PID on the declination's position loop.
+/// The paper's steps on both loops with the shipped laws on the twin (`torus sim`'s default):
+/// the MPC on the ascension's velocity loop, the MPC with the dither on the declination's
+/// position loop.
 const STEPS: [&str; 4] = [
     "--setpoint",
     "ascension:velocity:10",

@@ -23,14 +23,13 @@ fn shipped_mechanics() -> [Mechanics; 2] {
     ["ascension", "declination"].map(|axis| shipped(&["simulation", "mechanics", axis]))
 }
 
-/// The friction compensation chosen on the twin (docs/controllers.md): the shipped
-/// `[axis.<axis>.friction_compensation]` with its dither on, ±20 kHz (off in the shipped file,
-/// whose position loops run the paper's PID).
+/// The friction compensation chosen on the twin and shipped (docs/controllers.md): the
+/// shipped `[axis.<axis>.friction_compensation]`, its dither ±20 kHz.
 fn dither() -> [FrictionCompensation; 2] {
-    ["ascension", "declination"].map(|axis| FrictionCompensation {
-        dither_hz: 20_000.0,
-        ..shipped(&["axis", axis, "friction_compensation"])
-    })
+    let d = ["ascension", "declination"]
+        .map(|axis| shipped::<FrictionCompensation>(&["axis", axis, "friction_compensation"]));
+    assert!(d.iter().all(|f| f.dither_hz == 20_000.0), "{d:?}");
+    d
 }
 
 /// Tracking statistics of one run: true pointing against the ideal track (SOFA), arcsec,
@@ -84,14 +83,17 @@ async fn track_on_the_twin(
     position: fn(Axis) -> Controller,
     friction: [FrictionCompensation; 2],
 ) -> (Figures, usize, f64) {
-    let mut scope = Telescope::start_twin(
-        mount(),
-        shipped_mechanics(),
-        mpc_velocity,
-        position,
-        friction,
-    )
-    .await;
+    track_on(shipped_mechanics(), position, friction).await
+}
+
+/// [`track_on_the_twin`] on the given mechanics (all off: the paper's plant).
+async fn track_on(
+    mechanics: [Mechanics; 2],
+    position: fn(Axis) -> Controller,
+    friction: [FrictionCompensation; 2],
+) -> (Figures, usize, f64) {
+    let mut scope =
+        Telescope::start_twin(mount(), mechanics, mpc_velocity, position, friction).await;
     scope.unpark_and_track(BETELGEUSE).await;
     let from = lock(&scope.sys.plant).cycle(0).expect("cycle");
     scope.tool.wait_syncs(60_000, LONG).await.expect("SYNC");
@@ -139,6 +141,35 @@ async fn sidereal_tracking_on_the_twin() {
         rms[2],
         rms[1]
     );
+}
+
+/// The shipped laws (the velocity MPC, the position MPC with the dither) on the paper's linear
+/// plant, where nothing sticks and the dither only ripples the axes (the declination's 6-period
+/// dither swings the whole stiff axis; its period is chosen for the twin's play): within one
+/// encoder count RMS of the star, printed beside the MPC without the dither and the paper's PID.
+#[tokio::test(start_paused = true)]
+async fn the_shipped_laws_track_on_the_papers_plant_too() {
+    let off = [FrictionCompensation::default(); 2];
+    for (name, law, friction) in [
+        (
+            "paper's PID, no dither",
+            (|a| pid(a, LoopKind::Position)) as fn(Axis) -> Controller,
+            off,
+        ),
+        ("MPC, no dither", |a| mpc(a, LoopKind::Position), off),
+        (
+            "shipped: MPC with dither",
+            |a| mpc(a, LoopKind::Position),
+            dither(),
+        ),
+    ] {
+        let (f, stops, cycle) = track_on(Default::default(), law, friction).await;
+        eprintln!(
+            "paper's plant, sidereal, {name} position loop, from 120 s to 600 s: true error RMS {:.1}″, peak to peak {:.1}″, max {:.1}″; RA axis: {stops} stops or reversals over 0.12 s, {cycle:.1}″ about its mean rate",
+            f.rms, f.peak_to_peak, f.max
+        );
+        assert!(f.rms < conformu::COUNT_ARCSEC, "{name}: RMS {:.1}″", f.rms);
+    }
 }
 
 /// The sky Dec offset of the true pointing from `star`, mean over `secs` from now on, arcsec.

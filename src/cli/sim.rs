@@ -47,9 +47,10 @@ pub(crate) struct SimCliArgs {
     /// Run the nodes over this SocketCAN interface instead of the in-memory bus.
     #[arg(long, value_name = "IFACE")]
     can: Option<String>,
-    /// The simulated mount: the paper's linear plant, or the twin (with the mechanics of
-    /// `[simulation.mechanics]`: friction, backlash, periodic error, cable, wind, drive).
-    #[arg(long, value_enum, default_value = "paper")]
+    /// The simulated mount: the twin (the paper's identified dynamics with the mechanics of
+    /// `[simulation.mechanics]`: friction, backlash, periodic error, cable, wind, drive), as a
+    /// real geared mount behaves, or the paper's linear plant.
+    #[arg(long, value_enum, default_value = "twin")]
     plant: torus_config::Plant,
     /// AXIS:MODE:VALUE, repeatable (mode velocity|position|stop): a scripted step, measured
     /// against Table 1 at the end [default: none, the telescope parked].

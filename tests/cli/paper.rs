@@ -162,9 +162,9 @@ fn mpc_over_the_bus_meets_table_1_in_all_8_scenarios() {
     }
 }
 
-/// What ships meets the specification: the shipped configuration's law on each loop (the MPC
-/// on the velocity loops, the PID on the position loops), through the node stack on whole
-/// encoder counts, meets Table 1 in all 8 scenarios.
+/// What ships meets the specification on the paper's plant: the shipped configuration's law on
+/// each loop (the MPC on every loop, the dither on the position loops), through the node stack
+/// on whole encoder counts, meets Table 1 in all 8 scenarios.
 #[test]
 fn the_shipped_laws_meet_table_1_on_every_loop_over_the_bus() {
     // A stepped run says nothing it should not: no flood (the SYNC producer's window is the
@@ -176,12 +176,14 @@ fn the_shipped_laws_meet_table_1_on_every_loop_over_the_bus() {
     let rows = v["scenarios"].as_array().expect("scenarios");
     assert_eq!(rows.len(), 8);
     for r in rows {
-        let law = if r["loop"] == "velocity" {
-            "mpc"
+        assert_eq!(r["controller"], "mpc", "{r}");
+        let dither = r["friction_compensation"]["dither_hz"].as_f64();
+        let want = if r["loop"] == "position" {
+            20_000.0
         } else {
-            "pid"
+            0.0
         };
-        assert_eq!(r["controller"], law, "{r}");
+        assert_eq!(dither.unwrap_or(0.0), want, "{r}");
         for k in ["tss", "overshoot", "ess"] {
             assert_eq!(r["meets"][k], true, "meets.{k}: {r}");
         }

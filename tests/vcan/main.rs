@@ -97,8 +97,9 @@ impl Stack {
         Self::with_law(iface, port, ControllerKind::Pid)
     }
 
-    /// Every loop runs `law` (the shipped config runs the MPC on the velocity loops and the
-    /// PID on the position loops; these tests are about the bus, so they choose one law).
+    /// Every loop runs `law` alone, without the shipped dither (the shipped config runs the MPC
+    /// on every loop, the dither on the position loops; these tests are about the bus, so they
+    /// choose one law, as `torus paper --controller LAW` and the in-process reference do).
     fn with_law(iface: &str, port: u16, law: ControllerKind) -> Self {
         Self::configured(iface, port, Some(law))
     }
@@ -111,6 +112,7 @@ impl Stack {
             for axis in [&mut cfg.axis.ascension, &mut cfg.axis.declination] {
                 axis.velocity.controller = law;
                 axis.position.controller = law;
+                axis.friction_compensation = Default::default();
             }
         }
         let config = torus_testing::write_config(dir.path(), &cfg);

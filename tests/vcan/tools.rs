@@ -16,7 +16,8 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     let dump = ListeningDump::start(&iface, 300);
     // The VM is not real-time and its stalls exceed the shipped 200 ms SYNC-loss backstop,
     // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
-    // out (tests/bridge.rs covers it). This test is about CAN against memory.
+    // out (tests/bridge.rs covers it). This test is about CAN against memory, on the paper's
+    // plant, where the steps settle within 2 s (the twin's gusts keep the velocity loops from it).
     let dir = tempfile::tempdir().expect("tempdir");
     let config = torus_testing::write_config(dir.path(), &common::tolerant());
     let run = |extra: &[&str]| {
@@ -24,6 +25,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
             .arg("--config")
             .arg(&config)
             .args(["sim", "--fast", "--no-bridge", "--duration", "2", "--json"])
+            .args(["--plant", "paper"])
             .args(TABLE_1_STEPS)
             .args(extra)
             .output()
@@ -151,7 +153,11 @@ async fn a_can_recording_reads_back_and_replays_onto_a_quiet_bus() {
     let n = r["topics"]["/axis/ascension/state"]["count"]
         .as_u64()
         .unwrap_or(0);
-    assert!((150..=260).contains(&n), "{n} ascension states");
+    assert!(
+        (150..=260).contains(&n),
+        "{n} ascension states; the recorder: {report}; the sim: {}",
+        String::from_utf8_lossy(&sim.stdout)
+    );
     let last = &r["last"]["/can/frames"];
     assert!(
         last["message"].as_str().is_some_and(|m| !m.is_empty()),
