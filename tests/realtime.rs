@@ -66,6 +66,10 @@ fn a_run_beside_a_cpu_hog_on_every_core_is_a_quiet_run() {
     let (ok, report, err) = run(loaded);
     drop(hogs);
     assert!(ok, "loaded run: {err}");
+    assert_eq!(
+        report["plant"], "twin",
+        "torus sim runs the twin by default"
+    );
     assert!(faults(&report).is_empty(), "{:?}\n{err}", faults(&report));
     // The same tolerance as the bus against the in-process simulation (nodes/tests/stack.rs):
     // real-time SYNC samples the plant a few µs off the period's grid, where the stepped

@@ -266,6 +266,8 @@ struct SimReport {
     interrupted: bool,
     /// `stepped` or `real-time`.
     sync: &'static str,
+    /// `twin` or `paper` (`--plant`).
+    plant: &'static str,
     /// `memory` or the CAN interface.
     bus: String,
     /// How the nodes' thread was scheduled.
@@ -338,6 +340,7 @@ pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
     let mount = ControlThread::start("torus-mount", &cfg.realtime, ControlKind::Mount)
         .context("starting the mount node's thread")?;
     if !a.json {
+        eprintln!("{}", plant_line(a.plant));
         eprintln!("{}", realtime_line(control.granted()));
     }
     let sim = Sim {
@@ -357,6 +360,18 @@ pub async fn run_sim(cfg: &TorusConfig, a: &SimCliArgs) -> anyhow::Result<()> {
                 std::sync::Arc::new(move || SocketCanBus::open(&name));
             let sys = RunningSystem::spawn_with(control.handle(), plan, plant, attach)?;
             drive_sim(cfg, sys, a, &sim).await
+        }
+    }
+}
+
+/// Which simulated mount runs, said at the start: the default changed to the twin.
+fn plant_line(plant: torus_config::Plant) -> &'static str {
+    match plant {
+        torus_config::Plant::Twin => {
+            "simulated mount: the twin (the paper's axes with [simulation.mechanics]: friction, backlash, periodic error, cable, wind, drive; --plant paper for the paper's linear plant)"
+        }
+        torus_config::Plant::Paper => {
+            "simulated mount: the paper's linear plant (--plant twin adds [simulation.mechanics])"
         }
     }
 }
@@ -622,6 +637,7 @@ async fn drive_sim_inner<B: CanBus + 'static>(
         duration_s: f64::from(seen) * ts,
         interrupted,
         sync: if a.fast { "stepped" } else { "real-time" },
+        plant: a.plant.name(),
         bus: a.can.clone().unwrap_or_else(|| "memory".into()),
         realtime: sim.control.granted().clone(),
         stalls: sim.world.map(WorldClock::stalls),
