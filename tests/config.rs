@@ -198,14 +198,13 @@ fn friction_compensation_is_read_and_bad_ones_named() {
             "{axis}: 0 is off"
         );
         // The position loop's scenario carries it; the velocity loop's never does.
-        let on = &shipped;
-        let pos = on.scenario(
-            &on.loop_build(axis, LoopKind::Position, ControllerKind::Mpc),
+        let pos = shipped.scenario(
+            &shipped.loop_build(axis, LoopKind::Position, ControllerKind::Mpc),
             TestKind::Sidereal,
         );
         assert_eq!(pos.friction.dither_hz, 20_000.0);
-        let vel = on.scenario(
-            &on.loop_build(axis, LoopKind::Velocity, ControllerKind::Mpc),
+        let vel = shipped.scenario(
+            &shipped.loop_build(axis, LoopKind::Velocity, ControllerKind::Mpc),
             TestKind::Tracking,
         );
         assert!(vel.friction.is_off());

@@ -576,10 +576,11 @@ async fn drive_sim_inner<B: CanBus + 'static>(
                     // priority and may miss frames (stepped, the nodes outrun it).
                     Message::Sync { cycle } => {
                         seen = seen.max(cycle.saturating_sub(base));
+                        // Each step's start is at or after `base`: the last one ends the run.
                         done = cycles.is_some_and(|c| {
                             let p = lock(&sys.plant);
-                            starts.iter().all(|(sp, sent)| cycle >= step_start(&p, sp, *sent).saturating_add(c))
-                                && cycle >= base.saturating_add(c)
+                            let last = starts.iter().map(|(sp, sent)| step_start(&p, sp, *sent)).max();
+                            cycle >= last.unwrap_or(base).saturating_add(c)
                         });
                     }
                     Message::AxisTelemetry { node, position_deg, .. } => if let Some(i) = ctrl_of(node) {

@@ -17,7 +17,7 @@ async fn sim_over_can_matches_sim_in_memory_and_can_dump_decodes_it() {
     // The VM is not real-time and its stalls exceed the shipped 200 ms SYNC-loss backstop,
     // which the in-process sim also enforces: widen supervision, and leave the Zenoh bridge
     // out (tests/bridge.rs covers it). This test is about CAN against memory, on the paper's
-    // plant, where the steps settle within 2 s (the twin's gusts keep the velocity loops from it).
+    // plant, where the steps settle within 2 s (the twin's periodic error keeps the velocity loops from it).
     let dir = tempfile::tempdir().expect("tempdir");
     let config = torus_testing::write_config(dir.path(), &common::tolerant());
     let run = |extra: &[&str]| {
