@@ -57,6 +57,7 @@ async fn a_flood_of_bad_setpoints_and_garbage_and_200_sessions_leave_the_loop_an
     let ep = format!("tcp/127.0.0.1:{PORT}");
     let mut args = vec!["--json", "--duration", duration, "--zenoh-listen", &ep];
     args.extend(["--no-alpaca", "--no-lx200", "--no-indi", "--no-web"]);
+    args.extend(common::SAME_PLANT);
     args.extend(STEPS);
     let mut sim = common::sim_command(dir.path(), &args)
         .stdout(Stdio::piped())

@@ -141,6 +141,8 @@ fn campus_link_loss_does_not_disturb_the_loop_and_telemetry_resumes() {
             STEPS[1],
             STEPS[2],
             STEPS[3],
+            common::SAME_PLANT[0],
+            common::SAME_PLANT[1],
         ],
     )
     .stdout(Stdio::piped())

@@ -5,9 +5,8 @@ mod common;
 
 use std::process::Command;
 
-/// The paper's steps on both loops with the shipped laws on the twin (`torus sim`'s default):
-/// the MPC on the ascension's velocity loop, the MPC with the dither on the declination's
-/// position loop.
+/// The paper's steps on both loops with the shipped laws: the MPC on the ascension's velocity
+/// loop, the MPC with the dither on the declination's position loop.
 const STEPS: [&str; 4] = [
     "--setpoint",
     "ascension:velocity:10",
@@ -17,7 +16,9 @@ const STEPS: [&str; 4] = [
 
 fn sim(args: &[&str]) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_torus"));
-    cmd.args(["sim", "--no-bridge", "--json"])
+    // The paper's plant: the twin's wind and periodic error run on the plant's clock, so a step
+    // that starts a few cycles later (real time against stepped) meets other gusts.
+    cmd.args(["sim", "--no-bridge", "--json", "--plant", "paper"])
         .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"));
     cmd
@@ -49,10 +50,11 @@ fn faults(report: &serde_json::Value) -> Vec<String> {
 }
 
 /// Both steps beside a CPU hog on every core, for `TORUS_LOAD_S` seconds (60 by default;
-/// `scripts/test` runs 20, docs/testing.md names the long run): nothing faults, and every figure is within the bus's tolerance of what the
-/// same steps give on a quiet machine (stepped as fast as the nodes answer, where timing
-/// cannot matter) — the nodes run at real-time priority, and what the host still takes from
-/// them the simulated world does not see. (This test runs alone: `.config/nextest.toml`.)
+/// `scripts/test` runs 20, docs/testing.md names the long run): nothing faults, and every figure is
+/// within the bus's tolerance of what the same steps give on a quiet machine (stepped as fast as
+/// the nodes answer, where timing cannot matter) — the nodes run at real-time priority, and what
+/// the host still takes from them the simulated world does not see. (This test runs alone:
+/// `.config/nextest.toml`.)
 #[test]
 fn a_run_beside_a_cpu_hog_on_every_core_is_a_quiet_run() {
     let seconds = std::env::var("TORUS_LOAD_S").unwrap_or_else(|_| "60".into());
@@ -66,10 +68,6 @@ fn a_run_beside_a_cpu_hog_on_every_core_is_a_quiet_run() {
     let (ok, report, err) = run(loaded);
     drop(hogs);
     assert!(ok, "loaded run: {err}");
-    assert_eq!(
-        report["plant"], "twin",
-        "torus sim runs the twin by default"
-    );
     assert!(faults(&report).is_empty(), "{:?}\n{err}", faults(&report));
     // The same tolerance as the bus against the in-process simulation (nodes/tests/stack.rs):
     // real-time SYNC samples the plant a few µs off the period's grid, where the stepped
@@ -142,6 +140,10 @@ fn without_the_privilege_it_says_so_once_and_runs_on() {
         "{err}"
     );
     assert_eq!(granted["scheduling"], "SCHED_OTHER");
+    assert_eq!(
+        report["plant"], "twin",
+        "torus sim runs the twin by default"
+    );
     assert!(faults(&report).is_empty(), "{:?}", faults(&report));
     assert!(
         report["duration_s"].as_f64().unwrap_or(0.0) >= 2.9,

@@ -243,6 +243,11 @@ pub const STEPS: [&str; 4] = [
 
 /// The reference for tests about the network: [`STEPS`] for `duration` s with no network at
 /// all (stepped SYNC gives the same trajectory as real time, so it takes a moment); its JSON.
+/// The plant of every run compared with [`sim_without_network`]'s: the paper's, because the
+/// twin's wind and periodic error run on the plant's clock, so a step that starts a few cycles
+/// later (real time against stepped) meets other gusts.
+pub const SAME_PLANT: [&str; 2] = ["--plant", "paper"];
+
 pub fn sim_without_network(duration: &str) -> serde_json::Value {
     let base = Command::new(env!("CARGO_BIN_EXE_torus"))
         .args([
@@ -253,6 +258,7 @@ pub fn sim_without_network(duration: &str) -> serde_json::Value {
             "--duration",
             duration,
         ])
+        .args(SAME_PLANT)
         .args(STEPS)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
