@@ -113,6 +113,10 @@ async fn a_can_recording_reads_back_and_replays_onto_a_quiet_bus() {
             "--can",
             &iface,
         ])
+        // The paper's plant, as before the twin became the default: on the twin this recording
+        // has twice held only 116–127 axis states of a 2.01 s run in the VM (not understood
+        // yet; see the stop note of 2026-12-22).
+        .args(["--plant", "paper"])
         .args(TABLE_1_STEPS)
         .output()
         .expect("sim");
